@@ -1,0 +1,68 @@
+"""Exceptions raised by grasplib.
+
+Every error a user can cause names *where* (a file, a record id) and *what* is wrong. The CLI turns a
+:class:`GrasplibError` into one line on stderr and a non-zero exit code; anything else is a bug and keeps
+its traceback.
+"""
+from __future__ import annotations
+
+
+class GrasplibError(Exception):
+    """Base class. ``path`` and ``record`` say where the problem is, when known."""
+
+    exit_code = 2
+
+    def __init__(self, message: str, *, path: str | None = None, record: str | None = None):
+        self.message = message
+        self.path = None if path is None else str(path)
+        self.record = record
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        where = []
+        if self.path:
+            where.append(self.path)
+        if self.record:
+            where.append(f"record {self.record}")
+        prefix = ": ".join(where)
+        return f"{prefix}: {self.message}" if prefix else self.message
+
+
+class LibraryError(GrasplibError):
+    """The library on disk is missing, damaged, or cannot be written."""
+
+
+class LibraryLockedError(LibraryError):
+    """Another writer holds the library's lock."""
+
+    exit_code = 3
+
+
+class SchemaError(LibraryError):
+    """The library was written by a schema this version cannot read."""
+
+
+class RecordError(GrasplibError):
+    """A record has a wrong shape, dtype, value or reference."""
+
+
+class MeshError(GrasplibError):
+    """A mesh file cannot be used (missing, empty, non-finite, ambiguous units...)."""
+
+
+class CaptureError(GrasplibError):
+    """A capture file (BVH, CSV, JSON) cannot be read or mapped onto the hand."""
+
+
+class ManifestError(GrasplibError):
+    """A dataset manifest is malformed."""
+
+
+class StaleIndexError(GrasplibError):
+    """The library's index does not match its records or parameters."""
+
+    exit_code = 4
+
+
+class QueryError(GrasplibError):
+    """A query cannot be run as asked."""

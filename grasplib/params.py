@@ -1,0 +1,129 @@
+"""Every tunable number of grasplib, in SI units, in one place.
+
+The defaults are the paper's (Li, Fu & Pollard 2007) converted once to metres and radians; where the paper is
+silent the default is the proposal of ``reference/algorithm.md`` §15 and the field's comment names the
+register entry (A1..A30). A :class:`Params` is frozen; derive variants with :meth:`Params.replace`.
+
+Hashes: :meth:`Params.index_hash` covers only the fields that change an index build (sampling, features,
+weights), so tuning a query threshold does not make an index stale; :meth:`Params.hash` covers everything and
+is stored with every query result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+
+CM = 0.01  # metres per centimetre
+CM2 = 1e-4  # square metres per square centimetre
+DEG = math.pi / 180.0
+
+#: Fields that an index build depends on. Changing any of them makes a stored index stale.
+INDEX_FIELDS = (
+    "point_density",
+    "feature_density",
+    "alpha",
+    "eps_fraction",
+    "denominator_smoothing",
+    "smooth_normals",
+    "index_seed",
+)
+
+
+@dataclass(frozen=True)
+class Params:
+    """All parameters of ingest, index and query (SI units: m, rad, N, kg)."""
+
+    # --- sampling and features (§1-3) ---
+    point_density: float = 100 / CM2  #: oriented points per m^2 (paper: 100 per cm^2)
+    feature_density: float = 1000 / CM2  #: object pair features per m^2 (paper: 1000 per cm^2)
+    alpha: float = 1 * CM  #: m/rad; feature = (d, alpha*theta1, alpha*theta2), so L2 == paper's Dist (Eq. 2)
+    smooth_normals: str = "auto"  #: "face", "smooth" or "auto" (A1): interpolate on smooth_shaded meshes
+    index_seed: int = 0  #: seed of every random draw in an index build
+
+    # --- weights (§5) ---
+    eps_fraction: float = 0.10  #: eps_i = 0.1 * max pairwise Dist among pose i's features (A5)
+    denominator_smoothing: float = 1.0  #: added to the matchCount denominator (A6)
+
+    # --- retrieval (§5) ---
+    top_poses: int = 5  #: poses passed on to alignment (A8)
+
+    # --- alignment (§6) ---
+    eps_edge: float = 0.5 * CM  #: triangle edge-length tolerance
+    eps_angle: float = 0.5  #: rad, triangle normal-angle tolerance
+    max_alignments_per_pose: int = 2000  #: cap on accepted transforms kept per pose (memory bound)
+
+    # --- pruning (§7) ---
+    contact_dist: float = 1.0 * CM  #: every contact within this of the surface
+    contact_angle: float = 1.0  #: rad, contact normal vs surface normal
+    penetration: float = 1.0 * CM  #: max skin penetration (A11: OCR illegible, 1 cm most likely)
+
+    # --- clustering (§8) ---
+    cluster_min_alignments: int = 8  #: poses with this many alignments or fewer are not clustered
+    cluster_k: tuple[int, ...] = (2, 3, 4)  #: candidate k for Krzanowski-Lai (A12)
+    kmeans_n_init: int = 10
+
+    # --- refinement (§9, A14) ---
+    ik_damping: float = 0.1
+    ik_max_step: float = 2 * DEG  #: rad per joint per iteration
+    ik_max_iter: int = 100
+    ik_tol: float = 0.1 * CM  #: stop when all residuals are under 1 mm
+    ik_too_far: float = 0.5 * CM  #: contacts farther than this at the start are left alone
+    ik_limit_window: float = 20 * DEG  #: joint limits = anatomical ROM  ∩  captured ± this
+
+    # --- quality (§10, A15-A19) ---
+    friction: float = 1.0  #: Coulomb mu (A15)
+    pyramid_sides: int = 4
+    task_tilt: float = 20 * DEG  #: "near vertical" tilt of the four side directions (A16)
+    gravity: float = 9.81  #: m/s^2
+    palm_contacts: str = "exclude"  #: "exclude" or "cap" (A18)
+    palm_force_cap: float = 50.0  #: N, normal force cap when palm_contacts == "cap"
+    min_quality: float = 0.0  #: candidates with Q <= this are dropped by task-based pruning
+
+    # --- ingest ---
+    contact_threshold: float = 0.4 * CM  #: a site within this of the surface (or inside it) is a contact
+
+    # --- queries ---
+    seed: int = 0  #: seed of every random draw in a query
+
+    extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
+
+    def replace(self, **changes) -> "Params":
+        """A copy with some fields changed (unknown names raise ``TypeError``)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("extra")
+        d["cluster_k"] = list(d["cluster_k"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Params":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise TypeError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if "cluster_k" in d:
+            d["cluster_k"] = tuple(d["cluster_k"])
+        return cls(**d)
+
+    def hash(self) -> str:
+        """Hash of every field (stored with query results)."""
+        return _digest(self.to_dict())
+
+    def index_hash(self) -> str:
+        """Hash of the fields an index build depends on (:data:`INDEX_FIELDS`)."""
+        d = self.to_dict()
+        return _digest({k: d[k] for k in INDEX_FIELDS})
+
+
+def _digest(d: dict) -> str:
+    blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=float).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+DEFAULT = Params()

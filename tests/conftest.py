@@ -1,0 +1,25 @@
+"""Shared fixtures. Data from ../shared (the YCB scans) is optional: tests needing it skip with a reason."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("GRASPLIB_SHARED", REPO.parent / "shared"))
+YCB = SHARED / "datasets" / "ycb"
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def ycb_dir() -> Path:
+    """The YCB scans in ../shared/datasets/ycb; skips the test when they are absent."""
+    if not (YCB / "objects.csv").is_file():
+        pytest.skip(f"YCB scans not found at {YCB} (set GRASPLIB_SHARED to the folder holding datasets/ycb)")
+    return YCB
