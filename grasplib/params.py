@@ -77,6 +77,7 @@ class Params:
     friction: float = 1.0  #: Coulomb mu (A15)
     pyramid_sides: int = 4
     task_tilt: float = 20 * DEG  #: "near vertical" tilt of the four side directions (A16)
+    task_up: tuple[float, float, float] = (0.0, 0.0, 1.0)  #: "up" in the object frame (YCB and datasets/: +z)
     gravity: float = 9.81  #: m/s^2
     palm_contacts: str = "exclude"  #: "exclude" or "cap" (A18)
     palm_force_cap: float = 50.0  #: N, normal force cap when palm_contacts == "cap"
@@ -98,6 +99,7 @@ class Params:
         d = dataclasses.asdict(self)
         d.pop("extra")
         d["cluster_k"] = list(d["cluster_k"])
+        d["task_up"] = list(d["task_up"])
         return d
 
     @classmethod
@@ -107,8 +109,9 @@ class Params:
         if unknown:
             raise TypeError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
         d = dict(d)
-        if "cluster_k" in d:
-            d["cluster_k"] = tuple(d["cluster_k"])
+        for name in ("cluster_k", "task_up"):
+            if name in d:
+                d[name] = tuple(d[name])
         return cls(**d)
 
     def hash(self) -> str:
