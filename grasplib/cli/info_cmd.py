@@ -1,0 +1,133 @@
+"""Library housekeeping commands: ``grasplib init | info | validate | migrate | compact --library DIR``."""
+from __future__ import annotations
+
+import json
+import sys
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("init", help="create an empty library",
+                              description="Create an empty grasp library in a new (or empty) directory.")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory to create")
+    p.set_defaults(run=run_init)
+
+    p = subparsers.add_parser("info", help="summarise a library (counts, size, schema, index status)",
+                              description="Counts of hands, objects, grasps, segments and deleted grasps, the "
+                                          "schema version, disk size and whether the index is fresh.")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.set_defaults(run=run_info)
+
+    p = subparsers.add_parser("validate", help="check every record and reference of a library",
+                              description="Check every file against the schema (docs/schema.md) and every "
+                                          "reference between records; print each problem with its record id. "
+                                          "Exit 0 only when there is none.")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory")
+    p.add_argument("--json", action="store_true", help="print the problems as JSON")
+    p.set_defaults(run=run_validate)
+
+    p = subparsers.add_parser("migrate", help="upgrade a library written by an older schema",
+                              description="Upgrade a library in place to this grasplib's schema version.")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory")
+    p.add_argument("--timeout", type=float, default=0.0, help="seconds to wait for another writer")
+    p.set_defaults(run=run_migrate)
+
+    p = subparsers.add_parser("compact", help="rewrite a library into one segment, purging deleted grasps",
+                              description="Rewrite the live records into one segment so deleted grasps leave "
+                                          "no bytes on disk; stale index artefacts are dropped too.")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory")
+    p.add_argument("--timeout", type=float, default=0.0, help="seconds to wait for another writer")
+    p.add_argument("--keep-stale-indices", action="store_true", help="keep index artefacts of older records")
+    p.set_defaults(run=run_compact)
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return str(n)
+
+
+def run_init(args) -> int:
+    from grasplib.library import Library
+
+    lib = Library.create(args.library)
+    print(f"created empty library {lib.path}")
+    return 0
+
+
+def library_info(lib) -> dict:
+    """The facts `grasplib info` prints, as a dict."""
+    from grasplib.library import SCHEMA_VERSION
+
+    with lib.snapshot() as snap:
+        counts = snap.counts
+        try:
+            from grasplib.indexdata import index_status
+            from grasplib.params import DEFAULT
+        except ImportError:
+            state, reason = "unknown", "grasplib.indexdata is not available"
+        else:
+            state, reason = index_status(snap, DEFAULT)
+        return {"library": str(lib.path), "schema_version": snap.schema_version,
+                "grasplib_schema_version": SCHEMA_VERSION, "commit": snap.commit, "snapshot_id": snap.id,
+                "hands": counts["hands"], "objects": counts["objects"], "regions": counts["regions"],
+                "grasps": counts["grasps"], "deleted": counts["deleted"], "segments": len(snap.segment_files),
+                "index_artifacts": len(snap.index_names), "disk_bytes": lib.disk_size(),
+                "index": {"state": state, "reason": reason}}
+
+
+def run_info(args) -> int:
+    from grasplib.library import Library
+
+    info = library_info(Library.open(args.library))
+    if args.json:
+        print(json.dumps(info, sort_keys=True))
+        return 0
+    print(f"library   {info['library']}")
+    print(f"schema    {info['schema_version']}   commit {info['commit']}   snapshot {info['snapshot_id']}")
+    print(f"records   {info['hands']} hands, {info['objects']} objects ({info['regions']} regions), "
+          f"{info['grasps']} grasps ({info['deleted']} deleted, purged by `grasplib compact`)")
+    print(f"storage   {info['segments']} segments, {info['index_artifacts']} index artefacts, "
+          f"{_size(info['disk_bytes'])}")
+    print(f"index     {info['index']['state']}: {info['index']['reason']}")
+    return 0
+
+
+def run_validate(args) -> int:
+    from grasplib.library import validate_library
+    from grasplib.library.manifest import read_manifest
+
+    read_manifest(args.library)  # not a library at all: one clear error, exit code 2
+    problems = validate_library(args.library)
+    if args.json:
+        print(json.dumps([{"path": p.path, "record": p.record, "message": p.message} for p in problems]))
+    else:
+        for p in problems:
+            print(str(p))
+        if problems:
+            print(f"{len(problems)} problem{'s' if len(problems) != 1 else ''} found", file=sys.stderr)
+        else:
+            print(f"{args.library}: ok")
+    return 1 if problems else 0
+
+
+def run_migrate(args) -> int:
+    from grasplib.library import Library
+
+    Library.migrate(args.library, timeout=args.timeout)
+    print(f"{args.library}: schema is current")
+    return 0
+
+
+def run_compact(args) -> int:
+    from grasplib.library import Library
+
+    stats = Library.open(args.library).compact(timeout=args.timeout,
+                                               drop_stale_indices=not args.keep_stale_indices)
+    print(f"compacted: {stats['segments_before']} -> {stats['segments_after']} segments, "
+          f"{stats['grasps_dropped']} deleted grasps purged, {_size(stats['bytes_before'])} -> "
+          f"{_size(stats['bytes_after'])}" + (f", dropped stale indices {', '.join(stats['indices_dropped'])}"
+                                              if stats["indices_dropped"] else ""))
+    return 0

@@ -1,0 +1,73 @@
+"""``grasplib ingest``: captures + meshes (a manifest, or one capture and one mesh) into a library.
+
+    grasplib ingest MANIFEST --library DIR [--mesh-root DIR] [--keep-going] [--dry-run]
+    grasplib ingest --capture FILE --mesh FILE --units m [--mass KG] [--format json|csv|bvh]
+                    [--mapping FILE] [--frame N | --time S] --library DIR
+
+All records are built and validated before one library commit; a refused entry leaves the library
+unchanged (with ``--keep-going`` the good entries are written, the bad listed, and the exit code is 1).
+"""
+from __future__ import annotations
+
+import sys
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "ingest", help="captures + meshes -> validated records in a library",
+        description="Ingest a dataset manifest (TOML), or one capture of one mesh, into a library "
+                    "(created if missing). Everything is validated before one commit: a refused entry leaves "
+                    "the library unchanged. Formats: docs/ingest.md.")
+    p.add_argument("manifest", nargs="?", metavar="MANIFEST", help="dataset manifest (TOML)")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory (created if missing)")
+    p.add_argument("--mesh-root", metavar="DIR", help="folder of the meshes (overrides the manifest's mesh_root)")
+    p.add_argument("--keep-going", action="store_true",
+                   help="write the good entries, list the bad ones (exit code 1 if any was refused)")
+    p.add_argument("--dry-run", action="store_true", help="build and validate everything, write nothing")
+    q = p.add_argument_group("quick add (instead of MANIFEST)")
+    q.add_argument("--capture", metavar="FILE", help="capture file (JSON, CSV or BVH)")
+    q.add_argument("--mesh", metavar="FILE", help="object mesh (OBJ, PLY, STL, OFF, GLB)")
+    q.add_argument("--units", choices=("m", "cm", "mm"), help="length units of the mesh")
+    q.add_argument("--mass", type=float, metavar="KG", help="object mass in kg")
+    q.add_argument("--format", choices=("json", "csv", "bvh"), help="capture format (default: from the extension)")
+    q.add_argument("--mapping", metavar="FILE", help="BVH mapping file (TOML)")
+    g = q.add_mutually_exclusive_group()
+    g.add_argument("--frame", type=int, metavar="N", help="grasp frame (negative counts from the end; default -1)")
+    g.add_argument("--time", type=float, metavar="S", help="grasp time in seconds (nearest frame)")
+    q.add_argument("--contacts", metavar="SITES",
+                   help="comma-separated contact site names (default: automatic)")
+    q.add_argument("--triangle", metavar="A,B,C", help="three contact site names for the alignment triangle")
+    q.add_argument("--label", action="append", default=[], metavar="LABEL", help="a label (repeatable)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run, _parser=p)
+
+
+def run(args) -> int:
+    from ingest import ingest_capture, ingest_manifest
+
+    if (args.manifest is None) == (args.capture is None):
+        args._parser.error("give a MANIFEST or --capture with --mesh (not both)")
+    if args.manifest is not None:
+        stray = [f"--{k}" for k in ("mesh", "units", "mass", "format", "mapping", "frame", "time", "contacts",
+                                     "triangle") if getattr(args, k) is not None]
+        if stray:
+            args._parser.error(f"{', '.join(stray)} only apply to the quick add (--capture)")
+        report = ingest_manifest(args.manifest, args.library, mesh_root=args.mesh_root,
+                                 keep_going=args.keep_going, dry_run=args.dry_run,
+                                 progress=not args.no_progress)
+    else:
+        if args.mesh is None:
+            args._parser.error("--capture needs --mesh")
+        contacts = "auto" if args.contacts is None else [s.strip() for s in args.contacts.split(",") if s.strip()]
+        triangle = None if args.triangle is None else [s.strip() for s in args.triangle.split(",")]
+        report = ingest_capture(args.capture, args.mesh, args.library, units=args.units, mass=args.mass,
+                                format=args.format, mapping=args.mapping, frame=args.frame, time=args.time,
+                                contacts=contacts, triangle=triangle, labels=args.label,
+                                dry_run=args.dry_run, progress=not args.no_progress)
+    for err in report.errors:
+        print(f"grasplib ingest: refused: {err}", file=sys.stderr)
+    print(report.table())
+    counts = report.entries.groupby("status").size().to_dict()
+    print(("dry run: " if report.dry_run else "") + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+          + f" -> {report.library}")
+    return 0 if report.ok else 1

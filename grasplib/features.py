@@ -1,0 +1,149 @@
+"""Pair features of oriented points (paper §2-3): ``(d, α·θ1, α·θ2)``.
+
+For oriented points (p1, n1), (p2, n2):
+
+- ``d = |p2 − p1|`` in metres;
+- ``θ1 = ∠(n1, p2 − p1)`` and ``θ2 = ∠(n2, p1 − p2)``, both in [0, π] (register A2): each normal is measured
+  against the direction *toward the other point*, so swapping the pair swaps θ1 and θ2;
+- the angles are scaled by ``α`` (m/rad, ``Params.alpha``) so that plain Euclidean distance between features
+  equals the paper's Dist (Eq. 2) and a k-d tree can search them.
+
+Angles use ``arctan2(|n × v|, n · v)``, accurate over the whole range (``arccos`` loses precision near 0
+and π). **Convention:** coincident points (``d == 0``) have no direction between them; both angles are then
+π/2, the middle of the range, so such a degenerate feature is not systematically near either extreme.
+
+Hand poses give every *ordered* pair of contacts (both orders, :func:`pose_features`); objects give random
+ordered pairs of distinct samples (:func:`object_features`), so both sides are consistent and matching does
+not depend on pair order.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["pair_features", "pose_features", "object_features", "features_of_pairs", "n_object_features",
+           "all_ordered_pairs", "random_pairs"]
+
+
+def _angle_to(n: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Angle in [0, π] between columns of ``n (3, k)`` and ``v (3, k)``, via arctan2(|n×v|, n·v)."""
+    cx = n[1] * v[2] - n[2] * v[1]
+    cy = n[2] * v[0] - n[0] * v[2]
+    cz = n[0] * v[1] - n[1] * v[0]
+    s = np.sqrt(cx * cx + cy * cy + cz * cz)
+    c = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
+    return np.arctan2(s, c)
+
+
+def _features_soa(p1: np.ndarray, n1: np.ndarray, p2: np.ndarray, n2: np.ndarray, alpha: float) -> np.ndarray:
+    """Features from coordinate-major ``(3, k)`` arrays (contiguous rows make every ufunc a flat loop)."""
+    v = p2 - p1
+    out = np.empty((v.shape[1], 3), v.dtype)
+    d = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    out[:, 0] = d
+    # the angle to -v is π minus the angle to v: one arctan2 per side, no second difference array
+    out[:, 1] = _angle_to(n1, v)
+    out[:, 2] = np.pi - _angle_to(n2, v)
+    coincident = d == 0
+    if coincident.any():
+        out[coincident, 1:] = np.pi / 2
+    out[:, 1:] *= alpha
+    return out
+
+
+def pair_features(p1, n1, p2, n2, alpha: float, dtype=np.float64) -> np.ndarray:
+    """Features of oriented point pairs.
+
+    Parameters
+    ----------
+    p1, n1, p2, n2 : (n, 3) positions (metres) and unit normals
+    alpha : m/rad, weight of the angles
+    dtype : float64 (default) or float32 (faster, ~1e-7 relative precision)
+
+    Returns
+    -------
+    (n, 3) array ``(d, α·θ1, α·θ2)``; coincident points get θ1 = θ2 = π/2.
+    """
+    dtype = np.dtype(dtype)
+    arrs = [np.asarray(a, dtype) for a in (p1, n1, p2, n2)]
+    if len({a.shape for a in arrs}) != 1 or arrs[0].ndim != 2 or arrs[0].shape[1] != 3:
+        raise ValueError(f"pair_features needs four (n, 3) arrays, got {[a.shape for a in arrs]}")
+    p1, n1, p2, n2 = (np.ascontiguousarray(a.T) for a in arrs)
+    return _features_soa(p1, n1, p2, n2, alpha)
+
+
+def features_of_pairs(points, normals, pairs, alpha: float, dtype=np.float64) -> np.ndarray:
+    """(k, 3) features of index pairs ``pairs (k, 2)`` into ``points (n, 3)`` / ``normals (n, 3)``."""
+    pt = np.ascontiguousarray(np.asarray(points, dtype).T)
+    nt = np.ascontiguousarray(np.asarray(normals, dtype).T)
+    pairs = np.asarray(pairs, np.int64)
+    i = np.ascontiguousarray(pairs[:, 0])
+    j = np.ascontiguousarray(pairs[:, 1])
+    # np.take along axis 1 of (3, n) gathers three times faster than fancy-indexing (n, 3) rows
+    return _features_soa(np.take(pt, i, axis=1), np.take(nt, i, axis=1),
+                         np.take(pt, j, axis=1), np.take(nt, j, axis=1), alpha)
+
+
+def all_ordered_pairs(m: int) -> np.ndarray:
+    """(m(m−1), 2) int64 every ordered pair (i, j), i ≠ j, sorted by i then j."""
+    i, j = np.nonzero(~np.eye(m, dtype=bool))
+    return np.stack([i, j], axis=1).astype(np.int64)
+
+
+def pose_features(points, normals, alpha: float, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """Features of every ordered pair of a pose's contacts.
+
+    Parameters
+    ----------
+    points, normals : (m, 3) contact positions (metres) and the object's outward unit normals there
+    alpha : m/rad
+
+    Returns
+    -------
+    feats : (m(m−1), 3) ``(d, α·θ1, α·θ2)``; the feature of (j, i) is that of (i, j) with θ1, θ2 swapped
+    pairs : (m(m−1), 2) int64 contact indices (i, j) of each feature
+    """
+    points = np.asarray(points, np.float64)
+    normals = np.asarray(normals, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape:
+        raise ValueError(f"pose_features needs (m, 3) points and normals, got {points.shape}, {normals.shape}")
+    pairs = all_ordered_pairs(len(points))
+    return features_of_pairs(points, normals, pairs, alpha, dtype=dtype), pairs
+
+
+def random_pairs(n_points: int, n_pairs: int, rng: np.random.Generator) -> np.ndarray:
+    """(n_pairs, 2) int64 uniform random ordered pairs of distinct indices in [0, n_points), with replacement."""
+    if n_points < 2:
+        raise ValueError(f"need at least 2 points to form pairs, got {n_points}")
+    i = rng.integers(0, n_points, n_pairs)
+    j = rng.integers(0, n_points - 1, n_pairs)
+    j += j >= i  # skip i: j is uniform over the other n - 1 indices
+    return np.stack([i, j], axis=1)
+
+
+def object_features(points, normals, n_features: int, rng: np.random.Generator, alpha: float,
+                    dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """Features of random ordered pairs of distinct oriented samples (drawn with replacement, A3).
+
+    Parameters
+    ----------
+    points, normals : (n, 3) oriented samples of an object (or of a region of it), n >= 2
+    n_features : number of features, e.g. :func:`n_object_features`
+    rng : numpy Generator
+    alpha : m/rad
+
+    Returns
+    -------
+    feats : (n_features, 3), pairs : (n_features, 2) int64 indices into ``points``
+    """
+    points = np.asarray(points, np.float64)
+    normals = np.asarray(normals, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape:
+        raise ValueError(f"object_features needs (n, 3) points and normals, got {points.shape}, "
+                         f"{normals.shape}")
+    pairs = random_pairs(len(points), int(n_features), rng)
+    return features_of_pairs(points, normals, pairs, alpha, dtype=dtype), pairs
+
+
+def n_object_features(area: float, params) -> int:
+    """Number of object features for ``area`` m²: ``round(params.feature_density * area)``."""
+    return int(round(params.feature_density * float(area)))

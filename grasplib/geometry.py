@@ -1,0 +1,239 @@
+"""Rotations, quaternions and rigid transforms, batched.
+
+Conventions
+-----------
+- Quaternions are ``[w, x, y, z]`` (scalar first) everywhere in grasplib. This module is the only place that
+  converts to and from scipy's ``[x, y, z, w]``.
+- A rigid transform is a ``(..., 4, 4)`` float64 homogeneous matrix ``T`` acting on column vectors:
+  ``x' = R @ x + t``. On row-stacked points ``(n, 3)`` that is ``x @ R.T + t``.
+- Lengths in metres, angles in radians.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "quat_to_matrix", "matrix_to_quat", "quat_normalize", "pose_matrix", "pose_parts", "invert_rigid",
+    "transform_points", "transform_vectors", "is_rigid", "random_rotation", "random_rigid", "kabsch",
+    "angle_between", "rotation_angle", "skew",
+]
+
+
+def _as_float(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64)
+
+
+def quat_normalize(q) -> np.ndarray:
+    """Unit quaternion(s) ``(..., 4)`` [w, x, y, z] with ``w >= 0`` (a canonical sign)."""
+    q = _as_float(q)
+    if q.shape[-1] != 4:
+        raise ValueError(f"quaternion must have 4 components [w, x, y, z], got shape {q.shape}")
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(n == 0) or not np.all(np.isfinite(n)):
+        raise ValueError("quaternion has zero or non-finite norm")
+    q = q / n
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` [w, x, y, z] (normalised first)."""
+    q = quat_normalize(q)
+    shape = q.shape[:-1]
+    xyzw = np.concatenate([q[..., 1:], q[..., :1]], axis=-1).reshape(-1, 4)
+    return Rotation.from_quat(xyzw).as_matrix().reshape(shape + (3, 3))
+
+
+def matrix_to_quat(R) -> np.ndarray:
+    """Quaternions ``(..., 4)`` [w, x, y, z], ``w >= 0``, of rotation matrices ``(..., 3, 3)``."""
+    R = _as_float(R)
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"rotation matrix must be (..., 3, 3), got {R.shape}")
+    shape = R.shape[:-2]
+    xyzw = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
+    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=-1)
+    return quat_normalize(wxyz).reshape(shape + (4,))
+
+
+def pose_matrix(position, rotation=None) -> np.ndarray:
+    """A rigid transform ``(..., 4, 4)`` from a position ``(..., 3)`` and a rotation.
+
+    Parameters
+    ----------
+    position : (..., 3) metres
+    rotation : (..., 4) quaternion [w, x, y, z], or (..., 3, 3) rotation matrix, or None for identity
+    """
+    p = _as_float(position)
+    if p.shape[-1] != 3:
+        raise ValueError(f"position must be (..., 3), got {p.shape}")
+    if rotation is None:
+        R = np.broadcast_to(np.eye(3), p.shape[:-1] + (3, 3))
+    else:
+        r = _as_float(rotation)
+        if r.shape[-1] == 4:
+            R = quat_to_matrix(r)
+        elif r.shape[-2:] == (3, 3):
+            R = r
+        else:
+            raise ValueError(f"rotation must be (..., 4) quaternion or (..., 3, 3) matrix, got {r.shape}")
+    shape = np.broadcast_shapes(p.shape[:-1], R.shape[:-2])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def pose_parts(T) -> tuple[np.ndarray, np.ndarray]:
+    """(position (..., 3), quaternion (..., 4) [w, x, y, z]) of rigid transforms ``(..., 4, 4)``."""
+    T = _as_float(T)
+    return T[..., :3, 3].copy(), matrix_to_quat(T[..., :3, :3])
+
+
+def invert_rigid(T) -> np.ndarray:
+    """Inverse of rigid transforms ``(..., 4, 4)`` (uses R^T, exact for rigid input)."""
+    T = _as_float(T)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Ti = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    Ti[..., :3, :3] = Rt
+    Ti[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    Ti[..., 3, 3] = 1.0
+    return Ti
+
+
+def transform_points(T, x) -> np.ndarray:
+    """Apply transforms ``T (..., 4, 4)`` to points ``x (..., n, 3)``; batch dimensions broadcast.
+
+    Returns ``(..., n, 3)`` = ``x @ R.T + t``. A single point ``(3,)`` with a single ``T`` gives ``(3,)``.
+    """
+    T = _as_float(T)
+    x = _as_float(x)
+    if x.ndim == 1:
+        return x @ T[:3, :3].T + T[:3, 3] if T.ndim == 2 else transform_points(T, x[None])[..., 0, :]
+    R = T[..., :3, :3]
+    t = T[..., None, :3, 3]
+    return np.matmul(x, np.swapaxes(R, -1, -2)) + t
+
+
+def transform_vectors(T, v) -> np.ndarray:
+    """Rotate direction vectors ``v (..., n, 3)`` by the rotation part of ``T (..., 4, 4)`` (no translation)."""
+    T = _as_float(T)
+    v = _as_float(v)
+    R = T[..., :3, :3]
+    if v.ndim == 1:
+        return v @ np.swapaxes(R, -1, -2)
+    return np.matmul(v, np.swapaxes(R, -1, -2))
+
+
+def is_rigid(T, atol: float = 1e-6) -> bool | np.ndarray:
+    """Whether ``T (..., 4, 4)`` is a proper rigid transform (orthonormal R, det +1, last row 0 0 0 1).
+
+    Returns a bool for a single matrix, a ``(...)`` bool array for a batch.
+    """
+    T = _as_float(T)
+    if T.shape[-2:] != (4, 4):
+        return False
+    R = T[..., :3, :3]
+    orth = np.all(np.abs(np.matmul(R, np.swapaxes(R, -1, -2)) - np.eye(3)) <= atol, axis=(-1, -2))
+    det = np.abs(np.linalg.det(R) - 1.0) <= atol
+    last = np.all(np.abs(T[..., 3, :] - [0, 0, 0, 1]) <= atol, axis=-1)
+    finite = np.all(np.isfinite(T), axis=(-1, -2))
+    out = orth & det & last & finite
+    return bool(out) if out.ndim == 0 else out
+
+
+def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.ndarray:
+    """Uniformly random rotation matrix ``(3, 3)``, or ``(size, 3, 3)`` when ``size`` is given.
+
+    Uses the uniform unit quaternion (normalised 4-D Gaussian), which is Haar-distributed on SO(3).
+    """
+    n = 1 if size is None else int(size)
+    q = rng.standard_normal((n, 4))
+    R = quat_to_matrix(q)
+    return R[0] if size is None else R
+
+
+def random_rigid(rng: np.random.Generator, size: int | None = None, scale: float = 1.0) -> np.ndarray:
+    """Random rigid transform(s): uniform rotation, Gaussian translation of std ``scale`` metres."""
+    R = random_rotation(rng, size)
+    t = rng.standard_normal(R.shape[:-2] + (3,)) * scale
+    return pose_matrix(t, R)
+
+
+def kabsch(A, B, weights=None) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid transform carrying point sets ``A`` onto ``B``, batched.
+
+    Parameters
+    ----------
+    A, B : (..., n, 3) corresponding points (n >= 3 for a unique answer), metres
+    weights : optional (..., n) non-negative weights
+
+    Returns
+    -------
+    R : (..., 3, 3) proper rotation, det(R) = +1 (never a reflection)
+    t : (..., 3) such that ``B ≈ A @ R.T + t``
+
+    Notes
+    -----
+    Kabsch/Umeyama via numpy's batched SVD of the 3x3 covariance; the reflection case is fixed by flipping
+    the sign of the smallest singular direction. Degenerate (collinear) inputs still give a proper rotation,
+    just not a unique one.
+    """
+    A = _as_float(A)
+    B = _as_float(B)
+    if A.shape != B.shape or A.shape[-1] != 3 or A.ndim < 2:
+        raise ValueError(f"kabsch needs A and B of the same shape (..., n, 3), got {A.shape} and {B.shape}")
+    if weights is None:
+        ca = A.mean(axis=-2)
+        cb = B.mean(axis=-2)
+        H = np.matmul(np.swapaxes(A - ca[..., None, :], -1, -2), B - cb[..., None, :])
+    else:
+        w = _as_float(weights)[..., None]
+        ws = w.sum(axis=-2)
+        ca = (w * A).sum(axis=-2) / ws
+        cb = (w * B).sum(axis=-2) / ws
+        H = np.matmul(np.swapaxes(w * (A - ca[..., None, :]), -1, -2), B - cb[..., None, :])
+    U, _, Vt = np.linalg.svd(H)
+    # R = V diag(1, 1, s) U^T with s = sign(det(V U^T)) keeps det(R) = +1
+    d = np.sign(np.linalg.det(np.matmul(U, Vt)))
+    d = np.where(d == 0, 1.0, d)
+    Vt = Vt.copy()
+    Vt[..., 2, :] *= d[..., None]
+    R = np.swapaxes(np.matmul(U, Vt), -1, -2)
+    t = cb - np.einsum("...ij,...j->...i", R, ca)
+    return R, t
+
+
+def angle_between(u, v) -> np.ndarray:
+    """Angle in [0, π] between vectors ``u`` and ``v`` (broadcast over ``(..., 3)``).
+
+    Uses ``arctan2(|u × v|, u · v)``, accurate near 0 and π. A zero vector gives π/2 (``arctan2(0, 0)`` is 0,
+    so zero vectors are special-cased; see :func:`grasplib.features.pair_features`).
+    """
+    u = _as_float(u)
+    v = _as_float(v)
+    c = np.linalg.norm(np.cross(u, v), axis=-1)
+    d = np.einsum("...i,...i->...", u, v)
+    ang = np.arctan2(c, d)
+    zero = (c == 0) & (d == 0)
+    return np.where(zero, np.pi / 2, ang)
+
+
+def rotation_angle(R) -> np.ndarray:
+    """Rotation angle in [0, π] of rotation matrices ``(..., 3, 3)`` (geodesic distance from identity)."""
+    R = _as_float(R)
+    tr = np.trace(R, axis1=-2, axis2=-1)
+    skew_part = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                          R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    return np.arctan2(0.5 * np.linalg.norm(skew_part, axis=-1), 0.5 * (tr - 1.0))
+
+
+def skew(v) -> np.ndarray:
+    """Cross-product matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``skew(a) @ b == a × b``."""
+    v = _as_float(v)
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)

@@ -1,0 +1,390 @@
+"""Reading a stored index build: freshness, E/E^w scoring of every pose, the pose pre-filter.
+
+An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot plus one
+artefact per object region (:func:`region_artifact_name`) holding that region's oriented points and pair
+features. :func:`load_index` checks that the build matches the snapshot's grasps and the parameters (else
+:class:`~grasplib.errors.StaleIndexError` says why) and returns a :class:`LibraryIndex`, whose
+:meth:`LibraryIndex.score` ranks every pose by E^w (Eq. 3) against a query's features.
+
+:class:`QueryFeatures` samples a query mesh (or a region of it) exactly as the index samples its objects.
+"""
+from __future__ import annotations
+
+import logging
+import zlib
+from collections.abc import Mapping
+from datetime import datetime, timezone
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+from .errors import QueryError, StaleIndexError
+from .features import n_object_features, object_features
+from .matching import (feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets)
+from .mesh import surface_area
+from .params import DEFAULT, INDEX_FIELDS, Params
+from .sampling import sample_oriented_points
+
+log = logging.getLogger(__name__)
+
+#: name of the main index artefact of a library
+INDEX_NAME = "main"
+#: version of the index artefact's layout (bumped when the arrays change meaning)
+INDEX_FORMAT = 1
+#: exhaustive scoring below this many poses; the pre-filter's bookkeeping is not worth it under it
+PREFILTER_MIN_POSES = 2000
+#: poses ranked by the FAISS descriptors and scored exactly before the bound is applied: max(this, 4·top)
+PREFILTER_CANDIDATES = 64
+
+
+def region_artifact_name(object_id: str, region: str) -> str:
+    """Name of the artefact holding an object region's samples, e.g. ``region-0123abcd...-5f3e2a10``."""
+    return f"region-{object_id}-{zlib.crc32(region.encode()):08x}"
+
+
+def region_rng(params: Params, object_id: str, region: str) -> np.random.Generator:
+    """The generator of an object region's samples: from the index seed, the object id and the region name.
+
+    So every object's samples are reproducible and independent of the library's order and contents.
+    """
+    oid = int(object_id[:16], 16)
+    seq = np.random.SeedSequence([int(params.index_seed) & 0xFFFFFFFF, oid >> 32, oid & 0xFFFFFFFF,
+                                  zlib.crc32(region.encode())])
+    return np.random.default_rng(seq)
+
+
+def grasp_key(grasp_id: str) -> int:
+    """A stable int64 for a 16-hex-digit grasp id (its 64 bits, two's complement)."""
+    return int(np.array(int(grasp_id[:16], 16), dtype=np.uint64).view(np.int64))
+
+
+class QueryFeatures:
+    """Oriented points, pair features and their k-d tree for a query mesh or a region of it.
+
+    Sampled exactly as the index samples its objects: ``params.point_density`` points per m² on the
+    selected faces, ``round(params.feature_density × area)`` random ordered pairs of distinct points.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, metres
+    face_mask : (f,) bool or None (whole mesh)
+    params : Params
+    rng : numpy Generator
+
+    Attributes
+    ----------
+    points, normals : (n, 3) float64 ; faces : (n,) int64 face of each point
+    feats : (q, 3) float64 ``(d, α·θ1, α·θ2)`` ; pairs : (q, 2) int64 indices into ``points`` (or None)
+    area : float, m² of the sampled faces
+    tree : cKDTree over ``feats`` (built on first use)
+    """
+
+    def __init__(self, mesh, face_mask=None, params: Params = DEFAULT, rng: np.random.Generator | None = None):
+        if rng is None:
+            raise TypeError("QueryFeatures needs rng (a numpy Generator)")
+        pts = sample_oriented_points(mesh, params.point_density, rng, face_mask=face_mask,
+                                     normals=params.smooth_normals)
+        area = surface_area(mesh, face_mask)
+        if len(pts) < 2:
+            raise QueryError(f"the query surface ({area * 1e4:.3g} cm²) is too small to sample: "
+                             f"{len(pts)} point(s) at {params.point_density * 1e-4:g} per cm²")
+        n_feat = max(n_object_features(area, params), 1)
+        feats, pairs = object_features(pts.points, pts.normals, n_feat, rng, params.alpha)
+        self._set(pts.points, pts.normals, pts.faces, feats, pairs, area)
+
+    @classmethod
+    def from_arrays(cls, points, normals, feats, *, faces=None, pairs=None, area=float("nan")) -> "QueryFeatures":
+        """Wrap precomputed samples (e.g. a stored object region) without resampling."""
+        self = cls.__new__(cls)
+        points = np.asarray(points, np.float64)
+        self._set(points, np.asarray(normals, np.float64),
+                  np.full(len(points), -1, np.int64) if faces is None else np.asarray(faces, np.int64),
+                  np.asarray(feats, np.float64), pairs, float(area))
+        return self
+
+    def _set(self, points, normals, faces, feats, pairs, area):
+        if feats.ndim != 2 or feats.shape[1] != 3:
+            raise ValueError(f"features must be (q, 3), got {feats.shape}")
+        self.points, self.normals, self.faces = points, normals, faces
+        self.feats, self.pairs, self.area = feats, pairs, area
+        self._tree = None
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = feature_tree(self.feats)
+        return self._tree
+
+    def __len__(self) -> int:
+        return len(self.feats)
+
+
+def _as_tree(query) -> cKDTree:
+    if isinstance(query, QueryFeatures):
+        return query.tree
+    if isinstance(query, cKDTree):
+        return query
+    feats = np.asarray(query, np.float64)
+    return feature_tree(feats)
+
+
+class LibraryIndex:
+    """A loaded index build: every pose's features and weights, and the pre-filter.
+
+    Parameters
+    ----------
+    arrays : mapping name -> array (see docs/index.md for every array)
+    meta : the build's metadata
+    region_loader : optional callable ``(object_id, region) -> QueryFeatures`` for the stored region samples
+
+    Attributes
+    ----------
+    grasp_ids, object_ids, regions : lists of length D (pose order)
+    offsets : (D + 1,) int64 ; feats : (N, 3) float64 ; pairs : (N, 2) int32 contact indices
+    weights : (N,) float64 w_ik ; W : (D,) float64 ; eps : (D,) float64 (metres)
+    numerator, denominator : (N,) int64 match counts
+    """
+
+    def __init__(self, arrays: Mapping, meta: dict, region_loader=None):
+        self.meta = dict(meta)
+        self.grasp_ids = list(meta["grasp_ids"])
+        self.object_ids = list(meta["object_ids"])
+        self.regions = list(meta["regions"])
+        self.offsets = np.asarray(arrays["pose_offsets"], np.int64)
+        self.feats = np.asarray(arrays["pose_feats"], np.float64)
+        self.pairs = np.asarray(arrays["pose_pairs"])
+        self.weights = np.asarray(arrays["weights"], np.float64)
+        self.W = np.asarray(arrays["W"], np.float64)
+        self.eps = np.asarray(arrays["eps"], np.float64)
+        self.numerator = np.asarray(arrays["numerator"], np.int64)
+        self.denominator = np.asarray(arrays["denominator"], np.int64)
+        self._arrays = arrays
+        self._region_loader = region_loader
+        self._prefilter = None
+        if len(self.offsets) != len(self.grasp_ids) + 1:
+            raise StaleIndexError(f"index has {len(self.offsets) - 1} poses but names {len(self.grasp_ids)}")
+
+    # --- shape of the library -------------------------------------------------------------------------
+    @property
+    def n_poses(self) -> int:
+        return len(self.grasp_ids)
+
+    def __len__(self) -> int:
+        return self.n_poses
+
+    def pose(self, key) -> int:
+        """Row of a pose given its row number, its grasp id or a unique prefix of it."""
+        if isinstance(key, (int, np.integer)):
+            return int(key)
+        hits = [i for i, g in enumerate(self.grasp_ids) if g.startswith(str(key))]
+        if len(hits) != 1:
+            raise QueryError(f"grasp id {key!r} matches {len(hits)} poses of the index")
+        return hits[0]
+
+    def pose_features(self, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(feats (k, 3), pairs (k, 2), weights (k,)) of one pose."""
+        i = self.pose(key)
+        s = slice(self.offsets[i], self.offsets[i + 1])
+        return self.feats[s], self.pairs[s], self.weights[s]
+
+    def region_features(self, object_id: str, region: str) -> QueryFeatures:
+        """The stored samples of an object region (the index's own, the ones the numerators used)."""
+        if self._region_loader is None:
+            raise QueryError("this index was loaded without access to its region samples")
+        return self._region_loader(object_id, region)
+
+    # --- scoring ------------------------------------------------------------------------------------
+    def score(self, query, top: int | None = None, *, prefilter: bool | None = None,
+              poses=None) -> pd.DataFrame:
+        """E (Eq. 1) and E^w (Eq. 3) of the library's poses against a query's features.
+
+        Parameters
+        ----------
+        query : QueryFeatures, a cKDTree over the query's features, or their (q, 3) array
+        top : keep the ``top`` best poses by E^w (None: all poses)
+        prefilter : use the pre-filter (exact, see :mod:`index.descriptors`); default: when ``top`` is
+            given and the library has at least :data:`PREFILTER_MIN_POSES` poses
+        poses : optional row numbers to score (exhaustively) instead of the whole library
+
+        Returns
+        -------
+        DataFrame sorted by ``Ew`` (ascending: best first) with columns ``pose`` (row), ``grasp_id``,
+        ``object_id``, ``region``, ``E``, ``Ew`` (metres). ``df.attrs`` holds ``n_scored`` (poses scored
+        exactly) and ``prefilter`` (bool).
+        """
+        tree = _as_tree(query)
+        if poses is not None:
+            idx = np.asarray(poses, np.int64)
+            E, Ew = self._exact(tree, idx)
+            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=False)
+        if prefilter is None:
+            prefilter = top is not None and self.n_poses >= PREFILTER_MIN_POSES and self.has_prefilter
+        if prefilter and top is not None and top < self.n_poses:
+            idx, E, Ew = self._prefiltered(tree, int(top))
+            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
+        E, Ew = scores_from_distances(nn_distances(tree, self.feats), self.weights, self.offsets, self.W)
+        return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
+
+    def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows = rows_of(self.offsets, idx)
+        return scores_from_distances(nn_distances(tree, self.feats[rows]), self.weights[rows],
+                                     subset_offsets(self.offsets, idx), self.W[idx])
+
+    def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
+        df = pd.DataFrame({
+            "pose": idx.astype(np.int64),
+            "grasp_id": [self.grasp_ids[i] for i in idx],
+            "object_id": [self.object_ids[i] for i in idx],
+            "region": [self.regions[i] for i in idx],
+            "E": E, "Ew": Ew})
+        df = df.sort_values(["Ew", "pose"], kind="mergesort").reset_index(drop=True)
+        if top is not None:
+            df = df.head(int(top)).reset_index(drop=True)
+        df.attrs["n_scored"] = int(n_scored)
+        df.attrs["prefilter"] = bool(used)
+        return df
+
+    # --- pre-filter ---------------------------------------------------------------------------------
+    @property
+    def has_prefilter(self) -> bool:
+        return "cell_centres" in self._arrays and "faiss_index" in self._arrays
+
+    def _load_prefilter(self):
+        if self._prefilter is None:
+            import faiss
+
+            a = self._arrays
+            self._prefilter = {
+                "cell_centres": np.asarray(a["cell_centres"], np.float64),
+                "feat_cell": np.asarray(a["feat_cell"], np.int64),
+                "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
+                "bin_centres": np.asarray(a["bin_centres"], np.float64),
+                "faiss": faiss.deserialize_index(np.asarray(a["faiss_index"], np.uint8)),
+            }
+        return self._prefilter
+
+    def lower_bounds(self, tree) -> np.ndarray:
+        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
+        pf = self._load_prefilter()
+        dc = nn_distances(tree, pf["cell_centres"])
+        lb = np.maximum(dc[pf["feat_cell"]] - pf["feat_cell_dist"], 0.0)
+        return scores_from_distances(lb, self.weights, self.offsets, self.W)[1]
+
+    def approximate_ranking(self, tree, k: int) -> np.ndarray:
+        """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
+        pf = self._load_prefilter()
+        db = nn_distances(tree, pf["bin_centres"])
+        _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
+        ids = ids[0]
+        return ids[ids >= 0].astype(np.int64)
+
+    def _prefiltered(self, tree, top: int):
+        """Exact top poses by E^w, scoring only the poses the bound cannot rule out."""
+        first = self.approximate_ranking(tree, min(self.n_poses, max(PREFILTER_CANDIDATES, 4 * top)))
+        E1, Ew1 = self._exact(tree, first)
+        tau = np.partition(Ew1, min(top, len(Ew1)) - 1)[min(top, len(Ew1)) - 1]
+        lb = self.lower_bounds(tree)
+        # a pose whose bound reaches the K-th best score cannot beat it; the margin covers round-off
+        todo = np.flatnonzero(lb < tau * (1 + 1e-9) + 1e-15)
+        todo = np.setdiff1d(todo, first, assume_unique=False)
+        E2, Ew2 = self._exact(tree, todo)
+        log.debug("pre-filter: %d ranked + %d bound-survivors scored of %d poses", len(first), len(todo),
+                  self.n_poses)
+        return (np.concatenate([first, todo]), np.concatenate([E1, E2]), np.concatenate([Ew1, Ew2]))
+
+
+# --- staleness and loading -------------------------------------------------------------------------------
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def staleness(snapshot, params: Params, meta: dict) -> str | None:
+    """Why a build described by ``meta`` does not serve ``snapshot`` with ``params`` (None: it does)."""
+    if meta.get("format") != INDEX_FORMAT:
+        return f"index format {meta.get('format')!r} is not {INDEX_FORMAT} (rebuild it)"
+    if meta.get("params_hash") != params.index_hash():
+        stored = meta.get("params", {})
+        current = params.to_dict()
+        changed = [f"{k} {stored.get(k)!r} -> {current[k]!r}" for k in INDEX_FIELDS if stored.get(k) != current[k]]
+        return "parameters changed: " + (", ".join(changed) if changed else "index hash differs")
+    built = set(meta.get("grasp_ids", ()))
+    now = set(snapshot.grasp_ids)
+    added, removed = len(now - built), len(built - now)
+    parts = []
+    if added:
+        parts.append(_plural(added, "grasp") + " added")
+    if removed:
+        parts.append(_plural(removed, "grasp") + " removed")
+    if parts:
+        return ", ".join(parts) + " since the index was built"
+    return None
+
+
+def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
+    """(state, reason): state is ``"fresh"``, ``"stale"`` or ``"missing"``; reason says why, for people."""
+    art = snapshot.index(INDEX_NAME)
+    if art is None:
+        n = len(snapshot.grasp_ids)
+        return "missing", f"no index built ({_plural(n, 'grasp')}); run: grasplib index build --library DIR"
+    why = staleness(snapshot, params, art.meta)
+    if why is not None:
+        return "stale", why
+    built = art.meta.get("built_at", "")
+    return "fresh", f"{_plural(len(art.meta.get('grasp_ids', ())), 'pose')} indexed" + (
+        f" at {built}" if built else "")
+
+
+def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
+    """The snapshot's index build, checked fresh for ``params``.
+
+    Raises
+    ------
+    StaleIndexError
+        naming why: no index; parameters changed (which fields); grasps added or removed (how many).
+    """
+    art = snapshot.index(INDEX_NAME)
+    if art is None:
+        raise StaleIndexError("library has no index; run: grasplib index build --library DIR")
+    why = staleness(snapshot, params, art.meta)
+    if why is not None:
+        raise StaleIndexError(f"index is stale: {why}; run: grasplib index build --library DIR")
+    return LibraryIndex(art.arrays, art.meta, region_loader=_RegionLoader(snapshot, params))
+
+
+class _RegionLoader:
+    """Loads a region's stored samples, or resamples it (same seed, same result) when none is stored."""
+
+    def __init__(self, snapshot, params: Params):
+        self.snapshot, self.params = snapshot, params
+        self._cache: dict = {}
+
+    def __call__(self, object_id: str, region: str) -> QueryFeatures:
+        key = (object_id, region)
+        if key not in self._cache:
+            self._cache[key] = load_region_features(self.snapshot, self.params, object_id, region)
+        return self._cache[key]
+
+
+def load_region_features(snapshot, params: Params, object_id: str, region: str) -> QueryFeatures:
+    """An object region's samples: the stored artefact when it matches ``params``, else sampled afresh."""
+    art = snapshot.index(region_artifact_name(object_id, region))
+    if art is not None and art.meta.get("params_hash") == params.index_hash() \
+            and art.meta.get("object_id") == object_id and art.meta.get("region") == region:
+        a = art.arrays
+        return QueryFeatures.from_arrays(a["points"], a["normals"], a["feats"], faces=a["faces"],
+                                         area=art.meta.get("area", float("nan")))
+    log.info("no stored samples for object %s region %r: sampling them", object_id, region)
+    return sample_region(snapshot.objects[object_id], region, params)
+
+
+def sample_region(obj, region: str, params: Params) -> QueryFeatures:
+    """Sample an :class:`~grasplib.records.ObjectRecord`'s region with its own seed (:func:`region_rng`)."""
+    from .mesh import mesh_from_record
+
+    mesh = mesh_from_record(obj)
+    return QueryFeatures(mesh, obj.region_mask(region), params, region_rng(params, obj.id, region))
+
+
+def utc_now() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")

@@ -1,0 +1,14 @@
+"""The on-disk grasp library: immutable HDF5 segments + an atomically replaced JSON manifest.
+
+>>> lib = Library.create("mylib")                       # doctest: +SKIP
+>>> with lib.writer() as w:                             # doctest: +SKIP
+...     hid, _ = w.add_hand(hand_record)
+>>> snap = lib.snapshot(); snap.grasps                  # doctest: +SKIP
+
+See docs/architecture.md (the contract) and docs/schema.md (the file format).
+"""
+from .schema import SCHEMA_VERSION
+from .store import IndexArtifact, Library, Snapshot, Writer
+from .validate import Problem, validate_library
+
+__all__ = ["Library", "Snapshot", "Writer", "IndexArtifact", "SCHEMA_VERSION", "Problem", "validate_library"]

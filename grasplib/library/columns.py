@@ -1,0 +1,224 @@
+"""Records <-> column tables, and row operations on column tables (concatenate, filter).
+
+A *table* here is a ``dict`` column name -> numpy array laid out as :data:`grasplib.library.schema.TABLES`
+says: record columns (one row per record), int64 offsets columns (``n + 1``) and ragged columns split by
+them. Ids and ``"str"`` columns are numpy unicode / object arrays in memory; :mod:`.segment` converts them
+to HDF5 byte strings.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ..records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance
+from .schema import TABLES
+
+_NUMERIC_EMPTY = {"<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|u1": np.uint8}
+
+
+def _empty(col) -> np.ndarray:
+    if col.dtype in ("id", "str"):
+        return np.zeros((0,) + col.shape, dtype="U1" if col.dtype == "id" else object)
+    return np.zeros((0,) + col.shape, dtype=_NUMERIC_EMPTY[col.dtype])
+
+
+def empty_table(kind: str) -> dict:
+    """A table of ``kind`` with no rows (offsets columns hold the single 0)."""
+    out = {}
+    for col in TABLES[kind]:
+        out[col.name] = np.zeros(1, np.int64) if col.rows == "offsets" else _empty(col)
+    return out
+
+
+def n_rows(kind: str, table: dict) -> int:
+    """Number of rows of a table (length of its first record column)."""
+    return len(table[TABLES[kind][0].name])
+
+
+def _offsets(counts) -> np.ndarray:
+    out = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=out[1:])
+    return out
+
+
+def _strs(values) -> np.ndarray:
+    values = list(values)
+    a = np.empty(len(values), dtype=object)
+    a[:] = values
+    return a
+
+
+def _ragged(parts, trailing, dtype) -> np.ndarray:
+    if not parts:
+        return np.zeros((0,) + trailing, dtype)
+    return np.concatenate([np.asarray(p, dtype).reshape((-1,) + trailing) for p in parts])
+
+
+# --- records -> tables ---------------------------------------------------------------------------------
+
+def hands_table(hands: list[HandRecord]) -> dict:
+    """Table of hand records (definitions serialised as JSON text)."""
+    return {
+        "ids": np.array([h.id for h in hands], dtype="U") if hands else np.zeros(0, "U1"),
+        "names": _strs(h.name for h in hands),
+        "definitions": _strs(json.dumps(h.definition, sort_keys=True) for h in hands),
+    }
+
+
+def objects_table(objects: list[ObjectRecord]) -> dict:
+    """Table of object meshes (regions go to :func:`regions_table`)."""
+    return {
+        "ids": np.array([o.id for o in objects], dtype="U") if objects else np.zeros(0, "U1"),
+        "names": _strs(o.name for o in objects),
+        "sources": _strs(o.source for o in objects),
+        "units": _strs(o.units for o in objects),
+        "masses": np.array([float(o.mass) for o in objects], np.float64),
+        "vertex_offsets": _offsets([len(o.vertices) for o in objects]),
+        "vertices": _ragged([o.vertices for o in objects], (3,), np.float64),
+        "face_offsets": _offsets([len(o.faces) for o in objects]),
+        "faces": _ragged([o.faces for o in objects], (3,), np.int64),
+        "warning_offsets": _offsets([len(o.warnings) for o in objects]),
+        "warnings": _strs(w for o in objects for w in o.warnings),
+    }
+
+
+def regions_table(rows: list[tuple[str, str, np.ndarray]]) -> dict:
+    """Table of regions from ``(object_id, name, (f,) bool mask)`` rows."""
+    return {
+        "object_ids": np.array([r[0] for r in rows], dtype="U") if rows else np.zeros(0, "U1"),
+        "names": _strs(r[1] for r in rows),
+        "mask_offsets": _offsets([len(r[2]) for r in rows]),
+        "masks": _ragged([r[2] for r in rows], (), np.uint8),
+    }
+
+
+def grasps_table(grasps: list[GraspRecord]) -> dict:
+    """Table of grasp records, provenance included."""
+    prov = [g.provenance for g in grasps]
+    return {
+        "ids": np.array([g.id for g in grasps], dtype="U") if grasps else np.zeros(0, "U1"),
+        "hand_ids": np.array([g.hand_id for g in grasps], dtype="U") if grasps else np.zeros(0, "U1"),
+        "object_ids": np.array([g.object_id for g in grasps], dtype="U") if grasps else np.zeros(0, "U1"),
+        "regions": _strs(g.region for g in grasps),
+        "joint_offsets": _offsets([len(g.joint_angles) for g in grasps]),
+        "joint_angles": _ragged([g.joint_angles for g in grasps], (), np.float64),
+        "wrist_poses": _ragged([g.wrist_pose for g in grasps], (4, 4), np.float64),
+        "contact_offsets": _offsets([len(g.contact_sites) for g in grasps]),
+        "contact_sites": _ragged([g.contact_sites for g in grasps], (), np.int32),
+        "contact_points": _ragged([g.contact_points for g in grasps], (3,), np.float64),
+        "contact_normals": _ragged([g.contact_normals for g in grasps], (3,), np.float64),
+        "triangles": _ragged([g.triangle for g in grasps], (3,), np.int32),
+        "source_files": _strs(p.source_file for p in prov),
+        "capture_systems": _strs(p.capture_system for p in prov),
+        "subjects": _strs(p.subject for p in prov),
+        "dates": _strs(p.date for p in prov),
+        "frames": np.array([int(p.frame) for p in prov], np.int64),
+        "label_offsets": _offsets([len(p.labels) for p in prov]),
+        "labels": _strs(lab for p in prov for lab in p.labels),
+    }
+
+
+# --- tables -> records ---------------------------------------------------------------------------------
+
+def _split(a: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
+    return np.split(a, offsets[1:-1])
+
+
+def hands_from_table(t: dict) -> dict[str, HandRecord]:
+    """``id -> HandRecord``."""
+    return {str(i): HandRecord(name=str(n), definition=json.loads(d))
+            for i, n, d in zip(t["ids"], t["names"], t["definitions"])}
+
+
+def objects_from_table(t: dict, regions: dict[str, dict[str, np.ndarray]]) -> dict[str, ObjectRecord]:
+    """``id -> ObjectRecord``; ``regions`` maps object id -> {name: (f,) bool mask}."""
+    verts = _split(t["vertices"], t["vertex_offsets"])
+    faces = _split(t["faces"], t["face_offsets"])
+    warns = _split(t["warnings"], t["warning_offsets"])
+    out = {}
+    for k, oid in enumerate(t["ids"]):
+        oid = str(oid)
+        out[oid] = ObjectRecord(name=str(t["names"][k]), vertices=verts[k], faces=faces[k],
+                                mass=float(t["masses"][k]), source=str(t["sources"][k]),
+                                units=str(t["units"][k]), regions=dict(regions.get(oid, {})),
+                                warnings=tuple(str(w) for w in warns[k]))
+    return out
+
+
+def regions_by_object(t: dict) -> dict[str, dict[str, np.ndarray]]:
+    """``object id -> {region name -> (f,) bool mask}`` from a regions table (first row of a name wins)."""
+    masks = _split(t["masks"].view(bool), t["mask_offsets"])
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for oid, name, mask in zip(t["object_ids"], t["names"], masks):
+        out.setdefault(str(oid), {}).setdefault(str(name), mask)
+    return out
+
+
+def grasps_from_table(t: dict) -> dict[str, GraspRecord]:
+    """``id -> GraspRecord`` (arrays are read-only views into the table's columns)."""
+    co = t["contact_offsets"]
+    sites = _split(t["contact_sites"], co)
+    points = _split(t["contact_points"], co)
+    normals = _split(t["contact_normals"], co)
+    joints = _split(t["joint_angles"], t["joint_offsets"])
+    labels = _split(t["labels"], t["label_offsets"])
+    out = {}
+    for k, gid in enumerate(t["ids"]):
+        prov = Provenance(source_file=str(t["source_files"][k]), capture_system=str(t["capture_systems"][k]),
+                          subject=str(t["subjects"][k]), date=str(t["dates"][k]), frame=int(t["frames"][k]),
+                          labels=tuple(str(x) for x in labels[k]))
+        out[str(gid)] = GraspRecord(hand_id=str(t["hand_ids"][k]), object_id=str(t["object_ids"][k]),
+                                    joint_angles=joints[k], wrist_pose=t["wrist_poses"][k],
+                                    contact_sites=sites[k], contact_points=points[k],
+                                    contact_normals=normals[k], triangle=t["triangles"][k],
+                                    region=str(t["regions"][k]) or WHOLE, provenance=prov)
+    return out
+
+
+# --- row operations ------------------------------------------------------------------------------------
+
+def concat_tables(kind: str, parts: list[dict]) -> dict:
+    """Rows of several tables of one kind, in order (offsets shifted)."""
+    if not parts:
+        return empty_table(kind)
+    if len(parts) == 1:
+        return parts[0]
+    out = {}
+    for col in TABLES[kind]:
+        arrs = [p[col.name] for p in parts]
+        if col.rows == "offsets":
+            bases = np.cumsum([0] + [a[-1] for a in arrs[:-1]])
+            out[col.name] = np.concatenate([a[:-1] + b for a, b in zip(arrs, bases)] + [[arrs[-1][-1] + bases[-1]]])
+        else:
+            out[col.name] = np.concatenate(arrs)
+    return out
+
+
+def take_rows(kind: str, table: dict, keep: np.ndarray) -> dict:
+    """The rows where ``keep`` ((n,) bool) is true, ragged columns included (vectorised)."""
+    if keep.all():
+        return table
+    cols = TABLES[kind]
+    element_keep = {}
+    out = {}
+    for col in cols:
+        if col.rows == "offsets":
+            counts = np.diff(table[col.name])
+            element_keep[col.name] = np.repeat(keep, counts)
+            out[col.name] = _offsets(counts[keep])
+    for col in cols:
+        if col.rows == "record":
+            out[col.name] = table[col.name][keep]
+        elif col.rows != "offsets":
+            out[col.name] = table[col.name][element_keep[col.rows]]
+    return out
+
+
+def first_occurrence(keys: np.ndarray) -> np.ndarray:
+    """(n,) bool: True at the first occurrence of each key."""
+    keep = np.zeros(len(keys), bool)
+    if len(keys):
+        _, idx = np.unique(keys, return_index=True)
+        keep[idx] = True
+    return keep

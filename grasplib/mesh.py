@@ -1,0 +1,322 @@
+"""Loading and cleaning object meshes: any common format in, a clean ``trimesh.Trimesh`` in metres out.
+
+:func:`load_mesh` reads OBJ, STL, PLY, OFF and GLB/GLTF (a scene is flattened with its node transforms),
+converts to metres, merges vertices split at texture seams (UVs and normals are ignored when merging), drops
+degenerate and duplicate faces and unreferenced vertices, and reports what it did in a :class:`MeshReport`.
+A mesh that is not watertight is accepted with a warning (scans often are not); everything downstream
+(:mod:`grasplib.proximity`, :mod:`grasplib.sampling`) works on open meshes.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .errors import MeshError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MeshReport", "load_mesh", "mesh_from_arrays", "clean_mesh", "mesh_from_record", "surface_area",
+           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE", "MM_SUSPECT_EXTENT"]
+
+#: metres per unit
+UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+#: A largest extent above this many "metres" is taken to mean the file is in millimetres (or centimetres):
+#: no hand-graspable object is 2 m across.
+MM_SUSPECT_EXTENT = 2.0
+
+#: Vertices closer than this (metres, after unit scaling) are merged. 1e-8 m is far below scan resolution
+#: and far above float round-off of coordinates of order 0.1 m.
+MERGE_TOLERANCE = 1e-8
+
+_FORMATS = {".obj": "obj", ".stl": "stl", ".ply": "ply", ".off": "off", ".glb": "glb", ".gltf": "gltf"}
+
+
+@dataclass
+class MeshReport:
+    """What :func:`load_mesh` found and did.
+
+    Attributes
+    ----------
+    units : units of the source file ("m", "cm", "mm")
+    n_merged : vertices removed by merging coincident vertices (texture seams)
+    n_degenerate : zero-area or repeated-vertex faces dropped
+    n_duplicate : duplicate faces (same three vertices) dropped; a pair wound both ways (a zero-volume
+        fin) is dropped entirely
+    n_unreferenced : vertices dropped because no face used them
+    watertight : whether the cleaned mesh is closed and consistently wound
+    warnings : human-readable problems that were accepted
+    """
+
+    units: str = "m"
+    n_merged: int = 0
+    n_degenerate: int = 0
+    n_duplicate: int = 0
+    n_unreferenced: int = 0
+    watertight: bool = False
+    n_vertices: int = 0
+    n_faces: int = 0
+    extents: tuple = ()
+    source: str = ""
+    warnings: list = field(default_factory=list)
+
+
+def _read_any(path: Path) -> trimesh.Trimesh:
+    """Read a file into one Trimesh (scenes concatenated with node transforms), geometry only."""
+    ext = path.suffix.lower()
+    if ext not in _FORMATS:
+        raise MeshError(f"unsupported mesh format {ext!r} (use one of {', '.join(sorted(_FORMATS))})",
+                        path=str(path))
+    try:
+        # process=False: we clean ourselves and count what we change; a missing .mtl only loses textures.
+        loaded = trimesh.load(str(path), file_type=_FORMATS[ext], process=False, skip_materials=True) \
+            if ext == ".obj" else trimesh.load(str(path), file_type=_FORMATS[ext], process=False)
+    except MeshError:
+        raise
+    except Exception as exc:  # trimesh raises many unrelated types on corrupt input
+        raise MeshError(f"cannot read mesh: {type(exc).__name__}: {exc}", path=str(path)) from exc
+    if isinstance(loaded, trimesh.Scene):
+        # dump() applies each node's transform; geometry without faces (points, paths) is skipped
+        parts = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        if not parts:
+            raise MeshError("file holds no triangle geometry", path=str(path))
+        vs, fs, off = [], [], 0
+        for g in parts:
+            vs.append(np.asarray(g.vertices, np.float64))
+            fs.append(np.asarray(g.faces, np.int64) + off)
+            off += len(g.vertices)
+        return trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False)
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise MeshError(f"file holds no triangle mesh (got {type(loaded).__name__})", path=str(path))
+    return trimesh.Trimesh(np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64),
+                           process=False)
+
+
+def _merge_vertices(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices on a grid of pitch ``tol`` (positions only); returns new vertices and faces."""
+    key = np.round(v / tol).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return v[first], inverse[f]
+
+
+def _unique_faces(f: np.ndarray) -> np.ndarray:
+    """Sorted indices of the faces to keep among faces sharing the same three vertices.
+
+    A group whose windings cancel (a zero-volume "fin": the same triangle once each way, as some scans have)
+    is dropped entirely, which closes the surface again; otherwise one face of the majority winding is kept.
+    """
+    key = np.sort(f, axis=1)
+    # winding parity: +1 when the cyclic order is (lo, mid, hi), -1 when (lo, hi, mid)
+    rot = np.argmin(f, axis=1)
+    nxt = f[np.arange(len(f)), (rot + 1) % 3]
+    parity = np.where(nxt == key[:, 1], 1, -1)
+    _, first, inv, counts = np.unique(key, axis=0, return_index=True, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    if np.all(counts == 1):
+        return np.arange(len(f))
+    net = np.bincount(inv, weights=parity, minlength=len(counts))
+    keep = np.zeros(len(f), bool)
+    keep[first[counts == 1]] = True
+    # in a duplicated group keep the first face whose winding agrees with the group's net winding
+    dup = counts[inv] > 1
+    agree = dup & (parity == np.sign(net[inv])) & (net[inv] != 0)
+    rows = np.flatnonzero(agree)
+    _, pick = np.unique(inv[rows], return_index=True)
+    keep[rows[pick]] = True
+    return np.flatnonzero(keep)
+
+
+def clean_mesh(vertices, faces, source: str = "<arrays>", units: str = "m",
+               report: MeshReport | None = None) -> tuple[trimesh.Trimesh, MeshReport]:
+    """Validate and clean vertex/face arrays already in metres.
+
+    Steps (each counted in the report): merge coincident vertices, drop faces with a repeated vertex or
+    zero area, drop duplicate faces (same vertex set; a pair wound both ways is dropped entirely), drop
+    unreferenced vertices; a closed mesh wound inside-out is flipped.
+
+    Raises
+    ------
+    MeshError
+        empty mesh, wrong shapes, out-of-range indices, or non-finite vertices (naming ``source``).
+    """
+    report = report or MeshReport(units=units, source=source)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise MeshError(f"vertices must be (n, 3) and faces (f, 3), got {v.shape} and {f.shape}", path=source)
+    if len(v) == 0 or len(f) == 0:
+        raise MeshError(f"mesh is empty ({len(v)} vertices, {len(f)} faces)", path=source)
+    if f.dtype.kind not in "iu":
+        raise MeshError(f"faces must be integers, got {f.dtype}", path=source)
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise MeshError(f"faces index vertices out of range 0..{len(v) - 1}", path=source)
+    if not np.all(np.isfinite(v)):
+        bad = int((~np.isfinite(v)).any(axis=1).sum())
+        raise MeshError(f"{bad} vertices are NaN or infinite", path=source)
+
+    n0 = len(v)
+    v, f = _merge_vertices(v, f, MERGE_TOLERANCE)
+    report.n_merged = n0 - len(v)
+
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    # relative zero: twice the area below (tolerance * longest edge), i.e. a sliver of sub-tolerance height
+    longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
+    degenerate = repeated | (area2 <= MERGE_TOLERANCE * longest)
+    report.n_degenerate = int(degenerate.sum())
+    f = f[~degenerate]
+    if len(f):
+        keep = _unique_faces(f)
+        report.n_duplicate = len(f) - len(keep)
+        f = f[keep]
+    if len(f) == 0:
+        raise MeshError("mesh has no non-degenerate faces", path=source)
+
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    report.n_unreferenced = int((~used).sum())
+    if report.n_unreferenced:
+        remap = np.cumsum(used) - 1
+        v = v[used]
+        f = remap[f]
+
+    mesh = trimesh.Trimesh(v, f, process=False)
+    report.watertight = bool(mesh.is_watertight)
+    if report.watertight and mesh.volume < 0:
+        # closed but wound inside-out: flip so face normals point out of the object
+        f = f[:, ::-1].copy()
+        mesh = trimesh.Trimesh(v, f, process=False)
+        report.warnings.append("faces were wound inside-out: flipped")
+    report.n_vertices = len(v)
+    report.n_faces = len(f)
+    report.extents = tuple(float(e) for e in mesh.extents)
+    if not report.watertight:
+        report.warnings.append("not watertight: signed distance uses pseudo-normals, "
+                               "centre of mass uses the area centroid")
+    for what, n in (("degenerate", report.n_degenerate), ("duplicate", report.n_duplicate)):
+        if n:
+            report.warnings.append(f"dropped {n} {what} face(s)")
+    return mesh, report
+
+
+def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshReport]:
+    """Load, convert to metres and clean a mesh file.
+
+    Parameters
+    ----------
+    path : OBJ, STL, PLY, OFF, GLB or GLTF file. A missing OBJ material (.mtl) is harmless.
+    units : "m", "cm" or "mm"; None = detect: a largest extent above :data:`MM_SUSPECT_EXTENT` is refused
+        (pass ``units="mm"``), anything else is taken as metres and the report says so.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh, vertices (n, 3) float64 metres, faces (f, 3) int64
+    report : MeshReport
+
+    Raises
+    ------
+    MeshError
+        missing or unreadable file, empty mesh, non-finite vertices, ambiguous units.
+    """
+    path = Path(path)
+    if units is not None and units not in UNIT_SCALE:
+        raise MeshError(f"units must be one of m, cm, mm, got {units!r}", path=str(path))
+    if not path.is_file():
+        raise MeshError("mesh file not found", path=str(path))
+    raw = _read_any(path)
+    v = np.asarray(raw.vertices, np.float64)
+    if len(v) == 0 or len(raw.faces) == 0:
+        raise MeshError(f"mesh is empty ({len(v)} vertices, {len(raw.faces)} faces)", path=str(path))
+    if not np.all(np.isfinite(v)):
+        bad = int((~np.isfinite(v)).any(axis=1).sum())
+        raise MeshError(f"{bad} vertices are NaN or infinite", path=str(path))
+    report = MeshReport(source=str(path))
+    if units is None:
+        ext = v.max(axis=0) - v.min(axis=0)
+        largest = float(ext.max())
+        if largest > MM_SUSPECT_EXTENT:
+            raise MeshError(f"extents {np.round(ext, 4).tolist()} are implausible in metres (largest "
+                            f"{largest:g} > {MM_SUSPECT_EXTENT:g}); the file looks like millimetres: pass "
+                            f"units=\"mm\" (or \"cm\")", path=str(path))
+        units = "m"
+        report.warnings.append(f"units not given: assumed metres (largest extent {largest:.4g} m)")
+    report.units = units
+    v = v * UNIT_SCALE[units]
+    mesh, report = clean_mesh(v, raw.faces, source=str(path), units=units, report=report)
+    log.info("loaded %s: %d vertices, %d faces, merged %d, dropped %d degenerate, %d duplicate, watertight=%s",
+             path, report.n_vertices, report.n_faces, report.n_merged, report.n_degenerate,
+             report.n_duplicate, report.watertight)
+    return mesh, report
+
+
+def mesh_from_arrays(vertices, faces) -> trimesh.Trimesh:
+    """A Trimesh from arrays as they are (no cleaning, ``process=False``), validated for shape and range."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
+        raise MeshError(f"vertices must be (n, 3) float and faces (f, 3) int, got {v.shape} {v.dtype} and "
+                        f"{f.shape} {f.dtype}")
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise MeshError(f"faces index vertices out of range 0..{len(v) - 1}")
+    return trimesh.Trimesh(v, f.astype(np.int64), process=False)
+
+
+_record_cache: dict = {}
+
+
+def mesh_from_record(record) -> trimesh.Trimesh:
+    """The Trimesh of an :class:`~grasplib.records.ObjectRecord` (``process=False``, cached by record id).
+
+    The returned mesh is shared between callers: do not modify it in place (copy it first).
+    """
+    rid = record.id
+    mesh = _record_cache.get(rid)
+    if mesh is None:
+        mesh = mesh_from_arrays(record.vertices, record.faces)
+        if len(_record_cache) >= 64:  # bounded: drop the oldest entry
+            _record_cache.pop(next(iter(_record_cache)))
+        _record_cache[rid] = mesh
+    return mesh
+
+
+def face_areas(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(f,) face areas in m²."""
+    return np.asarray(mesh.area_faces, dtype=np.float64)
+
+
+def surface_area(mesh: trimesh.Trimesh, face_mask=None) -> float:
+    """Surface area in m² of the whole mesh or of the faces selected by a (f,) bool mask."""
+    a = face_areas(mesh)
+    return float(a.sum() if face_mask is None else a[np.asarray(face_mask, bool)].sum())
+
+
+region_area = surface_area
+
+
+def centre_of_mass(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(3,) centre of mass in metres, assuming uniform density.
+
+    Volume centroid when the mesh (after merging coincident vertices) is watertight with non-zero volume;
+    otherwise the area-weighted centroid of the surface, which is what an open scan allows.
+    """
+    m = mesh
+    if not m.is_watertight:
+        v, f = _merge_vertices(np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64),
+                               MERGE_TOLERANCE)
+        m = trimesh.Trimesh(v, f, process=False)
+    if m.is_watertight:
+        tri = m.triangles
+        # signed tetrahedra against the origin: exact for a closed surface whatever the winding sign
+        vol6 = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))
+        total = vol6.sum()
+        if abs(total) > 1e-18:
+            return (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (4.0 * total)
+    a = np.asarray(mesh.area_faces)
+    return (a[:, None] * mesh.triangles_center).sum(axis=0) / a.sum()

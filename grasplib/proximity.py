@@ -1,0 +1,399 @@
+"""Closest points and signed distance on triangle meshes, exact (:class:`SurfaceQuery`) and fast
+approximate (:class:`PointField`).
+
+SurfaceQuery (exact)
+--------------------
+Closest point: each face is covered by "sites", the centroids of a uniform s×s subdivision of it, with s
+chosen per face so that every point of a face lies within ``h`` (the median face radius) of one of its own
+sites; a k-d tree holds the sites. For a query x, the exact distance ``u`` to the faces of its k nearest
+sites is an upper bound; any other face is at least ``d_k − h`` away (``d_k``: the k-th site distance), so
+the answer is certified when ``d_k − h >= u``. Otherwise every site within ``u + h`` is gathered by a ball
+query: the faces they belong to include every face closer than ``u``. Point-triangle distances use
+Ericson's Voronoi-region closest point, vectorised. The result is exact (equal to brute force).
+
+Signed distance rule (works on open meshes): the sign of ``(x − q) · N`` where q is the closest point and N
+the **angle-weighted pseudo-normal** of the closest *feature* (Bærentzen & Aanæs 2005): the face normal when q
+is inside a face, the sum of the adjacent faces' normals when q is on an edge, the angle-weighted sum of the
+incident faces' normals when q is at a vertex. For a closed, consistently wound mesh this is exactly the
+inside/outside sign; on an open mesh it is the side of the nearest surface piece (e.g. inside vs outside an
+open cylinder's wall). Topology is taken after merging coincident vertices, so texture seams do not matter.
+Positive outside, negative inside; points exactly on the surface give 0.
+
+PointField (approximate)
+------------------------
+A k-d tree over oriented samples (:mod:`grasplib.sampling`): nearest sample and ``(x − q) · n_q`` as a
+signed distance. Error is of the order of the sample spacing (≈ 1/sqrt(density)) tangentially and much less
+normally on smooth surfaces; use it in the query's hot loops, SurfaceQuery where exactness matters.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SurfaceQuery", "PointField", "closest_point_on_triangles"]
+
+# feature codes returned by closest_point_on_triangles
+FACE = 0
+VERTEX = (1, 2, 3)  # corners a, b, c
+EDGE = (4, 5, 6)  # edges ab, bc, ca
+
+
+def _dot(u, v):
+    return np.einsum("ij,ij->i", u, v)
+
+
+def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact closest points on triangles (a, b, c) to points p, row by row.
+
+    Parameters
+    ----------
+    p, a, b, c : (n, 3)
+
+    Returns
+    -------
+    q : (n, 3) closest points
+    bary : (n, 3) barycentric coordinates of q w.r.t. (a, b, c)
+    feature : (n,) int8: 0 face interior, 1/2/3 vertex a/b/c, 4/5/6 edge ab/bc/ca
+    """
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = _dot(ab, ap)
+    d2 = _dot(ac, ap)
+    bp = p - b
+    d3 = _dot(ab, bp)
+    d4 = _dot(ac, bp)
+    cp = p - c
+    d5 = _dot(ab, cp)
+    d6 = _dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+
+    n = len(p)
+    feature = np.zeros(n, np.int8)
+    v = np.zeros(n)  # weight of b
+    w = np.zeros(n)  # weight of c
+    todo = np.ones(n, bool)
+
+    def take(cond, code):
+        sel = todo & cond
+        feature[sel] = code
+        todo[sel] = False
+        return sel
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Ericson's order of Voronoi-region tests: each assumes the earlier ones failed
+        take((d1 <= 0) & (d2 <= 0), 1)
+        s = take((d3 >= 0) & (d4 <= d3), 2)
+        v[s] = 1.0
+        s = take((vc <= 0) & (d1 >= 0) & (d3 <= 0), 4)
+        v[s] = d1[s] / (d1[s] - d3[s])
+        s = take((d6 >= 0) & (d5 <= d6), 3)
+        w[s] = 1.0
+        s = take((vb <= 0) & (d2 >= 0) & (d6 <= 0), 6)
+        w[s] = d2[s] / (d2[s] - d6[s])
+        s = take((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), 5)
+        t = (d4[s] - d3[s]) / ((d4[s] - d3[s]) + (d5[s] - d6[s]))
+        v[s] = 1.0 - t
+        w[s] = t
+        s = todo
+        denom = va[s] + vb[s] + vc[s]
+        v[s] = vb[s] / denom
+        w[s] = vc[s] / denom
+    # degenerate triangles (zero denominators) only: fall back to the nearest corner
+    bad = ~(np.isfinite(v) & np.isfinite(w))
+    if bad.any():
+        dd = np.stack([_dot(ap, ap), _dot(bp, bp), _dot(cp, cp)], 1)[bad]
+        k = dd.argmin(1)
+        v[bad] = k == 1
+        w[bad] = k == 2
+        feature[bad] = k + 1
+    u = 1.0 - v - w
+    q = a + v[:, None] * ab + w[:, None] * ac
+    return q, np.stack([u, v, w], axis=1), feature
+
+
+class SurfaceQuery:
+    """Exact closest-point and signed-distance queries on a triangle mesh (closed or open).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh (metres); only ``vertices`` and ``faces`` are used
+    k : number of nearest sites tried first (a ball search follows where that does not certify)
+
+    See the module docstring for the method and the sign rule.
+    """
+
+    def __init__(self, mesh, k: int = 16):
+        v = np.asarray(mesh.vertices, np.float64)
+        f = np.asarray(mesh.faces, np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ValueError(f"SurfaceQuery needs a mesh with (n, 3) vertices and (f, 3) faces, "
+                             f"got {v.shape}, {f.shape}")
+        self.mesh = mesh
+        self.vertices = v
+        self.faces = f
+        self.tris = v[f]  # (F, 3, 3)
+        self._build_tree()
+        self.k0 = max(1, min(int(k), len(self._site_face)))
+        self._pseudo_normals()
+
+    def _build_tree(self) -> None:
+        """k-d tree over 'sites': centroids of a uniform s×s subdivision of each face, s chosen per face so
+        that every point of a face is within ``h`` (the median face radius) of one of its own sites."""
+        tris = self.tris
+        centroids = tris.mean(axis=1)
+        radius = np.linalg.norm(tris - centroids[:, None, :], axis=2).max(axis=1)
+        h = float(np.median(radius))
+        h = h if h > 0 else float(radius.max()) or 1.0
+        s = np.maximum(1, np.ceil(radius / h - 1e-9)).astype(np.int64)
+        # barycentric centroids of the s*s sub-triangles, grouped by s so it is vectorised per level
+        sites, owner = [centroids[s == 1]], [np.nonzero(s == 1)[0]]
+        for level in np.unique(s[s > 1]):
+            ids = np.nonzero(s == level)[0]
+            i, j = np.meshgrid(np.arange(level), np.arange(level), indexing="ij")
+            keep = i + j <= level - 1
+            up = np.stack([i[keep] + 1 / 3, j[keep] + 1 / 3], 1) / level  # upright sub-triangles
+            keep2 = i + j <= level - 2
+            down = np.stack([i[keep2] + 2 / 3, j[keep2] + 2 / 3], 1) / level  # inverted ones
+            bc = np.concatenate([up, down])  # (s*s, 2) weights of corners b and c
+            w = np.concatenate([1 - bc.sum(1, keepdims=True), bc], 1)  # (s*s, 3)
+            sites.append(np.einsum("sk,fkj->fsj", w, tris[ids]).reshape(-1, 3))
+            owner.append(np.repeat(ids, len(w)))
+        self._sites = np.concatenate(sites)
+        self._site_face = np.concatenate(owner)
+        # a sub-triangle's radius is its face's radius / s
+        self._h = float((radius / s).max())
+        self._tree = cKDTree(self._sites)
+
+    def _pseudo_normals(self) -> None:
+        """Face, edge and vertex angle-weighted pseudo-normals over the merged topology."""
+        tris = self.tris
+        e0 = tris[:, 1] - tris[:, 0]
+        e1 = tris[:, 2] - tris[:, 0]
+        fn = np.cross(e0, e1)
+        norm = np.linalg.norm(fn, axis=1, keepdims=True)
+        fn = fn / np.where(norm > 0, norm, 1.0)
+        self.face_normals = fn
+        # topology on merged positions: seams in a textured mesh must not look like boundaries
+        _, vid = np.unique(np.round(self.vertices / 1e-9).astype(np.int64), axis=0, return_inverse=True)
+        vid = vid.reshape(-1)
+        fv = vid[self.faces]  # (F, 3) merged vertex ids
+        nv = int(vid.max()) + 1
+        # corner angles
+        ang = np.empty((len(fv), 3))
+        for k in range(3):
+            u = tris[:, (k + 1) % 3] - tris[:, k]
+            w = tris[:, (k + 2) % 3] - tris[:, k]
+            ang[:, k] = np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), _dot(u, w))
+        vn = np.zeros((nv, 3))
+        for j in range(3):
+            vn[:, j] = np.bincount(fv.ravel(), weights=(ang * fn[:, j:j + 1]).ravel(),
+                                   minlength=nv)
+        self._vertex_pn = vn  # unnormalised: only the sign of a dot product is used
+        self._face_vid = fv
+        # edges ab, bc, ca of each face -> unique edge ids
+        ed = np.stack([fv[:, [0, 1]], fv[:, [1, 2]], fv[:, [2, 0]]], axis=1).reshape(-1, 2)
+        ed.sort(axis=1)
+        _, eid = np.unique(ed, axis=0, return_inverse=True)
+        eid = eid.reshape(-1)
+        ne = int(eid.max()) + 1
+        en = np.zeros((ne, 3))
+        fn3 = np.repeat(fn, 3, axis=0)
+        for j in range(3):
+            en[:, j] = np.bincount(eid, weights=fn3[:, j], minlength=ne)
+        self._edge_pn = en
+        self._face_eid = eid.reshape(-1, 3)
+
+    def _exact_min(self, x: np.ndarray, owner: np.ndarray, faces: np.ndarray, n: int):
+        """Best of candidate (query ``owner``, face) pairs: per query the exact closest point.
+
+        ``owner`` is sorted and covers every query in ``0..n-1``.
+        """
+        t = self.tris[faces]
+        q, bary, feat = closest_point_on_triangles(x[owner], t[:, 0], t[:, 1], t[:, 2])
+        r = x[owner] - q
+        d2 = np.einsum("ij,ij->i", r, r)
+        # per-owner argmin: sort by (owner, d2) and take each owner's first row
+        order = np.lexsort((d2, owner))
+        first = order[np.searchsorted(owner[order], np.arange(n))]
+        return q[first], np.sqrt(d2[first]), faces[first], bary[first], feat[first]
+
+    def _query(self, x: np.ndarray, budget: int = 1 << 20):
+        """Exact closest points: k nearest sites first, then a ball query for the uncertified ones."""
+        n = len(x)
+        q = np.empty((n, 3))
+        dist = np.empty(n)
+        face = np.empty(n, np.int64)
+        bary = np.empty((n, 3))
+        feat = np.empty(n, np.int8)
+        out = (q, dist, face, bary, feat)
+        k = self.k0
+        n_sites = len(self._site_face)
+        todo = []
+        step = max(1, budget // k)
+        for s0 in range(0, n, step):
+            xs = x[s0:s0 + step]
+            m = len(xs)
+            dk, idx = self._tree.query(xs, k=k)
+            dk = dk.reshape(m, -1)
+            owner = np.repeat(np.arange(m), k)
+            res = self._exact_min(xs, owner, self._site_face[idx.reshape(-1)], m)
+            for o, r in zip(out, res):
+                o[s0:s0 + m] = r
+            # faces with no site among the k nearest are at least d_k - h away
+            ok = (k >= n_sites) | (dk[:, -1] - self._h >= res[1])
+            todo.append(s0 + np.nonzero(~ok)[0])
+        todo = np.concatenate(todo) if todo else np.zeros(0, np.int64)
+        if len(todo):
+            log.debug("SurfaceQuery: %d of %d queries need a ball search", len(todo), n)
+            # every face closer than u has a site within u + h: the ball holds all competitors
+            radii = dist[todo] * (1 + 1e-9) + self._h * (1 + 1e-9) + 1e-12
+            lists = self._tree.query_ball_point(x[todo], radii)
+            lengths = np.fromiter((len(li) for li in lists), np.int64, len(lists))
+            start = 0
+            while start < len(todo):
+                # chunk so that the candidate arrays stay within the budget
+                csum = np.cumsum(lengths[start:])
+                stop = start + max(1, int(np.searchsorted(csum, budget, side="right")))
+                sel = todo[start:stop]
+                sites = np.concatenate([np.asarray(li, np.int64) for li in lists[start:stop]])
+                owner = np.repeat(np.arange(len(sel)), lengths[start:stop])
+                res = self._exact_min(x[sel], owner, self._site_face[sites], len(sel))
+                better = res[1] < dist[sel]
+                for o, r in zip(out, res):
+                    o[sel[better]] = r[better]
+                start = stop
+        return out
+
+    @staticmethod
+    def _check(x) -> np.ndarray:
+        x = np.asarray(x, np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"query points must be (n, 3), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("query points contain NaN or infinite values")
+        return x
+
+    def closest(self, x) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Closest surface points.
+
+        Parameters
+        ----------
+        x : (n, 3) query points, metres
+
+        Returns
+        -------
+        points : (n, 3) closest points on the surface
+        distance : (n,) unsigned distance, metres
+        face : (n,) int64 index of the face holding the closest point
+        normal : (n, 3) unit outward normal of that face
+        """
+        x = self._check(x)
+        if len(x) == 0:
+            return np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
+        q, dist, face, _, _ = self._query(x)
+        return q, dist, face, self.face_normals[face]
+
+    def closest_full(self, x):
+        """Like :meth:`closest` plus barycentrics (n, 3) and feature codes (n,) int8 (see
+        :func:`closest_point_on_triangles`)."""
+        x = self._check(x)
+        return self._query(x)
+
+    def _feature_normals(self, face, feat) -> np.ndarray:
+        pn = self.face_normals[face].copy()
+        isv = (feat >= 1) & (feat <= 3)
+        if isv.any():
+            pn[isv] = self._vertex_pn[self._face_vid[face[isv], feat[isv] - 1]]
+        ise = feat >= 4
+        if ise.any():
+            pn[ise] = self._edge_pn[self._face_eid[face[ise], feat[ise] - 4]]
+        return pn
+
+    def signed_distance(self, x, return_closest: bool = False):
+        """Signed distance (n,) in metres: positive outside, negative inside (pseudo-normal rule).
+
+        With ``return_closest=True`` returns ``(sd, points, face, normal)`` as :meth:`closest` would.
+        """
+        x = self._check(x)
+        if len(x) == 0:
+            sd = np.zeros(0)
+            return (sd, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3))) if return_closest else sd
+        q, dist, face, _, feat = self._query(x)
+        pn = self._feature_normals(face, feat)
+        side = np.einsum("ij,ij->i", x - q, pn)
+        sd = np.where(side < 0, -dist, dist)
+        if return_closest:
+            return sd, q, face, self.face_normals[face]
+        return sd
+
+    def smooth_normals(self, face, bary, corner_normals) -> np.ndarray:
+        """(n, 3) unit normals interpolated from ``corner_normals (F, 3, 3)`` (e.g.
+        :func:`grasplib.sampling.corner_normals`) at barycentrics ``bary (n, 3)`` on ``face (n,)``."""
+        nrm = np.einsum("nk,nkj->nj", bary, corner_normals[face])
+        length = np.linalg.norm(nrm, axis=1, keepdims=True)
+        weak = length[:, 0] < 1e-6
+        nrm[weak] = self.face_normals[face[weak]]
+        length[weak] = 1.0
+        return nrm / length
+
+
+class PointField:
+    """Approximate nearest-surface queries from oriented samples (fast; for hot loops).
+
+    Parameters
+    ----------
+    points : (n, 3) samples on the surface, metres
+    normals : (n, 3) unit outward normals at the samples
+    workers : threads for cKDTree queries (-1 = all cores)
+    """
+
+    def __init__(self, points, normals, workers: int = 1):
+        p = np.asarray(points, np.float64)
+        nn = np.asarray(normals, np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or nn.shape != p.shape or len(p) == 0:
+            raise ValueError(f"PointField needs non-empty (n, 3) points and normals, got {p.shape}, {nn.shape}")
+        self.points = p
+        self.normals = nn
+        self.workers = workers
+        self.tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def nearest(self, x, distance_upper_bound: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest sample of each query point.
+
+        Parameters
+        ----------
+        x : (..., 3) query points, metres
+        distance_upper_bound : optional: beyond it, dist is ``inf`` and idx is ``len(self)`` (cKDTree's rule);
+            a bound makes the search much faster
+
+        Returns
+        -------
+        dist : (...,) metres, idx : (...,) int64 sample indices
+        """
+        x = np.asarray(x, np.float64)
+        ub = np.inf if distance_upper_bound is None else float(distance_upper_bound)
+        d, i = self.tree.query(x, k=1, distance_upper_bound=ub, workers=self.workers)
+        return d, np.asarray(i, np.int64)
+
+    def signed_distance(self, x, distance_upper_bound: float | None = None) -> np.ndarray:
+        """Approximate signed distance ``(x − q)·n_q`` to the nearest sample q, (...,) metres.
+
+        Positive outside. With a bound, points with no sample within it get ``+inf`` (far, and assumed
+        outside: callers looking for penetration should use a bound larger than the depths they care about).
+        """
+        x = np.asarray(x, np.float64)
+        d, i = self.nearest(x, distance_upper_bound)
+        found = i < len(self.points)
+        ic = np.where(found, i, 0)
+        sd = np.einsum("...j,...j->...", x - self.points[ic], self.normals[ic])
+        return np.where(found, sd, np.inf)

@@ -1,0 +1,225 @@
+"""Alignment (paper §6): rigid transforms carrying a pose's alignment triangle onto triangles of the query.
+
+How test triangles are made (differs from the paper's footnote 2, on purpose)
+---------------------------------------------------------------------------
+The paper makes one test triangle per object feature: the feature's two points plus a *uniformly random*
+third point, accepting it when the edges are within ``eps_edge`` and the vertex-normal/triangle-normal angles
+within ``eps_angle`` of the alignment triangle's. On this machine that accepts 0.16 % of triangles
+(reference/building-blocks.md). We instead
+
+1. take each of the 6 ordered vertex pairs (i, j) of the alignment triangle (k the remaining vertex: that is
+   every vertex correspondence) and find the query's feature pairs whose feature (d, α·θ1, α·θ2) lies in the
+   box ±(eps_edge, α·eps_angle, α·eps_angle) around the edge's feature (a Chebyshev ball query in the
+   query's feature tree); the first two points of a test triangle are such a pair;
+2. *predict* the third point: in the pose, vertex k has fixed coordinates in the frame made by the edge
+   direction x and the mean of the two normals' components perpendicular to x; the same frame on the query
+   pair puts it on a circle about the pair's axis at the angle the normals suggest. Because the query's
+   normals may differ from the pose's by up to ``eps_angle``, the circle is sampled over ±eps_angle/|s|
+   around that angle (the whole circle when the normals nearly lie along the axis), one sample per
+   ``eps_edge`` of arc, and each sample's nearest query point within ``eps_edge`` is a candidate third point;
+3. accept with the paper's test (edges within ``eps_edge``, normal angles within ``eps_angle``), keep for
+   each first pair the best accepted third point (one test triangle per object feature, as in the paper),
+   remove duplicate triangles, solve the transforms by batched Kabsch (det +1) and subsample to
+   ``max_alignments_per_pose`` with the query's generator.
+
+A budget (``max_pairs``) on the first pairs per pose keeps the time bounded on big objects; the pairs are
+then a seeded random subset. Everything is vectorised per ordered edge (6 numpy batches per pose).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from itertools import permutations
+
+import numpy as np
+
+from ..geometry import angle_between, kabsch
+
+log = logging.getLogger(__name__)
+
+#: First pairs examined per pose at most (a seeded subsample beyond); bounds the time on large objects.
+DEFAULT_MAX_PAIRS = 6000
+
+_PERMS = np.array(list(permutations(range(3))), dtype=np.int64)  # (6, 3): (i, j, k)
+
+
+@dataclass
+class AlignmentResult:
+    """Transforms of one pose onto the query and what each step found.
+
+    Attributes
+    ----------
+    transforms : (n, 4, 4) float64, rigid, carrying the pose's object frame onto the query's
+    triangles : (n, 3) int64, query point indices matched to alignment-triangle vertices 0, 1, 2
+    stats : counts (``pairs_found``, ``pairs_tested``, ``triangles_tested``, ``accepted``, ``unique``,
+        ``kept``)
+    """
+
+    transforms: np.ndarray
+    triangles: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.transforms)
+
+
+def triangle_descriptor(points: np.ndarray, normals: np.ndarray):
+    """Edge lengths and vertex-normal angles of triangles, batched.
+
+    Parameters
+    ----------
+    points, normals : (..., 3, 3) vertices and their unit normals
+
+    Returns
+    -------
+    edges : (..., 3) lengths of edges (0,1), (1,2), (2,0), metres
+    gammas : (..., 3) angle (rad) between each vertex normal and the triangle normal
+        ``N = (p1 − p0) × (p2 − p0)`` (right-hand rule in the given vertex order)
+    """
+    p0, p1, p2 = points[..., 0, :], points[..., 1, :], points[..., 2, :]
+    edges = np.stack([np.linalg.norm(p1 - p0, axis=-1), np.linalg.norm(p2 - p1, axis=-1),
+                      np.linalg.norm(p0 - p2, axis=-1)], axis=-1)
+    N = np.cross(p1 - p0, p2 - p0)
+    gammas = angle_between(normals, N[..., None, :])
+    return edges, gammas
+
+
+def _edge_feature(p1, n1, p2, n2, alpha):
+    """Pair feature (d, α·θ1, α·θ2) of one or many pairs (see grasplib.features.pair_features)."""
+    d = p2 - p1
+    return np.stack([np.linalg.norm(d, axis=-1), alpha * angle_between(n1, d), alpha * angle_between(n2, -d)],
+                    axis=-1)
+
+
+def _unit(v, eps=1e-12):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps), n[..., 0]
+
+
+def _pair_frames(p1, n1, p2, n2):
+    """Frames (..., 3, 3) (rows x, y, z) of oriented pairs and the length |s| of the normals' mean.
+
+    x runs from p1 to p2; y is the mean of the normals' parts perpendicular to x (an arbitrary perpendicular
+    when that mean vanishes); z = x × y.
+    """
+    x, _ = _unit(p2 - p1)
+    s = 0.5 * ((n1 - np.sum(n1 * x, -1, keepdims=True) * x) + (n2 - np.sum(n2 * x, -1, keepdims=True) * x))
+    y, s_len = _unit(s)
+    # fallback perpendicular for degenerate pairs: the world axis least aligned with x
+    ref = np.eye(3)[np.argmin(np.abs(x), axis=-1)]
+    y_alt, _ = _unit(ref - np.sum(ref * x, -1, keepdims=True) * x)
+    y = np.where((s_len < 1e-6)[..., None], y_alt, y)
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=-2), s_len
+
+
+def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, rng: np.random.Generator,
+               max_pairs: int = DEFAULT_MAX_PAIRS) -> AlignmentResult:
+    """Transforms carrying one pose's alignment triangle onto the query (see the module docstring).
+
+    Parameters
+    ----------
+    tri_points, tri_normals : (3, 3) the alignment triangle's contact points and outward object normals, in
+        the frame of the pose's own object (metres)
+    shape : :class:`grasplib.query.shape.QueryShape`
+    params : :class:`grasplib.params.Params` (eps_edge, eps_angle, alpha, max_alignments_per_pose)
+    rng : generator for the subsamples
+    max_pairs : first pairs examined at most
+
+    Returns
+    -------
+    AlignmentResult
+    """
+    tri_points = np.asarray(tri_points, np.float64)
+    tri_normals = np.asarray(tri_normals, np.float64)
+    if tri_points.shape != (3, 3) or tri_normals.shape != (3, 3):
+        raise ValueError(f"alignment triangle must be (3, 3) points and normals, got {tri_points.shape}, "
+                         f"{tri_normals.shape}")
+    eps_e, eps_a, alpha = params.eps_edge, params.eps_angle, params.alpha
+    stats = {"pairs_found": 0, "pairs_tested": 0, "triangles_tested": 0, "accepted": 0, "unique": 0, "kept": 0}
+    empty = AlignmentResult(np.zeros((0, 4, 4)), np.zeros((0, 3), np.int64), stats)
+    if shape.n_points < 3 or len(shape.features) == 0:
+        return empty
+
+    # 1. first pairs: query features in the box around each ordered edge's feature
+    centres = _edge_feature(tri_points[_PERMS[:, 0]], tri_normals[_PERMS[:, 0]],
+                            tri_points[_PERMS[:, 1]], tri_normals[_PERMS[:, 1]], alpha)
+    half = np.array([eps_e, alpha * eps_a, alpha * eps_a])
+    hits = shape.feature_tree.query_ball_point(centres, r=half.max(), p=np.inf)
+    if not np.allclose(half, half.max()):  # unequal half-widths: cut the enclosing cube to the box
+        hits = [np.asarray(h, np.int64)[np.all(np.abs(shape.features[np.asarray(h, np.int64)] - c) <= half, 1)]
+                for h, c in zip(hits, centres)]
+    perm_of = np.concatenate([np.full(len(h), p, np.int64) for p, h in enumerate(hits)])
+    feat_of = np.concatenate([np.asarray(h, np.int64) for h in hits])
+    stats["pairs_found"] = int(len(feat_of))
+    if len(feat_of) == 0:
+        return empty
+    if len(feat_of) > max_pairs:
+        pick = np.sort(rng.choice(len(feat_of), size=max_pairs, replace=False))
+        perm_of, feat_of = perm_of[pick], feat_of[pick]
+    stats["pairs_tested"] = int(len(feat_of))
+
+    # the alignment triangle's descriptor in each vertex order
+    pose_edges, pose_gammas = triangle_descriptor(tri_points[_PERMS], tri_normals[_PERMS])  # (6, 3)
+    pose_frames, pose_s = _pair_frames(tri_points[_PERMS[:, 0]], tri_normals[_PERMS[:, 0]],
+                                       tri_points[_PERMS[:, 1]], tri_normals[_PERMS[:, 1]])
+    local_k = np.einsum("pij,pj->pi", pose_frames, tri_points[_PERMS[:, 2]] - tri_points[_PERMS[:, 0]])
+
+    P, Nq = shape.points, shape.normals
+    found_tri = []
+    for p in range(6):
+        sel = perm_of == p
+        if not sel.any():
+            continue
+        a_idx, b_idx = shape.pairs[feat_of[sel], 0], shape.pairs[feat_of[sel], 1]
+        pa, pb, na, nb = P[a_idx], P[b_idx], Nq[a_idx], Nq[b_idx]
+        frames, _ = _pair_frames(pa, na, pb, nb)  # (B, 3, 3)
+        ux, uy, uz = local_k[p]
+        rho = float(np.hypot(uy, uz))
+        phi0 = float(np.arctan2(uz, uy))
+        # angular uncertainty of the predicted angle about the axis, from the normal tolerance
+        half_phi = np.pi if pose_s[p] < 1e-6 else min(np.pi, eps_a / pose_s[p])
+        n_phi = 1 if rho < eps_e else int(np.ceil(2 * half_phi * rho / eps_e)) + 1
+        if half_phi >= np.pi:
+            phis = phi0 + np.linspace(-np.pi, np.pi, n_phi, endpoint=False)
+        else:
+            phis = phi0 + np.linspace(-half_phi, half_phi, n_phi)
+        local = np.stack([np.full(n_phi, ux), rho * np.cos(phis), rho * np.sin(phis)], axis=-1)  # (M, 3)
+        pred = pa[:, None, :] + np.einsum("mi,bij->bmj", local, frames)  # (B, M, 3)
+        dist, c_idx = shape.nearest_point(pred.reshape(-1, 3), upper=eps_e)
+        hit = np.flatnonzero(np.isfinite(dist))  # only samples with a query point near the circle
+        stats["triangles_tested"] += int(len(hit))
+        first = hit // n_phi
+        tq = np.stack([a_idx[first], b_idx[first], c_idx[hit]], axis=-1)  # (h, 3) for pose vertices (i, j, k)
+        e_q, g_q = triangle_descriptor(P[tq], Nq[tq])
+        de = np.abs(e_q - pose_edges[p])
+        dg = np.abs(g_q - pose_gammas[p])
+        acc = np.all(de <= eps_e, -1) & np.all(dg <= eps_a, -1) & (tq[:, 2] != tq[:, 0]) & (tq[:, 2] != tq[:, 1])
+        if not acc.any():
+            continue
+        tq, first = tq[acc], first[acc]
+        err = np.max(de[acc], -1) / eps_e + np.max(dg[acc], -1) / eps_a
+        # the best accepted third point of each first pair: one test triangle per object feature
+        order = np.lexsort((err, first))
+        _, lead = np.unique(first[order], return_index=True)
+        tq = tq[order[lead]]
+        tri012 = np.empty_like(tq)
+        tri012[:, _PERMS[p]] = tq  # columns back to pose vertices (0, 1, 2)
+        found_tri.append(tri012)
+    if not found_tri:
+        return empty
+    tri = np.concatenate(found_tri)
+    stats["accepted"] = int(len(tri))
+    tri = np.unique(tri, axis=0)
+    stats["unique"] = int(len(tri))
+    cap = int(params.max_alignments_per_pose)
+    if len(tri) > cap:
+        tri = tri[np.sort(rng.choice(len(tri), size=cap, replace=False))]
+    stats["kept"] = int(len(tri))
+    R, t = kabsch(np.broadcast_to(tri_points, (len(tri), 3, 3)), P[tri])
+    T = np.zeros((len(tri), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = t
+    T[:, 3, 3] = 1.0
+    return AlignmentResult(T, tri, stats)

@@ -1,0 +1,123 @@
+"""Pruning of poor transforms (paper §7), with a count of what each test removed.
+
+Tests, in order (a transform removed by one test is not counted by the next):
+
+1. ``contact_distance``: every contact of the pose, transformed, has a query oriented point within
+   ``params.contact_dist`` (bounded k-d tree query on the query *region*'s points);
+2. ``contact_angle``: the transformed contact normal is within ``params.contact_angle`` of that point's
+   normal;
+3. ``penetration``: the deepest point of the hand's skin (grasplib.hand.skin, in the captured posture) lies no
+   more than ``params.penetration`` inside the *whole* query mesh (A11). Depth is a signed distance: the fast
+   approximate field for every skin point, then the exact mesh query for the points the field puts inside
+   or within ``margin`` of the surface, on the transforms that are still in the running.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Pruning tests in the order they run (keys of PruneResult.removed).
+TESTS = ("contact_distance", "contact_angle", "penetration")
+
+
+@dataclass
+class PruneResult:
+    """Which transforms survive and why the others fell out.
+
+    Attributes
+    ----------
+    keep : (n,) bool
+    removed : dict test name -> number of transforms it removed (see :data:`TESTS`)
+    failed : (n,) object array, the name of the test that removed each transform ("" if kept)
+    max_penetration : (n,) float, deepest skin point (m, >= 0; NaN where not measured)
+    """
+
+    keep: np.ndarray
+    removed: dict = field(default_factory=dict)
+    failed: np.ndarray | None = None
+    max_penetration: np.ndarray | None = None
+
+
+def apply(transforms: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Points ``x`` (k, 3) under each of ``transforms`` (n, 4, 4): (n, k, 3)."""
+    return np.einsum("nij,kj->nki", transforms[:, :3, :3], x) + transforms[:, None, :3, 3]
+
+
+def rotate(transforms: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors ``v`` (k, 3) under the rotations of ``transforms`` (n, 4, 4): (n, k, 3)."""
+    return np.einsum("nij,kj->nki", transforms[:, :3, :3], v)
+
+
+def penetration_depth(shape, x: np.ndarray, params, margin: float | None = None) -> np.ndarray:
+    """Deepest penetration (m, >= 0) of each set of points ``x`` (n, k, 3) into the whole query mesh.
+
+    The approximate signed distance screens every point; points it puts inside or within ``margin`` (default
+    ``params.penetration``) of the surface are measured again exactly, and the exact value is used.
+    """
+    n, k, _ = x.shape
+    if n == 0:
+        return np.zeros(0)
+    flat = x.reshape(-1, 3)
+    sd = shape.signed_distance(flat, exact=False)
+    margin = params.penetration if margin is None else margin
+    near = np.flatnonzero(sd < margin)
+    if len(near):
+        sd = sd.copy()
+        sd[near] = shape.signed_distance(flat[near], exact=True)
+    return np.maximum(0.0, -sd.reshape(n, k)).max(axis=1)
+
+
+def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray,
+                     skin_points: np.ndarray | None, shape, params) -> PruneResult:
+    """Run the pruning tests on one pose's transforms.
+
+    Parameters
+    ----------
+    transforms : (n, 4, 4) from the pose's object frame to the query's
+    contact_points, contact_normals : (m, 3) the pose's contacts and outward object normals (pose's frame)
+    skin_points : (k, 3) the hand's skin in the captured posture, in the pose's object frame; None skips the
+        penetration test
+    shape : QueryShape
+    params : Params (contact_dist, contact_angle, penetration)
+
+    Returns
+    -------
+    PruneResult
+    """
+    n = len(transforms)
+    failed = np.full(n, "", dtype=object)
+    removed = dict.fromkeys(TESTS, 0)
+    depth = np.full(n, np.nan)
+    if n == 0:
+        return PruneResult(np.zeros(0, bool), removed, failed, depth)
+    m = len(contact_points)
+    X = apply(transforms, contact_points).reshape(-1, 3)
+    dist, idx = shape.nearest_point(X, upper=params.contact_dist)
+    near = np.isfinite(dist).reshape(n, m).all(axis=1)
+    failed[~near] = "contact_distance"
+    removed["contact_distance"] = int((~near).sum())
+
+    alive = np.flatnonzero(near)
+    if len(alive):
+        nrm = rotate(transforms[alive], contact_normals)  # (a, m, 3)
+        qn = shape.normals[idx.reshape(n, m)[alive]]
+        cos = np.einsum("amk,amk->am", nrm, qn)
+        ok = (cos >= np.cos(params.contact_angle)).all(axis=1)
+        failed[alive[~ok]] = "contact_angle"
+        removed["contact_angle"] = int((~ok).sum())
+        alive = alive[ok]
+
+    if len(alive) and skin_points is not None and len(skin_points):
+        depth[alive] = penetration_depth(shape, apply(transforms[alive], skin_points), params)
+        bad = depth[alive] > params.penetration
+        failed[alive[bad]] = "penetration"
+        removed["penetration"] = int(bad.sum())
+        alive = alive[~bad]
+
+    keep = np.zeros(n, bool)
+    keep[alive] = True
+    return PruneResult(keep, removed, failed, depth)

@@ -1,0 +1,302 @@
+"""What a query returns: ranked :class:`Candidate` grasps, a report per retrieved pose, and the outputs
+(candidates.json / candidates.csv / PNG / GLB) and ``explain``.
+
+Every pose the retrieval scored keeps a :class:`PoseReport`: its E^w rank and score, what alignment found,
+what each pruning test removed, the clusters, and the candidates it produced (with their refinement and
+Q, including those the task-based pruning dropped), so ``explain`` can say where and why a pose fell out.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Candidate:
+    """One grasp of the query object.
+
+    Frames: everything is in the query mesh's frame (metres, radians). ``transform`` carries the source
+    pose's object frame onto the query's; ``wrist_pose = transform @ source wrist pose``.
+    """
+
+    rank: int  #: 1-based rank by Q among the kept candidates (0 for dropped ones)
+    grasp_id: str
+    object_id: str
+    object_name: str
+    source_region: str
+    retrieval_rank: int  #: 1-based rank of the source pose by E^w
+    Ew: float
+    transform: np.ndarray  #: (4, 4)
+    wrist_pose: np.ndarray  #: (4, 4)
+    joint_angles: np.ndarray  #: (21,) refined, rad
+    captured_angles: np.ndarray  #: (21,) the source pose's, rad
+    cluster: int  #: cluster index within the pose (-1 when the pose was not clustered)
+    cluster_size: int
+    n_alignments: int  #: surviving alignments of the source pose
+    contact_sites: list  #: site names touching the object after refinement
+    contact_points: np.ndarray  #: (c, 3) on the surface
+    contact_normals: np.ndarray  #: (c, 3) outward
+    pose_contacts_reached: list  #: of the source pose's recorded contact sites, those reached
+    pose_contacts_missed: list
+    max_penetration: float  #: m, deepest skin point after refinement
+    ik_iterations: int
+    ik_residual_start: float  #: m, largest targeted residual before refinement (NaN: nothing targeted)
+    ik_residual_end: float
+    Q: float
+    alphas: np.ndarray  #: (t,) per task direction
+    binding: int  #: task direction attaining Q (-1: no LP)
+    pruned: dict  #: what pruning removed for the source pose (test -> count)
+    dropped: str = ""  #: why task-based pruning dropped it ("" when kept)
+    notes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, np.ndarray):
+                d[k] = v.tolist()
+        for k in ("Ew", "max_penetration", "ik_residual_start", "ik_residual_end", "Q"):
+            d[k] = _finite_or_none(d[k])
+        d["alphas"] = [_finite_or_none(a) for a in d["alphas"]]
+        return d
+
+
+@dataclass
+class PoseReport:
+    """What happened to one library pose in a query."""
+
+    grasp_id: str
+    object_id: str
+    object_name: str
+    region: str
+    retrieval_rank: int  #: 1-based by E^w (0 if it was not scored exactly: pre-filter)
+    E: float
+    Ew: float
+    retrieved: bool  #: among the top params.top_poses passed to alignment
+    alignment: dict = field(default_factory=dict)  #: align stats (pairs found/tested, triangles, ...)
+    pruned: dict = field(default_factory=dict)  #: test -> transforms removed
+    survivors: int = 0
+    clustered: bool = False
+    k: int = 0
+    kl: dict = field(default_factory=dict)
+    cluster_sizes: list = field(default_factory=list)
+    candidates: int = 0
+    dropped: int = 0
+    best_Q: float = float("nan")
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["E"], d["Ew"], d["best_Q"] = (_finite_or_none(d["E"]), _finite_or_none(d["Ew"]),
+                                        _finite_or_none(d["best_Q"]))
+        d["kl"] = {str(k): _finite_or_none(v) for k, v in d["kl"].items()}
+        return d
+
+
+def _finite_or_none(x):
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass
+class QueryResult:
+    """The outcome of one query.
+
+    Attributes
+    ----------
+    candidates : list of Candidate, best Q first (only those kept by task-based pruning)
+    dropped : list of Candidate with Q <= params.min_quality (kept for ``explain``)
+    poses : list of PoseReport, in retrieval order (every pose scored)
+    meta : query metadata: mesh, region, task, params hash and params, seed, timings (s) per stage
+    reason : why there are no candidates ("" when there are)
+    """
+
+    candidates: list
+    dropped: list
+    poses: list
+    meta: dict
+    reason: str = ""
+    shape: object = field(default=None, repr=False)  #: the QueryShape (mesh) for rendering
+    hands: dict = field(default_factory=dict, repr=False)  #: grasp id -> HandModel of its source pose
+
+    def __len__(self) -> int:
+        return len(self.candidates)
+
+    # ------------------------------------------------------------------ tables
+    def to_frame(self):
+        """One row per kept candidate: rank, source, Q, contacts, penetration, wrist position."""
+        import pandas as pd
+
+        rows = []
+        for c in self.candidates:
+            rows.append({
+                "rank": c.rank, "grasp_id": c.grasp_id, "object": c.object_name, "region": c.source_region,
+                "retrieval_rank": c.retrieval_rank, "Ew": c.Ew, "Q": c.Q, "binding": c.binding,
+                "cluster": c.cluster, "cluster_size": c.cluster_size, "n_alignments": c.n_alignments,
+                "n_contacts": len(c.contact_sites), "pose_contacts_reached": len(c.pose_contacts_reached),
+                "pose_contacts_missed": len(c.pose_contacts_missed), "max_penetration": c.max_penetration,
+                "ik_iterations": c.ik_iterations, "ik_residual_end": c.ik_residual_end,
+                "wrist_x": c.wrist_pose[0, 3], "wrist_y": c.wrist_pose[1, 3], "wrist_z": c.wrist_pose[2, 3],
+            })
+        cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "binding", "cluster",
+                "cluster_size", "n_alignments", "n_contacts", "pose_contacts_reached", "pose_contacts_missed",
+                "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z"]
+        return pd.DataFrame(rows, columns=cols)
+
+    def poses_frame(self):
+        """One row per scored pose (the retrieval ranking with what each later stage did)."""
+        import pandas as pd
+
+        rows = []
+        for p in self.poses:
+            rows.append({"retrieval_rank": p.retrieval_rank, "grasp_id": p.grasp_id, "object": p.object_name,
+                         "E": p.E, "Ew": p.Ew, "retrieved": p.retrieved,
+                         "triangles": p.alignment.get("kept", 0), **{f"pruned_{k}": v for k, v in p.pruned.items()},
+                         "survivors": p.survivors, "k": p.k, "candidates": p.candidates, "dropped": p.dropped,
+                         "best_Q": p.best_Q})
+        return pd.DataFrame(rows)
+
+    def to_dict(self) -> dict:
+        return {"format": "grasplib-query", "version": 1, "meta": self.meta, "reason": self.reason,
+                "candidates": [c.to_dict() for c in self.candidates],
+                "dropped": [c.to_dict() for c in self.dropped],
+                "poses": [p.to_dict() for p in self.poses]}
+
+    # ------------------------------------------------------------------ explain
+    def find_pose(self, key: str) -> PoseReport:
+        """The report of a pose by grasp id prefix or source object name (``QueryError`` if ambiguous)."""
+        from ..errors import QueryError
+
+        key = str(key)
+        hits = [p for p in self.poses if p.grasp_id.startswith(key)]
+        if not hits:
+            hits = [p for p in self.poses if p.object_name.lower() == key.lower()]
+        if not hits:
+            hits = [p for p in self.poses if key.lower() in p.object_name.lower()]
+        if len(hits) != 1:
+            names = ", ".join(f"{p.object_name} ({p.grasp_id[:8]})" for p in (hits or self.poses)[:20])
+            raise QueryError(f"pose {key!r} matches {len(hits)} poses of this query; "
+                             f"{'candidates' if hits else 'poses'}: {names}")
+        return hits[0]
+
+    def explain(self, key: str) -> str:
+        """Where and why a pose fell out (or how it fared): retrieval, alignment, pruning, clusters,
+        refinement, Q."""
+        p = self.find_pose(key)
+        n_poses = len(self.poses)
+        top = self.meta.get("params", {}).get("top_poses", "?")
+        lines = [f"pose {p.grasp_id} (grasp of {p.object_name!r}, region {p.region!r})"]
+        rank = f"#{p.retrieval_rank} of {n_poses}" if p.retrieval_rank else "not scored exactly (pre-filter)"
+        lines.append(f"  retrieval: E^w = {p.Ew * 100:.4g} cm (E = {p.E * 100:.4g} cm), rank {rank}; "
+                     + ("passed to alignment" if p.retrieved else f"not in the top {top}: stops here"))
+        if p.retrieved:
+            a = p.alignment
+            lines.append(f"  alignment: {a.get('pairs_found', 0)} feature pairs match an edge of the alignment "
+                         f"triangle, {a.get('pairs_tested', 0)} tested, {a.get('triangles_tested', 0)} test "
+                         f"triangles, {a.get('accepted', 0)} accepted ({a.get('unique', 0)} distinct), "
+                         f"{a.get('kept', 0)} kept")
+            pr = ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in p.pruned.items())
+            lines.append(f"  pruning: removed {pr}; {p.survivors} survive")
+            if p.survivors == 0:
+                lines.append("  -> no transform survived pruning: the pose yields no candidate")
+            elif p.clustered:
+                kl = ", ".join(f"KL({k})={v:.3g}" for k, v in p.kl.items())
+                lines.append(f"  clustering: k = {p.k} ({kl}); cluster sizes {p.cluster_sizes}")
+            else:
+                lines.append(f"  clustering: {p.survivors} alignment(s), not clustered (<= "
+                             f"{self.meta.get('params', {}).get('cluster_min_alignments', '?')}): each goes on")
+            for c in self.candidates + self.dropped:
+                if c.grasp_id != p.grasp_id:
+                    continue
+                state = f"rank {c.rank}" if not c.dropped else f"dropped: {c.dropped}"
+                lines.append(
+                    f"  candidate (cluster {c.cluster}, {c.cluster_size} members): IK {c.ik_iterations} it, "
+                    f"residual {_cm(c.ik_residual_start)} -> {_cm(c.ik_residual_end)} cm; "
+                    f"{len(c.pose_contacts_reached)}/{len(c.pose_contacts_reached) + len(c.pose_contacts_missed)}"
+                    f" recorded contacts reached, {len(c.contact_sites)} sites touching, "
+                    f"penetration {c.max_penetration * 100:.2g} cm; Q = {c.Q:.4g}; {state}")
+        if p.note:
+            lines.append(f"  note: {p.note}")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ files
+    def save(self, out_dir, render: bool = True, n_render: int | None = None) -> dict:
+        """Write candidates.json, candidates.csv, poses.csv and (``render``) a PNG per candidate and a GLB.
+
+        Returns a dict of kind -> path (``"png"`` -> list of paths).
+        """
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = {}
+        p = out / "candidates.json"
+        p.write_text(json.dumps(self.to_dict(), indent=1, default=_json_default))
+        paths["json"] = p
+        p = out / "candidates.csv"
+        self.to_frame().to_csv(p, index=False)
+        paths["csv"] = p
+        p = out / "poses.csv"
+        self.poses_frame().to_csv(p, index=False)
+        paths["poses_csv"] = p
+        if render and self.candidates and self.shape is not None and self.shape.mesh is not None:
+            paths.update(self._render(out, n_render))
+        return paths
+
+    def _render(self, out: Path, n_render: int | None) -> dict:
+        try:
+            from .. import render
+        except ImportError as e:  # render is optional at run time: the tables are the result
+            log.warning("no pictures: grasplib.render unavailable (%s)", e)
+            return {}
+        from ..hand import HandModel
+
+        hands = self.hands
+        cands = self.candidates[: n_render or len(self.candidates)]
+        pngs = []
+        mesh = self.shape.mesh
+        for c in cands:
+            hand = hands.get(c.grasp_id)
+            if not isinstance(hand, HandModel):
+                continue
+            p = out / f"candidate_{c.rank:02d}_{_slug(c.object_name)}.png"
+            render.render_grasp_png(p, hand, c.joint_angles, c.wrist_pose, mesh=mesh,
+                                    contacts=c.contact_sites,
+                                    title=f"#{c.rank}: {c.object_name} grasp, Q = {c.Q:.3g}")
+            pngs.append(p)
+        paths = {"png": pngs}
+        if cands and isinstance(hands.get(cands[0].grasp_id), HandModel):
+            best = cands[0]
+            others = [(c.joint_angles, c.wrist_pose, (0.55, 0.65, 0.9, 0.35)) for c in cands[1:]
+                      if hands.get(c.grasp_id) is hands.get(best.grasp_id)]
+            p = out / "candidates.glb"
+            render.export_grasp_glb(p, hands[best.grasp_id], best.joint_angles, best.wrist_pose, mesh=mesh,
+                                    contacts=best.contact_sites, candidates=others)
+            paths["glb"] = p
+        return paths
+
+
+def _cm(x) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x * 100:.2g}"
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in s)[:40] or "pose"
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return _finite_or_none(o)
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,94 @@
+"""Task-based scoring (paper §10): the tendon LP quality Q of each refined candidate.
+
+A candidate's contacts, after refinement, are the hand's sites within ``params.contact_threshold`` of the
+whole query mesh (or inside it), every one of the 38 sites and not only the pose's recorded contacts: a
+refined finger that came to rest on the object pushes on it. Each contact's point is the nearest surface
+point, its normal the outward face normal there, its Jacobian ``hand.site_jacobian`` in the object frame
+(the candidate's wrist pose maps into it). :func:`grasplib.quality.grasp_quality` does the rest.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Score:
+    """Quality of one candidate.
+
+    Attributes
+    ----------
+    Q : float (0 when the grasp cannot push along some task direction; NaN if the LP failed)
+    alphas : (t,) per-direction largest wrench magnitude
+    binding : index of the direction attaining Q (-1 when there was no LP)
+    sites : (c,) int, contact sites after refinement
+    points, normals : (c, 3) contact points on the surface and outward normals there
+    site_distance : (38,) float, signed distance of every site to the surface (m)
+    max_penetration : float, deepest skin point (m, >= 0)
+    notes : list of str
+    """
+
+    Q: float
+    alphas: np.ndarray
+    binding: int
+    sites: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    site_distance: np.ndarray
+    max_penetration: float
+    notes: list = field(default_factory=list)
+    quality: object = None  #: the full grasplib.quality.QualityResult (None without an LP)
+
+
+def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, params, com) -> list[Score]:
+    """Score a batch of refined candidates.
+
+    Parameters
+    ----------
+    hand : HandModel
+    q : (C, 21) refined joint angles ; wrists : (C, 4, 4) wrist poses in the query's object frame
+    shape : QueryShape (the whole mesh's exact SurfaceQuery is used)
+    task : grasplib.tasks.Task
+    params : Params
+    com : (3,) centre of mass of the query mesh
+
+    Returns
+    -------
+    list of :class:`Score`, one per candidate
+    """
+    from ..quality import grasp_quality
+
+    q = np.atleast_2d(q)
+    C = len(q)
+    if C == 0:
+        return []
+    pos, _ = hand.sites(q, wrists)
+    S = pos.shape[1]
+    sd, closest, _, fnorm = shape.surface.signed_distance(pos.reshape(-1, 3), return_closest=True)
+    sd = sd.reshape(C, S)
+    closest = closest.reshape(C, S, 3)
+    fnorm = fnorm.reshape(C, S, 3)
+    skin, _ = hand.skin(q, wrists)
+    depth = np.maximum(0.0, -shape.signed_distance(skin.reshape(-1, 3), exact=True)).reshape(C, -1).max(1)
+    is_palm = np.asarray(hand.site_is_palm, bool)
+    tendons = hand.tendons
+    out = []
+    for c in range(C):  # one LP per candidate: HiGHS dominates, the loop is not the cost
+        sites = np.flatnonzero(sd[c] <= params.contact_threshold)
+        notes = []
+        if len(sites) == 0:
+            notes.append("no site touches the object after refinement")
+            out.append(Score(0.0, np.zeros(task.n), -1, sites, np.zeros((0, 3)), np.zeros((0, 3)), sd[c],
+                             float(depth[c]), notes))
+            continue
+        J = hand.site_jacobian(q[c], wrists[c], sites=sites)
+        res = grasp_quality(closest[c, sites], fnorm[c, sites], J, tendons, task, params, com=com,
+                            is_palm=is_palm[sites], strict=False)
+        notes.extend(res.notes)
+        out.append(Score(float(res.Q), np.asarray(res.alphas, np.float64), int(res.binding), sites,
+                         closest[c, sites], fnorm[c, sites], sd[c], float(depth[c]), notes, res))
+    return out

@@ -1,0 +1,141 @@
+"""The query object as the query stages see it: oriented points, pair features, trees, distance fields.
+
+One :class:`QueryShape` is built per query (the expensive part, sampling and trees, happens once) and is
+handed to every stage. The oriented points and the features cover the *query region* (the whole object or
+the selected portion, the paper's "partial object"); the mesh, the signed distance and the refinement targets
+always use the *whole* mesh, because a hand may not pass through the part of the object the user left out.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+log = logging.getLogger(__name__)
+
+#: metres: the approximate signed distance looks this far for the nearest surface sample
+FIELD_REACH = 0.04
+
+
+@dataclass(eq=False)
+class QueryShape:
+    """Everything a query stage needs to know about the query object.
+
+    Attributes
+    ----------
+    points, normals : (n, 3) float64, oriented points of the query region (object frame, metres; outward
+        unit normals)
+    features : (F, 3) float64, pair features (d, α·θ1, α·θ2) of the region
+    pairs : (F, 2) int64, indices into ``points`` of each feature's two points
+    mesh : trimesh.Trimesh or None, the whole query mesh (None only in synthetic tests)
+    face_mask : (f,) bool or None, the query region's faces
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    features: np.ndarray
+    pairs: np.ndarray
+    mesh: object = None
+    face_mask: np.ndarray | None = None
+    query_features: object = None  #: the grasplib.indexdata.QueryFeatures the shape was built from, if any
+    whole_points: tuple | None = None  #: (points, normals) of the whole mesh when the region is a part
+    _point_tree: cKDTree | None = field(default=None, repr=False)
+    _feature_tree: cKDTree | None = field(default=None, repr=False)
+    _surface: object = field(default=None, repr=False)
+    _field: object = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self.points = np.ascontiguousarray(self.points, np.float64)
+        self.normals = np.ascontiguousarray(self.normals, np.float64)
+        self.features = np.ascontiguousarray(self.features, np.float64)
+        self.pairs = np.ascontiguousarray(self.pairs, np.int64)
+        if self.points.ndim != 2 or self.points.shape[1] != 3 or self.normals.shape != self.points.shape:
+            raise ValueError(f"points and normals must both be (n, 3), got {self.points.shape} "
+                             f"and {self.normals.shape}")
+        if self.features.ndim != 2 or self.features.shape[1] != 3 or self.pairs.shape != (len(self.features), 2):
+            raise ValueError(f"features must be (F, 3) with pairs (F, 2), got {self.features.shape} "
+                             f"and {self.pairs.shape}")
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points)
+
+    @property
+    def point_tree(self) -> cKDTree:
+        """k-d tree over the region's oriented points (built on first use)."""
+        if self._point_tree is None:
+            self._point_tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
+        return self._point_tree
+
+    @property
+    def feature_tree(self) -> cKDTree:
+        """k-d tree over the region's pair features (reused from the retrieval step when it built one)."""
+        if self._feature_tree is None:
+            tree = getattr(self.query_features, "tree", None)
+            if isinstance(tree, cKDTree) and tree.n == len(self.features):
+                self._feature_tree = tree
+            else:
+                self._feature_tree = cKDTree(self.features, balanced_tree=False, compact_nodes=False)
+        return self._feature_tree
+
+    @property
+    def surface(self):
+        """Exact :class:`grasplib.proximity.SurfaceQuery` on the whole mesh (built on first use)."""
+        if self._surface is None:
+            from ..proximity import SurfaceQuery
+
+            if self.mesh is None:
+                raise ValueError("this QueryShape has no mesh")
+            self._surface = SurfaceQuery(self.mesh)
+        return self._surface
+
+    @property
+    def field(self):
+        """Fast approximate signed distance (:class:`grasplib.proximity.PointField`) on the whole mesh."""
+        if self._field is None:
+            from ..proximity import PointField
+
+            pts, nrm = (self.points, self.normals) if self.whole_points is None else self.whole_points
+            self._field = PointField(pts, nrm, workers=-1)
+        return self._field
+
+    @classmethod
+    def from_mesh(cls, mesh, params, rng: np.random.Generator, face_mask=None) -> "QueryShape":
+        """Sample a query mesh (or the region ``face_mask`` of it) as the index samples its objects.
+
+        Raises :class:`~grasplib.errors.QueryError` when the region is too small to sample.
+        """
+        from ..indexdata import QueryFeatures
+
+        qf = QueryFeatures(mesh, face_mask, params, rng)
+        whole = None
+        if face_mask is not None and not np.all(face_mask):
+            from ..sampling import sample_oriented_points
+
+            op = sample_oriented_points(mesh, params.point_density, rng, normals=params.smooth_normals)
+            whole = (op.points, op.normals)
+        return cls(qf.points, qf.normals, qf.feats, qf.pairs, mesh=mesh, face_mask=face_mask,
+                   query_features=qf, whole_points=whole)
+
+    def signed_distance(self, x: np.ndarray, exact: bool = False) -> np.ndarray:
+        """(n,) signed distance (m, positive outside) of points ``x`` (n, 3) to the whole mesh.
+
+        The approximate field only searches within :data:`FIELD_REACH`; beyond it a point counts as far
+        outside (``+inf``), which is safe for penetration tests since a hand's skin crosses the shallower
+        depths first.
+        """
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        if exact:
+            return np.asarray(self.surface.signed_distance(x), np.float64)
+        return np.asarray(self.field.signed_distance(x, distance_upper_bound=FIELD_REACH), np.float64)
+
+    def nearest_point(self, x: np.ndarray, upper: float = np.inf):
+        """Nearest oriented point of the region to each of ``x`` (n, 3).
+
+        Returns ``(dist (n,), index (n,))``; beyond ``upper`` the distance is ``inf`` and the index is
+        ``n_points`` (scipy's convention), which callers must mask.
+        """
+        return self.point_tree.query(np.asarray(x, np.float64).reshape(-1, 3), k=1,
+                                     distance_upper_bound=upper, workers=-1)

@@ -1,0 +1,320 @@
+"""Pictures of grasps: PNG (matplotlib, Agg) and GLB scenes (trimesh).
+
+The posed hand is drawn from its collision capsules (shaded tubes), its 38 sites as dots (contacts
+highlighted) and the object mesh, all in the frame the wrist pose maps into (the object frame). Large meshes
+are simplified by vertex clustering before plotting so that a figure stays around a second.
+matplotlib and trimesh are imported inside the functions: importing this module is cheap.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["render_grasp_png", "export_glb", "export_grasp_glb", "hand_mesh", "capsule_polygons",
+           "simplify_mesh", "VIEWS"]
+
+#: name -> (elevation, azimuth) in degrees for matplotlib's 3-D axes (object frame, +z up)
+VIEWS = {"front": (12.0, -90.0), "side": (12.0, 0.0), "top": (89.0, -90.0), "iso": (25.0, -55.0),
+         "back": (12.0, 90.0)}
+
+HAND_RGBA = (0.93, 0.75, 0.62, 1.0)
+OBJECT_RGBA = (0.55, 0.65, 0.80, 1.0)
+SITE_RGB = (0.25, 0.25, 0.25)
+CONTACT_RGB = (0.85, 0.1, 0.1)
+
+
+def _mesh_arrays(mesh):
+    """(vertices (n, 3), faces (f, 3)) of a trimesh, an ObjectRecord, or a (vertices, faces) pair."""
+    if mesh is None:
+        return None
+    if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
+        v, f = mesh
+    else:
+        v, f = mesh.vertices, mesh.faces
+    return np.asarray(v, np.float64), np.asarray(f, np.int64)
+
+
+def simplify_mesh(vertices, faces, max_faces: int = 4000):
+    """Vertex-clustering simplification: snap vertices to a grid, merge, drop collapsed faces.
+
+    Parameters
+    ----------
+    vertices : (n, 3) ; faces : (f, 3)
+    max_faces : target upper bound; the grid is refined until the face count is just under it
+
+    Returns
+    -------
+    (vertices (n', 3), faces (f', 3)), unchanged if already small enough.
+    """
+    if len(faces) <= max_faces:
+        return vertices, faces
+    lo = vertices.min(0)
+    extent = float(np.max(vertices.max(0) - lo)) or 1.0
+    best = None
+    for cells in (64, 48, 36, 28, 22, 16, 12):  # fewer cells, fewer faces
+        q = np.floor((vertices - lo) / extent * cells).astype(np.int64)
+        _, cluster, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+        cluster = cluster.ravel()
+        nv = len(counts)
+        centre = np.zeros((nv, 3))
+        np.add.at(centre, cluster, vertices)
+        centre /= counts[:, None]
+        f = cluster[faces]
+        ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+        f = f[ok]
+        best = (centre, f)
+        if len(f) <= max_faces:
+            break
+    return best
+
+
+def capsule_polygons(a, b, r, n_around: int = 12, n_cap: int = 3, n_len: int = 4):
+    """Quads approximating capsules, vectorised over capsules.
+
+    Parameters
+    ----------
+    a, b : (C, 3) axis ends ; r : (C,) radii
+
+    Returns
+    -------
+    quads : (C * Q, 4, 3) polygon corners ; normals : (C * Q, 3) outward normals at the quad centres
+    """
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    r = np.asarray(r, np.float64)
+    u = b - a
+    L = np.linalg.norm(u, axis=1, keepdims=True)
+    u = np.where(L > 1e-12, u / np.maximum(L, 1e-12), [0.0, 1.0, 0.0])
+    ref = np.where(np.abs(u[:, 2:3]) < 0.9, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    e1 = np.cross(ref, u)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(u, e1)
+    phi = np.linspace(0, 2 * np.pi, n_around + 1)
+    # latitude from -pi/2 (pole at a) to +pi/2 (pole at b); the cylinder is rings at latitude 0 between the
+    # caps, cut into n_len pieces so that matplotlib's per-polygon depth sort works on long phalanges
+    lat = np.concatenate([np.linspace(-np.pi / 2, 0, n_cap + 1), np.zeros(n_len - 1),
+                          np.linspace(0, np.pi / 2, n_cap + 1)])
+    end = np.concatenate([np.zeros(n_cap + 1), np.arange(1, n_len) / n_len, np.ones(n_cap + 1)])
+    cl, sl = np.cos(lat), np.sin(lat)
+    # directions (C, n_lat, n_phi, 3)
+    ring = (np.cos(phi)[None, None, :, None] * e1[:, None, None, :]
+            + np.sin(phi)[None, None, :, None] * e2[:, None, None, :])
+    dirs = cl[None, :, None, None] * ring + sl[None, :, None, None] * u[:, None, None, :]
+    centres = a[:, None, None, :] + end[None, :, None, None] * (b - a)[:, None, None, :]
+    pts = centres + r[:, None, None, None] * dirs
+    quads = np.stack([pts[:, :-1, :-1], pts[:, :-1, 1:], pts[:, 1:, 1:], pts[:, 1:, :-1]], axis=3)
+    nrm = dirs[:, :-1, :-1] + dirs[:, :-1, 1:] + dirs[:, 1:, 1:] + dirs[:, 1:, :-1]
+    quads = quads.reshape(-1, 4, 3)
+    nrm = nrm.reshape(-1, 3)
+    n = np.linalg.norm(nrm, axis=1, keepdims=True)
+    keep = n[:, 0] > 1e-9  # the duplicated equator row gives zero-height quads with valid normals; poles are fine
+    return quads[keep], nrm[keep] / n[keep]
+
+
+def _view_vector(elev, azim):
+    e, a = np.deg2rad(elev), np.deg2rad(azim)
+    return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+
+
+def _shade(rgba, normals, eye):
+    """Lambert shading lit from the camera (plus a little from above) so tubes read as round.
+
+    rgba : (4,) or (n, 4) base colours ; normals : (n, 3) ; eye : (3,) unit vector toward the camera
+    """
+    light = eye + np.array([0.0, 0.0, 0.6])
+    light /= np.linalg.norm(light)
+    k = 0.35 + 0.65 * np.abs(normals @ light)
+    out = np.array(np.broadcast_to(np.asarray(rgba, np.float64), (len(normals), 4)))
+    out[:, :3] = np.clip(out[:, :3] * k[:, None], 0, 1)
+    return out
+
+
+def _contact_indices(hand, contacts):
+    if contacts is None:
+        return np.zeros(0, np.int64)
+    return np.array([hand.site_index(c) if isinstance(c, str) else int(c) for c in contacts], np.int64)
+
+
+def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=("front", "side"), title=None,
+                     extra_hands=(), max_faces: int = 3000, dpi: int = 110, show_sites: bool = True):
+    """Draw a posed hand (and optionally an object) in several views side by side, equal axis scale.
+
+    Parameters
+    ----------
+    path : output PNG file
+    hand : HandModel
+    q : (21,) joint angles, rad
+    wrist : (4, 4) hand frame in the object frame, or None (hand frame)
+    mesh : trimesh / ObjectRecord / (vertices, faces), in the object frame, or None
+    contacts : site names or indices to highlight
+    views : names from :data:`VIEWS` or (elev, azim) pairs
+    title : figure title
+    extra_hands : more hands to draw, a sequence of (q, wrist, rgba)
+    max_faces : the mesh is simplified to at most this many faces for plotting
+
+    Returns
+    -------
+    Path of the written file.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    q = np.asarray(q, np.float64)
+    hands = [(q, wrist, HAND_RGBA)] + [(np.asarray(h[0], np.float64), h[1], h[2]) for h in extra_hands]
+    hand_quads, hand_nrm, hand_rgba = [], [], []
+    for hq, hw, rgba in hands:
+        a, b, r = hand.capsules(hq, hw)
+        qd, nm = capsule_polygons(a, b, r)
+        hand_quads.append(qd)
+        hand_nrm.append(nm)
+        hand_rgba.append(np.broadcast_to(np.asarray(rgba, np.float64), (len(qd), 4)))
+    pos, nrm = hand.sites(q, wrist)
+    contact_idx = _contact_indices(hand, contacts)
+
+    tri = tri_nrm = None
+    arrays = _mesh_arrays(mesh)
+    if arrays is not None:
+        v, f = simplify_mesh(*arrays, max_faces=max_faces)
+        tri = v[f]
+        tri_nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        tri_nrm /= np.maximum(np.linalg.norm(tri_nrm, axis=1, keepdims=True), 1e-300)
+
+    all_pts = [x.reshape(-1, 3) for x in hand_quads] + ([tri.reshape(-1, 3)] if tri is not None else [])
+    allp = np.concatenate(all_pts)
+    centre = 0.5 * (allp.min(0) + allp.max(0))
+    half = 0.5 * float(np.max(allp.max(0) - allp.min(0))) * 1.02
+
+    for v in views:
+        if isinstance(v, str) and v not in VIEWS:
+            raise ValueError(f"unknown view {v!r}; views: {', '.join(VIEWS)} or (elev, azim)")
+    views = [VIEWS[v] if isinstance(v, str) else tuple(v) for v in views]
+    fig = plt.figure(figsize=(4.6 * len(views), 4.8), dpi=dpi)
+    for i, (elev, azim) in enumerate(views):
+        ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
+        eye = _view_vector(elev, azim)
+        polys, colours = [], []
+        for qd, nm, rgba in zip(hand_quads, hand_nrm, hand_rgba):
+            polys.append(qd)
+            colours.append(_shade(rgba, nm, eye))
+        if tri is not None:
+            polys.append(tri)
+            colours.append(_shade((*OBJECT_RGBA[:3], 0.55), tri_nrm, eye))
+        # one collection for everything so matplotlib depth-sorts hand and object polygons together
+        verts = [p for block in polys for p in block]
+        coll = Poly3DCollection(verts, facecolors=np.concatenate(colours), edgecolors="none", linewidths=0)
+        ax.add_collection3d(coll)
+        if show_sites:
+            facing = nrm @ eye > -0.2  # fade sites on the far side of the hand
+            is_c = np.zeros(len(pos), bool)
+            is_c[contact_idx] = True
+            for sel, col, size, alpha in ((facing & ~is_c, SITE_RGB, 8, 0.9), (~facing & ~is_c, SITE_RGB, 6, 0.25),
+                                          (is_c, CONTACT_RGB, 30, 1.0)):
+                if sel.any():
+                    p = pos[sel] + 0.002 * nrm[sel]
+                    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=size, c=[col], alpha=alpha, depthshade=False,
+                               zorder=10)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("x", labelpad=-8)
+        ax.set_ylabel("y", labelpad=-8)
+        ax.set_zlabel("z", labelpad=-8)
+        ax.tick_params(labelsize=6, pad=-2)
+        ax.set_title(f"elev {elev:.0f}, azim {azim:.0f}", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    log.info("wrote %s", path)
+    return path
+
+
+def hand_mesh(hand, q, wrist=None, rgba=HAND_RGBA, sections: int = 12):
+    """The posed hand skin as one trimesh (capsules from ``trimesh.creation.capsule``), vertex-coloured."""
+    import trimesh
+
+    a, b, r = hand.capsules(np.asarray(q, np.float64), wrist)
+    parts = []
+    for ai, bi, ri in zip(a, b, r):
+        axis = bi - ai
+        L = float(np.linalg.norm(axis))
+        cap = trimesh.creation.capsule(height=max(L, 1e-9), radius=float(ri), count=[sections, sections])
+        # trimesh's capsule is centred on the origin along +z; turn +z onto the axis and move to its middle
+        T = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / L if L > 1e-12 else [0.0, 0.0, 1.0])
+        T[:3, 3] = 0.5 * (ai + bi)
+        cap.apply_transform(T)
+        parts.append(cap)
+    m = trimesh.util.concatenate(parts)
+    m.visual.vertex_colors = np.tile((np.asarray(rgba) * 255).astype(np.uint8), (len(m.vertices), 1))
+    return m
+
+
+def export_glb(path, parts):
+    """Write a GLB scene.
+
+    Parameters
+    ----------
+    path : output .glb
+    parts : sequence of (name, mesh, rgba): mesh a trimesh / ObjectRecord / (vertices, faces); rgba in [0, 1]
+            (None keeps the mesh's own colours)
+    """
+    import trimesh
+
+    scene = trimesh.Scene()
+    for name, mesh, rgba in parts:
+        if not isinstance(mesh, trimesh.Trimesh):
+            v, f = _mesh_arrays(mesh)
+            mesh = trimesh.Trimesh(v, f, process=False)
+        else:
+            mesh = mesh.copy()
+        if rgba is not None:
+            c = (np.asarray(rgba, np.float64) * 255).astype(np.uint8)
+            mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(c, (len(mesh.vertices), 1)))
+        scene.add_geometry(mesh, node_name=name, geom_name=name)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(scene.export(file_type="glb"))
+    log.info("wrote %s (%d parts)", path, len(parts))
+    return path
+
+
+def export_grasp_glb(path, hand, q, wrist=None, mesh=None, contacts=None, candidates=(), site_radius=0.003):
+    """A GLB of the object, the posed hand and (optionally) more candidate hands.
+
+    Parameters
+    ----------
+    q, wrist : the main hand's pose (``q`` may also be a list of (q, wrist, rgba) to draw only candidates)
+    mesh : the object (object frame), or None
+    contacts : site names or indices shown as small red spheres on the main hand
+    candidates : sequence of (q, wrist, rgba), more hands in the same scene
+    """
+    import trimesh
+
+    parts = []
+    if mesh is not None:
+        parts.append(("object", mesh, OBJECT_RGBA))
+    hands = []
+    if q is not None:
+        hands.append((q, wrist, HAND_RGBA))
+    hands.extend(candidates)
+    for i, (hq, hw, rgba) in enumerate(hands):
+        parts.append((f"hand_{i}", hand_mesh(hand, hq, hw, rgba), None))
+    idx = _contact_indices(hand, contacts)
+    if len(idx) and q is not None:
+        pos = hand.sites(np.asarray(q, np.float64), wrist)[0][idx]
+        ball = trimesh.creation.icosphere(subdivisions=1, radius=site_radius)
+        spheres = trimesh.util.concatenate([ball.copy().apply_translation(p) for p in pos])
+        parts.append(("contacts", spheres, (*CONTACT_RGB, 1.0)))
+    return export_glb(path, parts)

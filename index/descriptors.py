@@ -1,0 +1,105 @@
+"""Library-level pose pre-filter: per-pose descriptors in FAISS and feature cells for exact lower bounds.
+
+A query against a large library should not compute the nearest query feature of every pose feature. Two
+structures, both built here and used by :meth:`grasplib.indexdata.LibraryIndex.score`:
+
+**Descriptor bins (FAISS).** ``B`` bin centres ``c_b`` in feature space (k-means over the pose features).
+Pose ``i``'s descriptor is its weight histogram ``h_ib = Σ_k w_ik [P_ik nearest to c_b] / W_i``. For a query
+with ``D_b`` = distance from ``c_b`` to the nearest query feature, ``E^w_i ≈ Σ_b h_ib D_b``: an inner product,
+so a FAISS ``IndexFlatIP`` over the ``h_i`` (searched with ``−D``) ranks the poses by approximate score.
+The ranking only chooses which poses to score first; it need not be exact (FAISS computes in float32).
+
+**Feature cells (exact bound).** A fixed grid of cubic cells of side ``cell_size`` in feature space; every
+pose feature stores its cell and its distance ``r_k`` to the cell's centre ``c``. By the triangle inequality
+``Dist(P_ik, NN(Q, P_ik)) ≥ Dist(c, NN(Q, c)) − r_k``, so one tree query over the occupied cell centres gives
+a lower bound of every pose's E^w. Poses whose bound is at least the K-th best exact score cannot enter the
+top K and are skipped: the pre-filter returns exactly what exhaustive scoring returns.
+
+The grid does not depend on the library's contents (cell = floor(feature / cell_size)), so an incremental
+build assigns the same cells as a full one. The bins are refit on a full build and kept on incremental ones.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+log = logging.getLogger(__name__)
+
+#: number of descriptor bins (dimension of the FAISS vectors)
+N_BINS = 64
+#: side of a feature cell in metres of feature space (0.2 cm: the bound's slack is at most 0.17 cm)
+CELL_SIZE = 0.002
+#: k-means is trained on at most this many features per bin (FAISS's own recommended maximum is 256)
+_TRAIN_PER_BIN = 256
+
+
+def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS) -> np.ndarray:
+    """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N)), seeded from ``rng``."""
+    import faiss
+
+    feats = np.ascontiguousarray(feats, dtype=np.float64)
+    k = int(min(n_bins, len(feats)))
+    if k == 0:
+        return np.zeros((0, 3))
+    n_train = min(len(feats), k * _TRAIN_PER_BIN)
+    train = feats[rng.choice(len(feats), n_train, replace=False)] if n_train < len(feats) else feats
+    if k == len(train):
+        return train.copy()
+    km = faiss.Kmeans(3, k, niter=25, seed=int(rng.integers(1, 2**31 - 1)), verbose=False)
+    km.train(np.ascontiguousarray(train, dtype=np.float32))
+    return km.centroids.astype(np.float64)
+
+
+def assign_bins(feats: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(N,) int64 index of the nearest bin centre of every feature (exact, k-d tree)."""
+    if len(feats) == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, idx = cKDTree(centres).query(feats, workers=2)
+    return idx.astype(np.int64)
+
+
+def pose_descriptors(feat_bin: np.ndarray, weights: np.ndarray, offsets: np.ndarray, W: np.ndarray,
+                     n_bins: int) -> np.ndarray:
+    """(D, B) float32 weight histograms ``h_ib`` (rows sum to 1; uniform weights where W_i = 0)."""
+    offsets = np.asarray(offsets, dtype=np.int64)
+    counts = np.diff(offsets)
+    D = len(counts)
+    pose_of_row = np.repeat(np.arange(D), counts)
+    # a pose without weight is scored with uniform weights (grasplib.matching), so describe it that way
+    zero = W <= 0
+    w = np.where(zero[pose_of_row], 1.0, weights)
+    norm = np.where(zero, counts, W).astype(np.float64)
+    h = np.bincount(pose_of_row * n_bins + feat_bin, weights=w, minlength=D * n_bins).reshape(D, n_bins)
+    h /= np.maximum(norm, 1e-300)[:, None]
+    return h.astype(np.float32)
+
+
+def faiss_ip_bytes(desc: np.ndarray) -> np.ndarray:
+    """A FAISS IndexFlatIP over the (D, B) descriptors, serialised to a uint8 array for storage."""
+    import faiss
+
+    index = faiss.IndexFlatIP(desc.shape[1])
+    if len(desc):
+        index.add(np.ascontiguousarray(desc, dtype=np.float32))
+    return np.asarray(faiss.serialize_index(index), dtype=np.uint8)
+
+
+def feature_cells(feats: np.ndarray, cell_size: float = CELL_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grid cells of the pose features.
+
+    Returns
+    -------
+    centres : (M, 3) float64, centre of every occupied cell
+    feat_cell : (N,) int64, cell of every feature
+    feat_cell_dist : (N,) float64, distance of every feature to its cell's centre (<= cell_size·√3/2)
+    """
+    if len(feats) == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0)
+    keys = np.floor(feats / cell_size).astype(np.int64)
+    uniq, feat_cell = np.unique(keys, axis=0, return_inverse=True)
+    centres = (uniq + 0.5) * cell_size
+    feat_cell = feat_cell.ravel().astype(np.int64)
+    feat_cell_dist = np.linalg.norm(feats - centres[feat_cell], axis=1)
+    return centres, feat_cell, feat_cell_dist

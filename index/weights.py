@@ -1,0 +1,140 @@
+"""Match-count weights of pose features (paper §5, Eqs. 4-8; register A5, A6, A7).
+
+For pose ``i`` with features ``P_ik`` (rows ``offsets[i]:offsets[i+1]`` of the concatenated ``(N, 3)`` array):
+
+- ``ε_i = eps_fraction × max_{k,l} Dist(P_ik − P_il)`` (A5), used in numerator and denominator alike;
+- numerator ``num_ik = matchCount(Q_i, P_ik)``: object features of pose ``i``'s own object *region* within
+  ``ε_i`` (strictly). A7 (both points of a pair in the region) holds by construction: the region's features
+  are drawn from points sampled on the region only;
+- denominator ``den_ik = Σ_{j≠i} matchCount(P_j, P_ik)``, i.e. every pose feature of the library within
+  ``ε_i`` minus those of pose ``i`` itself (its own count includes the feature itself);
+- ``w_ik = num_ik / (den_ik + denominator_smoothing)`` (A6) and ``W_i = Σ_k w_ik`` (Eq. 4).
+
+Counts are integers and exact (k-d tree range counts, ``grasplib.matching.match_counts``), so an
+incremental build that adds or removes poses changes existing denominators by exact integer deltas and
+equals a full rebuild.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from grasplib.matching import feature_tree, match_counts, rows_of, segment_sums
+
+log = logging.getLogger(__name__)
+
+#: elements of the (B, n, n) pairwise-distance blocks computed at once (memory ~ 32 bytes each)
+_BLOCK = 2_000_000
+
+
+def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """ε of every pose and the within-pose match count of every feature.
+
+    Poses with the same feature count are processed together as ``(B, n, n)`` distance blocks, so the
+    Python loop runs over distinct sizes and blocks, not over poses.
+
+    Parameters
+    ----------
+    feats : (N, 3) float64 concatenated pose features
+    offsets : (D + 1,) int64
+    fraction : params.eps_fraction
+
+    Returns
+    -------
+    eps : (D,) float64, metres: fraction × the largest distance between two features of the pose
+    own : (N,) int64, features of the same pose at Dist < ε_i, the feature itself included
+    """
+    offsets = np.asarray(offsets, dtype=np.int64)
+    counts = np.diff(offsets)
+    eps = np.zeros(len(counts))
+    own = np.zeros(len(feats), dtype=np.int64)
+    for n in np.unique(counts):
+        if n == 0:
+            continue
+        poses = np.flatnonzero(counts == n)
+        per = max(1, _BLOCK // int(n * n))
+        for s in range(0, len(poses), per):
+            b = poses[s:s + per]
+            rows = offsets[b][:, None] + np.arange(n)  # (B, n)
+            x = feats[rows]  # (B, n, 3)
+            diff = x[:, :, None, :] - x[:, None, :, :]
+            dist = np.sqrt(np.einsum("bijk,bijk->bij", diff, diff))
+            e = fraction * dist.max(axis=(1, 2))
+            eps[b] = e
+            own[rows] = np.count_nonzero(dist < e[:, None, None], axis=2)
+    return eps, own
+
+
+def row_eps(eps: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(N,) the ε of the pose owning each feature row."""
+    return np.repeat(eps, np.diff(np.asarray(offsets, dtype=np.int64)))
+
+
+def numerators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, pose_region: np.ndarray,
+               region_feats, poses=None) -> np.ndarray:
+    """matchCount(Q_region(i), P_ik) for the features of the given poses.
+
+    Parameters
+    ----------
+    feats : (N, 3) ; offsets : (D + 1,) ; eps : (D,)
+    pose_region : (D,) int, index of pose i's object region in ``region_feats``
+    region_feats : sequence or mapping int -> (n_r, 3) float64 region feature sets (or a callable r -> array)
+    poses : optional (p,) int, compute only these poses' rows (others are returned as 0)
+
+    Returns
+    -------
+    (N,) int64
+    """
+    offsets = np.asarray(offsets, dtype=np.int64)
+    num = np.zeros(len(feats), dtype=np.int64)
+    poses = np.arange(len(offsets) - 1) if poses is None else np.asarray(poses, dtype=np.int64)
+    pose_region = np.asarray(pose_region, dtype=np.int64)
+    for r in np.unique(pose_region[poses]):
+        sel = poses[pose_region[poses] == r]
+        rows = rows_of(offsets, sel)
+        q = region_feats(int(r)) if callable(region_feats) else region_feats[int(r)]
+        if len(q) == 0 or len(rows) == 0:
+            continue
+        num[rows] = match_counts(feature_tree(q), feats[rows], np.repeat(eps[sel], np.diff(offsets)[sel]))
+    return num
+
+
+def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """Σ_{j≠i} matchCount(P_j, P_ik) for every row: one tree over all pose features, minus own-pose counts."""
+    if len(feats) == 0:
+        return np.zeros(0, dtype=np.int64)
+    total = match_counts(feature_tree(feats), feats, row_eps(eps, offsets))
+    return _non_negative(total - own)
+
+
+def counts_against(other_feats: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
+    """(N,) int64: how many rows of ``other_feats`` lie within each row's ε (0 when there are none)."""
+    if len(other_feats) == 0 or len(feats) == 0:
+        return np.zeros(len(feats), dtype=np.int64)
+    return match_counts(feature_tree(other_feats), feats, eps_rows)
+
+
+def weights_from_counts(num: np.ndarray, den: np.ndarray, offsets: np.ndarray,
+                        smoothing: float) -> tuple[np.ndarray, np.ndarray]:
+    """w_ik = num / (den + smoothing) (Eq. 5 with A6) and W_i = Σ_k w_ik (Eq. 4).
+
+    Returns
+    -------
+    w : (N,) float64 ; W : (D,) float64
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = num.astype(np.float64) / (den.astype(np.float64) + float(smoothing))
+    # smoothing = 0 and den = 0 is 0/0 or x/0: such a feature is unique in the library; cap it rather than inf
+    bad = ~np.isfinite(w)
+    if bad.any():
+        w[bad] = num[bad].astype(np.float64)
+    return w, segment_sums(w, offsets)
+
+
+def _non_negative(den: np.ndarray) -> np.ndarray:
+    neg = den < 0
+    if neg.any():  # only possible if a tree and a brute-force distance round differently right at ε
+        log.warning("%d denominator counts rounded below zero; clamped to 0", int(neg.sum()))
+        den = np.maximum(den, 0)
+    return den

@@ -1,0 +1,643 @@
+"""Authoring grasps: place the hand on an object and close it, as GraspIt's autograsp does.
+
+:func:`author_grasp` takes the hand, an object mesh, an approach (a target point on or in the object, the
+direction the palm faces and the direction the fingers point) and a starting posture, and returns joint
+angles, a wrist pose and a report:
+
+1. **Place.** The hand, in the posture's preshape, is oriented so its palmar +z is the approach direction and
+   its distal +y the finger direction; it slides along the approach line through the target point (the palm
+   centre, the mean of the palm sites, stays on that line) until its skin first comes within
+   :attr:`AuthorSettings.palm_gap` of the object.
+2. **Close.** Each finger (then the thumb) closes along the posture's closing rates (coupled joint ratios) in
+   steps of :attr:`AuthorSettings.step`; the first contact of a segment is located by bisection. As in
+   GraspIt, a contact on a segment stops the joints that move that segment (its own and the proximal ones),
+   while the more distal joints keep closing; a joint also stops at its limit. Obstacles are the object, the
+   palm, and for the thumb the already-closed fingers.
+3. **Resolve.** Any skin point left deeper than :attr:`AuthorSettings.penetration_tol` inside the object
+   backs its finger off along the closing path; a palm that penetrates moves the wrist back along the
+   approach.
+
+Contact tests are vectorised: every closing phase evaluates the whole path of a finger (all steps, all of
+its skin points) in one batched forward-kinematics call and one k-d tree query against dense oriented
+samples of the object (:class:`grasplib.proximity.PointField`, one field per closed part of a compound mesh,
+the minimum taken so overlapping parts act as their union). The final contacts and penetration are measured
+exactly with :class:`grasplib.proximity.SurfaceQuery`, per part likewise. Everything is deterministic.
+
+:func:`write_authored_capture` writes the result as a ``grasplib-capture`` JSON (capture_system
+``grasplib-author``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from grasplib.errors import CaptureError, GrasplibError
+from grasplib.params import DEFAULT, Params
+
+log = logging.getLogger(__name__)
+
+__all__ = ["POSTURES", "Posture", "AuthorSettings", "AuthorReport", "ObjectDistance", "author_grasp",
+           "hand_orientation", "write_authored_capture", "contact_summary"]
+
+DEG = np.pi / 180.0
+FINGERS = ("index", "middle", "ring", "little")
+
+
+class AuthorError(GrasplibError):
+    """An authoring request cannot be carried out (bad approach, unknown posture, hand misses the object)."""
+
+
+# ---------------------------------------------------------------------------------------------------------
+# postures
+# ---------------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Posture:
+    """A starting posture and how it closes.
+
+    Attributes
+    ----------
+    name : str
+    preshape : {dof name: degrees}; unlisted DOF are 0
+    closing : {dof name: relative rate}; a joint moves ``rate * step`` per step (sign = direction)
+    description : str
+    """
+
+    name: str
+    preshape: dict
+    closing: dict
+    description: str = ""
+
+
+def _fingers(mcp: float, pip: float, dip: float) -> dict:
+    return {f"{f}_{j}": r for f in FINGERS for j, r in (("mcp_flex", mcp), ("pip_flex", pip), ("dip_flex", dip))}
+
+
+def _spread(index: float, middle: float, ring: float, little: float) -> dict:
+    # positive = adduction (ulnar for the middle finger); a spread hand abducts index, ring and little
+    return {"index_mcp_add": index, "middle_mcp_add": middle, "ring_mcp_add": ring, "little_mcp_add": little}
+
+
+POSTURES: dict[str, Posture] = {
+    "power_cylinder": Posture(
+        "power_cylinder",
+        preshape={**_spread(3, 0, -3, -6), "thumb_cmc_flex": 0, "thumb_cmc_add": -35, "thumb_mcp_flex": 5},
+        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.6},
+        description="fingers wrap a cylinder side by side; the thumb opposes them around the body"),
+    "power_sphere": Posture(
+        "power_sphere",
+        preshape={**_spread(-12, -2, 8, 14), "thumb_cmc_flex": -5, "thumb_cmc_add": -40, "thumb_mcp_flex": 5},
+        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.7},
+        description="fingers spread over a ball; the thumb opposes them"),
+    "flat": Posture(
+        "flat",
+        preshape={**_spread(0, 0, 0, 0), "thumb_cmc_flex": -10, "thumb_cmc_add": -50},
+        closing={**_fingers(1.0, 0.25, 0.15), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6,
+                 "thumb_ip_flex": 0.4},
+        description="flat fingers under a slab, the thumb pressing on its other face"),
+    "lateral": Posture(
+        "lateral",
+        preshape={**_spread(2, 0, -2, -4), "thumb_cmc_flex": -5, "thumb_cmc_add": -10, "thumb_mcp_flex": 0},
+        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_add": -1.0, "thumb_mcp_flex": 0.3, "thumb_ip_flex": 0.2},
+        description="fingers wrap a slim object; the thumb lies along its main axis instead of opposing"),
+    "cone": Posture(
+        "cone",
+        preshape={**_spread(-10, -1, 8, 14), "thumb_cmc_flex": -5, "thumb_cmc_add": -40, "thumb_mcp_flex": 10,
+                  **{f"{f}_dip_flex": 15 for f in FINGERS}},
+        closing={**_fingers(1.0, 0.8, 0.9), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.7},
+        description="fingers converge over a tapering object (a bulb held by its globe)"),
+}
+
+
+@dataclass(frozen=True)
+class AuthorSettings:
+    """Tunables of the authoring tool (not of the paper's algorithm, hence not in :class:`Params`).
+
+    Lengths in metres, angles in radians.
+    """
+
+    step: float = 1.0 * DEG  #: joint step per closing increment (times the posture's rate)
+    bisections: int = 6  #: halvings of a step to locate a first contact
+    contact_gap: float = 0.0008  #: a segment touches when a skin point is this close to an obstacle
+    palm_gap: float = 0.0015  #: the approach stops when the skin is this far from the object
+    approach_step: float = 0.004  #: coarse step of the approach search
+    penetration_tol: float = 0.001  #: skin deeper than this inside the object is backed off
+    self_clearance: float = 0.002  #: skin closer than this to another segment's capsule at the start is ignored
+    skin_spacing: float = 0.004  #: spacing of the dense skin used for collision
+    sample_density: float = 1.0e6  #: oriented samples per m^2 on the object for the fast distance field
+
+
+@dataclass
+class AuthorReport:
+    """What authoring did.
+
+    Attributes
+    ----------
+    posture : str
+    contact_sites : list of site names within ``Params.contact_threshold`` of the surface (or inside)
+    max_penetration : float, m, deepest skin point inside the object (exact distance)
+    palm_distance : float, m, closest palm skin point to the object
+    fingers : {finger: status}, e.g. "contact: distal", "limit", "clear"
+    backoff : {finger: radians backed off} where penetration was resolved
+    wrist_retreat : float, m, how far the wrist moved back to clear the palm
+    fingertip_distance : {finger: m}, exact distance of each fingertip site to the object
+    """
+
+    posture: str
+    contact_sites: list = field(default_factory=list)
+    max_penetration: float = 0.0
+    palm_distance: float = float("inf")
+    fingers: dict = field(default_factory=dict)
+    backoff: dict = field(default_factory=dict)
+    wrist_retreat: float = 0.0
+    fingertip_distance: dict = field(default_factory=dict)
+
+    @property
+    def n_contacts(self) -> int:
+        return len(self.contact_sites)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["n_contacts"] = self.n_contacts
+        return d
+
+
+# ---------------------------------------------------------------------------------------------------------
+# distance to the object
+# ---------------------------------------------------------------------------------------------------------
+
+def _closed_parts(mesh):
+    """The mesh's connected parts when it is several closed pieces (a compound); else ``[mesh]``."""
+    try:
+        parts = mesh.split(only_watertight=False)
+    except (ValueError, ImportError):  # split needs a graph backend; a single part is always valid
+        return [mesh]
+    if len(parts) > 1 and all(p.is_watertight for p in parts):
+        return list(parts)
+    return [mesh]
+
+
+class ObjectDistance:
+    """Signed distance to an object (positive outside), fast (sampled) and exact, union of closed parts.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, metres, object frame
+    sample_density : oriented samples per m^2 for the fast field
+    bound : m, the fast field's search radius: points farther from every sample read ``+inf`` (the closing
+        loop moves skin by millimetres per step, so it never needs deeper penetration than this)
+    """
+
+    def __init__(self, mesh, sample_density: float = AuthorSettings.sample_density, bound: float = 0.015):
+        from grasplib.proximity import PointField, SurfaceQuery
+        from grasplib.sampling import sample_oriented_points
+
+        self.mesh = mesh
+        self.parts = _closed_parts(mesh)
+        rng = np.random.default_rng(0)  # fixed: the field must not depend on the caller's randomness
+        self._fields = []
+        for p in self.parts:
+            pts = sample_oriented_points(p, sample_density, rng, normals="face")
+            self._fields.append(PointField(pts.points, pts.normals))
+        self._exact = [SurfaceQuery(p) for p in self.parts]
+        self.spacing = 1.0 / np.sqrt(sample_density)
+        self.bound = bound  # beyond it a point is far (reported +inf): keeps the k-d tree searches short
+
+    def fast(self, x: np.ndarray) -> np.ndarray:
+        """(...,) approximate signed distance of points (..., 3); ``+inf`` beyond :attr:`bound`.
+
+        From the nearest oriented sample q (normal n) at distance r: inside (``(x − q)·n < −r/2``) the
+        normal offset ``(x − q)·n``; outside ``max((x − q)·n, r − spacing/2)``, because beside a convex edge
+        the normal offset is near 0 however far the point is, while r over-estimates by at most the spacing.
+        """
+        x = np.asarray(x, np.float64)
+        flat = x.reshape(-1, 3)
+        sd = np.full(len(flat), np.inf)
+        for f in self._fields:
+            r, i = f.nearest(flat, distance_upper_bound=self.bound)
+            found = i < len(f)
+            ic = np.where(found, i, 0)
+            dot = np.einsum("ij,ij->i", flat - f.points[ic], f.normals[ic])
+            outside = dot >= -0.5 * r
+            d = np.where(outside, np.maximum(dot, r - 0.5 * self.spacing), dot)
+            np.minimum(sd, np.where(found, d, np.inf), out=sd)
+        return sd.reshape(x.shape[:-1])
+
+    def exact(self, x: np.ndarray) -> np.ndarray:
+        """(...,) exact signed distance of points (..., 3) (min over closed parts)."""
+        x = np.asarray(x, np.float64)
+        flat = x.reshape(-1, 3)
+        sd = np.full(len(flat), np.inf)
+        for q in self._exact:
+            np.minimum(sd, q.signed_distance(flat), out=sd)
+        return sd.reshape(x.shape[:-1])
+
+
+def _segment_distance(x, a, b) -> np.ndarray:
+    """Distance from points x (..., 3) to segments [a, b] (broadcast)."""
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
+    s = np.clip(np.sum((x - a) * ab, axis=-1) / denom, 0.0, 1.0)
+    return np.linalg.norm(x - (a + s[..., None] * ab), axis=-1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# hand structure, derived from the model's public arrays
+# ---------------------------------------------------------------------------------------------------------
+
+class _HandChains:
+    """Fingers as subtrees of the palm: which DOF, segments, skin points and capsules belong to each."""
+
+    def __init__(self, hand, skin_spacing: float):
+        from grasplib.hand import HandModel
+
+        d = hand.definition
+        d["skin"] = dict(d.get("skin", {}), spacing=float(skin_spacing))
+        self.hand = hand
+        self.dense = HandModel.from_definition(d)  # same kinematics and sites, denser skin for collision
+        parent = np.asarray(hand.segment_parent)
+        S = len(parent)
+        top = np.arange(S)
+        for g in range(S):  # the palm's child each segment hangs from (palm itself: -1)
+            h = g
+            while h >= 0 and parent[h] != 0:
+                h = parent[h]
+            top[g] = h if g != 0 else -1
+        anc = np.eye(S, dtype=bool)
+        for g in range(S):
+            h = parent[g]
+            while h >= 0:
+                anc[g, h] = True
+                h = parent[h]
+        self.ancestors = anc  # anc[g, h]: h is g or proximal to g
+        self.seg_dof = anc[:, np.asarray(hand.dof_segment)]  # (S, 21): DOF j moves segment g
+        names = hand.segment_names
+        self.finger_of_segment = {g: names[top[g]].split("_")[0] for g in range(1, S)}
+        self.fingers = []
+        for root in sorted(set(top[1:].tolist())):
+            fname = names[root].split("_")[0]
+            segs = np.flatnonzero(top == root)
+            self.fingers.append((fname, segs))
+        self.skin_seg = np.asarray(self.dense.skin_segment)
+        self.cap_seg = np.asarray(hand.capsule_segment)
+
+    def finger_names(self):
+        return [f for f, _ in self.fingers]
+
+    def segments(self, finger: str) -> np.ndarray:
+        return dict(self.fingers)[finger]
+
+    def dofs(self, finger: str) -> np.ndarray:
+        return np.flatnonzero(self.seg_dof[self.segments(finger)].any(axis=0))
+
+
+def hand_orientation(approach, finger) -> np.ndarray:
+    """(3, 3) rotation of the hand frame in the object frame: +z along ``approach``, +y toward ``finger``.
+
+    Raises
+    ------
+    AuthorError
+        zero or parallel directions.
+    """
+    z = np.asarray(approach, np.float64)
+    y = np.asarray(finger, np.float64)
+    if z.shape != (3,) or y.shape != (3,) or not np.all(np.isfinite(z)) or not np.all(np.isfinite(y)):
+        raise AuthorError(f"approach and finger directions must be 3 finite numbers, got {approach}, {finger}")
+    nz = np.linalg.norm(z)
+    if nz == 0:
+        raise AuthorError("approach direction is zero")
+    z = z / nz
+    y = y - (y @ z) * z
+    ny = np.linalg.norm(y)
+    if ny < 1e-6:
+        raise AuthorError(f"finger direction {list(finger)} is parallel to the approach {list(approach)}")
+    y = y / ny
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# authoring
+# ---------------------------------------------------------------------------------------------------------
+
+def _posture_vectors(hand, posture: Posture) -> tuple[np.ndarray, np.ndarray]:
+    q0 = np.zeros(hand.n_dof)
+    rate = np.zeros(hand.n_dof)
+    for k, v in posture.preshape.items():
+        q0[hand.dof_index(k)] = float(v) * DEG
+    for k, v in posture.closing.items():
+        rate[hand.dof_index(k)] = float(v)
+    return hand.clip(q0), rate
+
+
+def _place(ch: _HandChains, dist: ObjectDistance, q0, R, point, s: AuthorSettings, ignore=None):
+    """Wrist pose with the hand slid along the approach until its skin is ``palm_gap`` from the object.
+
+    ``ignore`` : (K,) bool, skin points that do not stop the approach (the thumb, opened afterwards).
+    """
+    hand = ch.dense
+    z = R[:, 2]
+    palm_sites = np.flatnonzero(hand.site_is_palm)
+    centre_h = hand.sites(q0)[0][palm_sites].mean(axis=0)
+    skin_h = hand.skin(q0)[0]  # (K, 3) in the hand frame
+    if ignore is not None:
+        skin_h = skin_h[~ignore]
+    skin_o = skin_h @ R.T  # rotated, not yet translated
+    # start far enough back that no skin point can be near the object
+    reach = float(np.max(np.linalg.norm(skin_h - centre_h, axis=1)))
+    start = float(np.max(dist.mesh.extents)) + reach + 0.02
+    base = np.asarray(point, np.float64) - R @ centre_h - start * z  # wrist position at travel 0
+    travel = np.arange(0.0, 2 * start, s.approach_step)
+    pts = base + skin_o[None] + travel[:, None, None] * z  # (n, K, 3)
+    md = dist.fast(pts).min(axis=1)
+    hit = np.flatnonzero(md <= s.palm_gap)
+    if len(hit) == 0:
+        raise AuthorError(f"the hand never reaches the object along approach {np.round(z, 3).tolist()} through "
+                          f"{np.round(point, 4).tolist()}")
+    k = int(hit[0])
+    if k == 0:
+        raise AuthorError("the hand starts inside the object: move the target point or the approach")
+    lo, hi = travel[k - 1], travel[k]
+    for _ in range(12):  # bisection on the travel to ~1 um
+        mid = 0.5 * (lo + hi)
+        if dist.fast(base + skin_o + mid * z).min() <= s.palm_gap:
+            hi = mid
+        else:
+            lo = mid
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = base + lo * z
+    return T
+
+
+def _open_clear(ch: _HandChains, dist: ObjectDistance, q, rate, wrist, finger: str, s: AuthorSettings, lim):
+    """Open a finger (against its closing rates) until its skin is clear of the object; None if it cannot."""
+    segs = ch.segments(finger)
+    pts = np.isin(ch.skin_seg, segs)
+    dofs = ch.seg_dof[segs].any(axis=0)
+    r = np.where(dofs, rate * s.step, 0.0)
+    fr = np.arange(0, 121, dtype=np.float64)
+    Q = np.clip(q - fr[:, None] * r, lim[:, 0], lim[:, 1])
+    md = dist.fast(ch.dense.skin(Q, wrist)[0][:, pts]).min(axis=1)
+    ok = np.flatnonzero(md > s.palm_gap)
+    return None if len(ok) == 0 else Q[int(ok[0])]
+
+
+class _Obstacles:
+    """Distance of a finger's skin points to everything it may not pass through, along a path of poses."""
+
+    def __init__(self, ch: _HandChains, dist: ObjectDistance, finger: str, q_start, wrist,
+                 other_segments: np.ndarray, s: AuthorSettings):
+        self.ch, self.dist, self.s = ch, dist, s
+        segs = ch.segments(finger)
+        self.pt_idx = np.flatnonzero(np.isin(ch.skin_seg, segs))
+        self.pt_seg = ch.skin_seg[self.pt_idx]
+        self.segs = segs
+        self.caps = np.flatnonzero(np.isin(ch.cap_seg, other_segments))
+        self.wrist = wrist
+        self.q_other = np.asarray(q_start, np.float64)  # the other segments' capsules stay where they are now
+        if len(self.caps):
+            a, b, r = ch.hand.capsules(self.q_other, wrist)
+            self.cap_a, self.cap_b, self.cap_r = a[self.caps], b[self.caps], r[self.caps]
+            d0 = self._self_distance(ch.dense.skin(q_start, wrist)[0][self.pt_idx][None])[0]
+            self.self_ok = d0 > s.self_clearance  # points already against another segment never stop it
+        else:
+            self.self_ok = np.zeros(len(self.pt_idx), bool)
+
+    def _self_distance(self, pts):
+        d = _segment_distance(pts[..., None, :], self.cap_a, self.cap_b) - self.cap_r
+        return d.min(axis=-1)
+
+    def _eval_points(self, pts):
+        """Object distance (n, P) of skin points (n, P, 3) and the minimum obstacle distance per segment (n, S_f)."""
+        sd = self.dist.fast(pts)
+        obst = sd
+        if len(self.caps) and self.self_ok.any():
+            ds = self._self_distance(pts)
+            obst = np.where(self.self_ok, np.minimum(sd, ds), sd)
+        seg_min = np.stack([obst[:, self.pt_seg == g].min(axis=1) for g in self.segs], axis=1)
+        return sd, seg_min
+
+
+def _skin_pts(ch, Q, wrist):
+    return ch.dense.skin(Q, wrist)[0]
+
+
+def _close_finger(ch: _HandChains, obst: _Obstacles, q, rate, s: AuthorSettings, lim):
+    """Close one finger from q along ``rate``; returns (q, status)."""
+    finger_dofs = np.flatnonzero(ch.seg_dof[obst.segs].any(axis=0))
+    active = np.zeros(len(q), bool)
+    active[finger_dofs] = rate[finger_dofs] != 0
+    touched: set[int] = set()
+    status = "clear"
+    for _phase in range(8):
+        if not active.any():
+            break
+        r = np.where(active, rate * s.step, 0.0)
+        # steps until each active joint reaches its limit in its direction of motion
+        room = np.where(r > 0, lim[:, 1] - q, np.where(r < 0, q - lim[:, 0], np.inf))
+        n_j = np.where(active, np.ceil(room / np.maximum(np.abs(r), 1e-12)), 0)
+        n = int(n_j[active].max()) if active.any() else 0
+        if n <= 0:
+            status = status if touched else "limit"
+            break
+        steps = np.arange(1, n + 1, dtype=np.float64)
+        Q = np.clip(q + steps[:, None] * r, lim[:, 0], lim[:, 1])
+        pts = _skin_pts(ch, Q, obst.wrist)[:, obst.pt_idx]
+        _, seg_min = obst._eval_points(pts)
+        hit = np.flatnonzero((seg_min <= s.contact_gap).any(axis=1))
+        if len(hit) == 0:
+            q = Q[-1]
+            if not touched:
+                status = "limit"
+            break
+        k = int(hit[0])
+        prev = q if k == 0 else Q[k - 1]
+        nxt = Q[k]
+        lo, hi = 0.0, 1.0
+        for _ in range(s.bisections):
+            mid = 0.5 * (lo + hi)
+            qm = prev + mid * (nxt - prev)
+            _, sm = obst._eval_points(_skin_pts(ch, qm[None], obst.wrist)[:, obst.pt_idx])
+            if (sm <= s.contact_gap).any():
+                hi = mid
+            else:
+                lo = mid
+        q = prev + hi * (nxt - prev)
+        _, sm = obst._eval_points(_skin_pts(ch, q[None], obst.wrist)[:, obst.pt_idx])
+        new = {int(obst.segs[i]) for i in np.flatnonzero(sm[0] <= s.contact_gap)}
+        touched |= new
+        for g in new:
+            active &= ~ch.seg_dof[g]
+        # joints at their limits stop too
+        at_lim = ((r > 0) & (q >= lim[:, 1] - 1e-9)) | ((r < 0) & (q <= lim[:, 0] + 1e-9))
+        active &= ~at_lim
+        status = "contact: " + ", ".join(sorted(ch.hand.segment_names[g].split("_", 1)[1] for g in touched))
+    return q, status
+
+
+def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Posture = "power_cylinder",
+                 params: Params | None = None, settings: AuthorSettings | None = None,
+                 distance: ObjectDistance | None = None):
+    """Author a grasp: place the hand along an approach and close it onto the object.
+
+    Parameters
+    ----------
+    hand : grasplib.hand.HandModel
+    mesh : trimesh.Trimesh, metres, object frame
+    palm_position : (3,) target point (m, object frame); the palm centre travels along the approach line
+        through it, so a point inside the object (e.g. on its axis) aims the palm at that point
+    approach : (3,) direction the palm faces, toward the object (the hand's +z); at the touch point the
+        object's outward normal is about ``-approach``
+    finger : (3,) direction the fingers point (the hand's +y), made orthogonal to ``approach``
+    posture : a name in :data:`POSTURES` or a :class:`Posture`
+    params : grasplib Params (``contact_threshold`` decides which sites count as contacts)
+    settings : AuthorSettings
+    distance : a prebuilt :class:`ObjectDistance` of ``mesh`` (reuse it when authoring several grasps)
+
+    Returns
+    -------
+    q : (21,) float64 joint angles, rad
+    wrist : (4, 4) float64 hand frame in the object frame
+    report : AuthorReport
+    """
+    params = params or DEFAULT
+    s = settings or AuthorSettings()
+    if isinstance(posture, str):
+        if posture not in POSTURES:
+            raise AuthorError(f"unknown posture {posture!r} (known: {', '.join(POSTURES)})")
+        posture = POSTURES[posture]
+    point = np.asarray(palm_position, np.float64)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise AuthorError(f"palm position must be 3 finite numbers (m), got {palm_position}")
+    R = hand_orientation(approach, finger)
+    dist = distance or ObjectDistance(mesh, s.sample_density)
+    ch = _HandChains(hand, s.skin_spacing)
+    lim = np.asarray(hand.limits, np.float64)
+    q, rate = _posture_vectors(hand, posture)
+    # the thumb, often abducted out of the palm's plane, does not stop the approach: it opens out of the way
+    thumb = "thumb" if "thumb" in ch.finger_names() else None
+    ignore = np.isin(ch.skin_seg, ch.segments(thumb)) if thumb else None
+    wrist = _place(ch, dist, q, R, point, s, ignore=ignore)
+    if thumb:
+        q_open = _open_clear(ch, dist, q, rate, wrist, thumb, s, lim)
+        if q_open is None:  # the thumb cannot clear: approach with it
+            wrist = _place(ch, dist, q, R, point, s)
+        else:
+            q = q_open
+    report = AuthorReport(posture=posture.name)
+
+    order = [f for f in ch.finger_names() if f != "thumb"] + [f for f in ch.finger_names() if f == "thumb"]
+    palm_seg = np.array([0])
+    parent = np.asarray(hand.segment_parent)
+    closed = []
+    for fname in order:
+        # fingers avoid the palm; the thumb avoids the middle and distal phalanges of the fingers closed before
+        # it (not the palm or proximal phalanges, which the thenar eminence rests against in opposition)
+        others = np.array(closed, np.int64) if fname == "thumb" else palm_seg
+        obst = _Obstacles(ch, dist, fname, q, wrist, others, s)
+        q, status = _close_finger(ch, obst, q, rate, s, lim)
+        report.fingers[fname] = status
+        closed.extend(int(g) for g in ch.segments(fname) if parent[g] != 0)
+
+    q, wrist = _resolve_penetration(ch, dist, q, rate, wrist, R[:, 2], s, lim, report)
+    _measure(hand, ch, dist, q, wrist, params, report)
+    log.info("authored %s: %d contacts, max penetration %.2f mm, fingers %s", posture.name, report.n_contacts,
+             1e3 * report.max_penetration, report.fingers)
+    return q, wrist, report
+
+
+def _resolve_penetration(ch, dist, q, rate, wrist, z, s, lim, report):
+    """Back fingers off along their closing path, and the wrist along the approach, until clear."""
+    seg_of_pt = ch.skin_seg
+    for _ in range(4):
+        sd = dist.exact(_skin_pts(ch, q[None], wrist)[0])
+        depth = np.maximum(0.0, -sd)
+        if depth.max() <= s.penetration_tol:
+            break
+        palm_pts = seg_of_pt == 0
+        if depth[palm_pts].max(initial=0.0) > s.penetration_tol:
+            back = float(depth[palm_pts].max()) - 0.5 * s.penetration_tol
+            wrist = wrist.copy()
+            wrist[:3, 3] -= back * z
+            report.wrist_retreat += back
+            continue
+        for fname in ch.finger_names():
+            segs = ch.segments(fname)
+            pts = np.isin(seg_of_pt, segs)
+            if depth[pts].max(initial=0.0) <= s.penetration_tol:
+                continue
+            dofs = ch.seg_dof[segs].any(axis=0)
+            r = np.where(dofs, rate * s.step, 0.0)
+            if not np.any(r):
+                continue
+            # back off in quarter steps along the closing path, all candidates in one batch
+            fr = np.arange(1, 161, dtype=np.float64) * 0.25
+            Q = np.clip(q - fr[:, None] * r, lim[:, 0], lim[:, 1])
+            P = _skin_pts(ch, Q, wrist)[:, pts]
+            ok = np.flatnonzero(np.maximum(0.0, -dist.fast(P)).max(axis=1) <= 0.5 * s.penetration_tol)
+            k = int(ok[0]) if len(ok) else len(fr) - 1
+            report.backoff[fname] = report.backoff.get(fname, 0.0) + float(fr[k] * s.step)
+            q = Q[k]
+    return q, wrist
+
+
+def _measure(hand, ch, dist, q, wrist, params, report):
+    sd_skin = dist.exact(_skin_pts(ch, q[None], wrist)[0])
+    report.max_penetration = float(max(0.0, -sd_skin.min()))
+    palm = ch.skin_seg == 0
+    report.palm_distance = float(sd_skin[palm].min()) if palm.any() else float("inf")
+    pos, _ = hand.sites(q, wrist)
+    sd_sites = dist.exact(pos)
+    report.contact_sites = [hand.site_names[i] for i in np.flatnonzero(sd_sites <= params.contact_threshold)]
+    for f in ch.finger_names():
+        name = f"{f}_distal_2"
+        if name in hand.site_names:
+            report.fingertip_distance[f] = float(sd_sites[hand.site_index(name)])
+
+
+def contact_summary(hand, dist: ObjectDistance, q, wrist, params: Params | None = None) -> dict:
+    """Plausibility numbers of a grasp (exact distances): contacts, penetration, unused fingertips.
+
+    Returns
+    -------
+    dict with ``n_contacts``, ``contact_sites`` (names), ``max_penetration`` (m, of the skin),
+    ``fingertip_distance`` ({finger: m}) and ``unused_fingertip_max`` (m, the farthest fingertip whose
+    finger has no contact; 0 when every finger touches).
+    """
+    params = params or DEFAULT
+    ch = _HandChains(hand, AuthorSettings.skin_spacing)
+    report = AuthorReport(posture="")
+    _measure(hand, ch, dist, np.asarray(q, np.float64), np.asarray(wrist, np.float64), params, report)
+    touching = {n.split("_")[0] for n in report.contact_sites}
+    unused = [d for f, d in report.fingertip_distance.items() if f not in touching]
+    return {"n_contacts": report.n_contacts, "contact_sites": report.contact_sites,
+            "max_penetration": report.max_penetration, "fingertip_distance": report.fingertip_distance,
+            "unused_fingertip_max": float(max(unused)) if unused else 0.0}
+
+
+def write_authored_capture(path, hand, q, wrist, date: str = "", subject: str = "authored") -> Path:
+    """Write an authored grasp as a ``grasplib-capture`` JSON (one frame; object at the origin).
+
+    Parameters
+    ----------
+    path : output file
+    hand : HandModel (its ``name`` and DOF order go into the file)
+    q : (21,) rad ; wrist : (4, 4), hand frame in the object frame (= capture frame)
+    date : ISO date; pass a fixed one for reproducible datasets
+    """
+    from .capture import write_capture_json
+
+    q = np.asarray(q, np.float64)
+    wrist = np.asarray(wrist, np.float64)
+    if q.shape != (hand.n_dof,) or wrist.shape != (4, 4):
+        raise CaptureError(f"authored grasp must be q ({hand.n_dof},) and wrist (4, 4), got {q.shape}, "
+                           f"{wrist.shape}", path=str(path))
+    # rounded so the file is stable across platforms (1e-6 deg, 1e-9 m)
+    return write_capture_json(path, np.round(q / DEG, 6) * DEG, hand.dof_names, wrist, angle_units="deg",
+                              length_units="m", hand=hand.name, capture_system="grasplib-author",
+                              subject=subject, date=date, object=np.eye(4))

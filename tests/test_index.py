@@ -1,0 +1,148 @@
+"""Index build: ε, match counts and weights against brute force; incremental == full; determinism;
+pre-filter exactness; a pose ranks its own object first."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from grasplib.indexdata import LibraryIndex, QueryFeatures
+from grasplib.params import Params
+from index import descriptors, synthetic
+from index.build import compute_index
+from index.features import pose_feature_sets
+
+#: coarse sampling keeps the tests fast: 2 points and 10 features per cm²
+FAST = Params(point_density=2e4, feature_density=1e5)
+
+
+def _lib(n_poses, n_objects, seed=0, contacts=(5, 10)):
+    rng = np.random.default_rng(seed)
+    objs = synthetic.random_objects(n_objects, rng)
+    return synthetic.synthetic_poses(n_poses, objs, rng, contacts=contacts)
+
+
+def _compute(lib, params=FAST, old=None, keep=None, seed=0):
+    keep = range(len(lib["grasp_ids"])) if keep is None else keep
+    pick = lambda k: [lib[k][i] for i in keep]  # noqa: E731
+    src = synthetic.region_source_for(lib["objects"], params, seed=seed)
+    return compute_index(pick("grasp_ids"), pick("object_ids"), pick("regions"), pick("points"),
+                         pick("normals"), src, params, old=old), src
+
+
+def _brute_weights(lib, src, params):
+    feats, _, offsets = pose_feature_sets(lib["points"], lib["normals"], params.alpha)
+    P = [feats[offsets[i]:offsets[i + 1]] for i in range(len(offsets) - 1)]
+    dist = lambda a, b: np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))  # noqa: E731
+    eps = np.array([params.eps_fraction * dist(p, p).max() for p in P])
+    num, den = [], []
+    for i, p in enumerate(P):
+        q = src(lib["object_ids"][i], lib["regions"][i]).feats
+        num.append((dist(p, q) < eps[i]).sum(1))
+        den.append(sum((dist(p, P[j]) < eps[i]).sum(1) for j in range(len(P)) if j != i))
+    num, den = np.concatenate(num), np.concatenate(den)
+    w = num / (den + params.denominator_smoothing)
+    W = np.array([w[offsets[i]:offsets[i + 1]].sum() for i in range(len(P))])
+    return eps, num, den, w, W
+
+
+def test_weights_match_brute_force():
+    lib = _lib(7, 3)
+    (arrays, meta, report), src = _compute(lib)
+    eps, num, den, w, W = _brute_weights(lib, src, FAST)
+    np.testing.assert_allclose(arrays["eps"], eps, rtol=1e-12)
+    np.testing.assert_array_equal(arrays["numerator"], num)
+    np.testing.assert_array_equal(arrays["denominator"], den)
+    np.testing.assert_allclose(arrays["weights"], w, rtol=1e-12)
+    np.testing.assert_allclose(arrays["W"], W, rtol=1e-12)
+    assert num.sum() > 0 and den.sum() > 0  # the case is not trivial
+    assert report.mode == "full" and meta["n_poses"] == 7
+
+
+def test_pose_features_both_orders():
+    lib = _lib(3, 1)
+    feats, pairs, offsets = pose_feature_sets(lib["points"], lib["normals"], 0.01)
+    m = len(lib["points"][0])
+    assert offsets[1] == m * (m - 1)
+    f0, p0 = feats[:offsets[1]], pairs[:offsets[1]]
+    swap = {tuple(p): k for k, p in enumerate(p0.tolist())}
+    for k, (i, j) in enumerate(p0.tolist()):
+        np.testing.assert_allclose(f0[swap[(j, i)]], f0[k][[0, 2, 1]], atol=1e-15)
+
+
+@pytest.mark.parametrize("change", ["add", "remove", "both"])
+def test_incremental_equals_full(change):
+    lib = _lib(24, 4, seed=3)
+    n = len(lib["grasp_ids"])
+    old_keep = {"add": range(n - 1), "remove": range(n), "both": range(2, n)}[change]
+    new_keep = {"add": range(n), "remove": range(n - 2), "both": list(range(4, n)) + [0, 1]}[change]
+    (old_arrays, old_meta, _), _ = _compute(lib, keep=old_keep)
+    (inc, inc_meta, rep), _ = _compute(lib, keep=new_keep, old=(old_arrays, old_meta))
+    (full, _, _), _ = _compute(lib, keep=new_keep)
+    assert rep.mode == "incremental"
+    for name in ("eps", "numerator", "denominator", "pose_feats", "pose_offsets", "cell_centres", "feat_cell"):
+        np.testing.assert_array_equal(inc[name], full[name], err_msg=name)
+    np.testing.assert_allclose(inc["weights"], full["weights"], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(inc["W"], full["W"], rtol=1e-12, atol=0)
+
+
+def test_incremental_ignored_when_params_change():
+    lib = _lib(10, 2)
+    (old_arrays, old_meta, _), _ = _compute(lib, keep=range(9))
+    p2 = FAST.replace(eps_fraction=0.2)
+    (_, _, rep), _ = _compute(lib, params=p2, old=(old_arrays, old_meta))
+    assert rep.mode == "full"
+
+
+def test_deterministic():
+    lib = _lib(8, 3, seed=5)
+    (a1, _, _), _ = _compute(lib)
+    (a2, _, _), _ = _compute(lib)
+    for k in a1:
+        np.testing.assert_array_equal(a1[k], a2[k], err_msg=k)
+
+
+def test_own_object_ranks_first():
+    """Sphere poses against sphere and box objects of other sizes: each pose's own object scores best."""
+    from index.synthetic import primitive
+    rng = np.random.default_rng(7)
+    objs = [("sphere3", primitive("sphere", 0.03)), ("box3", primitive("box", 0.03)),
+            ("sphere6", primitive("sphere", 0.06)), ("cyl2", primitive("cylinder", 0.02))]
+    lib = synthetic.synthetic_poses(8, objs, rng, contacts=(10, 14))
+    params = Params(point_density=1e5, feature_density=1e6)
+    (arrays, meta, _), src = _compute(lib, params=params)
+    index = LibraryIndex(arrays, meta)
+    for oid in lib["objects"]:
+        df = index.score(src(oid, "whole"))
+        # the best poses are the ones of this object, for both E^w and E
+        assert df["object_id"].iloc[0] == oid
+        own = df[df.object_id == oid]
+        assert own.index.max() < len(own) + 1  # own poses are (almost) all at the top
+
+
+def test_prefilter_returns_exhaustive_top_k():
+    lib = _lib(500, 12, seed=11, contacts=(6, 14))
+    (arrays, meta, _), src = _compute(lib)
+    index = LibraryIndex(arrays, meta)
+    assert index.has_prefilter
+    rng = np.random.default_rng(2)
+    for name, mesh in synthetic.random_objects(3, rng, sizes=(0.025, 0.05)):
+        q = QueryFeatures(mesh, None, FAST, rng)
+        full = index.score(q)
+        for top in (1, 5, 20):
+            pre = index.score(q, top=top, prefilter=True)
+            assert pre.attrs["prefilter"]
+            np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:top])
+            np.testing.assert_allclose(pre["Ew"], full["Ew"].to_numpy()[:top], rtol=1e-12)
+        # the bound is a true lower bound of every pose's exact score
+        lb = index.lower_bounds(q.tree)
+        ew = full.sort_values("pose")["Ew"].to_numpy()
+        assert np.all(lb <= ew * (1 + 1e-12))
+
+
+def test_descriptors_rows_sum_to_one():
+    lib = _lib(20, 3)
+    (arrays, meta, _), _ = _compute(lib)
+    np.testing.assert_allclose(arrays["descriptors"].sum(1), 1, rtol=1e-5)
+    assert arrays["faiss_index"].dtype == np.uint8
+    c, fc, fd = descriptors.feature_cells(arrays["pose_feats"])
+    assert np.all(fd <= descriptors.CELL_SIZE * np.sqrt(3) / 2 + 1e-15)

@@ -1,0 +1,135 @@
+"""Exact closest points and signed distance (SurfaceQuery), approximate PointField."""
+import numpy as np
+import pytest
+import trimesh
+
+from grasplib.geometry import random_rotation
+from grasplib.mesh import clean_mesh, load_mesh
+from grasplib.proximity import PointField, SurfaceQuery, closest_point_on_triangles
+from grasplib.sampling import sample_oriented_points
+
+
+def _brute(mesh, x):
+    """Brute force: the exact distance to every triangle, minimised."""
+    T = mesh.triangles
+    out = np.empty(len(x))
+    for k, p in enumerate(x):
+        q, _, _ = closest_point_on_triangles(np.broadcast_to(p, (len(T), 3)), T[:, 0], T[:, 1], T[:, 2])
+        out[k] = np.linalg.norm(q - p, axis=1).min()
+    return out
+
+
+def test_point_triangle_regions():
+    a, b, c = np.array([[0.0, 0, 0]]), np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]])
+    cases = [([0.2, 0.2, 1], [0.2, 0.2, 0], 0), ([-1, -1, 0], [0, 0, 0], 1), ([2, -0.5, 0], [1, 0, 0], 2),
+             ([-0.1, 3, 0.5], [0, 1, 0], 3), ([0.5, -1, 0], [0.5, 0, 0], 4), ([1, 1, 0], [0.5, 0.5, 0], 5),
+             ([-1, 0.5, 0], [0, 0.5, 0], 6)]
+    for p, q_exp, feat in cases:
+        q, bary, f = closest_point_on_triangles(np.array([p], float), a, b, c)
+        assert np.allclose(q, [q_exp]) and f[0] == feat
+        assert np.allclose(bary @ np.vstack([a, b, c]), q)
+
+
+def test_closest_point_brute_force(rng):
+    # an irregular mesh with very different face sizes
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=10)
+    mesh = trimesh.Trimesh(mesh.vertices + rng.normal(size=mesh.vertices.shape) * 0.003, mesh.faces)
+    sq = SurfaceQuery(mesh)
+    x = rng.uniform(-0.15, 0.15, (300, 3))
+    x[:100] = mesh.sample(100) + rng.normal(size=(100, 3)) * 0.002
+    q, d, f, n = sq.closest(x)
+    assert np.allclose(d, _brute(mesh, x), atol=1e-14)
+    assert np.allclose(np.linalg.norm(q - x, axis=1), d)
+    # the reported face holds the closest point
+    T = mesh.triangles[f]
+    q2, _, _ = closest_point_on_triangles(x, T[:, 0], T[:, 1], T[:, 2])
+    assert np.allclose(q2, q)
+    assert np.allclose(n, mesh.face_normals[f])
+
+
+def test_signed_distance_closed_box(rng):
+    box = trimesh.creation.box(extents=(0.1, 0.06, 0.04))
+    sq = SurfaceQuery(box)
+    x = rng.uniform(-0.08, 0.08, (5000, 3))
+    sd = sq.signed_distance(x)
+    half = np.array([0.05, 0.03, 0.02])
+    inside = np.all(np.abs(x) < half, axis=1)
+    assert np.array_equal(sd < 0, inside)
+    # analytic box distance
+    qd = np.abs(x) - half
+    exact = np.linalg.norm(np.maximum(qd, 0), axis=1) + np.minimum(qd.max(axis=1), 0)
+    assert np.allclose(sd, exact, atol=1e-12)
+    # points diagonally off corners and edges (vertex / edge pseudo-normals)
+    corner = np.array([[0.06, 0.04, 0.03], [0.049, 0.029, 0.019], [0.06, 0.04, 0.0], [0.049, 0.029, 0.0]])
+    s = sq.signed_distance(corner)
+    assert s[0] > 0 and s[1] < 0 and s[2] > 0 and s[3] < 0
+
+
+def test_signed_distance_open_cylinder_wall(rng):
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=48)
+    walls = cyl.faces[np.abs(cyl.face_normals[:, 2]) < 0.5]
+    mesh, rep = clean_mesh(cyl.vertices, walls)
+    assert not rep.watertight
+    sq = SurfaceQuery(mesh)
+    ang = rng.uniform(0, 2 * np.pi, 2000)
+    z = rng.uniform(-0.045, 0.045, 2000)
+    r = rng.uniform(0.026, 0.034, 2000)
+    x = np.stack([r * np.cos(ang), r * np.sin(ang), z], 1)
+    sd = sq.signed_distance(x)
+    ring = 0.03 * np.cos(np.pi / 48)  # the polygon's inradius: the wall lies between it and 0.03
+    clear = (r < ring - 1e-4) | (r > 0.03 + 1e-4)
+    assert np.array_equal((sd > 0)[clear], (r > 0.03)[clear])
+
+
+def test_rigid_invariance_and_seams(rng):
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    R = random_rotation(rng)
+    t = rng.standard_normal(3) * 0.1
+    m2 = trimesh.Trimesh(m.vertices @ R.T + t, m.faces, process=False)
+    x = rng.uniform(-0.06, 0.06, (2000, 3))
+    sd1 = SurfaceQuery(m).signed_distance(x)
+    sd2 = SurfaceQuery(m2).signed_distance(x @ R.T + t)
+    assert np.allclose(sd1, sd2, atol=1e-12)
+    # a fully unmerged copy (every face its own vertices) gives the same signs: topology is merged
+    v = m.vertices[m.faces].reshape(-1, 3)
+    split = trimesh.Trimesh(v, np.arange(len(v)).reshape(-1, 3), process=False)
+    assert np.allclose(SurfaceQuery(split).signed_distance(x), sd1, atol=1e-12)
+    inside_sure = np.linalg.norm(x, axis=1) < 0.035
+    outside_sure = np.linalg.norm(x, axis=1) > 0.0401
+    assert np.all(sd1[inside_sure] < 0) and np.all(sd1[outside_sure] > 0)
+
+
+def test_return_closest_and_validation():
+    box = trimesh.creation.box()
+    sq = SurfaceQuery(box)
+    sd, q, f, n = sq.signed_distance(np.array([[0.0, 0, 2.0]]), return_closest=True)
+    assert np.isclose(sd[0], 1.5) and np.allclose(q, [[0, 0, 0.5]]) and np.allclose(n, [[0, 0, 1]])
+    assert sq.signed_distance(np.zeros((0, 3))).shape == (0,)
+    with pytest.raises(ValueError):
+        sq.closest(np.zeros((3, 2)))
+
+
+def test_point_field_approximates(rng):
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    pts = sample_oriented_points(s, 1e6, rng)
+    pf = PointField(pts.points, pts.normals)
+    x = rng.normal(size=(2000, 3))
+    x = x / np.linalg.norm(x, axis=1, keepdims=True) * rng.uniform(0.04, 0.06, (2000, 1))
+    sd = pf.signed_distance(x)
+    exact = SurfaceQuery(s).signed_distance(x)
+    assert np.percentile(np.abs(sd - exact), 95) < 5e-4
+    d, i = pf.nearest(x[:5])
+    assert np.allclose(d, np.linalg.norm(pts.points[i] - x[:5], axis=1))
+    d, i = pf.nearest(np.array([[1.0, 0, 0]]), distance_upper_bound=0.01)
+    assert np.isinf(d[0]) and i[0] == len(pf)
+    assert np.isinf(pf.signed_distance(np.array([[1.0, 0, 0]]), distance_upper_bound=0.01)[0])
+
+
+def test_ycb_scan_brute_force(ycb_dir, rng):
+    m, _ = load_mesh(ycb_dir / "011_banana" / "textured.obj")
+    sq = SurfaceQuery(m)
+    x = m.sample(40) + rng.normal(size=(40, 3)) * 0.005
+    x = np.vstack([x, m.bounds[0] + rng.random((20, 3)) * (m.bounds[1] - m.bounds[0])])
+    assert np.allclose(sq.closest(x)[1], _brute(m, x), atol=1e-14)
+    if m.is_watertight:
+        assert np.array_equal(sq.signed_distance(x) < 0, m.contains(x))
