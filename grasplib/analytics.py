@@ -143,10 +143,17 @@ class SimilarityResult:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
+        from matplotlib.colors import LogNorm
+
         M = (self.Ew if which == "Ew" else self.E) * 100.0
         n_r, n_c = M.shape
-        fig, ax = plt.subplots(figsize=(2.5 + 0.32 * n_c, 1.8 + 0.3 * n_r))
-        im = ax.imshow(M.to_numpy(), cmap="gray", aspect="auto", interpolation="nearest")
+        fig, ax = plt.subplots(figsize=(3.5 + 0.32 * n_c, 2.2 + 0.3 * n_r))
+        vals = M.to_numpy()
+        pos = vals[np.isfinite(vals) & (vals > 0)]
+        # distances span orders of magnitude (own pose ~0.05 cm, others up to several cm): a log scale
+        # keeps the near-diagonal structure visible
+        norm = LogNorm(vmin=pos.min(), vmax=pos.max()) if len(pos) and pos.max() > pos.min() else None
+        im = ax.imshow(vals, cmap="gray", norm=norm, aspect="auto", interpolation="nearest")
         ax.set_xticks(range(n_c))
         ax.set_xticklabels(M.columns, rotation=70, ha="right", fontsize=7)
         ax.set_yticks(range(n_r))
@@ -161,8 +168,8 @@ class SimilarityResult:
             for c in cols:
                 ax.add_patch(plt.Rectangle((c - 0.5, i - 0.5), 1, 1, fill=False, ec="tab:orange", lw=1.0))
         title = "E^w (Eq. 3, weighted)" if which == "Ew" else "E (Eq. 1, unweighted)"
-        ax.set_title(f"{title}: darker = closer; orange = own pose", fontsize=9)
-        fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label="cm")
+        ax.set_title(f"{title}\ndarker = closer, orange = own pose", fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, label="cm (log scale)")
         fig.tight_layout()
         fig.savefig(path, dpi=120)
         plt.close(fig)

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 __all__ = [
     "quat_to_matrix", "matrix_to_quat", "quat_normalize", "pose_matrix", "pose_parts", "invert_rigid",
     "transform_points", "transform_vectors", "is_rigid", "random_rotation", "random_rigid", "kabsch",
-    "angle_between", "rotation_angle", "skew",
+    "angle_between", "rotation_angle", "skew", "axis_angle_matrix", "quat_multiply",
 ]
 
 
@@ -237,3 +237,29 @@ def skew(v) -> np.ndarray:
     return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
                      np.stack([v[..., 2], z, -v[..., 0]], -1),
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def axis_angle_matrix(axis, angle) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of ``angle`` radians about ``axis`` (``(..., 3)``, normalised here;
+    right-hand rule)."""
+    axis = _as_float(axis)
+    angle = _as_float(angle)
+    n = np.linalg.norm(axis, axis=-1, keepdims=True)
+    if np.any(n == 0):
+        raise ValueError("rotation axis must be non-zero")
+    rotvec = axis / n * angle[..., None]
+    shape = rotvec.shape[:-1]
+    return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(shape + (3, 3))
+
+
+def quat_multiply(q1, q2) -> np.ndarray:
+    """Hamilton product ``q1 ⊗ q2`` of [w, x, y, z] quaternions (``(..., 4)``, broadcast): the rotation
+    ``q2`` followed by ``q1``, i.e. ``quat_to_matrix(q1 ⊗ q2) == quat_to_matrix(q1) @ quat_to_matrix(q2)``."""
+    a = _as_float(q1)
+    b = _as_float(q2)
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)

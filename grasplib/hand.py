@@ -231,6 +231,9 @@ class HandModel:
 
         spacing = float(d.get("skin", {}).get("spacing", 0.01))
         self._skin_seg, self._skin_pos, self._skin_nrm = self._build_skin(spacing)
+        self._skin_groups = [(g, np.flatnonzero(self._skin_seg == g)) for g in np.unique(self._skin_seg)]
+        for a in (self._skin_seg, self._skin_pos, self._skin_nrm):
+            a.setflags(write=False)
 
     def _build_skin(self, spacing: float):
         """Points on every capsule's surface, spaced about ``spacing`` m, minus those buried in another capsule
@@ -433,8 +436,11 @@ class HandModel:
         N = R.shape[0]
         p = np.empty((N, len(seg), 3))
         n = None if nrm is None else np.empty((N, len(seg), 3))
-        for g in np.unique(seg):
-            idx = np.flatnonzero(seg == g)
+        if seg is self._skin_seg:
+            groups = self._skin_groups
+        else:
+            groups = [(g, np.flatnonzero(seg == g)) for g in np.unique(seg)]
+        for g, idx in groups:
             Rg = R[:, g]
             p[:, idx] = np.swapaxes(Rg @ pos[idx].T, 1, 2) + t[:, g, None, :]
             if n is not None:

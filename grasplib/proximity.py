@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SurfaceQuery", "PointField", "closest_point_on_triangles"]
+__all__ = ["SurfaceQuery", "PointField", "VoxelField", "closest_point_on_triangles"]
 
 # feature codes returned by closest_point_on_triangles
 FACE = 0
@@ -168,7 +168,9 @@ class SurfaceQuery:
         self._sites = np.concatenate(sites)
         self._site_face = np.concatenate(owner)
         # a sub-triangle's radius is its face's radius / s
-        self._h = float((radius / s).max())
+        rho = radius / s  # covering radius of each face by its sites
+        self._site_rho = rho[self._site_face]
+        self._h = float(rho.max())
         self._tree = cKDTree(self._sites)
 
     def _pseudo_normals(self) -> None:
@@ -211,18 +213,26 @@ class SurfaceQuery:
         self._face_eid = eid.reshape(-1, 3)
 
     def _exact_min(self, x: np.ndarray, owner: np.ndarray, faces: np.ndarray, n: int):
-        """Best of candidate (query ``owner``, face) pairs: per query the exact closest point.
+        """Per query ``0..n-1``, the exact closest point over its candidate (``owner``, face) pairs.
 
-        ``owner`` is sorted and covers every query in ``0..n-1``.
+        Queries without a candidate get an infinite distance.
         """
         t = self.tris[faces]
-        q, bary, feat = closest_point_on_triangles(x[owner], t[:, 0], t[:, 1], t[:, 2])
-        r = x[owner] - q
+        xo = x[owner]
+        q, bary, feat = closest_point_on_triangles(xo, t[:, 0], t[:, 1], t[:, 2])
+        r = xo - q
         d2 = np.einsum("ij,ij->i", r, r)
         # per-owner argmin: sort by (owner, d2) and take each owner's first row
         order = np.lexsort((d2, owner))
-        first = order[np.searchsorted(owner[order], np.arange(n))]
-        return q[first], np.sqrt(d2[first]), faces[first], bary[first], feat[first]
+        grp, first = np.unique(owner[order], return_index=True)
+        rows = order[first]
+        qq = np.zeros((n, 3))
+        dd = np.full(n, np.inf)
+        ff = np.zeros(n, np.int64)
+        bb = np.zeros((n, 3))
+        ft = np.zeros(n, np.int8)
+        qq[grp], dd[grp], ff[grp], bb[grp], ft[grp] = q[rows], np.sqrt(d2[rows]), faces[rows], bary[rows], feat[rows]
+        return qq, dd, ff, bb, ft
 
     def _query(self, x: np.ndarray, budget: int = 1 << 20):
         """Exact closest points: k nearest sites first, then a ball query for the uncertified ones."""
@@ -253,8 +263,8 @@ class SurfaceQuery:
         if len(todo):
             log.debug("SurfaceQuery: %d of %d queries need a ball search", len(todo), n)
             # every face closer than u has a site within u + h: the ball holds all competitors
-            radii = dist[todo] * (1 + 1e-9) + self._h * (1 + 1e-9) + 1e-12
-            lists = self._tree.query_ball_point(x[todo], radii)
+            slack = 1e-9 * (1.0 + dist[todo]) + 1e-12
+            lists = self._tree.query_ball_point(x[todo], dist[todo] + self._h + slack)
             lengths = np.fromiter((len(li) for li in lists), np.int64, len(lists))
             start = 0
             while start < len(todo):
@@ -264,7 +274,13 @@ class SurfaceQuery:
                 sel = todo[start:stop]
                 sites = np.concatenate([np.asarray(li, np.int64) for li in lists[start:stop]])
                 owner = np.repeat(np.arange(len(sel)), lengths[start:stop])
-                res = self._exact_min(x[sel], owner, self._site_face[sites], len(sel))
+                # a face can beat u only if one of its sites is within u + (its own covering radius)
+                rel = x[sel][owner] - self._sites[sites]
+                lower = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - self._site_rho[sites]
+                keep = lower < dist[sel][owner] + slack[start:stop][owner]
+                fid = self._site_face[sites[keep]]
+                key = np.unique(owner[keep] * len(self.faces) + fid)  # one evaluation per (query, face)
+                res = self._exact_min(x[sel], key // len(self.faces), key % len(self.faces), len(sel))
                 better = res[1] < dist[sel]
                 for o, r in zip(out, res):
                     o[sel[better]] = r[better]
@@ -397,3 +413,78 @@ class PointField:
         ic = np.where(found, i, 0)
         sd = np.einsum("...j,...j->...", x - self.points[ic], self.normals[ic])
         return np.where(found, sd, np.inf)
+
+
+class VoxelField:
+    """Very fast approximate signed distance from oriented samples: a narrow-band voxel lookup.
+
+    Every voxel within ``band`` of a sample stores the sample nearest its centre; a query point takes the
+    sample of its voxel ``q`` and returns ``(x − q)·n_q`` (as :class:`PointField`, but with the sample nearest
+    the voxel centre rather than the point: on a curved surface of radius ρ the extra error is about
+    ``δ²/(2ρ)`` for a tangential offset δ ≤ ``cell·√3/2``; flat regions are exact). One gather per point,
+    no tree search: tens of nanoseconds a point.
+
+    Voxels farther than ``band`` from every sample store only a side: the connected regions of far voxels
+    touching the grid's border are outside (``+inf``), enclosed ones inside (``-band``, meaning "at least
+    ``band`` deep"). Points outside the grid are ``+inf``. An open mesh has no enclosed region: all far
+    voxels are outside.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) oriented samples (metres, unit outward normals)
+    cell : voxel edge, metres (default 2.5 mm)
+    band : half-width of the band of exact-sample voxels, metres (default 1.5 cm); choose it larger than
+        the penetration depths you need to measure
+    max_cells : refuse grids larger than this (memory: 4 bytes a cell)
+    """
+
+    def __init__(self, points, normals, cell: float = 0.0025, band: float = 0.015, max_cells: int = 1 << 26):
+        from scipy import ndimage
+
+        p = np.asarray(points, np.float64)
+        nn = np.asarray(normals, np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or nn.shape != p.shape or len(p) == 0:
+            raise ValueError(f"VoxelField needs non-empty (n, 3) points and normals, got {p.shape}, {nn.shape}")
+        if not (cell > 0 and band > 0):
+            raise ValueError(f"cell and band must be positive, got {cell}, {band}")
+        self.points, self.normals, self.cell, self.band = p, nn, float(cell), float(band)
+        margin = band + 2 * cell
+        self.origin = p.min(axis=0) - margin
+        dims = np.ceil((p.max(axis=0) + margin - self.origin) / cell).astype(np.int64) + 1
+        if int(np.prod(dims)) > max_cells:
+            raise ValueError(f"VoxelField grid {dims.tolist()} exceeds {max_cells} cells: use a larger cell")
+        self.dims = dims
+        ijk = np.floor((p - self.origin) / cell).astype(np.int64)
+        occupied = np.zeros(dims, bool)
+        occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+        # voxels whose centre is within band (+ half a diagonal, so no in-band point misses) of a sample voxel
+        dist = ndimage.distance_transform_edt(~occupied) * cell
+        inband = dist <= band + cell * np.sqrt(3)
+        centres = self.origin + (np.argwhere(inband) + 0.5) * cell
+        _, nearest = cKDTree(p).query(centres, k=1)
+        grid = np.full(dims, -1, np.int32)
+        grid[inband] = nearest
+        labels, _ = ndimage.label(~inband)
+        border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
+                                           labels[:, :, [0, -1]].ravel()]))
+        enclosed = (~inband) & ~np.isin(labels, border)
+        grid[enclosed] = -2
+        self.grid = grid
+        self._flat = grid.ravel()
+        self._strides = np.array([dims[1] * dims[2], dims[2], 1], np.int64)
+
+    def signed_distance(self, x) -> np.ndarray:
+        """Approximate signed distance (...,) metres: ``(x − q)·n_q`` in the band, ``-band`` deep inside,
+        ``+inf`` far outside."""
+        x = np.asarray(x, np.float64)
+        shape = x.shape[:-1]
+        x = x.reshape(-1, 3)
+        ijk = np.floor((x - self.origin) / self.cell).astype(np.int64)
+        ingrid = np.all((ijk >= 0) & (ijk < self.dims), axis=1)
+        g = np.full(len(x), -1, np.int32)
+        g[ingrid] = self._flat[ijk[ingrid] @ self._strides]
+        hit = g >= 0
+        gi = np.where(hit, g, 0)
+        sd = np.einsum("ij,ij->i", x - self.points[gi], self.normals[gi])
+        sd = np.where(hit, sd, np.where(g == -2, -self.band, np.inf))
+        return sd.reshape(shape)

@@ -33,20 +33,22 @@ N_BINS = 64
 CELL_SIZE = 0.002
 #: k-means is trained on at most this many features per bin (FAISS's own recommended maximum is 256)
 _TRAIN_PER_BIN = 256
+_MIN_PER_BIN = 39
 
 
 def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS) -> np.ndarray:
-    """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N)), seeded from ``rng``."""
+    """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N // 39), >= 1), seeded from ``rng``."""
     import faiss
 
     feats = np.ascontiguousarray(feats, dtype=np.float64)
-    k = int(min(n_bins, len(feats)))
-    if k == 0:
+    if len(feats) == 0:
         return np.zeros((0, 3))
+    # FAISS wants >= 39 training points per centroid (and says so on stderr otherwise)
+    k = int(min(n_bins, len(feats) // _MIN_PER_BIN))
+    if k <= 1:
+        return feats.mean(axis=0, keepdims=True)
     n_train = min(len(feats), k * _TRAIN_PER_BIN)
     train = feats[rng.choice(len(feats), n_train, replace=False)] if n_train < len(feats) else feats
-    if k == len(train):
-        return train.copy()
     km = faiss.Kmeans(3, k, niter=25, seed=int(rng.integers(1, 2**31 - 1)), verbose=False)
     km.train(np.ascontiguousarray(train, dtype=np.float32))
     return km.centroids.astype(np.float64)

@@ -41,7 +41,7 @@ from grasplib.params import DEFAULT, Params
 log = logging.getLogger(__name__)
 
 __all__ = ["POSTURES", "Posture", "AuthorSettings", "AuthorReport", "ObjectDistance", "author_grasp",
-           "hand_orientation", "write_authored_capture", "contact_summary"]
+           "hand_orientation", "aim_point", "write_authored_capture", "contact_summary"]
 
 DEG = np.pi / 180.0
 FINGERS = ("index", "middle", "ring", "little")
@@ -82,16 +82,19 @@ def _spread(index: float, middle: float, ring: float, little: float) -> dict:
     return {"index_mcp_add": index, "middle_mcp_add": middle, "ring_mcp_add": ring, "little_mcp_add": little}
 
 
+#: the thumb swings into opposition: palmar abduction and flexion at the CMC, then MCP and IP flexion
+_THUMB_OPPOSE = {"thumb_cmc_add": -0.6, "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.5, "thumb_ip_flex": 0.6}
+
 POSTURES: dict[str, Posture] = {
     "power_cylinder": Posture(
         "power_cylinder",
-        preshape={**_spread(3, 0, -3, -6), "thumb_cmc_flex": 0, "thumb_cmc_add": -35, "thumb_mcp_flex": 5},
-        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.6},
+        preshape={**_spread(3, 0, -3, -6), "thumb_cmc_flex": -10, "thumb_cmc_add": -20, "thumb_mcp_flex": 5},
+        closing={**_fingers(1.0, 1.0, 0.7), **_THUMB_OPPOSE},
         description="fingers wrap a cylinder side by side; the thumb opposes them around the body"),
     "power_sphere": Posture(
         "power_sphere",
-        preshape={**_spread(-12, -2, 8, 14), "thumb_cmc_flex": -5, "thumb_cmc_add": -40, "thumb_mcp_flex": 5},
-        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.7},
+        preshape={**_spread(-12, -2, 8, 14), "thumb_cmc_flex": -10, "thumb_cmc_add": -25, "thumb_mcp_flex": 5},
+        closing={**_fingers(1.0, 1.0, 0.7), **_THUMB_OPPOSE},
         description="fingers spread over a ball; the thumb opposes them"),
     "flat": Posture(
         "flat",
@@ -101,8 +104,8 @@ POSTURES: dict[str, Posture] = {
         description="flat fingers under a slab, the thumb pressing on its other face"),
     "lateral": Posture(
         "lateral",
-        preshape={**_spread(2, 0, -2, -4), "thumb_cmc_flex": -5, "thumb_cmc_add": -10, "thumb_mcp_flex": 0},
-        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_add": -1.0, "thumb_mcp_flex": 0.3, "thumb_ip_flex": 0.2},
+        preshape={**_spread(2, 0, -2, -4), "thumb_cmc_flex": 0, "thumb_cmc_add": -45, "thumb_mcp_flex": 0},
+        closing={**_fingers(1.0, 1.0, 0.7), "thumb_cmc_add": 1.0, "thumb_mcp_flex": 0.4, "thumb_ip_flex": 0.3},
         description="fingers wrap a slim object; the thumb lies along its main axis instead of opposing"),
     "cone": Posture(
         "cone",
@@ -334,15 +337,36 @@ def _posture_vectors(hand, posture: Posture) -> tuple[np.ndarray, np.ndarray]:
     return hand.clip(q0), rate
 
 
-def _place(ch: _HandChains, dist: ObjectDistance, q0, R, point, s: AuthorSettings, ignore=None):
+def aim_point(hand, aim="palm") -> np.ndarray:
+    """(3,) the hand-frame point that :func:`author_grasp` aims along the approach line.
+
+    ``"palm"``: the mean of the palm sites (the palm centre); ``"knuckles"``: the mean of the fingers'
+    ``<finger>_proximal_1`` sites (a cylinder held across the finger bases, as in a power grasp); a
+    ``(3,)`` array: that point of the hand frame (m). At the zero pose.
+    """
+    if isinstance(aim, str):
+        pos = hand.sites(hand.zero_pose)[0]
+        if aim == "palm":
+            return pos[np.asarray(hand.site_is_palm)].mean(axis=0)
+        if aim == "knuckles":
+            idx = [hand.site_index(f"{f}_proximal_1") for f in FINGERS if f"{f}_proximal_1" in hand.site_names]
+            return pos[idx].mean(axis=0)
+        raise AuthorError(f"unknown aim {aim!r} (use 'palm', 'knuckles' or a hand-frame point)")
+    a = np.asarray(aim, np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise AuthorError(f"aim must be 'palm', 'knuckles' or 3 finite numbers (m), got {aim!r}")
+    return a
+
+
+def _place(ch: _HandChains, dist: ObjectDistance, q0, R, point, s: AuthorSettings, aim, ignore=None):
     """Wrist pose with the hand slid along the approach until its skin is ``palm_gap`` from the object.
 
-    ``ignore`` : (K,) bool, skin points that do not stop the approach (the thumb, opened afterwards).
+    ``aim`` : (3,) hand-frame point kept on the approach line; ``ignore`` : (K,) bool, skin points that do
+    not stop the approach (the thumb, opened afterwards).
     """
     hand = ch.dense
     z = R[:, 2]
-    palm_sites = np.flatnonzero(hand.site_is_palm)
-    centre_h = hand.sites(q0)[0][palm_sites].mean(axis=0)
+    centre_h = aim
     skin_h = hand.skin(q0)[0]  # (K, 3) in the hand frame
     if ignore is not None:
         skin_h = skin_h[~ignore]
@@ -375,16 +399,31 @@ def _place(ch: _HandChains, dist: ObjectDistance, q0, R, point, s: AuthorSetting
 
 
 def _open_clear(ch: _HandChains, dist: ObjectDistance, q, rate, wrist, finger: str, s: AuthorSettings, lim):
-    """Open a finger (against its closing rates) until its skin is clear of the object; None if it cannot."""
+    """Move a finger out of the object after placement; None if it cannot.
+
+    Tried in order: back along its closing path (opening); then toward its zero pose; then for the thumb
+    toward full palmar abduction (out over the object). The first clear pose on those paths wins.
+    """
     segs = ch.segments(finger)
     pts = np.isin(ch.skin_seg, segs)
     dofs = ch.seg_dof[segs].any(axis=0)
     r = np.where(dofs, rate * s.step, 0.0)
     fr = np.arange(0, 121, dtype=np.float64)
-    Q = np.clip(q - fr[:, None] * r, lim[:, 0], lim[:, 1])
-    md = dist.fast(ch.dense.skin(Q, wrist)[0][:, pts]).min(axis=1)
-    ok = np.flatnonzero(md > s.palm_gap)
-    return None if len(ok) == 0 else Q[int(ok[0])]
+    paths = [np.clip(q - fr[:, None] * r, lim[:, 0], lim[:, 1])]
+    t = np.linspace(0.0, 1.0, 41)[:, None]
+    zero = np.where(dofs, 0.0, q)
+    paths.append(q + t * (zero - q))
+    if finger == "thumb" and "thumb_cmc_add" in ch.hand.dof_names:
+        k = ch.hand.dof_index("thumb_cmc_add")
+        wide = q.copy()
+        wide[k] = lim[k, 0] if lim[k, 0] < 0 else lim[k, 1]
+        paths.append(q + t * (wide - q))
+    for Q in paths:
+        md = dist.fast(ch.dense.skin(Q, wrist)[0][:, pts]).min(axis=1)
+        ok = np.flatnonzero(md > s.palm_gap)
+        if len(ok):
+            return Q[int(ok[0])]
+    return None
 
 
 class _Obstacles:
@@ -449,6 +488,12 @@ def _close_finger(ch: _HandChains, obst: _Obstacles, q, rate, s: AuthorSettings,
         Q = np.clip(q + steps[:, None] * r, lim[:, 0], lim[:, 1])
         pts = _skin_pts(ch, Q, obst.wrist)[:, obst.pt_idx]
         _, seg_min = obst._eval_points(pts)
+        # only segments that still move and are not yet touching can make a new contact
+        watch = np.array([(ch.seg_dof[g] & active).any() and int(g) not in touched for g in obst.segs])
+        seg_min = seg_min[:, watch]
+        if not watch.any():
+            q = Q[-1]
+            break
         hit = np.flatnonzero((seg_min <= s.contact_gap).any(axis=1))
         if len(hit) == 0:
             q = Q[-1]
@@ -463,13 +508,13 @@ def _close_finger(ch: _HandChains, obst: _Obstacles, q, rate, s: AuthorSettings,
             mid = 0.5 * (lo + hi)
             qm = prev + mid * (nxt - prev)
             _, sm = obst._eval_points(_skin_pts(ch, qm[None], obst.wrist)[:, obst.pt_idx])
-            if (sm <= s.contact_gap).any():
+            if (sm[:, watch] <= s.contact_gap).any():
                 hi = mid
             else:
                 lo = mid
         q = prev + hi * (nxt - prev)
         _, sm = obst._eval_points(_skin_pts(ch, q[None], obst.wrist)[:, obst.pt_idx])
-        new = {int(obst.segs[i]) for i in np.flatnonzero(sm[0] <= s.contact_gap)}
+        new = {int(g) for g in obst.segs[watch][sm[0, watch] <= s.contact_gap]}
         touched |= new
         for g in new:
             active &= ~ch.seg_dof[g]
@@ -482,7 +527,7 @@ def _close_finger(ch: _HandChains, obst: _Obstacles, q, rate, s: AuthorSettings,
 
 def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Posture = "power_cylinder",
                  params: Params | None = None, settings: AuthorSettings | None = None,
-                 distance: ObjectDistance | None = None):
+                 distance: ObjectDistance | None = None, aim="palm"):
     """Author a grasp: place the hand along an approach and close it onto the object.
 
     Parameters
@@ -498,6 +543,8 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
     params : grasplib Params (``contact_threshold`` decides which sites count as contacts)
     settings : AuthorSettings
     distance : a prebuilt :class:`ObjectDistance` of ``mesh`` (reuse it when authoring several grasps)
+    aim : which point of the hand travels along the approach line: ``"palm"`` (centre), ``"knuckles"`` or a
+        hand-frame point, see :func:`aim_point`
 
     Returns
     -------
@@ -519,14 +566,15 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
     ch = _HandChains(hand, s.skin_spacing)
     lim = np.asarray(hand.limits, np.float64)
     q, rate = _posture_vectors(hand, posture)
+    aim_h = aim_point(hand, aim)
     # the thumb, often abducted out of the palm's plane, does not stop the approach: it opens out of the way
     thumb = "thumb" if "thumb" in ch.finger_names() else None
     ignore = np.isin(ch.skin_seg, ch.segments(thumb)) if thumb else None
-    wrist = _place(ch, dist, q, R, point, s, ignore=ignore)
+    wrist = _place(ch, dist, q, R, point, s, aim_h, ignore=ignore)
     if thumb:
         q_open = _open_clear(ch, dist, q, rate, wrist, thumb, s, lim)
         if q_open is None:  # the thumb cannot clear: approach with it
-            wrist = _place(ch, dist, q, R, point, s)
+            wrist = _place(ch, dist, q, R, point, s, aim_h)
         else:
             q = q_open
     report = AuthorReport(posture=posture.name)
@@ -641,3 +689,147 @@ def write_authored_capture(path, hand, q, wrist, date: str = "", subject: str = 
     return write_capture_json(path, np.round(q / DEG, 6) * DEG, hand.dof_names, wrist, angle_units="deg",
                               length_units="m", hand=hand.name, capture_system="grasplib-author",
                               subject=subject, date=date, object=np.eye(4))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# datasets of authored grasps: captures + a manifest
+# ---------------------------------------------------------------------------------------------------------
+
+#: a grasp kept in a dataset needs this many contacts and at most this much skin penetration (m)
+MIN_CONTACTS = 4
+MAX_PENETRATION = 0.003
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        return repr(round(x, 6) + 0.0) if np.isfinite(x) else ("nan" if np.isnan(x) else "inf")
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def toml_tables(name: str, rows: list[dict]) -> str:
+    """TOML text of an array of tables ``[[name]]`` (values: str, numbers, lists, inline tables)."""
+    out = []
+    for row in rows:
+        out.append(f"[[{name}]]")
+        out.extend(f"{k} = {_toml_value(v)}" for k, v in row.items() if v is not None)
+        out.append("")
+    return "\n".join(out)
+
+
+@dataclass
+class AuthoredGrasp:
+    """One grasp of a dataset: the authoring inputs, the result and what goes into the manifest."""
+
+    name: str
+    object: str
+    posture: str
+    point: tuple
+    approach: tuple
+    finger: tuple
+    aim: object = "palm"
+    region: object = None  #: None (whole), a region name, or {"name": ..., <selector>: ...}
+    labels: tuple = ()
+    triangle: tuple | None = None
+    q: np.ndarray | None = None
+    wrist: np.ndarray | None = None
+    report: AuthorReport | None = None
+
+    @property
+    def ok(self) -> bool:
+        r = self.report
+        return r is not None and r.n_contacts >= MIN_CONTACTS and r.max_penetration <= MAX_PENETRATION
+
+
+def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: dict, grasps: list,
+                   regions: dict | None = None, hand=None, params: Params | None = None,
+                   settings: AuthorSettings | None = None, date: str = "2026-01-01",
+                   manifest_mesh_root: str | None = None, description: str = "", progress: bool = False):
+    """Author every grasp of a dataset and write ``captures/<grasp>.json`` and ``manifest.toml``.
+
+    Parameters
+    ----------
+    out_dir : dataset folder (the manifest goes there; captures in ``captures/``)
+    name : dataset name
+    mesh_root : folder the mesh files are read from now
+    mesh_files : {object name: file relative to mesh_root}
+    masses : {object name: kg}
+    grasps : list of :class:`AuthoredGrasp` (filled in place with q, wrist, report)
+    regions : {object name: {region name: selector}} written as ``[[regions]]``
+    manifest_mesh_root : the manifest's ``mesh_root`` (default: ``mesh_root`` relative to ``out_dir``);
+        ``""`` writes none, so ingest needs ``--mesh-root``
+    date : the captures' date (fixed, so a rerun writes identical files)
+
+    Returns
+    -------
+    list of the grasps kept (>= :data:`MIN_CONTACTS` contacts, <= :data:`MAX_PENETRATION` penetration);
+    dropped ones are logged with the reason.
+    """
+    import os
+
+    from grasplib.hand import load_hand
+    from grasplib.mesh import load_mesh
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    mesh_root = Path(mesh_root)
+    hand = hand or load_hand("default")
+    regions = regions or {}
+    meshes, fields = {}, {}
+    kept = []
+    for g in tqdm(grasps, desc=f"authoring {name}", disable=not progress):
+        if g.object not in meshes:
+            meshes[g.object] = load_mesh(mesh_root / mesh_files[g.object], units="m")[0]
+            fields[g.object] = ObjectDistance(meshes[g.object], (settings or AuthorSettings()).sample_density)
+        try:
+            g.q, g.wrist, g.report = author_grasp(hand, meshes[g.object], g.point, g.approach, g.finger,
+                                                  g.posture, params, settings, distance=fields[g.object],
+                                                  aim=g.aim)
+        except AuthorError as e:
+            log.warning("%s: grasp %s dropped: %s", name, g.name, e)
+            continue
+        if not g.ok:
+            log.warning("%s: grasp %s dropped: %d contacts, %.1f mm penetration", name, g.name,
+                        g.report.n_contacts, 1e3 * g.report.max_penetration)
+            continue
+        write_authored_capture(out_dir / "captures" / f"{g.name}.json", hand, g.q, g.wrist, date=date)
+        kept.append(g)
+
+    if manifest_mesh_root is None:
+        manifest_mesh_root = os.path.relpath(mesh_root, out_dir)
+    used = sorted({g.object for g in kept}, key=list(mesh_files).index)
+    head = [f"# {name}: authored grasps (grasplib author), regenerated by make_dataset.py; do not edit by hand",
+            "[dataset]", f"name = {_toml_value(name)}"]
+    if manifest_mesh_root:
+        head.append(f"mesh_root = {_toml_value(manifest_mesh_root)}")
+    if description:
+        head.append(f"description = {_toml_value(description)}")
+    head.append("")
+    objects = [{"name": o, "file": str(mesh_files[o]), "units": "m", "mass": float(masses[o])} for o in used]
+    region_rows = [{"object": o, "name": rn, "selector": sel} for o in used
+                   for rn, sel in regions.get(o, {}).items()]
+    grasp_rows = []
+    for g in kept:
+        row = {"name": g.name, "object": g.object, "capture": f"captures/{g.name}.json", "format": "json",
+               "contacts": list(g.report.contact_sites)}
+        if g.triangle:
+            row["triangle"] = list(g.triangle)
+        if g.region is not None:
+            row["region"] = g.region
+        row["subject"] = "authored"
+        row["labels"] = ["authored", g.posture, *[x for x in g.labels if x not in ("authored", g.posture)]]
+        grasp_rows.append(row)
+    text = "\n".join(head) + "\n" + toml_tables("objects", objects) + "\n" + toml_tables("regions", region_rows) \
+        + "\n" + toml_tables("grasps", grasp_rows)
+    (out_dir / "manifest.toml").write_text(text.rstrip() + "\n", encoding="utf-8")
+    return kept

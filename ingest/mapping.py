@@ -43,7 +43,6 @@ import logging
 import math
 import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -286,10 +285,6 @@ def apply_mapping(bvh: Bvh, mapping: Mapping, dof_names=None, hand_axes=None) ->
         if jn is not None and jn not in names:
             raise CaptureError(f"[capture] {role} joint {jn!r} is not in {bvh.path}{suggest(jn, names)}",
                                path=mp)
-    missing = [j for j in mapping.joints if j not in names]
-    if missing:
-        raise CaptureError(f"mapped joint(s) {', '.join(missing)} not in the capture {bvh.path}"
-                           f"{suggest(missing[0], names)}", path=mp)
     wi = bvh.joint_index(mapping.wrist)
     hand_joints = [i for i in bvh.descendants(wi) if not bvh.joints[i].end_site
                    and any(c.endswith("rotation") for c in bvh.joints[i].channels)]
@@ -297,9 +292,16 @@ def apply_mapping(bvh: Bvh, mapping: Mapping, dof_names=None, hand_axes=None) ->
         oi = bvh.joint_index(mapping.object)
         hand_joints = [i for i in hand_joints if i != oi and i not in bvh.descendants(oi)]
     unmapped = [names[i] for i in hand_joints if names[i] not in mapping.joints and names[i] not in mapping.ignore]
+    missing = [j for j in mapping.joints if j not in names]
+    also = (f"; mapped joint(s) not in the capture: {', '.join(missing)}{suggest(missing[0], names)}"
+            if missing else "")
     if unmapped:
         raise CaptureError(f"capture joint(s) without a mapping: {', '.join(unmapped)} (map them under "
-                           "[joints.<name>] or list them in [ignore] joints)", path=f"{mp} (capture {bvh.path})")
+                           f"[joints.<name>] or list them in [ignore] joints){also}",
+                           path=f"{mp} (capture {bvh.path})")
+    if missing:
+        raise CaptureError(f"mapped joint(s) {', '.join(missing)} not in the capture {bvh.path}"
+                           f"{suggest(missing[0], names)}", path=mp)
     if dof_names is not None:
         dof_names = list(dof_names)
         for jm in mapping.joints.values():

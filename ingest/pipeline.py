@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from grasplib.errors import CaptureError, GrasplibError, LibraryError
 from grasplib.params import DEFAULT, Params
-from grasplib.records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance
+from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance
 
 from .bvh import read_bvh
 from .capture import Capture, read_capture_csv, read_capture_json
@@ -406,7 +406,7 @@ def _grasp_record(g: GraspEntry, manifest: Manifest, hand, axes, mesh, surface, 
     elif o.pose is not None:
         T_obj = o.pose
     wrist = invert_rigid(T_obj) @ cap.wrist[frame]
-    cwhere = f"capture {g.capture.name} frame {frame}: "
+    cwhere = f"frame {frame}: "
     if g.contacts == "auto":
         con = auto_contacts(hand, q, wrist, surface, params.contact_threshold, where=cwhere, path=str(g.capture))
     else:

@@ -131,3 +131,15 @@ def test_rotation_angle_and_skew(rng):
     assert np.isclose(g.rotation_angle(g.quat_to_matrix(q)), ang)
     a, b = rng.standard_normal((2, 3))
     assert np.allclose(g.skew(a) @ b, np.cross(a, b))
+
+
+def test_axis_angle_and_quat_multiply(rng):
+    R = g.axis_angle_matrix([0, 0, 2.0], np.pi / 2)
+    assert np.allclose(R @ [1, 0, 0], [0, 1, 0])
+    axes = rng.standard_normal((10, 3))
+    ang = rng.uniform(0, np.pi, 10)
+    Rs = g.axis_angle_matrix(axes, ang)
+    assert np.allclose(g.rotation_angle(Rs), ang)
+    q1, q2 = rng.standard_normal((2, 10, 4))
+    prod = g.quat_multiply(q1, q2)
+    assert np.allclose(g.quat_to_matrix(prod), g.quat_to_matrix(q1) @ g.quat_to_matrix(q2))

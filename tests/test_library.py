@@ -198,7 +198,7 @@ def test_delete_and_compact_leave_no_trace(filled):
     with lib.writer() as w:
         w.put_index("main", {"x": np.arange(3)}, {"snapshot_id": old.id, "grasp_ids": [victim]})
     stats = lib.compact()
-    assert stats["segments_before"] == 3 and stats["segments_after"] == 1 and stats["indices_dropped"] == ["main"]
+    assert stats["segments_before"] == 2 and stats["segments_after"] == 1 and stats["indices_dropped"] == ["main"]
     assert _grep(lib.path, victim.encode()) == []
     snap2 = lib.snapshot()
     assert snap2.grasp_ids == snap.grasp_ids and snap2.id == snap.id  # same records, same id

@@ -189,3 +189,13 @@ def test_fin_pair_dropped_closes_mesh():
     m, rep = clean_mesh(v, np.vstack([box.faces, fin, same]))
     assert rep.n_duplicate == 3 and rep.n_unreferenced == 1
     assert len(m.faces) == 12 and rep.watertight and np.isclose(m.volume, box.volume)
+
+
+def test_obj_with_missing_mtl(tmp_path):
+    p = tmp_path / "tex.obj"
+    p.write_text("mtllib missing.mtl\nusemtl skin\n"
+                 "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\n"
+                 "vt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\n"
+                 "f 1/1 3/3 2/2\nf 1/1 2/2 4/4\nf 1/2 4/4 3/3\nf 2/1 3/3 4/4\n")
+    m, rep = load_mesh(p)
+    assert len(m.faces) == 4 and len(m.vertices) == 4 and rep.watertight and m.volume > 0

@@ -39,45 +39,69 @@ def write_obj(mesh, path: Path, comment: str = "") -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-# Each database object's grasp: the authoring inputs, its region (Fig. 16's highlighted part) and labels.
-#   point: palm target on the object (m, object frame); approach: direction the palm faces (toward the
-#   object); finger: the fingers' direction (hand +y); posture: starting posture; region: a selector dict
-#   or "near_contacts" radius; triangle: None = largest-area default.
+C20, S20 = float(np.cos(np.radians(20))), float(np.sin(np.radians(20)))
+
+
+def _grip(builder):
+    """Approach, finger direction and target for a power grasp of a pistol grip from behind."""
+    centre, axis = shapes.grip_axis(builder)
+    approach = np.array([axis[2], 0.0, -axis[0]])  # perpendicular to the grip, toward its front (+x)
+    return dict(point=tuple(np.round(centre, 4)), approach=tuple(np.round(approach, 4)), finger=(0, -1, 0))
+
+
+# Each database object's grasp (the paper's Sec. VI database): authoring inputs, region (Fig. 16's highlighted
+# part) and labels. point: target on the object (m); approach: the direction the palm faces; finger: the
+# fingers' direction; aim: the hand point kept on the approach line ("palm" centre or "knuckles").
+# Bottles and jars are held thumb-up from the side, the fingers tilted 20 degrees so the object runs obliquely
+# across the palm (from the hypothenar to the index knuckle), as in a human power grasp.
+_SIDE = dict(posture="power_cylinder", approach=(-1, 0, 0), finger=(0, C20, S20), aim="knuckles")
 GRASPS: dict[str, dict] = {
-    "softball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0),
-                     region=None),
-    "baseball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0),
-                     region=None),
-    "small_ball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0),
-                       region=None),
-    "sauce_jar": dict(posture="power_cylinder", point=(0, 0, -0.01), approach=(-1, 0, 0), finger=(0, 1, 0),
-                      region={"box": {"min": [-0.05, -0.05, -0.07], "max": [0.05, 0.05, 0.035]}}),
-    "mug": dict(posture="power_cylinder", point=(0, 0, 0), approach=(-1, 0, 0), finger=(0, 1, 0),
-                region={"box": {"min": [-0.05, -0.05, -0.05], "max": [0.045, 0.05, 0.05]}}),
-    "jelly_jar": dict(posture="power_cylinder", point=(0, 0, -0.005), approach=(-1, 0, 0), finger=(0, 1, 0),
-                      region={"box": {"min": [-0.04, -0.04, -0.06], "max": [0.04, 0.04, 0.026]}}),
-    "milk_jar": dict(posture="power_cylinder", point=(0.07, 0, 0.03), approach=(-1, 0, 0), finger=(0, 1, 0),
-                     region={"box": {"min": [0.045, -0.02, -0.03], "max": [0.08, 0.02, 0.09]}}),
-    "large_book": dict(posture="flat", point=(0, -0.02, -0.015), approach=(0, 0, 1), finger=(1, 0, 0),
-                       region=None),
-    "cd_case": dict(posture="flat", point=(0, 0, -0.005), approach=(0, 0, 1), finger=(1, 0, 0), region=None),
-    "coke_bottle": dict(posture="power_cylinder", point=(0, 0, -0.03), approach=(-1, 0, 0), finger=(0, 1, 0),
-                        region={"box": {"min": [-0.04, -0.04, -0.11], "max": [0.04, 0.04, 0.03]}}),
+    "softball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0)),
+    "baseball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0)),
+    "small_ball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0)),
+    "sauce_jar": dict(_SIDE, point=(0, 0, -0.015),
+                      region=("body", {"box": {"min": [-0.05, -0.05, -0.07], "max": [0.05, 0.05, 0.035]}})),
+    "mug": dict(_SIDE, point=(-0.0174, 0, 0.0), approach=(1, 0, 0), finger=(0, -C20, S20),
+                region=("body", {"box": {"min": [-0.07, -0.05, -0.05], "max": [0.022, 0.05, 0.05]}})),
+    "jelly_jar": dict(_SIDE, point=(0, 0, -0.01),
+                      region=("body", {"box": {"min": [-0.04, -0.04, -0.05], "max": [0.04, 0.04, 0.025]}})),
+    "milk_jar": dict(_SIDE, point=(0.066, 0, 0.02), approach=(-1, 0, 0),
+                     region=("handle", {"box": {"min": [0.035, -0.03, -0.04], "max": [0.08, 0.03, 0.08]}})),
+    # flat objects lie on the palm and fingers, held at an edge with the thumb on top
+    "large_book": dict(posture="flat", point=(0, -0.132, -0.015), approach=(0, 0, 1), finger=(0, 1, 0)),
+    "cd_case": dict(posture="flat", point=(0, -0.055, -0.005), approach=(0, 0, 1), finger=(0, 1, 0)),
+    "coke_bottle": dict(_SIDE, point=(0, 0, -0.03),
+                        region=("body", {"box": {"min": [-0.04, -0.04, -0.11], "max": [0.04, 0.04, 0.03]}})),
     "light_bulb": dict(posture="cone", point=(0, 0, 0.03), approach=(0, 0, -1), finger=(0, 1, 0),
-                       region={"halfspace": {"point": [0, 0, 0.0], "normal": [0, 0, 1]}}),
-    "water_bottle": dict(posture="power_cylinder", point=(0, 0, -0.02), approach=(-1, 0, 0), finger=(0, 1, 0),
-                         region={"box": {"min": [-0.04, -0.04, -0.11], "max": [0.04, 0.04, 0.05]}}),
-    "drill": dict(posture="power_cylinder", point=(0, 0, -0.01), approach=(1, 0, 0), finger=(0, 1, 0),
-                  region=None),
-    "bubble_gun": dict(posture="power_cylinder", point=(0, 0, -0.01), approach=(1, 0, 0), finger=(0, 1, 0),
-                       region=None),
-    "phone": dict(posture="lateral", point=(0, 0, -0.013), approach=(0, 0, 1), finger=(1, 0, 0),
-                  region=None),
-    "remote_control": dict(posture="lateral", point=(0, 0, -0.012), approach=(0, 0, 1), finger=(1, 0, 0),
-                           region=None),
-    "mouse": dict(posture="power_sphere", point=(0, 0, 0.019), approach=(0, 0, -1), finger=(1, 0, 0),
-                  region={"halfspace": {"point": [0, 0, -0.017], "normal": [0, 0, 1]}}),
+                       region=("globe", {"halfspace": {"point": [0, 0, -0.005], "normal": [0, 0, 1]}})),
+    "water_bottle": dict(_SIDE, point=(0, 0, -0.02),
+                         region=("body", {"box": {"min": [-0.04, -0.04, -0.11], "max": [0.04, 0.04, 0.05]}})),
+    "drill": dict(posture="power_cylinder", aim="knuckles", **_grip(shapes.drill),
+                  region=("handle", {"sphere": {"center": [-0.029, 0.0, -0.024], "radius": 0.06}})),
+    "bubble_gun": dict(posture="power_cylinder", aim="knuckles", **_grip(shapes.bubble_gun),
+                       region=("handle", {"sphere": {"center": [-0.015, 0.0, -0.026], "radius": 0.05}})),
+    # slim objects lie across the fingers, the thumb on top along the long axis
+    "phone": dict(posture="lateral", point=(0, 0, -0.013), approach=(0, 0, 1), finger=(1, 0, 0), aim="knuckles"),
+    "remote_control": dict(posture="lateral", point=(0, -0.02, -0.012), approach=(0, 0, 1), finger=(1, 0, 0),
+                           aim="knuckles"),
+    "mouse": dict(posture="power_sphere", point=(-0.01, 0, 0.019), approach=(0, 0, -1), finger=(1, 0, 0),
+                  region=("top", {"halfspace": {"point": [0, 0, -0.012], "normal": [0, 0, 1]}})),
 }
+
+
+def grasp_specs():
+    """The :class:`ingest.author.AuthoredGrasp` list and the named regions of every object."""
+    from ingest.author import AuthoredGrasp
+
+    specs, regions = [], {}
+    for obj, g in GRASPS.items():
+        g = dict(g)
+        region = g.pop("region", None)
+        if region is not None:
+            regions.setdefault(obj, {})[region[0]] = region[1]
+            region = region[0]
+        specs.append(AuthoredGrasp(name=obj, object=obj, region=region, labels=("power",), **g))
+    return specs, regions
 
 
 def build_meshes(out: Path) -> dict:
@@ -93,6 +117,22 @@ def build_meshes(out: Path) -> dict:
     return meshes
 
 
+def write_queries(path: Path) -> None:
+    """The three query objects (not in the database) and the partial regions the paper queries (Fig. 16)."""
+    from ingest.author import toml_tables
+
+    rows = []
+    partial = {"spray_bottle": {"box": {"min": [-0.07, -0.05, -0.12], "max": [0.07, 0.05, 0.045]}},
+               "sander": {"halfspace": {"point": [0, 0, 0.02], "normal": [0, 0, 1]}},
+               "mouthwash": {"box": {"min": [-0.05, -0.04, -0.12], "max": [0.05, 0.04, 0.06]}}}
+    for n, (_, m, role) in shapes.OBJECTS.items():
+        if role == "query":
+            rows.append({"name": n, "file": f"meshes/{n}.obj", "units": "m", "mass": m, "partial": partial[n]})
+    path.write_text("# paper17 query objects (Sec. VI: mouthwash, spray bottle, sander): whole, or the `partial`\n"
+                    "# region (a grasplib.regions selector, object frame, metres). Regenerated by make_dataset.py.\n\n"
+                    + toml_tables("queries", rows), encoding="utf-8")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", action="store_true", help="write the meshes only")
@@ -103,14 +143,20 @@ def main(argv=None) -> int:
     build_meshes(HERE / "meshes")
     if args.meshes:
         return 0
-    from dataset_tools import author_dataset  # noqa: E402  (shared with datasets/ycb)
+    from ingest.author import author_dataset
 
-    author_dataset(HERE, name="paper17", mesh_root="meshes",
-                   objects={n: dict(file=f"{n}.obj", mass=m) for n, (_, m, role) in shapes.OBJECTS.items()
-                            if role == "database"},
-                   grasps={n: [g] for n, g in GRASPS.items()},
-                   queries={n: dict(file=f"{n}.obj", mass=m) for n, (_, m, role) in shapes.OBJECTS.items()
-                            if role == "query"})
+    specs, regions = grasp_specs()
+    db = {n: m for n, (_, m, role) in shapes.OBJECTS.items() if role == "database"}
+    kept = author_dataset(HERE, name="paper17", mesh_root=HERE / "meshes", manifest_mesh_root="meshes",
+                          mesh_files={n: f"{n}.obj" for n in db}, masses=db, grasps=specs, regions=regions,
+                          description="stand-ins for the 17 database objects of Li, Fu & Pollard 2007, one "
+                                      "authored power grasp each", progress=args.verbose)
+    for g in specs:
+        r = g.report
+        status = "kept" if g in kept else "DROPPED"
+        print(f"{g.name:15s} {status:8s} contacts={r.n_contacts if r else 0:2d} "
+              f"penetration={1e3 * r.max_penetration if r else float('nan'):.2f} mm  {r.fingers if r else ''}")
+    write_queries(HERE / "queries.toml")
     return 0
 
 

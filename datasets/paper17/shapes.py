@@ -300,6 +300,9 @@ def _pistol(body_len: float, body_r: float, nose_len: float, nose_r: float, hand
     z = np.linspace(0.0, handle_len + body_r, 12)
     handle = loft(z, np.full_like(z, handle_a), np.full_like(z, handle_b), p=2.2, n=32)
     handle = transform(handle, (0, 1, 0), np.pi - tilt, translate=(0.35 * body_len, 0, 0.3 * body_r))
+    rot = trimesh.transformations.rotation_matrix(np.pi - tilt, (0, 1, 0))[:3, :3]
+    axis = -rot @ np.array([0.0, 0.0, 1.0])  # from the grip's foot up toward the barrel
+    grip_centre = np.array([0.35 * body_len, 0, 0.3 * body_r]) - (0.5 * handle_len + body_r) * axis
     parts = [barrel, nose, handle, *extra]
     if base is not None:
         bx, by, bz = base
@@ -307,23 +310,29 @@ def _pistol(body_len: float, body_r: float, nose_len: float, nose_r: float, hand
         box = slab(bx, by, bz, edge=0.4, p=6.0, k=5)
         box.apply_translation([foot[0] + bx / 2 - 1.0 * CM, 0, foot[2] + bz / 2 + 0.5 * CM])
         parts.append(box)
-    return combine(*parts)
+    return combine(*parts), grip_centre, axis
 
 
-def drill():
+def grip_axis(builder) -> tuple[np.ndarray, np.ndarray]:
+    """The handle of a pistol-shaped object in its final (centred) frame: (centre (3,), unit axis (3,) up)."""
+    m, centre, axis = builder(with_grip=True)
+    return centre - m.bounds.mean(axis=0), axis
+
+
+def drill(with_grip: bool = False):
     # cordless drill: barrel 19 x 6.4 cm, chuck 4.5 x 4 cm, handle 12 cm (4.6 x 3.4 cm elliptic), battery 11x8x6 cm
-    m = _pistol(19.0 * CM, 3.2 * CM, 4.5 * CM, 2.0 * CM, 12.0 * CM, 2.3 * CM, 1.7 * CM, np.radians(14),
-                (11.0 * CM, 8.0 * CM, 6.0 * CM))
-    return centred(m)
+    m, c, a = _pistol(19.0 * CM, 3.2 * CM, 4.5 * CM, 2.0 * CM, 12.0 * CM, 2.3 * CM, 1.7 * CM, np.radians(14),
+                      (11.0 * CM, 8.0 * CM, 6.0 * CM))
+    return (m, c, a) if with_grip else centred(m)
 
 
-def bubble_gun():
+def bubble_gun(with_grip: bool = False):
     # toy bubble gun: barrel 14 x 5 cm, bubble ring 8 cm, handle 9 cm (3.6 x 2.6 cm)
     ring = trimesh.creation.torus(3.6 * CM, 0.6 * CM, major_sections=40, minor_sections=12)
     ring = transform(ring, (0, 1, 0), np.pi / 2, translate=(16.5 * CM, 0, 0))
-    m = _pistol(14.0 * CM, 2.5 * CM, 3.0 * CM, 1.6 * CM, 9.0 * CM, 1.8 * CM, 1.3 * CM, np.radians(18), None,
-                extra=(ring,))
-    return centred(m)
+    m, c, a = _pistol(14.0 * CM, 2.5 * CM, 3.0 * CM, 1.6 * CM, 9.0 * CM, 1.8 * CM, 1.3 * CM, np.radians(18),
+                      None, extra=(ring,))
+    return (m, c, a) if with_grip else centred(m)
 
 
 def phone():

@@ -20,6 +20,8 @@ from .schema import SCHEMA_VERSION, SEGMENT_FORMAT, TABLES
 log = logging.getLogger(__name__)
 
 _STR = h5py.string_dtype("utf-8")
+_COLUMNS = {(kind, c.name): c for kind, cols in TABLES.items() for c in cols}
+_NP_DTYPES = {c.dtype: np.dtype(c.dtype) for cols in TABLES.values() for c in cols if c.dtype not in ("id", "str")}
 
 
 def fsync_file(path) -> None:
@@ -130,35 +132,35 @@ class SegmentFile:
         -------
         ndarray: ids as a unicode array, text as an object array of str, numbers in the schema dtype.
         """
-        col = next(c for c in TABLES[kind] if c.name == name)
+        col = _COLUMNS[kind, name]
         n = self.counts[kind]
         where = f"dataset /{kind}/{name}"
         try:
-            ds = self._f[kind][name]
+            ds = self._f[f"{kind}/{name}"]
         except KeyError:
             raise LibraryError(f"missing {where}", path=self.path) from None
-        if ds.ndim != 1 + len(col.shape) or tuple(ds.shape[1:]) != col.shape:
-            raise LibraryError(f"{where} has shape {ds.shape}, expected (n, {', '.join(map(str, col.shape))})"
-                               if col.shape else f"{where} has shape {ds.shape}, expected (n,)", path=self.path)
+        shape, dtype = ds.shape, ds.dtype
+        if len(shape) != 1 + len(col.shape) or tuple(shape[1:]) != col.shape:
+            want = f"(n, {', '.join(map(str, col.shape))})" if col.shape else "(n,)"
+            raise LibraryError(f"{where} has shape {shape}, expected {want}", path=self.path)
         expect = {"record": n, "offsets": n + 1}.get(col.rows)
         if expect is None:
             expect = None if offsets is None else int(offsets[-1])
-        if expect is not None and ds.shape[0] != expect:
-            raise LibraryError(f"{where} has {ds.shape[0]} rows, expected {expect}", path=self.path)
+        if expect is not None and shape[0] != expect:
+            raise LibraryError(f"{where} has {shape[0]} rows, expected {expect}", path=self.path)
         try:
             if col.dtype == "id":
-                if ds.dtype.kind != "S":
-                    raise LibraryError(f"{where} has dtype {ds.dtype}, expected fixed-length bytes",
-                                       path=self.path)
+                if dtype.kind != "S":
+                    raise LibraryError(f"{where} has dtype {dtype}, expected fixed-length bytes", path=self.path)
                 return ds[()].astype("U")
             if col.dtype == "str":
-                if h5py.check_string_dtype(ds.dtype) is None:
-                    raise LibraryError(f"{where} has dtype {ds.dtype}, expected UTF-8 strings", path=self.path)
-                a = ds.asstr()[()]
-                return np.asarray(a, dtype=object).reshape(ds.shape)
-            if ds.dtype != np.dtype(col.dtype):
-                raise LibraryError(f"{where} has dtype {ds.dtype}, expected {np.dtype(col.dtype)}",
-                                   path=self.path)
+                if h5py.check_string_dtype(dtype) is None:
+                    raise LibraryError(f"{where} has dtype {dtype}, expected UTF-8 strings", path=self.path)
+                if shape[0] == 0:
+                    return np.zeros(shape, dtype=object)
+                return np.asarray(ds.asstr()[()], dtype=object).reshape(shape)
+            if dtype != _NP_DTYPES[col.dtype]:
+                raise LibraryError(f"{where} has dtype {dtype}, expected {np.dtype(col.dtype)}", path=self.path)
             a = ds[()]
         except (OSError, ValueError) as e:
             raise LibraryError(f"cannot read {where}: {e}", path=self.path) from None

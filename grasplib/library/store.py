@@ -35,6 +35,10 @@ from .segment import SegmentFile, fsync_file, write_tables
 
 log = logging.getLogger(__name__)
 
+#: A commit that leaves more segments than this compacts the library (each segment costs a few ms per
+#: snapshot read, so many small commits would otherwise slow every reader down).
+AUTO_COMPACT_SEGMENTS = 16
+
 #: Test hook: called with the name of each step of a commit (see tests/test_library_crash.py). Never set
 #: in production code.
 _fault_hook = None
@@ -74,7 +78,8 @@ class LazyArrays(Mapping):
         if not isinstance(ds, h5py.Dataset):
             raise KeyError(key)
         try:
-            if h5py.check_string_dtype(ds.dtype) is not None:
+            info = h5py.check_string_dtype(ds.dtype)
+            if info is not None and info.length is None:  # variable-length text: stored from a str array
                 a = np.asarray(ds.asstr()[()], dtype=object).reshape(ds.shape).astype(str)
             else:
                 a = ds[()]
@@ -470,7 +475,10 @@ def _check_str(rid, what, v):
 def _check_hand(rec) -> str:
     if not isinstance(rec, HandRecord):
         raise RecordError(f"expected a HandRecord, got {type(rec).__name__}")
-    rid = rec.id
+    try:
+        rid = rec.id
+    except (TypeError, ValueError) as e:
+        raise RecordError(f"hand definition is not JSON-serialisable: {e}") from None
     _check_str(rid, "hand name", rec.name)
     rec.validate()
     try:
@@ -556,7 +564,9 @@ class Writer:
             self._base = _open_snapshot(self._lib.path)
             self._m = self._base._m
             self._cleanup()
+            # the id columns are all a writer needs; reading them also refuses a damaged library early
             self._raw_grasp_ids = set(self._base._raw("grasps", "ids").tolist())
+            self._base.hand_ids, self._base.object_faces()
         except BaseException:
             self._release()
             raise
@@ -833,9 +843,15 @@ class Writer:
         write_manifest(root, m, checkpoint=_checkpoint)
         _checkpoint("manifest:published")
         self._delete_obsolete(obsolete)
-        self._done = True
         _checkpoint("commit:done")
         log.info("commit %d: %s", m.commit, self.pending)
+        self._done = True
+        if len(m.segments) > AUTO_COMPACT_SEGMENTS:
+            self._base.close()
+            self._m, self._base = m, _open_snapshot(root)
+            self._reset()
+            self._done = False
+            self._compact(drop_stale_indices=False)
 
     def _publish(self, write, rel: str, what: str) -> None:
         root = self._lib.path

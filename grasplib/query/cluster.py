@@ -16,6 +16,9 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
+#: k-means runs on at most this many transforms (a seeded subsample); the rest are labelled by nearest centre
+FIT_MAX = 500
+
 
 @dataclass
 class Clustering:
@@ -47,8 +50,10 @@ def rotation_vectors(transforms: np.ndarray) -> np.ndarray:
 
 def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int):
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
-    with warnings.catch_warnings():
+    # one thread: sklearn's OpenMP threads spin-wait and slow down 50x when the 2 cores are busy elsewhere
+    with warnings.catch_warnings(), threadpool_limits(1):
         # duplicate points make sklearn warn that it found fewer distinct clusters; W_k is still right
         warnings.simplefilter("ignore")
         km = KMeans(n_clusters=k, n_init=n_init, random_state=seed).fit(X)
@@ -94,29 +99,39 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator)
     ks = sorted(int(k) for k in params.cluster_k)
     kmax = ks[-1]
     seed = int(rng.integers(2**31 - 1))
-    W = {1: float(np.sum((X - X.mean(0)) ** 2))}
+    # k-means and KL on a seeded subsample when there are many transforms (KL is a ratio of W's, which
+    # scale with the sample size); every transform is then labelled by its nearest centre
+    fit = X if n <= FIT_MAX else X[np.sort(rng.choice(n, size=FIT_MAX, replace=False))]
+    W = {1: float(np.sum((fit - fit.mean(0)) ** 2))}
     fits = {}
-    n_distinct = len(np.unique(np.round(X, 9), axis=0))
+    n_distinct = len(np.unique(np.round(fit, 9), axis=0))
     for k in range(2, kmax + 2):
         if k > n_distinct:  # more clusters than distinct rotations: every point its own centre
             W[k] = 0.0
             continue
-        labels, centres, inertia = _kmeans(X, k, params.kmeans_n_init, seed)
+        _, centres, inertia = _kmeans(fit, k, params.kmeans_n_init, seed)
         W[k] = inertia
-        fits[k] = (labels, centres)
+        fits[k] = centres
     kl = krzanowski_lai(W, 9, [k for k in ks if k >= 2])
     valid = [k for k in kl if k in fits]
     if not valid:  # fewer distinct rotations than the smallest k: one cluster
-        labels, centres = np.zeros(n, np.int64), X.mean(0, keepdims=True)
+        centres = X.mean(0, keepdims=True)
         k = 1
     else:
         k = max(valid, key=lambda kk: (kl[kk], -kk))
-        labels, centres = fits[k]
+        centres = fits[k]
+    labels = np.argmin(((X[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+    # the mean of each cluster's members (equal to the k-means centre when every transform was fitted)
+    counts = np.bincount(labels, minlength=k)
+    means = np.zeros((k, 9))
+    np.add.at(means, labels, X)
+    nonempty = counts > 0
+    means[nonempty] /= counts[nonempty, None]
+    centres = means
     d = np.linalg.norm(X - centres[labels], axis=1)
     order = np.lexsort((d, labels))
     _, first = np.unique(labels[order], return_index=True)
     reps = order[first]
-    sizes = np.bincount(labels, minlength=k)
     log.debug("clustered %d transforms into k=%d (KL %s)", n, k, kl)
-    return Clustering(labels.astype(np.int64), reps.astype(np.int64), sizes[labels[reps]].astype(np.int64),
+    return Clustering(labels.astype(np.int64), reps.astype(np.int64), counts[labels[reps]].astype(np.int64),
                       int(k), kl, True)

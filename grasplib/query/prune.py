@@ -8,8 +8,8 @@ Tests, in order (a transform removed by one test is not counted by the next):
    normal;
 3. ``penetration``: the deepest point of the hand's skin (grasplib.hand.skin, in the captured posture) lies no
    more than ``params.penetration`` inside the *whole* query mesh (A11). Depth is a signed distance: the fast
-   approximate field for every skin point, then the exact mesh query for the points the field puts inside
-   or within ``margin`` of the surface, on the transforms that are still in the running.
+   approximate field (grasplib.proximity.PointField) for every skin point, then the exact mesh query
+   (SurfaceQuery) for the deep points of the transforms whose verdict the field's error could change.
 """
 from __future__ import annotations
 
@@ -22,6 +22,9 @@ log = logging.getLogger(__name__)
 
 #: Pruning tests in the order they run (keys of PruneResult.removed).
 TESTS = ("contact_distance", "contact_angle", "penetration")
+
+#: metres: where the approximate signed distance is this close to the penetration limit, measure exactly
+FIELD_TOLERANCE = 0.002
 
 
 @dataclass
@@ -52,23 +55,27 @@ def rotate(transforms: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("nij,kj->nki", transforms[:, :3, :3], v)
 
 
-def penetration_depth(shape, x: np.ndarray, params, margin: float | None = None) -> np.ndarray:
+def penetration_depth(shape, x: np.ndarray, params, band: float = FIELD_TOLERANCE) -> np.ndarray:
     """Deepest penetration (m, >= 0) of each set of points ``x`` (n, k, 3) into the whole query mesh.
 
-    The approximate signed distance screens every point; points it puts inside or within ``margin`` (default
-    ``params.penetration``) of the surface are measured again exactly, and the exact value is used.
+    The approximate field measures every point. Where its deepest value is within ``band`` of
+    ``params.penetration`` (so the verdict could go either way), the points it puts deeper than
+    ``penetration − band`` are measured again exactly and the exact values decide; elsewhere the field's
+    answer stands (its error is about the sample spacing, ~1 mm at the default density).
     """
     n, k, _ = x.shape
     if n == 0:
         return np.zeros(0)
-    flat = x.reshape(-1, 3)
-    sd = shape.signed_distance(flat, exact=False)
-    margin = params.penetration if margin is None else margin
-    near = np.flatnonzero(sd < margin)
-    if len(near):
-        sd = sd.copy()
-        sd[near] = shape.signed_distance(flat[near], exact=True)
-    return np.maximum(0.0, -sd.reshape(n, k)).max(axis=1)
+    sd = shape.signed_distance(x.reshape(-1, 3), exact=False).reshape(n, k)
+    depth = np.maximum(0.0, -sd).max(axis=1)
+    unsure = np.flatnonzero(np.abs(depth - params.penetration) <= band)
+    if len(unsure):
+        sub = sd[unsure]
+        deep = -sub > params.penetration - band
+        rows, cols = np.nonzero(deep)
+        sub[rows, cols] = shape.signed_distance(x[unsure[rows], cols], exact=True)
+        depth[unsure] = np.maximum(0.0, -sub).max(axis=1)
+    return depth
 
 
 def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray,
