@@ -15,7 +15,7 @@ import trimesh
 from grasplib.features import object_features, pair_features
 from grasplib.geometry import kabsch, random_rotation
 from grasplib.mesh import load_mesh
-from grasplib.proximity import PointField, SurfaceQuery
+from grasplib.proximity import PointField, SurfaceQuery, VoxelField
 from grasplib.sampling import sample_oriented_points
 
 YCB = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ycb" / "025_mug" / "textured.obj"
@@ -47,8 +47,9 @@ def main():
     density = 100 / 1e-4
     for mode in ("face", "smooth"):
         t = timeit(lambda: sample_oriented_points(sphere, density, rng, normals=mode))
+        t_tm = timeit(lambda: sphere.sample(round(density * sphere.area)))
         print(f"sample {round(density * sphere.area)} points, normals={mode}: {t * 1e3:.1f} ms "
-              f"(trimesh.sample.sample_surface: {timeit(lambda: sphere.sample(round(density * sphere.area))) * 1e3:.1f} ms)")
+              f"(trimesh.sample.sample_surface, no normals: {t_tm * 1e3:.1f} ms)")
     pts = sample_oriented_points(sphere, density, rng)
     base = timeit(lambda: np.linalg.norm(pts.points[rng.integers(0, len(pts), 1_000_000)], axis=1))
     for dt in (np.float64, np.float32):
@@ -57,9 +58,9 @@ def main():
     i, j = rng.integers(0, len(pts), (2, 200_000))
     p1, n1, p2, n2 = pts.points[i], pts.normals[i], pts.points[j], pts.normals[j]
 
-    def naive():
+    def naive():  # arccos of normalised dot products: less accurate near 0 and pi
         v = p2 - p1
-        d = np.linalg.norm(v, axis=1)
+        d = np.maximum(np.linalg.norm(v, axis=1), 1e-300)
         return np.arccos(np.clip((n1 * v).sum(1) / d, -1, 1)), np.arccos(np.clip((-n2 * v).sum(1) / d, -1, 1))
 
     t = timeit(lambda: pair_features(p1, n1, p2, n2, 0.01))
@@ -94,6 +95,17 @@ def main():
         t_pf = timeit(lambda: pf.signed_distance(x, distance_upper_bound=0.01), 3)
         t_pf2 = timeit(lambda: pf.signed_distance(x), 3)
         print(f"PointField signed_distance 1M: {t_pf * 1e3:.0f} ms with a 1 cm bound, {t_pf2 * 1e3:.0f} ms without")
+        t_vb = timeit(lambda: VoxelField(op.points, op.normals), 3)
+        vf = VoxelField(op.points, op.normals)
+        t_vf = timeit(lambda: vf.signed_distance(x), 3)
+        exact = sq.signed_distance(near)
+        err_pf = np.abs(pf.signed_distance(near) - exact)
+        err_vf = np.abs(vf.signed_distance(near) - exact)
+        print(f"VoxelField (1.5 mm): build {t_vb * 1e3:.0f} ms, 1M queries {t_vf * 1e3:.0f} ms "
+              f"({t_pf / t_vf:.0f}x faster than PointField with bound)")
+        print(f"  |error| vs exact, p50/p95 mm: PointField {np.percentile(err_pf, 50) * 1e3:.3f}/"
+              f"{np.percentile(err_pf, 95) * 1e3:.3f}, VoxelField {np.percentile(err_vf, 50) * 1e3:.3f}/"
+              f"{np.percentile(err_vf, 95) * 1e3:.3f}")
     else:
         print(f"(no YCB mesh at {args.ycb}: proximity benchmarks skipped)")
 

@@ -85,6 +85,7 @@ class Params:
 
     # --- ingest ---
     contact_threshold: float = 0.4 * CM  #: a site within this of the surface (or inside it) is a contact
+    ingest_limit_tolerance: float = 10 * DEG  #: captured angles further past a joint limit are refused
 
     # --- queries ---
     seed: int = 0  #: seed of every random draw in a query

@@ -1,5 +1,5 @@
 """Closest points and signed distance on triangle meshes, exact (:class:`SurfaceQuery`) and fast
-approximate (:class:`PointField`).
+approximate (:class:`PointField`, and the even faster, coarser :class:`VoxelField`).
 
 SurfaceQuery (exact)
 --------------------
@@ -24,6 +24,8 @@ PointField (approximate)
 A k-d tree over oriented samples (:mod:`grasplib.sampling`): nearest sample and ``(x − q) · n_q`` as a
 signed distance. Error is of the order of the sample spacing (≈ 1/sqrt(density)) tangentially and much less
 normally on smooth surfaces; use it in the query's hot loops, SurfaceQuery where exactness matters.
+:class:`VoxelField` trades a little more accuracy (about a voxel, near thin walls) for one array gather per
+point; see its docstring.
 """
 from __future__ import annotations
 
@@ -418,11 +420,13 @@ class PointField:
 class VoxelField:
     """Very fast approximate signed distance from oriented samples: a narrow-band voxel lookup.
 
-    Every voxel within ``band`` of a sample stores the sample nearest its centre; a query point takes the
-    sample of its voxel ``q`` and returns ``(x − q)·n_q`` (as :class:`PointField`, but with the sample nearest
-    the voxel centre rather than the point: on a curved surface of radius ρ the extra error is about
-    ``δ²/(2ρ)`` for a tangential offset δ ≤ ``cell·√3/2``; flat regions are exact). One gather per point,
-    no tree search: tens of nanoseconds a point.
+    Each voxel holding samples keeps the one nearest its centre; every voxel within ``band`` of those points
+    (through scipy's exact Euclidean distance transform, so building needs no tree search) to the
+    representative of its nearest occupied voxel. A query point takes its voxel's sample ``q`` and returns
+    ``(x − q)·n_q``, as :class:`PointField` does but with a sample up to about one ``cell`` from the true
+    nearest one: flat regions are exact, on a curved surface of radius ρ the extra error is about ``δ²/(2ρ)``
+    for a tangential offset δ of a cell or two, and within about a cell of a thin wall or sharp edge the
+    sign can be wrong. One gather per point: tens of nanoseconds a point.
 
     Voxels farther than ``band`` from every sample store only a side: the connected regions of far voxels
     touching the grid's border are outside (``+inf``), enclosed ones inside (``-band``, meaning "at least
@@ -432,13 +436,13 @@ class VoxelField:
     Parameters
     ----------
     points, normals : (n, 3) oriented samples (metres, unit outward normals)
-    cell : voxel edge, metres (default 2.5 mm)
+    cell : voxel edge, metres (default 1.5 mm; build time grows as 1/cell³)
     band : half-width of the band of exact-sample voxels, metres (default 1.5 cm); choose it larger than
         the penetration depths you need to measure
     max_cells : refuse grids larger than this (memory: 4 bytes a cell)
     """
 
-    def __init__(self, points, normals, cell: float = 0.0025, band: float = 0.015, max_cells: int = 1 << 26):
+    def __init__(self, points, normals, cell: float = 0.0015, band: float = 0.015, max_cells: int = 1 << 26):
         from scipy import ndimage
 
         p = np.asarray(points, np.float64)
@@ -457,13 +461,19 @@ class VoxelField:
         ijk = np.floor((p - self.origin) / cell).astype(np.int64)
         occupied = np.zeros(dims, bool)
         occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-        # voxels whose centre is within band (+ half a diagonal, so no in-band point misses) of a sample voxel
-        dist = ndimage.distance_transform_edt(~occupied) * cell
-        inband = dist <= band + cell * np.sqrt(3)
-        centres = self.origin + (np.argwhere(inband) + 0.5) * cell
-        _, nearest = cKDTree(p).query(centres, k=1)
+        # one representative sample per occupied voxel: the one nearest the voxel centre
+        flat = np.ravel_multi_index(ijk.T, dims)
+        off = p - (self.origin + (ijk + 0.5) * cell)
+        order = np.lexsort((np.einsum("ij,ij->i", off, off), flat))
+        first = np.r_[True, flat[order][1:] != flat[order][:-1]]
+        rep = np.full(int(np.prod(dims)), -1, np.int64)
+        rep[flat[order][first]] = order[first]
+        # the exact Euclidean feature transform gives every voxel its nearest occupied voxel (no tree search)
+        dist, nearest = ndimage.distance_transform_edt(~occupied, return_indices=True)
+        inband = dist * cell <= band + cell * np.sqrt(3)  # + a diagonal, so no in-band point misses
         grid = np.full(dims, -1, np.int32)
-        grid[inband] = nearest
+        near_flat = np.ravel_multi_index(tuple(nearest[:, inband]), dims)
+        grid[inband] = rep[near_flat]
         labels, _ = ndimage.label(~inband)
         border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
                                            labels[:, :, [0, -1]].ravel()]))

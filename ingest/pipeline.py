@@ -36,7 +36,6 @@ from .mapping import apply_mapping, hand_joint_axes, read_mapping, residual_note
 log = logging.getLogger(__name__)
 
 #: captured angles beyond the hand's limits by more than this (radians) are refused; within it, clipped
-LIMIT_TOLERANCE = math.radians(10.0)
 
 COLUMNS = ("kind", "entry", "name", "status", "id", "reason")
 
@@ -395,7 +394,7 @@ def _grasp_record(g: GraspEntry, manifest: Manifest, hand, axes, mesh, surface, 
         for n in res:
             log.warning("%s: %s: %s", g.capture, where, n)
         notes += res
-    q, clip_notes = check_limits(q, hand, LIMIT_TOLERANCE, g.capture)
+    q, clip_notes = check_limits(q, hand, params.ingest_limit_tolerance, g.capture)
     notes += clip_notes
     T_obj = np.eye(4)
     o = manifest.objects[g.object]
@@ -428,4 +427,4 @@ def _grasp_record(g: GraspEntry, manifest: Manifest, hand, axes, mesh, surface, 
 
 
 __all__ = ["IngestReport", "ingest_manifest", "ingest_capture", "load_capture", "check_limits",
-           "LIMIT_TOLERANCE"]
+           ]

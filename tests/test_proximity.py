@@ -133,3 +133,31 @@ def test_ycb_scan_brute_force(ycb_dir, rng):
     assert np.allclose(sq.closest(x)[1], _brute(m, x), atol=1e-14)
     if m.is_watertight:
         assert np.array_equal(sq.signed_distance(x) < 0, m.contains(x))
+
+
+def test_voxel_field(rng):
+    from grasplib.proximity import VoxelField
+
+    R = 0.04
+    s = trimesh.creation.icosphere(subdivisions=4, radius=R)
+    pts = sample_oriented_points(s, 1e6, rng)
+    vf = VoxelField(pts.points, pts.normals, cell=0.002, band=0.01)
+    # in the band: close to the exact signed distance, sign right away from the surface
+    x = rng.normal(size=(3000, 3))
+    r = rng.uniform(R - 0.008, R + 0.008, (3000, 1))
+    x = x / np.linalg.norm(x, axis=1, keepdims=True) * r
+    sd = vf.signed_distance(x)
+    exact = SurfaceQuery(s).signed_distance(x)
+    assert np.percentile(np.abs(sd - exact), 95) < 3e-4
+    clear = np.abs(exact) > 0.002
+    assert np.array_equal(sd[clear] < 0, exact[clear] < 0)
+    # deep inside: -band; far outside and off the grid: +inf; shapes kept
+    deep = vf.signed_distance(np.array([[0.0, 0, 0], [0.5, 0, 0]]))
+    assert deep[0] == -0.01 and np.isinf(deep[1]) and deep[1] > 0
+    assert vf.signed_distance(x.reshape(30, 100, 3)).shape == (30, 100)
+    # an open hemisphere encloses nothing: its centre is "far outside"
+    up = pts.points[:, 2] > 0
+    vf_open = VoxelField(pts.points[up], pts.normals[up], cell=0.002, band=0.01)
+    assert np.isinf(vf_open.signed_distance(np.array([[0.0, 0, 0.0]]))[0])
+    with pytest.raises(ValueError):
+        VoxelField(pts.points, pts.normals, cell=1e-5)

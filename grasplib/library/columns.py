@@ -122,13 +122,15 @@ def grasps_table(grasps: list[GraspRecord]) -> dict:
 # --- tables -> records ---------------------------------------------------------------------------------
 
 def _split(a: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
-    return np.split(a, offsets[1:-1])
+    # plain slicing: np.split costs ~10 us a piece
+    o = offsets.tolist()
+    return [a[i:j] for i, j in zip(o[:-1], o[1:])]
 
 
 def hands_from_table(t: dict) -> dict[str, HandRecord]:
     """``id -> HandRecord``."""
     return {str(i): HandRecord(name=str(n), definition=json.loads(d))
-            for i, n, d in zip(t["ids"], t["names"], t["definitions"])}
+            for i, n, d in zip(t["ids"].tolist(), t["names"].tolist(), t["definitions"].tolist())}
 
 
 def objects_from_table(t: dict, regions: dict[str, dict[str, np.ndarray]]) -> dict[str, ObjectRecord]:
@@ -137,8 +139,7 @@ def objects_from_table(t: dict, regions: dict[str, dict[str, np.ndarray]]) -> di
     faces = _split(t["faces"], t["face_offsets"])
     warns = _split(t["warnings"], t["warning_offsets"])
     out = {}
-    for k, oid in enumerate(t["ids"]):
-        oid = str(oid)
+    for k, oid in enumerate(t["ids"].tolist()):
         out[oid] = ObjectRecord(name=str(t["names"][k]), vertices=verts[k], faces=faces[k],
                                 mass=float(t["masses"][k]), source=str(t["sources"][k]),
                                 units=str(t["units"][k]), regions=dict(regions.get(oid, {})),
@@ -150,8 +151,8 @@ def regions_by_object(t: dict) -> dict[str, dict[str, np.ndarray]]:
     """``object id -> {region name -> (f,) bool mask}`` from a regions table (first row of a name wins)."""
     masks = _split(t["masks"].view(bool), t["mask_offsets"])
     out: dict[str, dict[str, np.ndarray]] = {}
-    for oid, name, mask in zip(t["object_ids"], t["names"], masks):
-        out.setdefault(str(oid), {}).setdefault(str(name), mask)
+    for oid, name, mask in zip(t["object_ids"].tolist(), t["names"].tolist(), masks):
+        out.setdefault(oid, {}).setdefault(name, mask)
     return out
 
 
@@ -162,17 +163,19 @@ def grasps_from_table(t: dict) -> dict[str, GraspRecord]:
     points = _split(t["contact_points"], co)
     normals = _split(t["contact_normals"], co)
     joints = _split(t["joint_angles"], t["joint_offsets"])
-    labels = _split(t["labels"], t["label_offsets"])
+    lab = t["labels"].tolist()
+    lo = t["label_offsets"].tolist()
+    poses, tris = t["wrist_poses"], t["triangles"]
     out = {}
-    for k, gid in enumerate(t["ids"]):
-        prov = Provenance(source_file=str(t["source_files"][k]), capture_system=str(t["capture_systems"][k]),
-                          subject=str(t["subjects"][k]), date=str(t["dates"][k]), frame=int(t["frames"][k]),
-                          labels=tuple(str(x) for x in labels[k]))
-        out[str(gid)] = GraspRecord(hand_id=str(t["hand_ids"][k]), object_id=str(t["object_ids"][k]),
-                                    joint_angles=joints[k], wrist_pose=t["wrist_poses"][k],
-                                    contact_sites=sites[k], contact_points=points[k],
-                                    contact_normals=normals[k], triangle=t["triangles"][k],
-                                    region=str(t["regions"][k]) or WHOLE, provenance=prov)
+    for k, (gid, hid, oid, reg, src, sysname, subj, date, frame) in enumerate(zip(
+            t["ids"].tolist(), t["hand_ids"].tolist(), t["object_ids"].tolist(), t["regions"].tolist(),
+            t["source_files"].tolist(), t["capture_systems"].tolist(), t["subjects"].tolist(),
+            t["dates"].tolist(), t["frames"].tolist())):
+        prov = Provenance(source_file=src, capture_system=sysname, subject=subj, date=date, frame=frame,
+                          labels=tuple(lab[lo[k]:lo[k + 1]]))
+        out[gid] = GraspRecord(hand_id=hid, object_id=oid, joint_angles=joints[k], wrist_pose=poses[k],
+                               contact_sites=sites[k], contact_points=points[k], contact_normals=normals[k],
+                               triangle=tris[k], region=reg or WHOLE, provenance=prov)
     return out
 
 

@@ -212,7 +212,9 @@ class GraspQuery:
             n_transforms += al.n
             t = time.perf_counter()
             skin = hand.skin(g.joint_angles, g.wrist_pose)[0] if al.n else None
-            pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, skin, shape, P)
+            sites = hand.sites(g.joint_angles, g.wrist_pose)[0] if al.n else None
+            pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, skin, shape, P,
+                                  site_points=sites)
             timings["prune"] += time.perf_counter() - t
             p.pruned = pr.removed
             T = al.transforms[pr.keep]

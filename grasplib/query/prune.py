@@ -79,7 +79,8 @@ def penetration_depth(shape, x: np.ndarray, params, band: float = FIELD_TOLERANC
 
 
 def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray,
-                     skin_points: np.ndarray | None, shape, params) -> PruneResult:
+                     skin_points: np.ndarray | None, shape, params, site_points: np.ndarray | None = None
+                     ) -> PruneResult:
     """Run the pruning tests on one pose's transforms.
 
     Parameters
@@ -88,6 +89,7 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     contact_points, contact_normals : (m, 3) the pose's contacts and outward object normals (pose's frame)
     skin_points : (k, 3) the hand's skin in the captured posture, in the pose's object frame; None skips the
         penetration test
+    site_points : optional (38, 3) the hand's sites likewise, tested before the skin (a cheap first cut)
     shape : QueryShape
     params : Params (contact_dist, contact_angle, penetration)
 
@@ -118,11 +120,16 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
         removed["contact_angle"] = int((~ok).sum())
         alive = alive[ok]
 
-    if len(alive) and skin_points is not None and len(skin_points):
-        depth[alive] = penetration_depth(shape, apply(transforms[alive], skin_points), params)
-        bad = depth[alive] > params.penetration
+    # the 38 sites first (the paper's stand-in for the hand's inner surface): 17x fewer points than the skin
+    # and they reject most colliding transforms; then the whole skin on what is left
+    for pts in (site_points, skin_points):
+        if not len(alive) or pts is None or not len(pts):
+            continue
+        d = penetration_depth(shape, apply(transforms[alive], pts), params)
+        depth[alive] = np.fmax(depth[alive], d)
+        bad = d > params.penetration
         failed[alive[bad]] = "penetration"
-        removed["penetration"] = int(bad.sum())
+        removed["penetration"] += int(bad.sum())
         alive = alive[~bad]
 
     keep = np.zeros(n, bool)

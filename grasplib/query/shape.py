@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 log = logging.getLogger(__name__)
 
 #: metres: the approximate signed distance looks this far for the nearest surface sample
-FIELD_REACH = 0.04
+FIELD_REACH = 0.03
 
 
 @dataclass(eq=False)

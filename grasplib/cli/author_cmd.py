@@ -1,0 +1,77 @@
+"""``grasplib author``: place the hand on an object and close it (GraspIt-style autograsp) into a capture.
+
+    grasplib author --mesh FILE --units m --approach X,Y,Z --finger X,Y,Z --posture NAME --out CAPTURE.json
+                    [--point X,Y,Z] [--aim palm|knuckles] [--png FILE] [--date YYYY-MM-DD]
+
+The approach is the direction the palm faces (toward the object; the object's outward normal where the palm
+lands is about ``-approach``), the finger direction where the fingers point; ``--point`` (default the
+mesh's bounding-box centre) is the target the palm travels toward. Ingest the capture with ``grasplib ingest
+--capture CAPTURE.json --mesh FILE --units m --label authored``.
+"""
+from __future__ import annotations
+
+import sys
+
+
+def _vec3(text: str):
+    parts = [p for p in text.replace(" ", "").split(",") if p]
+    if len(parts) != 3:
+        raise ValueError(f"expected three comma-separated numbers, got {text!r}")
+    return tuple(float(p) for p in parts)
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "author", help="author a grasp on a mesh (place the hand, close the fingers) -> capture JSON",
+        description="Place the hand along an approach and close it onto the object as GraspIt's autograsp "
+                    "does; write the grasp as a grasplib-capture JSON (capture_system grasplib-author).")
+    p.add_argument("--mesh", required=True, metavar="FILE", help="object mesh (OBJ, PLY, STL, OFF, GLB)")
+    p.add_argument("--units", choices=("m", "cm", "mm"), help="length units of the mesh (default: metres, "
+                                                                "refused when the extents look like mm)")
+    p.add_argument("--approach", required=True, type=_vec3, metavar="X,Y,Z",
+                   help="direction the palm faces, toward the object (object frame)")
+    p.add_argument("--finger", required=True, type=_vec3, metavar="X,Y,Z",
+                   help="direction the fingers point (made orthogonal to the approach)")
+    p.add_argument("--point", type=_vec3, metavar="X,Y,Z",
+                   help="target point in metres, object frame (default: bounding-box centre)")
+    p.add_argument("--posture", default="power_cylinder", metavar="NAME",
+                   help="starting posture: power_cylinder, power_sphere, flat, lateral, cone")
+    p.add_argument("--aim", default="palm", choices=("palm", "knuckles"),
+                   help="hand point kept on the approach line through --point")
+    p.add_argument("--hand", default="default", help="hand model name or JSON file")
+    p.add_argument("--out", required=True, metavar="CAPTURE.json", help="output capture file")
+    p.add_argument("--png", metavar="FILE", help="also render the grasp to this PNG")
+    p.add_argument("--date", default="", help="ISO date written into the capture (default: today)")
+    p.set_defaults(run=run, _parser=p)
+
+
+def run(args) -> int:
+    import datetime
+
+    import numpy as np
+
+    from grasplib.hand import load_hand
+    from grasplib.mesh import load_mesh
+    from ingest.author import MAX_PENETRATION, MIN_CONTACTS, author_grasp, write_authored_capture
+
+    hand = load_hand(args.hand)
+    mesh, _ = load_mesh(args.mesh, units=args.units)
+    point = args.point if args.point is not None else tuple(np.asarray(mesh.bounds).mean(axis=0))
+    q, wrist, report = author_grasp(hand, mesh, point, args.approach, args.finger, args.posture, aim=args.aim)
+    date = args.date or datetime.date.today().isoformat()
+    out = write_authored_capture(args.out, hand, q, wrist, date=date)
+    print(f"wrote {out}: {report.n_contacts} contacts ({', '.join(report.contact_sites)}), "
+          f"max penetration {1e3 * report.max_penetration:.2f} mm, palm {1e3 * report.palm_distance:.1f} mm")
+    for f, status in report.fingers.items():
+        print(f"  {f:7s} {status}")
+    if args.png:
+        from grasplib.render import render_grasp_png
+
+        render_grasp_png(args.png, hand, q, wrist, mesh=mesh, contacts=report.contact_sites,
+                         title=f"{args.posture} on {args.mesh}")
+        print(f"rendered {args.png}")
+    if report.n_contacts < MIN_CONTACTS or report.max_penetration > MAX_PENETRATION:
+        print(f"grasplib author: warning: implausible grasp (needs >= {MIN_CONTACTS} contacts and <= "
+              f"{1e3 * MAX_PENETRATION:g} mm penetration): try another approach or posture", file=sys.stderr)
+        return 1
+    return 0
