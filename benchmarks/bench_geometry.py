@@ -86,9 +86,10 @@ def main():
             t_tm = timeit(lambda: trimesh.proximity.closest_point(mesh, x[:1000]), 1) * len(x) / 1000
             t_sd = timeit(lambda: sq.signed_distance(x), 3)
             t_ct = timeit(lambda: mesh.contains(x[:1000]), 1) * len(x) / 1000
+            t_cl = timeit(lambda: sq.signed_distance(x, clip=0.01), 3)
             print(f"  closest {name}: {len(x) / t_sq:,.0f} pts/s vs trimesh.proximity {len(x) / t_tm:,.0f} "
-                  f"({t_tm / t_sq:.1f}x); signed_distance {len(x) / t_sd:,.0f} pts/s vs trimesh.contains "
-                  f"(sign only) {len(x) / t_ct:,.0f}")
+                  f"({t_tm / t_sq:.1f}x); signed_distance {len(x) / t_sd:,.0f} pts/s "
+                  f"(clip=1 cm: {len(x) / t_cl:,.0f}) vs trimesh.contains (sign only) {len(x) / t_ct:,.0f}")
         op = sample_oriented_points(mesh, density, rng)
         pf = PointField(op.points, op.normals)
         x = np.concatenate([near] * 200)

@@ -150,9 +150,11 @@ class SimilarityResult:
         fig, ax = plt.subplots(figsize=(3.5 + 0.32 * n_c, 2.2 + 0.3 * n_r))
         vals = M.to_numpy()
         pos = vals[np.isfinite(vals) & (vals > 0)]
-        # distances span orders of magnitude (own pose ~0.05 cm, others up to several cm): a log scale
-        # keeps the near-diagonal structure visible
-        norm = LogNorm(vmin=pos.min(), vmax=pos.max()) if len(pos) and pos.max() > pos.min() else None
+        # distances span orders of magnitude (own pose ~0.05 cm, others up to several cm): a log scale keeps
+        # the near-diagonal structure visible; limits at the 2nd/98th percentiles so that one degenerate
+        # cell (e.g. coplanar contacts on a flat object, ~1e-4 cm) does not wash out the rest
+        lo, hi = (np.percentile(pos, [2, 98]) if len(pos) else (0, 0))
+        norm = LogNorm(vmin=lo, vmax=hi, clip=True) if hi > lo > 0 else None
         im = ax.imshow(vals, cmap="gray", norm=norm, aspect="auto", interpolation="nearest")
         ax.set_xticks(range(n_c))
         ax.set_xticklabels(M.columns, rotation=70, ha="right", fontsize=7)

@@ -66,3 +66,15 @@ class StaleIndexError(GrasplibError):
 
 class QueryError(GrasplibError):
     """A query cannot be run as asked."""
+
+
+class HandError(GrasplibError):
+    """A hand definition is malformed (names the hand and the problem)."""
+
+
+class TaskError(GrasplibError):
+    """A task (or task file) is malformed: wrong shape, non-finite, zero wrench, unknown units..."""
+
+
+class QualityLPError(GrasplibError):
+    """The quality LP failed: the solver reported unbounded/infeasible/error, or inputs are malformed."""

@@ -29,7 +29,7 @@ from importlib import resources
 
 import numpy as np
 
-from .errors import GrasplibError, RecordError
+from .errors import HandError, RecordError
 
 log = logging.getLogger(__name__)
 
@@ -43,10 +43,6 @@ DOF_NAMES = (("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_flex", "thumb_mcp_ad
 
 FORMAT = "grasplib-hand"
 VERSION = 1
-
-
-class HandError(GrasplibError):
-    """A hand definition is malformed (names the hand and the problem)."""
 
 
 def available_hands() -> list[str]:

@@ -217,17 +217,20 @@ class SurfaceQuery:
     def _exact_min(self, x: np.ndarray, owner: np.ndarray, faces: np.ndarray, n: int):
         """Per query ``0..n-1``, the exact closest point over its candidate (``owner``, face) pairs.
 
-        Queries without a candidate get an infinite distance.
+        ``owner`` must be sorted (non-decreasing). Queries without a candidate get an infinite distance.
         """
         t = self.tris[faces]
         xo = x[owner]
         q, bary, feat = closest_point_on_triangles(xo, t[:, 0], t[:, 1], t[:, 2])
         r = xo - q
         d2 = np.einsum("ij,ij->i", r, r)
-        # per-owner argmin: sort by (owner, d2) and take each owner's first row
-        order = np.lexsort((d2, owner))
-        grp, first = np.unique(owner[order], return_index=True)
-        rows = order[first]
+        # per-owner argmin; owner is sorted, so groups are runs: reduceat, no sort
+        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        grp = owner[starts]
+        gid = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(owner)]))
+        mins = np.minimum.reduceat(d2, starts)
+        hit = np.flatnonzero(d2 == mins[gid])
+        rows = hit[np.r_[True, gid[hit][1:] != gid[hit][:-1]]]  # first minimum of each group
         qq = np.zeros((n, 3))
         dd = np.full(n, np.inf)
         ff = np.zeros(n, np.int64)
@@ -334,22 +337,106 @@ class SurfaceQuery:
             pn[ise] = self._edge_pn[self._face_eid[face[ise], feat[ise] - 4]]
         return pn
 
-    def signed_distance(self, x, return_closest: bool = False):
+    def signed_distance(self, x, return_closest: bool = False, clip: float | None = None):
         """Signed distance (n,) in metres: positive outside, negative inside (pseudo-normal rule).
 
-        With ``return_closest=True`` returns ``(sd, points, face, normal)`` as :meth:`closest` would.
+        Parameters
+        ----------
+        x : (n, 3) query points, metres
+        return_closest : also return ``(points, face, normal)`` as :meth:`closest` does
+        clip : optional, metres. The result is then ``sign · min(|sd|, clip)``: exact below ``clip``, the sign
+            always exact. Points certified farther than ``clip`` skip the costly exact search (their sign
+            comes from a flood-filled voxel grid, see :meth:`side`; their closest point is NaN, face -1).
+            Use it when only distances up to ``clip`` matter, e.g. penetration depths.
+
+        Returns
+        -------
+        sd : (n,) or, with ``return_closest``, ``(sd, points (n, 3), face (n,), normal (n, 3))``
         """
         x = self._check(x)
-        if len(x) == 0:
+        n = len(x)
+        if n == 0:
             sd = np.zeros(0)
             return (sd, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3))) if return_closest else sd
-        q, dist, face, _, feat = self._query(x)
-        pn = self._feature_normals(face, feat)
-        side = np.einsum("ij,ij->i", x - q, pn)
-        sd = np.where(side < 0, -dist, dist)
+        near = np.ones(n, bool)
+        sd = np.empty(n)
+        if clip is not None:
+            if not clip > 0:
+                raise ValueError(f"clip must be positive, got {clip}")
+            # no site within clip + h: every face is farther than clip
+            d1, _ = self._tree.query(x, k=1, distance_upper_bound=float(clip) + self._h)
+            far = np.isinf(d1)
+            if far.any():
+                side = self.side(x[far])
+                known = side != 0
+                idx = np.flatnonzero(far)
+                sd[idx[known]] = side[known] * float(clip)
+                near[idx[known]] = False
+        q = np.full((n, 3), np.nan)
+        face = np.full(n, -1, np.int64)
+        if near.any():
+            xn = x[near]
+            qn, dist, fn, _, feat = self._query(xn)
+            pn = self._feature_normals(fn, feat)
+            s = np.einsum("ij,ij->i", xn - qn, pn)
+            sd[near] = np.where(s < 0, -dist, dist)
+            q[near] = qn
+            face[near] = fn
+        if clip is not None:
+            np.clip(sd, -float(clip), float(clip), out=sd)
         if return_closest:
-            return sd, q, face, self.face_normals[face]
+            normal = np.full((n, 3), np.nan)
+            normal[near] = self.face_normals[face[near]]
+            return sd, q, face, normal
         return sd
+
+    def side(self, x) -> np.ndarray:
+        """(n,) int8 side of points away from the surface: +1 outside, -1 inside, 0 unknown (too close).
+
+        A voxel grid (cell ≈ the site covering radius, at most ~2M cells) marks every voxel within reach of
+        a site, which covers every voxel the surface passes through; the unmarked voxels connected to the
+        grid's border are outside, the enclosed ones inside. So the answer is exact for a closed mesh; an open
+        mesh encloses nothing and every far point is outside. Points in marked voxels get 0; points off the
+        grid are outside.
+        """
+        if getattr(self, "_side_grid", None) is None:
+            self._build_side_grid()
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        ijk = np.floor((x - self._side_origin) / self._side_cell).astype(np.int64)
+        ingrid = np.all((ijk >= 0) & (ijk < self._side_dims), axis=1)
+        out = np.ones(len(x), np.int8)
+        flat = ijk[ingrid] @ self._side_strides
+        out[ingrid] = self._side_grid.ravel()[flat]
+        return out
+
+    def _build_side_grid(self, max_cells: int = 1 << 21) -> None:
+        from scipy import ndimage
+
+        lo = self.vertices.min(axis=0)
+        hi = self.vertices.max(axis=0)
+        ext = hi - lo
+        cell = max(self._h, float(np.cbrt(np.prod(ext + 4 * self._h) / max_cells)), 1e-9)
+        margin = 2 * cell
+        origin = lo - margin
+        dims = np.ceil((hi + margin - origin) / cell).astype(np.int64) + 1
+        marked = np.zeros(dims, bool)
+        # every site's voxel; dilated so each voxel the surface touches (within h of a site) is marked
+        ijk = np.floor((self._sites - origin) / cell).astype(np.int64)
+        marked[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+        # also corners, so large faces' extremities are covered whatever the sites' spacing
+        ijk = np.floor((self.vertices - origin) / cell).astype(np.int64)
+        marked[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+        reach = int(np.ceil(self._h / cell)) + 1
+        marked = ndimage.binary_dilation(marked, structure=np.ones((3, 3, 3), bool), iterations=reach)
+        labels, _ = ndimage.label(~marked)
+        border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
+                                           labels[:, :, [0, -1]].ravel()]))
+        grid = np.where(marked, 0, np.where(np.isin(labels, border), 1, -1)).astype(np.int8)
+        self._side_grid = grid
+        self._side_origin = origin
+        self._side_cell = cell
+        self._side_dims = dims
+        self._side_strides = np.array([dims[1] * dims[2], dims[2], 1], np.int64)
 
     def smooth_normals(self, face, bary, corner_normals) -> np.ndarray:
         """(n, 3) unit normals interpolated from ``corner_normals (F, 3, 3)`` (e.g.
@@ -360,6 +447,18 @@ class SurfaceQuery:
         nrm[weak] = self.face_normals[face[weak]]
         length[weak] = 1.0
         return nrm / length
+
+
+#: PointField sorts query batches at least this large into grid cells of SORT_CELL metres before searching
+SORT_QUERIES_ABOVE = 20_000
+SORT_CELL = 0.01
+
+
+def _grid_order(x: np.ndarray, cell: float) -> np.ndarray:
+    """Permutation putting points ``(n, 3)`` of the same ``cell``-sized grid cell next to each other."""
+    q = np.floor((x - x.min(axis=0)) / cell).astype(np.int64)
+    dims = q.max(axis=0) + 1
+    return np.argsort(q[:, 0] * (dims[1] * dims[2]) + q[:, 1] * dims[2] + q[:, 2], kind="stable")
 
 
 class PointField:
@@ -400,8 +499,18 @@ class PointField:
         """
         x = np.asarray(x, np.float64)
         ub = np.inf if distance_upper_bound is None else float(distance_upper_bound)
-        d, i = self.tree.query(x, k=1, distance_upper_bound=ub, workers=self.workers)
-        return d, np.asarray(i, np.int64)
+        shape = x.shape[:-1]
+        flat = x.reshape(-1, 3)
+        if len(flat) >= SORT_QUERIES_ABOVE:
+            # spatially sorted queries walk the tree cache-friendly: ~2x faster on scattered input
+            order = _grid_order(flat, SORT_CELL)
+            d = np.empty(len(flat))
+            i = np.empty(len(flat), np.int64)
+            d[order], i[order] = self.tree.query(flat[order], k=1, distance_upper_bound=ub,
+                                                 workers=self.workers)
+        else:
+            d, i = self.tree.query(flat, k=1, distance_upper_bound=ub, workers=self.workers)
+        return d.reshape(shape), np.asarray(i, np.int64).reshape(shape)
 
     def signed_distance(self, x, distance_upper_bound: float | None = None) -> np.ndarray:
         """Approximate signed distance ``(x − q)·n_q`` to the nearest sample q, (...,) metres.

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GrasplibError
+from .errors import TaskError
 from .params import DEFAULT, Params
 
 log = logging.getLogger(__name__)
@@ -52,10 +52,6 @@ POUR_LEVER = 0.05
 
 _FORCE_UNITS = {"N": 1.0, "newton": 1.0, "weight": None}
 _TORQUE_UNITS = {"N*m": 1.0, "N·m": 1.0, "Nm": 1.0, "N*mm": 1e-3, "N·mm": 1e-3, "Nmm": 1e-3, "weight*m": None}
-
-
-class TaskError(GrasplibError):
-    """A task (or task file) is malformed: wrong shape, non-finite, zero wrench, unknown units..."""
 
 
 @dataclass(frozen=True, eq=False)

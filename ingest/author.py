@@ -653,7 +653,7 @@ def contact_summary(hand, dist: ObjectDistance, q, wrist, params: Params | None 
 
     Returns
     -------
-    dict with ``n_contacts``, ``contact_sites`` (names), ``max_penetration`` (m, of the skin),
+    dict with ``n_contacts``, ``contact_sites`` (names), ``max_penetration`` (m, of the skin), ``palm_distance``,
     ``fingertip_distance`` ({finger: m}) and ``unused_fingertip_max`` (m, the farthest fingertip whose
     finger has no contact; 0 when every finger touches).
     """
@@ -664,7 +664,8 @@ def contact_summary(hand, dist: ObjectDistance, q, wrist, params: Params | None 
     touching = {n.split("_")[0] for n in report.contact_sites}
     unused = [d for f, d in report.fingertip_distance.items() if f not in touching]
     return {"n_contacts": report.n_contacts, "contact_sites": report.contact_sites,
-            "max_penetration": report.max_penetration, "fingertip_distance": report.fingertip_distance,
+            "max_penetration": report.max_penetration, "palm_distance": report.palm_distance,
+            "fingertip_distance": report.fingertip_distance,
             "unused_fingertip_max": float(max(unused)) if unused else 0.0}
 
 
@@ -685,8 +686,11 @@ def write_authored_capture(path, hand, q, wrist, date: str = "", subject: str = 
     if q.shape != (hand.n_dof,) or wrist.shape != (4, 4):
         raise CaptureError(f"authored grasp must be q ({hand.n_dof},) and wrist (4, 4), got {q.shape}, "
                            f"{wrist.shape}", path=str(path))
-    # rounded so the file is stable across platforms (1e-6 deg, 1e-9 m)
-    return write_capture_json(path, np.round(q / DEG, 6) * DEG, hand.dof_names, wrist, angle_units="deg",
+    # rounded so the file is stable across platforms (1e-6 deg), and kept a hair inside the limits so the
+    # round trip through degrees never reads as out of range
+    lim = np.asarray(hand.limits, np.float64)
+    q = np.clip(np.round(q / DEG, 6) * DEG, lim[:, 0] + 1e-7, lim[:, 1] - 1e-7)
+    return write_capture_json(path, q, hand.dof_names, wrist, angle_units="deg",
                               length_units="m", hand=hand.name, capture_system="grasplib-author",
                               subject=subject, date=date, object=np.eye(4))
 

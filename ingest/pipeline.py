@@ -426,5 +426,4 @@ def _grasp_record(g: GraspEntry, manifest: Manifest, hand, axes, mesh, surface, 
     return rec, notes, mask
 
 
-__all__ = ["IngestReport", "ingest_manifest", "ingest_capture", "load_capture", "check_limits",
-           ]
+__all__ = ["IngestReport", "ingest_manifest", "ingest_capture", "load_capture", "check_limits"]

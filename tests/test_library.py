@@ -497,3 +497,127 @@ def test_cli_init_info_validate(tmp_path, capsys, rng):
     assert main(["validate", "--library", d]) == 1
     assert "HDF5" in capsys.readouterr().out
     assert main(["info", "--library", str(tmp_path / "nope")]) == 2
+
+
+# --- many commits, concurrent readers ------------------------------------------------------------------
+
+def test_auto_compaction_keeps_segments_bounded(lib, rng, monkeypatch):
+    from grasplib.library import store
+
+    monkeypatch.setattr(store, "AUTO_COMPACT_SEGMENTS", 3)
+    with lib.writer() as w:
+        hid, _ = w.add_hand(make_hand())
+        oid, _ = w.add_object(make_object(rng))
+    added = []
+    for k in range(8):
+        with lib.writer() as w:
+            g = make_grasp(rng, hid, oid)
+            w.add_grasp(g)
+            added.append(g)
+            if k == 5:
+                w.delete_grasp(added[0].id)
+        assert len(lib.snapshot().segment_files) <= 3
+    snap = lib.snapshot()
+    assert snap.grasp_ids == [g.id for g in added[1:]]
+    assert validate_library(lib.path) == []
+
+
+def test_readers_never_see_a_partial_commit(lib, rng):
+    """A thread commits (and compacts) while the main thread keeps taking snapshots."""
+    with lib.writer() as w:
+        hid, _ = w.add_hand(make_hand())
+        oid, _ = w.add_object(make_object(rng))
+    batches = [[make_grasp(rng, hid, oid) for _ in range(10)] for _ in range(12)]
+    errors = []
+
+    def write():
+        try:
+            for k, batch in enumerate(batches):
+                with lib.writer(timeout=5) as w:
+                    for g in batch:
+                        w.add_grasp(g)
+                if k % 4 == 3:
+                    lib.compact(timeout=5)
+        except Exception as e:  # noqa: BLE001 - reported by the main thread
+            errors.append(e)
+
+    t = threading.Thread(target=write)
+    t.start()
+    seen = set()
+    while t.is_alive() or not seen:
+        with lib.snapshot() as s:
+            ids = s.grasp_ids
+            assert len(ids) % 10 == 0  # whole batches only
+            assert ids == [g.id for b in batches[:len(ids) // 10] for g in b]
+            assert all(s.grasps[i].id == i for i in ids[-10:])
+            seen.add(len(ids))
+    t.join()
+    assert not errors
+    assert len(lib.snapshot().grasp_ids) == 120 and len(seen) > 1
+
+
+def test_lock_names_the_holding_process(filled):
+    import multiprocessing as mp
+
+    lib, *_ = filled
+    ctx = mp.get_context("fork")
+    held, release = ctx.Event(), ctx.Event()
+
+    def hold():
+        with lib.writer():
+            held.set()
+            release.wait(10)
+        os._exit(0)
+
+    p = ctx.Process(target=hold)
+    p.start()
+    try:
+        assert held.wait(10)
+        with pytest.raises(LibraryLockedError, match=f"pid {p.pid}") as e:
+            with lib.writer():
+                pass
+        assert e.value.exit_code == 3
+    finally:
+        release.set()
+        p.join(10)
+    with lib.writer(timeout=1):  # released by the holder's exit
+        pass
+
+
+def test_ycb_mesh_round_trip(ycb_dir, tmp_path):
+    import trimesh
+
+    obj_dir = sorted(p for p in ycb_dir.iterdir() if (p / "textured.obj").is_file())[0]
+    mesh = trimesh.load(obj_dir / "textured.obj", force="mesh", process=False)
+    faces = np.asarray(mesh.faces, np.int64)
+    top = np.asarray(mesh.triangles_center[:, 2] > np.median(mesh.triangles_center[:, 2]))
+    rec = ObjectRecord(name=obj_dir.name, vertices=np.asarray(mesh.vertices, np.float64), faces=faces,
+                       mass=0.1, source=str(obj_dir / "textured.obj"), regions={"top": top})
+    lib = Library.create(tmp_path / "lib")
+    with lib.writer() as w:
+        oid, added = w.add_object(rec)
+    back = lib.snapshot().objects[oid]
+    assert added and back.id == oid
+    assert np.array_equal(back.vertices, rec.vertices) and np.array_equal(back.faces, faces)
+    assert np.array_equal(back.regions["top"], top)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "missing"])
+def test_damaged_index_fails_only_its_reader_and_can_be_replaced(filled, damage):
+    lib, *_, gs = filled
+    with lib.writer() as w:
+        w.put_index("main", {"x": np.arange(1000)}, {"v": 1})
+    p = lib.path / lib.snapshot().manifest["indices"]["main"]["file"]
+    if damage == "truncated":
+        p.write_bytes(p.read_bytes()[:100])
+    else:
+        p.unlink()
+    snap = lib.snapshot()
+    assert snap.grasp_ids == [g.id for g in gs]  # records still read
+    with pytest.raises(LibraryError, match=p.name):
+        snap.index("main")
+    assert any(p.name in q.path or p.name in q.message for q in validate_library(lib.path))
+    with lib.writer() as w:  # a rebuild replaces it
+        w.put_index("main", {"x": np.arange(3)}, {"v": 2})
+    assert np.array_equal(lib.snapshot().index("main").arrays["x"], np.arange(3))
+    assert validate_library(lib.path) == []

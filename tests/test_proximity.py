@@ -161,3 +161,45 @@ def test_voxel_field(rng):
     assert np.isinf(vf_open.signed_distance(np.array([[0.0, 0, 0.0]]))[0])
     with pytest.raises(ValueError):
         VoxelField(pts.points, pts.normals, cell=1e-5)
+
+
+def test_point_field_sorted_batches_match_brute(rng):
+    from scipy.spatial import cKDTree
+
+    p = rng.uniform(-0.05, 0.05, (3000, 3))
+    n = rng.normal(size=(3000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    pf = PointField(p, n)
+    x = rng.uniform(-0.07, 0.07, (25_000, 3))  # above SORT_QUERIES_ABOVE: takes the sorted path
+    d, i = pf.nearest(x.reshape(5, 5000, 3), distance_upper_bound=0.004)
+    d0, i0 = cKDTree(p).query(x, distance_upper_bound=0.004)
+    assert d.shape == (5, 5000)
+    assert np.array_equal(i.ravel(), i0) and np.allclose(d.ravel(), d0)
+    ok = i0 < len(p)
+    sd = pf.signed_distance(x, distance_upper_bound=0.004)
+    assert np.allclose(sd[ok], np.einsum("ij,ij->i", x[ok] - p[i0[ok]], n[i0[ok]])) and np.all(np.isinf(sd[~ok]))
+
+
+def test_signed_distance_clip_and_side(rng):
+    # a finely triangulated closed box (small faces, so far points can be certified), and an open shell
+    box = trimesh.creation.box(extents=(0.1, 0.06, 0.04)).subdivide_to_size(0.004)
+    sq = SurfaceQuery(box)
+    x = rng.uniform(-0.1, 0.1, (4000, 3))
+    exact = sq.signed_distance(x)
+    for clip in (0.003, 0.01):
+        c = sq.signed_distance(x, clip=clip)
+        assert np.allclose(c, np.clip(exact, -clip, clip), atol=1e-12)
+    sd, q, f, n = sq.signed_distance(x, return_closest=True, clip=0.003)
+    far = f < 0
+    assert far.any() and np.all(np.isnan(q[far])) and np.all(np.abs(sd[far]) == 0.003)
+    assert np.allclose(q[~far], sq.closest(x[~far])[0])
+    side = sq.side(x)
+    known = side != 0
+    assert known.mean() > 0.5
+    assert np.array_equal(side[known] < 0, exact[known] < 0)
+    assert sq.side(np.array([[5.0, 0, 0]]))[0] == 1
+    # an open shell encloses nothing: far points are all "outside"
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=32)
+    walls = trimesh.Trimesh(cyl.vertices, cyl.faces[np.abs(cyl.face_normals[:, 2]) < 0.5]).subdivide_to_size(0.005)
+    assert SurfaceQuery(walls).side(np.array([[0.0, 0, 0]]))[0] == 1
+    assert SurfaceQuery(cyl.subdivide_to_size(0.005)).side(np.array([[0.0, 0, 0]]))[0] == -1

@@ -58,7 +58,8 @@ _SIDE = dict(posture="power_cylinder", approach=(-1, 0, 0), finger=(0, C20, S20)
 GRASPS: dict[str, dict] = {
     "softball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0)),
     "baseball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0)),
-    "small_ball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0)),
+    "small_ball": dict(posture="power_sphere", point=(0, 0, 0), approach=(0, 0, -1), finger=(0, 1, 0),
+                       aim="knuckles"),
     "sauce_jar": dict(_SIDE, point=(0, 0, -0.015),
                       region=("body", {"box": {"min": [-0.05, -0.05, -0.07], "max": [0.05, 0.05, 0.035]}})),
     "mug": dict(_SIDE, point=(-0.0174, 0, 0.0), approach=(1, 0, 0), finger=(0, -C20, S20),

@@ -13,7 +13,7 @@ import os
 import h5py
 import numpy as np
 
-from ..errors import LibraryError
+from ..errors import LibraryError, SchemaError
 from .columns import n_rows
 from .schema import SCHEMA_VERSION, SEGMENT_FORMAT, TABLES
 
@@ -97,7 +97,7 @@ class SegmentFile:
                 raise LibraryError(f"not a grasplib segment (format attribute {fmt!r})", path=self.path)
             version = int(self._f.attrs.get("schema_version", -1))
             if not 0 <= version <= SCHEMA_VERSION:
-                raise LibraryError(f"segment has schema version {version}, this grasplib reads "
+                raise SchemaError(f"segment has schema version {version}, this grasplib reads "
                                    f"up to {SCHEMA_VERSION}", path=self.path)
             self.counts = {}
             for kind in TABLES:

@@ -379,8 +379,14 @@ class Snapshot:
         entry = self._m.indices.get(name)
         if entry is None:
             return None
-        return IndexArtifact(name, json.loads(json.dumps(entry["meta"])), str(self.path / entry["file"]),
-                             self._index_files[name])
+        key = ("index", name)
+        f = self._index_files[name]
+        if isinstance(f, LibraryError):
+            raise f
+        if key not in self._cache:  # one artefact object per snapshot, so its arrays are read once
+            self._cache[key] = IndexArtifact(name, json.loads(json.dumps(entry["meta"])),
+                                             str(self.path / entry["file"]), f)
+        return self._cache[key]
 
     @property
     def segment_files(self) -> list[str]:
@@ -396,6 +402,8 @@ class Snapshot:
         for s in self._segments:
             s.close()
         for f in self._index_files.values():
+            if not isinstance(f, h5py.File):
+                continue
             try:
                 f.close()
             except Exception:  # noqa: BLE001 - already closed
@@ -418,7 +426,10 @@ def _concat_offsets(parts: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([p[:-1] + b for p, b in zip(parts, bases)] + [np.array([parts[-1][-1] + bases[-1]])])
 
 
-def _open_files(root: Path, m: Manifest):
+def _open_files(root: Path, m: Manifest, lenient_index: bool = False):
+    """Open every file of a commit: segments must open; a damaged index artefact only fails its own
+    ``Snapshot.index`` call (so a writer can still replace it). A missing file raises FileNotFoundError
+    (a writer may have deleted it after a newer commit) unless ``lenient_index`` and it is an artefact."""
     segments, index_files = [], {}
     try:
         for s in m.segments:
@@ -426,31 +437,39 @@ def _open_files(root: Path, m: Manifest):
         for name, e in m.indices.items():
             p = root / e["file"]
             if not p.is_file():
-                raise FileNotFoundError(str(p))
+                if not lenient_index:
+                    raise FileNotFoundError(str(p))
+                index_files[name] = LibraryError(f"index {name!r}: manifest names a missing file", path=str(p))
+                continue
             try:
-                f = h5py.File(p, "r", locking=False)
+                index_files[name] = h5py.File(p, "r", locking=False)
             except OSError as err:
-                raise LibraryError(f"index {name!r}: not a readable HDF5 file: {err}", path=str(p)) from None
-            index_files[name] = f
+                index_files[name] = LibraryError(f"index {name!r}: not a readable HDF5 file: {err}",
+                                                 path=str(p))
     except BaseException:
         for s in segments:
             s.close()
         for f in index_files.values():
-            f.close()
+            if isinstance(f, h5py.File):
+                f.close()
         raise
     return segments, index_files
 
 
 def _open_snapshot(root: Path) -> Snapshot:
     m = read_manifest(root, allow_older=False)
+    lenient = False
     for _ in range(10):
         try:
-            segments, index_files = _open_files(root, m)
+            segments, index_files = _open_files(root, m, lenient)
             return Snapshot(root, m, segments, index_files)
         except FileNotFoundError as e:
             # a writer may have committed and deleted old files between our manifest read and the opens
             m2 = read_manifest(root, allow_older=False)
             if m2.commit == m.commit and m2.records_id == m.records_id and m2.files() == m.files():
+                if str(e.args[0]).startswith(str(root / INDEX_DIR)) and not lenient:
+                    lenient = True
+                    continue
                 raise LibraryError("manifest names a missing file", path=str(e.args[0])) from None
             m = m2
     raise LibraryError("library changes too fast to take a snapshot", path=str(root))

@@ -24,7 +24,7 @@ from ..errors import QueryError
 from ..params import DEFAULT, Params
 from .align import DEFAULT_MAX_PAIRS, align_pose
 from .cluster import cluster_transforms
-from .prune import TESTS, prune_transforms
+from .prune import TESTS, capsule_samples, prune_transforms
 from .refine import refine
 from .results import Candidate, PoseReport, QueryResult
 from .score import score_candidates
@@ -57,7 +57,19 @@ def _resolve_region(mesh, region):
         return region, f"face mask ({int(region.sum())} faces)"
     from ..regions import parse_selector_string, select_region
 
-    selector = parse_selector_string(region) if isinstance(region, str) else region
+    if isinstance(region, str):
+        text = region.strip()
+        if text.startswith("{"):
+            import json
+
+            try:
+                selector = json.loads(text)
+            except ValueError as e:
+                raise QueryError(f"region {region!r} is not valid JSON: {e}") from None
+        else:
+            selector = parse_selector_string(text)
+    else:
+        selector = region
     mask = select_region(mesh, selector)
     if not mask.any():
         raise QueryError(f"region {region!r} selects no face of the query mesh")
@@ -211,10 +223,9 @@ class GraspQuery:
             p.alignment = al.stats
             n_transforms += al.n
             t = time.perf_counter()
-            skin = hand.skin(g.joint_angles, g.wrist_pose)[0] if al.n else None
-            sites = hand.sites(g.joint_angles, g.wrist_pose)[0] if al.n else None
-            pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, skin, shape, P,
-                                  site_points=sites)
+            axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose))
+            pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, axis, shape, P,
+                                  skin_offset=radius)
             timings["prune"] += time.perf_counter() - t
             p.pruned = pr.removed
             T = al.transforms[pr.keep]

@@ -6,10 +6,13 @@ Tests, in order (a transform removed by one test is not counted by the next):
    ``params.contact_dist`` (bounded k-d tree query on the query *region*'s points);
 2. ``contact_angle``: the transformed contact normal is within ``params.contact_angle`` of that point's
    normal;
-3. ``penetration``: the deepest point of the hand's skin (grasplib.hand.skin, in the captured posture) lies no
-   more than ``params.penetration`` inside the *whole* query mesh (A11). Depth is a signed distance: the fast
-   approximate field (grasplib.proximity.PointField) for every skin point, then the exact mesh query
-   (SurfaceQuery) for the deep points of the transforms whose verdict the field's error could change.
+3. ``penetration``: the deepest point of the hand's skin (in the captured posture) lies no more than
+   ``params.penetration`` inside the *whole* query mesh (A11). The skin is the hand's collision capsules
+   (``hand.capsules``; the skin samples lie on them): a capsule's depth is its radius minus the signed
+   distance of its axis, sampled every :data:`AXIS_SPACING`, so ~130 points stand for the 652 skin samples.
+   Signed distance: the fast approximate field (grasplib.proximity.PointField) for every point, then the
+   exact mesh query (SurfaceQuery) for the deep points of the transforms whose verdict the field's error
+   could change (within :data:`FIELD_TOLERANCE` of the limit).
 """
 from __future__ import annotations
 
@@ -25,6 +28,8 @@ TESTS = ("contact_distance", "contact_angle", "penetration")
 
 #: metres: where the approximate signed distance is this close to the penetration limit, measure exactly
 FIELD_TOLERANCE = 0.002
+#: metres between points sampled along a capsule's axis for the penetration test
+AXIS_SPACING = 0.007
 
 
 @dataclass
@@ -55,10 +60,26 @@ def rotate(transforms: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("nij,kj->nki", transforms[:, :3, :3], v)
 
 
-def penetration_depth(shape, x: np.ndarray, params, band: float = FIELD_TOLERANCE) -> np.ndarray:
+def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: float = AXIS_SPACING):
+    """Points along capsule axes and their radii: the hand's collision volume as (k, 3) points + (k,) offsets.
+
+    A capsule penetrates a surface by ``radius − sd(axis point)`` at its deepest axis point, so these few
+    points stand for every skin point on the capsule (the skin samples lie on the capsules).
+    """
+    length = np.linalg.norm(b - a, axis=-1)
+    n = np.maximum(2, np.ceil(length / spacing).astype(np.int64) + 1)
+    cap = np.repeat(np.arange(len(a)), n)
+    t = np.concatenate([np.linspace(0.0, 1.0, k) for k in n])
+    pts = a[cap] + t[:, None] * (b[cap] - a[cap])
+    return pts, np.asarray(radius, np.float64)[cap]
+
+
+def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = None,
+                      band: float = FIELD_TOLERANCE) -> np.ndarray:
     """Deepest penetration (m, >= 0) of each set of points ``x`` (n, k, 3) into the whole query mesh.
 
-    The approximate field measures every point. Where its deepest value is within ``band`` of
+    ``depth = max(0, offset − sd)`` with ``offset`` (k,) the radius of capsule-axis points (0 for skin
+    points). The approximate field measures every point. Where its deepest value is within ``band`` of
     ``params.penetration`` (so the verdict could go either way), the points it puts deeper than
     ``penetration − band`` are measured again exactly and the exact values decide; elsewhere the field's
     answer stands (its error is about the sample spacing, ~1 mm at the default density).
@@ -66,20 +87,21 @@ def penetration_depth(shape, x: np.ndarray, params, band: float = FIELD_TOLERANC
     n, k, _ = x.shape
     if n == 0:
         return np.zeros(0)
+    off = np.zeros(k) if offset is None else np.asarray(offset, np.float64)
     sd = shape.signed_distance(x.reshape(-1, 3), exact=False).reshape(n, k)
-    depth = np.maximum(0.0, -sd).max(axis=1)
+    depth = np.maximum(0.0, off - sd).max(axis=1)
     unsure = np.flatnonzero(np.abs(depth - params.penetration) <= band)
     if len(unsure):
         sub = sd[unsure]
-        deep = -sub > params.penetration - band
+        deep = off - sub > params.penetration - band
         rows, cols = np.nonzero(deep)
         sub[rows, cols] = shape.signed_distance(x[unsure[rows], cols], exact=True)
-        depth[unsure] = np.maximum(0.0, -sub).max(axis=1)
+        depth[unsure] = np.maximum(0.0, off - sub).max(axis=1)
     return depth
 
 
 def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray,
-                     skin_points: np.ndarray | None, shape, params, site_points: np.ndarray | None = None
+                     skin_points: np.ndarray | None, shape, params, skin_offset: np.ndarray | None = None
                      ) -> PruneResult:
     """Run the pruning tests on one pose's transforms.
 
@@ -87,9 +109,10 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     ----------
     transforms : (n, 4, 4) from the pose's object frame to the query's
     contact_points, contact_normals : (m, 3) the pose's contacts and outward object normals (pose's frame)
-    skin_points : (k, 3) the hand's skin in the captured posture, in the pose's object frame; None skips the
+    skin_points : (k, 3) the hand's skin in the captured posture, in the pose's object frame: skin samples, or
+        capsule-axis points (:func:`capsule_samples`) with their radii as ``skin_offset``; None skips the
         penetration test
-    site_points : optional (38, 3) the hand's sites likewise, tested before the skin (a cheap first cut)
+    skin_offset : optional (k,) depth offsets of ``skin_points`` (capsule radii; default 0)
     shape : QueryShape
     params : Params (contact_dist, contact_angle, penetration)
 
@@ -120,16 +143,12 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
         removed["contact_angle"] = int((~ok).sum())
         alive = alive[ok]
 
-    # the 38 sites first (the paper's stand-in for the hand's inner surface): 17x fewer points than the skin
-    # and they reject most colliding transforms; then the whole skin on what is left
-    for pts in (site_points, skin_points):
-        if not len(alive) or pts is None or not len(pts):
-            continue
-        d = penetration_depth(shape, apply(transforms[alive], pts), params)
-        depth[alive] = np.fmax(depth[alive], d)
+    if len(alive) and skin_points is not None and len(skin_points):
+        d = penetration_depth(shape, apply(transforms[alive], skin_points), params, offset=skin_offset)
+        depth[alive] = d
         bad = d > params.penetration
         failed[alive[bad]] = "penetration"
-        removed["penetration"] += int(bad.sum())
+        removed["penetration"] = int(bad.sum())
         alive = alive[~bad]
 
     keep = np.zeros(n, bool)

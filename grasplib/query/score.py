@@ -60,7 +60,7 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     -------
     list of :class:`Score`, one per candidate
     """
-    from ..quality import grasp_quality
+    from ..quality import QualityLPError, grasp_quality
 
     q = np.atleast_2d(q)
     C = len(q)
@@ -86,8 +86,15 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
                              float(depth[c]), notes))
             continue
         J = hand.site_jacobian(q[c], wrists[c], sites=sites)
-        res = grasp_quality(closest[c, sites], fnorm[c, sites], J, tendons, task, params, com=com,
-                            is_palm=is_palm[sites], strict=False)
+        try:
+            res = grasp_quality(closest[c, sites], fnorm[c, sites], J, tendons, task, params, com=com,
+                                is_palm=is_palm[sites], strict=False)
+        except QualityLPError as e:  # one bad LP must not sink the query: the candidate gets Q = NaN
+            log.warning("quality LP failed for a candidate: %s", e)
+            notes.append(f"quality LP failed: {e}")
+            out.append(Score(float("nan"), np.full(task.n, np.nan), -1, sites, closest[c, sites],
+                             fnorm[c, sites], sd[c], float(depth[c]), notes))
+            continue
         notes.extend(res.notes)
         out.append(Score(float(res.Q), np.asarray(res.alphas, np.float64), int(res.binding), sites,
                          closest[c, sites], fnorm[c, sites], sd[c], float(depth[c]), notes, res))

@@ -1,0 +1,85 @@
+"""``grasplib query MESH --library DIR --out DIR``: ranked grasps of a new object (docs/query.md)."""
+from __future__ import annotations
+
+import math
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "query", help="find grasps of a new object in a library (retrieve, align, prune, refine, score)",
+        description="Rank the library's grasps for a query mesh (whole or a region): E^w retrieval, triangle "
+                    "alignment, pruning, clustering, IK refinement and the tendon quality LP. Writes "
+                    "candidates.json, candidates.csv, poses.csv, a PNG per candidate and a GLB scene.")
+    p.add_argument("mesh", help="query mesh file (OBJ, PLY, STL, ...)")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory (indexed)")
+    p.add_argument("--units", choices=("m", "cm", "mm"), default=None, help="mesh units (default: detect)")
+    p.add_argument("--region", default=None, metavar="SELECTOR",
+                   help="part of the mesh to grasp (metres): box:x0,y0,z0,x1,y1,z1 | sphere:x,y,z,r | "
+                        "halfspace:px,py,pz,nx,ny,nz | faces:i,j,... | a JSON selector like "
+                        "'{\"box\": {\"min\": [..], \"max\": [..]}}' (default: the whole mesh)")
+    p.add_argument("--task", default="hold", metavar="NAME|FILE",
+                   help="built-in task (hold, lift, pour, any) or a task file (.toml/.json); default hold")
+    p.add_argument("--mass", type=float, default=math.nan, metavar="KG",
+                   help="query object mass for the task forces (default: unit forces, ranking only)")
+    p.add_argument("--top", type=int, default=10, metavar="K", help="candidates to keep and draw (default 10)")
+    p.add_argument("--seed", type=int, default=None, metavar="S", help="random seed (default params.seed)")
+    p.add_argument("--explain", action="append", default=[], metavar="POSE",
+                   help="say where and why a pose (grasp id prefix or object name) fell out; repeatable")
+    p.add_argument("--rebuild-index", action="store_true", help="rebuild a stale or missing index first")
+    p.add_argument("--no-render", action="store_true", help="skip the PNG and GLB pictures")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from grasplib.errors import StaleIndexError
+    from grasplib.library import Library
+    from grasplib.params import DEFAULT
+    from grasplib.query import GraspQuery
+
+    lib = Library.open(args.library)
+    try:
+        gq = GraspQuery(lib, DEFAULT, task=args.task, mass=args.mass, top=args.top)
+    except StaleIndexError as e:
+        if not args.rebuild_index:
+            raise StaleIndexError(f"{e.message} (or pass --rebuild-index)", path=args.library) from None
+        import index
+
+        print(f"rebuilding the index: {e.message}")
+        index.build(lib, DEFAULT, progress=True)
+        gq = GraspQuery(lib, DEFAULT, task=args.task, mass=args.mass, top=args.top)
+    res = gq.run(args.mesh, region=args.region, seed=args.seed, units=args.units, name=args.mesh)
+    paths = res.save(Path(args.out), render=not args.no_render)
+    print(summary(res, paths))
+    for key in args.explain:
+        print()
+        print(res.explain(key))
+    return 0
+
+
+def summary(res, paths: dict | None = None, label: str | None = None) -> str:
+    """A few lines: the top candidates, the stage timings and the files written."""
+    m = res.meta
+    head = label or f"{m['mesh']} ({m['region'] if isinstance(m['region'], str) else 'region'})"
+    lines = [f"{head}: {len(res.candidates)} candidate(s), {len(res.dropped)} dropped, "
+             f"{m['n_library_poses']} poses in the library, task {m['task']!r}"]
+    if res.reason:
+        lines.append(f"  no candidates: {res.reason}")
+    for c in res.candidates[:5]:
+        lines.append(f"  #{c.rank}  {c.object_name:<16} Q = {c.Q:<8.4g} contacts {len(c.contact_sites):>2}  "
+                     f"(E^w rank {c.retrieval_rank}, cluster of {c.cluster_size})")
+    if len(res.candidates) > 5:
+        lines.append(f"  ... {len(res.candidates) - 5} more")
+    t = m.get("timings", {})
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in t.items() if k != "total")
+    lines.append(f"  time {t.get('total', 0):.2f} s ({stages})")
+    if paths:
+        for kind, p in paths.items():
+            if isinstance(p, list):
+                for q in p:
+                    lines.append(f"  {kind}: {q}")
+            else:
+                lines.append(f"  {kind}: {p}")
+    return "\n".join(lines)
