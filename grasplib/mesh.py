@@ -71,12 +71,11 @@ def _read_any(path: Path) -> trimesh.Trimesh:
     if ext not in _FORMATS:
         raise MeshError(f"unsupported mesh format {ext!r} (use one of {', '.join(sorted(_FORMATS))})",
                         path=str(path))
+    # process=False: we clean ourselves and count what we change. Materials are never needed, and skipping
+    # them means a missing .mtl (the YCB scans) cannot fail the load.
+    kwargs = {"skip_materials": True} if ext == ".obj" else {}
     try:
-        # process=False: we clean ourselves and count what we change; a missing .mtl only loses textures.
-        loaded = trimesh.load(str(path), file_type=_FORMATS[ext], process=False, skip_materials=True) \
-            if ext == ".obj" else trimesh.load(str(path), file_type=_FORMATS[ext], process=False)
-    except MeshError:
-        raise
+        loaded = trimesh.load(str(path), file_type=_FORMATS[ext], process=False, **kwargs)
     except Exception as exc:  # trimesh raises many unrelated types on corrupt input
         raise MeshError(f"cannot read mesh: {type(exc).__name__}: {exc}", path=str(path)) from exc
     if isinstance(loaded, trimesh.Scene):
@@ -97,7 +96,11 @@ def _read_any(path: Path) -> trimesh.Trimesh:
 
 
 def _merge_vertices(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices on a grid of pitch ``tol`` (positions only); returns new vertices and faces."""
+    """Merge vertices on a grid of pitch ``tol`` (positions only); returns new vertices and faces.
+
+    Seam duplicates are exact copies, so rounding to a grid merges them; two distinct vertices closer than
+    ``tol`` but on either side of a grid boundary stay apart, which is harmless.
+    """
     key = np.round(v / tol).astype(np.int64)
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)

@@ -502,7 +502,7 @@ def test_cli_init_info_validate(tmp_path, capsys, rng):
 # --- many commits, concurrent readers ------------------------------------------------------------------
 
 def test_auto_compaction_keeps_segments_bounded(lib, rng, monkeypatch):
-    from grasplib.library import store
+    from grasplib.library import writer as store
 
     monkeypatch.setattr(store, "AUTO_COMPACT_SEGMENTS", 3)
     with lib.writer() as w:

@@ -153,7 +153,7 @@ def validate_library(path) -> list[Problem]:
         except GrasplibError as e:
             add(p, oid, e.message)
 
-    from .store import _hand_counts
+    from .writer import _hand_counts
 
     tomb = set(m.tombstones)
     seen = {}

@@ -3,7 +3,8 @@
 Tests, in order (a transform removed by one test is not counted by the next):
 
 1. ``contact_distance``: every contact of the pose, transformed, has a query oriented point within
-   ``params.contact_dist`` (bounded k-d tree query on the query *region*'s points);
+   ``params.contact_dist`` (bounded k-d tree query on the oriented points of the *whole* query mesh: the
+   region decides where the alignment triangle goes, not which part of the object a finger may touch);
 2. ``contact_angle``: the transformed contact normal is within ``params.contact_angle`` of that point's
    normal;
 3. ``penetration``: the deepest point of the hand's skin (in the captured posture) lies no more than
@@ -128,7 +129,7 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
         return PruneResult(np.zeros(0, bool), removed, failed, depth)
     m = len(contact_points)
     X = apply(transforms, contact_points).reshape(-1, 3)
-    dist, idx = shape.nearest_point(X, upper=params.contact_dist)
+    dist, idx = shape.nearest_whole_point(X, upper=params.contact_dist)
     near = np.isfinite(dist).reshape(n, m).all(axis=1)
     failed[~near] = "contact_distance"
     removed["contact_distance"] = int((~near).sum())
@@ -136,7 +137,7 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     alive = np.flatnonzero(near)
     if len(alive):
         nrm = rotate(transforms[alive], contact_normals)  # (a, m, 3)
-        qn = shape.normals[idx.reshape(n, m)[alive]]
+        qn = shape.whole_normals[idx.reshape(n, m)[alive]]
         cos = np.einsum("amk,amk->am", nrm, qn)
         ok = (cos >= np.cos(params.contact_angle)).all(axis=1)
         failed[alive[~ok]] = "contact_angle"

@@ -2,8 +2,10 @@
 
 One :class:`QueryShape` is built per query (the expensive part, sampling and trees, happens once) and is
 handed to every stage. The oriented points and the features cover the *query region* (the whole object or
-the selected portion, the paper's "partial object"); the mesh, the signed distance and the refinement targets
-always use the *whole* mesh, because a hand may not pass through the part of the object the user left out.
+the selected portion, the paper's "partial object"): retrieval and the alignment triangles use them, so a
+grasp is found *on* the region. The contact tests, the signed distance, the refinement targets and the
+contacts scored use the *whole* mesh: a finger resting on the rest of the object still touches it, and a
+hand may not pass through the part of the object the user left out.
 """
 from __future__ import annotations
 
@@ -130,6 +132,19 @@ class QueryShape:
         if exact:
             return np.asarray(self.surface.signed_distance(x), np.float64)
         return np.asarray(self.field.signed_distance(x, distance_upper_bound=FIELD_REACH), np.float64)
+
+    @property
+    def whole_normals(self) -> np.ndarray:
+        """(N, 3) normals of the whole mesh's oriented points (the region's when the region is the whole)."""
+        return self.normals if self.whole_points is None else self.whole_points[1]
+
+    def nearest_whole_point(self, x: np.ndarray, upper: float = np.inf):
+        """Like :meth:`nearest_point` over the *whole* mesh's oriented points (indices into
+        :attr:`whole_normals`); the contact tests use it, since a hand may touch any part of the object."""
+        if self.whole_points is None:
+            return self.nearest_point(x, upper)
+        return self.field.tree.query(np.asarray(x, np.float64).reshape(-1, 3), k=1, distance_upper_bound=upper,
+                                     workers=-1)
 
     def nearest_point(self, x: np.ndarray, upper: float = np.inf):
         """Nearest oriented point of the region to each of ``x`` (n, 3).

@@ -1,0 +1,407 @@
+"""Snapshots: immutable, lazily read views of one commit of a library, and its index artefacts.
+
+A snapshot reads the manifest once and holds every file of that commit open, so it keeps reading
+correctly while writers commit (or compact, or replace index artefacts) after it was taken. Records are
+read column by column on first use and cached.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..errors import LibraryError
+from ..records import GraspRecord, HandRecord, ObjectRecord
+from . import columns as C
+from .manifest import Manifest, read_manifest
+from .schema import INDEX_DIR, TABLES
+from .segment import SegmentFile
+
+log = logging.getLogger(__name__)
+
+
+# --- index artefacts -----------------------------------------------------------------------------------
+
+class LazyArrays(Mapping):
+    """Read-on-access mapping ``array name -> ndarray`` over one index artefact file (values cached)."""
+
+    def __init__(self, f: h5py.File, path: str):
+        self._f = f
+        self._path = path
+        self._keys = None
+        self._cache: dict[str, np.ndarray] = {}
+
+    def _names(self) -> list[str]:
+        if self._keys is None:
+            names = []
+            self._f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+            self._keys = names
+        return self._keys
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key in self._cache:
+            return self._cache[key]
+        try:
+            ds = self._f[key]
+        except KeyError:
+            raise KeyError(key) from None
+        if not isinstance(ds, h5py.Dataset):
+            raise KeyError(key)
+        try:
+            info = h5py.check_string_dtype(ds.dtype)
+            if info is not None and info.length is None:  # variable-length text: stored from a str array
+                a = np.asarray(ds.asstr()[()], dtype=object).reshape(ds.shape).astype(str)
+            else:
+                a = ds[()]
+        except OSError as e:
+            raise LibraryError(f"cannot read array {key!r}: {e}", path=self._path) from None
+        a = np.asarray(a)
+        a.flags.writeable = False
+        self._cache[key] = a
+        return a
+
+    def __iter__(self):
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    def __contains__(self, key) -> bool:
+        return key in self._names()
+
+
+class IndexArtifact:
+    """A stored index artefact.
+
+    Attributes
+    ----------
+    name : artefact name (e.g. ``"main"``)
+    meta : dict, the JSON metadata stored with it in the manifest
+    arrays : Mapping[str, ndarray], lazy: each array is read from disk on first access (then cached)
+    path : the HDF5 file
+    """
+
+    def __init__(self, name: str, meta: dict, path: str, f: h5py.File):
+        self.name = name
+        self.meta = meta
+        self.path = path
+        self.arrays = LazyArrays(f, path)
+
+    def __repr__(self) -> str:
+        return f"IndexArtifact({self.name!r}, {len(self.arrays)} arrays, {self.path})"
+
+
+# --- snapshots -----------------------------------------------------------------------------------------
+
+class Snapshot:
+    """An immutable view of one commit. Records are read lazily, column by column, and cached.
+
+    Do not construct directly: use :meth:`Library.snapshot`. Files of the commit are held open, so a
+    snapshot keeps reading correctly while writers commit (and even compact) after it was taken.
+
+    Attributes
+    ----------
+    id : str, content id of the record history: changes whenever records change; the same after an
+        index-only commit or a compaction (so an index built from ``snap.id`` stays fresh)
+    commit : int, commit counter (changes with every commit)
+    path : the library directory
+    """
+
+    def __init__(self, root: Path, manifest: Manifest, segments: list[SegmentFile],
+                 index_files: dict[str, h5py.File]):
+        self.path = root
+        self._m = manifest
+        self._segments = segments
+        self._index_files = index_files
+        self._seg_cols: dict = {}
+        self._raw_cols: dict = {}
+        self._keep_masks: dict = {}
+        self._live_cols: dict = {}
+        self._cache: dict = {}
+        self.id: str = manifest.records_id
+        self.commit: int = manifest.commit
+        self.schema_version: int = manifest.schema_version
+        self.tombstones = frozenset(manifest.tombstones)
+
+    # -- raw column access
+    def _seg_column(self, i: int, kind: str, name: str) -> np.ndarray:
+        key = (i, kind, name)
+        if key not in self._seg_cols:
+            col = next(c for c in TABLES[kind] if c.name == name)
+            offsets = None if col.rows in ("record", "offsets") else self._seg_column(i, kind, col.rows)
+            self._seg_cols[key] = self._segments[i].read_column(kind, name, offsets)
+        return self._seg_cols[key]
+
+    def _raw(self, kind: str, name: str) -> np.ndarray:
+        """A column of every row of every segment (before dedupe and tombstones)."""
+        key = (kind, name)
+        if key not in self._raw_cols:
+            parts = [self._seg_column(i, kind, name) for i in range(len(self._segments))]
+            col = next(c for c in TABLES[kind] if c.name == name)
+            if not parts:
+                a = C.empty_table(kind)[name]
+            elif col.rows == "offsets":
+                a = _concat_offsets(parts)
+            else:
+                a = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            a.flags.writeable = False
+            self._raw_cols[key] = a
+        return self._raw_cols[key]
+
+    def _keep(self, kind: str) -> np.ndarray:
+        """(rows,) bool over raw rows: the live ones."""
+        if kind not in self._keep_masks:
+            if kind == "regions":
+                names = self._raw(kind, "names")
+                keys = np.char.add(np.char.add(self._raw(kind, "object_ids"), "\x00"),
+                                   names.astype(str) if len(names) else np.zeros(0, "U1"))
+            else:
+                keys = self._raw(kind, "ids")
+            keep = C.first_occurrence(keys)
+            if kind == "grasps" and self.tombstones:
+                keep &= ~np.isin(keys, np.array(sorted(self.tombstones)))
+            self._keep_masks[kind] = keep
+        return self._keep_masks[kind]
+
+    def _live(self, kind: str, name: str) -> np.ndarray:
+        key = (kind, name)
+        if key not in self._live_cols:
+            col = next(c for c in TABLES[kind] if c.name == name)
+            keep = self._keep(kind)
+            raw = self._raw(kind, name)
+            if keep.all():
+                a = raw
+            elif col.rows == "record":
+                a = raw[keep]
+            elif col.rows == "offsets":
+                a = C._offsets(np.diff(raw)[keep])
+            else:
+                a = raw[np.repeat(keep, np.diff(self._raw(kind, col.rows)))]
+            a.flags.writeable = False
+            self._live_cols[key] = a
+        return self._live_cols[key]
+
+    def table(self, kind: str, names=None) -> dict[str, np.ndarray]:
+        """Live rows of a table as columns (read-only arrays), laid out as docs/schema.md says.
+
+        Parameters
+        ----------
+        kind : "hands", "objects", "regions" or "grasps"
+        names : columns to read (default all)
+
+        Returns
+        -------
+        dict column -> ndarray; ids are unicode arrays, text columns object arrays of str.
+        """
+        if kind not in TABLES:
+            raise KeyError(f"no table {kind!r} (have {', '.join(TABLES)})")
+        names = [c.name for c in TABLES[kind]] if names is None else list(names)
+        return {n: self._live(kind, n) for n in names}
+
+    def grasp_columns(self) -> dict[str, np.ndarray]:
+        """Every live grasp as columns, for bulk use (``self.table("grasps")``).
+
+        Keys: ids, hand_ids, object_ids, regions (n,); joint_offsets (n+1,) and joint_angles (sum d,) rad;
+        wrist_poses (n, 4, 4); contact_offsets (n+1,), contact_sites (sum m,) int32, contact_points and
+        contact_normals (sum m, 3); triangles (n, 3) int32; provenance columns source_files,
+        capture_systems, subjects, dates, frames (n,), label_offsets (n+1,), labels.
+        """
+        return self.table("grasps")
+
+    # -- ids and records
+    @property
+    def hand_ids(self) -> list[str]:
+        """list[str], in insertion order."""
+        return self._cached("hand_ids", lambda: self._live("hands", "ids").tolist())
+
+    @property
+    def object_ids(self) -> list[str]:
+        """list[str], in insertion order."""
+        return self._cached("object_ids", lambda: self._live("objects", "ids").tolist())
+
+    @property
+    def grasp_ids(self) -> list[str]:
+        """list[str], live grasps in insertion order."""
+        return self._cached("grasp_ids", lambda: self._live("grasps", "ids").tolist())
+
+    def _cached(self, key, fn):
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    @property
+    def hands(self) -> dict[str, HandRecord]:
+        """dict id -> HandRecord (built once per snapshot)."""
+        return self._cached("hands", lambda: C.hands_from_table(self.table("hands")))
+
+    @property
+    def regions(self) -> dict[str, dict[str, np.ndarray]]:
+        """dict object id -> {region name -> (f,) bool face mask} (read-only masks)."""
+        return self._cached("regions", lambda: C.regions_by_object(self.table("regions")))
+
+    @property
+    def objects(self) -> dict[str, ObjectRecord]:
+        """dict id -> ObjectRecord, regions merged from every segment (built once per snapshot)."""
+        return self._cached("objects", lambda: C.objects_from_table(self.table("objects"), self.regions))
+
+    @property
+    def grasps(self) -> dict[str, GraspRecord]:
+        """dict id -> GraspRecord of the live grasps, in insertion order (built once per snapshot)."""
+        return self._cached("grasps", lambda: C.grasps_from_table(self.table("grasps")))
+
+    def object_faces(self) -> dict[str, int]:
+        """Face count per object id, without reading the meshes."""
+        return self._cached("object_faces", lambda: dict(zip(
+            self.object_ids, np.diff(self._live("objects", "face_offsets")).tolist())))
+
+    def grasp_table(self):
+        """pandas DataFrame, one row per live grasp, in insertion order.
+
+        Columns: id, hand_id, object_id, region, n_contacts, n_dof, source_file, capture_system, subject,
+        date, frame, labels (tuple of str).
+        """
+        import pandas as pd
+
+        t = self.table("grasps", ["ids", "hand_ids", "object_ids", "regions", "contact_offsets",
+                                  "joint_offsets", "source_files", "capture_systems", "subjects", "dates",
+                                  "frames", "label_offsets", "labels"])
+        lab = t["labels"]
+        lo = t["label_offsets"]
+        labels = [tuple(lab[a:b]) for a, b in zip(lo[:-1], lo[1:])]
+        return pd.DataFrame({
+            "id": t["ids"].astype(object), "hand_id": t["hand_ids"].astype(object),
+            "object_id": t["object_ids"].astype(object), "region": t["regions"],
+            "n_contacts": np.diff(t["contact_offsets"]), "n_dof": np.diff(t["joint_offsets"]),
+            "source_file": t["source_files"], "capture_system": t["capture_systems"],
+            "subject": t["subjects"], "date": t["dates"], "frame": t["frames"], "labels": labels})
+
+    def object_table(self):
+        """pandas DataFrame, one row per object: id, name, n_vertices, n_faces, mass, units, source,
+        regions (tuple of names)."""
+        import pandas as pd
+
+        t = self.table("objects", ["ids", "names", "vertex_offsets", "face_offsets", "masses", "units",
+                                   "sources"])
+        regs = self.regions
+        return pd.DataFrame({
+            "id": t["ids"].astype(object), "name": t["names"], "n_vertices": np.diff(t["vertex_offsets"]),
+            "n_faces": np.diff(t["face_offsets"]), "mass": t["masses"], "units": t["units"],
+            "source": t["sources"], "regions": [tuple(regs.get(i, {})) for i in t["ids"].tolist()]})
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Live record counts: hands, objects, regions, grasps; plus deleted (tombstoned grasps)."""
+        return {"hands": len(self.hand_ids), "objects": len(self.object_ids),
+                "regions": int(self._keep("regions").sum()), "grasps": len(self.grasp_ids),
+                "deleted": len(self.tombstones)}
+
+    # -- index artefacts
+    @property
+    def index_names(self) -> list[str]:
+        return sorted(self._m.indices)
+
+    def index(self, name: str) -> IndexArtifact | None:
+        """The index artefact ``name`` of this commit, or None when there is none."""
+        entry = self._m.indices.get(name)
+        if entry is None:
+            return None
+        key = ("index", name)
+        f = self._index_files[name]
+        if isinstance(f, LibraryError):
+            raise f
+        if key not in self._cache:  # one artefact object per snapshot, so its arrays are read once
+            self._cache[key] = IndexArtifact(name, json.loads(json.dumps(entry["meta"])),
+                                             str(self.path / entry["file"]), f)
+        return self._cache[key]
+
+    @property
+    def segment_files(self) -> list[str]:
+        return [str(self.path / s["file"]) for s in self._m.segments]
+
+    @property
+    def manifest(self) -> dict:
+        """The commit's manifest as a dict (a copy)."""
+        return json.loads(json.dumps(self._m.to_dict()))
+
+    def close(self) -> None:
+        """Close the snapshot's files (records already read stay usable)."""
+        for s in self._segments:
+            s.close()
+        for f in self._index_files.values():
+            if not isinstance(f, h5py.File):
+                continue
+            try:
+                f.close()
+            except Exception:  # noqa: BLE001 - already closed
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Snapshot({self.path}, commit {self.commit}, id {self.id})"
+
+
+def _concat_offsets(parts: list[np.ndarray]) -> np.ndarray:
+    if len(parts) == 1:
+        return parts[0]
+    bases = np.cumsum([0] + [int(p[-1]) for p in parts[:-1]])
+    return np.concatenate([p[:-1] + b for p, b in zip(parts, bases)] + [np.array([parts[-1][-1] + bases[-1]])])
+
+
+def _open_files(root: Path, m: Manifest, lenient_index: bool = False):
+    """Open every file of a commit: segments must open; a damaged index artefact only fails its own
+    ``Snapshot.index`` call (so a writer can still replace it). A missing file raises FileNotFoundError
+    (a writer may have deleted it after a newer commit) unless ``lenient_index`` and it is an artefact."""
+    segments, index_files = [], {}
+    try:
+        for s in m.segments:
+            segments.append(SegmentFile(root / s["file"]))
+        for name, e in m.indices.items():
+            p = root / e["file"]
+            if not p.is_file():
+                if not lenient_index:
+                    raise FileNotFoundError(str(p))
+                index_files[name] = LibraryError(f"index {name!r}: manifest names a missing file", path=str(p))
+                continue
+            try:
+                index_files[name] = h5py.File(p, "r", locking=False)
+            except OSError as err:
+                index_files[name] = LibraryError(f"index {name!r}: not a readable HDF5 file: {err}",
+                                                 path=str(p))
+    except BaseException:
+        for s in segments:
+            s.close()
+        for f in index_files.values():
+            if isinstance(f, h5py.File):
+                f.close()
+        raise
+    return segments, index_files
+
+
+def _open_snapshot(root: Path) -> Snapshot:
+    m = read_manifest(root, allow_older=False)
+    lenient = False
+    for _ in range(10):
+        try:
+            segments, index_files = _open_files(root, m, lenient)
+            return Snapshot(root, m, segments, index_files)
+        except FileNotFoundError as e:
+            # a writer may have committed and deleted old files between our manifest read and the opens
+            m2 = read_manifest(root, allow_older=False)
+            if m2.commit == m.commit and m2.records_id == m.records_id and m2.files() == m.files():
+                if str(e.args[0]).startswith(str(root / INDEX_DIR)) and not lenient:
+                    lenient = True
+                    continue
+                raise LibraryError("manifest names a missing file", path=str(e.args[0])) from None
+            m = m2
+    raise LibraryError("library changes too fast to take a snapshot", path=str(root))
+
+

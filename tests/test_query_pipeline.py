@@ -1,0 +1,154 @@
+"""The query pipeline end to end on the bundled paper17 library: own-pose recovery, rigid-motion
+equivariance, implausible queries, outputs, explain and the CLI."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from grasplib.geometry import random_rigid, rotation_angle
+from grasplib.mesh import mesh_from_record
+from grasplib.params import Params
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER17 = REPO / "datasets" / "paper17"
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    if not (PAPER17 / "manifest.toml").is_file():
+        pytest.skip("datasets/paper17/manifest.toml not found")
+    import index
+    from grasplib.library import Library
+    from ingest.pipeline import ingest_manifest
+
+    path = tmp_path_factory.mktemp("p17") / "lib"
+    ingest_manifest(PAPER17 / "manifest.toml", path, progress=False)
+    lib = Library.open(path)
+    index.build(lib, progress=False)
+    return lib
+
+
+@pytest.fixture(scope="module")
+def query(library):
+    from grasplib.query import GraspQuery
+
+    return GraspQuery(library)
+
+
+def _object(snap, name):
+    oid = next(o for o, rec in snap.objects.items() if rec.name == name)
+    g = next(g for g in snap.grasps.values() if g.object_id == oid)
+    return snap.objects[oid], g
+
+
+@pytest.fixture(scope="module")
+def mug_result(query):
+    obj, g = _object(query.snapshot, "mug")
+    mesh = mesh_from_record(obj)
+    return mesh, obj, g, query.run(mesh, region=obj.region_mask(g.region), seed=0, name="mug")
+
+
+def test_own_pose_recovered(mug_result):
+    mesh, obj, g, res = mug_result
+    retrieved = [p.grasp_id for p in res.poses if p.retrieved]
+    assert g.id in retrieved
+    own = [c for c in res.candidates + res.dropped if c.grasp_id == g.id]
+    assert own, "the mug's own pose produced no candidate"
+    dt = np.array([np.linalg.norm(c.wrist_pose[:3, 3] - g.wrist_pose[:3, 3]) for c in own])
+    da = np.array([rotation_angle(c.wrist_pose[:3, :3] @ g.wrist_pose[:3, :3].T) for c in own])
+    assert np.any((dt < 0.02) & (da < np.radians(15))), (dt, np.degrees(da))
+
+
+def test_candidates_are_consistent(mug_result):
+    _, _, _, res = mug_result
+    assert res.candidates, res.reason
+    qs = [c.Q for c in res.candidates]
+    assert qs == sorted(qs, reverse=True)
+    assert [c.rank for c in res.candidates] == list(range(1, len(qs) + 1))
+    P = Params()
+    for c in res.candidates:
+        assert c.Q > P.min_quality
+        np.testing.assert_allclose(c.wrist_pose[:3, :3] @ c.wrist_pose[:3, :3].T, np.eye(3), atol=1e-9)
+        lo = np.minimum(np.maximum(res.hands[c.grasp_id].limits[:, 0], c.captured_angles - P.ik_limit_window),
+                        c.captured_angles)
+        hi = np.maximum(np.minimum(res.hands[c.grasp_id].limits[:, 1], c.captured_angles + P.ik_limit_window),
+                        c.captured_angles)
+        assert np.all(c.joint_angles >= lo - 1e-9) and np.all(c.joint_angles <= hi + 1e-9)
+        assert len(c.contact_sites) == len(c.contact_points)
+    for c in res.dropped:
+        assert c.dropped
+
+
+def test_rigid_motion_moves_the_candidates(query, mug_result):
+    mesh, obj, g, res = mug_result
+    M = random_rigid(np.random.default_rng(3), scale=0.2)
+    moved = mesh.copy()
+    moved.apply_transform(M)
+    res2 = query.run(moved, region=obj.region_mask(g.region), seed=0, name="mug moved")
+    assert [p.grasp_id for p in res2.poses if p.retrieved] == [p.grasp_id for p in res.poses if p.retrieved]
+    for p1, p2 in zip(res.poses, res2.poses):
+        assert p1.alignment == p2.alignment
+        assert p1.pruned == p2.pruned
+    a = {(c.grasp_id, c.cluster, c.cluster_size): c for c in res.candidates + res.dropped}
+    b = {(c.grasp_id, c.cluster, c.cluster_size): c for c in res2.candidates + res2.dropped}
+    assert a.keys() == b.keys()
+    for key, c in a.items():
+        np.testing.assert_allclose(b[key].transform, M @ c.transform, atol=1e-6)
+        np.testing.assert_allclose(b[key].joint_angles, c.joint_angles, atol=1e-5)
+
+
+def test_implausible_queries_have_no_candidates_and_a_reason(query):
+    needle = trimesh.creation.cylinder(radius=0.0005, height=0.001, sections=8)
+    res = query.run(needle, seed=0, name="needle")
+    assert res.candidates == [] and res.reason
+    long_needle = trimesh.creation.cylinder(radius=0.0005, height=0.06, sections=8)
+    res = query.run(long_needle, seed=0, name="long needle")
+    assert res.candidates == [] and res.reason
+    huge = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    res = query.run(huge, seed=0, name="sphere")
+    assert res.candidates == [] and "region" in res.reason
+
+
+def test_save_and_explain(mug_result, tmp_path):
+    _, _, g, res = mug_result
+    paths = res.save(tmp_path, render=True, n_render=1)
+    doc = json.loads(paths["json"].read_text())
+    assert doc["meta"]["params_hash"] == Params().hash()
+    assert set(doc["meta"]["timings"]) >= {"sample", "retrieve", "align", "prune", "cluster", "refine",
+                                          "score", "total"}
+    c0 = doc["candidates"][0]
+    for key in ("rank", "grasp_id", "object_name", "transform", "wrist_pose", "joint_angles", "contact_sites",
+                "contact_points", "max_penetration", "Q", "alphas", "binding", "pruned"):
+        assert key in c0
+    assert np.asarray(c0["transform"]).shape == (4, 4)
+    import pandas as pd
+
+    assert len(pd.read_csv(paths["csv"])) == len(res.candidates)
+    assert paths["png"] and all(p.stat().st_size > 0 for p in paths["png"])
+    assert paths["glb"].stat().st_size > 0
+    text = res.explain("mug")
+    assert g.id in text and "retrieval" in text and "pruning" in text
+    # a pose that was not retrieved says so
+    last = res.poses[-1]
+    assert "stops here" in res.explain(last.grasp_id[:10])
+
+
+def test_cli_query_and_stale_index(library, tmp_path):
+    from grasplib.cli import main
+
+    out = tmp_path / "q"
+    rc = main(["query", str(PAPER17 / "meshes" / "mug.obj"), "--library", str(library.path), "--units", "m",
+               "--top", "3", "--no-render", "--explain", "mug", "--out", str(out)])
+    assert rc == 0
+    doc = json.loads((out / "candidates.json").read_text())
+    assert len(doc["candidates"]) <= 3
+    # an index built with other parameters is stale: the query refuses with StaleIndexError's exit code
+    from grasplib.errors import StaleIndexError
+    from grasplib.query import GraspQuery
+
+    with pytest.raises(StaleIndexError):
+        GraspQuery(library, Params(point_density=50e4))
