@@ -22,8 +22,9 @@ within ``eps_angle`` of the alignment triangle's. On this machine that accepts 0
    remove duplicate triangles, solve the transforms by batched Kabsch (det +1) and subsample to
    ``max_alignments_per_pose`` with the query's generator.
 
-A budget (``max_pairs``) on the first pairs per pose keeps the time bounded on big objects; the pairs are
-then a seeded random subset. Everything is vectorised per ordered edge (6 numpy batches per pose).
+A budget (``max_pairs``) on the first pairs per pose keeps the time bounded on big objects; the pairs kept
+are then those whose features are nearest the edge's (normalised by the box), which give the most
+accurate transforms. Everything is vectorised per ordered edge (6 numpy batches per pose).
 """
 from __future__ import annotations
 
@@ -156,7 +157,11 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     if len(feat_of) == 0:
         return empty
     if len(feat_of) > max_pairs:
-        pick = np.sort(rng.choice(len(feat_of), size=max_pairs, replace=False))
+        # the closest matches first: a pair whose feature is nearer the edge's gives a more accurate
+        # transform (random ties broken by the generator so equal features are not taken in index order)
+        dev = np.linalg.norm((shape.features[feat_of] - centres[perm_of]) / half, axis=1)
+        pick = np.lexsort((rng.random(len(dev)), dev))[:max_pairs]
+        pick.sort()
         perm_of, feat_of = perm_of[pick], feat_of[pick]
     stats["pairs_tested"] = int(len(feat_of))
 
