@@ -93,12 +93,24 @@ def test_rigid_motion_moves_the_candidates(query, mug_result):
     for p1, p2 in zip(res.poses, res2.poses):
         assert p1.alignment == p2.alignment
         assert p1.pruned == p2.pruned
-    a = {(c.grasp_id, c.cluster, c.cluster_size): c for c in res.candidates + res.dropped}
-    b = {(c.grasp_id, c.cluster, c.cluster_size): c for c in res2.candidates + res2.dropped}
-    assert a.keys() == b.keys()
-    for key, c in a.items():
-        np.testing.assert_allclose(b[key].transform, M @ c.transform, atol=1e-6)
-        np.testing.assert_allclose(b[key].joint_angles, c.joint_angles, atol=1e-5)
+    a = sorted((c.grasp_id, c.cluster, c.cluster_size) for c in res.candidates + res.dropped)
+    b = sorted((c.grasp_id, c.cluster, c.cluster_size) for c in res2.candidates + res2.dropped)
+    assert a == b
+    # the alignments themselves move with the mesh (k-means representatives may not: on a symmetric body
+    # several partitions have equal inertia to rounding, so we compare one stage down)
+    from grasplib.query.align import align_pose
+    from grasplib.query.shape import QueryShape
+
+    P = Params()
+    s1 = QueryShape.from_mesh(mesh, P, np.random.default_rng(5), obj.region_mask(g.region))
+    s2 = QueryShape.from_mesh(moved, P, np.random.default_rng(5), obj.region_mask(g.region))
+    np.testing.assert_allclose(s2.points, s1.points @ M[:3, :3].T + M[:3, 3], atol=1e-9)
+    tri = g.triangle
+    a1 = align_pose(g.contact_points[tri], g.contact_normals[tri], s1, P, np.random.default_rng(9))
+    a2 = align_pose(g.contact_points[tri], g.contact_normals[tri], s2, P, np.random.default_rng(9))
+    assert a1.n > 0 and a1.stats == a2.stats
+    np.testing.assert_array_equal(a1.triangles, a2.triangles)
+    np.testing.assert_allclose(a2.transforms, M @ a1.transforms, atol=1e-8)
 
 
 def test_implausible_queries_have_no_candidates_and_a_reason(query):
