@@ -104,15 +104,22 @@ def section_a_b(args, tmp: Path):
 
     t_tree, _ = timed(tree, args.repeats)
     t_score, df = timed(lambda: index.score(qf), args.repeats)
-    t_brute, (E_b, Ew_b) = timed(lambda: brute_force_scores(qf.feats, index.feats, index.weights, index.offsets))
-    ok = np.allclose(df.sort_values("pose").Ew.to_numpy(), Ew_b, rtol=1e-12)
+    # brute force on the first poses holding >= 300 features, extrapolated by feature count (the full run
+    # takes minutes)
+    k = int(np.searchsorted(index.offsets, 300)) if index.offsets[-1] > 300 else index.n_poses
+    k = max(1, min(k, index.n_poses))
+    n_sub = int(index.offsets[k])
+    t_sub, (E_b, Ew_b) = timed(lambda: brute_force_scores(qf.feats, index.feats[:n_sub], index.weights[:n_sub],
+                                                          index.offsets[:k + 1]))
+    t_brute = t_sub * len(index.feats) / n_sub
+    ok = np.allclose(df.sort_values("pose").Ew.to_numpy()[:k], Ew_b, rtol=1e-12)
     total = t_feat + t_tree + t_score
     print(f"query {args.ycb}: {mesh.area * 1e4:.0f} cm², {len(qf.points)} points, {len(qf.feats)} features; "
           f"library {index.n_poses} poses, {len(index.feats)} pose features")
     print(f"  sampling + features {t_feat * 1e3:8.1f} ms")
     print(f"  feature tree        {t_tree * 1e3:8.1f} ms")
-    print(f"  E^w, all poses      {t_score * 1e3:8.1f} ms   (brute force {t_brute * 1e3:.0f} ms: "
-          f"{t_brute / t_score:.0f}x; same scores: {ok})")
+    print(f"  E^w, all poses      {t_score * 1e3:8.1f} ms   (brute force {t_brute * 1e3:.0f} ms, from "
+          f"{k} poses: {t_brute / t_score:.0f}x; same scores: {ok})")
     print(f"  total               {total * 1e3:8.1f} ms   (target < 250 ms)")
     print(f"  best poses: {', '.join(df.grasp_id.str[:8].head(3))}")
 

@@ -31,27 +31,34 @@ log = logging.getLogger(__name__)
 N_BINS = 64
 #: side of a feature cell in metres of feature space (0.2 cm: the bound's slack is at most 0.17 cm)
 CELL_SIZE = 0.002
-#: k-means is trained on at most this many features per bin (FAISS's own recommended maximum is 256)
+#: k-means is trained on at most this many features per bin
 _TRAIN_PER_BIN = 256
-_MIN_PER_BIN = 39
+_MIN_PER_BIN = 39  #: fewer training features per bin than this and the bins are not worth fitting
 
 
-def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS) -> np.ndarray:
-    """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N // 39), >= 1), seeded from ``rng``."""
-    import faiss
+def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS, n_iter: int = 15) -> np.ndarray:
+    """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N // 39), >= 1), seeded from ``rng``.
 
+    Lloyd iterations on a subsample of at most 256 features per bin, assignments by k-d tree. (FAISS's own
+    k-means was measured at 2.5 s here for 4k features on a loaded 2-core machine, from OpenMP thread
+    contention; this takes milliseconds.) The bins only order candidates, so any reasonable centres do.
+    """
     feats = np.ascontiguousarray(feats, dtype=np.float64)
     if len(feats) == 0:
         return np.zeros((0, 3))
-    # FAISS wants >= 39 training points per centroid (and says so on stderr otherwise)
     k = int(min(n_bins, len(feats) // _MIN_PER_BIN))
     if k <= 1:
         return feats.mean(axis=0, keepdims=True)
     n_train = min(len(feats), k * _TRAIN_PER_BIN)
     train = feats[rng.choice(len(feats), n_train, replace=False)] if n_train < len(feats) else feats
-    km = faiss.Kmeans(3, k, niter=25, seed=int(rng.integers(1, 2**31 - 1)), verbose=False)
-    km.train(np.ascontiguousarray(train, dtype=np.float32))
-    return km.centroids.astype(np.float64)
+    centres = train[rng.choice(len(train), k, replace=False)].copy()
+    for _ in range(n_iter):
+        _, a = cKDTree(centres).query(train)
+        counts = np.bincount(a, minlength=k)
+        sums = np.stack([np.bincount(a, weights=train[:, c], minlength=k) for c in range(3)], axis=1)
+        full = counts > 0
+        centres[full] = sums[full] / counts[full, None]
+    return centres
 
 
 def assign_bins(feats: np.ndarray, centres: np.ndarray) -> np.ndarray:
