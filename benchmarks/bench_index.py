@@ -11,9 +11,9 @@ B. the paper17 index build (full), then the incremental build after adding one g
 C. a 1000-pose synthetic library on disk: full build vs adding one grasp (incremental).
 D. a 10,000-pose synthetic library: E^w top-5 with the pre-filter vs exhaustive scoring.
 
-Sections C and D use coarser sampling and a smaller ε than the defaults (stated in their output) so that
-the *full* builds they need finish in minutes: the denominator counts of a full build grow with the square
-of the library size at the paper's ε (see docs/index.md). What they measure (incremental cost, query-time
+Section C uses coarser sampling and a smaller ε than the defaults (stated in its output) and section D
+random weights, so that they finish in minutes: the denominator counts of a full build grow with the
+square of the library size (see docs/index.md). What they measure (incremental cost, query-time
 pre-filter) does not depend on those choices.
 """
 from __future__ import annotations
@@ -37,7 +37,9 @@ from grasplib.matching import brute_force_scores  # noqa: E402
 from grasplib.mesh import load_mesh  # noqa: E402
 from grasplib.params import DEFAULT  # noqa: E402
 from index import build, synthetic  # noqa: E402
-from index.build import compute_index  # noqa: E402
+from grasplib.matching import segment_sums  # noqa: E402
+from index import descriptors  # noqa: E402
+from index.features import pose_feature_sets  # noqa: E402
 
 YCB = REPO.parent / "shared" / "datasets" / "ycb"
 
@@ -156,17 +158,23 @@ def section_c(args, tmp: Path):
 
 def section_d(args):
     n = args.n_d
-    params = DEFAULT.replace(point_density=2e5, feature_density=1e5, eps_fraction=0.02)
     print(f"== D. {n}-pose synthetic library: top-5 by E^w, pre-filter vs exhaustive ==")
     rng = np.random.default_rng(0)
     objs = synthetic.random_objects(40, rng)
     lib = synthetic.synthetic_poses(n, objs, rng, contacts=(8, 20))
-    src = synthetic.region_source_for(lib["objects"], params)
-    t_build, (arrays, meta, _) = timed(lambda: compute_index(
-        lib["grasp_ids"], lib["object_ids"], lib["regions"], lib["points"], lib["normals"], src, params))
+    # a full build of 10k poses takes ~12 min here (the denominators grow with the square of the library),
+    # and the query-time pre-filter does not depend on how the weights came about: random weights stand in
+    feats, pairs, offsets = pose_feature_sets(lib["points"], lib["normals"], DEFAULT.alpha)
+    w = rng.random(len(feats)) ** 2
+    W = segment_sums(w, offsets)
+    t_pre, pre_arrays = timed(lambda: descriptors.prefilter_arrays(feats, offsets, w, W, DEFAULT))
+    zeros = np.zeros(len(feats), np.int64)
+    arrays = dict(pose_offsets=offsets, pose_feats=feats, pose_pairs=pairs, weights=w, W=W,
+                  eps=np.zeros(n), numerator=zeros, denominator=zeros, **pre_arrays)
+    meta = {"grasp_ids": lib["grasp_ids"], "object_ids": lib["object_ids"], "regions": lib["regions"]}
     index = LibraryIndex(arrays, meta)
-    print(f"  built in {t_build:.1f} s (20 points, 10 features per cm², eps_fraction 0.02 for the weights): "
-          f"{len(index.feats)} pose features, {meta['n_cells']} cells, {meta['n_bins']} bins")
+    print(f"  {len(index.feats)} pose features (random weights); pre-filter structures built in {t_pre:.1f} s: "
+          f"{len(pre_arrays['cell_centres'])} cells, {len(pre_arrays['bin_centres'])} bins")
     qrng = np.random.default_rng(5)
     for name, mesh in synthetic.random_objects(3, qrng, sizes=(0.03, 0.05)):
         qf = QueryFeatures(mesh, None, DEFAULT, qrng)

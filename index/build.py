@@ -162,23 +162,19 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
                     "scored with uniform weights", len(zero), grasp_ids[zero[0]])
 
     with timer("prefilter"):
+        bins = None
         if plan is not None and "bin_centres" in plan[0]:
             bins = np.asarray(plan[0]["bin_centres"], np.float64)
-        else:
-            bins = descriptors.fit_bins(feats, np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0xB1]))
-        feat_bin = descriptors.assign_bins(feats, bins) if len(bins) else np.zeros(N, np.int64)
-        desc = descriptors.pose_descriptors(feat_bin, w, offsets, W, max(len(bins), 1))
-        cells, feat_cell, feat_cell_dist = descriptors.feature_cells(feats, descriptors.CELL_SIZE)
-        faiss_bytes = descriptors.faiss_ip_bytes(desc)
+        pre = descriptors.prefilter_arrays(feats, offsets, w, W, params, bins=bins)
 
     arrays = {
         "grasp_keys": np.array([grasp_key(g) for g in grasp_ids], dtype=np.int64),
         "pose_offsets": offsets, "pose_feats": feats, "pose_pairs": pairs,
         "pose_region": pose_region,
         "eps": eps, "numerator": num, "denominator": den, "weights": w, "W": W,
-        "bin_centres": bins, "descriptors": desc, "faiss_index": faiss_bytes,
-        "cell_centres": cells, "feat_cell": feat_cell, "feat_cell_dist": feat_cell_dist,
+        **pre,
     }
+    bins, cells = pre["bin_centres"], pre["cell_centres"]
     meta = {
         "format": INDEX_FORMAT,
         "params_hash": params.index_hash(),

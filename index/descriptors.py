@@ -112,3 +112,19 @@ def feature_cells(feats: np.ndarray, cell_size: float = CELL_SIZE) -> tuple[np.n
     feat_cell = feat_cell.ravel().astype(np.int64)
     feat_cell_dist = np.linalg.norm(feats - centres[feat_cell], axis=1)
     return centres, feat_cell, feat_cell_dist
+
+
+def prefilter_arrays(feats: np.ndarray, offsets: np.ndarray, weights: np.ndarray, W: np.ndarray, params,
+                     bins: np.ndarray | None = None, cell_size: float = CELL_SIZE) -> dict:
+    """Every pre-filter array of an index build (docs/index.md, "What is stored").
+
+    ``bins``: reuse these descriptor bin centres (an incremental build); fitted from the features otherwise,
+    with a generator seeded from ``params.index_seed``.
+    """
+    if bins is None:
+        bins = fit_bins(feats, np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0xB1]))
+    feat_bin = assign_bins(feats, bins) if len(bins) else np.zeros(len(feats), np.int64)
+    desc = pose_descriptors(feat_bin, weights, offsets, W, max(len(bins), 1))
+    cells, feat_cell, feat_cell_dist = feature_cells(feats, cell_size)
+    return {"bin_centres": bins, "descriptors": desc, "faiss_index": faiss_ip_bytes(desc),
+            "cell_centres": cells, "feat_cell": feat_cell, "feat_cell_dist": feat_cell_dist}

@@ -65,12 +65,15 @@ class Posture:
     preshape : {dof name: degrees}; unlisted DOF are 0
     closing : {dof name: relative rate}; a joint moves ``rate * step`` per step (sign = direction)
     description : str
+    thumb : ``"oppose"``: the thumb's CMC pre-rotation is searched so that its pad opposes the fingers
+        (:func:`_close_thumb`); ``"posture"``: it closes along ``closing`` from ``preshape``
     """
 
     name: str
     preshape: dict
     closing: dict
     description: str = ""
+    thumb: str = "oppose"
 
 
 def _fingers(mcp: float, pip: float, dip: float) -> dict:
@@ -132,6 +135,9 @@ class AuthorSettings:
     self_clearance: float = 0.002  #: skin closer than this to another segment's capsule at the start is ignored
     skin_spacing: float = 0.004  #: spacing of the dense skin used for collision
     sample_density: float = 1.0e6  #: oriented samples per m^2 on the object for the fast distance field
+    thumb_grid: int = 9  #: values per CMC DOF in the thumb's pre-rotation search (times 3 MCP ab/adductions)
+    thumb_step: float = 2.0 * DEG  #: joint step of the batched thumb search
+    thumb_refine: int = 6  #: best search candidates closed again exactly
 
 
 @dataclass
@@ -229,6 +235,17 @@ class ObjectDistance:
             d = np.where(outside, np.maximum(dot, r - 0.5 * self.spacing), dot)
             np.minimum(sd, np.where(found, d, np.inf), out=sd)
         return sd.reshape(x.shape[:-1])
+
+    def exact_normals(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact signed distance (n,) of points (n, 3) and the outward face normal (n, 3) of the nearest part."""
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        sd = np.full(len(x), np.inf)
+        nrm = np.zeros((len(x), 3))
+        for q in self._exact:
+            d, _, _, n = q.signed_distance(x, return_closest=True)
+            take = d < sd
+            sd[take], nrm[take] = d[take], n[take]
+        return sd, nrm
 
     def exact(self, x: np.ndarray) -> np.ndarray:
         """(...,) exact signed distance of points (..., 3) (min over closed parts)."""
@@ -525,6 +542,175 @@ def _close_finger(ch: _HandChains, obst: _Obstacles, q, rate, s: AuthorSettings,
     return q, status
 
 
+# ---------------------------------------------------------------------------------------------------------
+# the thumb: chosen among CMC pre-rotations so that it opposes the fingers
+# ---------------------------------------------------------------------------------------------------------
+
+#: while searching, the thumb's phalanges curl at these relative rates (MCP, IP flexion) from a fixed CMC
+#: pre-rotation: a person first swings the metacarpal into opposition, then curls the thumb onto the object
+THUMB_CURL = {"thumb_mcp_flex": 1.0, "thumb_ip_flex": 0.8}
+
+
+class _ThumbSearch:
+    """Batched thumb closing paths from many CMC pre-rotations (coarse skin, fast distances).
+
+    The thumb's skin points (the model's own skin, :attr:`hand.skin` spacing) are posed from their segment
+    frames for every candidate and step in one forward-kinematics call and tested against the object's fast
+    distance field and the capsules of the fingers' closed middle and distal phalanges.
+    """
+
+    def __init__(self, ch: _HandChains, dist: ObjectDistance, q, wrist, others: np.ndarray):
+        hand = ch.hand
+        self.hand, self.dist, self.wrist = hand, dist, wrist
+        segs = ch.segments("thumb")
+        skin_seg = np.asarray(hand.skin_segment)
+        idx = np.flatnonzero(np.isin(skin_seg, segs))
+        self.pt_seg = skin_seg[idx]
+        F0 = hand.segment_frames(hand.zero_pose)  # skin points back into their segment frames
+        p0 = hand.skin(hand.zero_pose)[0][idx]
+        self.local = np.einsum("kji,kj->ki", F0[self.pt_seg, :3, :3], p0 - F0[self.pt_seg, :3, 3])
+        caps = np.flatnonzero(np.isin(ch.cap_seg, others))
+        a, b, r = hand.capsules(q, wrist)
+        self.cap = (a[caps], b[caps], r[caps]) if len(caps) else None
+        # the metacarpal (thenar) rests against the palm and index in opposition: only phalanges meet fingers
+        names = hand.segment_names
+        self.phalanx = np.isin(self.pt_seg, [names.index(n) for n in ("thumb_proximal", "thumb_distal")
+                                             if n in names])
+        self.distal = self.pt_seg == (names.index("thumb_distal") if "thumb_distal" in names else -1)
+
+    def clearance(self, Q, moving_only: bool = False) -> np.ndarray:
+        """(..., P) distance of each thumb skin point to the nearest obstacle (object or closed finger);
+        with ``moving_only`` only the phalanges' points (those the curl moves)."""
+        sel = self.phalanx if moving_only else np.ones(len(self.pt_seg), bool)
+        seg = self.pt_seg[sel]
+        F = self.hand.segment_frames(Q, self.wrist)[..., seg, :, :]
+        P = np.einsum("...kij,kj->...ki", F[..., :3, :3], self.local[sel]) + F[..., :3, 3]
+        d = self.dist.fast(P)
+        if self.cap is not None:
+            a, b, r = self.cap
+            dc = (_segment_distance(P[..., None, :], a, b) - r).min(axis=-1)
+            d = np.where(self.phalanx[sel], np.minimum(d, dc), d)
+        return d
+
+
+def _thumb_starts(hand, q, lim, n_grid: int) -> np.ndarray:
+    """(C, 21) candidate thumb pre-rotations: a grid over both CMC DOF and three MCP ab/adductions, the
+    phalanges straight."""
+    names = hand.dof_names
+    k_f, k_a, k_m = (names.index(n) for n in ("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_add"))
+    flex = np.linspace(lim[k_f, 0], lim[k_f, 1], n_grid)
+    add = np.linspace(lim[k_a, 0], lim[k_a, 1], n_grid)
+    madd = np.array([0.5 * lim[k_m, 0], 0.0, 0.5 * lim[k_m, 1]])
+    F, A, Mq = (x.ravel() for x in np.meshgrid(flex, add, madd, indexing="ij"))
+    Q = np.repeat(np.asarray(q, np.float64)[None], len(F), axis=0)
+    Q[:, k_f], Q[:, k_a], Q[:, k_m] = F, A, Mq
+    for n in THUMB_CURL:
+        k = names.index(n)
+        Q[:, k] = np.clip(0.0, lim[k, 0], lim[k, 1])
+    return Q
+
+
+def _thumb_target(hand, q, wrist, dist: ObjectDistance, params: Params) -> np.ndarray:
+    """(3,) where the thumb should push toward: the centroid of the fingers' contacts (the object's centre
+    when fewer than two finger sites touch)."""
+    pos, _ = hand.sites(q, wrist)
+    sd = dist.exact(pos)
+    finger = np.array([n.split("_")[0] in FINGERS for n in hand.site_names]) & ~np.asarray(hand.site_is_palm)
+    touch = finger & (sd <= params.contact_threshold)
+    if touch.sum() >= 2:
+        return pos[touch].mean(axis=0)
+    return np.asarray(dist.mesh.bounds, np.float64).mean(axis=0)
+
+
+def _thumb_score(hand, dist: ObjectDistance, q, wrist, target, params: Params) -> tuple[float, int]:
+    """How well a thumb pose opposes the fingers: (score, number of thumb contacts); ``-inf`` without one.
+
+    A thumb site counts when it is within ``contact_threshold`` of the surface with its pad facing it (site
+    normal within 60 deg of the inward normal). The score is the mean cosine between those sites' push
+    directions (their normals) and the direction to ``target``, plus 0.5 when the distal pad touches (a person
+    presses with the pad, not the side of a phalanx) and 0.05 a contact.
+    """
+    th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith("thumb_")])
+    pos, nrm = hand.sites(q, wrist)
+    pos, nrm = pos[th], nrm[th]
+    sd, obj_n = dist.exact_normals(pos)
+    facing = -np.einsum("ij,ij->i", nrm, obj_n)
+    touch = (sd <= params.contact_threshold) & (facing > 0.5)
+    if not touch.any():
+        return -np.inf, 0
+    to_t = target - pos[touch]
+    to_t /= np.maximum(np.linalg.norm(to_t, axis=1, keepdims=True), 1e-12)
+    opp = float(np.mean(np.einsum("ij,ij->i", nrm[touch], to_t)))
+    distal = any(hand.site_names[i].startswith("thumb_distal") for i in th[touch])
+    return opp + (0.5 if distal else 0.0) + 0.05 * int(touch.sum()), int(touch.sum())
+
+
+def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: AuthorSettings, lim,
+                 params: Params):
+    """Place and close the thumb so that it opposes the fingers; returns (q, status) or None if no
+    pre-rotation lets the thumb pad reach the object.
+
+    1. Every CMC pre-rotation of :func:`_thumb_starts` that starts clear of the object and the fingers curls
+       its phalanges (:data:`THUMB_CURL`) in coarse steps until a phalanx touches; a proximal-phalanx touch
+       lets the IP joint curl on (GraspIt's rule). All candidates and steps are one batch.
+    2. The best :attr:`AuthorSettings.thumb_refine` end poses by a fast opposition score are closed again
+       exactly (:func:`_close_finger`, with bisection) and scored with exact distances (:func:`_thumb_score`).
+    """
+    hand = ch.hand
+    names = hand.dof_names
+    search = _ThumbSearch(ch, dist, q, wrist, others)
+    Q0 = _thumb_starts(hand, q, lim, s.thumb_grid)
+    rate = np.zeros(len(q))
+    for n, r in THUMB_CURL.items():
+        rate[names.index(n)] = r
+    coarse = s.thumb_step
+    n_steps = int(np.ceil(max((lim[names.index(n), 1] - 0.0) / (r * coarse) for n, r in THUMB_CURL.items())))
+    steps = np.arange(n_steps + 1, dtype=np.float64)
+    Q = np.clip(Q0[:, None] + steps[None, :, None] * (rate * coarse), lim[:, 0], lim[:, 1])  # (C, n+1, 21)
+    # candidates must start clear of the object and the fingers; then only the phalanges move
+    start_ok = search.clearance(Q0).min(axis=-1) > s.contact_gap
+    if not start_ok.any():
+        return None
+    keep = np.flatnonzero(start_ok)
+    Q0, Q = Q0[keep], Q[keep]
+    hit = (search.clearance(Q[:, 1:], moving_only=True) <= s.contact_gap).any(axis=-1)  # (C, n)
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)  # last clear step before the touch
+    ok = first >= 0
+    if not ok.any():
+        return None
+    cand = np.flatnonzero(ok)
+    Qf = Q[cand, first[cand]]
+    # a fast opposition score for ranking: thumb sites' push directions toward the target, pad first
+    target = _thumb_target(hand, q, wrist, dist, params)
+    th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith("thumb_")])
+    pos, nrm = hand.sites(Qf, wrist)
+    pos, nrm = pos[:, th], nrm[:, th]
+    near = dist.fast(pos) <= params.contact_threshold + coarse * 0.05
+    to_t = target - pos
+    to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
+    cosv = np.einsum("cij,cij->ci", nrm, to_t)
+    n_near = near.sum(axis=1)
+    fast = np.where(n_near > 0, (cosv * near).sum(axis=1) / np.maximum(n_near, 1), -2.0)
+    distal = np.array([hand.site_names[i].startswith("thumb_distal") for i in th])
+    fast = fast + 0.5 * (near & distal).any(axis=1)
+    order = cand[np.argsort(-fast, kind="stable")][: s.thumb_refine]
+    best = None
+    for c in order:
+        obst = _Obstacles(ch, dist, "thumb", Q0[c], wrist, others, s)
+        qc, status = _close_finger(ch, obst, Q0[c], rate, s, lim)
+        score, n_th = _thumb_score(hand, dist, qc, wrist, target, params)
+        depth = max(0.0, -float(dist.exact(_skin_pts(ch, qc[None], wrist)[0][obst.pt_idx]).min()))
+        if depth > s.penetration_tol:
+            score -= 1.0
+        log.debug("thumb candidate CMC %s deg: score %.3f, %d thumb contacts, %s, depth %.2f mm",
+                  np.round(np.degrees(Q0[c, :5]), 1).tolist(), score, n_th, status, 1e3 * depth)
+        if best is None or score > best[0]:
+            best = (score, qc, status)
+    if best is None or not np.isfinite(best[0]):
+        return None
+    return best[1], best[2]
+
+
 def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Posture = "power_cylinder",
                  params: Params | None = None, settings: AuthorSettings | None = None,
                  distance: ObjectDistance | None = None, aim="palm"):
@@ -587,8 +773,15 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
         # fingers avoid the palm; the thumb avoids the middle and distal phalanges of the fingers closed before
         # it (not the palm or proximal phalanges, which the thenar eminence rests against in opposition)
         others = np.array(closed, np.int64) if fname == "thumb" else palm_seg
-        obst = _Obstacles(ch, dist, fname, q, wrist, others, s)
-        q, status = _close_finger(ch, obst, q, rate, s, lim)
+        found = None
+        if fname == "thumb" and posture.thumb == "oppose":
+            found = _close_thumb(ch, dist, q, wrist, others, s, lim, params)
+            if found is None:
+                log.info("%s: no thumb pre-rotation reaches the object; closing along the posture", posture.name)
+        if found is None:
+            obst = _Obstacles(ch, dist, fname, q, wrist, others, s)
+            found = _close_finger(ch, obst, q, rate, s, lim)
+        q, status = found
         report.fingers[fname] = status
         closed.extend(int(g) for g in ch.segments(fname) if parent[g] != 0)
 

@@ -61,6 +61,7 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     list of :class:`Score`, one per candidate
     """
     from ..quality import QualityLPError, grasp_quality
+    from .prune import capsule_samples
 
     q = np.atleast_2d(q)
     C = len(q)
@@ -72,8 +73,12 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     sd = sd.reshape(C, S)
     closest = closest.reshape(C, S, 3)
     fnorm = fnorm.reshape(C, S, 3)
-    skin, _ = hand.skin(q, wrists)
-    depth = np.maximum(0.0, -shape.signed_distance(skin.reshape(-1, 3), exact=True)).reshape(C, -1).max(1)
+    # deepest skin point, exactly: capsule radius minus the signed distance of its axis (see prune.py)
+    a, b, radius = hand.capsules(q, wrists)
+    axis, off = zip(*(capsule_samples(a[c], b[c], radius) for c in range(C)))
+    axis, off = np.stack(axis), off[0]
+    sd_axis = shape.signed_distance(axis.reshape(-1, 3), exact=True).reshape(C, -1)
+    depth = np.maximum(0.0, off - sd_axis).max(axis=1)
     is_palm = np.asarray(hand.site_is_palm, bool)
     tendons = hand.tendons
     out = []
