@@ -427,7 +427,8 @@ class QualityLP:
         lp.a_matrix_.num_row_ = self.n_row
         hs = _new_highs()
         status = hs.passModel(lp)
-        if status != highspy.HighsStatus.kOk:
+        # kWarning only says HiGHS dropped matrix entries below its small_matrix_value (1e-9): harmless here
+        if status == highspy.HighsStatus.kError:
             raise QualityLPError(f"HiGHS rejected the quality LP model (status {status})")
         self._highs = hs
 

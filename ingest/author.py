@@ -135,9 +135,10 @@ class AuthorSettings:
     self_clearance: float = 0.002  #: skin closer than this to another segment's capsule at the start is ignored
     skin_spacing: float = 0.004  #: spacing of the dense skin used for collision
     sample_density: float = 1.0e6  #: oriented samples per m^2 on the object for the fast distance field
-    thumb_grid: int = 9  #: values per CMC DOF in the thumb's pre-rotation search (times 3 MCP ab/adductions)
-    thumb_step: float = 2.0 * DEG  #: joint step of the batched thumb search
-    thumb_refine: int = 6  #: best search candidates closed again exactly
+    thumb_grid: int = 9  #: values per CMC DOF in the thumb's pose search
+    thumb_curl_grid: int = 7  #: values per MCP / IP flexion in the thumb's pose search (x 3 MCP ab/adductions)
+    thumb_backoff: float = 12.0 * DEG  #: a searched thumb pose is re-closed from this far back along its curl
+    thumb_refine: int = 6  #: best distinct search candidates closed again exactly
 
 
 @dataclass
@@ -593,20 +594,19 @@ class _ThumbSearch:
         return d
 
 
-def _thumb_starts(hand, q, lim, n_grid: int) -> np.ndarray:
-    """(C, 21) candidate thumb pre-rotations: a grid over both CMC DOF and three MCP ab/adductions, the
-    phalanges straight."""
+def _thumb_poses(hand, q, lim, n_grid: int, n_curl: int) -> np.ndarray:
+    """(C, 21) candidate thumb poses: a grid over both CMC DOF (``n_grid`` values each), MCP and IP flexion
+    (``n_curl`` each) and three MCP ab/adductions; the fingers as in ``q``."""
     names = hand.dof_names
-    k_f, k_a, k_m = (names.index(n) for n in ("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_add"))
-    flex = np.linspace(lim[k_f, 0], lim[k_f, 1], n_grid)
-    add = np.linspace(lim[k_a, 0], lim[k_a, 1], n_grid)
-    madd = np.array([0.5 * lim[k_m, 0], 0.0, 0.5 * lim[k_m, 1]])
-    F, A, Mq = (x.ravel() for x in np.meshgrid(flex, add, madd, indexing="ij"))
-    Q = np.repeat(np.asarray(q, np.float64)[None], len(F), axis=0)
-    Q[:, k_f], Q[:, k_a], Q[:, k_m] = F, A, Mq
-    for n in THUMB_CURL:
-        k = names.index(n)
-        Q[:, k] = np.clip(0.0, lim[k, 0], lim[k, 1])
+    ks = [names.index(n) for n in ("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_flex", "thumb_ip_flex",
+                                   "thumb_mcp_add")]
+    axes = [np.linspace(lim[k, 0], lim[k, 1], n) for k, n in zip(ks, (n_grid, n_grid, n_curl, n_curl))]
+    axes[3] = np.linspace(0.0, lim[ks[3], 1], n_curl)  # the IP curls from straight (no hyperextension)
+    axes.append(np.array([0.5 * lim[ks[4], 0], 0.0, 0.5 * lim[ks[4], 1]]))
+    grid = np.meshgrid(*axes, indexing="ij")
+    Q = np.repeat(np.asarray(q, np.float64)[None], grid[0].size, axis=0)
+    for k, g in zip(ks, grid):
+        Q[:, k] = g.ravel()
     return Q
 
 
@@ -647,69 +647,78 @@ def _thumb_score(hand, dist: ObjectDistance, q, wrist, target, params: Params) -
 
 def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: AuthorSettings, lim,
                  params: Params):
-    """Place and close the thumb so that it opposes the fingers; returns (q, status) or None if no
-    pre-rotation lets the thumb pad reach the object.
+    """Place and close the thumb so that it opposes the fingers; returns (q, status), or None when no thumb
+    pose puts a pad on the object.
 
-    1. Every CMC pre-rotation of :func:`_thumb_starts` that starts clear of the object and the fingers curls
-       its phalanges (:data:`THUMB_CURL`) in coarse steps until a phalanx touches; a proximal-phalanx touch
-       lets the IP joint curl on (GraspIt's rule). All candidates and steps are one batch.
-    2. The best :attr:`AuthorSettings.thumb_refine` end poses by a fast opposition score are closed again
-       exactly (:func:`_close_finger`, with bisection) and scored with exact distances (:func:`_thumb_score`).
+    1. **Search** (batched, fast distances): over the grid :func:`_thumb_poses`, keep the poses where a
+       thumb phalanx site touches the object (within ``contact_threshold``, at most ``penetration_tol``
+       inside) with its pad facing it, and the thumb's skin is clear of the object and of the closed fingers;
+       rank them by how well the touching sites push toward the fingers' contacts (:func:`_thumb_score`'s
+       rule).
+    2. **Close** (exact): each of the best :attr:`AuthorSettings.thumb_refine` poses is backed off along the
+       curl (:data:`THUMB_CURL`) by :attr:`AuthorSettings.thumb_backoff` and closed again with
+       :func:`_close_finger` (bisection, GraspIt's stopping rule), then scored with exact distances; the best
+       wins. So the recorded thumb is one that a closing motion reaches, touching as the fingers do.
     """
     hand = ch.hand
     names = hand.dof_names
     search = _ThumbSearch(ch, dist, q, wrist, others)
-    Q0 = _thumb_starts(hand, q, lim, s.thumb_grid)
+    Q = _thumb_poses(hand, q, lim, s.thumb_grid, s.thumb_curl_grid)
+    th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith("thumb_")])
+    phal = np.array([hand.site_names[i].startswith(("thumb_proximal", "thumb_distal")) for i in th])
+    distal = np.array([hand.site_names[i].startswith("thumb_distal") for i in th])
+    target = _thumb_target(hand, q, wrist, dist, params)
+    # sites first (cheap): which poses touch the object with a phalanx pad
+    pos, nrm = hand.sites(Q, wrist)
+    pos, nrm = pos[:, th], nrm[:, th]
+    sd = dist.fast(pos)
+    near = (sd <= params.contact_threshold) & (sd >= -s.penetration_tol) & phal
+    cand = np.flatnonzero(near.any(axis=1))
+    if not len(cand):
+        return None
+    # then the skin, on the candidates only
+    clear = np.ones(len(cand), bool)
+    for lo in range(0, len(cand), 2048):  # bounded memory
+        c = cand[lo:lo + 2048]
+        clear[lo:lo + 2048] = search.clearance(Q[c]).min(axis=-1) >= -s.penetration_tol
+    cand = cand[clear]
+    if not len(cand):
+        return None
+    to_t = target - pos[cand]
+    to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
+    cosv = np.einsum("cij,cij->ci", nrm[cand], to_t)
+    nc = near[cand]
+    score = (cosv * nc).sum(axis=1) / nc.sum(axis=1) + 0.5 * (nc & distal).any(axis=1) + 0.05 * nc.sum(axis=1)
+    order = cand[np.argsort(-score, kind="stable")]
     rate = np.zeros(len(q))
     for n, r in THUMB_CURL.items():
         rate[names.index(n)] = r
-    coarse = s.thumb_step
-    n_steps = int(np.ceil(max((lim[names.index(n), 1] - 0.0) / (r * coarse) for n, r in THUMB_CURL.items())))
-    steps = np.arange(n_steps + 1, dtype=np.float64)
-    Q = np.clip(Q0[:, None] + steps[None, :, None] * (rate * coarse), lim[:, 0], lim[:, 1])  # (C, n+1, 21)
-    # candidates must start clear of the object and the fingers; then only the phalanges move
-    start_ok = search.clearance(Q0).min(axis=-1) > s.contact_gap
-    if not start_ok.any():
-        return None
-    keep = np.flatnonzero(start_ok)
-    Q0, Q = Q0[keep], Q[keep]
-    hit = (search.clearance(Q[:, 1:], moving_only=True) <= s.contact_gap).any(axis=-1)  # (C, n)
-    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)  # last clear step before the touch
-    ok = first >= 0
-    if not ok.any():
-        return None
-    cand = np.flatnonzero(ok)
-    Qf = Q[cand, first[cand]]
-    # a fast opposition score for ranking: thumb sites' push directions toward the target, pad first
-    target = _thumb_target(hand, q, wrist, dist, params)
-    th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith("thumb_")])
-    pos, nrm = hand.sites(Qf, wrist)
-    pos, nrm = pos[:, th], nrm[:, th]
-    near = dist.fast(pos) <= params.contact_threshold + coarse * 0.05
-    to_t = target - pos
-    to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
-    cosv = np.einsum("cij,cij->ci", nrm, to_t)
-    n_near = near.sum(axis=1)
-    fast = np.where(n_near > 0, (cosv * near).sum(axis=1) / np.maximum(n_near, 1), -2.0)
-    distal = np.array([hand.site_names[i].startswith("thumb_distal") for i in th])
-    fast = fast + 0.5 * (near & distal).any(axis=1)
-    order = cand[np.argsort(-fast, kind="stable")][: s.thumb_refine]
-    best = None
+    best, tried, picked = None, 0, []
     for c in order:
-        obst = _Obstacles(ch, dist, "thumb", Q0[c], wrist, others, s)
-        qc, status = _close_finger(ch, obst, Q0[c], rate, s, lim)
-        score, n_th = _thumb_score(hand, dist, qc, wrist, target, params)
+        if tried >= s.thumb_refine:
+            break
+        # skip near-duplicates of poses already closed (same basin of the grid)
+        if any(np.abs(Q[c, :5] - Q[p, :5]).max() < 1.5 * s.thumb_backoff for p in picked):
+            continue
+        picked.append(c)
+        tried += 1
+        start = np.clip(Q[c] - rate * s.thumb_backoff, lim[:, 0], lim[:, 1])
+        start = np.where(rate > 0, np.maximum(start, np.minimum(Q[c], 0.0)), start)
+        if search.clearance(start).min() < s.contact_gap:
+            start = Q[c]  # the backed-off pose collides: close from the searched pose itself
+        obst = _Obstacles(ch, dist, "thumb", start, wrist, others, s)
+        qc, status = _close_finger(ch, obst, start, rate, s, lim)
+        sc, n_th = _thumb_score(hand, dist, qc, wrist, target, params)
         depth = max(0.0, -float(dist.exact(_skin_pts(ch, qc[None], wrist)[0][obst.pt_idx]).min()))
         if depth > s.penetration_tol:
-            score -= 1.0
-        log.debug("thumb candidate CMC %s deg: score %.3f, %d thumb contacts, %s, depth %.2f mm",
-                  np.round(np.degrees(Q0[c, :5]), 1).tolist(), score, n_th, status, 1e3 * depth)
-        if best is None or score > best[0]:
-            best = (score, qc, status)
+            sc -= 1.0
+        log.debug("thumb candidate %s deg: score %.3f, %d thumb contacts, %s, depth %.2f mm",
+                  np.round(np.degrees(qc[:5]), 1).tolist(), sc, n_th, status, 1e3 * depth)
+        if best is None or sc > best[0]:
+            best = (sc, qc, status)
     if best is None or not np.isfinite(best[0]):
         return None
     return best[1], best[2]
-
 
 def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Posture = "power_cylinder",
                  params: Params | None = None, settings: AuthorSettings | None = None,
