@@ -1,6 +1,6 @@
 """Benchmark of the index stage: query features + E^w, index builds (full vs incremental), the pre-filter.
 
-Run: ``/work/venv/bin/python benchmarks/bench_index.py [--repeats 5] [--skip-10k] [--skip-1000]``
+Run: ``/work/venv/bin/python benchmarks/bench_index.py [--repeats 5] [--sections abcd]``
 
 Sections (each prints times and the ratio against a baseline measured in the same run):
 
@@ -191,18 +191,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--ycb", default="006_mustard_bottle")
-    ap.add_argument("--skip-1000", action="store_true")
-    ap.add_argument("--skip-10k", action="store_true")
+    ap.add_argument("--sections", default="abcd", help="which sections to run, e.g. 'ab' or 'd'")
     ap.add_argument("--n-c", type=int, default=1000, help="poses of section C")
     ap.add_argument("--n-d", type=int, default=10000, help="poses of section D")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        section_a_b(args, tmp)
-        if not args.skip_1000:
+        if "a" in args.sections or "b" in args.sections:
+            section_a_b(args, tmp)
+        if "c" in args.sections:
             section_c(args, tmp)
-    if not args.skip_10k:
+    if "d" in args.sections:
         section_d(args)
     return 0
 

@@ -63,7 +63,8 @@ class QueryFeatures:
     """Oriented points, pair features and their k-d tree for a query mesh or a region of it.
 
     Sampled exactly as the index samples its objects: ``params.point_density`` points per m² on the
-    selected faces, ``round(params.feature_density × area)`` random ordered pairs of distinct points.
+    selected faces, ``round(params.feature_density × area)`` random ordered pairs of distinct points (features
+    computed in float32, kept as float64).
 
     Parameters
     ----------
@@ -90,8 +91,10 @@ class QueryFeatures:
             raise QueryError(f"the query surface ({area * 1e4:.3g} cm²) is too small to sample: "
                              f"{len(pts)} point(s) at {params.point_density * 1e-4:g} per cm²")
         n_feat = max(n_object_features(area, params), 1)
-        feats, pairs = object_features(pts.points, pts.normals, n_feat, rng, params.alpha)
-        self._set(pts.points, pts.normals, pts.faces, feats, pairs, area)
+        # computed in float32 (2.5x faster: 20 against 55 ms for 455k features; errors ~1e-9 m, five orders
+        # below the distances that matter), stored and searched as float64
+        feats, pairs = object_features(pts.points, pts.normals, n_feat, rng, params.alpha, dtype=np.float32)
+        self._set(pts.points, pts.normals, pts.faces, feats.astype(np.float64), pairs, area)
 
     @classmethod
     def from_arrays(cls, points, normals, feats, *, faces=None, pairs=None, area=float("nan")) -> "QueryFeatures":
@@ -264,12 +267,15 @@ class LibraryIndex:
             }
         return self._prefilter
 
+    def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
+        """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
+        pf = self._load_prefilter()
+        dc = nn_distances(tree, pf["cell_centres"])[pf["feat_cell"]]
+        return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
+
     def lower_bounds(self, tree) -> np.ndarray:
         """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
-        pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"])
-        lb = np.maximum(dc[pf["feat_cell"]] - pf["feat_cell_dist"], 0.0)
-        return scores_from_distances(lb, self.weights, self.offsets, self.W)[1]
+        return scores_from_distances(self._cell_distances(tree)[0], self.weights, self.offsets, self.W)[1]
 
     def approximate_ranking(self, tree, k: int) -> np.ndarray:
         """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
@@ -280,18 +286,47 @@ class LibraryIndex:
         return ids[ids >= 0].astype(np.int64)
 
     def _prefiltered(self, tree, top: int):
-        """Exact top poses by E^w, scoring only the poses the bound cannot rule out."""
-        first = self.approximate_ranking(tree, min(self.n_poses, max(PREFILTER_CANDIDATES, 4 * top)))
-        E1, Ew1 = self._exact(tree, first)
-        tau = np.partition(Ew1, min(top, len(Ew1)) - 1)[min(top, len(Ew1)) - 1]
-        lb = self.lower_bounds(tree)
-        # a pose whose bound reaches the K-th best score cannot beat it; the margin covers round-off
-        todo = np.flatnonzero(lb < tau * (1 + 1e-9) + 1e-15)
-        todo = np.setdiff1d(todo, first, assume_unique=False)
-        E2, Ew2 = self._exact(tree, todo)
-        log.debug("pre-filter: %d ranked + %d bound-survivors scored of %d poses", len(first), len(todo),
-                  self.n_poses)
-        return (np.concatenate([first, todo]), np.concatenate([E1, E2]), np.concatenate([Ew1, Ew2]))
+        """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
+
+        Candidates first: the best ``max(PREFILTER_CANDIDATES, 4·top)`` by the FAISS descriptors and as many
+        by the cell approximation. Then the remaining poses in increasing order of their lower bound, in
+        batches, until the next bound reaches the current ``top``-th best exact score τ (every pose not
+        scored then has a bound >= τ, so it cannot enter the top).
+        """
+        n_first = min(self.n_poses, max(PREFILTER_CANDIDATES, 4 * top))
+        lbf, approx_f = self._cell_distances(tree)
+        lb = scores_from_distances(lbf, self.weights, self.offsets, self.W)[1]
+        approx = scores_from_distances(approx_f, self.weights, self.offsets, self.W)[1]
+        first = np.union1d(self.approximate_ranking(tree, n_first),
+                           np.argpartition(approx, n_first - 1)[:n_first])
+        idx, E, Ew = [first], [], []
+        e, ew = self._exact(tree, first)
+        E.append(e)
+        Ew.append(ew)
+        best = np.sort(ew)[:top]
+        scored = np.zeros(self.n_poses, bool)
+        scored[first] = True
+        rest = np.flatnonzero(~scored)
+        rest = rest[np.argsort(lb[rest], kind="stable")]
+        pos, batch = 0, max(PREFILTER_CANDIDATES, 2 * top)
+
+        def threshold() -> float:
+            # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
+            return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
+
+        while pos < len(rest) and lb[rest[pos]] < threshold():
+            chunk = rest[pos:pos + batch]
+            chunk = chunk[lb[chunk] < threshold()]
+            e, ew = self._exact(tree, chunk)
+            idx.append(chunk)
+            E.append(e)
+            Ew.append(ew)
+            best = np.sort(np.concatenate([best, ew]))[:top]
+            pos += batch
+            batch *= 2
+        idx = np.concatenate(idx)
+        log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
+        return idx, np.concatenate(E), np.concatenate(Ew)
 
 
 # --- staleness and loading -------------------------------------------------------------------------------

@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SurfaceQuery", "PointField", "VoxelField", "closest_point_on_triangles"]
+__all__ = ["SurfaceQuery", "PointField", "VoxelField", "DistanceBounds", "closest_point_on_triangles"]
 
 # feature codes returned by closest_point_on_triangles
 FACE = 0
@@ -607,3 +607,76 @@ class VoxelField:
         sd = np.einsum("ij,ij->i", x - self.points[gi], self.normals[gi])
         sd = np.where(hit, sd, np.where(g == -2, -self.band, np.inf))
         return sd.reshape(shape)
+
+
+class DistanceBounds:
+    """Certain bounds on the signed distance, from a voxel grid: one gather a point, no search.
+
+    Built on :meth:`SurfaceQuery.side`'s grid. Every surface point lies within ``h`` (the site covering
+    radius) of a site; for a voxel ``v`` whose nearest voxel holding a site is ``d`` voxels away in the
+    max-norm (chessboard distance transform), every point of ``v`` is at least ``(d − 1)·cell − h`` from the
+    surface (per axis the two voxels' points are at least ``d − 1`` cells apart, the Euclidean distance is at
+    least the max-norm one, and the surface is within ``h`` of the site). Off the grid, the distance to the
+    mesh's bounding box is a bound. With the side of the voxels away from the surface (outside +1 /
+    inside −1, exact for closed meshes, see :meth:`SurfaceQuery.side`) this gives an interval: ``sd >=
+    lower`` outside, ``sd <= −lower`` inside, ``|sd| >= lower`` near the surface (side 0).
+
+    It never errs (no approximation beyond the side rule of :meth:`SurfaceQuery.side`), so it can decide
+    the easy cases of a threshold test before any exact or approximate measurement. Building costs about
+    20 ms for a 16k-face scan (the side grid plus a chamfer transform).
+
+    Parameters
+    ----------
+    surface : SurfaceQuery
+    """
+
+    def __init__(self, surface: "SurfaceQuery"):
+        from scipy import ndimage
+
+        if getattr(surface, "_side_grid", None) is None:
+            surface._build_side_grid()
+        self.surface = surface
+        grid = surface._side_grid
+        self.cell = float(surface._side_cell)
+        self.origin = surface._side_origin
+        self.dims = surface._side_dims
+        self._strides = surface._side_strides
+        has_site = np.ones(grid.shape, bool)
+        ijk = np.floor((surface._sites - self.origin) / self.cell).astype(np.int64)
+        has_site[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
+        d = ndimage.distance_transform_cdt(has_site, metric="chessboard").astype(np.float64)
+        self._lower = np.maximum((d - 1.0) * self.cell - surface._h, 0.0).ravel()
+        self._side = grid.ravel()
+        self._lo = surface.vertices.min(axis=0)
+        self._hi = surface.vertices.max(axis=0)
+
+    def bounds(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Side and distance bound of points ``x`` (..., 3).
+
+        Returns
+        -------
+        side : (...,) int8, +1 outside, −1 inside, 0 near the surface (unknown)
+        lower : (...,) float64 metres, ``|sd| >= lower`` whatever the side
+        """
+        x = np.asarray(x, np.float64)
+        shape = x.shape[:-1]
+        x = x.reshape(-1, 3)
+        ijk = np.floor((x - self.origin) / self.cell).astype(np.int64)
+        ingrid = np.all((ijk >= 0) & (ijk < self.dims), axis=1)
+        side = np.ones(len(x), np.int8)
+        lower = np.empty(len(x))
+        flat = ijk[ingrid] @ self._strides
+        side[ingrid] = self._side[flat]
+        lower[ingrid] = self._lower[flat]
+        off = ~ingrid
+        if off.any():
+            gap = np.maximum(np.maximum(self._lo - x[off], x[off] - self._hi), 0.0)
+            lower[off] = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+        return side.reshape(shape), lower.reshape(shape)
+
+    def sd_interval(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(...,) ``lo <= sd <= hi`` for points ``x`` (..., 3) (±inf where unbounded), metres."""
+        side, lower = self.bounds(x)
+        lo = np.where(side > 0, lower, -np.inf)
+        hi = np.where(side < 0, -lower, np.inf)
+        return lo, hi

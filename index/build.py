@@ -153,6 +153,8 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
             den = weights._non_negative(den)
         kept_n, added_n, removed_n = len(kept), len(added), len(removed_old)
     bar.close()
+    # region sampling happened inside the numerator stage: report the two apart
+    timer.t["numerators"] = timer.t.get("numerators", 0.0) - timer.t.get("region_samples", 0.0)
 
     with timer("weights"):
         w, W = weights.weights_from_counts(num, den, offsets, params.denominator_smoothing)

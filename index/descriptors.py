@@ -29,8 +29,8 @@ log = logging.getLogger(__name__)
 
 #: number of descriptor bins (dimension of the FAISS vectors)
 N_BINS = 64
-#: side of a feature cell in metres of feature space (0.2 cm: the bound's slack is at most 0.17 cm)
-CELL_SIZE = 0.002
+#: side of a feature cell in metres of feature space (0.07 cm: the bound's slack is at most 0.061 cm)
+CELL_SIZE = 0.0007
 #: k-means is trained on at most this many features per bin
 _TRAIN_PER_BIN = 256
 _MIN_PER_BIN = 39  #: fewer training features per bin than this and the bins are not worth fitting
@@ -45,7 +45,7 @@ def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS, 
     """
     feats = np.ascontiguousarray(feats, dtype=np.float64)
     if len(feats) == 0:
-        return np.zeros((0, 3))
+        return np.zeros((1, 3))  # one bin keeps the descriptor dimension >= 1 for an empty library
     k = int(min(n_bins, len(feats) // _MIN_PER_BIN))
     if k <= 1:
         return feats.mean(axis=0, keepdims=True)
@@ -80,7 +80,8 @@ def pose_descriptors(feat_bin: np.ndarray, weights: np.ndarray, offsets: np.ndar
     zero = W <= 0
     w = np.where(zero[pose_of_row], 1.0, weights)
     norm = np.where(zero, counts, W).astype(np.float64)
-    h = np.bincount(pose_of_row * n_bins + feat_bin, weights=w, minlength=D * n_bins).reshape(D, n_bins)
+    h = np.bincount(pose_of_row * n_bins + feat_bin, weights=w, minlength=D * n_bins).astype(np.float64)
+    h = h.reshape(D, n_bins)
     h /= np.maximum(norm, 1e-300)[:, None]
     return h.astype(np.float32)
 
@@ -107,8 +108,14 @@ def feature_cells(feats: np.ndarray, cell_size: float = CELL_SIZE) -> tuple[np.n
     if len(feats) == 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0)
     keys = np.floor(feats / cell_size).astype(np.int64)
-    uniq, feat_cell = np.unique(keys, axis=0, return_inverse=True)
-    centres = (uniq + 0.5) * cell_size
+    # one int64 per cell (row-major over the occupied box): a 1-D unique is ~10x faster than axis=0
+    lo = keys.min(axis=0)
+    span = keys.max(axis=0) - lo + 1
+    k = keys - lo
+    lin = (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
+    uniq, feat_cell = np.unique(lin, return_inverse=True)
+    cell_keys = np.stack([uniq // (span[1] * span[2]), (uniq // span[2]) % span[1], uniq % span[2]], axis=1) + lo
+    centres = (cell_keys + 0.5) * cell_size
     feat_cell = feat_cell.ravel().astype(np.int64)
     feat_cell_dist = np.linalg.norm(feats - centres[feat_cell], axis=1)
     return centres, feat_cell, feat_cell_dist
@@ -123,8 +130,8 @@ def prefilter_arrays(feats: np.ndarray, offsets: np.ndarray, weights: np.ndarray
     """
     if bins is None:
         bins = fit_bins(feats, np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0xB1]))
-    feat_bin = assign_bins(feats, bins) if len(bins) else np.zeros(len(feats), np.int64)
-    desc = pose_descriptors(feat_bin, weights, offsets, W, max(len(bins), 1))
+    feat_bin = assign_bins(feats, bins)
+    desc = pose_descriptors(feat_bin, weights, offsets, W, len(bins))
     cells, feat_cell, feat_cell_dist = feature_cells(feats, cell_size)
     return {"bin_centres": bins, "descriptors": desc, "faiss_index": faiss_ip_bytes(desc),
             "cell_centres": cells, "feat_cell": feat_cell, "feat_cell_dist": feat_cell_dist}

@@ -67,6 +67,8 @@ class Posture:
     description : str
     thumb : ``"oppose"``: the thumb's CMC pre-rotation is searched so that its pad opposes the fingers
         (:func:`_close_thumb`); ``"posture"``: it closes along ``closing`` from ``preshape``
+    standoff : m, the palm stops this much farther from the object than :attr:`AuthorSettings.palm_gap` (a
+        ball sits in a cupped hand, which a rigid palm model can only imitate by standing off)
     """
 
     name: str
@@ -74,6 +76,7 @@ class Posture:
     closing: dict
     description: str = ""
     thumb: str = "oppose"
+    standoff: float = 0.0
 
 
 def _fingers(mcp: float, pip: float, dip: float) -> dict:
@@ -135,9 +138,12 @@ class AuthorSettings:
     self_clearance: float = 0.002  #: skin closer than this to another segment's capsule at the start is ignored
     skin_spacing: float = 0.004  #: spacing of the dense skin used for collision
     sample_density: float = 1.0e6  #: oriented samples per m^2 on the object for the fast distance field
-    thumb_grid: int = 9  #: values per CMC DOF in the thumb's pose search
+    thumb_grid: int = 13  #: values per CMC DOF in the thumb's pose search
     thumb_curl_grid: int = 7  #: values per MCP / IP flexion in the thumb's pose search (x 3 MCP ab/adductions)
-    thumb_backoff: float = 12.0 * DEG  #: a searched thumb pose is re-closed from this far back along its curl
+    thumb_reach: float = 0.015  #: a searched thumb pose is closed when a pad site is this near the object (m)
+    thumb_step: float = 2.0 * DEG  #: curl step of the batched thumb search
+    thumb_path: int = 12  #: curl steps tried from each searched thumb pose
+    thumb_distinct: float = 15.0 * DEG  #: refined thumb candidates differ by at least this in some joint
     thumb_refine: int = 6  #: best distinct search candidates closed again exactly
 
 
@@ -579,34 +585,48 @@ class _ThumbSearch:
                                              if n in names])
         self.distal = self.pt_seg == (names.index("thumb_distal") if "thumb_distal" in names else -1)
 
-    def clearance(self, Q, moving_only: bool = False) -> np.ndarray:
-        """(..., P) distance of each thumb skin point to the nearest obstacle (object or closed finger);
-        with ``moving_only`` only the phalanges' points (those the curl moves)."""
-        sel = self.phalanx if moving_only else np.ones(len(self.pt_seg), bool)
+    def clearance(self, Q, points=None, split: bool = False):
+        """(..., P) distance of thumb skin points to the nearest obstacle (object or, for the phalanges, a
+        closed finger), for poses Q (..., 21). ``points``: a (P_all,) bool mask of the skin points to test
+        (default all, :attr:`phalanx` for the ones the curl moves); ``split``: the object's and the fingers'
+        distances separately."""
+        sel = np.ones(len(self.pt_seg), bool) if points is None else points
         seg = self.pt_seg[sel]
         F = self.hand.segment_frames(Q, self.wrist)[..., seg, :, :]
         P = np.einsum("...kij,kj->...ki", F[..., :3, :3], self.local[sel]) + F[..., :3, 3]
         d = self.dist.fast(P)
+        dc = np.full(d.shape, np.inf)
         if self.cap is not None:
             a, b, r = self.cap
-            dc = (_segment_distance(P[..., None, :], a, b) - r).min(axis=-1)
-            d = np.where(self.phalanx[sel], np.minimum(d, dc), d)
-        return d
+            dc = np.where(self.phalanx[sel], (_segment_distance(P[..., None, :], a, b) - r).min(axis=-1), np.inf)
+        return (d, dc) if split else np.minimum(d, dc)
 
 
-def _thumb_poses(hand, q, lim, n_grid: int, n_curl: int) -> np.ndarray:
-    """(C, 21) candidate thumb poses: a grid over both CMC DOF (``n_grid`` values each), MCP and IP flexion
-    (``n_curl`` each) and three MCP ab/adductions; the fingers as in ``q``."""
+def _thumb_cmc_grid(hand, q, lim, n_grid: int) -> np.ndarray:
+    """(C, 21) the thumb's CMC pre-rotations to search: both CMC DOF over their range, ``n_grid`` values
+    each; the phalanges straight, the rest as in ``q``."""
     names = hand.dof_names
-    ks = [names.index(n) for n in ("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_flex", "thumb_ip_flex",
-                                   "thumb_mcp_add")]
-    axes = [np.linspace(lim[k, 0], lim[k, 1], n) for k, n in zip(ks, (n_grid, n_grid, n_curl, n_curl))]
-    axes[3] = np.linspace(0.0, lim[ks[3], 1], n_curl)  # the IP curls from straight (no hyperextension)
-    axes.append(np.array([0.5 * lim[ks[4], 0], 0.0, 0.5 * lim[ks[4], 1]]))
-    grid = np.meshgrid(*axes, indexing="ij")
-    Q = np.repeat(np.asarray(q, np.float64)[None], grid[0].size, axis=0)
-    for k, g in zip(ks, grid):
-        Q[:, k] = g.ravel()
+    k_f, k_a = names.index("thumb_cmc_flex"), names.index("thumb_cmc_add")
+    F, A = np.meshgrid(np.linspace(lim[k_f, 0], lim[k_f, 1], n_grid),
+                       np.linspace(lim[k_a, 0], lim[k_a, 1], n_grid), indexing="ij")
+    Q = np.repeat(np.asarray(q, np.float64)[None], F.size, axis=0)
+    Q[:, k_f], Q[:, k_a] = F.ravel(), A.ravel()
+    for n in ("thumb_mcp_flex", "thumb_mcp_add", "thumb_ip_flex"):
+        k = names.index(n)
+        Q[:, k] = np.clip(0.0, lim[k, 0], lim[k, 1])
+    return Q
+
+
+def _thumb_curls(hand, Qc, lim, n_curl: int) -> np.ndarray:
+    """(C * n_curl^2 * 3, 21) each CMC pre-rotation of ``Qc`` with the phalanges curled: MCP and IP flexion
+    (``n_curl`` values each, from straight) and three MCP ab/adductions."""
+    names = hand.dof_names
+    k_m, k_i, k_a = (names.index(n) for n in ("thumb_mcp_flex", "thumb_ip_flex", "thumb_mcp_add"))
+    axes = (np.linspace(max(lim[k_m, 0], 0.0), lim[k_m, 1], n_curl), np.linspace(max(lim[k_i, 0], 0.0),
+            lim[k_i, 1], n_curl), np.array([0.5 * lim[k_a, 0], 0.0, 0.5 * lim[k_a, 1]]))
+    M, I, A = (x.ravel() for x in np.meshgrid(*axes, indexing="ij"))
+    Q = np.repeat(Qc, len(M), axis=0)
+    Q[:, k_m], Q[:, k_i], Q[:, k_a] = np.tile(M, len(Qc)), np.tile(I, len(Qc)), np.tile(A, len(Qc))
     return Q
 
 
@@ -630,12 +650,13 @@ def _thumb_score(hand, dist: ObjectDistance, q, wrist, target, params: Params) -
     directions (their normals) and the direction to ``target``, plus 0.5 when the distal pad touches (a person
     presses with the pad, not the side of a phalanx) and 0.05 a contact.
     """
-    th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith("thumb_")])
+    th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith(("thumb_proximal", "thumb_distal"))])
     pos, nrm = hand.sites(q, wrist)
     pos, nrm = pos[th], nrm[th]
     sd, obj_n = dist.exact_normals(pos)
     facing = -np.einsum("ij,ij->i", nrm, obj_n)
     touch = (sd <= params.contact_threshold) & (facing > 0.5)
+    log.debug("thumb sites: sd %s mm, facing %s", np.round(1e3 * sd, 1).tolist(), np.round(facing, 2).tolist())
     if not touch.any():
         return -np.inf, 0
     to_t = target - pos[touch]
@@ -663,49 +684,73 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
     hand = ch.hand
     names = hand.dof_names
     search = _ThumbSearch(ch, dist, q, wrist, others)
-    Q = _thumb_poses(hand, q, lim, s.thumb_grid, s.thumb_curl_grid)
+    # CMC first: the metacarpal (thenar) may rest on the object, not sink into it
+    Qc = _thumb_cmc_grid(hand, q, lim, s.thumb_grid)
+    meta = ~search.phalanx
+    Qc = Qc[search.clearance(Qc, meta).min(axis=-1) >= -s.penetration_tol]
+    if not len(Qc):
+        return None
+    Q = _thumb_curls(hand, Qc, lim, s.thumb_curl_grid)
     th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith("thumb_")])
     phal = np.array([hand.site_names[i].startswith(("thumb_proximal", "thumb_distal")) for i in th])
     distal = np.array([hand.site_names[i].startswith("thumb_distal") for i in th])
     target = _thumb_target(hand, q, wrist, dist, params)
-    # sites first (cheap): which poses touch the object with a phalanx pad
-    pos, nrm = hand.sites(Q, wrist)
-    pos, nrm = pos[:, th], nrm[:, th]
-    sd = dist.fast(pos)
-    near = (sd <= params.contact_threshold) & (sd >= -s.penetration_tol) & phal
+    # sites next (cheap): poses with a phalanx site within reach of the object
+    pos = hand.sites(Q, wrist)[0][:, th]
+    near = (dist.fast(pos) <= s.thumb_reach) & phal
     cand = np.flatnonzero(near.any(axis=1))
     if not len(cand):
         return None
-    # then the skin, on the candidates only
+    # then the phalanges' skin, on those only: clear of the object and the fingers, to close from
     clear = np.ones(len(cand), bool)
     for lo in range(0, len(cand), 2048):  # bounded memory
         c = cand[lo:lo + 2048]
-        clear[lo:lo + 2048] = search.clearance(Q[c]).min(axis=-1) >= -s.penetration_tol
+        clear[lo:lo + 2048] = search.clearance(Q[c], search.phalanx).min(axis=-1) > s.contact_gap
+    log.debug("thumb search: %d CMC pre-rotations, %d poses, %d with a pad in reach, %d of them clear", len(Qc),
+              len(Q), len(clear), clear.sum())
     cand = cand[clear]
     if not len(cand):
         return None
-    to_t = target - pos[cand]
-    to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
-    cosv = np.einsum("cij,cij->ci", nrm[cand], to_t)
-    nc = near[cand]
-    score = (cosv * nc).sum(axis=1) / nc.sum(axis=1) + 0.5 * (nc & distal).any(axis=1) + 0.05 * nc.sum(axis=1)
-    order = cand[np.argsort(-score, kind="stable")]
+    # curl each candidate a little (coarse steps): it must meet the object before any closed finger
     rate = np.zeros(len(q))
     for n, r in THUMB_CURL.items():
         rate[names.index(n)] = r
+    steps = np.arange(1, s.thumb_path + 1, dtype=np.float64)
+    touch_q = np.empty((len(cand), len(q)))
+    good = np.zeros(len(cand), bool)
+    for lo in range(0, len(cand), 256):
+        c = cand[lo:lo + 256]
+        QP = np.clip(Q[c][:, None] + steps[None, :, None] * (rate * s.thumb_step), lim[:, 0], lim[:, 1])
+        d_obj, d_fing = search.clearance(QP, search.phalanx, split=True)
+        hit_o = (d_obj <= s.contact_gap).any(axis=-1)
+        hit_f = (d_fing <= s.contact_gap).any(axis=-1)
+        k_o = np.where(hit_o.any(axis=1), hit_o.argmax(axis=1), len(steps))
+        k_f = np.where(hit_f.any(axis=1), hit_f.argmax(axis=1), len(steps))
+        good[lo:lo + 256] = (k_o < len(steps)) & (k_o < k_f)
+        touch_q[lo:lo + 256] = QP[np.arange(len(c)), np.minimum(k_o, len(steps) - 1)]
+    log.debug("thumb search: %d candidates meet the object first", good.sum())
+    cand, touch_q = cand[good], touch_q[good]
+    if not len(cand):
+        return None
+    pos, nrm = hand.sites(touch_q, wrist)
+    pos, nrm = pos[:, th], nrm[:, th]
+    nc = (dist.fast(pos) <= params.contact_threshold) & phal
+    to_t = target - pos
+    to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
+    cosv = np.einsum("cij,cij->ci", nrm, to_t)
+    score = np.where(nc.any(axis=1), (cosv * nc).sum(axis=1) / np.maximum(nc.sum(axis=1), 1), -2.0) \
+        + 0.5 * (nc & distal).any(axis=1) + 0.05 * nc.sum(axis=1)
+    order = cand[np.argsort(-score, kind="stable")]
     best, tried, picked = None, 0, []
     for c in order:
         if tried >= s.thumb_refine:
             break
         # skip near-duplicates of poses already closed (same basin of the grid)
-        if any(np.abs(Q[c, :5] - Q[p, :5]).max() < 1.5 * s.thumb_backoff for p in picked):
+        if any(np.abs(Q[c, :5] - Q[p, :5]).max() < s.thumb_distinct for p in picked):
             continue
         picked.append(c)
         tried += 1
-        start = np.clip(Q[c] - rate * s.thumb_backoff, lim[:, 0], lim[:, 1])
-        start = np.where(rate > 0, np.maximum(start, np.minimum(Q[c], 0.0)), start)
-        if search.clearance(start).min() < s.contact_gap:
-            start = Q[c]  # the backed-off pose collides: close from the searched pose itself
+        start = Q[c]
         obst = _Obstacles(ch, dist, "thumb", start, wrist, others, s)
         qc, status = _close_finger(ch, obst, start, rate, s, lim)
         sc, n_th = _thumb_score(hand, dist, qc, wrist, target, params)
@@ -762,10 +807,21 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
     lim = np.asarray(hand.limits, np.float64)
     q, rate = _posture_vectors(hand, posture)
     aim_h = aim_point(hand, aim)
-    # the thumb, often abducted out of the palm's plane, does not stop the approach: it opens out of the way
+    # the thumb's phalanges, often abducted out of the palm's plane, do not stop the approach: they open out of
+    # the way; its metacarpal (the thenar eminence, part of the palm's surface) does
     thumb = "thumb" if "thumb" in ch.finger_names() else None
-    ignore = np.isin(ch.skin_seg, ch.segments(thumb)) if thumb else None
-    wrist = _place(ch, dist, q, R, point, s, aim_h, ignore=ignore)
+    ignore = None
+    if thumb:
+        phal = [g for g in ch.segments(thumb) if hand.segment_parent[g] != 0]
+        ignore = np.isin(ch.skin_seg, phal)
+    # the metacarpal is placed at its rest (the thenar at its flattest): the thumb search then keeps only
+    # CMC rotations that do not push the thenar into the object
+    q_place = q.copy()
+    if thumb and posture.thumb == "oppose":
+        k = np.array([hand.dof_index(n) for n in ("thumb_cmc_flex", "thumb_cmc_add")])
+        q_place[k] = np.clip(0.0, lim[k, 0], lim[k, 1])
+    wrist = _place(ch, dist, q_place, R, point, s, aim_h, ignore=ignore)
+    wrist[:3, 3] -= posture.standoff * R[:, 2]
     if thumb:
         q_open = _open_clear(ch, dist, q, rate, wrist, thumb, s, lim)
         if q_open is None:  # the thumb cannot clear: approach with it

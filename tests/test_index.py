@@ -113,10 +113,9 @@ def test_own_object_ranks_first():
     index = LibraryIndex(arrays, meta)
     for oid in lib["objects"]:
         df = index.score(src(oid, "whole"))
-        # the best poses are the ones of this object, for both E^w and E
-        assert df["object_id"].iloc[0] == oid
-        own = df[df.object_id == oid]
-        assert own.index.max() < len(own) + 1  # own poses are (almost) all at the top
+        # the two best poses by E^w are this object's own two poses; by E too
+        assert set(df["object_id"].iloc[:2]) == {oid}
+        assert set(df.sort_values("E")["object_id"].iloc[:2]) == {oid}
 
 
 def test_prefilter_returns_exhaustive_top_k():
@@ -128,7 +127,7 @@ def test_prefilter_returns_exhaustive_top_k():
     for name, mesh in synthetic.random_objects(3, rng, sizes=(0.025, 0.05)):
         q = QueryFeatures(mesh, None, FAST, rng)
         full = index.score(q)
-        for top in (1, 5, 20):
+        for top in (1, 5, 20, 100):
             pre = index.score(q, top=top, prefilter=True)
             assert pre.attrs["prefilter"]
             np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:top])

@@ -130,3 +130,28 @@ def test_cli_index_build_and_status(tmp_path, capsys):
     assert out["mode"] == "full" and out["n_poses"] == 3
     assert main(["index", "status", "--library", str(tmp_path / "lib")]) == 0
     assert "fresh" in capsys.readouterr().out
+
+
+def test_empty_library_builds_and_scores(tmp_path):
+    lib = Library.create(tmp_path / "lib")
+    rep = build(lib, FAST, progress=False)
+    assert rep.n_poses == 0
+    assert index_status(lib.snapshot(), FAST)[0] == "fresh"
+    df = load_index(lib.snapshot(), FAST).score(np.random.default_rng(0).random((50, 3)))
+    assert len(df) == 0 and "Ew" in df.columns
+
+
+def test_query_features_refuse_a_tiny_surface():
+    from grasplib.errors import QueryError
+
+    mesh = synthetic.primitive("sphere", 0.0001)  # 0.001 cm²: no two points at 100 per cm²
+    with pytest.raises(QueryError, match="too small"):
+        QueryFeatures(mesh, None, Params(), np.random.default_rng(0))
+
+
+def test_grasp_key_is_stable_int64():
+    from grasplib.indexdata import grasp_key
+
+    assert grasp_key("0000000000000001") == 1
+    assert grasp_key("ffffffffffffffff") == -1
+    assert grasp_key("8000000000000000") == -(2**63)

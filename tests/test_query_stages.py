@@ -154,7 +154,8 @@ class _LinearHand:
         return p, np.zeros_like(p)
 
     def site_jacobian(self, q, wrist=None, sites=None):
-        return np.broadcast_to(self.A, q.shape[:-1] + self.A.shape).copy()
+        A = self.A if sites is None else self.A[np.asarray(sites)]
+        return np.broadcast_to(A, q.shape[:-1] + A.shape).copy()
 
 
 def test_dls_step_clamped():

@@ -5,6 +5,11 @@ DIFF(k) = (k−1)^{2/p} W_{k−1} − k^{2/p} W_k, p = 9 and W_k the within-clus
 ``params.cluster_k`` (so W_1..W_{kmax+1} are computed). Poses with ``params.cluster_min_alignments`` or fewer
 alignments are not clustered: every alignment goes on as its own candidate. A cluster's representative is
 the member nearest (Euclidean, 9-D) the cluster's mean (algorithm.md A13).
+
+k-means is k-means++ seeding plus Lloyd iterations with ``params.kmeans_n_init`` restarts, the best
+inertia kept, all restarts run at once in numpy (:func:`kmeans_numpy`): ~1 ms a fit where sklearn's
+``KMeans`` took ~10 ms plus ~10 ms of thread-pool set-up per call; ``backend="sklearn"`` keeps the latter
+as the reference (tests check the two reach the same inertia).
 """
 from __future__ import annotations
 
@@ -48,7 +53,85 @@ def rotation_vectors(transforms: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(transforms[:, :3, :3].reshape(len(transforms), 9))
 
 
-def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int):
+#: Lloyd iterations per k-means restart at most (sklearn's default is 300; 9-D rotations settle in ~10)
+KMEANS_MAX_ITER = 100
+#: k-means back ends: "numpy" (batched restarts, ~1 ms) or "sklearn" (the reference, ~10 ms a fit)
+KMEANS_BACKENDS = ("numpy", "sklearn")
+
+
+def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int, backend: str = "numpy"):
+    """k-means of ``X`` (n, p) into ``k`` clusters, best of ``n_init`` seeded restarts.
+
+    Returns labels (n,), centres (k, p) and the inertia (within-cluster sum of squares).
+    """
+    if backend == "sklearn":
+        return _kmeans_sklearn(X, k, n_init, seed)
+    if backend != "numpy":
+        raise ValueError(f"unknown k-means backend {backend!r} (expected one of {KMEANS_BACKENDS})")
+    return kmeans_numpy(X, k, n_init, np.random.default_rng(seed))
+
+
+def kmeans_numpy(X: np.ndarray, k: int, n_init: int, rng: np.random.Generator, max_iter: int = KMEANS_MAX_ITER):
+    """k-means++ seeding and Lloyd iterations, all ``n_init`` restarts at once (batched numpy).
+
+    Parameters
+    ----------
+    X : (n, p) points ; k : clusters (<= n) ; n_init : restarts ; rng : generator ; max_iter : Lloyd steps
+
+    Returns
+    -------
+    labels (n,) int64, centres (k, p), inertia (float) of the restart with the smallest inertia
+    """
+    X = np.asarray(X, np.float64)
+    n, p = X.shape
+    R = max(1, int(n_init))
+    if not 1 <= k <= n:
+        raise ValueError(f"k-means needs 1 <= k <= n, got k={k}, n={n}")
+    x2 = np.einsum("ij,ij->i", X, X)
+
+    def sqdist(C):  # (R, k, p) -> (R, n, k) squared distances
+        c2 = np.einsum("rkj,rkj->rk", C, C)
+        return np.maximum(x2[None, :, None] - 2.0 * (X @ np.swapaxes(C, 1, 2)) + c2[:, None, :], 0.0)
+
+    # k-means++: each next centre drawn with probability proportional to the squared distance to the
+    # nearest centre so far (every restart at once)
+    C = np.empty((R, k, p))
+    first = rng.integers(n, size=R)
+    C[:, 0] = X[first]
+    d2 = np.maximum(x2[None] - 2.0 * (C[:, 0] @ X.T) + x2[first][:, None], 0.0)  # (R, n)
+    for j in range(1, k):
+        tot = d2.sum(axis=1)
+        u = rng.random(R) * tot
+        pick = np.minimum((np.cumsum(d2, axis=1) <= u[:, None]).sum(axis=1), n - 1)
+        C[:, j] = X[pick]
+        d2 = np.minimum(d2, np.maximum(x2[None] - 2.0 * (C[:, j] @ X.T) + x2[pick][:, None], 0.0))
+    rows = np.arange(R)[:, None]
+    labels = np.full((R, n), -1, np.int64)
+    for _ in range(int(max_iter)):
+        D = sqdist(C)
+        new = np.argmin(D, axis=2)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        # centres = means of members (an emptied cluster takes the point farthest from its centre)
+        onehot = np.zeros((R, n, k))
+        onehot[rows, np.arange(n)[None], labels] = 1.0
+        counts = onehot.sum(axis=1)  # (R, k)
+        sums = np.swapaxes(onehot, 1, 2) @ X  # (R, k, p)
+        empty = counts == 0
+        C = np.where(empty[..., None], C, sums / np.maximum(counts, 1.0)[..., None])
+        if empty.any():
+            far = np.argmax(np.take_along_axis(D, labels[..., None], 2)[..., 0], axis=1)
+            for r, j in zip(*np.nonzero(empty)):
+                C[r, j] = X[far[r]]
+    D = sqdist(C)
+    labels = np.argmin(D, axis=2)
+    inertia = np.take_along_axis(D, labels[..., None], 2)[..., 0].sum(axis=1)
+    best = int(np.argmin(inertia))
+    return labels[best], C[best], float(inertia[best])
+
+
+def _kmeans_sklearn(X: np.ndarray, k: int, n_init: int, seed: int):
     from sklearn.cluster import KMeans
     from threadpoolctl import threadpool_limits
 
@@ -78,7 +161,8 @@ def krzanowski_lai(W: dict, p: int, ks) -> dict:
     return out
 
 
-def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator) -> Clustering:
+def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator, backend: str = "numpy"
+                       ) -> Clustering:
     """Cluster one pose's transforms by rotation and pick representatives.
 
     Parameters
@@ -86,6 +170,7 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator)
     transforms : (n, 4, 4) rigid transforms (or wrist poses) of one pose
     params : Params (cluster_min_alignments, cluster_k, kmeans_n_init)
     rng : generator; one integer drawn from it seeds every k-means run
+    backend : "numpy" (default, batched restarts) or "sklearn" (the reference implementation)
 
     Returns
     -------
@@ -109,7 +194,7 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator)
         if k > n_distinct:  # more clusters than distinct rotations: every point its own centre
             W[k] = 0.0
             continue
-        _, centres, inertia = _kmeans(fit, k, params.kmeans_n_init, seed)
+        _, centres, inertia = _kmeans(fit, k, params.kmeans_n_init, seed, backend)
         W[k] = inertia
         fits[k] = centres
     kl = krzanowski_lai(W, 9, [k for k in ks if k >= 2])

@@ -14,6 +14,18 @@ Tests, in order (a transform removed by one test is not counted by the next):
    Signed distance: the fast approximate field (grasplib.proximity.PointField) for every point, then the
    exact mesh query (SurfaceQuery) for the deep points of the transforms whose verdict the field's error
    could change (within :data:`FIELD_TOLERANCE` of the limit).
+
+Fast path (``method="bounds"``, the default): certain bounds on the distance to the surface from a voxel
+grid (:class:`grasplib.proximity.DistanceBounds`, one array gather a point) decide the easy cases first,
+and only the rest is measured as above. A transform with a contact certainly farther than
+``contact_dist`` from the surface (hence from every oriented point) fails ``contact_distance`` without a
+tree search; a capsule-axis point certainly outside and farther than ``radius − penetration`` cannot
+penetrate too deep, one certainly inside and deeper than ``penetration − radius`` certainly does. So the
+verdicts are those of the measurement (the bounds never err), except that a point more than
+:data:`~grasplib.query.shape.FIELD_REACH` deep counts as penetrating where the field alone would have
+missed it. The signed bounds need a closed mesh (their side comes from a flood fill); on an open mesh only
+the contact bound is used. ``method="field"`` measures everything (the reference the fast path is tested
+against).
 """
 from __future__ import annotations
 
@@ -31,6 +43,8 @@ TESTS = ("contact_distance", "contact_angle", "penetration")
 FIELD_TOLERANCE = 0.002
 #: metres between points sampled along a capsule's axis for the penetration test
 AXIS_SPACING = 0.007
+#: pruning methods: "bounds" (certain voxel bounds decide the easy cases first) or "field" (measure all)
+METHODS = ("bounds", "field")
 
 
 @dataclass
@@ -42,7 +56,9 @@ class PruneResult:
     keep : (n,) bool
     removed : dict test name -> number of transforms it removed (see :data:`TESTS`)
     failed : (n,) object array, the name of the test that removed each transform ("" if kept)
-    max_penetration : (n,) float, deepest skin point (m, >= 0; NaN where not measured)
+    max_penetration : (n,) float, deepest skin point (m, >= 0; NaN where not measured). With the fast path, a
+        transform the bounds decided alone has a bound instead: a lower bound (> the limit) if removed, an
+        upper bound (<= the limit) if kept
     """
 
     keep: np.ndarray
@@ -76,7 +92,7 @@ def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: f
 
 
 def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = None,
-                      band: float = FIELD_TOLERANCE) -> np.ndarray:
+                      band: float = FIELD_TOLERANCE, method: str = "bounds") -> np.ndarray:
     """Deepest penetration (m, >= 0) of each set of points ``x`` (n, k, 3) into the whole query mesh.
 
     ``depth = max(0, offset − sd)`` with ``offset`` (k,) the radius of capsule-axis points (0 for skin
@@ -84,11 +100,53 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
     ``params.penetration`` (so the verdict could go either way), the points it puts deeper than
     ``penetration − band`` are measured again exactly and the exact values decide; elsewhere the field's
     answer stands (its error is about the sample spacing, ~1 mm at the default density).
+
+    With ``method="bounds"`` (and a closed mesh) the certain bounds of :attr:`QueryShape.bounds` decide first
+    (see the module docstring): only the points they leave open, of the transforms they leave open, are
+    measured; the others get a bound as their depth.
     """
+    if method not in METHODS:
+        raise ValueError(f"unknown pruning method {method!r} (expected one of {METHODS})")
     n, k, _ = x.shape
     if n == 0:
         return np.zeros(0)
     off = np.zeros(k) if offset is None else np.asarray(offset, np.float64)
+    bounds = shape.bounds if method == "bounds" and shape.closed else None
+    if bounds is None:
+        return _measured_depth(shape, x, off, params, band)
+    limit = params.penetration
+    lo, hi = bounds.sd_interval(x)  # (n, k)
+    depth_hi = np.maximum(0.0, off - lo)  # deepest each point can be
+    depth_lo = np.maximum(0.0, off - hi)  # shallowest it can be
+    bad = depth_lo.max(axis=1) > limit
+    open_pt = (depth_hi > limit) & ~bad[:, None]
+    depth = np.where(bad, depth_lo.max(axis=1), depth_hi.max(axis=1))
+    rows = np.flatnonzero(open_pt.any(axis=1))
+    if len(rows):
+        # measure only the open points; the others are certainly within the limit
+        sub = open_pt[rows]
+        r_idx, c_idx = np.nonzero(sub)
+        pts = x[rows[r_idx], c_idx]
+        sd = shape.signed_distance(pts, exact=False)
+        d_pt = np.maximum(0.0, off[c_idx] - sd)
+        d_row = np.full(len(rows), -np.inf)
+        np.maximum.at(d_row, r_idx, d_pt)
+        unsure = np.abs(d_row - limit) <= band
+        if unsure.any():  # the field could be wrong about these verdicts: their deep points exactly
+            in_unsure = unsure[r_idx]
+            redo = in_unsure & (d_pt > limit - band)
+            d_pt[redo] = np.maximum(0.0, off[c_idx[redo]] - shape.signed_distance(pts[redo], exact=True))
+            d_row[unsure] = -np.inf
+            np.maximum.at(d_row, r_idx[in_unsure], d_pt[in_unsure])
+        # measured points decide; the unmeasured ones are within the limit (report the larger value)
+        closed_hi = np.where(sub, 0.0, depth_hi[rows]).max(axis=1)
+        depth[rows] = np.where(d_row > limit, d_row, np.maximum(closed_hi, d_row))
+    return depth
+
+
+def _measured_depth(shape, x, off, params, band):
+    """The measured depth (field, exact near the limit) of every point: the reference path."""
+    n, k, _ = x.shape
     sd = shape.signed_distance(x.reshape(-1, 3), exact=False).reshape(n, k)
     depth = np.maximum(0.0, off - sd).max(axis=1)
     unsure = np.flatnonzero(np.abs(depth - params.penetration) <= band)
@@ -102,8 +160,8 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
 
 
 def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray,
-                     skin_points: np.ndarray | None, shape, params, skin_offset: np.ndarray | None = None
-                     ) -> PruneResult:
+                     skin_points: np.ndarray | None, shape, params, skin_offset: np.ndarray | None = None,
+                     method: str = "bounds") -> PruneResult:
     """Run the pruning tests on one pose's transforms.
 
     Parameters
@@ -116,6 +174,8 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     skin_offset : optional (k,) depth offsets of ``skin_points`` (capsule radii; default 0)
     shape : QueryShape
     params : Params (contact_dist, contact_angle, penetration)
+    method : "bounds" (default: certain voxel bounds first) or "field" (measure everything); same verdicts
+        up to the field's reach (module docstring)
 
     Returns
     -------
@@ -127,17 +187,30 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     depth = np.full(n, np.nan)
     if n == 0:
         return PruneResult(np.zeros(0, bool), removed, failed, depth)
+    if method not in METHODS:
+        raise ValueError(f"unknown pruning method {method!r} (expected one of {METHODS})")
     m = len(contact_points)
-    X = apply(transforms, contact_points).reshape(-1, 3)
-    dist, idx = shape.nearest_whole_point(X, upper=params.contact_dist)
-    near = np.isfinite(dist).reshape(n, m).all(axis=1)
+    X = apply(transforms, contact_points)  # (n, m, 3)
+    bounds = shape.bounds if method == "bounds" else None
+    if bounds is not None:
+        # a contact certainly farther than contact_dist from the surface is farther from every sample
+        _, lower = bounds.bounds(X)
+        maybe = np.flatnonzero((lower <= params.contact_dist).all(axis=1))
+    else:
+        maybe = np.arange(n)
+    idx = np.zeros((n, m), np.int64)
+    near = np.zeros(n, bool)
+    if len(maybe):
+        dist, ix = shape.nearest_whole_point(X[maybe].reshape(-1, 3), upper=params.contact_dist)
+        near[maybe] = np.isfinite(dist).reshape(-1, m).all(axis=1)
+        idx[maybe] = ix.reshape(-1, m)
     failed[~near] = "contact_distance"
     removed["contact_distance"] = int((~near).sum())
 
     alive = np.flatnonzero(near)
     if len(alive):
         nrm = rotate(transforms[alive], contact_normals)  # (a, m, 3)
-        qn = shape.whole_normals[idx.reshape(n, m)[alive]]
+        qn = shape.whole_normals[idx[alive]]
         cos = np.einsum("amk,amk->am", nrm, qn)
         ok = (cos >= np.cos(params.contact_angle)).all(axis=1)
         failed[alive[~ok]] = "contact_angle"
@@ -145,7 +218,8 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
         alive = alive[ok]
 
     if len(alive) and skin_points is not None and len(skin_points):
-        d = penetration_depth(shape, apply(transforms[alive], skin_points), params, offset=skin_offset)
+        d = penetration_depth(shape, apply(transforms[alive], skin_points), params, offset=skin_offset,
+                              method=method)
         depth[alive] = d
         bad = d > params.penetration
         failed[alive[bad]] = "penetration"

@@ -13,7 +13,11 @@ For each candidate (wrist fixed: only the 21 finger and thumb joints move, algor
 
 λ is ``params.ik_damping`` in the units of the Jacobian, metres per radian; with finger Jacobians of a few
 cm/rad the step is then a well-damped fraction of the Gauss-Newton step. All candidates are solved together
-(batched 21×21 solves), each freezing when it converges.
+(batched 21×21 solves), each freezing when it converges or stalls: when its largest targeted residual
+improved by less than :data:`IK_STALL_TOL` over the last :data:`IK_STALL_WINDOW` iterations (a target
+out of reach: measured on YCB queries, the residuals settle within ~10 iterations and the remaining ~90
+of the budget moved them by tenths of a millimetre). The Jacobians are computed for the sites some
+candidate targets only.
 """
 from __future__ import annotations
 
@@ -23,6 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+#: metres: a candidate whose largest targeted residual improved by less than this over the last
+#: IK_STALL_WINDOW iterations has stalled and stops (None in refine(): never)
+IK_STALL_TOL = 5e-5
+#: iterations over which the improvement is measured
+IK_STALL_WINDOW = 5
 
 
 @dataclass
@@ -80,9 +90,10 @@ def dls_step(J: np.ndarray, e: np.ndarray, active: np.ndarray, damping: float, m
     w = active[..., None, None].astype(np.float64)
     Jm = (J * w).reshape(C, 3 * S, D)
     em = (e * active[..., None]).reshape(C, 3 * S)
-    A = np.einsum("cki,ckj->cij", Jm, Jm) + (damping ** 2) * np.eye(D)
-    b = np.einsum("cki,ck->ci", Jm, em)
-    dq = np.linalg.solve(A, b[..., None])[..., 0]
+    Jt = np.swapaxes(Jm, 1, 2)
+    A = Jt @ Jm + (damping ** 2) * np.eye(D)
+    b = Jt @ em[..., None]
+    dq = np.linalg.solve(A, b)[..., 0]
     return np.clip(dq, -max_step, max_step)
 
 
@@ -113,7 +124,7 @@ def choose_targets(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.nd
 
 
 def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, shape, params,
-           targets: tuple | None = None) -> Refinement:
+           targets: tuple | None = None, stall_tol: float | None = IK_STALL_TOL) -> Refinement:
     """Refine a batch of candidates by DLS IK (see the module docstring).
 
     Parameters
@@ -125,6 +136,7 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
     shape : QueryShape
     params : Params
     targets : optional precomputed ``(targets, is_target)`` (testing; otherwise :func:`choose_targets`)
+    stall_tol : metres, see :data:`IK_STALL_TOL` (None: run to ``ik_tol`` or ``ik_max_iter`` only)
 
     Returns
     -------
@@ -150,13 +162,20 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
 
     e, r = residual(q, wrists, tgt0, is_target)
     r0 = np.where(is_target, r, np.nan)
-    for _ in range(int(params.ik_max_iter)):
-        running &= np.max(r, axis=1, initial=0.0) >= params.ik_tol
+    used = np.flatnonzero(is_target.any(axis=0))  # sites some candidate targets: the only Jacobian rows
+    history = []
+    for it in range(int(params.ik_max_iter)):
+        rmax = np.max(r, axis=1, initial=0.0)
+        running &= rmax >= params.ik_tol
+        if stall_tol is not None:
+            history.append(rmax)
+            if it >= IK_STALL_WINDOW:
+                running &= history[it - IK_STALL_WINDOW] - rmax >= stall_tol
         if not running.any():
             break
         idx = np.flatnonzero(running)
-        J = hand.site_jacobian(q[idx], wrists[idx])
-        dq = dls_step(J, e[idx], is_target[idx], params.ik_damping, params.ik_max_step)
+        J = hand.site_jacobian(q[idx], wrists[idx], sites=used)
+        dq = dls_step(J, e[idx][:, used], is_target[idx][:, used], params.ik_damping, params.ik_max_step)
         q[idx] = np.clip(q[idx] + dq, lower[idx], upper[idx])
         iters[idx] += 1
         e[idx], r[idx] = residual(q[idx], wrists[idx], tgt0[idx], is_target[idx])

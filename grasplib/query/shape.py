@@ -47,6 +47,8 @@ class QueryShape:
     _feature_tree: cKDTree | None = field(default=None, repr=False)
     _surface: object = field(default=None, repr=False)
     _field: object = field(default=None, repr=False)
+    _bounds: object = field(default=None, repr=False)
+    _closed: bool | None = field(default=None, repr=False)
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, np.float64)
@@ -102,6 +104,23 @@ class QueryShape:
             pts, nrm = (self.points, self.normals) if self.whole_points is None else self.whole_points
             self._field = PointField(pts, nrm, workers=-1)
         return self._field
+
+    @property
+    def bounds(self):
+        """Certain signed-distance bounds (:class:`grasplib.proximity.DistanceBounds`) on the whole mesh, or
+        None without a mesh (built on first use, ~20 ms)."""
+        if self._bounds is None and self.mesh is not None:
+            from ..proximity import DistanceBounds
+
+            self._bounds = DistanceBounds(self.surface)
+        return self._bounds
+
+    @property
+    def closed(self) -> bool:
+        """Whether the whole mesh is closed (watertight), so that the bounds' inside/outside side is exact."""
+        if self._closed is None:
+            self._closed = bool(self.mesh is not None and self.mesh.is_watertight)
+        return self._closed
 
     @classmethod
     def from_mesh(cls, mesh, params, rng: np.random.Generator, face_mask=None) -> "QueryShape":
