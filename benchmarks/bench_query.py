@@ -1,14 +1,23 @@
-"""Query speed, stage by stage: a YCB scan against the paper17 library, and a 10,000-pose library.
+"""Query speed, stage by stage: YCB scans against the paper17 library, and a 10,000-pose library.
 
-    python benchmarks/bench_query.py [--runs 3] [--ycb 006_mustard_bottle] [--poses 10000]
+    python benchmarks/bench_query.py [--runs 3] [--ycb 021_bleach_cleanser,006_mustard_bottle]
+                                     [--poses 10000] [--index-timeout 300]
 
-Prints the median time of every stage over ``--runs`` warm runs, candidate transforms per second in
-alignment and pruning, and the ratio of each end-to-end time to its target (paper17 < 1 s, 10k < 5 s)
-and to a baseline measured in the same run (one batched Kabsch of 4e5 triangles, numpy).
+For every query it prints the median time of each stage over ``--runs`` warm runs, for the fast path (the
+default) and for the reference path measured in the same run (``GraspQuery(fast=False)``: every distance
+measured in pruning, no distance-bound filter in alignment, sklearn k-means, refinement without the stall
+test), the candidate transforms per second in alignment and pruning, the number of quality LPs solved, and
+the ratios total / target (paper17 < 1 s, 10k < 5 s) and reference / fast.
+
+The 10k-pose index (jittered copies of the paper17 grasps, built with ``index.build.compute_index``) is
+built in a child process killed after ``--index-timeout`` seconds, so the benchmark always finishes; when it
+times out or fails, the 10k case is skipped with the reason (the stages after retrieval see only
+``params.top_poses`` poses whatever the library's size, so only retrieval depends on it).
 """
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import statistics
 import sys
 import tempfile
@@ -20,18 +29,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-
-def baseline() -> float:
-    from grasplib.geometry import kabsch
-
-    rng = np.random.default_rng(0)
-    A = rng.normal(size=(400_000, 3, 3))
-    t = time.perf_counter()
-    kabsch(A, A + 0.01)
-    return time.perf_counter() - t
+YCB = REPO.parent / "shared" / "datasets" / "ycb"
 
 
 def build_paper17(tmp: Path):
+    """A fresh paper17 library, ingested and indexed (datasets may be regenerated: never cached)."""
     import index
     from grasplib.library import Library
     from ingest.pipeline import ingest_manifest
@@ -43,24 +45,30 @@ def build_paper17(tmp: Path):
 
 
 def run_many(gq, mesh, runs: int, **kw):
+    """Median stage timings over ``runs`` seeds after one warm-up run; counts of the last run."""
     gq.run(mesh, seed=0, **kw)  # warm-up: imports, trees, caches
     results = [gq.run(mesh, seed=s, **kw) for s in range(runs)]
     stages = results[0].meta["timings"].keys()
-    med = {k: statistics.median(r.meta["timings"][k] for r in results) for k in stages}
-    n_tr = statistics.median(r.meta.get("n_transforms", 0) for r in results)
-    return med, n_tr, results[-1]
+    med = {k: statistics.median(r.meta["timings"].get(k, 0.0) for r in results) for k in stages}
+    counts = {k: statistics.median(r.meta.get(k, 0) for r in results) for k in ("n_transforms", "n_scored")}
+    return med, counts, results[-1]
 
 
-def report(label, med, n_tr, target, base):
-    print(f"\n{label}")
-    for k, v in med.items():
-        print(f"  {k:<9} {v * 1e3:8.1f} ms")
-    if med.get("align"):
-        print(f"  alignment: {n_tr / med['align']:.3g} candidate transforms/s ({n_tr:.0f} transforms)")
-    if med.get("prune"):
-        print(f"  pruning:   {n_tr / med['prune']:.3g} candidate transforms/s")
-    print(f"  total / target ({target:g} s): {med['total'] / target:.2f};  total / baseline: "
-          f"{med['total'] / base:.1f}")
+def report(label, fast, ref, target):
+    (med, counts, res), (rmed, rcounts, rres) = fast, ref
+    print(f"\n{label}: {len(res.candidates)} candidates ({len(rres.candidates)} on the reference path)")
+    print(f"  {'stage':<9} {'fast ms':>9} {'reference ms':>13} {'ratio':>6}")
+    for k in med:
+        r = rmed.get(k, float("nan"))
+        print(f"  {k:<9} {med[k] * 1e3:9.1f} {r * 1e3:13.1f} {r / med[k] if med[k] else float('nan'):6.1f}")
+    n_tr = counts["n_transforms"]
+    for stage in ("align", "prune"):
+        if med.get(stage):
+            print(f"  {stage}: {n_tr / med[stage]:.3g} candidate transforms/s (reference "
+                  f"{rcounts['n_transforms'] / rmed[stage]:.3g}/s; {n_tr:.0f} transforms)")
+    print(f"  quality LPs solved: {counts['n_scored']:.0f}")
+    print(f"  total / target ({target:g} s): {med['total'] / target:.2f};  reference / fast: "
+          f"{rmed['total'] / med['total']:.1f}")
 
 
 class _BigSnapshot:
@@ -76,12 +84,9 @@ class _BigSnapshot:
         return None
 
 
-def big_library(snap, n: int, params):
-    """A LibraryIndex of ``n`` poses: the paper17 grasps with contacts jittered by 1.5 mm."""
+def jittered_grasps(snap, n: int) -> dict:
+    """``n`` grasps: the paper17 grasps with contacts jittered by 1.5 mm (seeded)."""
     import dataclasses
-
-    from grasplib.indexdata import LibraryIndex, load_region_features
-    from index.build import compute_index
 
     rng = np.random.default_rng(0)
     base = [snap.grasps[g] for g in snap.grasp_ids]
@@ -90,48 +95,95 @@ def big_library(snap, n: int, params):
         g = base[i % len(base)]
         pts = g.contact_points + rng.normal(scale=0.0015, size=g.contact_points.shape)
         grasps[f"{i:016x}"] = dataclasses.replace(g, contact_points=pts)
-    ids = list(grasps)
-    arrays, meta = compute_index(ids, [grasps[i].object_id for i in ids], [grasps[i].region for i in ids],
-                                 [grasps[i].contact_points for i in ids], [grasps[i].contact_normals for i in ids],
-                                 lambda o, r: load_region_features(snap, params, o, r), params)
-    return _BigSnapshot(snap, grasps), LibraryIndex(arrays, meta)
+    return grasps
+
+
+def _big_index_worker(lib_path: str, n: int, conn) -> None:
+    try:
+        from grasplib.indexdata import load_region_features
+        from grasplib.library import Library
+        from grasplib.params import DEFAULT
+        from index.build import compute_index
+
+        snap = Library.open(lib_path).snapshot()
+        grasps = jittered_grasps(snap, n)
+        ids = list(grasps)
+        out = compute_index(ids, [grasps[i].object_id for i in ids], [grasps[i].region for i in ids],
+                            [grasps[i].contact_points for i in ids], [grasps[i].contact_normals for i in ids],
+                            lambda o, r: load_region_features(snap, DEFAULT, o, r), DEFAULT)
+        conn.send(("ok", dict(out[0]), out[1]))
+    except Exception as e:  # reported to the parent, which skips the 10k case with this reason
+        conn.send(("error", f"{type(e).__name__}: {e}", None))
+
+
+def big_library(lib, n: int, timeout: float):
+    """(snapshot, LibraryIndex) of ``n`` poses, or (None, reason) when the build fails or times out."""
+    from grasplib.indexdata import LibraryIndex
+
+    parent, child = mp.Pipe(duplex=False)
+    proc = mp.get_context("fork").Process(target=_big_index_worker, args=(str(lib.path), n, child), daemon=True)
+    proc.start()
+    child.close()
+    if not parent.poll(timeout):
+        proc.kill()
+        proc.join()
+        return None, f"the {n}-pose index build did not finish within {timeout:g} s"
+    try:
+        status, arrays, meta = parent.recv()
+    except EOFError:
+        status, arrays = "error", "the index build process died"
+    proc.join()
+    if status != "ok":
+        return None, arrays
+    return _BigSnapshot(lib.snapshot(), jittered_grasps(lib.snapshot(), n)), LibraryIndex(arrays, meta)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--ycb", default="006_mustard_bottle")
-    ap.add_argument("--poses", type=int, default=10_000)
+    ap.add_argument("--ycb", default="021_bleach_cleanser,006_mustard_bottle", help="comma-separated scan ids")
+    ap.add_argument("--poses", type=int, default=10_000, help="poses of the big library (0: skip)")
+    ap.add_argument("--index-timeout", type=float, default=300.0, help="seconds for the big index build")
     args = ap.parse_args(argv)
+
+    import os
 
     from grasplib.mesh import load_mesh, surface_area
     from grasplib.params import DEFAULT
     from grasplib.query import GraspQuery
 
-    base = baseline()
-    print(f"baseline (batched Kabsch, 4e5 triangles): {base * 1e3:.1f} ms")
-    ycb = REPO.parent / "shared" / "datasets" / "ycb" / args.ycb / "textured.obj"
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
+    meshes = []
+    for sid in [s for s in args.ycb.split(",") if s]:
+        path = YCB / sid / "textured.obj"
+        if path.is_file():
+            mesh, _ = load_mesh(path, "m")
+            meshes.append((f"{sid} ({surface_area(mesh) * 1e4:.0f} cm²)", mesh))
+    if not meshes:
+        mesh, _ = load_mesh(REPO / "datasets" / "paper17" / "meshes" / "mouthwash.obj", "m")
+        meshes.append(("mouthwash (YCB scans not found)", mesh))
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         lib = build_paper17(Path(tmp))
         print(f"paper17 library built and indexed in {time.perf_counter() - t:.1f} s")
-        if ycb.is_file():
-            mesh, _ = load_mesh(ycb, "m")
-            label = f"{args.ycb} ({surface_area(mesh) * 1e4:.0f} cm²)"
-        else:
-            mesh, _ = load_mesh(REPO / "datasets" / "paper17" / "meshes" / "mouthwash.obj", "m")
-            label = "mouthwash (YCB scans not found)"
-        gq = GraspQuery(lib, DEFAULT, task="hold")
-        med, n_tr, res = run_many(gq, mesh, args.runs, name=label)
-        report(f"{label} vs paper17 ({gq.index.n_poses} poses): {len(res.candidates)} candidates", med, n_tr,
-               1.0, base)
-
-        t = time.perf_counter()
-        snap, idx = big_library(lib.snapshot(), args.poses, DEFAULT)
-        print(f"\n{args.poses}-pose index computed in {time.perf_counter() - t:.1f} s")
-        gq = GraspQuery(snap, DEFAULT, task="hold", index=idx)
-        med, n_tr, res = run_many(gq, mesh, args.runs, name=label)
-        report(f"{label} vs {args.poses} poses: {len(res.candidates)} candidates", med, n_tr, 5.0, base)
+        fast = GraspQuery(lib, DEFAULT, task="hold")
+        ref = GraspQuery(lib, DEFAULT, task="hold", index=fast.index, fast=False)
+        for label, mesh in meshes:
+            report(f"{label} vs paper17 ({fast.index.n_poses} poses)", run_many(fast, mesh, args.runs, name=label),
+                   run_many(ref, mesh, args.runs, name=label), 1.0)
+        if args.poses > 0:
+            t = time.perf_counter()
+            snap, idx = big_library(lib, args.poses, args.index_timeout)
+            if snap is None:
+                print(f"\n{args.poses}-pose case skipped: {idx}")
+                return 0
+            print(f"\n{args.poses}-pose index computed in {time.perf_counter() - t:.1f} s "
+                  f"(pre-filter: {idx.has_prefilter})")
+            fast = GraspQuery(snap, DEFAULT, task="hold", index=idx)
+            ref = GraspQuery(snap, DEFAULT, task="hold", index=idx, fast=False)
+            label, mesh = meshes[0]
+            report(f"{label} vs {args.poses} poses", run_many(fast, mesh, args.runs, name=label),
+                   run_many(ref, mesh, args.runs, name=label), 5.0)
     return 0
 
 

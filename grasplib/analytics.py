@@ -5,7 +5,8 @@ distinct object region), then any query meshes (whole or a selected part). Colum
 in library order. ``E[row, pose]`` is the distance of the pose's features to the row's features, in metres.
 
 Discrimination (library rows only): within a row, poses are ranked by distance (1 = closest); the row's
-*own* poses are those captured on that object region. Reported per row: the rank of its best own pose, top-1
+*own* poses are those captured on that object region (``own_by="region"``, the paper's one-grasp-per-object
+case) or on that object in any region (``own_by="object"``, for libraries with several grasps per object). Reported per row: the rank of its best own pose, top-1
 and top-3 hits; overall: top-1 / top-3 accuracy and the mean reciprocal rank, for E and E^w side by side.
 
 Groups: objects the matrix confuses. The confusion distance of rows a and b is the mean over the two
@@ -47,12 +48,17 @@ class SimilarityResult:
     rows: pd.DataFrame
     poses: pd.DataFrame
     timings: dict = field(default_factory=dict)
+    #: a row's own poses: those of its object region ("region") or of its object, any region ("object")
+    own_by: str = "region"
 
     # --- discrimination ------------------------------------------------------------------------------
     def _own(self) -> list[np.ndarray]:
+        if self.own_by not in ("region", "object"):
+            raise ValueError(f"own_by must be 'region' or 'object', got {self.own_by!r}")
+        by_object = self.own_by == "object"
         keys = list(zip(self.poses.object_id, self.poses.region))
-        return [np.flatnonzero([k == (r.object_id, r.region) for k in keys]) if r.kind == "library"
-                else np.zeros(0, np.int64) for r in self.rows.itertuples()]
+        return [np.flatnonzero([k[0] == r.object_id and (by_object or k[1] == r.region) for k in keys])
+                if r.kind == "library" else np.zeros(0, np.int64) for r in self.rows.itertuples()]
 
     def discrimination(self) -> pd.DataFrame:
         """Per library row: rank of its best own pose by E and E^w (1 = best), top-1/top-3 hits."""
@@ -187,7 +193,7 @@ def _pose_labels(index: LibraryIndex, names: dict) -> list[str]:
 
 
 def similarity(snapshot, params: Params = DEFAULT, queries=None, *, library_rows: bool = True,
-               index: LibraryIndex | None = None) -> SimilarityResult:
+               index: LibraryIndex | None = None, own_by: str = "region") -> SimilarityResult:
     """The E and E^w matrices of every library pose against the library's object regions and query meshes.
 
     Parameters
@@ -197,6 +203,8 @@ def similarity(snapshot, params: Params = DEFAULT, queries=None, *, library_rows
     queries : optional list of ``(label, QueryFeatures)`` (query meshes, whole or partial)
     library_rows : include the library's own object regions as rows
     index : an already loaded LibraryIndex (default: ``load_index(snapshot, params)``)
+    own_by : which poses count as a row's own in the discrimination figures: those captured on the row's
+        object region ("region") or on its object, whatever the region ("object")
 
     Returns
     -------
@@ -231,7 +239,7 @@ def similarity(snapshot, params: Params = DEFAULT, queries=None, *, library_rows
     shape = (len(rows), len(pose_labels))
     mk = lambda v: pd.DataFrame(np.array(v).reshape(shape), index=rows.label.tolist(),  # noqa: E731
                                 columns=pose_labels)
-    return SimilarityResult(E=mk(E), Ew=mk(Ew), rows=rows, poses=poses,
+    return SimilarityResult(E=mk(E), Ew=mk(Ew), rows=rows, poses=poses, own_by=own_by,
                             timings={"total_s": round(time.perf_counter() - t0, 3)})
 
 

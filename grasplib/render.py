@@ -188,8 +188,22 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
 
     all_pts = [x.reshape(-1, 3) for x in hand_quads] + ([tri.reshape(-1, 3)] if tri is not None else [])
     allp = np.concatenate(all_pts)
-    centre = 0.5 * (allp.min(0) + allp.max(0))
-    half = 0.5 * float(np.max(allp.max(0) - allp.min(0))) * 1.02
+    # matplotlib refuses NaN/inf axis limits ("Axis limits cannot be NaN or Inf"): bound the view by the
+    # finite points only, and say which input was not finite instead of failing inside matplotlib
+    finite = np.all(np.isfinite(allp), axis=1)
+    if not finite.all():
+        bad = [name for name, arr in (("hand (q, wrist)", np.concatenate([x.reshape(-1, 3) for x in hand_quads])),
+                                      ("mesh", tri.reshape(-1, 3) if tri is not None else np.zeros((0, 3))))
+               if not np.all(np.isfinite(arr))]
+        log.warning("render %s: non-finite coordinates in %s are not drawn", path, " and ".join(bad))
+        if not finite.any():
+            raise ValueError(f"render {path}: no finite coordinates to draw ({' and '.join(bad)})")
+        allp = allp[finite]
+    lo, hi = allp.min(0), allp.max(0)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * float(np.max(hi - lo)) * 1.02
+    if not half > 0:  # a single point: any small cube around it
+        half = 0.05
 
     for v in views:
         if isinstance(v, str) and v not in VIEWS:

@@ -150,7 +150,7 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
             if len(added):
                 eps_rows_a = weights.row_eps(eps_a, subset_offsets(offsets, added))
                 den[rows_a] = weights.counts_against(feats, feats[rows_a], eps_rows_a) - own_a
-            den = weights._non_negative(den)
+            den = weights.non_negative(den)
         kept_n, added_n, removed_n = len(kept), len(added), len(removed_old)
     bar.close()
     # region sampling happened inside the numerator stage: report the two apart

@@ -105,7 +105,7 @@ def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: n
     if len(feats) == 0:
         return np.zeros(0, dtype=np.int64)
     total = match_counts(feature_tree(feats), feats, row_eps(eps, offsets))
-    return _non_negative(total - own)
+    return non_negative(total - own)
 
 
 def counts_against(other_feats: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
@@ -132,7 +132,8 @@ def weights_from_counts(num: np.ndarray, den: np.ndarray, offsets: np.ndarray,
     return w, segment_sums(w, offsets)
 
 
-def _non_negative(den: np.ndarray) -> np.ndarray:
+def non_negative(den: np.ndarray) -> np.ndarray:
+    """Denominator counts clamped at 0 (with a warning when any was negative)."""
     neg = den < 0
     if neg.any():  # only possible if a tree and a brute-force distance round differently right at ε
         log.warning("%d denominator counts rounded below zero; clamped to 0", int(neg.sum()))

@@ -143,6 +143,7 @@ class AuthorSettings:
     thumb_reach: float = 0.015  #: a searched thumb pose is closed when a pad site is this near the object (m)
     thumb_step: float = 2.0 * DEG  #: curl step of the batched thumb search
     thumb_path: int = 12  #: curl steps tried from each searched thumb pose
+    thumb_paths: int = 400  #: at most this many searched thumb poses are curled
     thumb_distinct: float = 15.0 * DEG  #: refined thumb candidates differ by at least this in some joint
     thumb_refine: int = 6  #: best distinct search candidates closed again exactly
 
@@ -711,6 +712,15 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
     cand = cand[clear]
     if not len(cand):
         return None
+    if len(cand) > s.thumb_paths:
+        # keep the poses whose nearby pads already point at the target: they need the least curl to oppose
+        pos, nrm = hand.sites(Q[cand], wrist)
+        pos, nrm = pos[:, th], nrm[:, th]
+        to_t = target - pos
+        to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
+        nc = near[cand]
+        pre = (np.einsum("cij,cij->ci", nrm, to_t) * nc).sum(axis=1) / np.maximum(nc.sum(axis=1), 1)
+        cand = cand[np.sort(np.argsort(-pre, kind="stable")[: s.thumb_paths])]
     # curl each candidate a little (coarse steps): it must meet the object before any closed finger
     rate = np.zeros(len(q))
     for n, r in THUMB_CURL.items():

@@ -103,3 +103,16 @@ def test_cli_with_query_mesh(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "top-1 accuracy" in text and "q (part)" in text
     assert (out / "heatmap_Ew.png").is_file() and not (out / "heatmap_E.png").exists()
+
+
+def test_own_by_object_counts_every_grasp_of_the_object():
+    M = np.array([[2.0, 1.0, 3.0], [1.0, 2.0, 3.0]])  # two regions of object A; pose 2 is A's other grasp
+    rows = pd.DataFrame({"label": ["a:r1", "a:r2"], "kind": "library", "object_id": ["A", "A"],
+                         "region": ["r1", "r2"], "source": "library"})
+    poses = pd.DataFrame({"label": ["1-a", "2-a", "3-c"], "grasp_id": ["g1", "g2", "g3"],
+                          "object_id": ["A", "A", "C"], "region": ["r1", "r2", WHOLE], "object_name": "a"})
+    df = pd.DataFrame(M, index=rows.label, columns=poses.label)
+    by_region = SimilarityResult(E=df, Ew=df, rows=rows, poses=poses)
+    by_object = SimilarityResult(E=df, Ew=df, rows=rows, poses=poses, own_by="object")
+    assert by_region.discrimination().rank_Ew.tolist() == [2, 2]
+    assert by_object.discrimination().rank_Ew.tolist() == [1, 1]

@@ -68,10 +68,12 @@ GRASPS: dict[str, dict] = {
                       region=("body", {"box": {"min": [-0.04, -0.04, -0.05], "max": [0.04, 0.04, 0.025]}})),
     "milk_jar": dict(_SIDE, point=(0.066, 0, 0.02), approach=(-1, 0, 0),
                      region=("handle", {"box": {"min": [0.035, -0.03, -0.04], "max": [0.08, 0.03, 0.08]}})),
-    # flat objects lie on the palm and fingers, held at an edge with the thumb on top
-    "large_book": dict(posture="flat", point=(0, -0.128, -0.015), approach=(0, 0, 1), finger=(0, 1, 0),
+    # flat objects are held at an edge: the palm against the edge, the fingers hooked under the bottom face and
+    # the thumb pressing on the top face
+    "large_book": dict(posture="flat", point=(0, -0.14, -0.02), approach=(0, 1, 0), finger=(0, 0, -1),
                        aim="knuckles"),
-    "cd_case": dict(posture="flat", point=(0, -0.05, -0.005), approach=(0, 0, 1), finger=(0, 1, 0), aim="knuckles"),
+    "cd_case": dict(posture="flat", point=(0, -0.062, -0.01), approach=(0, 1, 0), finger=(0, 0, -1),
+                    aim="knuckles"),
     "coke_bottle": dict(_SIDE, point=(0, 0, -0.03),
                         region=("body", {"box": {"min": [-0.04, -0.04, -0.11], "max": [0.04, 0.04, 0.03]}})),
     "light_bulb": dict(posture="cone", point=(0, 0, 0.03), approach=(0, 0, -1), finger=(0, 1, 0),

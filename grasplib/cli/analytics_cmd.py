@@ -19,6 +19,8 @@ def add_parser(subparsers) -> None:
                    help="heatmap of E^w only (tables hold both)")
     g.add_argument("--unweighted", dest="weighted", action="store_const", const=False,
                    help="heatmap of E only (tables hold both)")
+    p.add_argument("--own-by", choices=("region", "object"), default="region",
+                   help="a row's own poses: those of its object region (default) or of its object")
     p.add_argument("--no-library-rows", action="store_true", help="only the query meshes as rows")
     p.add_argument("--seed", type=int, default=None, help="seed of the query meshes' sampling")
     p.add_argument("--rebuild-index", action="store_true", help="build the index first if it is stale")
@@ -43,7 +45,7 @@ def run(args) -> int:
     snap = lib.snapshot()
     queries = query_features_from_files(args.objects, params, units=args.units, region=args.region,
                                         rng=np.random.default_rng(params.seed))
-    result = similarity(snap, params, queries, library_rows=not args.no_library_rows)
+    result = similarity(snap, params, queries, library_rows=not args.no_library_rows, own_by=args.own_by)
     paths = result.save(args.out, weighted=args.weighted)
     print(format_summary(result))
     print()

@@ -16,9 +16,7 @@ within ``eps_angle`` of the alignment triangle's. On this machine that accepts 0
    pair puts it on a circle about the pair's axis at the angle the normals suggest. Because the query's
    normals may differ from the pose's by up to ``eps_angle``, the circle is sampled over ±eps_angle/|s|
    around that angle (the whole circle when the normals nearly lie along the axis), one sample per
-   ``eps_edge`` of arc, and each sample's nearest query point within ``eps_edge`` is a candidate third point
-   (samples the certain distance bounds of :attr:`QueryShape.bounds` put farther than ``eps_edge`` from the
-   surface skip the search: most of the circle is in the air);
+   ``eps_edge`` of arc, and each sample's nearest query point within ``eps_edge`` is a candidate third point;
 3. accept with the paper's test (edges within ``eps_edge``, normal angles within ``eps_angle``), keep for
    each first pair the best accepted third point (one test triangle per object feature, as in the paper),
    remove duplicate triangles, solve the transforms by batched Kabsch (det +1) and subsample to
@@ -130,7 +128,7 @@ def _smallest(key: np.ndarray, tie: np.ndarray, k: int) -> np.ndarray:
 
 
 def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, rng: np.random.Generator,
-               max_pairs: int = DEFAULT_MAX_PAIRS, use_bounds: bool = True) -> AlignmentResult:
+               max_pairs: int = DEFAULT_MAX_PAIRS) -> AlignmentResult:
     """Transforms carrying one pose's alignment triangle onto the query (see the module docstring).
 
     Parameters
@@ -141,8 +139,6 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     params : :class:`grasplib.params.Params` (eps_edge, eps_angle, alpha, max_alignments_per_pose)
     rng : generator for the subsamples
     max_pairs : first pairs examined at most
-    use_bounds : skip the nearest-point search for predicted third points certainly farther than
-        ``eps_edge`` from the surface (:attr:`QueryShape.bounds`; same result, faster; ignored without a mesh)
 
     Returns
     -------
@@ -188,7 +184,6 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     local_k = np.einsum("pij,pj->pi", pose_frames, tri_points[_PERMS[:, 2]] - tri_points[_PERMS[:, 0]])
 
     P, Nq = shape.points, shape.normals
-    bounds = shape.bounds if use_bounds else None
     found_tri = []
     for p in range(6):
         sel = perm_of == p
@@ -209,18 +204,9 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
             phis = phi0 + np.linspace(-half_phi, half_phi, n_phi)
         local = np.stack([np.full(n_phi, ux), rho * np.cos(phis), rho * np.sin(phis)], axis=-1)  # (M, 3)
         pred = (pa[:, None, :] + local @ frames).reshape(-1, 3)  # (B·M, 3)
-        if bounds is None:
-            dist, c_idx = shape.nearest_point(pred, upper=eps_e)
-            hit = np.flatnonzero(np.isfinite(dist))  # only samples with a query point near the circle
-        else:
-            # samples certainly farther than eps_e from the surface have no query point near: no search
-            _, lower = bounds.bounds(pred)
-            maybe = np.flatnonzero(lower <= eps_e)
-            dist, c_near = shape.nearest_point(pred[maybe], upper=eps_e)
-            found = np.isfinite(dist)
-            hit = maybe[found]
-            c_idx = np.zeros(len(pred), np.int64)
-            c_idx[hit] = c_near[found]
+        # (a bounded search fails fast in the air: filtering the samples by distance bounds first was slower)
+        dist, c_idx = shape.nearest_point(pred, upper=eps_e)
+        hit = np.flatnonzero(np.isfinite(dist))  # only samples with a query point near the circle
         stats["triangles_tested"] += int(len(hit))
         first = hit // n_phi
         tq = np.stack([a_idx[first], b_idx[first], c_idx[hit]], axis=-1)  # (h, 3) for pose vertices (i, j, k)

@@ -25,7 +25,7 @@ from ..params import DEFAULT, Params
 from .align import DEFAULT_MAX_PAIRS, align_pose
 from .cluster import cluster_transforms
 from .prune import TESTS, capsule_samples, prune_transforms
-from .refine import refine
+from .refine import IK_STALL_TOL, refine
 from .results import Candidate, PoseReport, QueryResult
 from .score import score_candidates
 from .shape import QueryShape
@@ -101,6 +101,8 @@ class GraspQuery:
     top : keep at most this many candidates (None: all)
     index : an already loaded LibraryIndex (otherwise loaded, and checked fresh, from the snapshot)
     max_pairs : first feature pairs examined per pose in alignment (see :mod:`grasplib.query.align`)
+    fast : the fast paths (default; docs/query.md "Speed"). False runs the reference implementation:
+        every transform's distances measured in pruning, sklearn k-means, refinement to ``ik_tol`` or ``ik_max_iter`` without the stall test (benchmarks, tests)
 
     Raises
     ------
@@ -109,7 +111,7 @@ class GraspQuery:
     """
 
     def __init__(self, library, params: Params = DEFAULT, task="hold", mass=None, top: int | None = None,
-                 index=None, max_pairs: int = DEFAULT_MAX_PAIRS):
+                 index=None, max_pairs: int = DEFAULT_MAX_PAIRS, fast: bool = True):
         from ..indexdata import load_index
 
         self.params = params
@@ -118,6 +120,7 @@ class GraspQuery:
         self.task_spec, self.mass = task, mass
         self.top = top
         self.max_pairs = int(max_pairs)
+        self.fast = bool(fast)
         self._hands: dict = {}
         self._names = {oid: o.name for oid, o in self.snapshot.objects.items()}
 
@@ -225,7 +228,7 @@ class GraspQuery:
             t = time.perf_counter()
             axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose))
             pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, axis, shape, P,
-                                  skin_offset=radius)
+                                  skin_offset=radius, method="bounds" if self.fast else "field")
             timings["prune"] += time.perf_counter() - t
             p.pruned = pr.removed
             T = al.transforms[pr.keep]
@@ -235,7 +238,7 @@ class GraspQuery:
                           "every alignment was pruned")
                 continue
             t = time.perf_counter()
-            cl = cluster_transforms(T, P, r_cluster)
+            cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
             timings["cluster"] += time.perf_counter() - t
             p.clustered, p.k, p.kl = cl.clustered, cl.k, cl.kl
             p.cluster_sizes = cl.sizes.tolist()
@@ -270,7 +273,8 @@ class GraspQuery:
             mask = np.zeros((len(idx), hand.n_sites), bool)
             for row, i in enumerate(idx):
                 mask[row, reps[i][1].contact_sites] = True
-            ref = refine(hand, q0[idx], wrists[idx], mask, shape, P)
+            ref = refine(hand, q0[idx], wrists[idx], mask, shape, P,
+                         stall_tol=IK_STALL_TOL if self.fast else None)
             refined_q[idx] = ref.q
             iters[idx] = ref.iterations
             r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)
@@ -278,6 +282,7 @@ class GraspQuery:
         timings["refine"] = time.perf_counter() - t
 
         # --- score ------------------------------------------------------------------------------------
+        meta["n_scored"] = C  # quality LPs solved: one per cluster representative
         t = time.perf_counter()
         com = centre_of_mass(mesh)
         scores = [None] * C

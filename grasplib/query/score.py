@@ -44,6 +44,24 @@ class Score:
     quality: object = None  #: the full grasplib.quality.QualityResult (None without an LP)
 
 
+def capsule_depth(shape, axis: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(C,) exact deepest penetration (m, >= 0) of capsules sampled as axis points ``axis`` (C, k, 3) with
+    radii ``radius`` (k,): ``max(0, radius − sd)``.
+
+    Points the certain bounds (:attr:`QueryShape.bounds`, closed meshes) put outside and at least their
+    radius away cannot penetrate: only the others are measured exactly (the costly query).
+    """
+    C, k, _ = axis.shape
+    sd = np.full((C, k), np.inf)
+    todo = np.ones((C, k), bool)
+    if shape.bounds is not None and shape.closed:
+        side, lower = shape.bounds.bounds(axis)
+        todo = ~((side > 0) & (lower >= radius))
+    if todo.any():
+        sd[todo] = shape.signed_distance(axis[todo], exact=True)
+    return np.maximum(0.0, radius - sd).max(axis=1)
+
+
 def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, params, com) -> list[Score]:
     """Score a batch of refined candidates.
 
@@ -77,8 +95,7 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     a, b, radius = hand.capsules(q, wrists)
     axis, off = zip(*(capsule_samples(a[c], b[c], radius) for c in range(C)))
     axis, off = np.stack(axis), off[0]
-    sd_axis = shape.signed_distance(axis.reshape(-1, 3), exact=True).reshape(C, -1)
-    depth = np.maximum(0.0, off - sd_axis).max(axis=1)
+    depth = capsule_depth(shape, axis, off)
     is_palm = np.asarray(hand.site_is_palm, bool)
     tendons = hand.tendons
     out = []
