@@ -7,7 +7,8 @@ For every query it prints the median time of each stage over ``--runs`` warm run
 default) and for the reference path measured in the same run (``GraspQuery(fast=False)``: every distance
 measured in pruning, no distance-bound filter in alignment, sklearn k-means, refinement without the stall
 test), the candidate transforms per second in alignment and pruning, the number of quality LPs solved, and
-the ratios total / target (paper17 < 1 s, 10k < 5 s) and reference / fast.
+the ratios total / target (paper17 < 1 s, 10k < 5 s) and reference / fast. The row ``cpu`` is the
+process's CPU time per query: other engineers' jobs on the 2 cores inflate the wall times, not it.
 
 The 10k-pose index (jittered copies of the paper17 grasps, built with ``index.build.compute_index``) is
 built in a child process killed after ``--index-timeout`` seconds, so the benchmark always finishes; when it
@@ -44,14 +45,27 @@ def build_paper17(tmp: Path):
     return lib
 
 
-def run_many(gq, mesh, runs: int, **kw):
-    """Median stage timings over ``runs`` seeds after one warm-up run; counts of the last run."""
-    gq.run(mesh, seed=0, **kw)  # warm-up: imports, trees, caches
-    results = [gq.run(mesh, seed=s, **kw) for s in range(runs)]
+def _summarise(results):
     stages = results[0].meta["timings"].keys()
     med = {k: statistics.median(r.meta["timings"].get(k, 0.0) for r in results) for k in stages}
     counts = {k: statistics.median(r.meta.get(k, 0) for r in results) for k in ("n_transforms", "n_scored")}
     return med, counts, results[-1]
+
+
+def run_pair(fast, ref, mesh, runs: int, **kw):
+    """Median stage timings of the fast and the reference query over ``runs`` seeds, after a warm-up run
+    of each; the two alternate run by run, so a change of the machine's load hits both alike."""
+    fast.run(mesh, seed=0, **kw)  # warm-up: imports, trees, caches
+    ref.run(mesh, seed=0, **kw)
+    rf, rr = [], []
+    for s in range(runs):
+        for gq, out in ((fast, rf), (ref, rr)):
+            c = time.process_time()
+            res = gq.run(mesh, seed=s, **kw)
+            # CPU time of this process (both threads): a load-independent view of the wall time
+            res.meta["timings"]["cpu"] = time.process_time() - c
+            out.append(res)
+    return _summarise(rf), _summarise(rr)
 
 
 def report(label, fast, ref, target):
@@ -152,7 +166,7 @@ def main(argv=None) -> int:
     from grasplib.params import DEFAULT
     from grasplib.query import GraspQuery
 
-    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} (other work slows both paths)")
     meshes = []
     for sid in [s for s in args.ycb.split(",") if s]:
         path = YCB / sid / "textured.obj"
@@ -169,8 +183,8 @@ def main(argv=None) -> int:
         fast = GraspQuery(lib, DEFAULT, task="hold")
         ref = GraspQuery(lib, DEFAULT, task="hold", index=fast.index, fast=False)
         for label, mesh in meshes:
-            report(f"{label} vs paper17 ({fast.index.n_poses} poses)", run_many(fast, mesh, args.runs, name=label),
-                   run_many(ref, mesh, args.runs, name=label), 1.0)
+            report(f"{label} vs paper17 ({fast.index.n_poses} poses)",
+                   *run_pair(fast, ref, mesh, args.runs, name=label), 1.0)
         if args.poses > 0:
             t = time.perf_counter()
             snap, idx = big_library(lib, args.poses, args.index_timeout)
@@ -182,8 +196,7 @@ def main(argv=None) -> int:
             fast = GraspQuery(snap, DEFAULT, task="hold", index=idx)
             ref = GraspQuery(snap, DEFAULT, task="hold", index=idx, fast=False)
             label, mesh = meshes[0]
-            report(f"{label} vs {args.poses} poses", run_many(fast, mesh, args.runs, name=label),
-                   run_many(ref, mesh, args.runs, name=label), 5.0)
+            report(f"{label} vs {args.poses} poses", *run_pair(fast, ref, mesh, args.runs, name=label), 5.0)
     return 0
 
 

@@ -11,6 +11,7 @@ features. :func:`load_index` checks that the build matches the snapshot's grasps
 from __future__ import annotations
 
 import logging
+import shlex
 import zlib
 from collections.abc import Mapping
 from datetime import datetime, timezone
@@ -19,7 +20,7 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from .errors import QueryError, StaleIndexError
+from .errors import QueryError, RecordError, StaleIndexError
 from .features import n_object_features, object_features
 from .matching import (feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets)
 from .mesh import surface_area
@@ -356,12 +357,18 @@ def staleness(snapshot, params: Params, meta: dict) -> str | None:
     return None
 
 
+def _build_hint(snapshot) -> str:
+    """The command that rebuilds this snapshot's library, with its real path (users copy it)."""
+    path = getattr(snapshot, "path", None)
+    return f"grasplib index build --library {shlex.quote(str(path)) if path is not None else 'DIR'}"
+
+
 def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
     """(state, reason): state is ``"fresh"``, ``"stale"`` or ``"missing"``; reason says why, for people."""
     art = snapshot.index(INDEX_NAME)
     if art is None:
         n = len(snapshot.grasp_ids)
-        return "missing", f"no index built ({_plural(n, 'grasp')}); run: grasplib index build --library DIR"
+        return "missing", f"no index built ({_plural(n, 'grasp')}); run: {_build_hint(snapshot)}"
     why = staleness(snapshot, params, art.meta)
     if why is not None:
         return "stale", why
@@ -380,10 +387,12 @@ def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
     """
     art = snapshot.index(INDEX_NAME)
     if art is None:
-        raise StaleIndexError("library has no index; run: grasplib index build --library DIR")
+        raise StaleIndexError(f"library has no index; run: {_build_hint(snapshot)}",
+                              path=getattr(snapshot, "path", None))
     why = staleness(snapshot, params, art.meta)
     if why is not None:
-        raise StaleIndexError(f"index is stale: {why}; run: grasplib index build --library DIR")
+        raise StaleIndexError(f"index is stale: {why}; run: {_build_hint(snapshot)}",
+                              path=getattr(snapshot, "path", None))
     return LibraryIndex(art.arrays, art.meta, region_loader=_RegionLoader(snapshot, params))
 
 
@@ -417,6 +426,10 @@ def sample_region(obj, region: str, params: Params) -> QueryFeatures:
     """Sample an :class:`~grasplib.records.ObjectRecord`'s region with its own seed (:func:`region_rng`)."""
     from .mesh import mesh_from_record
 
+    # snapshots do not re-validate records on read (too slow); a damaged segment shows up here first
+    if not np.isfinite(obj.vertices).all():
+        raise RecordError(f"object {obj.name!r} has NaN or infinite vertices: the library is damaged "
+                          "(run: grasplib validate)", record=obj.id)
     mesh = mesh_from_record(obj)
     return QueryFeatures(mesh, obj.region_mask(region), params, region_rng(params, obj.id, region))
 

@@ -246,8 +246,9 @@ def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshRepo
         largest = float(ext.max())
         if largest > MM_SUSPECT_EXTENT:
             raise MeshError(f"extents {np.round(ext, 4).tolist()} are implausible in metres (largest "
-                            f"{largest:g} > {MM_SUSPECT_EXTENT:g}); the file looks like millimetres: pass "
-                            f"units=\"mm\" (or \"cm\")", path=str(path))
+                            f"{largest:g} > {MM_SUSPECT_EXTENT:g}); the file looks like millimetres: give its "
+                            f"units (--units mm or cm on the command line; units = \"mm\" in a manifest or "
+                            f"load_mesh)", path=str(path))
         units = "m"
         report.warnings.append(f"units not given: assumed metres (largest extent {largest:.4g} m)")
     report.units = units

@@ -613,17 +613,17 @@ class DistanceBounds:
     """Certain bounds on the signed distance, from a voxel grid: one gather a point, no search.
 
     Built on :meth:`SurfaceQuery.side`'s grid. Every surface point lies within ``h`` (the site covering
-    radius) of a site; for a voxel ``v`` whose nearest voxel holding a site is ``d`` voxels away in the
-    max-norm (chessboard distance transform), every point of ``v`` is at least ``(d − 1)·cell − h`` from the
-    surface (per axis the two voxels' points are at least ``d − 1`` cells apart, the Euclidean distance is at
-    least the max-norm one, and the surface is within ``h`` of the site). Off the grid, the distance to the
+    radius) of a site; for a voxel ``v`` whose nearest voxel holding a site has its centre ``d`` voxels away
+    (exact Euclidean distance transform), every point of ``v`` is at least ``(d − √3)·cell − h`` from the
+    surface (each point is within half a diagonal of its voxel's centre, and the surface within ``h`` of a
+    site). Off the grid, the distance to the
     mesh's bounding box is a bound. With the side of the voxels away from the surface (outside +1 /
     inside −1, exact for closed meshes, see :meth:`SurfaceQuery.side`) this gives an interval: ``sd >=
     lower`` outside, ``sd <= −lower`` inside, ``|sd| >= lower`` near the surface (side 0).
 
     It never errs (no approximation beyond the side rule of :meth:`SurfaceQuery.side`), so it can decide
     the easy cases of a threshold test before any exact or approximate measurement. Building costs about
-    20 ms for a 16k-face scan (the side grid plus a chamfer transform).
+    50 ms for a 16k-face scan (the side grid plus a distance transform).
 
     Parameters
     ----------
@@ -644,8 +644,8 @@ class DistanceBounds:
         has_site = np.ones(grid.shape, bool)
         ijk = np.floor((surface._sites - self.origin) / self.cell).astype(np.int64)
         has_site[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
-        d = ndimage.distance_transform_cdt(has_site, metric="chessboard").astype(np.float64)
-        self._lower = np.maximum((d - 1.0) * self.cell - surface._h, 0.0).ravel()
+        d = ndimage.distance_transform_edt(has_site)
+        self._lower = np.maximum((d - np.sqrt(3.0)) * self.cell - surface._h, 0.0).ravel()
         self._side = grid.ravel()
         self._lo = surface.vertices.min(axis=0)
         self._hi = surface.vertices.max(axis=0)

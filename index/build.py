@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from grasplib.indexdata import (INDEX_FORMAT, INDEX_NAME, QueryFeatures, grasp_key, load_region_features,
                                 region_artifact_name, sample_region, staleness, utc_now)
+from grasplib.errors import RecordError
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import DEFAULT, Params
 
@@ -214,6 +215,19 @@ def _plan_incremental(grasp_ids, params: Params, old):
     return o_arrays, kept, kept_old, added, removed_old
 
 
+def _check_finite(grasps) -> None:
+    """Refuse grasps with non-finite contacts (a damaged segment: snapshots do not re-validate on read)."""
+    if not grasps:
+        return
+    sizes = np.array([len(g.contact_points) for g in grasps])
+    values = np.concatenate([np.hstack([g.contact_points, g.contact_normals]) for g in grasps])
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        owner = int(np.searchsorted(np.cumsum(sizes), int(np.argmax(bad)), side="right"))
+        raise RecordError("contact points or normals are NaN or infinite: the library is damaged "
+                          "(run: grasplib validate)", record=grasps[owner].id)
+
+
 def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = False) -> BuildReport:
     """Build or update the index of a library and store it (artefact ``"main"`` + one per object region).
 
@@ -236,6 +250,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
                            n_features=int(art.meta.get("n_features", 0)))
     grasp_ids = list(snap.grasp_ids)
     grasps = [snap.grasps[g] for g in grasp_ids]
+    _check_finite(grasps)
     reused = []
 
     def region_source(object_id: str, region: str) -> QueryFeatures:

@@ -101,7 +101,7 @@ POSTURES: dict[str, Posture] = {
         "power_sphere",
         preshape={**_spread(-12, -2, 8, 14), "thumb_cmc_flex": -10, "thumb_cmc_add": -25, "thumb_mcp_flex": 5},
         closing={**_fingers(1.0, 1.0, 0.7), **_THUMB_OPPOSE},
-        description="fingers spread over a ball; the thumb opposes them"),
+        description="fingers spread over a ball; the thumb opposes them", standoff=0.01),
     "flat": Posture(
         "flat",
         preshape={**_spread(0, 0, 0, 0), "thumb_cmc_flex": -10, "thumb_cmc_add": -50},
@@ -144,8 +144,8 @@ class AuthorSettings:
     thumb_step: float = 2.0 * DEG  #: curl step of the batched thumb search
     thumb_path: int = 12  #: curl steps tried from each searched thumb pose
     thumb_paths: int = 400  #: at most this many searched thumb poses are curled
-    thumb_distinct: float = 15.0 * DEG  #: refined thumb candidates differ by at least this in some joint
-    thumb_refine: int = 6  #: best distinct search candidates closed again exactly
+    thumb_distinct: float = 10.0 * DEG  #: refined thumb candidates start this far apart in some thumb DOF
+    thumb_refine: int = 8  #: best distinct search candidates closed again exactly
 
 
 @dataclass
@@ -672,15 +672,22 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
     """Place and close the thumb so that it opposes the fingers; returns (q, status), or None when no thumb
     pose puts a pad on the object.
 
-    1. **Search** (batched, fast distances): over the grid :func:`_thumb_poses`, keep the poses where a
-       thumb phalanx site touches the object (within ``contact_threshold``, at most ``penetration_tol``
-       inside) with its pad facing it, and the thumb's skin is clear of the object and of the closed fingers;
-       rank them by how well the touching sites push toward the fingers' contacts (:func:`_thumb_score`'s
-       rule).
-    2. **Close** (exact): each of the best :attr:`AuthorSettings.thumb_refine` poses is backed off along the
-       curl (:data:`THUMB_CURL`) by :attr:`AuthorSettings.thumb_backoff` and closed again with
-       :func:`_close_finger` (bisection, GraspIt's stopping rule), then scored with exact distances; the best
-       wins. So the recorded thumb is one that a closing motion reaches, touching as the fingers do.
+    A person swings the thumb's metacarpal into opposition first and then curls the thumb onto the object; the
+    search does the same over the whole range of the thumb rather than along one fixed closing direction
+    (which left the thumb at its limits beside thin bottles, or beside a slab instead of on it):
+
+    1. **CMC** (:func:`_thumb_cmc_grid`): keep the pre-rotations whose metacarpal (the thenar) is at most
+       ``penetration_tol`` inside the object.
+    2. **Curl grid** (:func:`_thumb_curls`, fast distances, one batch): keep the poses with a phalanx site
+       within :attr:`AuthorSettings.thumb_reach` of the object and the phalanges clear of the object and of
+       the closed fingers' middle and distal phalanges.
+    3. **Curl paths**: the :attr:`AuthorSettings.thumb_paths` poses whose nearby sites point best at the
+       fingers' contact centroid (:func:`_thumb_target`) curl on (:data:`THUMB_CURL`, coarse steps); they
+       must meet the object before any finger.
+    4. **Exact close**: the best :attr:`AuthorSettings.thumb_refine` distinct ones are closed with
+       :func:`_close_finger` (bisection, GraspIt's stopping rule) and scored with exact distances by
+       :func:`_thumb_score` (pads facing the surface, pushing toward the fingers, distal pad preferred); the
+       best wins, a skin penetration beyond ``penetration_tol`` costing 1.
     """
     hand = ch.hand
     names = hand.dof_names
@@ -736,7 +743,7 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
         hit_f = (d_fing <= s.contact_gap).any(axis=-1)
         k_o = np.where(hit_o.any(axis=1), hit_o.argmax(axis=1), len(steps))
         k_f = np.where(hit_f.any(axis=1), hit_f.argmax(axis=1), len(steps))
-        good[lo:lo + 256] = (k_o < len(steps)) & (k_o < k_f)
+        good[lo:lo + 256] = (k_o < len(steps)) & (k_o <= k_f)  # the object first (or with a finger)
         touch_q[lo:lo + 256] = QP[np.arange(len(c)), np.minimum(k_o, len(steps) - 1)]
     log.debug("thumb search: %d candidates meet the object first", good.sum())
     cand, touch_q = cand[good], touch_q[good]
@@ -752,11 +759,12 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
         + 0.5 * (nc & distal).any(axis=1) + 0.05 * nc.sum(axis=1)
     order = cand[np.argsort(-score, kind="stable")]
     best, tried, picked = None, 0, []
+    pre = ch.dofs("thumb")
     for c in order:
         if tried >= s.thumb_refine:
             break
         # skip near-duplicates of poses already closed (same basin of the grid)
-        if any(np.abs(Q[c, :5] - Q[p, :5]).max() < s.thumb_distinct for p in picked):
+        if any(np.abs(Q[c, pre] - Q[p, pre]).max() < s.thumb_distinct for p in picked):
             continue
         picked.append(c)
         tried += 1
@@ -848,15 +856,22 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
         # fingers avoid the palm; the thumb avoids the middle and distal phalanges of the fingers closed before
         # it (not the palm or proximal phalanges, which the thenar eminence rests against in opposition)
         others = np.array(closed, np.int64) if fname == "thumb" else palm_seg
-        found = None
+        found = searched = None
         if fname == "thumb" and posture.thumb == "oppose":
-            found = _close_thumb(ch, dist, q, wrist, others, s, lim, params)
+            found = searched = _close_thumb(ch, dist, q, wrist, others, s, lim, params)
             if found is None:
                 log.info("%s: no thumb pre-rotation reaches the object; closing along the posture", posture.name)
         if found is None:
             obst = _Obstacles(ch, dist, fname, q, wrist, others, s)
             found = _close_finger(ch, obst, q, rate, s, lim)
         q, status = found
+        if searched is not None:
+            # the searched thumb closed along its curl: penetration is resolved by uncurling it, not by
+            # undoing the posture's CMC rates
+            rate = rate.copy()
+            rate[ch.dofs("thumb")] = 0.0
+            for n, r in THUMB_CURL.items():
+                rate[hand.dof_index(n)] = r
         report.fingers[fname] = status
         closed.extend(int(g) for g in ch.segments(fname) if parent[g] != 0)
 

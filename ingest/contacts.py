@@ -79,6 +79,10 @@ def _make(hand, idx, sd, pts, nrm) -> Contacts:
                     distances=sd[idx].astype(np.float64))
 
 
+#: nearest site farther than this (m) from the object: the refusal suggests a units mistake
+FAR_FROM_OBJECT = 0.5
+
+
 def auto_contacts(hand, q, wrist, surface, threshold: float, where: str = "", path=None) -> Contacts:
     """Every site within ``threshold`` metres of the surface or inside the object.
 
@@ -91,8 +95,11 @@ def auto_contacts(hand, q, wrist, surface, threshold: float, where: str = "", pa
     if len(idx) < MIN_CONTACTS:
         near = np.argsort(sd)[:MIN_CONTACTS + 2]
         desc = ", ".join(f"{hand.site_names[i]} {sd[i] * 1000:.1f} mm" for i in near)
+        # a hand metres from the object is nearly always a units mistake (capture or mesh), not a bad grasp
+        hint = ("; the hand is far from the object: check the capture's length_units and the mesh's units"
+                if sd[near[0]] > FAR_FROM_OBJECT else "")
         raise CaptureError(f"{where}only {len(idx)} contact(s) within {threshold * 1000:g} mm of the object "
-                           f"(a grasp needs at least {MIN_CONTACTS}); nearest sites: {desc}", path=path)
+                           f"(a grasp needs at least {MIN_CONTACTS}); nearest sites: {desc}{hint}", path=path)
     return _make(hand, idx, sd, pts, nrm)
 
 

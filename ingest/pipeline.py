@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from grasplib.errors import CaptureError, GrasplibError, LibraryError
+from grasplib.errors import CaptureError, GrasplibError, LibraryError, ManifestError
 from grasplib.params import DEFAULT, Params
 from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance
 
@@ -91,8 +92,15 @@ def _row(kind, entry, name, status="", rid="", reason=""):
     return {"kind": kind, "entry": entry, "name": name, "status": status, "id": rid, "reason": reason}
 
 
+#: the manifest path of a quick add (one capture, one mesh): its errors name the files, not manifest entries
+QUICK_ADD = "<quick add>"
+_ENTRY_PREFIX = re.compile(r"^\[\[\w+\]\] entry \d+( \('[^']*'\))?:? ?")
+
+
 def _context(e: GrasplibError, where: str, path) -> GrasplibError:
     """The same error class with the manifest entry prefixed and the manifest as the path."""
+    if Path(path).name == QUICK_ADD:  # no manifest to point into: the inner error already names the file
+        return e
     try:
         return type(e)(f"{where}: {e}", path=str(path))
     except TypeError:  # a subclass with its own constructor
@@ -151,7 +159,12 @@ def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: s
     if contacts != "auto":
         g["contacts"] = list(contacts)
     doc = {"dataset": {"name": "quick-add", "hand": hand}, "objects": [obj], "grasps": [g]}
-    manifest = manifest_from_dict(doc, Path.cwd() / "<quick add>", mesh_root="/")
+    try:
+        manifest = manifest_from_dict(doc, Path.cwd() / QUICK_ADD, mesh_root="/")
+    except ManifestError as e:
+        # said in manifest terms ("[[grasps]] entry 1: ... mapping = ..."): restate for the arguments given
+        msg = _ENTRY_PREFIX.sub("", e.message).replace('(mapping = "...toml")', "(--mapping FILE, or mapping=)")
+        raise ManifestError(msg, path=str(capture)) from None
     return _ingest(manifest, library, params, keep_going=False, dry_run=dry_run, progress=progress)
 
 

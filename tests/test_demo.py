@@ -32,3 +32,40 @@ def test_demo_writes_every_output(tmp_path, capsys):
         else:
             assert doc["reason"]
         assert str(qdir) in printed
+
+
+def test_demo_finds_datasets_in_order(tmp_path, monkeypatch):
+    from grasplib.cli.demo_cmd import DATASETS_ENV, datasets_dir
+    from grasplib.errors import QueryError
+
+    def make(d):
+        (d / "paper17").mkdir(parents=True)
+        (d / "paper17" / "manifest.toml").write_text("")
+        return d
+
+    explicit, env, cwd = make(tmp_path / "a"), make(tmp_path / "b"), tmp_path / "c"
+    make(cwd / "datasets")
+    monkeypatch.setenv(DATASETS_ENV, str(env))
+    monkeypatch.chdir(cwd)
+    assert datasets_dir(explicit) == explicit.resolve()
+    assert datasets_dir() == env.resolve()
+    monkeypatch.delenv(DATASETS_ENV)
+    assert datasets_dir() == (cwd / "datasets").resolve()
+    # an explicit folder without the dataset is an error naming it, not a silent fallback
+    with pytest.raises(QueryError, match="--datasets"):
+        datasets_dir(tmp_path / "nowhere")
+
+
+def test_demo_error_lists_where_it_looked(tmp_path, monkeypatch):
+    import grasplib.cli.demo_cmd as demo
+    from grasplib.errors import QueryError
+
+    monkeypatch.delenv(demo.DATASETS_ENV, raising=False)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(demo, "dataset_candidates",
+                        lambda explicit=None: [("./datasets", tmp_path / "datasets"),
+                                               ("next to the package", tmp_path / "pkg" / "datasets")])
+    with pytest.raises(QueryError) as e:
+        demo.datasets_dir()
+    msg = str(e.value)
+    assert "./datasets" in msg and "next to the package" in msg and str(tmp_path / "pkg") in msg

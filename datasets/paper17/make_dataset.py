@@ -84,10 +84,10 @@ GRASPS: dict[str, dict] = {
                   region=("handle", {"sphere": {"center": [-0.029, 0.0, -0.024], "radius": 0.06}})),
     "bubble_gun": dict(posture="power_cylinder", aim="knuckles", **_grip(shapes.bubble_gun),
                        region=("handle", {"sphere": {"center": [-0.015, 0.0, -0.026], "radius": 0.05}})),
-    # slim objects lie across the fingers, the thumb on top along the long axis
-    "phone": dict(posture="lateral", point=(0, 0, -0.013), approach=(0, 0, 1), finger=(1, 0, 0), aim="knuckles"),
-    "remote_control": dict(posture="lateral", point=(0, -0.02, -0.012), approach=(0, 0, 1), finger=(1, 0, 0),
-                           aim="knuckles"),
+    # slim objects lie diagonally in the palm (as a remote is held), the fingers wrapping their sides at 45 deg
+    # and the thumb lying on top along the long axis (the paper's phone and remote grasps)
+    "phone": dict(posture="lateral", point=(0, 0, -0.013), approach=(0, 0, 1), finger=(1, -1, 0)),
+    "remote_control": dict(posture="lateral", point=(0, 0, -0.012), approach=(0, 0, 1), finger=(1, -1, 0)),
     "mouse": dict(posture="power_sphere", point=(-0.01, 0, 0.019), approach=(0, 0, -1), finger=(1, 0, 0),
                   region=("top", {"halfspace": {"point": [0, 0, -0.012], "normal": [0, 0, 1]}})),
 }

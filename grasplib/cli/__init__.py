@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from ..errors import GrasplibError
@@ -57,8 +58,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"grasplib {args.command}: error: {e}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        # writers commit only on a clean exit, so an abort never leaves a half-written library
+        print(f"grasplib {args.command}: interrupted (nothing was committed by the interrupted step)",
+              file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `grasplib ... | head`: the reader left; not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep interpreter shutdown from flushing again
+        except OSError:
+            pass
+        return 0
+    except OSError as e:
+        # a path the user gave (an --out that is a file, a read-only folder, a full disk): one line, no
+        # traceback; -vv keeps the traceback for debugging
+        if args.verbose >= 2:
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"grasplib {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

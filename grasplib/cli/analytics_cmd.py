@@ -32,10 +32,17 @@ def run(args) -> int:
     import numpy as np
 
     from grasplib.analytics import format_summary, query_features_from_files, similarity
+    from grasplib.errors import StaleIndexError
     from grasplib.indexdata import index_status
     from grasplib.library import Library
     from grasplib.params import DEFAULT
 
+    from pathlib import Path
+
+    from grasplib.errors import GrasplibError
+
+    if Path(args.out).exists() and not Path(args.out).is_dir():  # fail before minutes of work, not after
+        raise GrasplibError("--out exists and is not a directory", path=args.out)
     params = DEFAULT if args.seed is None else DEFAULT.replace(seed=args.seed)
     lib = Library.open(args.library)
     if args.rebuild_index and index_status(lib.snapshot(), params)[0] != "fresh":
@@ -45,7 +52,10 @@ def run(args) -> int:
     snap = lib.snapshot()
     queries = query_features_from_files(args.objects, params, units=args.units, region=args.region,
                                         rng=np.random.default_rng(params.seed))
-    result = similarity(snap, params, queries, library_rows=not args.no_library_rows, own_by=args.own_by)
+    try:
+        result = similarity(snap, params, queries, library_rows=not args.no_library_rows, own_by=args.own_by)
+    except StaleIndexError as e:
+        raise StaleIndexError(f"{e.message} (or pass --rebuild-index)", path=args.library) from None
     paths = result.save(args.out, weighted=args.weighted)
     print(format_summary(result))
     print()

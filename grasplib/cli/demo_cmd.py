@@ -22,21 +22,54 @@ def add_parser(subparsers) -> None:
                    help="output directory (default ./grasplib-demo); its library/ is rebuilt")
     p.add_argument("--top", type=int, default=5, metavar="K", help="candidates kept and drawn per query")
     p.add_argument("--no-render", action="store_true", help="skip the pictures (faster)")
+    p.add_argument("--datasets", metavar="DIR", default=None,
+                   help="folder holding paper17/ (default: $GRASPLIB_DATASETS, then ./datasets, then the "
+                        "checkout grasplib runs from)")
     p.set_defaults(run=run)
 
 
-def datasets_dir():
-    """``datasets/`` of the checkout grasplib is installed from (QueryError when it is absent)."""
+#: environment variable naming the folder that holds paper17/ (when neither --datasets nor ./datasets is used)
+DATASETS_ENV = "GRASPLIB_DATASETS"
+
+
+def dataset_candidates(explicit=None) -> list:
+    """Where the demo looks for ``datasets/``, in order: ``--datasets DIR``, ``$GRASPLIB_DATASETS``,
+    ``./datasets`` (the current directory, e.g. a clone installed with ``pip install .``), and next to the
+    package source (an editable install)."""
+    import os
     from pathlib import Path
 
     import grasplib
+
+    out = []
+    if explicit:
+        out.append(("--datasets", Path(explicit)))
+    if os.environ.get(DATASETS_ENV):
+        out.append((f"${DATASETS_ENV}", Path(os.environ[DATASETS_ENV])))
+    out.append(("./datasets", Path.cwd() / "datasets"))
+    out.append(("next to the package", Path(grasplib.__file__).resolve().parents[1] / "datasets"))
+    return out
+
+
+def datasets_dir(explicit=None):
+    """The first of :func:`dataset_candidates` holding ``paper17/manifest.toml``.
+
+    An explicit ``--datasets`` that lacks it is an error at once (no silent fallback); otherwise a
+    :class:`~grasplib.errors.QueryError` lists every place looked in.
+    """
     from grasplib.errors import QueryError
 
-    d = Path(grasplib.__file__).resolve().parents[1] / "datasets"
-    if not (d / "paper17" / "manifest.toml").is_file():
-        raise QueryError("the bundled dataset is not there: grasplib demo needs the repository checkout "
-                         "grasplib is installed from (pip install -e .)", path=str(d / "paper17" / "manifest.toml"))
-    return d
+    tried = []
+    for how, d in dataset_candidates(explicit):
+        manifest = d / "paper17" / "manifest.toml"
+        if manifest.is_file():
+            return d.resolve()
+        tried.append(f"{how}: {manifest}")
+        if how == "--datasets":
+            break
+    raise QueryError("the demo dataset (paper17/manifest.toml) was not found; looked in:\n  " + "\n  ".join(tried)
+                     + f"\nrun from a clone of the repository, or pass --datasets DIR or set {DATASETS_ENV} to "
+                       "its datasets/ folder", path=tried[0].split(": ", 1)[1])
 
 
 def run(args) -> int:
@@ -59,7 +92,7 @@ def run(args) -> int:
     from .query_cmd import summary
 
     t0 = time.perf_counter()
-    data = datasets_dir() / "paper17"
+    data = datasets_dir(getattr(args, "datasets", None)) / "paper17"
     out = Path(args.out).absolute()
     out.mkdir(parents=True, exist_ok=True)
     lib_dir = out / "library"

@@ -21,6 +21,8 @@ def add_parser(subparsers) -> None:
     r.add_argument("--out", required=True, help="output PNG")
     r.add_argument("--glb", default=None, help="also write a GLB scene here")
     r.add_argument("--mesh", default=None, help="an object mesh to draw (in the hand frame unless --wrist)")
+    r.add_argument("--units", choices=("m", "cm", "mm"), default=None,
+                   help="length units of --mesh (default: metres, refused when the extents look like mm)")
     r.add_argument("--wrist", default=None,
                    help='wrist pose in the mesh frame: JSON {"position": [..], "quaternion": [w, x, y, z]}')
     r.add_argument("--contacts", default="", help="comma-separated site names to highlight")
@@ -117,7 +119,7 @@ def run_render(args) -> int:
     if args.mesh:
         from ..mesh import load_mesh
 
-        mesh, _ = load_mesh(args.mesh)
+        mesh, _ = load_mesh(args.mesh, units=args.units)
     contacts = [c.strip() for c in args.contacts.split(",") if c.strip()]
     for c in contacts:
         hand.site_index(c)  # fail early on a misspelt site

@@ -93,7 +93,8 @@ def parse_manifest(text: str | bytes, path, allow_older: bool = True) -> Manifes
                           f"{SCHEMA_VERSION}: upgrade grasplib to open it", path=str(path))
     if version < SCHEMA_VERSION and not allow_older:
         raise SchemaError(f"library has schema version {version}, this grasplib writes {SCHEMA_VERSION}: "
-                          f"migrate it first (`grasplib migrate --library DIR` or Library.migrate(path))",
+                          f"migrate it first (`grasplib migrate --library {Path(path).parent}` or "
+                          f"Library.migrate(path))",
                           path=str(path))
     m = Manifest(schema_version=version)
     for key, typ in (("commit", int), ("records_id", str), ("next_segment", int), ("segments", list),
@@ -121,13 +122,15 @@ def parse_manifest(text: str | bytes, path, allow_older: bool = True) -> Manifes
 def read_manifest(root, allow_older: bool = True) -> Manifest:
     """Read ``root/manifest.json`` (see :func:`parse_manifest`); LibraryError when the library is absent."""
     path = Path(root) / MANIFEST_NAME
+    if Path(root).exists() and not Path(root).is_dir():
+        raise LibraryError("not a library directory (it is a file)", path=str(root))
     try:
         text = path.read_bytes()
     except FileNotFoundError:
         raise LibraryError("not a grasplib library (no manifest.json); create one with `grasplib init`",
                            path=str(root)) from None
     except OSError as e:
-        raise LibraryError(f"cannot read manifest: {e}", path=str(path)) from None
+        raise LibraryError(f"cannot read manifest: {e.strerror or e}", path=str(path)) from None
     return parse_manifest(text, path, allow_older=allow_older)
 
 

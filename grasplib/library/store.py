@@ -104,7 +104,7 @@ class Library:
         if m.schema_version < SCHEMA_VERSION:
             if not migrate:
                 raise SchemaError(f"library has schema version {m.schema_version}, this grasplib writes "
-                                  f"{SCHEMA_VERSION}: migrate it first (`grasplib migrate --library DIR` or "
+                                  f"{SCHEMA_VERSION}: migrate it first (`grasplib migrate --library {root}` or "
                                   f"Library.open(path, migrate=True))", path=str(root / MANIFEST_NAME))
             return cls.migrate(root)
         return cls(root, _checked=True)

@@ -227,7 +227,10 @@ class GraspQuery:
             n_transforms += al.n
             t = time.perf_counter()
             axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose))
-            pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, axis, shape, P,
+            # contacts off the alignment triangle first: the triangle's lie on the query by construction,
+            # so the others decide most transforms (the test is on all of them: the order changes no verdict)
+            first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
+            pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
             timings["prune"] += time.perf_counter() - t
             p.pruned = pr.removed

@@ -199,11 +199,23 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     else:
         maybe = np.arange(n)
     idx = np.zeros((n, m), np.int64)
-    near = np.zeros(n, bool)
-    if len(maybe):
-        dist, ix = shape.nearest_whole_point(X[maybe].reshape(-1, 3), upper=params.contact_dist)
-        near[maybe] = np.isfinite(dist).reshape(-1, m).all(axis=1)
-        idx[maybe] = ix.reshape(-1, m)
+    if method == "bounds":
+        # one contact at a time, each only for the transforms every earlier contact passed (the searches
+        # cost microseconds a point; most transforms fail on one contact). Callers put the contacts most
+        # likely to fail first (the pipeline: those off the alignment triangle)
+        for j in range(m):
+            if not len(maybe):
+                break
+            dist, ix = shape.nearest_whole_point(X[maybe, j], upper=params.contact_dist)
+            ok = np.isfinite(dist)
+            idx[maybe[ok], j] = ix[ok]
+            maybe = maybe[ok]
+        near = np.zeros(n, bool)
+        near[maybe] = True
+    else:
+        dist, ix = shape.nearest_whole_point(X.reshape(-1, 3), upper=params.contact_dist)
+        near = np.isfinite(dist).reshape(n, m).all(axis=1)
+        idx = ix.reshape(n, m)
     failed[~near] = "contact_distance"
     removed["contact_distance"] = int((~near).sum())
 
