@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .errors import QueryError
 from .indexdata import LibraryIndex, QueryFeatures, load_index
 from .params import DEFAULT, Params
 
@@ -214,6 +215,9 @@ def similarity(snapshot, params: Params = DEFAULT, queries=None, *, library_rows
 
     t0 = time.perf_counter()
     index = load_index(snapshot, params) if index is None else index
+    if len(index.grasp_ids) == 0:  # no columns: an empty matrix and blank heatmaps would only confuse
+        raise QueryError("the library has no grasps to compare: ingest some first",
+                         path=getattr(snapshot, "path", None))
     objects = snapshot.objects
     names = {oid: objects[oid].name for oid in set(index.object_ids) if oid in objects}
     pose_labels = _pose_labels(index, names)

@@ -247,8 +247,7 @@ def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshRepo
         if largest > MM_SUSPECT_EXTENT:
             raise MeshError(f"extents {np.round(ext, 4).tolist()} are implausible in metres (largest "
                             f"{largest:g} > {MM_SUSPECT_EXTENT:g}); the file looks like millimetres: give its "
-                            f"units (--units mm or cm on the command line; units = \"mm\" in a manifest or "
-                            f"load_mesh)", path=str(path))
+                            f"units: units=\"mm\" (or \"cm\"); on the command line --units mm", path=str(path))
         units = "m"
         report.warnings.append(f"units not given: assumed metres (largest extent {largest:.4g} m)")
     report.units = units

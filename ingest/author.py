@@ -8,11 +8,18 @@ angles, a wrist pose and a report:
    its distal +y the finger direction; it slides along the approach line through the target point (the palm
    centre, the mean of the palm sites, stays on that line) until its skin first comes within
    :attr:`AuthorSettings.palm_gap` of the object.
-2. **Close.** Each finger (then the thumb) closes along the posture's closing rates (coupled joint ratios) in
-   steps of :attr:`AuthorSettings.step`; the first contact of a segment is located by bisection. As in
-   GraspIt, a contact on a segment stops the joints that move that segment (its own and the proximal ones),
-   while the more distal joints keep closing; a joint also stops at its limit. Obstacles are the object, the
-   palm, and for the thumb the already-closed fingers.
+2. **Close.** Each finger closes along the posture's closing rates (coupled joint ratios) in steps of
+   :attr:`AuthorSettings.step`; the first contact of a segment is located by bisection. As in GraspIt, a
+   contact on a segment stops the joints that move that segment (its own and the proximal ones), while the
+   more distal joints keep closing; a joint also stops at its limit. Obstacles are the object, the palm, and
+   for the thumb the already-closed fingers.
+2b. **Oppose the thumb** (postures with ``thumb="oppose"``, all built-in ones): instead of one fixed closing
+   direction, the thumb's CMC pre-rotation is searched over its whole range, as a person swings the
+   metacarpal into opposition before curling the thumb onto the object (:func:`_close_thumb`): the chosen
+   thumb touches the object with a pad facing it and pushing toward the fingers' contacts (a cylinder's far
+   side, a ball's opposite side, a slab's top face above fingers hooked beneath it, the top of a remote along
+   its axis). It then closes like a finger. During placement the thumb's phalanges are ignored and its
+   metacarpal (the thenar) is held at rest, so the palm stops where the thenar meets the object.
 3. **Resolve.** Any skin point left deeper than :attr:`AuthorSettings.penetration_tol` inside the object
    backs its finger off along the closing path; a palm that penetrates moves the wrist back along the
    approach.
@@ -118,7 +125,7 @@ POSTURES: dict[str, Posture] = {
         preshape={**_spread(-10, -1, 8, 14), "thumb_cmc_flex": -5, "thumb_cmc_add": -40, "thumb_mcp_flex": 10,
                   **{f"{f}_dip_flex": 15 for f in FINGERS}},
         closing={**_fingers(1.0, 0.8, 0.9), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.7},
-        description="fingers converge over a tapering object (a bulb held by its globe)"),
+        description="fingers converge over a tapering object (a bulb held by its globe)", standoff=0.01),
 }
 
 
@@ -567,8 +574,8 @@ class _ThumbSearch:
     distance field and the capsules of the fingers' closed middle and distal phalanges.
     """
 
-    def __init__(self, ch: _HandChains, dist: ObjectDistance, q, wrist, others: np.ndarray):
-        hand = ch.hand
+    def __init__(self, ch: _HandChains, dist: ObjectDistance, q, wrist, others: np.ndarray, dense: bool = False):
+        hand = ch.dense if dense else ch.hand  # same kinematics; the dense one has the collision skin
         self.hand, self.dist, self.wrist = hand, dist, wrist
         segs = ch.segments("thumb")
         skin_seg = np.asarray(hand.skin_segment)
@@ -692,10 +699,11 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
     hand = ch.hand
     names = hand.dof_names
     search = _ThumbSearch(ch, dist, q, wrist, others)
-    # CMC first: the metacarpal (thenar) may rest on the object, not sink into it
+    # CMC first: the metacarpal (thenar) may rest on the object, not sink into it; tested on the dense skin,
+    # because no later step (curling, backing off) can move it
     Qc = _thumb_cmc_grid(hand, q, lim, s.thumb_grid)
-    meta = ~search.phalanx
-    Qc = Qc[search.clearance(Qc, meta).min(axis=-1) >= -s.penetration_tol]
+    dense = _ThumbSearch(ch, dist, q, wrist, others, dense=True)
+    Qc = Qc[dense.clearance(Qc, ~dense.phalanx).min(axis=-1) >= -0.5 * s.penetration_tol]
     if not len(Qc):
         return None
     Q = _thumb_curls(hand, Qc, lim, s.thumb_curl_grid)

@@ -275,7 +275,7 @@ def _build(manifest: Manifest, hand, params: Params, keep_going: bool, progress:
             raise err
         built.rows.append(_row(kind, entry, name, "refused", "", str(err)))
         built.errors.append(err)
-        log.warning("refused: %s", err)
+        log.info("refused: %s", err)  # the caller reports it (the CLI prints one line per refusal)
 
     # objects and their manifest regions
     meshes: dict = {}

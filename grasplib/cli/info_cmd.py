@@ -88,7 +88,8 @@ def run_info(args) -> int:
     print(f"library   {info['library']}")
     print(f"schema    {info['schema_version']}   commit {info['commit']}   snapshot {info['snapshot_id']}")
     print(f"records   {info['hands']} hands, {info['objects']} objects ({info['regions']} regions), "
-          f"{info['grasps']} grasps ({info['deleted']} deleted, purged by `grasplib compact`)")
+          f"{info['grasps']} grasps" + (f" ({info['deleted']} deleted, still on disk until `grasplib compact`)"
+                                        if info["deleted"] else ""))
     print(f"storage   {info['segments']} segments, {info['index_artifacts']} index artefacts, "
           f"{_size(info['disk_bytes'])}")
     print(f"index     {info['index']['state']}: {info['index']['reason']}")
