@@ -114,7 +114,7 @@ def jittered_grasps(snap, n: int) -> dict:
 
 def _big_index_worker(lib_path: str, n: int, conn) -> None:
     try:
-        from grasplib.indexdata import load_region_features
+        from grasplib.indexdata import sample_region
         from grasplib.library import Library
         from grasplib.params import DEFAULT
         from index.build import compute_index
@@ -124,7 +124,7 @@ def _big_index_worker(lib_path: str, n: int, conn) -> None:
         ids = list(grasps)
         out = compute_index(ids, [grasps[i].object_id for i in ids], [grasps[i].region for i in ids],
                             [grasps[i].contact_points for i in ids], [grasps[i].contact_normals for i in ids],
-                            lambda o, r: load_region_features(snap, DEFAULT, o, r), DEFAULT)
+                            lambda o, r: sample_region(snap.objects[o], r, DEFAULT), DEFAULT)
         conn.send(("ok", dict(out[0]), out[1]))
     except Exception as e:  # reported to the parent, which skips the 10k case with this reason
         conn.send(("error", f"{type(e).__name__}: {e}", None))

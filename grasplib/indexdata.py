@@ -1,8 +1,8 @@
 """Reading a stored index build: freshness, E/E^w scoring of every pose, the pose pre-filter.
 
-An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot plus one
-artefact per object region (:func:`region_artifact_name`) holding that region's oriented points and pair
-features. :func:`load_index` checks that the build matches the snapshot's grasps and the parameters (else
+An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot. Object
+region samples are not stored: they are re-created from their seed (:func:`region_rng`) when needed.
+:func:`load_index` checks that the build matches the snapshot's grasps and the parameters (else
 :class:`~grasplib.errors.StaleIndexError` says why) and returns a :class:`LibraryIndex`, whose
 :meth:`LibraryIndex.score` ranks every pose by E^w (Eq. 3) against a query's features.
 
@@ -37,11 +37,6 @@ INDEX_FORMAT = 1
 PREFILTER_MIN_POSES = 2000
 #: poses ranked by the FAISS descriptors and scored exactly before the bound is applied: max(this, 4·top)
 PREFILTER_CANDIDATES = 64
-
-
-def region_artifact_name(object_id: str, region: str) -> str:
-    """Name of the artefact holding an object region's samples, e.g. ``region-0123abcd...-5f3e2a10``."""
-    return f"region-{object_id}-{zlib.crc32(region.encode()):08x}"
 
 
 def region_rng(params: Params, object_id: str, region: str) -> np.random.Generator:
@@ -397,7 +392,7 @@ def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
 
 
 class _RegionLoader:
-    """Loads a region's stored samples, or resamples it (same seed, same result) when none is stored."""
+    """Samples an object region (same seed, same result) once per loader, and caches it."""
 
     def __init__(self, snapshot, params: Params):
         self.snapshot, self.params = snapshot, params
@@ -406,20 +401,8 @@ class _RegionLoader:
     def __call__(self, object_id: str, region: str) -> QueryFeatures:
         key = (object_id, region)
         if key not in self._cache:
-            self._cache[key] = load_region_features(self.snapshot, self.params, object_id, region)
+            self._cache[key] = sample_region(self.snapshot.objects[object_id], region, self.params)
         return self._cache[key]
-
-
-def load_region_features(snapshot, params: Params, object_id: str, region: str) -> QueryFeatures:
-    """An object region's samples: the stored artefact when it matches ``params``, else sampled afresh."""
-    art = snapshot.index(region_artifact_name(object_id, region))
-    if art is not None and art.meta.get("params_hash") == params.index_hash() \
-            and art.meta.get("object_id") == object_id and art.meta.get("region") == region:
-        a = art.arrays
-        return QueryFeatures.from_arrays(a["points"], a["normals"], a["feats"], faces=a["faces"],
-                                         area=art.meta.get("area", float("nan")))
-    log.info("no stored samples for object %s region %r: sampling them", object_id, region)
-    return sample_region(snapshot.objects[object_id], region, params)
 
 
 def sample_region(obj, region: str, params: Params) -> QueryFeatures:

@@ -8,8 +8,13 @@ the result with ``writer.put_index``.
 Incremental rule (exact, equal to a full rebuild): with the previous build made with the same index
 parameters, a pose kept from it keeps its ε, its numerator counts and its denominator counts plus the
 matches of the added poses' features minus those of the removed poses' (integer deltas); only added poses
-get their numerators computed (sampling their object region only if no stored samples exist) and their
-denominators counted against the whole library. When more poses changed than were kept, a full build is
+get their numerators computed (sampling their object region afresh: region samples are not stored, see
+below) and their denominators counted against the whole library.
+
+Region samples (an object region's oriented points and its 1000-per-cm² pair features) are *derived* data:
+seeded by the index seed, the object id and the region name (:func:`grasplib.indexdata.region_rng`), they are
+re-created identically whenever needed. Storing them made paper17's index 150 MB for 17 grasps; resampling a
+region costs ~0.1-0.3 s and is needed only for regions of added poses. When more poses changed than were kept, a full build is
 cheaper and is done instead.
 """
 from __future__ import annotations
@@ -21,8 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from grasplib.indexdata import (INDEX_FORMAT, INDEX_NAME, QueryFeatures, grasp_key, load_region_features,
-                                region_artifact_name, sample_region, staleness, utc_now)
+from grasplib.indexdata import INDEX_FORMAT, INDEX_NAME, QueryFeatures, grasp_key, sample_region, staleness, utc_now
 from grasplib.errors import RecordError
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import DEFAULT, Params
@@ -32,7 +36,6 @@ from .features import pose_feature_sets
 
 log = logging.getLogger(__name__)
 
-REGION_FORMAT = "grasplib-region-samples"
 
 
 @dataclass
@@ -45,10 +48,9 @@ class BuildReport:
     added: int = 0
     removed: int = 0
     regions_sampled: int = 0
-    regions_reused: int = 0
     n_features: int = 0
     timings: dict = field(default_factory=dict)
-    #: region samples this build computed, (object_id, region) -> QueryFeatures (stored by :func:`build`)
+    #: region samples this build computed, (object_id, region) -> QueryFeatures (not stored)
     sampled: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
@@ -251,14 +253,8 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     grasp_ids = list(snap.grasp_ids)
     grasps = [snap.grasps[g] for g in grasp_ids]
     _check_finite(grasps)
-    reused = []
 
     def region_source(object_id: str, region: str) -> QueryFeatures:
-        if not force:
-            stored = snap.index(region_artifact_name(object_id, region))
-            if stored is not None and stored.meta.get("params_hash") == params.index_hash():
-                reused.append((object_id, region))
-                return load_region_features(snap, params, object_id, region)
         return sample_region(snap.objects[object_id], region, params)
 
     arrays, meta, report = compute_index(
@@ -266,25 +262,13 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
         [g.contact_points for g in grasps], [g.contact_normals for g in grasps],
         region_source, params, old=None if art is None else (art.arrays, art.meta), progress=progress)
     meta["snapshot_id"] = snap.id
-    fresh = {k: v for k, v in report.sampled.items() if k not in set(reused)}
     t_write = time.perf_counter()
-    used = {region_artifact_name(o, r) for o, r in meta["region_keys"]}
     with lib.writer() as w:
-        for name in snap.index_names:
-            if name.startswith("region-") and name not in used:  # its object or region left the library
-                w.delete_index(name)
-        for (object_id, region), qf in fresh.items():
-            w.put_index(region_artifact_name(object_id, region),
-                        {"points": qf.points, "normals": qf.normals, "faces": qf.faces, "feats": qf.feats},
-                        {"format": REGION_FORMAT, "params_hash": params.index_hash(), "object_id": object_id,
-                         "region": region, "area": float(qf.area), "n_points": int(len(qf.points)),
-                         "n_features": int(len(qf.feats))})
         meta["timings"]["total_before_write"] = round(time.perf_counter() - t0, 4)
         w.put_index(INDEX_NAME, arrays, meta)
     report.timings = dict(meta["timings"], write=round(time.perf_counter() - t_write, 4),
                           total=round(time.perf_counter() - t0, 4))
-    report.regions_sampled = len(fresh)
-    report.regions_reused = len(set(reused))
+    report.regions_sampled = len(report.sampled)
     log.info("index %s: %d poses (%d kept, %d added, %d removed), %d features, %.2f s", report.mode,
              report.n_poses, report.kept, report.added, report.removed, report.n_features,
              report.timings["total"])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from grasplib.errors import StaleIndexError
-from grasplib.indexdata import (INDEX_NAME, QueryFeatures, index_status, load_index, region_artifact_name)
+from grasplib.indexdata import INDEX_NAME, QueryFeatures, index_status, load_index, sample_region
 from grasplib.library import Library
 from grasplib.params import Params
 from grasplib.records import WHOLE, GraspRecord, HandRecord, ObjectRecord, triangle_is_degenerate
@@ -59,9 +59,11 @@ def test_build_status_and_staleness(tmp_path):
     assert state == "fresh", reason
     index = load_index(lib.snapshot(), FAST)
     assert index.n_poses == 6 and index.meta["snapshot_id"]
-    # a region's samples are stored, and equal the ones sampled from its seed
+    # region samples are derived data: not stored, and re-created identically from their seed
     snap = lib.snapshot()
-    assert snap.index(region_artifact_name(oids[0], WHOLE)) is not None
+    assert not any(n.startswith("region-") for n in snap.index_names)
+    a, b = (sample_region(snap.objects[oids[0]], WHOLE, FAST) for _ in range(2))
+    np.testing.assert_array_equal(a.feats, b.feats)
     # a build of a fresh index does nothing
     assert build(lib, FAST, progress=False).mode == "up-to-date"
 
@@ -93,7 +95,7 @@ def test_incremental_build_equals_full_rebuild(tmp_path):
         w.add_grasp(make_grasp(oids[2], meshes[2], rng, region="top"))
     rep = build(lib, FAST, progress=False)
     assert rep.mode == "incremental" and rep.added == 1 and rep.kept == 9
-    assert rep.regions_sampled == 0 and rep.regions_reused == 1  # the object region was stored
+    assert rep.regions_sampled == 1  # only the added pose's region is sampled
     inc = lib.snapshot().index(INDEX_NAME)
     inc_arrays = {k: np.asarray(inc.arrays[k]) for k in ("weights", "W", "numerator", "denominator", "eps")}
     rep2 = build(lib, FAST, progress=False, force=True)

@@ -38,6 +38,6 @@ def run(args) -> int:
     else:
         t = report.timings
         print(f"index built ({report.mode}): {report.n_poses} poses, {report.n_features} pose features; "
-              f"kept {report.kept}, added {report.added}, removed {report.removed}; region samples: "
-              f"{report.regions_sampled} computed, {report.regions_reused} reused; {t.get('total', 0):.2f} s")
+              f"kept {report.kept}, added {report.added}, removed {report.removed}; {report.regions_sampled} region(s) "
+              f"sampled; {t.get('total', 0):.2f} s")
     return 0
