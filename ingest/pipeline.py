@@ -133,7 +133,8 @@ def ingest_manifest(path, library, params: Params = DEFAULT, *, mesh_root=None, 
 def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: str | None = None,
                    mass: float | None = None, format: str | None = None, mapping=None, frame: int | None = None,
                    time: float | None = None, contacts="auto", triangle=None, region=None, subject=None,
-                   labels=(), object_name: str | None = None, hand: str = "default", dry_run: bool = False,
+                   labels=(), object_name: str | None = None, hand: str = "default",
+                   angle_units: str | None = None, length_units: str | None = None, dry_run: bool = False,
                    progress: bool = False) -> IngestReport:
     """Ingest one capture of one mesh (the quick add): the same checks as a one-grasp manifest.
 
@@ -151,7 +152,8 @@ def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: s
     g = {"name": capture.stem, "object": name, "capture": str(capture), "contacts": contacts,
          "labels": list(labels)}
     for key, value in (("format", format), ("frame", frame), ("time", time), ("triangle", triangle),
-                       ("region", region), ("subject", subject)):
+                       ("region", region), ("subject", subject), ("angle_units", angle_units),
+                       ("length_units", length_units)):
         if value is not None:
             g[key] = list(value) if key == "triangle" else value
     if mapping is not None:

@@ -181,3 +181,24 @@ def test_analytics_of_an_empty_library_says_so(tmp_path, capsys):
     line = _one_line_error(err)
     assert code != 0 and "no grasps" in line and str(lib) in line
     assert not (tmp_path / "an").exists()
+
+
+def test_csv_without_unit_header_takes_units_from_the_flags(tmp_path, capsys):
+    from grasplib.library import Library
+
+    bare = tmp_path / "bare.csv"
+    bare.write_text("".join(ln for ln in (DATA / "grasp.csv").read_text().splitlines(keepends=True)
+                            if not ln.startswith(("# angle_units", "# length_units"))))
+    common = ("--mesh", DATA / "box.obj", "--units", "m", "--no-progress")
+    code, _, err = _run(capsys, "ingest", "--capture", bare, "--library", tmp_path / "x", *common)
+    assert code != 0 and "bare.csv" in _one_line_error(err)  # units are never guessed
+    a, b = tmp_path / "a", tmp_path / "b"
+    code, _, err = _run(capsys, "ingest", "--capture", DATA / "grasp.csv", "--library", a, *common)
+    assert code == 0, err
+    code, _, err = _run(capsys, "ingest", "--capture", bare, "--angle-units", "rad", "--length-units", "cm",
+                        "--library", b, *common)
+    assert code == 0, err
+    with Library.open(a).snapshot() as sa, Library.open(b).snapshot() as sb:
+        (ga,), (gb,) = sa.grasps.values(), sb.grasps.values()
+        np.testing.assert_allclose(gb.wrist_pose, ga.wrist_pose, atol=1e-12)
+        np.testing.assert_allclose(gb.joint_angles, ga.joint_angles, atol=1e-12)

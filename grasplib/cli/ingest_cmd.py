@@ -31,6 +31,10 @@ def add_parser(subparsers) -> None:
     q.add_argument("--mass", type=float, metavar="KG", help="object mass in kg")
     q.add_argument("--format", choices=("json", "csv", "bvh"), help="capture format (default: from the extension)")
     q.add_argument("--mapping", metavar="FILE", help="BVH mapping file (TOML)")
+    q.add_argument("--angle-units", choices=("deg", "rad"),
+                   help="angle units of a CSV capture whose header does not say")
+    q.add_argument("--length-units", choices=("m", "cm", "mm"),
+                   help="length units of a CSV capture whose header does not say")
     g = q.add_mutually_exclusive_group()
     g.add_argument("--frame", type=int, metavar="N", help="grasp frame (negative counts from the end; default -1)")
     g.add_argument("--time", type=float, metavar="S", help="grasp time in seconds (nearest frame)")
@@ -48,8 +52,8 @@ def run(args) -> int:
     if (args.manifest is None) == (args.capture is None):
         args._parser.error("give a MANIFEST or --capture with --mesh (not both)")
     if args.manifest is not None:
-        stray = [f"--{k}" for k in ("mesh", "units", "mass", "format", "mapping", "frame", "time", "contacts",
-                                     "triangle") if getattr(args, k) is not None]
+        stray = [f"--{k.replace('_', '-')}" for k in ("mesh", "units", "mass", "format", "mapping", "frame", "time", "contacts",
+                                     "triangle", "angle_units", "length_units") if getattr(args, k) is not None]
         if stray:
             args._parser.error(f"{', '.join(stray)} only apply to the quick add (--capture)")
         report = ingest_manifest(args.manifest, args.library, mesh_root=args.mesh_root,
@@ -63,6 +67,7 @@ def run(args) -> int:
         report = ingest_capture(args.capture, args.mesh, args.library, units=args.units, mass=args.mass,
                                 format=args.format, mapping=args.mapping, frame=args.frame, time=args.time,
                                 contacts=contacts, triangle=triangle, labels=args.label,
+                                angle_units=args.angle_units, length_units=args.length_units,
                                 dry_run=args.dry_run, progress=not args.no_progress)
     for err in report.errors:
         print(f"grasplib ingest: refused: {err}", file=sys.stderr)
