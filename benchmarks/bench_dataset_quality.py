@@ -4,9 +4,9 @@ For every grasp of ``datasets/paper17`` and ``datasets/ycb`` (ingested into a te
 user would), the contacts are the record's contacts (points and outward normals), the Jacobians come from
 ``hand.site_jacobian`` at the record's joint angles and wrist pose (object frame), the centre of mass from
 ``grasplib.mesh.centre_of_mass`` and palm contacts from ``hand.site_is_palm``. Prints one row a grasp: number of
-contacts, whether the thumb touches, whether it opposes the fingers (the angle between the thumb's mean push
-direction and the fingers' mean push direction, > 90 deg = opposed), Q, the binding direction and its alpha, and
-the LP time per grasp against the time of building the LP (the baseline measured in the same run).
+contacts, how many thumb sites touch, the angle between the thumb's mean push direction and the fingers' mean
+push direction (> 90 deg = opposed; NaN without a thumb or finger contact), Q, the binding direction and the
+time of the LP. This is a measurement of the data, not a speed benchmark (bench_quality.py times the LP).
 
     /work/venv/bin/python benchmarks/bench_dataset_quality.py [--dataset paper17|ycb|both] [--csv OUT]
 """

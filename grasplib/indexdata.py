@@ -218,7 +218,7 @@ class LibraryIndex:
             E, Ew = self._exact(tree, idx)
             return self._frame(idx, E, Ew, top, n_scored=len(idx), used=False)
         if prefilter is None:
-            prefilter = top is not None and self.n_poses >= PREFILTER_MIN_POSES and self.has_prefilter
+            prefilter = top is not None and self.n_poses >= DEFAULT.prefilter_min_poses and self.has_prefilter
         if prefilter and top is not None and top < self.n_poses:
             idx, E, Ew = self._prefiltered(tree, int(top))
             return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)

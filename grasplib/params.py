@@ -90,6 +90,19 @@ class Params:
     # --- queries ---
     seed: int = 0  #: seed of every random draw in a query
 
+    # --- query implementation (query-only: none of these is in INDEX_FIELDS; see docs/query.md) ---
+    max_query_features: int = 6_000_000  #: larger query regions are refused (24 bytes a feature + its tree)
+    prefilter_min_poses: int = 2000  #: libraries this large retrieve through the index's exact pre-filter
+    align_max_pairs: int = 6000  #: first feature pairs examined per pose in alignment, nearest the edge's first
+    align_grid_cell: float = 0.002  #: m, voxel of the fast path's nearest-sample grid for third points
+    field_reach: float = 3 * CM  #: approximate signed distance searches this far (deeper counts as far)
+    prune_field_tolerance: float = 0.2 * CM  #: field depths this close to the penetration limit: re-measure
+    prune_axis_spacing: float = 0.7 * CM  #: spacing of the penetration test's points along capsule axes
+    cluster_fit_max: int = 500  #: k-means (and W_k) fit a seeded subsample of this many transforms at most
+    kmeans_max_iter: int = 100  #: Lloyd iterations per k-means restart at most
+    ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
+    ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def replace(self, **changes) -> "Params":

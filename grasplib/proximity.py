@@ -36,7 +36,8 @@ from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SurfaceQuery", "PointField", "VoxelField", "DistanceBounds", "closest_point_on_triangles"]
+__all__ = ["SurfaceQuery", "PointField", "VoxelField", "DistanceBounds", "NearestSampleGrid",
+           "closest_point_on_triangles"]
 
 # feature codes returned by closest_point_on_triangles
 FACE = 0
@@ -680,3 +681,89 @@ class DistanceBounds:
         lo = np.where(side > 0, lower, -np.inf)
         hi = np.where(side < 0, -lower, np.inf)
         return lo, hi
+
+
+class NearestSampleGrid:
+    """A sample near any point in O(1): a voxel grid holding, for every voxel within ``reach`` of the samples,
+    the sample nearest the centre of its nearest occupied voxel.
+
+    The answer is *a* sample close to the true nearest one (within about a voxel diagonal of it), not the
+    nearest: callers that need a certain distance measure it on the returned sample (one gather) and apply
+    their exact test to it. Building is an exact Euclidean feature transform of the occupancy (no tree
+    search, ~30-60 ms for a 650 cm² region at 2 mm); a lookup is one gather, ~0.1 µs a point against ~0.5 µs
+    for a bounded k-d search near a dense surface.
+
+    Parameters
+    ----------
+    points : (n, 3) samples, metres
+    cell : voxel edge, metres
+    reach : voxels farther than ``reach`` (+ a voxel diagonal) from every occupied voxel hold no sample
+    axes : optional (3, 3) rotation whose rows are the grid's axes (default: the coordinate axes). A frame
+        that moves with the points (e.g. made from the samples themselves) makes the lookups equivariant:
+        the same points moved rigidly give the same answers
+    max_cells : refuse grids larger than this (memory: 4 bytes a cell, 12 more while building)
+    """
+
+    def __init__(self, points, cell: float, reach: float, axes=None, max_cells: int = 1 << 25):
+        from scipy import ndimage
+
+        p = np.asarray(points, np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+            raise ValueError(f"NearestSampleGrid needs non-empty (n, 3) points, got {p.shape}")
+        if not (cell > 0 and reach >= 0):
+            raise ValueError(f"cell must be positive and reach non-negative, got {cell}, {reach}")
+        self.points, self.cell, self.reach = p, float(cell), float(reach)
+        self.axes = np.eye(3) if axes is None else np.asarray(axes, np.float64).reshape(3, 3)
+        # voxel coordinates u = x @ M − b: the grid's axes scaled by 1/cell, the origin a margin below the
+        # samples' box in that frame, relative to a sample so that it moves with the points
+        self._M = self.axes.T / cell
+        local = (p - p[0]) @ self._M
+        margin = reach / cell + 2
+        self._b = (p[0] @ self._M) + local.min(axis=0) - margin
+        dims = np.ceil(local.max(axis=0) - local.min(axis=0) + 2 * margin).astype(np.int64) + 1
+        if int(np.prod(dims)) > max_cells:
+            raise ValueError(f"NearestSampleGrid grid {dims.tolist()} exceeds {max_cells} cells: use a larger "
+                             f"cell")
+        self.dims = dims
+        u = p @ self._M - self._b
+        ijk = np.floor(u).astype(np.int64)
+        flat = np.ravel_multi_index(ijk.T, dims)
+        off = u - (ijk + 0.5)
+        order = np.lexsort((np.einsum("ij,ij->i", off, off), flat))
+        first = np.r_[True, flat[order][1:] != flat[order][:-1]]
+        rep = np.full(int(np.prod(dims)), -1, np.int32)
+        rep[flat[order][first]] = order[first]
+        occupied = rep.reshape(dims) >= 0
+        dist, nearest = ndimage.distance_transform_edt(~occupied, return_indices=True)
+        inband = dist * cell <= reach + cell * np.sqrt(3)
+        grid = np.full(dims, -1, np.int32)
+        grid[inband] = rep[np.ravel_multi_index(tuple(nearest[:, inband]), dims)]
+        self._flat = grid.ravel()
+        self._strides = np.array([dims[1] * dims[2], dims[2], 1], np.int64)
+
+    def lookup(self, x) -> np.ndarray:
+        """(...,) int64 index of a sample near each point of ``x`` (..., 3), −1 where none within reach."""
+        x = np.asarray(x, np.float64)
+        shape = x.shape[:-1]
+        u = x.reshape(-1, 3) @ self._M
+        u -= self._b
+        ijk = np.floor(u, out=u).astype(np.int64)
+        ingrid = np.all((ijk >= 0) & (ijk < self.dims), axis=1)
+        flat = ijk[:, 0] * self._strides[0] + ijk[:, 1] * self._strides[1] + ijk[:, 2]
+        out = self._flat[np.where(ingrid, flat, 0)].astype(np.int64)
+        out[~ingrid] = -1
+        return out.reshape(shape)
+
+    def near(self, x, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """The looked-up sample of each point of ``x`` (n, 3) and its exact distance.
+
+        Returns ``(dist (n,), index (n,))`` in cKDTree's convention: where no sample was found or the one
+        found is farther than ``radius``, ``dist`` is ``inf`` and ``index`` is ``len(points)``.
+        """
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        idx = self.lookup(x)
+        found = idx >= 0
+        d = x - self.points[np.where(found, idx, 0)]
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        ok = found & (dist <= radius)
+        return np.where(ok, dist, np.inf), np.where(ok, idx, len(self.points))

@@ -74,6 +74,9 @@ class Posture:
     description : str
     thumb : ``"oppose"``: the thumb's CMC pre-rotation is searched so that its pad opposes the fingers
         (:func:`_close_thumb`); ``"posture"``: it closes along ``closing`` from ``preshape``
+    thumb_axial : weight against a thumb that pushes along the hand's radial-ulnar axis (:func:`_thumb_score`);
+        1 for the cylinder wrap, whose axis that is, so the thumb wraps around the body rather than pressing
+        on an end
     standoff : m, the palm stops this much farther from the object than :attr:`AuthorSettings.palm_gap` (a
         ball sits in a cupped hand, which a rigid palm model can only imitate by standing off)
     """
@@ -84,6 +87,7 @@ class Posture:
     description: str = ""
     thumb: str = "oppose"
     standoff: float = 0.0
+    thumb_axial: float = 0.0
 
 
 def _fingers(mcp: float, pip: float, dip: float) -> dict:
@@ -103,7 +107,8 @@ POSTURES: dict[str, Posture] = {
         "power_cylinder",
         preshape={**_spread(3, 0, -3, -6), "thumb_cmc_flex": -10, "thumb_cmc_add": -20, "thumb_mcp_flex": 5},
         closing={**_fingers(1.0, 1.0, 0.7), **_THUMB_OPPOSE},
-        description="fingers wrap a cylinder side by side; the thumb opposes them around the body"),
+        description="fingers wrap a cylinder side by side; the thumb opposes them around the body",
+        thumb_axial=1.0),
     "power_sphere": Posture(
         "power_sphere",
         preshape={**_spread(-12, -2, 8, 14), "thumb_cmc_flex": -10, "thumb_cmc_add": -25, "thumb_mcp_flex": 5},
@@ -564,6 +569,8 @@ def _close_finger(ch: _HandChains, obst: _Obstacles, q, rate, s: AuthorSettings,
 #: while searching, the thumb's phalanges curl at these relative rates (MCP, IP flexion) from a fixed CMC
 #: pre-rotation: a person first swings the metacarpal into opposition, then curls the thumb onto the object
 THUMB_CURL = {"thumb_mcp_flex": 1.0, "thumb_ip_flex": 0.8}
+#: the thumb DOF the search needs (a hand without them closes its thumb along the posture)
+THUMB_DOFS = ("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_flex", "thumb_mcp_add", "thumb_ip_flex")
 
 
 class _ThumbSearch:
@@ -650,13 +657,16 @@ def _thumb_target(hand, q, wrist, dist: ObjectDistance, params: Params) -> np.nd
     return np.asarray(dist.mesh.bounds, np.float64).mean(axis=0)
 
 
-def _thumb_score(hand, dist: ObjectDistance, q, wrist, target, params: Params) -> tuple[float, int]:
+def _thumb_score(hand, dist: ObjectDistance, q, wrist, target, params: Params, axial: float = 0.0
+                 ) -> tuple[float, int]:
     """How well a thumb pose opposes the fingers: (score, number of thumb contacts); ``-inf`` without one.
 
     A thumb site counts when it is within ``contact_threshold`` of the surface with its pad facing it (site
     normal within 60 deg of the inward normal). The score is the mean cosine between those sites' push
     directions (their normals) and the direction to ``target``, plus 0.5 when the distal pad touches (a person
-    presses with the pad, not the side of a phalanx) and 0.05 a contact.
+    presses with the pad, not the side of a phalanx) and 0.05 a contact, minus ``axial`` times the mean
+    |push · hand x| (for a wrap, hand x is about the object's axis: a thumb pressing along it, e.g. on a can's
+    lid, does not squeeze against the fingers).
     """
     th = np.array([i for i, n in enumerate(hand.site_names) if n.startswith(("thumb_proximal", "thumb_distal"))])
     pos, nrm = hand.sites(q, wrist)
@@ -671,11 +681,12 @@ def _thumb_score(hand, dist: ObjectDistance, q, wrist, target, params: Params) -
     to_t /= np.maximum(np.linalg.norm(to_t, axis=1, keepdims=True), 1e-12)
     opp = float(np.mean(np.einsum("ij,ij->i", nrm[touch], to_t)))
     distal = any(hand.site_names[i].startswith("thumb_distal") for i in th[touch])
-    return opp + (0.5 if distal else 0.0) + 0.05 * int(touch.sum()), int(touch.sum())
+    along = float(np.mean(np.abs(nrm[touch] @ np.asarray(wrist, np.float64)[:3, 0])))
+    return opp + (0.5 if distal else 0.0) + 0.05 * int(touch.sum()) - axial * along, int(touch.sum())
 
 
 def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: AuthorSettings, lim,
-                 params: Params):
+                 params: Params, axial: float = 0.0):
     """Place and close the thumb so that it opposes the fingers; returns (q, status), or None when no thumb
     pose puts a pad on the object.
 
@@ -763,7 +774,9 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
     to_t = target - pos
     to_t /= np.maximum(np.linalg.norm(to_t, axis=-1, keepdims=True), 1e-12)
     cosv = np.einsum("cij,cij->ci", nrm, to_t)
-    score = np.where(nc.any(axis=1), (cosv * nc).sum(axis=1) / np.maximum(nc.sum(axis=1), 1), -2.0) \
+    along = np.abs(nrm @ np.asarray(wrist, np.float64)[:3, 0])
+    n_nc = np.maximum(nc.sum(axis=1), 1)
+    score = np.where(nc.any(axis=1), ((cosv - axial * along) * nc).sum(axis=1) / n_nc, -2.0) \
         + 0.5 * (nc & distal).any(axis=1) + 0.05 * nc.sum(axis=1)
     order = cand[np.argsort(-score, kind="stable")]
     best, tried, picked = None, 0, []
@@ -779,7 +792,7 @@ def _close_thumb(ch: _HandChains, dist: ObjectDistance, q, wrist, others, s: Aut
         start = Q[c]
         obst = _Obstacles(ch, dist, "thumb", start, wrist, others, s)
         qc, status = _close_finger(ch, obst, start, rate, s, lim)
-        sc, n_th = _thumb_score(hand, dist, qc, wrist, target, params)
+        sc, n_th = _thumb_score(hand, dist, qc, wrist, target, params, axial)
         depth = max(0.0, -float(dist.exact(_skin_pts(ch, qc[None], wrist)[0][obst.pt_idx]).min()))
         if depth > s.penetration_tol:
             sc -= 1.0
@@ -843,7 +856,7 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
     # the metacarpal is placed at its rest (the thenar at its flattest): the thumb search then keeps only
     # CMC rotations that do not push the thenar into the object
     q_place = q.copy()
-    if thumb and posture.thumb == "oppose":
+    if thumb and posture.thumb == "oppose" and all(n in hand.dof_names for n in THUMB_DOFS):
         k = np.array([hand.dof_index(n) for n in ("thumb_cmc_flex", "thumb_cmc_add")])
         q_place[k] = np.clip(0.0, lim[k, 0], lim[k, 1])
     wrist = _place(ch, dist, q_place, R, point, s, aim_h, ignore=ignore)
@@ -865,8 +878,8 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
         # it (not the palm or proximal phalanges, which the thenar eminence rests against in opposition)
         others = np.array(closed, np.int64) if fname == "thumb" else palm_seg
         found = searched = None
-        if fname == "thumb" and posture.thumb == "oppose":
-            found = searched = _close_thumb(ch, dist, q, wrist, others, s, lim, params)
+        if fname == "thumb" and posture.thumb == "oppose" and all(n in hand.dof_names for n in THUMB_DOFS):
+            found = searched = _close_thumb(ch, dist, q, wrist, others, s, lim, params, posture.thumb_axial)
             if found is None:
                 log.info("%s: no thumb pre-rotation reaches the object; closing along the posture", posture.name)
         if found is None:

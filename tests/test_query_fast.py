@@ -68,7 +68,7 @@ def test_pruning_bounds_path_matches_field_path(capsule_mesh, rng):
     hand = load_hand("default")
     shape = _shape(capsule_mesh, rng)
     a, b, r = hand.capsules(hand.zero_pose)
-    axis, off = capsule_samples(a, b, r)
+    axis, off = capsule_samples(a, b, r, Params().prune_axis_spacing)
     # contacts: three points on the object, in a random frame; transforms scattered around the truth
     contacts = shape.points[rng.choice(shape.n_points, 3, replace=False)]
     normals = shape.normals[[np.argmin(np.linalg.norm(shape.points - c, axis=1)) for c in contacts]]
@@ -157,7 +157,7 @@ def test_refine_stall_stops_early_near_the_full_result(rng):
     is_target = np.ones((C, hand.n_sites), bool)
     p = Params(ik_limit_window=0.2, ik_max_iter=200)
     full = refine(hand, q0, np.tile(np.eye(4), (C, 1, 1)), is_target, None, p, targets=(targets, is_target),
-                  stall_tol=None)
+                  stall=False)
     fast = refine(hand, q0, np.tile(np.eye(4), (C, 1, 1)), is_target, None, p, targets=(targets, is_target))
     assert np.all(full.iterations == 200)
     assert np.all(fast.iterations < 100)

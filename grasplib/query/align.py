@@ -38,8 +38,9 @@ from ..geometry import angle_between, kabsch
 
 log = logging.getLogger(__name__)
 
-#: First pairs examined per pose at most (a seeded subsample beyond); bounds the time on large objects.
-DEFAULT_MAX_PAIRS = 6000
+#: ways of finding the query point near a predicted third point: "grid" (the fast path: a sample from
+#: :class:`grasplib.proximity.NearestSampleGrid`, its distance measured) or "tree" (the nearest, k-d tree)
+THIRD_POINT_METHODS = ("grid", "tree")
 
 _PERMS = np.array(list(permutations(range(3))), dtype=np.int64)  # (6, 3): (i, j, k)
 
@@ -128,7 +129,7 @@ def _smallest(key: np.ndarray, tie: np.ndarray, k: int) -> np.ndarray:
 
 
 def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, rng: np.random.Generator,
-               max_pairs: int = DEFAULT_MAX_PAIRS) -> AlignmentResult:
+               max_pairs: int | None = None, method: str = "grid") -> AlignmentResult:
     """Transforms carrying one pose's alignment triangle onto the query (see the module docstring).
 
     Parameters
@@ -136,9 +137,14 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     tri_points, tri_normals : (3, 3) the alignment triangle's contact points and outward object normals, in
         the frame of the pose's own object (metres)
     shape : :class:`grasplib.query.shape.QueryShape`
-    params : :class:`grasplib.params.Params` (eps_edge, eps_angle, alpha, max_alignments_per_pose)
+    params : :class:`grasplib.params.Params` (eps_edge, eps_angle, alpha, max_alignments_per_pose,
+        align_max_pairs, align_grid_cell)
     rng : generator for the subsamples
-    max_pairs : first pairs examined at most
+    max_pairs : first pairs examined at most (default ``params.align_max_pairs``)
+    method : how a predicted third point finds its query point (:data:`THIRD_POINT_METHODS`): "grid" takes
+        the sample a voxel grid holds (built once per query, :meth:`QueryShape.sample_grid`) when it is within
+        ``eps_edge``, "tree" the nearest sample within ``eps_edge`` (k-d tree, ~5x slower). Either way the
+        paper's acceptance test decides; the grid finds a sample for ~95 % of the predictions the tree does
 
     Returns
     -------
@@ -149,6 +155,9 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     if tri_points.shape != (3, 3) or tri_normals.shape != (3, 3):
         raise ValueError(f"alignment triangle must be (3, 3) points and normals, got {tri_points.shape}, "
                          f"{tri_normals.shape}")
+    if method not in THIRD_POINT_METHODS:
+        raise ValueError(f"unknown third-point method {method!r} (expected one of {THIRD_POINT_METHODS})")
+    max_pairs = int(params.align_max_pairs if max_pairs is None else max_pairs)
     eps_e, eps_a, alpha = params.eps_edge, params.eps_angle, params.alpha
     stats = {"pairs_found": 0, "pairs_tested": 0, "triangles_tested": 0, "accepted": 0, "unique": 0, "kept": 0}
     empty = AlignmentResult(np.zeros((0, 4, 4)), np.zeros((0, 3), np.int64), stats)
@@ -159,7 +168,8 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     centres = _edge_feature(tri_points[_PERMS[:, 0]], tri_normals[_PERMS[:, 0]],
                             tri_points[_PERMS[:, 1]], tri_normals[_PERMS[:, 1]], alpha)
     half = np.array([eps_e, alpha * eps_a, alpha * eps_a])
-    hits = shape.feature_tree.query_ball_point(centres, r=half.max(), p=np.inf)
+    # unsorted hits: the order only matters for exact ties of the deviation below (and is deterministic)
+    hits = shape.feature_tree.query_ball_point(centres, r=half.max(), p=np.inf, return_sorted=False)
     if not np.allclose(half, half.max()):  # unequal half-widths: cut the enclosing cube to the box
         hits = [np.asarray(h, np.int64)[np.all(np.abs(shape.features[np.asarray(h, np.int64)] - c) <= half, 1)]
                 for h, c in zip(hits, centres)]
@@ -171,7 +181,9 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     if len(feat_of) > max_pairs:
         # the closest matches first: a pair whose feature is nearer the edge's gives a more accurate
         # transform (random ties broken by the generator so equal features are not taken in index order)
-        rel = (shape.features[feat_of] - centres[perm_of]) / half
+        rel = np.take(shape.features, feat_of, axis=0)
+        rel -= centres[perm_of]
+        rel /= half
         dev = np.einsum("ij,ij->i", rel, rel)  # squared: same order
         pick = _smallest(dev, rng.random(len(dev)), max_pairs)
         perm_of, feat_of = perm_of[pick], feat_of[pick]
@@ -204,16 +216,22 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
             phis = phi0 + np.linspace(-half_phi, half_phi, n_phi)
         local = np.stack([np.full(n_phi, ux), rho * np.cos(phis), rho * np.sin(phis)], axis=-1)  # (M, 3)
         pred = (pa[:, None, :] + local @ frames).reshape(-1, 3)  # (B·M, 3)
-        # (a bounded search fails fast in the air: filtering the samples by distance bounds first was slower)
-        dist, c_idx = shape.nearest_point(pred, upper=eps_e)
+        if method == "grid":  # one gather a prediction instead of a k-d search near a dense surface
+            dist, c_idx = shape.sample_grid(params.align_grid_cell, eps_e).near(pred, eps_e)
+        else:  # (a bounded search fails fast in the air: filtering by distance bounds first was slower)
+            dist, c_idx = shape.nearest_point(pred, upper=eps_e)
         hit = np.flatnonzero(np.isfinite(dist))  # only samples with a query point near the circle
         stats["triangles_tested"] += int(len(hit))
         first = hit // n_phi
         tq = np.stack([a_idx[first], b_idx[first], c_idx[hit]], axis=-1)  # (h, 3) for pose vertices (i, j, k)
-        e_q, g_q = triangle_descriptor(P[tq], Nq[tq])
-        de = np.abs(e_q - pose_edges[p])
+        # the paper's test in two steps, the cheap edges first (the same verdicts as all at once)
+        pq = P[tq]
+        de = np.abs(np.linalg.norm(pq[:, [1, 2, 0]] - pq, axis=-1) - pose_edges[p])
+        acc = np.all(de <= eps_e, -1) & (tq[:, 2] != tq[:, 0]) & (tq[:, 2] != tq[:, 1])
+        tq, first, pq, de = tq[acc], first[acc], pq[acc], de[acc]
+        _, g_q = triangle_descriptor(pq, Nq[tq])
         dg = np.abs(g_q - pose_gammas[p])
-        acc = np.all(de <= eps_e, -1) & np.all(dg <= eps_a, -1) & (tq[:, 2] != tq[:, 0]) & (tq[:, 2] != tq[:, 1])
+        acc = np.all(dg <= eps_a, -1)
         if not acc.any():
             continue
         tq, first = tq[acc], first[acc]

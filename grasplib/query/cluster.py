@@ -21,9 +21,6 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-#: k-means runs on at most this many transforms (a seeded subsample); the rest are labelled by nearest centre
-FIT_MAX = 500
-
 
 @dataclass
 class Clustering:
@@ -53,13 +50,11 @@ def rotation_vectors(transforms: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(transforms[:, :3, :3].reshape(len(transforms), 9))
 
 
-#: Lloyd iterations per k-means restart at most (sklearn's default is 300; 9-D rotations settle in ~10)
-KMEANS_MAX_ITER = 100
 #: k-means back ends: "numpy" (batched restarts, ~1 ms) or "sklearn" (the reference, ~10 ms a fit)
 KMEANS_BACKENDS = ("numpy", "sklearn")
 
 
-def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int, backend: str = "numpy"):
+def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int, backend: str = "numpy", max_iter: int = 100):
     """k-means of ``X`` (n, p) into ``k`` clusters, best of ``n_init`` seeded restarts.
 
     Returns labels (n,), centres (k, p) and the inertia (within-cluster sum of squares).
@@ -68,10 +63,10 @@ def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int, backend: str = "numpy
         return _kmeans_sklearn(X, k, n_init, seed)
     if backend != "numpy":
         raise ValueError(f"unknown k-means backend {backend!r} (expected one of {KMEANS_BACKENDS})")
-    return kmeans_numpy(X, k, n_init, np.random.default_rng(seed))
+    return kmeans_numpy(X, k, n_init, np.random.default_rng(seed), max_iter)
 
 
-def kmeans_numpy(X: np.ndarray, k: int, n_init: int, rng: np.random.Generator, max_iter: int = KMEANS_MAX_ITER):
+def kmeans_numpy(X: np.ndarray, k: int, n_init: int, rng: np.random.Generator, max_iter: int = 100):
     """k-means++ seeding and Lloyd iterations, all ``n_init`` restarts at once (batched numpy).
 
     Parameters
@@ -186,7 +181,8 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator,
     seed = int(rng.integers(2**31 - 1))
     # k-means and KL on a seeded subsample when there are many transforms (KL is a ratio of W's, which
     # scale with the sample size); every transform is then labelled by its nearest centre
-    fit = X if n <= FIT_MAX else X[np.sort(rng.choice(n, size=FIT_MAX, replace=False))]
+    fit_max = int(params.cluster_fit_max)
+    fit = X if n <= fit_max else X[np.sort(rng.choice(n, size=fit_max, replace=False))]
     W = {1: float(np.sum((fit - fit.mean(0)) ** 2))}
     fits = {}
     n_distinct = len(np.unique(np.round(fit, 9), axis=0))
@@ -194,7 +190,7 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator,
         if k > n_distinct:  # more clusters than distinct rotations: every point its own centre
             W[k] = 0.0
             continue
-        _, centres, inertia = _kmeans(fit, k, params.kmeans_n_init, seed, backend)
+        _, centres, inertia = _kmeans(fit, k, params.kmeans_n_init, seed, backend, int(params.kmeans_max_iter))
         W[k] = inertia
         fits[k] = centres
     kl = krzanowski_lai(W, 9, [k for k in ks if k >= 2])

@@ -22,18 +22,15 @@ import numpy as np
 
 from ..errors import QueryError
 from ..params import DEFAULT, Params
-from .align import DEFAULT_MAX_PAIRS, align_pose
+from .align import align_pose
 from .cluster import cluster_transforms
 from .prune import TESTS, capsule_samples, prune_transforms
-from .refine import IK_STALL_TOL, refine
+from .refine import refine
 from .results import Candidate, PoseReport, QueryResult
 from .score import score_candidates
 from .shape import QueryShape
 
 log = logging.getLogger(__name__)
-
-#: Largest number of pair features a query region may need (memory: 24 bytes each, plus the tree).
-MAX_QUERY_FEATURES = 6_000_000
 
 
 def _open_snapshot(library):
@@ -100,9 +97,11 @@ class GraspQuery:
     mass : kg of the query object for the task's magnitudes (NaN/None: unit forces, fine for ranking)
     top : keep at most this many candidates (None: all)
     index : an already loaded LibraryIndex (otherwise loaded, and checked fresh, from the snapshot)
-    max_pairs : first feature pairs examined per pose in alignment (see :mod:`grasplib.query.align`)
-    fast : the fast paths (default; docs/query.md "Speed"). False runs the reference implementation:
-        every transform's distances measured in pruning, sklearn k-means, refinement to ``ik_tol`` or ``ik_max_iter`` without the stall test (benchmarks, tests)
+    max_pairs : first feature pairs examined per pose in alignment (default ``params.align_max_pairs``;
+        see :mod:`grasplib.query.align`)
+    fast : the fast paths (default; docs/query.md "Speed"). False runs the reference implementation: third
+        points by k-d tree in alignment, every transform's distances measured in pruning, sklearn k-means,
+        refinement to ``ik_tol`` or ``ik_max_iter`` without the stall test (benchmarks, tests)
 
     Raises
     ------
@@ -111,7 +110,7 @@ class GraspQuery:
     """
 
     def __init__(self, library, params: Params = DEFAULT, task="hold", mass=None, top: int | None = None,
-                 index=None, max_pairs: int = DEFAULT_MAX_PAIRS, fast: bool = True):
+                 index=None, max_pairs: int | None = None, fast: bool = True):
         from ..indexdata import load_index
 
         self.params = params
@@ -119,7 +118,7 @@ class GraspQuery:
         self.index = index if index is not None else load_index(self.snapshot, params)
         self.task_spec, self.mass = task, mass
         self.top = top
-        self.max_pairs = int(max_pairs)
+        self.max_pairs = int(params.align_max_pairs if max_pairs is None else max_pairs)
         self.fast = bool(fast)
         self._hands: dict = {}
         self._names = {oid: o.name for oid, o in self.snapshot.objects.items()}
@@ -184,10 +183,10 @@ class GraspQuery:
         area = surface_area(mesh, face_mask)
         meta["area_m2"] = area
         n_feat = area * P.feature_density
-        if n_feat > MAX_QUERY_FEATURES:
+        if n_feat > P.max_query_features:
             return empty(f"the query surface is {area:.3g} m² ({area * 1e4:.3g} cm²), far larger than a hand "
                          f"grasps: sampling it would need {n_feat:.3g} pair features (limit "
-                         f"{MAX_QUERY_FEATURES:.3g}); select the part to grasp with a region")
+                         f"{P.max_query_features:.3g}); select the part to grasp with a region")
         t = time.perf_counter()
         try:
             shape = QueryShape.from_mesh(mesh, P, r_sample, face_mask)
@@ -198,10 +197,10 @@ class GraspQuery:
         # --- retrieve -----------------------------------------------------------------------------
         t = time.perf_counter()
         n_top = int(P.top_poses)
-        from ..indexdata import PREFILTER_MIN_POSES
-
-        exhaustive = self.index.n_poses < PREFILTER_MIN_POSES
-        ranking = self.index.score(shape.query_features, top=None if exhaustive else n_top)
+        # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
+        exhaustive = self.index.n_poses < P.prefilter_min_poses
+        ranking = self.index.score(shape.query_features, top=None if exhaustive else n_top,
+                                   prefilter=not exhaustive and self.index.has_prefilter)
         timings["retrieve"] = time.perf_counter() - t
         poses = []
         for r, row in enumerate(ranking.itertuples(index=False)):
@@ -221,12 +220,12 @@ class GraspQuery:
             prng = np.random.default_rng([align_key, zlib.crc32(p.grasp_id.encode())])
             t = time.perf_counter()
             al = align_pose(g.contact_points[g.triangle], g.contact_normals[g.triangle], shape, P, prng,
-                            max_pairs=self.max_pairs)
+                            max_pairs=self.max_pairs, method="grid" if self.fast else "tree")
             timings["align"] += time.perf_counter() - t
             p.alignment = al.stats
             n_transforms += al.n
             t = time.perf_counter()
-            axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose))
+            axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose), P.prune_axis_spacing)
             # contacts off the alignment triangle first: the triangle's lie on the query by construction,
             # so the others decide most transforms (the test is on all of them: the order changes no verdict)
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
@@ -277,7 +276,7 @@ class GraspQuery:
             for row, i in enumerate(idx):
                 mask[row, reps[i][1].contact_sites] = True
             ref = refine(hand, q0[idx], wrists[idx], mask, shape, P,
-                         stall_tol=IK_STALL_TOL if self.fast else None)
+                         stall=self.fast)
             refined_q[idx] = ref.q
             iters[idx] = ref.iterations
             r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)

@@ -10,10 +10,10 @@ Tests, in order (a transform removed by one test is not counted by the next):
 3. ``penetration``: the deepest point of the hand's skin (in the captured posture) lies no more than
    ``params.penetration`` inside the *whole* query mesh (A11). The skin is the hand's collision capsules
    (``hand.capsules``; the skin samples lie on them): a capsule's depth is its radius minus the signed
-   distance of its axis, sampled every :data:`AXIS_SPACING`, so ~130 points stand for the 652 skin samples.
+   distance of its axis, sampled every ``params.prune_axis_spacing``, so ~130 points stand for the 652 skin samples.
    Signed distance: the fast approximate field (grasplib.proximity.PointField) for every point, then the
    exact mesh query (SurfaceQuery) for the deep points of the transforms whose verdict the field's error
-   could change (within :data:`FIELD_TOLERANCE` of the limit).
+   could change (within ``params.prune_field_tolerance`` of the limit).
 
 Fast path (``method="bounds"``, the default): certain bounds on the distance to the surface from a voxel
 grid (:class:`grasplib.proximity.DistanceBounds`, one array gather a point) decide the easy cases first,
@@ -22,7 +22,7 @@ and only the rest is measured as above. A transform with a contact certainly far
 tree search; a capsule-axis point certainly outside and farther than ``radius − penetration`` cannot
 penetrate too deep, one certainly inside and deeper than ``penetration − radius`` certainly does. So the
 verdicts are those of the measurement (the bounds never err), except that a point more than
-:data:`~grasplib.query.shape.FIELD_REACH` deep counts as penetrating where the field alone would have
+``params.field_reach`` deep counts as penetrating where the field alone would have
 missed it. The signed bounds need a closed mesh (their side comes from a flood fill); on an open mesh only
 the contact bound is used. ``method="field"`` measures everything (the reference the fast path is tested
 against).
@@ -39,10 +39,6 @@ log = logging.getLogger(__name__)
 #: Pruning tests in the order they run (keys of PruneResult.removed).
 TESTS = ("contact_distance", "contact_angle", "penetration")
 
-#: metres: where the approximate signed distance is this close to the penetration limit, measure exactly
-FIELD_TOLERANCE = 0.002
-#: metres between points sampled along a capsule's axis for the penetration test
-AXIS_SPACING = 0.007
 #: pruning methods: "bounds" (certain voxel bounds decide the easy cases first) or "field" (measure all)
 METHODS = ("bounds", "field")
 
@@ -69,16 +65,21 @@ class PruneResult:
 
 def apply(transforms: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Points ``x`` (k, 3) under each of ``transforms`` (n, 4, 4): (n, k, 3)."""
-    return np.einsum("nij,kj->nki", transforms[:, :3, :3], x) + transforms[:, None, :3, 3]
+    # one (k, 3) @ (3, 3n) product (BLAS) instead of a batched einsum: ~10x faster for n in the thousands
+    return rotate(transforms, x) + transforms[:, None, :3, 3]
 
 
 def rotate(transforms: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Vectors ``v`` (k, 3) under the rotations of ``transforms`` (n, 4, 4): (n, k, 3)."""
-    return np.einsum("nij,kj->nki", transforms[:, :3, :3], v)
+    n, k = len(transforms), len(v)
+    R = np.ascontiguousarray(transforms[:, :3, :3].transpose(2, 0, 1)).reshape(3, 3 * n)  # [j, (n, i)]
+    return (np.asarray(v, np.float64) @ R).reshape(k, n, 3).transpose(1, 0, 2)
 
 
-def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: float = AXIS_SPACING):
+def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: float):
     """Points along capsule axes and their radii: the hand's collision volume as (k, 3) points + (k,) offsets.
+
+    ``spacing`` (metres, ``params.prune_axis_spacing``) is the largest gap between points along an axis.
 
     A capsule penetrates a surface by ``radius − sd(axis point)`` at its deepest axis point, so these few
     points stand for every skin point on the capsule (the skin samples lie on the capsules).
@@ -92,11 +93,12 @@ def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: f
 
 
 def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = None,
-                      band: float = FIELD_TOLERANCE, method: str = "bounds") -> np.ndarray:
+                      band: float | None = None, method: str = "bounds") -> np.ndarray:
     """Deepest penetration (m, >= 0) of each set of points ``x`` (n, k, 3) into the whole query mesh.
 
     ``depth = max(0, offset − sd)`` with ``offset`` (k,) the radius of capsule-axis points (0 for skin
-    points). The approximate field measures every point. Where its deepest value is within ``band`` of
+    points). The approximate field measures every point. Where its deepest value is within ``band``
+    (default ``params.prune_field_tolerance``) of
     ``params.penetration`` (so the verdict could go either way), the points it puts deeper than
     ``penetration − band`` are measured again exactly and the exact values decide; elsewhere the field's
     answer stands (its error is about the sample spacing, ~1 mm at the default density).
@@ -110,6 +112,7 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
     n, k, _ = x.shape
     if n == 0:
         return np.zeros(0)
+    band = params.prune_field_tolerance if band is None else float(band)
     off = np.zeros(k) if offset is None else np.asarray(offset, np.float64)
     bounds = shape.bounds if method == "bounds" and shape.closed else None
     if bounds is None:

@@ -14,7 +14,7 @@ For each candidate (wrist fixed: only the 21 finger and thumb joints move, algor
 λ is ``params.ik_damping`` in the units of the Jacobian, metres per radian; with finger Jacobians of a few
 cm/rad the step is then a well-damped fraction of the Gauss-Newton step. All candidates are solved together
 (batched 21×21 solves), each freezing when it converges or stalls: when its largest targeted residual
-improved by less than :data:`IK_STALL_TOL` over the last :data:`IK_STALL_WINDOW` iterations (a target
+improved by less than ``params.ik_stall_tol`` over the last ``params.ik_stall_window`` iterations (a target
 out of reach: measured on YCB queries, the residuals settle within ~10 iterations and the remaining ~90
 of the budget moved them by tenths of a millimetre). The Jacobians are computed for the sites some
 candidate targets only.
@@ -27,12 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 
 log = logging.getLogger(__name__)
-
-#: metres: a candidate whose largest targeted residual improved by less than this over the last
-#: IK_STALL_WINDOW iterations has stalled and stops (None in refine(): never)
-IK_STALL_TOL = 5e-5
-#: iterations over which the improvement is measured
-IK_STALL_WINDOW = 5
 
 
 @dataclass
@@ -124,7 +118,7 @@ def choose_targets(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.nd
 
 
 def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, shape, params,
-           targets: tuple | None = None, stall_tol: float | None = IK_STALL_TOL) -> Refinement:
+           targets: tuple | None = None, stall: bool = True) -> Refinement:
     """Refine a batch of candidates by DLS IK (see the module docstring).
 
     Parameters
@@ -136,7 +130,8 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
     shape : QueryShape
     params : Params
     targets : optional precomputed ``(targets, is_target)`` (testing; otherwise :func:`choose_targets`)
-    stall_tol : metres, see :data:`IK_STALL_TOL` (None: run to ``ik_tol`` or ``ik_max_iter`` only)
+    stall : stop a candidate that stalled (``params.ik_stall_tol``, ``ik_stall_window``); False: run to
+        ``ik_tol`` or ``ik_max_iter`` only (the reference path)
 
     Returns
     -------
@@ -164,13 +159,14 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
     r0 = np.where(is_target, r, np.nan)
     used = np.flatnonzero(is_target.any(axis=0))  # sites some candidate targets: the only Jacobian rows
     history = []
+    window, stall_tol = int(params.ik_stall_window), float(params.ik_stall_tol)
     for it in range(int(params.ik_max_iter)):
         rmax = np.max(r, axis=1, initial=0.0)
         running &= rmax >= params.ik_tol
-        if stall_tol is not None:
+        if stall:
             history.append(rmax)
-            if it >= IK_STALL_WINDOW:
-                running &= history[it - IK_STALL_WINDOW] - rmax >= stall_tol
+            if it >= window:
+                running &= history[it - window] - rmax >= stall_tol
         if not running.any():
             break
         idx = np.flatnonzero(running)

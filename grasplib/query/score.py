@@ -93,7 +93,7 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     fnorm = fnorm.reshape(C, S, 3)
     # deepest skin point, exactly: capsule radius minus the signed distance of its axis (see prune.py)
     a, b, radius = hand.capsules(q, wrists)
-    axis, off = zip(*(capsule_samples(a[c], b[c], radius) for c in range(C)))
+    axis, off = zip(*(capsule_samples(a[c], b[c], radius, params.prune_axis_spacing) for c in range(C)))
     axis, off = np.stack(axis), off[0]
     depth = capsule_depth(shape, axis, off)
     is_palm = np.asarray(hand.site_is_palm, bool)

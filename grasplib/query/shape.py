@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-log = logging.getLogger(__name__)
+from ..params import DEFAULT
 
-#: metres: the approximate signed distance looks this far for the nearest surface sample
-FIELD_REACH = 0.03
+log = logging.getLogger(__name__)
 
 
 @dataclass(eq=False)
@@ -43,12 +42,14 @@ class QueryShape:
     face_mask: np.ndarray | None = None
     query_features: object = None  #: the grasplib.indexdata.QueryFeatures the shape was built from, if any
     whole_points: tuple | None = None  #: (points, normals) of the whole mesh when the region is a part
+    field_reach: float = DEFAULT.field_reach  #: metres the approximate signed distance searches (Params)
     _point_tree: cKDTree | None = field(default=None, repr=False)
     _feature_tree: cKDTree | None = field(default=None, repr=False)
     _surface: object = field(default=None, repr=False)
     _field: object = field(default=None, repr=False)
     _bounds: object = field(default=None, repr=False)
     _closed: bool | None = field(default=None, repr=False)
+    _grids: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, np.float64)
@@ -72,6 +73,17 @@ class QueryShape:
         if self._point_tree is None:
             self._point_tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
         return self._point_tree
+
+    def sample_grid(self, cell: float, reach: float):
+        """:class:`grasplib.proximity.NearestSampleGrid` over the region's oriented points (built on first
+        use for each ``(cell, reach)``, then shared by every pose of the query), its axes those of
+        :func:`sample_frame` so that a query moved rigidly finds the same third points."""
+        key = (float(cell), float(reach))
+        if key not in self._grids:
+            from ..proximity import NearestSampleGrid
+
+            self._grids[key] = NearestSampleGrid(self.points, cell, reach, axes=sample_frame(self.points))
+        return self._grids[key]
 
     @property
     def feature_tree(self) -> cKDTree:
@@ -138,19 +150,19 @@ class QueryShape:
             op = sample_oriented_points(mesh, params.point_density, rng, normals=params.smooth_normals)
             whole = (op.points, op.normals)
         return cls(qf.points, qf.normals, qf.feats, qf.pairs, mesh=mesh, face_mask=face_mask,
-                   query_features=qf, whole_points=whole)
+                   query_features=qf, whole_points=whole, field_reach=params.field_reach)
 
     def signed_distance(self, x: np.ndarray, exact: bool = False) -> np.ndarray:
         """(n,) signed distance (m, positive outside) of points ``x`` (n, 3) to the whole mesh.
 
-        The approximate field only searches within :data:`FIELD_REACH`; beyond it a point counts as far
+        The approximate field only searches within :attr:`field_reach` (``params.field_reach``); beyond it a point counts as far
         outside (``+inf``), which is safe for penetration tests since a hand's skin crosses the shallower
         depths first.
         """
         x = np.asarray(x, np.float64).reshape(-1, 3)
         if exact:
             return np.asarray(self.surface.signed_distance(x), np.float64)
-        return np.asarray(self.field.signed_distance(x, distance_upper_bound=FIELD_REACH), np.float64)
+        return np.asarray(self.field.signed_distance(x, distance_upper_bound=self.field_reach), np.float64)
 
     @property
     def whole_normals(self) -> np.ndarray:
@@ -162,8 +174,8 @@ class QueryShape:
         :attr:`whole_normals`); the contact tests use it, since a hand may touch any part of the object."""
         if self.whole_points is None:
             return self.nearest_point(x, upper)
-        return self.field.tree.query(np.asarray(x, np.float64).reshape(-1, 3), k=1, distance_upper_bound=upper,
-                                     workers=-1)
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        return self.field.tree.query(x, k=1, distance_upper_bound=upper, workers=_workers(len(x)))
 
     def nearest_point(self, x: np.ndarray, upper: float = np.inf):
         """Nearest oriented point of the region to each of ``x`` (n, 3).
@@ -171,5 +183,35 @@ class QueryShape:
         Returns ``(dist (n,), index (n,))``; beyond ``upper`` the distance is ``inf`` and the index is
         ``n_points`` (scipy's convention), which callers must mask.
         """
-        return self.point_tree.query(np.asarray(x, np.float64).reshape(-1, 3), k=1,
-                                     distance_upper_bound=upper, workers=-1)
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        return self.point_tree.query(x, k=1, distance_upper_bound=upper, workers=_workers(len(x)))
+
+
+#: k-d searches of fewer points than this run in the calling thread: starting threads costs more (measured:
+#: the pruning's per-contact searches of a few thousand points spent most of their time in thread start-up)
+THREADS_ABOVE = 50_000
+
+
+def _workers(n: int) -> int:
+    return -1 if n >= THREADS_ABOVE else 1
+
+
+def sample_frame(points: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation (rows: axes) made from the samples themselves, so that it moves with them rigidly.
+
+    The principal axes of the samples (the tightest box of the usual frames: a grid in it has the fewest
+    cells), each signed to point toward the first sample, z = x × y. Moving the samples rigidly moves the
+    axes with them: eigenvectors are determined to rounding unless two principal moments are *exactly*
+    equal, and the first sample's projection is zero only by accident, which random samples never are.
+    """
+    p = np.asarray(points, np.float64)
+    if len(p) < 4:
+        return np.eye(3)
+    c = p.mean(axis=0)
+    d = p - c
+    _, V = np.linalg.eigh(d.T @ d)
+    axes = V[:, ::-1].T.copy()  # largest moment first
+    s = np.sign(axes[:2] @ d[0])
+    axes[:2] *= np.where(s == 0, 1.0, s)[:, None]
+    axes[2] = np.cross(axes[0], axes[1])
+    return axes
