@@ -85,10 +85,11 @@ def test_posture_thumb_mode_skips_the_search(hand, bottle, bottle_grasp):
     q1, w1, _ = author_grasp(hand, bottle, (0, 0, 0), (-1, 0, 0), (0, C20, S20), plain, aim="knuckles")
     q0, w0, _ = bottle_grasp
     thumb = [hand.dof_index(n) for n in hand.dof_names if n.startswith("thumb")]
-    others = [k for k in range(hand.n_dof) if k not in thumb]
     assert not np.allclose(q1[thumb], q0[thumb])  # the searched thumb differs from the posture's closing
-    # the fingers close the same way either way except for the placement of the thenar (rest vs preshape)
-    assert np.isfinite(q1[others]).all()
+    # the posture's closing moves the CMC along its rates from the preshape: adduction never passes the preshape
+    k = hand.dof_index("thumb_cmc_add")
+    pre = np.radians(POSTURES["power_cylinder"].preshape["thumb_cmc_add"])
+    assert q1[k] <= pre + 1e-9
 
 
 def test_bottle_grasp_holds_with_the_tendons(hand, bottle, bottle_grasp):

@@ -62,7 +62,11 @@ GRASPS: dict[str, dict] = {
                        aim="knuckles"),
     "sauce_jar": dict(_SIDE, point=(0, 0, -0.015),
                       region=("body", {"box": {"min": [-0.05, -0.05, -0.07], "max": [0.05, 0.05, 0.035]}})),
+    # the mug's body is nearly symmetric about its axis: the alignment triangle spans the whole wrap (thumb tip,
+    # index knuckle, little fingertip) rather than ingest's largest-area default, which leaves its own pose
+    # ambiguous for retrieval (tests/test_query_pipeline.py::test_own_pose_recovered)
     "mug": dict(_SIDE, point=(-0.0174, 0, 0.0), approach=(1, 0, 0), finger=(0, -C20, S20),
+                triangle=("index_proximal_1", "little_distal_2", "thumb_distal_2"),
                 region=("body", {"box": {"min": [-0.07, -0.05, -0.05], "max": [0.022, 0.05, 0.05]}})),
     "jelly_jar": dict(_SIDE, point=(0, 0, -0.01),
                       region=("body", {"box": {"min": [-0.04, -0.04, -0.05], "max": [0.04, 0.04, 0.025]}})),
