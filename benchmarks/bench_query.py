@@ -1,7 +1,7 @@
 """Query speed, stage by stage: YCB scans against the paper17 library, and a 10,000-pose library.
 
     python benchmarks/bench_query.py [--runs 3] [--ycb 021_bleach_cleanser,006_mustard_bottle]
-                                     [--poses 10000] [--index-timeout 300]
+                                     [--poses 10000] [--index-timeout 150]
 
 For every query it prints the median time of each stage over ``--runs`` warm runs, for the fast path (the
 default) and for the reference path measured in the same run (``GraspQuery(fast=False)``: every distance
@@ -13,7 +13,10 @@ process's CPU time per query: other engineers' jobs on the 2 cores inflate the w
 The 10k-pose index (jittered copies of the paper17 grasps, built with ``index.build.compute_index``) is
 built in a child process killed after ``--index-timeout`` seconds, so the benchmark always finishes; when it
 times out or fails, the 10k case is skipped with the reason (the stages after retrieval see only
-``params.top_poses`` poses whatever the library's size, so only retrieval depends on it).
+``params.top_poses`` poses whatever the library's size, so only retrieval depends on it). SHORTCUT: its
+weights are synthetic: the matchCount denominators (quadratic in the library size) are counted against a
+subsample of poses and scaled (:func:`_subsampled_denominators`); the arrays, the pre-filter and the query
+path are those of a real build.
 """
 from __future__ import annotations
 
@@ -112,13 +115,34 @@ def jittered_grasps(snap, n: int) -> dict:
     return grasps
 
 
+#: poses whose features the synthetic denominators are counted against (then scaled to the library)
+DENOMINATOR_SUBSAMPLE = 200
+
+
+def _subsampled_denominators(feats, offsets, eps, own):
+    """SHORTCUT for the benchmark only: Σ_j matchCount(P_j, P_ik) estimated from a seeded subsample of
+    :data:`DENOMINATOR_SUBSAMPLE` poses, scaled by D / subsample (the exact count is quadratic in the library
+    and does not finish in minutes at 10,000 poses). The arrays keep their layout, so the query path is the
+    one a real index takes; only the weights' values are synthetic."""
+    from grasplib.matching import rows_of
+    from index import weights
+
+    D = len(offsets) - 1
+    sub = np.sort(np.random.default_rng(0).choice(D, size=min(D, DENOMINATOR_SUBSAMPLE), replace=False))
+    counts = weights.counts_against(feats[rows_of(offsets, sub)], feats, weights.row_eps(eps, offsets))
+    return weights.non_negative(np.rint(counts * (D / len(sub))).astype(np.int64) - own)
+
+
 def _big_index_worker(lib_path: str, n: int, conn) -> None:
     try:
         from grasplib.indexdata import sample_region
         from grasplib.library import Library
         from grasplib.params import DEFAULT
+        from index import weights as index_weights
         from index.build import compute_index
 
+        # a forked child: the shortcut stays in this process (see _subsampled_denominators)
+        index_weights.denominators = _subsampled_denominators
         snap = Library.open(lib_path).snapshot()
         grasps = jittered_grasps(snap, n)
         ids = list(grasps)
@@ -157,7 +181,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--ycb", default="021_bleach_cleanser,006_mustard_bottle", help="comma-separated scan ids")
     ap.add_argument("--poses", type=int, default=10_000, help="poses of the big library (0: skip)")
-    ap.add_argument("--index-timeout", type=float, default=300.0, help="seconds for the big index build")
+    ap.add_argument("--index-timeout", type=float, default=150.0, help="seconds for the big index build")
     args = ap.parse_args(argv)
 
     import os
@@ -192,7 +216,8 @@ def main(argv=None) -> int:
                 print(f"\n{args.poses}-pose case skipped: {idx}")
                 return 0
             print(f"\n{args.poses}-pose index computed in {time.perf_counter() - t:.1f} s "
-                  f"(pre-filter: {idx.has_prefilter})")
+                  f"(pre-filter: {idx.has_prefilter}). SYNTHETIC WEIGHTS: denominators estimated from "
+                  f"{DENOMINATOR_SUBSAMPLE} poses (the exact build is quadratic); the query path is unchanged")
             fast = GraspQuery(snap, DEFAULT, task="hold", index=idx)
             ref = GraspQuery(snap, DEFAULT, task="hold", index=idx, fast=False)
             label, mesh = meshes[0]
