@@ -164,3 +164,25 @@ def test_cli_query_and_stale_index(library, tmp_path):
 
     with pytest.raises(StaleIndexError):
         GraspQuery(library, Params(point_density=50e4))
+
+
+def test_quality_breakdown_is_reported(mug_result, tmp_path):
+    """Issue 8: per candidate, which tendons saturate and which contacts carry force (binding direction)."""
+    import pandas as pd
+
+    _, _, _, res = mug_result
+    scored = [c for c in res.candidates if c.Q > 0]
+    assert scored, "the mug's own query should have a candidate that can hold it"
+    for c in scored:
+        tendons, contacts = c.breakdown()
+        assert len(tendons) and len(contacts)
+        assert set(contacts["site"]) <= set(c.contact_sites)  # force only through contacts that touch
+        assert np.isclose(contacts["share"].sum(), 1.0, atol=1e-6)
+        assert (tendons["activation"] <= 1 + 1e-6).all()
+        assert (tendons.loc[tendons["saturated"], "activation"] > 0.99).all()
+        assert np.all(np.diff(tendons["activation"].to_numpy()) <= 1e-12)  # most active first
+    paths = res.save(tmp_path, render=False)
+    saved = pd.read_csv(paths["tendons_csv"])
+    assert set(saved["rank"]) == {c.rank for c in scored}
+    text = res.explain(scored[0].grasp_id[:10])
+    assert "saturated tendons" in text and "contacts carrying force" in text

@@ -26,7 +26,7 @@ from .align import align_pose
 from .cluster import cluster_transforms
 from .prune import TESTS, capsule_samples, prune_transforms
 from .refine import refine
-from .results import Candidate, PoseReport, QueryResult
+from .results import Candidate, PoseReport, QueryResult, breakdown_fields
 from .score import score_candidates
 from .shape import QueryShape
 
@@ -312,7 +312,8 @@ class GraspQuery:
                 contact_points=s.points, contact_normals=s.normals, pose_contacts_reached=reached,
                 pose_contacts_missed=missed, max_penetration=s.max_penetration, ik_iterations=int(iters[i]),
                 ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), Q=s.Q, alphas=s.alphas,
-                binding=s.binding, pruned=dict(p.pruned), notes=list(s.notes)))
+                binding=s.binding, pruned=dict(p.pruned), notes=list(s.notes),
+                **breakdown_fields(s.quality, hand, s.sites)))
         order = sorted(range(C), key=lambda i: (-np.nan_to_num(cands[i].Q, nan=-np.inf), cands[i].retrieval_rank))
         kept_c, dropped = [], []
         for i in order:

@@ -55,6 +55,22 @@ class Candidate:
     pruned: dict  #: what pruning removed for the source pose (test -> count)
     dropped: str = ""  #: why task-based pruning dropped it ("" when kept)
     notes: list = field(default_factory=list)
+    #: binding direction's tendons, most active first: dicts tendon, activation, force_N, max_force_N, saturated
+    tendons: list = field(default_factory=list)
+    #: binding direction's contact forces, largest first: dicts site, normal_N, tangential_N, force_N, share
+    contact_forces: list = field(default_factory=list)
+
+    def breakdown(self):
+        """What limits this grasp in its binding task direction (issue 8): two DataFrames.
+
+        Returns
+        -------
+        tendons : DataFrame (tendon, activation, force_N, max_force_N, saturated), most active first
+        contacts : DataFrame (site, normal_N, tangential_N, force_N, share), largest force first
+        """
+        import pandas as pd
+
+        return pd.DataFrame(self.tendons), pd.DataFrame(self.contact_forces)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -65,6 +81,28 @@ class Candidate:
             d[k] = _finite_or_none(d[k])
         d["alphas"] = [_finite_or_none(a) for a in d["alphas"]]
         return d
+
+
+def breakdown_fields(quality, hand, sites) -> dict:
+    """``tendons`` and ``contact_forces`` of a :class:`Candidate` from its QualityResult (empty without an LP).
+
+    Parameters
+    ----------
+    quality : grasplib.quality.QualityResult or None
+    hand : HandModel (names of tendons and sites)
+    sites : (c,) int, the contact sites given to the LP, in its order
+    """
+    if quality is None or quality.binding < 0 or not np.isfinite(quality.Q):
+        return {"tendons": [], "contact_forces": []}
+    tendons, contacts = quality.breakdown(hand.tendons.names, [hand.site_names[k] for k in sites])
+    tendons = tendons[tendons["activation"] > 1e-6]
+    contacts = contacts[contacts["force_N"] > 1e-6]
+    keep = [c for c in ("site", "normal_N", "tangential_N", "force_N", "share") if c in contacts.columns]
+
+    def rows(df):
+        return [{k: (v.item() if hasattr(v, "item") else v) for k, v in r.items()} for r in df.to_dict("records")]
+
+    return {"tendons": rows(tendons), "contact_forces": rows(contacts[keep])}
 
 
 @dataclass
@@ -97,6 +135,19 @@ class PoseReport:
                                         _finite_or_none(d["best_Q"]))
         d["kl"] = {str(k): _finite_or_none(v) for k, v in d["kl"].items()}
         return d
+
+
+def _breakdown_lines(c: "Candidate", n: int = 5) -> list:
+    """Explain lines: which tendons saturate and which contacts carry force in the binding direction."""
+    if not c.tendons and not c.contact_forces:
+        return []
+    sat = [t["tendon"] for t in c.tendons if t.get("saturated")]
+    active = ", ".join(f"{t['tendon']} {t['activation']:.2f}" for t in c.tendons[:n])
+    forces = ", ".join(f"{f['site']} {f['force_N']:.3g} N" for f in c.contact_forces[:n])
+    return [f"    binding direction {c.binding}: saturated tendons: {', '.join(sat) or 'none'}; "
+            f"most active: {active or 'none'}",
+            f"    contacts carrying force: {forces or 'none'}"
+            + (f" (+{len(c.contact_forces) - n} more)" if len(c.contact_forces) > n else "")]
 
 
 def _finite_or_none(x):
@@ -145,10 +196,12 @@ class QueryResult:
                 "pose_contacts_missed": len(c.pose_contacts_missed), "max_penetration": c.max_penetration,
                 "ik_iterations": c.ik_iterations, "ik_residual_end": c.ik_residual_end,
                 "wrist_x": c.wrist_pose[0, 3], "wrist_y": c.wrist_pose[1, 3], "wrist_z": c.wrist_pose[2, 3],
+                "saturated_tendons": " ".join(t["tendon"] for t in c.tendons if t.get("saturated")),
             })
         cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "binding", "cluster",
                 "cluster_size", "n_alignments", "n_contacts", "pose_contacts_reached", "pose_contacts_missed",
-                "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z"]
+                "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z",
+                "saturated_tendons"]
         return pd.DataFrame(rows, columns=cols)
 
     def poses_frame(self):
@@ -223,6 +276,7 @@ class QueryResult:
                     f"{len(c.pose_contacts_reached)}/{len(c.pose_contacts_reached) + len(c.pose_contacts_missed)}"
                     f" recorded contacts reached, {len(c.contact_sites)} sites touching, "
                     f"penetration {c.max_penetration * 100:.2g} cm; Q = {c.Q:.4g}; {state}")
+                lines.extend(_breakdown_lines(c))
         if p.note:
             lines.append(f"  note: {p.note}")
         return "\n".join(lines)
@@ -245,6 +299,16 @@ class QueryResult:
         p = out / "poses.csv"
         self.poses_frame().to_csv(p, index=False)
         paths["poses_csv"] = p
+        # the quality breakdown of every kept candidate, in its binding direction (long format)
+        import pandas as pd
+
+        for kind, attr in (("tendons_csv", "tendons"), ("contact_forces_csv", "contact_forces")):
+            frames = [pd.DataFrame(getattr(c, attr)).assign(rank=c.rank) for c in self.candidates
+                      if getattr(c, attr)]
+            p = out / f"{attr}.csv"
+            (pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["rank"])).to_csv(
+                p, index=False)
+            paths[kind] = p
         if render and self.candidates and self.shape is not None and self.shape.mesh is not None:
             paths.update(self._render(out, n_render))
         return paths
