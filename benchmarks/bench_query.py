@@ -13,10 +13,11 @@ process's CPU time per query: other engineers' jobs on the 2 cores inflate the w
 The 10k-pose index (jittered copies of the paper17 grasps, built with ``index.build.compute_index``) is
 built in a child process killed after ``--index-timeout`` seconds, so the benchmark always finishes; when it
 times out or fails, the 10k case is skipped with the reason (the stages after retrieval see only
-``params.top_poses`` poses whatever the library's size, so only retrieval depends on it). SHORTCUT: its
-weights are synthetic: the matchCount denominators (quadratic in the library size) are counted against a
-subsample of poses and scaled (:func:`_subsampled_denominators`); the arrays, the pre-filter and the query
-path are those of a real build.
+``params.top_poses`` poses whatever the library's size, so only retrieval depends on it). SHORTCUT
+("SYNTHETIC WEIGHTS", printed as such): its numerator and denominator match counts are seeded random integers
+(:func:`_synthetic_numerators`, :func:`_synthetic_denominators`; the exact counts are quadratic in the library
+and take far longer than minutes at 10,000 poses); the pose features, ε, the weights and W derived from those
+counts, the pre-filter (bins, FAISS descriptors, feature cells) and the query path are those of a real build.
 """
 from __future__ import annotations
 
@@ -115,40 +116,45 @@ def jittered_grasps(snap, n: int) -> dict:
     return grasps
 
 
-#: poses whose features the synthetic denominators are counted against (then scaled to the library)
-DENOMINATOR_SUBSAMPLE = 200
+#: seed of the synthetic match counts of the big library
+SYNTHETIC_SEED = 0
 
 
-def _subsampled_denominators(feats, offsets, eps, own):
-    """SHORTCUT for the benchmark only: Σ_j matchCount(P_j, P_ik) estimated from a seeded subsample of
-    :data:`DENOMINATOR_SUBSAMPLE` poses, scaled by D / subsample (the exact count is quadratic in the library
-    and does not finish in minutes at 10,000 poses). The arrays keep their layout, so the query path is the
-    one a real index takes; only the weights' values are synthetic."""
-    from grasplib.matching import rows_of
-    from index import weights
+def _synthetic_numerators(feats, offsets, eps, pose_region, region_feats, poses=None):
+    """SHORTCUT for the benchmark only (SYNTHETIC WEIGHTS): seeded random numerator counts in [1, 20]
+    instead of range counts against the object regions (no region is sampled)."""
+    return np.random.default_rng(SYNTHETIC_SEED).integers(1, 21, size=len(feats)).astype(np.int64)
 
-    D = len(offsets) - 1
-    sub = np.sort(np.random.default_rng(0).choice(D, size=min(D, DENOMINATOR_SUBSAMPLE), replace=False))
-    counts = weights.counts_against(feats[rows_of(offsets, sub)], feats, weights.row_eps(eps, offsets))
-    return weights.non_negative(np.rint(counts * (D / len(sub))).astype(np.int64) - own)
+
+def _synthetic_denominators(feats, offsets, eps, own):
+    """SHORTCUT for the benchmark only (SYNTHETIC WEIGHTS): seeded random denominator counts in [0, 200]
+    instead of the library-wide range counts (quadratic in the library: they do not finish in minutes at
+    10,000 poses). Every array keeps its layout and the weights follow from these counts as in a real
+    build (``weights_from_counts``), so the query path is the one a real index takes."""
+    return np.random.default_rng(SYNTHETIC_SEED + 1).integers(0, 201, size=len(feats)).astype(np.int64)
 
 
 def _big_index_worker(lib_path: str, n: int, conn) -> None:
     try:
-        from grasplib.indexdata import sample_region
         from grasplib.library import Library
         from grasplib.params import DEFAULT
         from index import weights as index_weights
         from index.build import compute_index
 
-        # a forked child: the shortcut stays in this process (see _subsampled_denominators)
-        index_weights.denominators = _subsampled_denominators
+        # a forked child: the shortcut stays in this process; ε, pose features, W and the pre-filter
+        # (bins, FAISS descriptors, feature cells) are computed by the real build
+        index_weights.numerators = _synthetic_numerators
+        index_weights.denominators = _synthetic_denominators
         snap = Library.open(lib_path).snapshot()
         grasps = jittered_grasps(snap, n)
         ids = list(grasps)
+
+        def no_regions(o, r):
+            raise RuntimeError("the synthetic build samples no region")
+
         out = compute_index(ids, [grasps[i].object_id for i in ids], [grasps[i].region for i in ids],
                             [grasps[i].contact_points for i in ids], [grasps[i].contact_normals for i in ids],
-                            lambda o, r: sample_region(snap.objects[o], r, DEFAULT), DEFAULT)
+                            no_regions, DEFAULT)
         conn.send(("ok", dict(out[0]), out[1]))
     except Exception as e:  # reported to the parent, which skips the 10k case with this reason
         conn.send(("error", f"{type(e).__name__}: {e}", None))
@@ -216,8 +222,10 @@ def main(argv=None) -> int:
                 print(f"\n{args.poses}-pose case skipped: {idx}")
                 return 0
             print(f"\n{args.poses}-pose index computed in {time.perf_counter() - t:.1f} s "
-                  f"(pre-filter: {idx.has_prefilter}). SYNTHETIC WEIGHTS: denominators estimated from "
-                  f"{DENOMINATOR_SUBSAMPLE} poses (the exact build is quadratic); the query path is unchanged")
+                  f"(pre-filter: {idx.has_prefilter}). SYNTHETIC WEIGHTS: numerator and denominator "
+                  f"counts are seeded random integers (the exact counts are quadratic in the library); "
+                  f"features, ε, pre-filter and the query path are those of a real build")
+            print(f"  build stages (s): {idx.meta.get('timings', {})}")
             fast = GraspQuery(snap, DEFAULT, task="hold", index=idx)
             ref = GraspQuery(snap, DEFAULT, task="hold", index=idx, fast=False)
             label, mesh = meshes[0]

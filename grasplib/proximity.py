@@ -45,6 +45,24 @@ VERTEX = (1, 2, 3)  # corners a, b, c
 EDGE = (4, 5, 6)  # edges ab, bc, ca
 
 
+def _row_ids(a: np.ndarray) -> np.ndarray:
+    """(n,) int64 id of each row of ``a`` (n, k) among its distinct rows, numbered in lexicographic order.
+
+    Equal to ``np.unique(a, axis=0, return_inverse=True)[1]`` (a lexsort and one pass over neighbours, about
+    twice as fast).
+    """
+    if len(a) == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort(a.T[::-1])
+    s = a[order]
+    new = np.empty(len(a), bool)
+    new[0] = True
+    np.any(s[1:] != s[:-1], axis=1, out=new[1:])
+    ids = np.empty(len(a), np.int64)
+    ids[order] = np.cumsum(new) - 1
+    return ids
+
+
 def _dot(u, v):
     return np.einsum("ij,ij->i", u, v)
 
@@ -186,8 +204,7 @@ class SurfaceQuery:
         fn = fn / np.where(norm > 0, norm, 1.0)
         self.face_normals = fn
         # topology on merged positions: seams in a textured mesh must not look like boundaries
-        _, vid = np.unique(np.round(self.vertices / 1e-9).astype(np.int64), axis=0, return_inverse=True)
-        vid = vid.reshape(-1)
+        vid = _row_ids(np.round(self.vertices / 1e-9).astype(np.int64))
         fv = vid[self.faces]  # (F, 3) merged vertex ids
         nv = int(vid.max()) + 1
         # corner angles
@@ -205,7 +222,9 @@ class SurfaceQuery:
         # edges ab, bc, ca of each face -> unique edge ids
         ed = np.stack([fv[:, [0, 1]], fv[:, [1, 2]], fv[:, [2, 0]]], axis=1).reshape(-1, 2)
         ed.sort(axis=1)
-        _, eid = np.unique(ed, axis=0, return_inverse=True)
+        # ids < nv, so (a, b) -> a * nv + b is an order-preserving 1-D key: a 1-D unique (one sort) gives
+        # the same ids as np.unique(axis=0), which sorts structured rows (~5x slower: ~28 against ~6 ms)
+        _, eid = np.unique(ed[:, 0] * nv + ed[:, 1], return_inverse=True)
         eid = eid.reshape(-1)
         ne = int(eid.max()) + 1
         en = np.zeros((ne, 3))

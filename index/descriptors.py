@@ -29,8 +29,11 @@ log = logging.getLogger(__name__)
 
 #: number of descriptor bins (dimension of the FAISS vectors)
 N_BINS = 64
-#: side of a feature cell in metres of feature space (0.07 cm: the bound's slack is at most 0.061 cm)
-CELL_SIZE = 0.0007
+#: side of a feature cell in metres of feature space (0.02 cm: the bound's slack is at most 0.017 cm). On the
+#: benchmark's 10k-pose library (jittered copies, bleach query, K = 5) cells of 0.07 / 0.035 / 0.02 / 0.01 cm
+#: left 7333 / 3744 / 779 / 163 poses to score exactly, in 1.67 / 1.25 / 0.46 / 0.62 s (51k / 227k / 612k /
+#: 1.3M occupied cells: below 0.02 cm the tree query over the cell centres costs more than the poses saved)
+CELL_SIZE = 0.0002
 #: k-means is trained on at most this many features per bin
 _TRAIN_PER_BIN = 256
 _MIN_PER_BIN = 39  #: fewer training features per bin than this and the bins are not worth fitting

@@ -203,3 +203,36 @@ def test_signed_distance_clip_and_side(rng):
     walls = trimesh.Trimesh(cyl.vertices, cyl.faces[np.abs(cyl.face_normals[:, 2]) < 0.5]).subdivide_to_size(0.005)
     assert SurfaceQuery(walls).side(np.array([[0.0, 0, 0]]))[0] == 1
     assert SurfaceQuery(cyl.subdivide_to_size(0.005)).side(np.array([[0.0, 0, 0]]))[0] == -1
+
+
+def test_row_ids_match_numpy_unique(rng):
+    from grasplib.proximity import _row_ids
+
+    for k in (1, 2, 3):
+        a = rng.integers(-5, 5, size=(500, k))
+        assert np.array_equal(_row_ids(a), np.unique(a, axis=0, return_inverse=True)[1].reshape(-1))
+    assert len(_row_ids(np.zeros((0, 3), np.int64))) == 0
+
+
+def _old_pseudo_normals(sq):
+    """The np.unique(axis=0) path that SurfaceQuery._pseudo_normals replaced (reference for the test)."""
+    _, vid = np.unique(np.round(sq.vertices / 1e-9).astype(np.int64), axis=0, return_inverse=True)
+    fv = vid.reshape(-1)[sq.faces]
+    ed = np.stack([fv[:, [0, 1]], fv[:, [1, 2]], fv[:, [2, 0]]], axis=1).reshape(-1, 2)
+    ed.sort(axis=1)
+    _, eid = np.unique(ed, axis=0, return_inverse=True)
+    return fv, eid.reshape(-1, 3)
+
+
+def test_pseudo_normal_topology_matches_unique_path(rng):
+    # a textured-style mesh: duplicated seam vertices, shuffled faces
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    v = np.vstack([mesh.vertices, mesh.vertices[:20]])
+    f = mesh.faces.copy()
+    dup = np.isin(f, np.arange(20)) & (rng.random(f.shape) < 0.5)
+    f[dup] += len(mesh.vertices)
+    f = f[rng.permutation(len(f))]
+    sq = SurfaceQuery(trimesh.Trimesh(v, f, process=False))
+    fv, eid = _old_pseudo_normals(sq)
+    assert np.array_equal(sq._face_vid, fv)
+    assert np.array_equal(sq._face_eid, eid)
