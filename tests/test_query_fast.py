@@ -14,6 +14,7 @@ from grasplib.query.prune import capsule_samples, penetration_depth, prune_trans
 from grasplib.query.refine import refine
 from grasplib.query.score import capsule_depth
 from grasplib.query.shape import QueryShape
+from tests.query_fakes import LinearHand
 
 
 def _shape(mesh, rng, density=100e4, feat_density=300e4):
@@ -131,26 +132,10 @@ def test_cluster_backends_pick_the_same_k(rng):
 
 
 # ---------------------------------------------------------------- refinement
-class _LinearHand:
-    """Sites move linearly with q (p = p0 + A q): enough to test the DLS loop's stopping rules."""
-
-    def __init__(self, rng, n_sites=6, n_dof=21):
-        self.A = rng.normal(scale=0.03, size=(n_sites, 3, n_dof))
-        self.p0 = rng.normal(scale=0.05, size=(n_sites, 3))
-        self.limits = np.tile([-1.0, 1.0], (n_dof, 1))
-        self.n_sites = n_sites
-
-    def sites(self, q, wrist=None):
-        p = self.p0 + np.einsum("sjd,...d->...sj", self.A, q)
-        return p, np.zeros_like(p)
-
-    def site_jacobian(self, q, wrist=None, sites=None):
-        A = self.A if sites is None else self.A[np.asarray(sites)]
-        return np.broadcast_to(A, q.shape[:-1] + A.shape).copy()
 
 
 def test_refine_stall_stops_early_near_the_full_result(rng):
-    hand = _LinearHand(rng)
+    hand = LinearHand(rng)
     C = 3
     q0 = np.zeros((C, 21))
     targets = hand.sites(rng.uniform(-0.6, 0.6, size=(C, 21)))[0]  # out of the ±0.2 window: unreachable

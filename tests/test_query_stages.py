@@ -12,6 +12,7 @@ from grasplib.query.cluster import cluster_transforms, krzanowski_lai
 from grasplib.query.prune import prune_transforms
 from grasplib.query.refine import dls_step, joint_window, refine
 from grasplib.query.shape import QueryShape
+from tests.query_fakes import LinearHand
 
 
 def _box_shape(rng, extents=(0.10, 0.06, 0.04), density=100e4, feat_density=1000e4):
@@ -140,22 +141,6 @@ def test_krzanowski_lai_formula():
 
 
 # ---------------------------------------------------------------- refinement (DLS core)
-class _LinearHand:
-    """Sites move linearly with q: p = p0 + A q (no wrist); enough to test the DLS loop."""
-
-    def __init__(self, rng, n_sites=6, n_dof=21):
-        self.A = rng.normal(scale=0.03, size=(n_sites, 3, n_dof))
-        self.p0 = rng.normal(scale=0.05, size=(n_sites, 3))
-        self.limits = np.tile([-1.0, 1.0], (n_dof, 1))
-        self.n_sites = n_sites
-
-    def sites(self, q, wrist=None):
-        p = self.p0 + np.einsum("sjd,...d->...sj", self.A, q)
-        return p, np.zeros_like(p)
-
-    def site_jacobian(self, q, wrist=None, sites=None):
-        A = self.A if sites is None else self.A[np.asarray(sites)]
-        return np.broadcast_to(A, q.shape[:-1] + A.shape).copy()
 
 
 def test_dls_step_clamped():
@@ -166,7 +151,7 @@ def test_dls_step_clamped():
 
 
 def test_dls_reduces_residuals_and_respects_limits(rng):
-    hand = _LinearHand(rng)
+    hand = LinearHand(rng)
     C = 4
     q0 = np.zeros((C, 21))
     q_goal = rng.uniform(-0.3, 0.3, size=(C, 21))
