@@ -33,12 +33,12 @@ from __future__ import annotations
 import json
 import logging
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import _toml as tomllib
 from .errors import TaskError
 from .params import DEFAULT, Params
 

@@ -9,12 +9,12 @@ loaded. Paths are resolved here: captures and mappings relative to the manifest,
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from grasplib import _toml as tomllib
 from grasplib.errors import ManifestError
 from grasplib.records import WHOLE
 

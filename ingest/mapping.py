@@ -41,11 +41,11 @@ from __future__ import annotations
 
 import logging
 import math
-import tomllib
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from grasplib import _toml as tomllib
 from grasplib.errors import CaptureError
 
 from .bvh import Bvh

@@ -90,7 +90,7 @@ def test_plausibility_tables_agree_with_the_rule():
 
 
 def test_queries_file_lists_three_objects():
-    import tomllib
+    from grasplib import _toml as tomllib
 
     doc = tomllib.loads((PAPER17 / "queries.toml").read_text())
     names = {q["name"] for q in doc["queries"]}

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from grasplib import _toml
 from grasplib.errors import CaptureError
 from ingest import apply_mapping, compose, decompose, mapping_from_dict, parse_bvh, read_mapping
 from ingest.bvh import format_bvh
@@ -180,14 +181,14 @@ def test_unmapped_and_unknown_joints(tmp_path, rng):
     bvh = read_bvh(tmp_path / "grasp.bvh")
     text = mixamo_mapping_text()
     cut = text.index("[joints.RightHandPinky2]")
-    m = mapping_from_dict(__import__("tomllib").loads(text[:cut]), "cut.toml")
+    m = mapping_from_dict(_toml.loads(text[:cut]), "cut.toml")
     with pytest.raises(CaptureError, match="without a mapping: RightHandPinky2, RightHandPinky3"):
         apply_mapping(bvh, m, HAND.dof_names, hand_joint_axes(HAND))
-    m2 = mapping_from_dict(__import__("tomllib").loads(text.replace("RightHandIndex1]", "RightHandIndx1]")),
+    m2 = mapping_from_dict(_toml.loads(text.replace("RightHandIndex1]", "RightHandIndx1]")),
                            "typo.toml")
     with pytest.raises(CaptureError, match="RightHandIndx1.*did you mean 'RightHandIndex1'"):
         apply_mapping(bvh, m2, HAND.dof_names, hand_joint_axes(HAND))
-    m3 = mapping_from_dict(__import__("tomllib").loads(text.replace('"index_pip_flex"', '"index_pip_flx"')),
+    m3 = mapping_from_dict(_toml.loads(text.replace('"index_pip_flex"', '"index_pip_flx"')),
                            "dof.toml")
     with pytest.raises(CaptureError, match="unknown DOF 'index_pip_flx'.*index_pip_flex"):
         apply_mapping(bvh, m3, HAND.dof_names, hand_joint_axes(HAND))

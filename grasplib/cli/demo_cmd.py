@@ -75,7 +75,7 @@ def datasets_dir(explicit=None):
 def run(args) -> int:
     import shutil
     import time
-    import tomllib
+    from .. import _toml as tomllib
     from pathlib import Path
 
     import numpy as np

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import QualityLPError
+
 log = logging.getLogger(__name__)
 
 
@@ -86,23 +88,47 @@ class Candidate:
 def breakdown_fields(quality, hand, sites) -> dict:
     """``tendons`` and ``contact_forces`` of a :class:`Candidate` from its QualityResult (empty without an LP).
 
+    The rows of :meth:`grasplib.quality.QualityResult.breakdown` (its columns, its order: descending and
+    stable), those carrying activation or force above 1e-6, built with numpy: the DataFrames cost ~6 ms a
+    candidate, a tenth of the whole query (tests/test_query_speed.py checks the rows are the same).
+
     Parameters
     ----------
     quality : grasplib.quality.QualityResult or None
     hand : HandModel (names of tendons and sites)
     sites : (c,) int, the contact sites given to the LP, in its order
     """
+    from ..quality import SATURATION_TOL
+
     if quality is None or quality.binding < 0 or not np.isfinite(quality.Q):
         return {"tendons": [], "contact_forces": []}
-    tendons, contacts = quality.breakdown(hand.tendons.names, [hand.site_names[k] for k in sites])
-    tendons = tendons[tendons["activation"] > 1e-6]
-    contacts = contacts[contacts["force_N"] > 1e-6]
-    keep = [c for c in ("site", "normal_N", "tangential_N", "force_N", "share") if c in contacts.columns]
+    i = int(quality.binding)
+    names = list(hand.tendons.names)
+    a = np.asarray(quality.activations[i], np.float64)
+    P = (np.asarray(quality.max_forces, np.float64) if quality.max_forces is not None
+         else np.full(len(a), np.nan))
+    if len(names) != len(a):
+        raise QualityLPError(f"breakdown: {len(names)} tendon names for {len(a)} tendons")
+    on = np.flatnonzero(a > 1e-6)
+    on = on[np.argsort(-a[on], kind="stable")]
+    tendons = [{"tendon": names[k], "activation": float(a[k]), "force_N": float(a[k] * P[k]),
+                "max_force_N": float(P[k]), "saturated": bool(a[k] >= 1.0 - SATURATION_TOL)} for k in on]
 
-    def rows(df):
-        return [{k: (v.item() if hasattr(v, "item") else v) for k, v in r.items()} for r in df.to_dict("records")]
-
-    return {"tendons": rows(tendons), "contact_forces": rows(contacts[keep])}
+    f = np.asarray(quality.forces[i], np.float64)
+    site_names = [hand.site_names[k] for k in sites]
+    if len(site_names) != len(f):
+        raise QualityLPError(f"breakdown: {len(site_names)} site names for {len(f)} contacts")
+    mag = np.linalg.norm(f, axis=1)
+    nu = (quality.push_directions if quality.push_directions is not None else np.full((len(f), 3), np.nan))
+    fn = np.sum(f * nu, axis=1)
+    ft = np.linalg.norm(f - fn[:, None] * nu, axis=1)
+    total = mag.sum()
+    share = mag / total if total > 0 else np.zeros(len(f))
+    on = np.flatnonzero(mag > 1e-6)
+    on = on[np.argsort(-mag[on], kind="stable")]
+    contacts = [{"site": site_names[k], "normal_N": float(fn[k]), "tangential_N": float(ft[k]),
+                 "force_N": float(mag[k]), "share": float(share[k])} for k in on]
+    return {"tendons": tendons, "contact_forces": contacts}
 
 
 @dataclass

@@ -162,7 +162,11 @@ class QueryShape:
         x = np.asarray(x, np.float64).reshape(-1, 3)
         if exact:
             return np.asarray(self.surface.signed_distance(x), np.float64)
-        return np.asarray(self.field.signed_distance(x, distance_upper_bound=self.field_reach), np.float64)
+        field = self.field
+        # threads only for big batches: the pruning's few thousand open points spent most of their time
+        # starting and joining threads (the field is this shape's own, so setting its workers is safe)
+        field.workers = _workers(len(x))
+        return np.asarray(field.signed_distance(x, distance_upper_bound=self.field_reach), np.float64)
 
     @property
     def whole_normals(self) -> np.ndarray:
