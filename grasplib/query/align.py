@@ -128,6 +128,29 @@ def _smallest(key: np.ndarray, tie: np.ndarray, k: int) -> np.ndarray:
     return np.sort(np.concatenate([below, at]))
 
 
+#: slack on the cosines of :func:`_gamma_prefilter` (rounding of unit normals and of the cosine bounds)
+_COS_SLACK = 1e-6
+
+
+def _gamma_prefilter(pq: np.ndarray, nq: np.ndarray, gammas: np.ndarray, eps: float) -> np.ndarray:
+    """(h,) bool, False only for triangles certainly failing ``|γ − gammas| <= eps`` at some vertex.
+
+    ``pq, nq`` (h, 3, 3) vertices and unit normals; ``gammas`` (3,) the pose's angles (rad). The angle γ
+    between a unit normal and the triangle normal N lies in ``[g − eps, g + eps]`` exactly when its cosine
+    ``n·N/|N|`` lies in ``[cos(min(g + eps, π)), cos(max(g − eps, 0))]``; the bounds are widened by
+    :data:`_COS_SLACK`, and a degenerate triangle (N = 0) passes, so that the exact test decides.
+    """
+    N = np.cross(pq[:, 1] - pq[:, 0], pq[:, 2] - pq[:, 0])  # (h, 3)
+    nN = np.einsum("hvk,hk->hv", nq, N)
+    lenN = np.sqrt(np.einsum("hk,hk->h", N, N))
+    c_lo = np.cos(np.minimum(gammas + eps, np.pi)) - _COS_SLACK
+    c_hi = np.cos(np.maximum(gammas - eps, 0.0)) + _COS_SLACK
+    # compare n·N with the bounds scaled by |N| (no division: N = 0 passes since 0 is within the bounds
+    # scaled by 0)
+    ok = (nN >= c_lo * lenN[:, None]) & (nN <= c_hi * lenN[:, None])
+    return ok.all(axis=1)
+
+
 def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, rng: np.random.Generator,
                max_pairs: int | None = None, method: str = "grid") -> AlignmentResult:
     """Transforms carrying one pose's alignment triangle onto the query (see the module docstring).
@@ -229,7 +252,12 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
         de = np.abs(np.linalg.norm(pq[:, [1, 2, 0]] - pq, axis=-1) - pose_edges[p])
         acc = np.all(de <= eps_e, -1) & (tq[:, 2] != tq[:, 0]) & (tq[:, 2] != tq[:, 1])
         tq, first, pq, de = tq[acc], first[acc], pq[acc], de[acc]
-        _, g_q = triangle_descriptor(pq, Nq[tq])
+        nq = Nq[tq]
+        # the angles' test on cosines first (no arctan2; cos is monotone on [0, π], a slack covers the
+        # rounding), then the exact test on the few triangles that pass it: the same verdicts
+        maybe = _gamma_prefilter(pq, nq, pose_gammas[p], eps_a)
+        tq, first, pq, nq, de = tq[maybe], first[maybe], pq[maybe], nq[maybe], de[maybe]
+        _, g_q = triangle_descriptor(pq, nq)
         dg = np.abs(g_q - pose_gammas[p])
         acc = np.all(dg <= eps_a, -1)
         if not acc.any():

@@ -8,7 +8,9 @@ Randomness: one generator (from ``seed``, default ``params.seed``, or passed as 
 independent streams for sampling, alignment and clustering, and each retrieved pose gets its own stream
 keyed by its grasp id, so a pose's alignments do not depend on which other poses were retrieved. The same
 mesh, moved rigidly, with the same seed, draws the same samples (moved), hence the same retrieval and the
-same alignments, moved.
+same alignments, moved. The fast path's threads (the shape's structures built during retrieval, two poses
+aligned and pruned at a time) change no result: the builds are deterministic and the per-pose streams do
+not depend on the order poses are processed in; clustering, which shares one stream, runs in pose order.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import logging
 import math
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +34,9 @@ from .score import score_candidates
 from .shape import QueryShape
 
 log = logging.getLogger(__name__)
+
+#: threads aligning and pruning the retrieved poses on the fast path (the machine has 2 cores)
+POSE_THREADS = 2
 
 
 def _open_snapshot(library):
@@ -196,11 +202,23 @@ class GraspQuery:
 
         # --- retrieve -----------------------------------------------------------------------------
         t = time.perf_counter()
+        # the fast path builds the alignment's and pruning's structures in a second thread meanwhile (they
+        # depend only on the shape, so the results are the same; their build time moves into "retrieve")
+        prep = None
+        if self.fast:
+            prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-prepare")
+            prepared = prep.submit(shape.prepare, P)
         n_top = int(P.top_poses)
         # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
         exhaustive = self.index.n_poses < P.prefilter_min_poses
-        ranking = self.index.score(shape.query_features, top=None if exhaustive else n_top,
-                                   prefilter=not exhaustive and self.index.has_prefilter)
+        try:
+            ranking = self.index.score(shape.query_features, top=None if exhaustive else n_top,
+                                       prefilter=not exhaustive and self.index.has_prefilter)
+        finally:
+            if prep is not None:
+                prep.shutdown(wait=True)  # the shape is the main thread's again
+        if prep is not None:
+            prepared.result()  # re-raises an error of the builds
         timings["retrieve"] = time.perf_counter() - t
         poses = []
         for r, row in enumerate(ranking.itertuples(index=False)):
@@ -214,24 +232,42 @@ class GraspQuery:
         timings.update(align=0.0, prune=0.0, cluster=0.0)
         reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
         n_transforms = 0
-        for p in kept:
+        hands = {pid: self.hand(self.snapshot.grasps[pid].hand_id) for pid in (p.grasp_id for p in kept)}
+
+        def align_and_prune(p):
             g = self.snapshot.grasps[p.grasp_id]
-            hand = self.hand(g.hand_id)
             prng = np.random.default_rng([align_key, zlib.crc32(p.grasp_id.encode())])
             t = time.perf_counter()
             al = align_pose(g.contact_points[g.triangle], g.contact_normals[g.triangle], shape, P, prng,
                             max_pairs=self.max_pairs, method="grid" if self.fast else "tree")
-            timings["align"] += time.perf_counter() - t
-            p.alignment = al.stats
-            n_transforms += al.n
+            t_al = time.perf_counter() - t
             t = time.perf_counter()
-            axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose), P.prune_axis_spacing)
+            axis, radius = capsule_samples(*hands[p.grasp_id].capsules(g.joint_angles, g.wrist_pose),
+                                           P.prune_axis_spacing)
             # contacts off the alignment triangle first: the triangle's lie on the query by construction,
             # so the others decide most transforms (the test is on all of them: the order changes no verdict)
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
-            timings["prune"] += time.perf_counter() - t
+            return g, al, pr, t_al, time.perf_counter() - t
+
+        t = time.perf_counter()
+        if self.fast and len(kept) > 1:
+            # poses in 2 threads (numpy and the tree searches release the GIL): each pose has its own
+            # generator and the shape is read-only once prepared, so the results are those of a loop; the
+            # clustering (one shared generator) stays in pose order below
+            with ThreadPoolExecutor(max_workers=POSE_THREADS, thread_name_prefix="grasplib-pose") as ex:
+                done = list(ex.map(align_and_prune, kept))
+        else:
+            done = [align_and_prune(p) for p in kept]
+        wall = time.perf_counter() - t
+        busy = sum(d[3] + d[4] for d in done)
+        scale = wall / busy if busy > 0 else 1.0  # overlapping stage times shared out in proportion: the
+        timings["align"] = scale * sum(d[3] for d in done)  # stages still sum to the wall time
+        timings["prune"] = scale * sum(d[4] for d in done)
+        for p, (g, al, pr, _, _) in zip(kept, done):
+            p.alignment = al.stats
+            n_transforms += al.n
             p.pruned = pr.removed
             T = al.transforms[pr.keep]
             p.survivors = len(T)

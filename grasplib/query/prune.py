@@ -24,7 +24,9 @@ penetrate too deep, one certainly inside and deeper than ``penetration − radiu
 verdicts are those of the measurement (the bounds never err), except that a point more than
 ``params.field_reach`` deep counts as penetrating where the field alone would have
 missed it. The signed bounds need a closed mesh (their side comes from a flood fill); on an open mesh only
-the contact bound is used. ``method="field"`` measures everything (the reference the fast path is tested
+the contact bound is used. The penetration bounds are taken first on every ``BOUNDS_STRIDE``-th point: the
+transforms those already put certainly too deep need no more (the verdicts are the same; such a transform's
+depth is a smaller lower bound, still above the limit). ``method="field"`` measures everything (the reference the fast path is tested
 against).
 """
 from __future__ import annotations
@@ -38,6 +40,9 @@ log = logging.getLogger(__name__)
 
 #: Pruning tests in the order they run (keys of PruneResult.removed).
 TESTS = ("contact_distance", "contact_angle", "penetration")
+
+#: the fast penetration test's first pass bounds every this many skin points (see penetration_depth)
+BOUNDS_STRIDE = 4
 
 #: pruning methods: "bounds" (certain voxel bounds decide the easy cases first) or "field" (measure all)
 METHODS = ("bounds", "field")
@@ -118,12 +123,23 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
     if bounds is None:
         return _measured_depth(shape, x, off, params, band)
     limit = params.penetration
-    lo, hi = bounds.sd_interval(x)  # (n, k)
+    depth = np.empty(n)
+    # early exit: every BOUNDS_STRIDE-th point first; the transforms those certainly put too deep (most of
+    # the pruned ones: a sunk capsule has several deep axis points) need no more bounds. Their depth is the
+    # lower bound found (> limit), as for any transform the bounds remove
+    sub_cols = np.arange(0, k, BOUNDS_STRIDE)
+    _, hi1 = bounds.sd_interval(x[:, sub_cols])
+    lo1 = np.maximum(0.0, off[sub_cols] - hi1).max(axis=1)
+    bad1 = lo1 > limit
+    depth[bad1] = lo1[bad1]
+    rest = np.flatnonzero(~bad1)
+    x = x[rest]
+    lo, hi = bounds.sd_interval(x)  # (r, k)
     depth_hi = np.maximum(0.0, off - lo)  # deepest each point can be
     depth_lo = np.maximum(0.0, off - hi)  # shallowest it can be
     bad = depth_lo.max(axis=1) > limit
     open_pt = (depth_hi > limit) & ~bad[:, None]
-    depth = np.where(bad, depth_lo.max(axis=1), depth_hi.max(axis=1))
+    depth_rest = np.where(bad, depth_lo.max(axis=1), depth_hi.max(axis=1))
     rows = np.flatnonzero(open_pt.any(axis=1))
     if len(rows):
         # measure only the open points; the others are certainly within the limit
@@ -143,7 +159,8 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
             np.maximum.at(d_row, r_idx[in_unsure], d_pt[in_unsure])
         # measured points decide; the unmeasured ones are within the limit (report the larger value)
         closed_hi = np.where(sub, 0.0, depth_hi[rows]).max(axis=1)
-        depth[rows] = np.where(d_row > limit, d_row, np.maximum(closed_hi, d_row))
+        depth_rest[rows] = np.where(d_row > limit, d_row, np.maximum(closed_hi, d_row))
+    depth[rest] = depth_rest
     return depth
 
 

@@ -134,6 +134,23 @@ class QueryShape:
             self._closed = bool(self.mesh is not None and self.mesh.is_watertight)
         return self._closed
 
+    def prepare(self, params) -> None:
+        """Build now the structures the fast path's alignment and pruning use (otherwise built on first use):
+        the exact surface query, its certain bounds, the third points' sample grid, the approximate field and
+        the contact tests' point tree.
+
+        The pipeline calls it in a second thread while the retrieval runs (the builds are numpy, scipy and
+        tree code that mostly release the GIL: ~100 ms of a query overlap on the machine's 2 cores). Nothing
+        else may touch this shape until it returns.
+        """
+        if self.mesh is not None:
+            _ = self.bounds, self.closed
+        if self.n_points:
+            self.sample_grid(params.align_grid_cell, params.eps_edge)
+            _ = self.field
+            if self.whole_points is None:  # the contact tests' tree (the field's otherwise)
+                _ = self.point_tree
+
     @classmethod
     def from_mesh(cls, mesh, params, rng: np.random.Generator, face_mask=None) -> "QueryShape":
         """Sample a query mesh (or the region ``face_mask`` of it) as the index samples its objects.
