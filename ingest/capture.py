@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from grasplib.errors import CaptureError
+from grasplib.geometry import matrix_to_quat, quat_to_matrix
 
-from .checks import (ANGLE_UNITS, LENGTH_UNITS, angle_scale, check_keys, length_scale, matrix_to_quat,
-                     parse_pose, quat_to_matrix, rigid, suggest)
+from .checks import ANGLE_UNITS, LENGTH_UNITS, angle_scale, check_keys, length_scale, parse_pose, rigid, suggest
 
 log = logging.getLogger(__name__)
 

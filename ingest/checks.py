@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from grasplib.geometry import invert_rigid, matrix_to_quat, pose_matrix, quat_to_matrix  # noqa: F401
+from grasplib.geometry import pose_matrix, quat_to_matrix
 
 #: metres per unit of each accepted length unit
 LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}

@@ -47,10 +47,11 @@ import numpy as np
 
 from grasplib import _toml as tomllib
 from grasplib.errors import CaptureError
+from grasplib.geometry import matrix_to_quat
 
 from .bvh import Bvh
 from .capture import Capture
-from .checks import LENGTH_UNITS, as_vector, check_keys, length_scale, matrix_to_quat, parse_pose, suggest
+from .checks import LENGTH_UNITS, as_vector, check_keys, length_scale, parse_pose, suggest
 
 log = logging.getLogger(__name__)
 

@@ -24,12 +24,12 @@ import pandas as pd
 from tqdm import tqdm
 
 from grasplib.errors import CaptureError, GrasplibError, LibraryError, ManifestError
+from grasplib.geometry import invert_rigid
 from grasplib.params import DEFAULT, Params
 from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance
 
 from .bvh import read_bvh
 from .capture import Capture, read_capture_csv, read_capture_json
-from .checks import invert_rigid
 from .contacts import auto_contacts, choose_triangle, manual_contacts
 from .manifest import GraspEntry, Manifest, manifest_from_dict, read_manifest
 from .mapping import apply_mapping, hand_joint_axes, read_mapping, residual_notes

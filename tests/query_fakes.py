@@ -2,6 +2,10 @@
 from __future__ import annotations
 
 import numpy as np
+import trimesh
+
+from grasplib.query.align import _edge_feature
+from grasplib.query.shape import QueryShape
 
 
 class LinearHand:
@@ -20,3 +24,14 @@ class LinearHand:
     def site_jacobian(self, q, wrist=None, sites=None):
         A = self.A if sites is None else self.A[np.asarray(sites)]
         return np.broadcast_to(A, q.shape[:-1] + A.shape).copy()
+
+
+def sampled_shape(mesh, rng, density=100e4, feat_density=1000e4) -> QueryShape:
+    """A QueryShape of ``mesh`` from trimesh's own surface sampling (independent of grasplib.sampling)."""
+    n = int(mesh.area * density)
+    pts, fi = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(1 << 30)))
+    nrm = mesh.face_normals[fi]
+    pairs = rng.integers(0, n, (int(mesh.area * feat_density), 2))
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    feats = _edge_feature(pts[pairs[:, 0]], nrm[pairs[:, 0]], pts[pairs[:, 1]], nrm[pairs[:, 1]], 0.01)
+    return QueryShape(pts, nrm, feats, pairs, mesh=mesh)

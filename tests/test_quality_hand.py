@@ -12,7 +12,7 @@ from scipy.optimize import linprog
 
 from grasplib.params import DEFAULT
 from grasplib.quality import QualityLP, grasp_quality
-from grasplib.tasks import Task, builtin_task
+from grasplib.tasks import builtin_task
 
 hand_mod = pytest.importorskip("grasplib.hand")
 

@@ -8,23 +8,16 @@ import trimesh
 from grasplib.geometry import random_rigid, random_rotation
 from grasplib.params import Params
 from grasplib.proximity import DistanceBounds, SurfaceQuery
-from grasplib.query.align import _edge_feature, _smallest
+from grasplib.query.align import _smallest
 from grasplib.query.cluster import _kmeans, cluster_transforms
 from grasplib.query.prune import capsule_samples, penetration_depth, prune_transforms
 from grasplib.query.refine import refine
 from grasplib.query.score import capsule_depth
-from grasplib.query.shape import QueryShape
-from tests.query_fakes import LinearHand
+from tests.query_fakes import LinearHand, sampled_shape
 
 
 def _shape(mesh, rng, density=100e4, feat_density=300e4):
-    n = int(mesh.area * density)
-    pts, fi = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(1 << 30)))
-    nrm = mesh.face_normals[fi]
-    pairs = rng.integers(0, n, (int(mesh.area * feat_density), 2))
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    feats = _edge_feature(pts[pairs[:, 0]], nrm[pairs[:, 0]], pts[pairs[:, 1]], nrm[pairs[:, 1]], 0.01)
-    return QueryShape(pts, nrm, feats, pairs, mesh=mesh)
+    return sampled_shape(mesh, rng, density, feat_density)
 
 
 @pytest.fixture(scope="module")

@@ -12,18 +12,11 @@ from grasplib.query.cluster import cluster_transforms, krzanowski_lai
 from grasplib.query.prune import prune_transforms
 from grasplib.query.refine import dls_step, joint_window, refine
 from grasplib.query.shape import QueryShape
-from tests.query_fakes import LinearHand
+from tests.query_fakes import LinearHand, sampled_shape
 
 
 def _box_shape(rng, extents=(0.10, 0.06, 0.04), density=100e4, feat_density=1000e4):
-    mesh = trimesh.creation.box(extents=extents)
-    n = int(mesh.area * density)
-    pts, fi = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(1 << 30)))
-    nrm = mesh.face_normals[fi]
-    pairs = rng.integers(0, n, (int(mesh.area * feat_density), 2))
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    feats = _edge_feature(pts[pairs[:, 0]], nrm[pairs[:, 0]], pts[pairs[:, 1]], nrm[pairs[:, 1]], 0.01)
-    return QueryShape(pts, nrm, feats, pairs, mesh=mesh)
+    return sampled_shape(trimesh.creation.box(extents=extents), rng, density, feat_density)
 
 
 def _inverse_apply(T, p, n):
