@@ -23,3 +23,11 @@ def ycb_dir() -> Path:
     if not (YCB / "objects.csv").is_file():
         pytest.skip(f"YCB scans not found at {YCB} (set GRASPLIB_SHARED to the folder holding datasets/ycb)")
     return YCB
+
+
+@pytest.fixture(scope="session")
+def hand():
+    """The default hand model (read once per test session)."""
+    from grasplib.hand import load_hand
+
+    return load_hand("default")

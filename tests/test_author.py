@@ -7,15 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from grasplib.hand import load_hand
 from grasplib.proximity import SurfaceQuery
 from ingest.author import (MAX_PENETRATION, AuthorError, AuthorSettings, author_grasp, hand_orientation,
                            write_authored_capture)
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return load_hand("default")
 
 
 @pytest.fixture(scope="module")

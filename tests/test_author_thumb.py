@@ -7,16 +7,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from grasplib.hand import load_hand
 from grasplib.params import DEFAULT
 from ingest.author import POSTURES, AuthorSettings, ObjectDistance, author_grasp
 
 C20, S20 = np.cos(np.radians(20)), np.sin(np.radians(20))
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return load_hand("default")
 
 
 @pytest.fixture(scope="module")

@@ -11,11 +11,6 @@ from grasplib.geometry import quat_to_matrix, random_rigid
 from grasplib.hand import DOF_NAMES, FINGERS, HandModel, load_hand
 
 
-@pytest.fixture(scope="module")
-def hand():
-    return load_hand("default")
-
-
 def random_q(hand, rng, n=None):
     lo, hi = hand.limits.T
     size = (hand.n_dof,) if n is None else (n, hand.n_dof)

@@ -5,14 +5,8 @@ import numpy as np
 import pytest
 
 from grasplib.geometry import pose_matrix
-from grasplib.hand import load_hand
 from grasplib.render import (capsule_polygons, export_glb, export_grasp_glb, hand_mesh, render_grasp_png,
                              simplify_mesh)
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return load_hand("default")
 
 
 def _seg_dist(p, a, b):
