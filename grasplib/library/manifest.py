@@ -134,8 +134,8 @@ def read_manifest(root, allow_older: bool = True) -> Manifest:
     return parse_manifest(text, path, allow_older=allow_older)
 
 
-def fsync_dir(path) -> None:
-    """fsync a directory so a rename inside it is durable."""
+def fsync_path(path) -> None:
+    """fsync a closed file (its data) or a directory (so a rename inside it is durable)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -158,7 +158,7 @@ def atomic_write(path, data: bytes, checkpoint=None) -> None:
     os.replace(tmp, path)
     if checkpoint:
         checkpoint("manifest:replaced")
-    fsync_dir(path.parent)
+    fsync_path(path.parent)
 
 
 def write_manifest(root, m: Manifest, checkpoint=None) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import LibraryError, SchemaError
 from .columns import n_rows
+from .manifest import fsync_path
 from .schema import SCHEMA_VERSION, SEGMENT_FORMAT, TABLES
 
 log = logging.getLogger(__name__)
@@ -22,15 +23,6 @@ log = logging.getLogger(__name__)
 _STR = h5py.string_dtype("utf-8")
 _COLUMNS = {(kind, c.name): c for kind, cols in TABLES.items() for c in cols}
 _NP_DTYPES = {c.dtype: np.dtype(c.dtype) for cols in TABLES.values() for c in cols if c.dtype not in ("id", "str")}
-
-
-def fsync_file(path) -> None:
-    """Flush a closed file's data to disk."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _to_h5(col, a):
@@ -65,7 +57,7 @@ def write_tables(path, tables: dict[str, dict], fmt: str = SEGMENT_FORMAT) -> No
                     g.create_dataset(col.name, data=data[0], dtype=data[1])
                 else:
                     g.create_dataset(col.name, data=data)
-    fsync_file(path)
+    fsync_path(path)
 
 
 class SegmentFile:

@@ -19,9 +19,9 @@ from ..errors import LibraryError, RecordError
 from ..records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance, content_id
 from . import columns as C
 from .lock import WriterLock
-from .manifest import INDEX_NAME_RE, Manifest, fsync_dir, write_manifest
+from .manifest import INDEX_NAME_RE, Manifest, fsync_path, write_manifest
 from .schema import INDEX_DIR, INDEX_FORMAT, LOCK_NAME, MANIFEST_NAME, SCHEMA_VERSION, SEGMENT_DIR, TABLES
-from .segment import fsync_file, write_tables
+from .segment import write_tables
 from .snapshot import Snapshot, _open_snapshot
 
 log = logging.getLogger(__name__)
@@ -82,7 +82,7 @@ def _write_index_file(path, arrays: dict[str, np.ndarray]) -> None:
                 f.create_dataset(key, data=a.astype(object), dtype=h5py.string_dtype("utf-8"))
             else:
                 f.create_dataset(key, data=a)
-    fsync_file(path)
+    fsync_path(path)
 
 
 # --- the writer ----------------------------------------------------------------------------------------
@@ -462,7 +462,7 @@ class Writer:
                 m.indices[name] = {"file": rel, "meta": meta}
         self._indices.clear()
         if index_changes:
-            fsync_dir(root / INDEX_DIR)
+            fsync_path(root / INDEX_DIR)
         if self._deleted or self._undeleted:
             tomb = [t for t in m.tombstones if t not in self._undeleted]
             m.tombstones = tomb + [d for d in self._deleted if d not in set(tomb)]
@@ -494,7 +494,7 @@ class Writer:
             raise
         os.replace(tmp, final)
         _checkpoint(f"{what}:published")
-        fsync_dir(final.parent)
+        fsync_path(final.parent)
 
     def _delete_obsolete(self, rels: list[str]) -> None:
         for rel in rels:
