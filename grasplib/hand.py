@@ -131,8 +131,11 @@ class HandModel:
 
         dofs = d["dofs"]
         self.dof_names = tuple(x["name"] for x in dofs)
-        if self.dof_names != DOF_NAMES:
+        # an imported hand (grasplib.hands) names its own DOF: ``"dof_convention": "mjcf"``
+        if self.dof_names != DOF_NAMES and d.get("dof_convention", "grasplib") == "grasplib":
             self._fail(f"DOF names/order differ from the grasplib convention: {self.dof_names}")
+        if len(set(self.dof_names)) != len(self.dof_names):
+            self._fail("DOF names are not unique")
         self.n_dof = len(self.dof_names)
         self._limits = np.array([x["limits"] for x in dofs], np.float64)
         if self._limits.shape != (self.n_dof, 2) or np.any(self._limits[:, 0] > self._limits[:, 1]):
@@ -351,7 +354,22 @@ class HandModel:
         spec = self._def.get("tendons")
         if not spec:
             self._fail("definition has no 'tendons' entry")
+        if spec.get("kind") == "mujoco":  # posture-dependent moment arms (imported hand): at the zero pose
+            return self.tendons_at(self.zero_pose)
         return load_tendons(spec, self.dof_names)
+
+    def tendons_at(self, q):
+        """The :class:`~grasplib.tendons.TendonModel` at posture ``q`` (n_dof,) rad.
+
+        Table III moment arms are constant, so for such a hand this is :attr:`tendons`; an imported hand's
+        (``tendons.kind = "mujoco"``) are computed by MuJoCo at ``q`` (:mod:`grasplib.hands.mujoco_tendons`).
+        """
+        spec = self._def.get("tendons") or {}
+        if spec.get("kind") != "mujoco":
+            return self.tendons
+        from .hands.mujoco_tendons import tendon_model_at
+
+        return tendon_model_at(self, spec, q)
 
     def __eq__(self, other) -> bool:
         return isinstance(other, HandModel) and self._def == other._def

@@ -103,6 +103,15 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
+    # --- other hands (MJCF import, retargeting: grasplib/hands) ---
+    hand_import_skin_spacing: float = 0.9 * CM  #: m: skin sample spacing on an imported hand's capsules
+    hand_import_site_proximal: float = 1 / 3  #: a phalanx's site _1 at this fraction of its capsule (0 = proximal)
+    hand_import_site_distal: float = 2 / 3  #: ... and its site _2 at this fraction
+    retarget_max_iter: int = 100  #: damped Gauss-Newton steps of contact-point IK at most
+    retarget_damping: float = 1e-6  #: m^2: Levenberg-Marquardt damping of the retargeting IK's normal equations
+    retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
+    retarget_restarts: int = 8  #: seeded starting postures (plus the zero pose) tried per retargeted grasp
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def replace(self, **changes) -> "Params":
