@@ -1,0 +1,299 @@
+"""Retargeting: a grasp of one hand mapped onto another hand by contact-point IK with the target's sites.
+
+1. **Site correspondence** from the hands' topology, so it works between hands that name nothing alike
+   (the default hand and an imported MJCF): a *digit* is the chain of jointed segments from the first one
+   below the palm to its tip; the **thumb** is the digit whose base lies farthest from the other digits'
+   bases; the other digits are ordered by their base's distance to the thumb's (index first). A site on
+   digit ``d``, segment ``k`` of it, at fraction ``s`` along it maps to the target's site on digit ``d``,
+   segment ``k``, nearest in ``s``; a palm site maps to the target palm site whose nearest digit base is the
+   same digit (nearest in distance to it). Two source contacts that land on one target site keep the first.
+2. **IK**: the target's wrist (6 DOF) and joint angles (within limits) minimise ``Σ |p_site − c|²`` over the
+   mapped contacts ``c`` (the source's contact points), by damped Gauss-Newton (Levenberg-Marquardt with
+   projection onto the limits), from the wrist that best fits (Kabsch) the sites at each starting posture:
+   the zero pose, mid-range and ``Params.retarget_restarts`` seeded random postures; the best is kept.
+3. **The record**: the target grasp's contacts are the object's closest surface points to the target sites,
+   its normals the object's there; its triangle the mapped source triangle (or the largest-area triple when
+   that is degenerate); its provenance the source's with ``capture_system = "grasplib-retarget"`` and labels
+   ``retarget_of:<source id>``, ``retarget_rms_m:<value>``, ``retarget_max_m:<value>``.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import DEFAULT, Params
+from .errors import RetargetError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["site_correspondence", "retarget_grasp", "RetargetResult", "hand_digits"]
+
+
+def hand_digits(hand) -> dict:
+    """Topology of a hand: ``{"digits": [[segment, ...] thumb first, then the fingers from the thumb side],
+    "site_role": {site: (digit, segment rank, place 0..1 along it) or ("palm", u, v)}}`` (palm coordinates:
+    u across the finger bases, in units of their spread; v from the palm origin toward them, in units of
+    that distance).
+    """
+    S = hand.n_segments
+    parent = hand.segment_parent
+    moves = np.zeros(S, bool)
+    moves[np.asarray(hand.dof_segment)] = True
+    fixed = np.zeros(S, bool)
+    fixed[0] = True
+    for g in range(1, S):
+        fixed[g] = fixed[parent[g]] and not moves[g]
+    children = [[] for _ in range(S)]
+    for g in range(1, S):
+        children[parent[g]].append(g)
+    bases = [g for g in range(1, S) if moves[g] and fixed[parent[g]]]
+    chains = []
+    for b in bases:
+        chain, g = [b], b
+        while True:
+            nxt = [c for c in children[g] if moves[c]] or children[g]
+            if not nxt:
+                break
+            # follow the longest sub-chain (a digit has one)
+            g = max(nxt, key=lambda c: _depth(children, c))
+            chain.append(g)
+        chains.append(chain)
+    if len(chains) < 2:
+        raise RetargetError(f"hand {hand.name!r} has {len(chains)} digit(s): retargeting needs a thumb and a "
+                            f"finger")
+    T0 = hand.segment_frames(hand.zero_pose)
+    base_pos = np.array([T0[c[0], :3, 3] for c in chains])
+    far = [np.linalg.norm(base_pos[i] - np.delete(base_pos, i, axis=0).mean(axis=0)) for i in range(len(chains))]
+    thumb = int(np.argmax(far))
+    rest = [i for i in range(len(chains)) if i != thumb]
+    # the fingers in a row along their bases' principal axis, starting at the end nearer the thumb
+    fb = base_pos[rest]
+    centre = fb.mean(axis=0)
+    if len(rest) > 1:
+        e_u = np.linalg.svd(fb - centre)[2][0]
+        if (base_pos[thumb] - centre) @ e_u < 0:
+            e_u = -e_u
+        rest.sort(key=lambda i: -float((base_pos[i] - centre) @ e_u))
+        spread = float(np.ptp((fb - centre) @ e_u))
+    else:
+        e_u, spread = np.zeros(3), 1.0
+    order = [thumb] + rest
+    chains = [chains[i] for i in order]
+    base_pos = base_pos[order]
+    # palm coordinates: u across the finger bases (thumb side +), v from the palm origin toward them
+    wrist_to_bases = centre - T0[0, :3, 3]
+    reach = float(np.linalg.norm(wrist_to_bases))
+    e_v = wrist_to_bases / max(reach, 1e-12)
+    seg_role = {g: (d, k) for d, ch in enumerate(chains) for k, g in enumerate(ch)}
+    sp, _ = hand.sites(hand.zero_pose)
+    ca, cb, cr = hand.capsules(hand.zero_pose)
+    role = {}
+    for i in range(hand.n_sites):
+        g = int(hand.site_segment[i])
+        if g in seg_role:
+            d, k = seg_role[g]
+            a = T0[g, :3, 3]
+            if k + 1 < len(chains[d]):  # the bone ends at the next joint
+                v = T0[chains[d][k + 1], :3, 3] - a
+            else:  # the tip: at the far end of its skin
+                mine = np.flatnonzero(hand.capsule_segment == g)
+                ends = np.concatenate([ca[mine], cb[mine]])
+                far = int(np.argmax(np.linalg.norm(ends - a, axis=1)))
+                v = ends[far] - a
+                v = v * (1 + cr[mine][far % len(mine)] / max(np.linalg.norm(v), 1e-12))
+            s = float((sp[i] - a) @ v / max(v @ v, 1e-18))
+            role[i] = (d, k, s)
+        else:
+            x = sp[i] - centre
+            role[i] = ("palm", float(x @ e_u) / max(spread, 1e-12),
+                       float((sp[i] - T0[0, :3, 3]) @ e_v) / max(reach, 1e-12))
+    # within a segment, a site's place is its rank by fraction (0 proximal .. 1 distal): hands place their
+    # sites differently along a phalanx, but in the same order
+    by_seg: dict = {}
+    for i, r in role.items():
+        if r[0] != "palm":
+            by_seg.setdefault((r[0], r[1]), []).append(i)
+    for members in by_seg.values():
+        members.sort(key=lambda i: role[i][2])
+        n = len(members)
+        for rank, i in enumerate(members):
+            d, k, _ = role[i]
+            role[i] = (d, k, rank / (n - 1) if n > 1 else 0.5)
+    return {"digits": chains, "site_role": role}
+
+
+def _depth(children, g) -> int:
+    return 1 + max((_depth(children, c) for c in children[g]), default=0)
+
+
+def site_correspondence(source, target) -> dict:
+    """``{source site index: target site index}`` for every source site that has a counterpart."""
+    rs = hand_digits(source)["site_role"]
+    rt = hand_digits(target)["site_role"]
+    out = {}
+    for i, r in rs.items():
+        if r[0] == "palm":  # nearest in palm coordinates
+            cands = [(np.hypot(t[1] - r[1], t[2] - r[2]), j) for j, t in rt.items() if t[0] == "palm"]
+        else:
+            cands = [(abs(t[2] - r[2]), j) for j, t in rt.items() if t[0] != "palm" and t[0] == r[0]
+                     and t[1] == r[1]]
+            if not cands:  # the target digit is shorter: its last segment
+                same = [t for t in rt.values() if t[0] == r[0]]
+                if same:
+                    kmax = max(t[1] for t in same)
+                    cands = [(abs(t[2] - r[2]), j) for j, t in rt.items() if t[0] == r[0] and t[1] == kmax]
+        if cands:
+            out[i] = min(cands)[1]
+    return out
+
+
+@dataclass
+class RetargetResult:
+    """A retargeted grasp with how well the target hand reaches the source's contacts.
+
+    Attributes
+    ----------
+    record : GraspRecord of the target hand
+    source_sites, target_sites : (m,) int, the contacts used, source and target indices
+    residuals : (m,) m, distance from each target site to its source contact point after IK
+    rms, max : m
+    dropped : source contact sites with no (or a duplicate) counterpart on the target
+    """
+
+    record: object
+    source_sites: np.ndarray
+    target_sites: np.ndarray
+    residuals: np.ndarray
+    rms: float
+    max: float
+    dropped: list
+
+
+def _ik(hand, sites, targets, q0, params: Params):
+    """LM over (wrist rotation vector, wrist translation, q). Returns (q, W, residuals (m,))."""
+    from ..geometry import axis_angle_matrix, kabsch, pose_matrix
+
+    lo, hi = hand.limits[:, 0], hand.limits[:, 1]
+    q = np.clip(q0, lo, hi)
+    p0, _ = hand.sites(q)
+    R, t = kabsch(p0[sites], targets)
+    W = pose_matrix(t, R)
+    lam = float(params.retarget_damping)
+
+    def resid(q, W):
+        p, _ = hand.sites(q, W)
+        return p[sites] - targets
+
+    r = resid(q, W)
+    cost = float((r * r).sum())
+    n = hand.n_dof
+    for _ in range(int(params.retarget_max_iter)):
+        p, _ = hand.sites(q, W)
+        J = np.zeros((len(sites), 3, 6 + n))
+        pw = p[sites] - W[:3, 3]
+        # left perturbation of the wrist: dp = dθ × (p − t) + dt
+        J[:, 0, 1], J[:, 0, 2] = pw[:, 2], -pw[:, 1]
+        J[:, 1, 0], J[:, 1, 2] = -pw[:, 2], pw[:, 0]
+        J[:, 2, 0], J[:, 2, 1] = pw[:, 1], -pw[:, 0]
+        J[:, :, 3:6] = np.eye(3)
+        J[:, :, 6:] = hand.site_jacobian(q, W, sites=sites)
+        A = J.reshape(-1, 6 + n)
+        b = -r.reshape(-1)
+        H = A.T @ A
+        g = A.T @ b
+        improved = False
+        for _try in range(8):
+            step = np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-9)) + 1e-12 * np.eye(6 + n), g)
+            th = step[:3]
+            ang = float(np.linalg.norm(th))
+            dR = axis_angle_matrix(th / ang, ang) if ang > 0 else np.eye(3)
+            W1 = W.copy()
+            W1[:3, :3] = dR @ W[:3, :3]
+            W1[:3, 3] = W[:3, 3] + step[3:6]
+            q1 = np.clip(q + step[6:], lo, hi)
+            r1 = resid(q1, W1)
+            c1 = float((r1 * r1).sum())
+            if c1 < cost:
+                improved = True
+                gain = np.sqrt(cost / len(sites)) - np.sqrt(c1 / len(sites))
+                q, W, r, cost = q1, W1, r1, c1
+                lam = max(lam / 3, 1e-12)
+                break
+            lam *= 4
+        if not improved or gain < params.retarget_tol:
+            break
+    return q, W, np.linalg.norm(r, axis=1)
+
+
+def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str, params: Params = DEFAULT,
+                   rng: np.random.Generator | None = None, surface=None) -> RetargetResult:
+    """Map ``grasp`` (a GraspRecord of hand ``source``) onto hand ``target`` (see the module docstring).
+
+    Parameters
+    ----------
+    grasp : GraspRecord
+    source, target : HandModel
+    object_record : the grasp's ObjectRecord (for the target contacts on its surface)
+    target_hand_id : the library id of the target hand record (the new record's ``hand_id``)
+    rng : starting postures (default: seeded from the grasp id, so a retarget is reproducible)
+    surface : an optional prebuilt SurfaceQuery of the object
+    """
+    from ..mesh import mesh_from_record
+    from ..proximity import SurfaceQuery
+    from ..records import GraspRecord, Provenance, triangle_is_degenerate
+
+    corr = site_correspondence(source, target)
+    src_sites = np.asarray(grasp.contact_sites, np.int64)
+    used_src, used_tgt, targets, dropped = [], [], [], []
+    for k, s in enumerate(src_sites):
+        t = corr.get(int(s))
+        if t is None or t in used_tgt:
+            dropped.append(source.site_names[s])
+            continue
+        used_src.append(k)
+        used_tgt.append(t)
+        targets.append(grasp.contact_points[k])
+    if len(used_tgt) < 3:
+        raise RetargetError(f"grasp {grasp.id}: only {len(used_tgt)} of its contacts have a counterpart on hand "
+                            f"{target.name!r} (need 3)", record=grasp.id)
+    sites = np.array(used_tgt, np.int64)
+    targets = np.asarray(targets, np.float64)
+    if rng is None:
+        rng = np.random.default_rng(int(grasp.id, 16) & 0xFFFFFFFF)
+    lo, hi = target.limits[:, 0], target.limits[:, 1]
+    starts = [np.clip(np.zeros(target.n_dof), lo, hi), 0.5 * (lo + hi)]
+    starts += list(rng.uniform(lo, hi, size=(int(params.retarget_restarts), target.n_dof)))
+    best = None
+    for q0 in starts:
+        q, W, res = _ik(target, sites, targets, q0, params)
+        if best is None or float(np.sqrt(np.mean(res ** 2))) < best[3]:
+            best = (q, W, res, float(np.sqrt(np.mean(res ** 2))))
+    q, W, res, rms = best
+    # the record's contacts: the object's surface at the target sites
+    surface = surface or SurfaceQuery(mesh_from_record(object_record))
+    p, _ = target.sites(q, W)
+    cp, _, _, cn = surface.closest(p[sites])
+    cn = cn / np.linalg.norm(cn, axis=1, keepdims=True)
+    tri_src = [used_src.index(i) for i in np.asarray(grasp.triangle) if i in used_src]
+    tri = np.array(tri_src, np.int32) if len(tri_src) == 3 else None
+    if tri is None or triangle_is_degenerate(*cp[tri]):
+        from itertools import combinations
+
+        area = [(np.linalg.norm(np.cross(cp[b] - cp[a], cp[c] - cp[a])), (a, b, c))
+                for a, b, c in combinations(range(len(sites)), 3)]
+        tri = np.array(max(area)[1], np.int32)
+    pv = grasp.provenance
+    prov = Provenance(source_file=pv.source_file, capture_system="grasplib-retarget", subject=pv.subject,
+                      date=pv.date, frame=pv.frame,
+                      labels=tuple(pv.labels) + (f"retarget_of:{grasp.id}", f"retarget_rms_m:{rms:.6g}",
+                                                 f"retarget_max_m:{float(res.max()):.6g}"))
+    rec = GraspRecord(hand_id=target_hand_id, object_id=grasp.object_id, joint_angles=q, wrist_pose=W,
+                      contact_sites=sites.astype(np.int32), contact_points=cp, contact_normals=cn, triangle=tri,
+                      region=grasp.region, provenance=prov)
+    rec.validate(target.n_dof, target.n_sites)
+    log.info("retargeted %s onto %s: %d contacts, RMS %.2g m, max %.2g m, dropped %s", grasp.id, target.name,
+             len(sites), rms, float(res.max()), dropped)
+    return RetargetResult(record=rec, source_sites=src_sites[used_src], target_sites=sites, residuals=res,
+                          rms=rms, max=float(res.max()), dropped=dropped)
