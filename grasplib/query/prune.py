@@ -90,7 +90,9 @@ def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: f
     points stand for every skin point on the capsule (the skin samples lie on the capsules).
     """
     length = np.linalg.norm(b - a, axis=-1)
-    n = np.maximum(2, np.ceil(length / spacing).astype(np.int64) + 1)
+    # the tolerance keeps the count of a capsule whose length is a multiple of the spacing the same in every
+    # posture (posed lengths differ by rounding; callers stack the samples of several postures)
+    n = np.maximum(2, np.ceil(length / spacing - 1e-6).astype(np.int64) + 1)
     cap = np.repeat(np.arange(len(a)), n)
     t = np.concatenate([np.linspace(0.0, 1.0, k) for k in n])
     pts = a[cap] + t[:, None] * (b[cap] - a[cap])

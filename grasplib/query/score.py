@@ -97,7 +97,6 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     axis, off = np.stack(axis), off[0]
     depth = capsule_depth(shape, axis, off)
     is_palm = np.asarray(hand.site_is_palm, bool)
-    tendons = hand.tendons
     out = []
     for c in range(C):  # one LP per candidate: HiGHS dominates, the loop is not the cost
         sites = np.flatnonzero(sd[c] <= params.contact_threshold)
@@ -108,6 +107,7 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
                              float(depth[c]), notes))
             continue
         J = hand.site_jacobian(q[c], wrists[c], sites=sites)
+        tendons = hand.tendons_at(q[c])  # moment arms at the refined posture (constant for Table III)
         try:
             res = grasp_quality(closest[c, sites], fnorm[c, sites], J, tendons, task, params, com=com,
                                 is_palm=is_palm[sites], strict=False)
