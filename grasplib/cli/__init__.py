@@ -24,6 +24,7 @@ COMMANDS = (
     "query_cmd",
     "analytics_cmd",
     "hand_cmd",
+    "export_cmd",
 )
 
 

@@ -1,4 +1,5 @@
-"""``grasplib hand``: inspect the hand model (``info``) and draw a pose (``render``)."""
+"""``grasplib hand``: inspect the hand model (``info``), draw a pose (``render``), import a hand from MJCF
+(``import``), write one as MJCF or URDF (``export``) and map grasps onto another hand (``retarget``)."""
 from __future__ import annotations
 
 
@@ -29,6 +30,41 @@ def add_parser(subparsers) -> None:
     r.add_argument("--views", default="front,side", help="comma-separated views (front, side, top, iso, back)")
     r.add_argument("--title", default=None)
     r.set_defaults(run=run_render)
+
+    # --- other hands: MJCF import, MJCF/URDF export, retargeting (grasplib.hands; docs/hands.md) ---
+    im = sub.add_parser("import", help="build a hand from an MJCF (MuJoCo) model",
+                        description="Kinematic tree, joint axes and limits, collision geometry as skin, palmar "
+                                    "contact sites and MuJoCo-computed tendon moment arms, from an MJCF file.")
+    im.add_argument("mjcf", metavar="MODEL.xml", help="MJCF file (its meshes/includes resolved relative to it)")
+    im.add_argument("--root", default=None, metavar="BODY", help="palm body (default: found from the tree)")
+    im.add_argument("--name", default=None, help="hand name (default: the file's stem)")
+    im.add_argument("--out", default=None, metavar="HAND.json", help="write the grasplib-hand definition here")
+    im.add_argument("--library", default=None, metavar="DIR", help="add the hand to this library")
+    im.set_defaults(run=run_import, _parser=im)
+
+    ex = sub.add_parser("export", help="write a hand as MJCF or URDF (for a simulator)",
+                        description="Exact kinematics (body frames = grasplib segment frames), capsule skin, "
+                                    "contact sites; MJCF also carries the tendons as fixed tendons + actuators.")
+    ex.add_argument("--hand", default="default", help="hand name, path to a grasplib-hand JSON, or (with "
+                                                      "--library) a hand id prefix or name in the library")
+    ex.add_argument("--library", default=None, metavar="DIR", help="take the hand from this library")
+    ex.add_argument("--mjcf", default=None, metavar="OUT.xml", help="write MJCF here")
+    ex.add_argument("--urdf", default=None, metavar="OUT.urdf", help="write URDF here")
+    ex.add_argument("--free", action="store_true", help="MJCF: give the palm a free joint (floating hand)")
+    ex.set_defaults(run=run_export, _parser=ex)
+
+    rt = sub.add_parser("retarget", help="map a library's grasps onto another hand (contact-point IK)",
+                        description="Each grasp of another hand is mapped onto --to by inverse kinematics of "
+                                    "the target's contact sites onto the grasp's contacts; the new grasps and "
+                                    "the hand are added in one commit, with the residual per grasp reported.")
+    rt.add_argument("--library", required=True, metavar="DIR")
+    rt.add_argument("--to", required=True, metavar="HAND",
+                    help="target hand: package name, grasplib-hand JSON, or a hand id prefix / name in the library")
+    rt.add_argument("--grasps", default=None, metavar="IDS", help="comma-separated grasp id prefixes (default all)")
+    rt.add_argument("--csv", default=None, metavar="FILE", help="write the residual report here")
+    rt.add_argument("--seed", type=int, default=None, help="seed of the IK's starting postures (default: per grasp)")
+    rt.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rt.set_defaults(run=run_retarget, _parser=rt)
 
 
 def _load_json_arg(text: str):
@@ -129,4 +165,111 @@ def run_render(args) -> int:
     print(f"wrote {out}")
     if args.glb:
         print(f"wrote {export_grasp_glb(args.glb, hand, q, wrist, mesh=mesh, contacts=contacts or None)}")
+    return 0
+
+
+def _resolve_hand(key: str, snap=None):
+    """(HandRecord, HandModel) by a library hand's id prefix or name (when ``snap`` is given and holds it),
+    else by package name or grasplib-hand JSON path (HandError when ambiguous or unknown)."""
+    from ..errors import HandError
+    from ..hand import HandModel, load_hand
+    from ..records import HandRecord
+
+    if snap is not None:
+        hits = [(hid, h) for hid, h in snap.hands.items() if hid.startswith(key) or h.name == key]
+        if len(hits) > 1:
+            raise HandError(f"more than one library hand matches {key!r}: "
+                            f"{', '.join(f'{h.name} ({hid[:8]})' for hid, h in hits)}")
+        if hits:
+            hid, rec = hits[0]
+            return rec, HandModel.from_definition(rec.definition, source=f"library hand {hid}")
+    model = load_hand(key)
+    return HandRecord(name=model.name, definition=model.definition), model
+
+
+def run_import(args) -> int:
+    import json
+
+    from ..hand import HandModel
+    from ..hands.mjcf_import import import_mjcf
+    from ..hands.urdf_export import _write_atomic
+    from ..records import HandRecord
+
+    if not args.out and not args.library:
+        args._parser.error("give --out HAND.json and/or --library DIR")
+    d = import_mjcf(args.mjcf, root=args.root, name=args.name)  # fails before anything is written
+    hand = HandModel.from_definition(d, source=args.mjcf)
+    t = hand.tendons if d.get("tendons") else None
+    print(f"{hand!r}; {t.n_tendons if t else 0} tendons (MuJoCo moment arms)")
+    if args.out:
+        print(f"wrote {_write_atomic(args.out, json.dumps(d, indent=1) + chr(10))}")
+    if args.library:
+        from ..library import Library
+
+        rec = HandRecord(name=hand.name, definition=d)
+        with Library.open(args.library).writer() as w:
+            hid, added = w.add_hand(rec)
+        print(f"hand {hid} {'added to' if added else 'already in'} {args.library}")
+    return 0
+
+
+def run_export(args) -> int:
+    from ..hands.mjcf_export import write_mjcf
+    from ..hands.urdf_export import write_urdf
+
+    if not args.mjcf and not args.urdf:
+        args._parser.error("give --mjcf OUT.xml and/or --urdf OUT.urdf")
+    snap = None
+    if args.library:
+        from ..library import Library
+
+        snap = Library.open(args.library).snapshot()
+    _, hand = _resolve_hand(args.hand, snap)
+    if args.mjcf:
+        print(f"wrote {write_mjcf(hand, args.mjcf, free=args.free)}")
+    if args.urdf:
+        print(f"wrote {write_urdf(hand, args.urdf)}")
+    return 0
+
+
+def run_retarget(args) -> int:
+    import numpy as np
+    import pandas as pd
+    from tqdm import tqdm
+
+    from ..errors import GrasplibError
+    from ..hand import HandModel
+    from ..hands.retarget import retarget_grasp
+    from ..library import Library
+
+    lib = Library.open(args.library)
+    snap = lib.snapshot()
+    rec, target = _resolve_hand(args.to, snap)
+    ids = snap.grasp_ids
+    if args.grasps:
+        keys = [k.strip() for k in args.grasps.split(",") if k.strip()]
+        ids = [g for g in ids if any(g.startswith(k) for k in keys)]
+        if not ids:
+            raise GrasplibError(f"no grasp matches {args.grasps!r}")
+    ids = [g for g in ids if snap.grasps[g].hand_id != rec.id]
+    models, rows, records = {}, [], []
+    for gid in tqdm(ids, desc=f"retarget -> {target.name}", disable=args.no_progress):
+        g = snap.grasps[gid]
+        if g.hand_id not in models:
+            models[g.hand_id] = HandModel.from_definition(snap.hands[g.hand_id].definition)
+        rng = None if args.seed is None else np.random.default_rng([args.seed, int(gid, 16) & 0xFFFFFFFF])
+        r = retarget_grasp(g, models[g.hand_id], target, snap.objects[g.object_id], target_hand_id=rec.id, rng=rng)
+        records.append(r.record)
+        rows.append({"source": gid, "target": r.record.id, "object": snap.objects[g.object_id].name,
+                     "contacts": len(r.target_sites), "rms_mm": 1e3 * r.rms, "max_mm": 1e3 * r.max,
+                     "dropped": " ".join(r.dropped)})
+    with lib.writer() as w:
+        w.add_hand(rec)
+        added = sum(int(w.add_grasp(x)[1]) for x in records)
+    df = pd.DataFrame(rows, columns=["source", "target", "object", "contacts", "rms_mm", "max_mm", "dropped"])
+    print(df.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    if args.csv:
+        df.to_csv(args.csv, index=False)
+        print(f"wrote {args.csv}")
+    print(f"{added} retargeted grasp(s) of hand {target.name!r} added to {args.library}")
     return 0

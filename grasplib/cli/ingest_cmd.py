@@ -42,13 +42,29 @@ def add_parser(subparsers) -> None:
                    help="comma-separated contact site names (default: automatic)")
     q.add_argument("--triangle", metavar="A,B,C", help="three contact site names for the alignment triangle")
     q.add_argument("--label", action="append", default=[], metavar="LABEL", help="a label (repeatable)")
+    x = p.add_argument_group("exported grasps back in (instead of MANIFEST; docs/formats.md)")
+    x.add_argument("--parquet", metavar="DIR", help="a `grasplib export --parquet` folder")
+    x.add_argument("--acronym", nargs="+", default=[], metavar="FILE", help="ACRONYM-layout .h5 files of grasplib")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run, _parser=p)
+
+
+def _run_exported(args) -> int:
+    from grasplib.export.reingest import ingest_exported
+
+    if args.manifest is not None or args.capture is not None:
+        args._parser.error("--parquet/--acronym replace MANIFEST and --capture")
+    counts = ingest_exported(args.library, parquet=args.parquet, acronym=args.acronym, dry_run=args.dry_run)
+    print(("dry run: " if args.dry_run else "") + ", ".join(f"{a} of {n} {k} added" for k, (a, n) in counts.items())
+          + f" -> {args.library}")
+    return 0
 
 
 def run(args) -> int:
     from ingest import ingest_capture, ingest_manifest
 
+    if args.parquet or args.acronym:
+        return _run_exported(args)
     if (args.manifest is None) == (args.capture is None):
         args._parser.error("give a MANIFEST or --capture with --mesh (not both)")
     if args.manifest is not None:

@@ -38,12 +38,21 @@ def _row(d: dict, status: str) -> dict:
 
 
 def write_query_parquet(result, path) -> str:
-    """Write a :class:`~grasplib.query.results.QueryResult` to ``path`` (Parquet); returns the path."""
+    """Write a :class:`~grasplib.query.results.QueryResult`, or its ``to_dict()`` as ``candidates.json`` holds
+    it, to ``path`` (Parquet); returns the path."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    rows = [_row(c.to_dict(), "kept") for c in result.candidates] + \
-           [_row(c.to_dict(), "dropped") for c in result.dropped]
+    if isinstance(result, dict):
+        if result.get("format") != "grasplib-query":
+            raise ExportError(f"not a grasplib query result (format={result.get('format')!r})", path=str(path))
+        kept, dropped = result.get("candidates", []), result.get("dropped", [])
+        meta, reason = result.get("meta", {}), result.get("reason", "")
+    else:
+        kept = [c.to_dict() for c in result.candidates]
+        dropped = [c.to_dict() for c in result.dropped]
+        meta, reason = result.meta, result.reason
+    rows = [_row(c, "kept") for c in kept] + [_row(c, "dropped") for c in dropped]
     f64, s = pa.float64(), pa.string()
     types = {"status": s, "rank": pa.int64(), "grasp_id": s, "object_id": s, "object_name": s,
              "source_region": s, "retrieval_rank": pa.int64(), "Ew": f64, "transform": pa.list_(f64, 16),
@@ -64,8 +73,7 @@ def write_query_parquet(result, path) -> str:
         raise ExportError(f"query table writer does not know Candidate field(s) {missing}", path=str(path))
     table = pa.table({n: pa.array([r[n] for r in rows], type=types[n]) for n in names})
     meta = {"format": FORMAT, "version": str(VERSION),
-            "meta_json": json.dumps(result.meta, sort_keys=True, default=_json_default),
-            "reason": result.reason}
+            "meta_json": json.dumps(meta, sort_keys=True, default=_json_default), "reason": reason}
     table = table.replace_schema_metadata(meta)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
