@@ -16,6 +16,10 @@ def add_parser(subparsers) -> None:
                                           "schema version, disk size and whether the index is fresh.")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.add_argument("--grasps", action="store_true",
+                   help="the grasp catalogue: coverage by hand, grasp type, object family and size")
+    p.add_argument("--parquet", metavar="FILE", help="with --grasps: write one row per grasp here (Parquet)")
+    p.add_argument("--quality", action="store_true", help="with --grasps: also compute Q (hold) per grasp")
     p.set_defaults(run=run_info)
 
     p = subparsers.add_parser("validate", help="check every record and reference of a library",
@@ -81,6 +85,8 @@ def library_info(lib) -> dict:
 def run_info(args) -> int:
     from grasplib.library import Library
 
+    if args.grasps:
+        return run_info_grasps(args)
     info = library_info(Library.open(args.library))
     if args.json:
         print(json.dumps(info, sort_keys=True))
@@ -93,6 +99,36 @@ def run_info(args) -> int:
     print(f"storage   {info['segments']} segments, {info['index_artifacts']} index artefacts, "
           f"{_size(info['disk_bytes'])}")
     print(f"index     {info['index']['state']}: {info['index']['reason']}")
+    return 0
+
+
+def run_info_grasps(args) -> int:
+    """``grasplib info --grasps``: the catalogue view (grasplib.export.catalogue)."""
+    from grasplib.export.catalogue import catalogue_frame, coverage
+    from grasplib.library import Library
+
+    snap = Library.open(args.library).snapshot()
+    q = None
+    if args.quality:
+        from grasplib.export.quality import grasp_qualities
+
+        q = grasp_qualities(snap, progress=not args.json)
+    df = catalogue_frame(snap, q)
+    cov = coverage(df)
+    if args.parquet:
+        from pathlib import Path
+
+        from grasplib.export.table import _write_parquet_atomic, grasp_catalogue
+
+        _write_parquet_atomic(grasp_catalogue(snap, q), Path(args.parquet))
+    if args.json:
+        print(json.dumps({"grasps": len(df), "coverage": cov.to_dict(orient="records")}, default=float))
+        return 0
+    print(f"{len(df)} grasps on {df['object_id'].nunique() if len(df) else 0} objects, "
+          f"{df['hand_id'].nunique() if len(df) else 0} hand(s)")
+    print(cov.to_string(index=False, float_format=lambda v: f"{v:.3f}") if len(cov) else "(no grasps)")
+    if args.parquet:
+        print(f"wrote {args.parquet}")
     return 0
 
 

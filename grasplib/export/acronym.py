@@ -34,7 +34,7 @@ from .table import ExportError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["write_acronym", "write_acronym_library", "read_acronym", "FORMAT"]
+__all__ = ["FORMAT", "read_acronym", "write_acronym", "write_acronym_library"]
 
 FORMAT = "grasplib-acronym"
 VERSION = 1

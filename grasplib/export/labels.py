@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["parse_labels", "LABEL_KEYS"]
+__all__ = ["LABEL_KEYS", "parse_labels"]
 
 #: label prefix -> catalogue column
 LABEL_KEYS = {"type": "grasp_type", "family": "object_family", "size": "object_size"}

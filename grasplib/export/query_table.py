@@ -17,7 +17,7 @@ import numpy as np
 
 from .table import ExportError
 
-__all__ = ["write_query_parquet", "read_query_parquet", "FORMAT"]
+__all__ = ["FORMAT", "read_query_parquet", "write_query_parquet"]
 
 FORMAT = "grasplib-query-table"
 VERSION = 1

@@ -13,7 +13,7 @@ from ..errors import RecordError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_exported", "ingest_exported"]
+__all__ = ["ingest_exported", "read_exported"]
 
 
 def read_exported(parquet=None, acronym=()) -> tuple[list, list, list]:

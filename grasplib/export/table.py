@@ -29,7 +29,7 @@ from .labels import parse_labels
 
 log = logging.getLogger(__name__)
 
-__all__ = ["grasp_catalogue", "write_library_parquet", "read_library_parquet", "ExportError", "FORMAT"]
+__all__ = ["FORMAT", "ExportError", "grasp_catalogue", "read_library_parquet", "write_library_parquet"]
 
 FORMAT = "grasplib-grasp-table"
 VERSION = 1

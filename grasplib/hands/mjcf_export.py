@@ -19,7 +19,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-__all__ = ["hand_to_mjcf", "write_mjcf", "DENSITY"]
+__all__ = ["DENSITY", "hand_to_mjcf", "write_mjcf"]
 
 #: kg/m^3, soft tissue, for the exported bodies' masses (simulation needs some; grasplib does not use them)
 DENSITY = 1000.0

@@ -37,7 +37,7 @@ from .errors import HandImportError, require_mujoco
 
 log = logging.getLogger(__name__)
 
-__all__ = ["import_mjcf", "load_mjcf_model", "HandImportError"]
+__all__ = ["HandImportError", "import_mjcf", "load_mjcf_model"]
 
 
 def load_mjcf_model(path):

@@ -24,7 +24,7 @@ import numpy as np
 from ..tendons import TendonModel
 from .errors import HandImportError, require_mujoco
 
-__all__ = ["tendon_model_at", "MujocoTendons"]
+__all__ = ["MujocoTendons", "tendon_model_at"]
 
 
 class MujocoTendons:

@@ -28,7 +28,7 @@ from .errors import RetargetError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["site_correspondence", "retarget_grasp", "RetargetResult", "hand_digits"]
+__all__ = ["RetargetResult", "hand_digits", "retarget_grasp", "site_correspondence"]
 
 
 def hand_digits(hand) -> dict:
