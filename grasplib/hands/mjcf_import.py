@@ -93,8 +93,9 @@ def _default_root(m, jointed: np.ndarray) -> int:
             lca = level[0]
         else:
             break
-    # the LCA may itself carry a joint (a finger-only model): then its parent is the palm
-    while lca != 0 and jointed[lca] and len(tips) > 1:
+    # several digits branch at the LCA: it is the palm, even when it carries the wrist's joints; one chain
+    # only (a single finger): the palm is the first body above its jointed bodies
+    while len(tips) == 1 and lca != 0 and jointed[lca]:
         lca = parent[lca]
     return int(lca)
 
