@@ -110,7 +110,8 @@ class Params:
     retarget_max_iter: int = 100  #: damped Gauss-Newton steps of contact-point IK at most
     retarget_damping: float = 1e-6  #: m^2: Levenberg-Marquardt damping of the retargeting IK's normal equations
     retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
-    retarget_restarts: int = 8  #: seeded starting postures (plus the zero pose) tried per retargeted grasp
+    retarget_restarts: int = 4  #: seeded random starting postures tried per retargeted grasp (plus 3 fixed)
+    retarget_posture_weight: float = 1e-3  #: m/rad: 1 rad from the carried-over posture costs as 1 mm of contact
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

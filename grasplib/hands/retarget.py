@@ -8,9 +8,12 @@
    segment ``k``, nearest in ``s``; a palm site maps to the target palm site whose nearest digit base is the
    same digit (nearest in distance to it). Two source contacts that land on one target site keep the first.
 2. **IK**: the target's wrist (6 DOF) and joint angles (within limits) minimise ``Σ |p_site − c|²`` over the
-   mapped contacts ``c`` (the source's contact points), by damped Gauss-Newton (Levenberg-Marquardt with
+   mapped contacts ``c`` (the source's contact points), plus ``w² |q − q_start|²`` so that DOF the contacts
+   leave free stay at the carried-over posture, by damped Gauss-Newton (Levenberg-Marquardt with
    projection onto the limits), from the wrist that best fits (Kabsch) the sites at each starting posture:
-   the zero pose, mid-range and ``Params.retarget_restarts`` seeded random postures; the best is kept.
+   the source posture carried over (:func:`transfer_posture`: same-named DOF, else each digit segment's
+   flexion), the zero pose, mid-range and ``Params.retarget_restarts`` seeded random postures; the lowest
+   cost is kept.
 3. **The record**: the target grasp's contacts are the object's closest surface points to the target sites,
    its normals the object's there; its triangle the mapped source triangle (or the largest-area triple when
    that is degenerate); its provenance the source's with ``capture_system = "grasplib-retarget"`` and labels
@@ -28,7 +31,7 @@ from .errors import RetargetError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RetargetResult", "hand_digits", "retarget_grasp", "site_correspondence"]
+__all__ = ["RetargetResult", "hand_digits", "retarget_grasp", "site_correspondence", "transfer_posture"]
 
 
 def hand_digits(hand) -> dict:
@@ -121,11 +124,38 @@ def hand_digits(hand) -> dict:
         for rank, i in enumerate(members):
             d, k, _ = role[i]
             role[i] = (d, k, rank / (n - 1) if n > 1 else 0.5)
-    return {"digits": chains, "site_role": role}
+    # each digit segment's main DOF (the larger range: flexion) and the sign that makes it flex
+    main = {}
+    lim = hand.limits
+    for d, ch in enumerate(chains):
+        for k, g in enumerate(ch):
+            dofs = np.flatnonzero(np.asarray(hand.dof_segment) == g)
+            if len(dofs):
+                j = int(dofs[np.argmax(lim[dofs, 1] - lim[dofs, 0])])
+                main[(d, k)] = (j, 1.0 if lim[j, 1] >= -lim[j, 0] else -1.0)
+    return {"digits": chains, "site_role": role, "main_dof": main}
 
 
 def _depth(children, g) -> int:
     return 1 + max((_depth(children, c) for c in children[g]), default=0)
+
+
+def transfer_posture(q_source, source, target) -> np.ndarray:
+    """A starting posture for ``target`` from a ``source`` posture: DOF of the same name copy over; else each
+    digit segment's flexion (its main DOF) is carried to the same segment of the target; the rest stay 0."""
+    q = np.zeros(target.n_dof)
+    q_source = np.asarray(q_source, np.float64)
+    same = [n for n in target.dof_names if n in source.dof_names]
+    if same:
+        for n in same:
+            q[target.dof_index(n)] = q_source[source.dof_index(n)]
+    else:
+        ms, mt = hand_digits(source)["main_dof"], hand_digits(target)["main_dof"]
+        for key, (j, sign) in ms.items():
+            if key in mt:
+                jt, st = mt[key]
+                q[jt] = q_source[j] * sign * st
+    return target.clip(q)
 
 
 def site_correspondence(source, target) -> dict:
@@ -171,27 +201,32 @@ class RetargetResult:
     dropped: list
 
 
-def _ik(hand, sites, targets, q0, params: Params):
-    """LM over (wrist rotation vector, wrist translation, q). Returns (q, W, residuals (m,))."""
+def _ik(hand, sites, targets, q0, q_ref, params: Params):
+    """LM over (wrist rotation vector, wrist translation, q), from posture ``q0``, of
+    ``Σ |p_site − c|² + w² |q − q_ref|²`` (w = ``Params.retarget_posture_weight``: DOF the contacts leave free
+    stay at the reference posture). Returns (q, W, contact residuals (m,) in m, cost)."""
     from ..geometry import axis_angle_matrix, kabsch, pose_matrix
 
     lo, hi = hand.limits[:, 0], hand.limits[:, 1]
+    q_ref = np.clip(q_ref, lo, hi)
     q = np.clip(q0, lo, hi)
     p0, _ = hand.sites(q)
     R, t = kabsch(p0[sites], targets)
     W = pose_matrix(t, R)
     lam = float(params.retarget_damping)
+    w = float(params.retarget_posture_weight)
+    n = hand.n_dof
+    m = len(sites)
 
     def resid(q, W):
         p, _ = hand.sites(q, W)
-        return p[sites] - targets
+        return np.concatenate([(p[sites] - targets).reshape(-1), w * (q - q_ref)])
 
     r = resid(q, W)
-    cost = float((r * r).sum())
-    n = hand.n_dof
+    cost = float(r @ r)
     for _ in range(int(params.retarget_max_iter)):
         p, _ = hand.sites(q, W)
-        J = np.zeros((len(sites), 3, 6 + n))
+        J = np.zeros((m, 3, 6 + n))
         pw = p[sites] - W[:3, 3]
         # left perturbation of the wrist: dp = dθ × (p − t) + dt
         J[:, 0, 1], J[:, 0, 2] = pw[:, 2], -pw[:, 1]
@@ -199,32 +234,30 @@ def _ik(hand, sites, targets, q0, params: Params):
         J[:, 2, 0], J[:, 2, 1] = pw[:, 1], -pw[:, 0]
         J[:, :, 3:6] = np.eye(3)
         J[:, :, 6:] = hand.site_jacobian(q, W, sites=sites)
-        A = J.reshape(-1, 6 + n)
-        b = -r.reshape(-1)
+        A = np.vstack([J.reshape(-1, 6 + n), np.hstack([np.zeros((n, 6)), w * np.eye(n)])])
         H = A.T @ A
-        g = A.T @ b
-        improved = False
+        g = -A.T @ r
+        improved, gain = False, 0.0
         for _try in range(8):
             step = np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-9)) + 1e-12 * np.eye(6 + n), g)
             th = step[:3]
             ang = float(np.linalg.norm(th))
-            dR = axis_angle_matrix(th / ang, ang) if ang > 0 else np.eye(3)
             W1 = W.copy()
-            W1[:3, :3] = dR @ W[:3, :3]
+            W1[:3, :3] = (axis_angle_matrix(th / ang, ang) if ang > 0 else np.eye(3)) @ W[:3, :3]
             W1[:3, 3] = W[:3, 3] + step[3:6]
             q1 = np.clip(q + step[6:], lo, hi)
             r1 = resid(q1, W1)
-            c1 = float((r1 * r1).sum())
+            c1 = float(r1 @ r1)
             if c1 < cost:
                 improved = True
-                gain = np.sqrt(cost / len(sites)) - np.sqrt(c1 / len(sites))
+                gain = np.sqrt(cost / m) - np.sqrt(c1 / m)
                 q, W, r, cost = q1, W1, r1, c1
                 lam = max(lam / 3, 1e-12)
                 break
             lam *= 4
         if not improved or gain < params.retarget_tol:
             break
-    return q, W, np.linalg.norm(r, axis=1)
+    return q, W, np.linalg.norm(r[:3 * m].reshape(m, 3), axis=1), cost
 
 
 def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str, params: Params = DEFAULT,
@@ -263,14 +296,16 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     if rng is None:
         rng = np.random.default_rng(int(grasp.id, 16) & 0xFFFFFFFF)
     lo, hi = target.limits[:, 0], target.limits[:, 1]
-    starts = [np.clip(np.zeros(target.n_dof), lo, hi), 0.5 * (lo + hi)]
+    q_ref = transfer_posture(grasp.joint_angles, source, target)
+    starts = [q_ref, np.clip(np.zeros(target.n_dof), lo, hi), 0.5 * (lo + hi)]
     starts += list(rng.uniform(lo, hi, size=(int(params.retarget_restarts), target.n_dof)))
     best = None
     for q0 in starts:
-        q, W, res = _ik(target, sites, targets, q0, params)
-        if best is None or float(np.sqrt(np.mean(res ** 2))) < best[3]:
-            best = (q, W, res, float(np.sqrt(np.mean(res ** 2))))
-    q, W, res, rms = best
+        q, W, res, cost = _ik(target, sites, targets, q0, q_ref, params)
+        if best is None or cost < best[3]:
+            best = (q, W, res, cost)
+    q, W, res, _ = best
+    rms = float(np.sqrt(np.mean(res ** 2)))
     # the record's contacts: the object's surface at the target sites
     surface = surface or SurfaceQuery(mesh_from_record(object_record))
     p, _ = target.sites(q, W)
