@@ -3,6 +3,7 @@
 (joint anchors off the body origin, ``ref`` offsets, a joint motor)."""
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -20,9 +21,14 @@ def myohand_xml(folder: Path) -> Path:
         pytest.skip(f"this myo-sim has no MjSpec composition ({e})")
     path = folder / "myohand.xml"
     if not path.exists():
-        with warnings.catch_warnings():  # myo-sim warns about its own empty attach prefix
-            warnings.simplefilter("ignore")
-            write_spec_xml(myo_sim.load_spec("myohand"), path)
+        cwd = os.getcwd()
+        os.chdir(folder)  # MuJoCo logs myo-sim's warning to ./MUJOCO_LOG.TXT: keep it out of the worktree
+        try:
+            with warnings.catch_warnings():  # myo-sim warns about its own empty attach prefix
+                warnings.simplefilter("ignore")
+                write_spec_xml(myo_sim.load_spec("myohand"), path)
+        finally:
+            os.chdir(cwd)
     return path
 
 

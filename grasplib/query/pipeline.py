@@ -298,10 +298,10 @@ class GraspQuery:
         # --- refine (batched per hand) -----------------------------------------------------------------
         t = time.perf_counter()
         C = len(reps)
-        q0 = np.stack([g.joint_angles for _, g, *_ in reps])
+        q0 = [g.joint_angles for _, g, *_ in reps]  # a list: hands of a library may differ in DOF count
         wrists = np.stack([T @ g.wrist_pose for _, g, T, *_ in reps])
         hand_ids = [g.hand_id for _, g, *_ in reps]
-        refined_q = np.empty_like(q0)
+        refined_q = [None] * C
         iters = np.zeros(C, np.int64)
         r_start = np.full(C, np.nan)
         r_end = np.full(C, np.nan)
@@ -311,9 +311,10 @@ class GraspQuery:
             mask = np.zeros((len(idx), hand.n_sites), bool)
             for row, i in enumerate(idx):
                 mask[row, reps[i][1].contact_sites] = True
-            ref = refine(hand, q0[idx], wrists[idx], mask, shape, P,
+            ref = refine(hand, np.stack([q0[i] for i in idx]), wrists[idx], mask, shape, P,
                          stall=self.fast)
-            refined_q[idx] = ref.q
+            for row, i in enumerate(idx):
+                refined_q[i] = ref.q[row]
             iters[idx] = ref.iterations
             r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)
             r_end[idx] = _max_targeted(ref.final_residual, ref.is_target)
@@ -326,7 +327,8 @@ class GraspQuery:
         scores = [None] * C
         for hid in dict.fromkeys(hand_ids):
             idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
-            for i, s in zip(idx, score_candidates(self.hand(hid), refined_q[idx], wrists[idx], shape, task_obj,
+            q_h = np.stack([refined_q[i] for i in idx])
+            for i, s in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, task_obj,
                                                   P, com)):
                 scores[i] = s
         timings["score"] = time.perf_counter() - t
