@@ -112,6 +112,9 @@ class Params:
     retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
     retarget_restarts: int = 4  #: seeded random starting postures tried per retargeted grasp (plus 3 fixed)
     retarget_posture_weight: float = 1e-3  #: m/rad: 1 rad from the carried-over posture costs as 1 mm of contact
+    retarget_penetration_weight: float = 1.0  #: 1 mm of skin inside the object costs as 1 mm of contact residual
+    retarget_normal_offset: float = 1.0 * CM  #: m: the points behind a site / above its contact that align normals
+    retarget_normal_weight: float = 0.5  #: weight of those points (a site facing away costs 2 x offset x weight)
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

@@ -60,6 +60,7 @@ def test_retarget_onto_the_same_hand_reaches_the_contacts(hand, lib17):
         assert np.abs(r.record.joint_angles - g.joint_angles).max() < 0.6
 
 
+@pytest.mark.slow
 def test_retarget_onto_myohand(hand, lib17, myohand):
     from grasplib.hands.retarget import retarget_grasp
 
@@ -75,10 +76,15 @@ def test_retarget_onto_myohand(hand, lib17, myohand):
         assert myo.within_limits(r.record.joint_angles)
         labels = r.record.provenance.labels
         assert f"retarget_of:{gid}" in labels and any(lab.startswith("retarget_rms_m:") for lab in labels)
-        # the record's contacts are on the object, at the target's sites
-        p, _ = myo.sites(r.record.joint_angles, r.record.wrist_pose)
+        # the record's contacts are on the object, at the target's sites, which face it
+        p, n = myo.sites(r.record.joint_angles, r.record.wrist_pose)
         d = np.linalg.norm(p[r.target_sites] - r.record.contact_points, axis=1)
         np.testing.assert_allclose(d, r.residuals, atol=0.01)
+        facing = -(n[r.target_sites] * r.record.contact_normals).sum(axis=1)
+        assert np.median(facing) > np.cos(np.radians(60))
+        # the clearance phase never makes the skin go deeper; the depth is in the provenance
+        assert r.penetration <= r.penetration_before + 1e-12
+        assert f"retarget_penetration_m:{r.penetration:.6g}" in labels
 
 
 def test_retarget_needs_three_counterparts(hand, lib17):

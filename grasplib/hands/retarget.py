@@ -8,16 +8,20 @@
    segment ``k``, nearest in ``s``; a palm site maps to the target palm site whose nearest digit base is the
    same digit (nearest in distance to it). Two source contacts that land on one target site keep the first.
 2. **IK**: the target's wrist (6 DOF) and joint angles (within limits) minimise ``Σ |p_site − c|²`` over the
-   mapped contacts ``c`` (the source's contact points), plus ``w² |q − q_start|²`` so that DOF the contacts
+   mapped contacts ``c`` (the source's contact points), plus ``w_n² Σ |(p_site − L n_site) − (c + L n_c)|²``
+   (a point behind each site to a point above its contact: the site faces the surface, not away from it), plus ``w² |q − q_start|²`` so that DOF the contacts
    leave free stay at the carried-over posture, by damped Gauss-Newton (Levenberg-Marquardt with
    projection onto the limits), from the wrist that best fits (Kabsch) the sites at each starting posture:
    the source posture carried over (:func:`transfer_posture`: same-named DOF, else each digit segment's
    flexion), the zero pose, mid-range and ``Params.retarget_restarts`` seeded random postures; the lowest
    cost is kept.
-3. **The record**: the target grasp's contacts are the object's closest surface points to the target sites,
+3. **Clearance**: from the best fit, a second LM run adds the squared depths of the target skin inside the
+   object (capsule-axis probes, depth ``radius − sd``, weight ``Params.retarget_penetration_weight``), so
+   fingers that passed through the object are pushed out, trading some contact residual.
+4. **The record**: the target grasp's contacts are the object's closest surface points to the target sites,
    its normals the object's there; its triangle the mapped source triangle (or the largest-area triple when
    that is degenerate); its provenance the source's with ``capture_system = "grasplib-retarget"`` and labels
-   ``retarget_of:<source id>``, ``retarget_rms_m:<value>``, ``retarget_max_m:<value>``.
+   ``retarget_of:<source id>``, ``retarget_rms_m:``, ``retarget_max_m:``, ``retarget_penetration_m:<value>``.
 """
 from __future__ import annotations
 
@@ -190,6 +194,8 @@ class RetargetResult:
     residuals : (m,) m, distance from each target site to its source contact point after IK
     rms, max : m
     dropped : source contact sites with no (or a duplicate) counterpart on the target
+    penetration : m, the target skin's deepest point inside the object (0 = clear)
+    penetration_before : m, the same before the clearance phase (contacts only)
     """
 
     record: object
@@ -199,42 +205,75 @@ class RetargetResult:
     rms: float
     max: float
     dropped: list
+    penetration: float = 0.0
+    penetration_before: float = 0.0
 
 
-def _ik(hand, sites, targets, q0, q_ref, params: Params):
+def _ik(hand, sites, targets, weights, q0, q_ref, params: Params, W0=None, clear=None):
     """LM over (wrist rotation vector, wrist translation, q), from posture ``q0``, of
-    ``Σ |p_site − c|² + w² |q − q_ref|²`` (w = ``Params.retarget_posture_weight``: DOF the contacts leave free
-    stay at the reference posture). Returns (q, W, contact residuals (m,) in m, cost)."""
+    ``Σ weight² |p_site − c|² + w² |q − q_ref|²`` (w = ``Params.retarget_posture_weight``: DOF the contacts leave free
+    stay at the reference posture), plus, with ``clear = (probes, radius, surface)``, the squared depths
+    ``w_pen² Σ max(0, radius − sd(probe))²`` of the skin's capsule-axis probes inside the object. Starts from
+    wrist ``W0`` (default: the Kabsch fit of the sites at ``q0``). Returns (q, W, residuals (m,) in m of each
+    site, unweighted, cost)."""
     from ..geometry import axis_angle_matrix, kabsch, pose_matrix
 
     lo, hi = hand.limits[:, 0], hand.limits[:, 1]
     q_ref = np.clip(q_ref, lo, hi)
     q = np.clip(q0, lo, hi)
-    p0, _ = hand.sites(q)
-    R, t = kabsch(p0[sites], targets)
-    W = pose_matrix(t, R)
+    if W0 is None:
+        p0, _ = hand.sites(q)
+        R, t = kabsch(p0[sites], targets, weights)
+        W = pose_matrix(t, R)
+    else:
+        W = np.asarray(W0, np.float64).copy()
     lam = float(params.retarget_damping)
     w = float(params.retarget_posture_weight)
     n = hand.n_dof
     m = len(sites)
 
+    w_pen = float(params.retarget_penetration_weight)
+
+    def depth(q, W):
+        """(k,) penetration depths of the probes and (k, 3) the object normals at their closest points."""
+        probes, radius, surface = clear
+        x, _ = probes.sites(q, W)
+        sd, _, _, nrm = surface.signed_distance(x, return_closest=True)
+        return np.maximum(0.0, radius - sd), nrm
+
     def resid(q, W):
         p, _ = hand.sites(q, W)
-        return np.concatenate([(p[sites] - targets).reshape(-1), w * (q - q_ref)])
+        parts = [((p[sites] - targets) * weights[:, None]).reshape(-1), w * (q - q_ref)]
+        if clear is not None:
+            parts.append(w_pen * depth(q, W)[0])
+        return np.concatenate(parts)
 
-    r = resid(q, W)
-    cost = float(r @ r)
-    for _ in range(int(params.retarget_max_iter)):
-        p, _ = hand.sites(q, W)
-        J = np.zeros((m, 3, 6 + n))
-        pw = p[sites] - W[:3, 3]
+    def point_jacobian(model, idx, q, W):
+        """(k, 3, 6 + n): d position / d (wrist rotation, wrist translation, q) of sites ``idx``."""
+        p, _ = model.sites(q, W)
+        pw = p[idx] - W[:3, 3]
+        J = np.zeros((len(idx), 3, 6 + n))
         # left perturbation of the wrist: dp = dθ × (p − t) + dt
         J[:, 0, 1], J[:, 0, 2] = pw[:, 2], -pw[:, 1]
         J[:, 1, 0], J[:, 1, 2] = -pw[:, 2], pw[:, 0]
         J[:, 2, 0], J[:, 2, 1] = pw[:, 1], -pw[:, 0]
         J[:, :, 3:6] = np.eye(3)
-        J[:, :, 6:] = hand.site_jacobian(q, W, sites=sites)
-        A = np.vstack([J.reshape(-1, 6 + n), np.hstack([np.zeros((n, 6)), w * np.eye(n)])])
+        J[:, :, 6:] = model.site_jacobian(q, W, sites=idx)
+        return J
+
+    r = resid(q, W)
+    cost = float(r @ r)
+    for _ in range(int(params.retarget_max_iter)):
+        J = point_jacobian(hand, sites, q, W) * weights[:, None, None]
+        rows = [J.reshape(-1, 6 + n), np.hstack([np.zeros((n, 6)), w * np.eye(n)])]
+        if clear is not None:
+            dep, nrm = depth(q, W)
+            Jp = np.zeros((len(dep), 6 + n))
+            on = np.flatnonzero(dep > 0)
+            if len(on):  # d depth = −n · d x for a probe inside
+                Jp[on] = -w_pen * np.einsum("kc,kcj->kj", nrm[on], point_jacobian(clear[0], on, q, W))
+            rows.append(Jp)
+        A = np.vstack(rows)
         H = A.T @ A
         g = -A.T @ r
         improved, gain = False, 0.0
@@ -257,7 +296,7 @@ def _ik(hand, sites, targets, q0, q_ref, params: Params):
             lam *= 4
         if not improved or gain < params.retarget_tol:
             break
-    return q, W, np.linalg.norm(r[:3 * m].reshape(m, 3), axis=1), cost
+    return q, W, np.linalg.norm(r[:3 * m].reshape(m, 3), axis=1) / weights, cost
 
 
 def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str, params: Params = DEFAULT,
@@ -293,6 +332,14 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
                             f"{target.name!r} (need 3)", record=grasp.id)
     sites = np.array(used_tgt, np.int64)
     targets = np.asarray(targets, np.float64)
+    # each contact also pulls a point L behind its site (inside the finger) to L above the contact (outside the
+    # object): the site's normal turns against the object's, so the finger does not sit inside out
+    L = float(params.retarget_normal_offset)
+    aug = _offset_hand(target, L)
+    m = len(sites)
+    ik_sites = np.concatenate([sites, target.n_sites + sites])
+    ik_targets = np.concatenate([targets, targets + L * np.asarray(grasp.contact_normals)[used_src]])
+    ik_w = np.concatenate([np.ones(m), np.full(m, float(params.retarget_normal_weight))])
     if rng is None:
         rng = np.random.default_rng(int(grasp.id, 16) & 0xFFFFFFFF)
     lo, hi = target.limits[:, 0], target.limits[:, 1]
@@ -301,13 +348,21 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     starts += list(rng.uniform(lo, hi, size=(int(params.retarget_restarts), target.n_dof)))
     best = None
     for q0 in starts:
-        q, W, res, cost = _ik(target, sites, targets, q0, q_ref, params)
+        q, W, res, cost = _ik(aug, ik_sites, ik_targets, ik_w, q0, q_ref, params)
         if best is None or cost < best[3]:
             best = (q, W, res, cost)
     q, W, res, _ = best
+    surface = surface or SurfaceQuery(mesh_from_record(object_record))
+    probes, radius = _probe_hand(target, params.prune_axis_spacing)
+    depth0 = float(np.max(radius - surface.signed_distance(probes.sites(q, W)[0]), initial=0.0))
+    if params.retarget_penetration_weight > 0 and depth0 > 0:
+        # second phase from the best fit: push the skin out of the object, trading contact residual for it
+        q, W, res, _ = _ik(aug, ik_sites, ik_targets, ik_w, q, q_ref, params, W0=W,
+                           clear=(probes, radius, surface))
+    depth = float(np.max(radius - surface.signed_distance(probes.sites(q, W)[0]), initial=0.0))
+    res = res[:m]  # the contacts' own residuals
     rms = float(np.sqrt(np.mean(res ** 2)))
     # the record's contacts: the object's surface at the target sites
-    surface = surface or SurfaceQuery(mesh_from_record(object_record))
     p, _ = target.sites(q, W)
     cp, _, _, cn = surface.closest(p[sites])
     cn = cn / np.linalg.norm(cn, axis=1, keepdims=True)
@@ -323,7 +378,8 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     prov = Provenance(source_file=pv.source_file, capture_system="grasplib-retarget", subject=pv.subject,
                       date=pv.date, frame=pv.frame,
                       labels=tuple(pv.labels) + (f"retarget_of:{grasp.id}", f"retarget_rms_m:{rms:.6g}",
-                                                 f"retarget_max_m:{float(res.max()):.6g}"))
+                                                 f"retarget_max_m:{float(res.max()):.6g}",
+                                                 f"retarget_penetration_m:{depth:.6g}"))
     rec = GraspRecord(hand_id=target_hand_id, object_id=grasp.object_id, joint_angles=q, wrist_pose=W,
                       contact_sites=sites.astype(np.int32), contact_points=cp, contact_normals=cn, triangle=tri,
                       region=grasp.region, provenance=prov)
@@ -331,4 +387,31 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     log.info("retargeted %s onto %s: %d contacts, RMS %.2g m, max %.2g m, dropped %s", grasp.id, target.name,
              len(sites), rms, float(res.max()), dropped)
     return RetargetResult(record=rec, source_sites=src_sites[used_src], target_sites=sites, residuals=res,
-                          rms=rms, max=float(res.max()), dropped=dropped)
+                          rms=rms, max=float(res.max()), dropped=dropped, penetration=depth,
+                          penetration_before=depth0)
+
+
+def _offset_hand(hand, L: float):
+    """The hand with a second site ``L`` m behind each contact site (along −normal): site ``i``'s is
+    ``n_sites + i``."""
+    d = hand.definition
+    d["sites"] = d["sites"] + [{**st, "name": f"{st['name']}#in",
+                                "position": (np.asarray(st["position"]) - L * np.asarray(st["normal"])).tolist()}
+                               for st in d["sites"]]
+    return type(hand).from_definition(d, source=f"{hand.name} with offset sites")
+
+
+def _probe_hand(hand, spacing: float):
+    """(HandModel, radius (k,)): the hand with its capsules' axis samples as sites (spacing ``spacing`` m), so
+    that the skin's deepest point inside an object is ``max(radius − sd(probe))`` (as the query prunes)."""
+    d = hand.definition
+    probes, radius = [], []
+    for c in d["capsules"]:
+        a, b = np.asarray(c["a"], np.float64), np.asarray(c["b"], np.float64)
+        k = max(2, int(np.ceil(np.linalg.norm(b - a) / spacing - 1e-6)) + 1)
+        for j, s in enumerate(np.linspace(0.0, 1.0, k)):
+            probes.append({"name": f"{c['name']}#{j}", "segment": c["segment"], "position": (a + s * (b - a)).tolist(),
+                           "normal": [0.0, 0.0, 1.0]})
+            radius.append(float(c["radius"]))
+    d["sites"] = probes
+    return type(hand).from_definition(d, source=f"{hand.name} skin probes"), np.array(radius)
