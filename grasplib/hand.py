@@ -367,9 +367,14 @@ class HandModel:
         spec = self._def.get("tendons") or {}
         if spec.get("kind") != "mujoco":
             return self.tendons
-        from .hands.mujoco_tendons import tendon_model_at
+        return self._mujoco_tendons.at(q)
 
-        return tendon_model_at(self, spec, q)
+    @cached_property
+    def _mujoco_tendons(self):
+        """The compiled MuJoCo tendon model of an imported hand (built on first use, shared per MJCF)."""
+        from .hands.mujoco_tendons import compiled_tendons
+
+        return compiled_tendons(self, self._def["tendons"])
 
     def __eq__(self, other) -> bool:
         return isinstance(other, HandModel) and self._def == other._def

@@ -262,11 +262,12 @@ def run_retarget(args) -> int:
         records.append(r.record)
         rows.append({"source": gid, "target": r.record.id, "object": snap.objects[g.object_id].name,
                      "contacts": len(r.target_sites), "rms_mm": 1e3 * r.rms, "max_mm": 1e3 * r.max,
-                     "dropped": " ".join(r.dropped)})
+                     "depth_mm": 1e3 * r.penetration, "dropped": " ".join(r.dropped)})
     with lib.writer() as w:
         w.add_hand(rec)
         added = sum(int(w.add_grasp(x)[1]) for x in records)
-    df = pd.DataFrame(rows, columns=["source", "target", "object", "contacts", "rms_mm", "max_mm", "dropped"])
+    df = pd.DataFrame(rows, columns=["source", "target", "object", "contacts", "rms_mm", "max_mm", "depth_mm",
+                                     "dropped"])
     print(df.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
     if args.csv:
         df.to_csv(args.csv, index=False)

@@ -24,7 +24,7 @@ import numpy as np
 from ..tendons import TendonModel
 from .errors import HandImportError, require_mujoco
 
-__all__ = ["MujocoTendons", "tendon_model_at"]
+__all__ = ["MujocoTendons", "compiled_tendons", "tendon_model_at"]
 
 
 class MujocoTendons:
@@ -62,6 +62,7 @@ class MujocoTendons:
             names.append(a["name"])
             P.append(float(a["max_force"]))
         self._local = threading.local()
+        self._sparse = None
         self._all_cols, self._all_names, self._all_P = cols, names, np.array(P)
         M0 = self._moments(np.zeros(len(self.qadr)), cols)
         used = np.any(np.abs(M0) > 0, axis=0) & (self._all_P > 0)
@@ -86,21 +87,22 @@ class MujocoTendons:
         mj.mj_kinematics(m, d)
         mj.mj_comPos(m, d)
         mj.mj_tendon(m, d)
-        J = np.zeros((m.ntendon, m.nv))
-        if m.ntendon:
+        if self._sparse is None:  # the sparsity pattern of the tendon Jacobian is the model's: fixed
             nnz = m.ten_J_rownnz
-            rows = np.repeat(np.arange(m.ntendon), nnz)
-            idx = np.concatenate([np.arange(a, a + n) for a, n in zip(m.ten_J_rowadr, nnz)]) if nnz.sum() else \
-                np.zeros(0, np.int64)
-            J[rows, m.ten_J_colind[idx]] = d.ten_J[idx]
+            idx = np.concatenate([np.arange(a, a + n) for a, n in zip(m.ten_J_rowadr, nnz)] + [np.zeros(0, int)])
+            self._sparse = (np.repeat(np.arange(m.ntendon), nnz), m.ten_J_colind[idx], idx)
+        rows, colind, idx = self._sparse
+        J = np.zeros((m.ntendon, m.nv))
+        J[rows, colind] = d.ten_J[idx]
+        kind = np.array([k for k, _, _ in cols])
+        target = np.array([t for _, t, _ in cols], np.int64)
+        gear = np.array([g for _, _, g in cols], np.float64)
         M = np.zeros((len(self.vadr), len(cols)))
-        for c, (kind, target, gear) in enumerate(cols):
-            if kind == "muscle":
-                M[:, c] = -gear * J[target, self.vadr]
-            elif kind == "tendon_motor":
-                M[:, c] = gear * J[target, self.vadr]
-            else:
-                M[:, c] = gear * (self.vadr == target)
+        ten = np.flatnonzero(kind != "joint_motor")
+        sign = np.where(kind[ten] == "muscle", -1.0, 1.0)  # a muscle pulls: its force is negative in MuJoCo
+        M[:, ten] = J[np.ix_(target[ten], self.vadr)].T * (sign * gear[ten])
+        jm = np.flatnonzero(kind == "joint_motor")
+        M[:, jm] = (self.vadr[:, None] == target[jm][None, :]) * gear[jm]
         return M
 
     def at(self, q) -> TendonModel:
@@ -123,12 +125,17 @@ def _compiled(key: str, xml: str, joints: tuple, actuators_json: str, dof_names:
     return MujocoTendons(xml, list(joints), json.loads(actuators_json), dof_names, source)
 
 
-def tendon_model_at(hand, spec: dict, q) -> TendonModel:
-    """The TendonModel of ``hand`` (definition ``tendons`` entry ``spec``) at posture ``q`` (n_dof,)."""
+def compiled_tendons(hand, spec: dict) -> MujocoTendons:
+    """The (cached) :class:`MujocoTendons` of ``hand``'s definition ``tendons`` entry ``spec``."""
     import json
 
     xml = spec["mjcf_xml"]
     acts = json.dumps(spec["actuators"], sort_keys=True)
     key = hashlib.sha256((xml + acts).encode()).hexdigest()
     return _compiled(key, xml, tuple(spec["joints"]), acts, tuple(hand.dof_names),
-                     f"hand {hand.name!r} (MuJoCo tendons)").at(q)
+                     f"hand {hand.name!r} (MuJoCo tendons)")
+
+
+def tendon_model_at(hand, spec: dict, q) -> TendonModel:
+    """The TendonModel of ``hand`` (definition ``tendons`` entry ``spec``) at posture ``q`` (n_dof,)."""
+    return compiled_tendons(hand, spec).at(q)
