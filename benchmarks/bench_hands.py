@@ -50,6 +50,31 @@ def myohand(folder: Path) -> HandModel:
     return HandModel.from_definition(d)
 
 
+def measure(name, h, rng, n_poses):
+    """(name, s per pose of sites(), of site_jacobian(), s per tendons_at(), s per quality LP)."""
+    from grasplib.params import DEFAULT
+    from grasplib.quality import grasp_quality
+    from grasplib.tasks import builtin_task
+
+    lo, hi = h.limits.T
+    q = lo + (hi - lo) * rng.random((n_poses, h.n_dof))
+    t_sites = best(lambda: h.sites(q)) / n_poses
+    t_jac = best(lambda: h.site_jacobian(q)) / n_poses
+    k = 200
+    t_ten = best(lambda: [h.tendons_at(x) for x in q[:k]]) / k
+    # one quality LP of the hand's first six sites at mid-range (the cost tendons_at adds to a candidate)
+    qm = 0.5 * (lo + hi)
+    sites = np.arange(min(6, h.n_sites))
+    p, nrm = h.sites(qm)
+    J = h.site_jacobian(qm, sites=sites)
+    task = builtin_task("hold", 0.2, DEFAULT)
+    t_lp = best(lambda: grasp_quality(p[sites], -nrm[sites], J, h.tendons_at(qm), task, DEFAULT,
+                                      com=p[sites].mean(axis=0), strict=False))
+    print(f"{name:8s} sites {1e6 * t_sites:7.2f} us/pose  jacobian {1e6 * t_jac:7.2f} us/pose  "
+          f"tendons_at {1e6 * t_ten:8.2f} us  quality LP {1e3 * t_lp:6.2f} ms")
+    return name, t_sites, t_jac, t_ten, t_lp
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=2000)
@@ -58,29 +83,7 @@ def main() -> None:
     base = load_hand()
     with tempfile.TemporaryDirectory() as tmp:
         myo = myohand(Path(tmp))
-    from grasplib.params import DEFAULT
-    from grasplib.quality import grasp_quality
-    from grasplib.tasks import builtin_task
-
-    rows = []
-    for name, h in (("default", base), ("myohand", myo)):
-        lo, hi = h.limits.T
-        q = lo + (hi - lo) * rng.random((args.n, h.n_dof))
-        t_sites = best(lambda: h.sites(q)) / args.n
-        t_jac = best(lambda: h.site_jacobian(q)) / args.n
-        k = 200
-        t_ten = best(lambda: [h.tendons_at(x) for x in q[:k]]) / k
-        # one quality LP of a 4-contact pinch-like set of the hand's first phalanx sites at a mid posture
-        qm = 0.5 * (lo + hi)
-        sites = np.arange(min(6, h.n_sites))
-        p, n = h.sites(qm)
-        J = h.site_jacobian(qm, sites=sites)
-        task = builtin_task("hold", 0.2, DEFAULT)
-        t_lp = best(lambda: grasp_quality(p[sites], -n[sites], J, h.tendons_at(qm), task, DEFAULT,
-                                          com=p[sites].mean(axis=0), strict=False)) / 1
-        rows.append((name, t_sites, t_jac, t_ten, t_lp))
-        print(f"{name:8s} sites {1e6 * t_sites:7.2f} us/pose  jacobian {1e6 * t_jac:7.2f} us/pose  "
-              f"tendons_at {1e6 * t_ten:8.2f} us  quality LP {1e3 * t_lp:6.2f} ms")
+    rows = [measure(name, h, rng, args.n) for name, h in (("default", base), ("myohand", myo))]
     (_, s0, j0, t0, l0), (_, s1, j1, t1, l1) = rows
     print(f"MyoHand / default: sites x{s1 / s0:.2f}, jacobian x{j1 / j0:.2f}; MuJoCo moment arms cost "
           f"{t1 / l1:.1%} of one quality LP (Table III: {t0 / l0:.2%})")

@@ -83,7 +83,7 @@ def test_parquet_catalogue_columns(lib17, qualities, tmp_path):
     np.testing.assert_allclose(quat_to_matrix(np.asarray(row["wrist_quaternion"])), g.wrist_pose[:3, :3],
                                atol=1e-12)
     assert row["q_index_pip_flex"] == g.joint_angles[list(row["joint_names"]).index("index_pip_flex")]
-    assert list(row["contact_site_names"])[0].split("_")[0] in ("thumb", "index", "middle", "ring", "little",
+    assert next(iter(row["contact_site_names"])).split("_")[0] in ("thumb", "index", "middle", "ring", "little",
                                                                  "palm")
     np.testing.assert_array_equal(df["quality_hold"].to_numpy(), [qualities[i] for i in df["grasp_id"]])
     assert (df["quality_hold"] > 0).any()
@@ -160,7 +160,7 @@ def test_edited_parquet_is_refused_library_unchanged(lib17, tmp_path, capsys):
         read_library_parquet(tmp_path / "pq")
     target = Library.create(tmp_path / "target")
     before = target.snapshot().commit
-    rc, out, err = _cli(["ingest", "--parquet", tmp_path / "pq", "--library", tmp_path / "target"], capsys)
+    rc, _, err = _cli(["ingest", "--parquet", tmp_path / "pq", "--library", tmp_path / "target"], capsys)
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "grasps.parquet" in err
     assert Library.open(tmp_path / "target").snapshot().commit == before
 

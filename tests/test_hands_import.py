@@ -166,7 +166,7 @@ def test_mjcf_without_joints_one_line_library_unchanged(tmp_path, capsys):
     bad = tmp_path / "rigid.xml"
     bad.write_text('<mujoco><worldbody><body name="b"><geom type="sphere" size="0.01"/></body>'
                    '</worldbody></mujoco>')
-    rc, out, err = _cli(["hand", "import", str(bad), "--library", str(tmp_path / "lib")], capsys)
+    rc, _, err = _cli(["hand", "import", str(bad), "--library", str(tmp_path / "lib")], capsys)
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "rigid.xml" in lines[0] and "no hinge joint" in lines[0]
