@@ -419,3 +419,19 @@ def sample_region(obj, region: str, params: Params) -> QueryFeatures:
 
 def utc_now() -> str:
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def stored_params(snapshot) -> Params | None:
+    """The :class:`Params` the snapshot's index was built with, or None when there is no usable index.
+
+    Used where a caller gives no parameters (``grasplib.query``, the CLI without ``--params``), so that an
+    index tuned from Python is served with the parameters it was built with instead of being refused as stale.
+    """
+    art = snapshot.index(INDEX_NAME)
+    if art is None or "params" not in art.meta:
+        return None
+    try:
+        return Params.from_dict(art.meta["params"])
+    except (TypeError, ValueError) as e:  # written by another grasplib version: its fields differ from ours
+        log.warning("parameters stored with the index are not readable by this version (%s); using defaults", e)
+        return None

@@ -14,10 +14,8 @@ YCB_DS = REPO / "datasets" / "ycb"
 
 
 def _ingest():
-    try:
-        from ingest import ingest_manifest
-    except ImportError as e:  # the ingest package is another engineer's; skip until it exists
-        pytest.skip(f"ingest.ingest_manifest not available yet: {e}")
+    from ingest import ingest_manifest
+
     return ingest_manifest
 
 

@@ -14,7 +14,7 @@ from grasplib.params import DEFAULT
 from grasplib.quality import QualityLP, grasp_quality
 from grasplib.tasks import builtin_task
 
-hand_mod = pytest.importorskip("grasplib.hand")
+from grasplib import hand as hand_mod
 
 FINGERS = ("index", "middle", "ring", "little")
 PADS = [f"{f}_{p}_2" for f in FINGERS for p in ("middle", "distal")]
@@ -22,10 +22,7 @@ PADS = [f"{f}_{p}_2" for f in FINGERS for p in ("middle", "distal")]
 
 @pytest.fixture(scope="module")
 def hand():
-    try:
-        return hand_mod.load_hand("default")
-    except Exception as exc:  # the hand data is another module's: skip, don't fail, if it is not there yet
-        pytest.skip(f"default hand not loadable: {exc}")
+    return hand_mod.load_hand("default")
 
 
 def tray_pose(hand):
