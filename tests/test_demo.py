@@ -69,3 +69,21 @@ def test_demo_error_lists_where_it_looked(tmp_path, monkeypatch):
         demo.datasets_dir()
     msg = str(e.value)
     assert "./datasets" in msg and "next to the package" in msg and str(tmp_path / "pkg") in msg
+
+
+@pytest.mark.slow
+def test_wheel_ships_the_demo_dataset(tmp_path):
+    """`grasplib demo` must work from an installed wheel: the build copies paper17 into the package."""
+    import subprocess
+    import sys
+    import zipfile
+
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",
+                    "-w", str(tmp_path), str(REPO)], check=True, capture_output=True)
+    (wheel,) = tmp_path.glob("grasplib-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    shipped = {n.split("data/demo/paper17/", 1)[1] for n in names if "grasplib/data/demo/paper17/" in n}
+    expected = {p.relative_to(REPO / "datasets" / "paper17").as_posix()
+                for pattern in ("manifest.toml", "queries.toml", "captures/*.json", "meshes/*.obj")
+                for p in (REPO / "datasets" / "paper17").glob(pattern)}
+    assert shipped == expected

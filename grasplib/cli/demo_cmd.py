@@ -34,8 +34,8 @@ DATASETS_ENV = "GRASPLIB_DATASETS"
 
 def dataset_candidates(explicit=None) -> list:
     """Where the demo looks for ``datasets/``, in order: ``--datasets DIR``, ``$GRASPLIB_DATASETS``,
-    ``./datasets`` (the current directory, e.g. a clone installed with ``pip install .``), and next to the
-    package source (an editable install)."""
+    ``./datasets`` (the current directory, e.g. a clone installed with ``pip install .``), next to the
+    package source (an editable install), and the copy of paper17 an installed wheel ships (setup.py)."""
     import os
     from pathlib import Path
 
@@ -47,7 +47,9 @@ def dataset_candidates(explicit=None) -> list:
     if os.environ.get(DATASETS_ENV):
         out.append((f"${DATASETS_ENV}", Path(os.environ[DATASETS_ENV])))
     out.append(("./datasets", Path.cwd() / "datasets"))
-    out.append(("next to the package", Path(grasplib.__file__).resolve().parents[1] / "datasets"))
+    here = Path(grasplib.__file__).resolve().parent
+    out.append(("next to the package", here.parent / "datasets"))
+    out.append(("shipped with the package", here / "data" / "demo"))
     return out
 
 
@@ -68,8 +70,8 @@ def datasets_dir(explicit=None):
         if how == "--datasets":
             break
     raise QueryError("the demo dataset (paper17/manifest.toml) was not found; looked in:\n  " + "\n  ".join(tried)
-                     + f"\nrun from a clone of the repository, or pass --datasets DIR or set {DATASETS_ENV} to "
-                       "its datasets/ folder", path=tried[0].split(": ", 1)[1])
+                     + f"\nreinstall grasplib, run from a clone of the repository, or pass --datasets DIR or "
+                       f"set {DATASETS_ENV} to its datasets/ folder", path=tried[0].split(": ", 1)[1])
 
 
 def run(args) -> int:
