@@ -239,6 +239,14 @@ def skew(v) -> np.ndarray:
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
 
 
+def segment_distance(x, a, b) -> np.ndarray:
+    """Distance (m) from points ``x`` to line segments ``[a, b]``; all ``(..., 3)``, broadcast together."""
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
+    s = np.clip(np.sum((x - a) * ab, axis=-1) / denom, 0.0, 1.0)
+    return np.linalg.norm(x - (a + s[..., None] * ab), axis=-1)
+
+
 def axis_angle_matrix(axis, angle) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` of ``angle`` radians about ``axis`` (``(..., 3)``, normalised here;
     right-hand rule)."""

@@ -30,6 +30,7 @@ from importlib import resources
 import numpy as np
 
 from .errors import HandError, RecordError
+from .geometry import segment_distance, skew
 
 log = logging.getLogger(__name__)
 
@@ -71,21 +72,8 @@ def load_hand(name: str = "default") -> "HandModel":
 
 def _rot_parts(axis: np.ndarray):
     """(K, K²) of the cross-product matrix of a unit axis: Rot(axis, θ) = I + sin θ K + (1 − cos θ) K²."""
-    x, y, z = axis
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    K = skew(axis)
     return K, K @ K
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices (..., 3, 3) of (..., 3)."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
 
 
 def _quat_matrix(q) -> np.ndarray:
@@ -248,7 +236,7 @@ class HandModel:
             pw = p @ R0[0, g].T + t0[0, g]
             others = [o for o in range(len(r)) if o != c and nb[g, self.capsule_segment[o]]]
             if others:
-                dist = _segment_distance(pw[:, None, :], Aw[others][None], Bw[others][None]) - r[others][None]
+                dist = segment_distance(pw[:, None, :], Aw[others][None], Bw[others][None]) - r[others][None]
                 keep = np.all(dist > -1e-6, axis=1)  # points on a shared boundary stay
                 p, n = p[keep], n[keep]
             seg_out.append(np.full(len(p), g, np.int64))
@@ -488,7 +476,7 @@ class HandModel:
         """Signed distance (m) of points ``x`` (..., P, 3) to the capsule skin of pose(s) ``q``: < 0 inside."""
         a, b, r = self.capsules(q, wrist)
         x = np.asarray(x, np.float64)
-        d = _segment_distance(x[..., :, None, :], a[..., None, :, :], b[..., None, :, :]) - r
+        d = segment_distance(x[..., :, None, :], a[..., None, :, :], b[..., None, :, :]) - r
         return d.min(axis=-1)
 
     def site_jacobian(self, q, wrist=None, sites=None) -> np.ndarray:
@@ -517,17 +505,9 @@ class HandModel:
         # w × (p − o) = −[p]× w − (w × o): one batched matmul instead of an (N, n, 21, 3) cross product
         A = np.swapaxes(axes, 1, 2)  # (N, 3, 21)
         Cwo = np.swapaxes(np.cross(axes, origins), 1, 2)  # (N, 3, 21)
-        J = -(_skew(p) @ A[:, None]) - Cwo[:, None]
+        J = -(skew(p) @ A[:, None]) - Cwo[:, None]
         J *= self._site_dof_mask[idx][None, :, None, :]
         return J.reshape(batch + (len(idx), 3, self.n_dof))
-
-
-def _segment_distance(x, a, b) -> np.ndarray:
-    """Distance from points x to segments [a, b] (broadcasting, last axis 3)."""
-    ab = b - a
-    denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
-    s = np.clip(np.sum((x - a) * ab, axis=-1) / denom, 0.0, 1.0)
-    return np.linalg.norm(x - (a + s[..., None] * ab), axis=-1)
 
 
 def _capsule_surface(a, b, r, spacing):

@@ -47,7 +47,7 @@ import numpy as np
 
 from grasplib import _toml as tomllib
 from grasplib.errors import CaptureError
-from grasplib.geometry import matrix_to_quat
+from grasplib.geometry import axis_angle_matrix, matrix_to_quat, rotation_angle
 
 from .bvh import Bvh
 from .capture import Capture
@@ -200,20 +200,6 @@ def _list(v, k: int, where: str, path: str):
 
 
 # --- rotation decomposition -------------------------------------------------------------------------------
-
-def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations by ``angle`` (n,) radians about the unit ``axis`` (3,) (Rodrigues)."""
-    a = np.asarray(axis, np.float64)
-    th = np.asarray(angle, np.float64)[..., None, None]
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
-
-
-def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """(...,) rotation angle in [0, pi] of (..., 3, 3) rotations."""
-    c = (np.trace(R, axis1=-2, axis2=-1) - 1) / 2
-    return np.arccos(np.clip(c, -1.0, 1.0))
-
 
 def twist_angle(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """(n,) swing-twist twist angle in (-pi, pi] of rotations (n, 3, 3) about the unit ``axis``."""
@@ -376,4 +362,4 @@ def residual_notes(capture: Capture, frame: int, threshold: float) -> list:
 
 
 __all__ = ["Mapping", "JointMap", "read_mapping", "mapping_from_dict", "apply_mapping", "decompose", "compose",
-           "twist_angle", "axis_angle_matrix", "residual_notes", "hand_joint_axes", "RESIDUAL_WARNING_DEG"]
+           "twist_angle", "residual_notes", "hand_joint_axes", "RESIDUAL_WARNING_DEG"]
