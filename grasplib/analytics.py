@@ -29,9 +29,6 @@ from .params import DEFAULT, Params
 
 log = logging.getLogger(__name__)
 
-#: average-linkage cut of the confusion distance: rows within 25 % of each other's own score group together
-GROUP_THRESHOLD = 0.25
-
 
 @dataclass
 class SimilarityResult:
@@ -51,6 +48,8 @@ class SimilarityResult:
     timings: dict = field(default_factory=dict)
     #: a row's own poses: those of its object region ("region") or of its object, any region ("object")
     own_by: str = "region"
+    #: the parameters the matrices were computed with (``similarity_group_threshold`` cuts the groups)
+    params: Params = DEFAULT
 
     # --- discrimination ------------------------------------------------------------------------------
     def _own(self) -> list[np.ndarray]:
@@ -93,7 +92,7 @@ class SimilarityResult:
             s[f"groups_{name}"] = self.groups(weighted=name == "Ew")
         return s
 
-    def groups(self, weighted: bool = True, threshold: float = GROUP_THRESHOLD) -> list[list[str]]:
+    def groups(self, weighted: bool = True, threshold: float | None = None) -> list[list[str]]:
         """Groups of library rows the matrix confuses (size >= 2), by average linkage (module docstring)."""
         from scipy.cluster.hierarchy import fcluster, linkage
         from scipy.spatial.distance import squareform
@@ -109,6 +108,7 @@ class SimilarityResult:
         dist = np.maximum((C + C.T) / 2, 0.0)
         np.fill_diagonal(dist, 0.0)
         Z = linkage(squareform(dist, checks=False), method="average")
+        threshold = self.params.similarity_group_threshold if threshold is None else threshold
         labels = fcluster(Z, t=threshold, criterion="distance")
         names = [self.rows.label.iloc[i] for i in lib]
         groups = [[n for n, c in zip(names, labels) if c == k] for k in np.unique(labels)]
@@ -243,7 +243,7 @@ def similarity(snapshot, params: Params = DEFAULT, queries=None, *, library_rows
     shape = (len(rows), len(pose_labels))
     mk = lambda v: pd.DataFrame(np.array(v).reshape(shape), index=rows.label.tolist(),  # noqa: E731
                                 columns=pose_labels)
-    return SimilarityResult(E=mk(E), Ew=mk(Ew), rows=rows, poses=poses, own_by=own_by,
+    return SimilarityResult(E=mk(E), Ew=mk(Ew), rows=rows, poses=poses, own_by=own_by, params=params,
                             timings={"total_s": round(time.perf_counter() - t0, 3)})
 
 

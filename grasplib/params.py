@@ -82,10 +82,17 @@ class Params:
     palm_contacts: str = "exclude"  #: "exclude" or "cap" (A18)
     palm_force_cap: float = 50.0  #: N, normal force cap when palm_contacts == "cap"
     min_quality: float = 0.0  #: candidates with Q <= this are dropped by task-based pruning
+    pour_lever: float = 5 * CM  #: m, the weight's lever arm off the grasp in the "pour" task (not a paper number)
+    saturation_tol: float = 1e-6  #: a tendon with activation above 1 - this is reported as saturated
 
     # --- ingest ---
     contact_threshold: float = 0.4 * CM  #: a site within this of the surface (or inside it) is a contact
     ingest_limit_tolerance: float = 10 * DEG  #: captured angles further past a joint limit are refused
+    mapping_residual_warning: float = 10 * DEG  #: rad; a mapped joint rotation's residual above this is reported
+                                                #: (a mapping file's [capture] residual_warning overrides it)
+
+    # --- analytics ---
+    similarity_group_threshold: float = 0.25  #: average-linkage cut of the confusion distance (within 25 %)
 
     # --- queries ---
     seed: int = 0  #: seed of every random draw in a query

@@ -60,10 +60,6 @@ try:  # optional: the fast path
 except ImportError:  # pragma: no cover - exercised only where highspy is absent
     highspy = None
 
-#: Activation above ``1 - SATURATION_TOL`` counts as saturated in :meth:`QualityResult.breakdown`.
-SATURATION_TOL = 1e-6
-
-
 # --------------------------------------------------------------------------------------------- solver glue
 
 _banner_lock = threading.Lock()
@@ -200,7 +196,7 @@ class QualityResult:
         return all(s in ("optimal", "trivial") for s in self.status)
 
     def breakdown(self, tendon_names=None, site_names=None, direction: int | None = None,
-                  tol: float = SATURATION_TOL):
+                  tol: float = DEFAULT.saturation_tol):
         """What limits the grasp in one direction (default: the binding one).
 
         Parameters

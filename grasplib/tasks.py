@@ -47,9 +47,6 @@ log = logging.getLogger(__name__)
 #: Names :func:`builtin_task` accepts.
 BUILTIN_TASKS = ("hold", "lift", "pour", "any")
 
-#: Default lever arm of the ``"pour"`` task (m): the weight acting 5 cm off the grasp. Not a paper number.
-POUR_LEVER = 0.05
-
 _FORCE_UNITS = {"N": 1.0, "newton": 1.0, "weight": None}
 _TORQUE_UNITS = {"N*m": 1.0, "N·m": 1.0, "Nm": 1.0, "N*mm": 1e-3, "N·mm": 1e-3, "Nmm": 1e-3, "weight*m": None}
 
@@ -169,7 +166,7 @@ def _tilted(up: np.ndarray, tilt: float) -> np.ndarray:
 
 
 def builtin_task(name: str, mass: float | None = None, params: Params = DEFAULT, *,
-                 lever: float = POUR_LEVER) -> Task:
+                 lever: float | None = None) -> Task:
     """A built-in task for an object of ``mass`` kg (see the module docstring for the definitions).
 
     Parameters
@@ -179,8 +176,8 @@ def builtin_task(name: str, mass: float | None = None, params: Params = DEFAULT,
         Object mass in kg; ``None``/NaN gives 1 N magnitudes (logged), fine for ranking (A17).
     params : Params
         ``task_up``, ``task_tilt`` and ``gravity`` are used.
-    lever : float
-        Metres; the torque lever of ``"pour"``.
+    lever : float, optional
+        Metres; the torque lever of ``"pour"`` (default ``params.pour_lever``).
 
     Returns
     -------
@@ -202,6 +199,7 @@ def builtin_task(name: str, mass: float | None = None, params: Params = DEFAULT,
         desc = (f"hold against gravity, vertical and near vertical: {W:.4g} N up and tilted "
                 f"{math.degrees(params.task_tilt):.4g} deg about two horizontal axes")
     elif name == "pour":
+        lever = params.pour_lever if lever is None else lever
         if not lever > 0:
             raise TaskError(f"task 'pour': lever must be > 0 m, got {lever}")
         forces = _tilted(up, params.task_tilt) * W

@@ -47,6 +47,7 @@ import numpy as np
 
 from grasplib import _toml as tomllib
 from grasplib.errors import CaptureError
+from grasplib.params import DEFAULT
 from grasplib.geometry import axis_angle_matrix, matrix_to_quat, rotation_angle
 
 from .bvh import Bvh
@@ -55,8 +56,8 @@ from .checks import LENGTH_UNITS, as_vector, check_keys, length_scale, parse_pos
 
 log = logging.getLogger(__name__)
 
-#: default residual rotation (degrees) above which a joint's mapping is reported
-RESIDUAL_WARNING_DEG = 10.0
+#: default residual rotation (degrees) above which a joint's mapping is reported (Params.mapping_residual_warning)
+RESIDUAL_WARNING_DEG = math.degrees(DEFAULT.mapping_residual_warning)
 
 _TOP = ("capture", "world", "wrist_offset", "joints", "ignore", "defaults")
 _CAPTURE = ("length_units", "wrist", "object", "residual_warning", "hand", "capture_system", "subject")

@@ -98,7 +98,7 @@ def breakdown_fields(quality, hand, sites) -> dict:
     hand : HandModel (names of tendons and sites)
     sites : (c,) int, the contact sites given to the LP, in its order
     """
-    from ..quality import SATURATION_TOL
+    from ..params import DEFAULT
 
     if quality is None or quality.binding < 0 or not np.isfinite(quality.Q):
         return {"tendons": [], "contact_forces": []}
@@ -112,7 +112,7 @@ def breakdown_fields(quality, hand, sites) -> dict:
     on = np.flatnonzero(a > 1e-6)
     on = on[np.argsort(-a[on], kind="stable")]
     tendons = [{"tendon": names[k], "activation": float(a[k]), "force_N": float(a[k] * P[k]),
-                "max_force_N": float(P[k]), "saturated": bool(a[k] >= 1.0 - SATURATION_TOL)} for k in on]
+                "max_force_N": float(P[k]), "saturated": bool(a[k] >= 1.0 - DEFAULT.saturation_tol)} for k in on]
 
     f = np.asarray(quality.forces[i], np.float64)
     site_names = [hand.site_names[k] for k in sites]
