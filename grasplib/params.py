@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 
 CM = 0.01  # metres per centimetre
@@ -112,6 +113,26 @@ class Params:
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
+    def __post_init__(self):
+        # validate once, at the boundary (a TOML file, a keyword), then every stage trusts the values
+        for f in dataclasses.fields(self):
+            if f.name == "extra":
+                continue
+            value = getattr(self, f.name)
+            kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+            if kind.startswith("tuple"):
+                if not isinstance(value, (tuple, list)) or isinstance(value, str):
+                    raise TypeError(f"parameter {f.name} must be a list of numbers, got {value!r}")
+                object.__setattr__(self, f.name, tuple(value))
+                for v in value:
+                    _check_number(f.name, v, "int" if "int" in kind else "float")
+            elif kind in ("float", "int"):
+                _check_number(f.name, value, kind)
+            elif kind == "bool" and not isinstance(value, bool):
+                raise TypeError(f"parameter {f.name} must be true or false, got {value!r}")
+            elif kind == "str" and not isinstance(value, str):
+                raise TypeError(f"parameter {f.name} must be a string, got {value!r}")
+
     def replace(self, **changes) -> "Params":
         """A copy with some fields changed (unknown names raise ``TypeError``)."""
         return dataclasses.replace(self, **changes)
@@ -143,6 +164,14 @@ class Params:
         """Hash of the fields an index build depends on (:data:`INDEX_FIELDS`)."""
         d = self.to_dict()
         return _digest({k: d[k] for k in INDEX_FIELDS})
+
+
+def _check_number(name: str, value, kind: str) -> None:
+    """``value`` is a real number of the field's kind (ints are floats too; booleans are neither) and not NaN."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral if kind == "int" else numbers.Real):
+        raise TypeError(f"parameter {name} must be {'an integer' if kind == 'int' else 'a number'}, got {value!r}")
+    if value != value:
+        raise ValueError(f"parameter {name} must not be NaN")
 
 
 def _digest(d: dict) -> str:

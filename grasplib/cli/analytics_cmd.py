@@ -1,6 +1,8 @@
 """``grasplib analytics similarity --library DIR [--objects MESH ...] --out DIR``: pose × object matrices."""
 from __future__ import annotations
 
+from ._params import add_params_argument, params_from_args
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -25,6 +27,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed of the query meshes' sampling")
     p.add_argument("--rebuild-index", action="store_true", help="build the index first if it is stale")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    add_params_argument(p)
     p.set_defaults(run=run)
 
 
@@ -35,7 +38,6 @@ def run(args) -> int:
     from grasplib.errors import StaleIndexError
     from grasplib.indexdata import index_status
     from grasplib.library import Library
-    from grasplib.params import DEFAULT
 
     from pathlib import Path
 
@@ -43,8 +45,8 @@ def run(args) -> int:
 
     if Path(args.out).exists() and not Path(args.out).is_dir():  # fail before minutes of work, not after
         raise GrasplibError("--out exists and is not a directory", path=args.out)
-    params = DEFAULT if args.seed is None else DEFAULT.replace(seed=args.seed)
     lib = Library.open(args.library)
+    params = params_from_args(args, lib.snapshot())
     if args.rebuild_index and index_status(lib.snapshot(), params)[0] != "fresh":
         import index
 

@@ -8,6 +8,8 @@ trigger head, the sander's top half above z = 2 cm: its handle). Prints where ev
 """
 from __future__ import annotations
 
+from ._params import add_params_argument, params_from_args
+
 #: the paper's four queries (Fig. 16): (query name in queries.toml, whole or partial)
 DEMO_QUERIES = (("mouthwash", False), ("spray_bottle", False), ("sander", True), ("spray_bottle", True))
 
@@ -25,6 +27,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--datasets", metavar="DIR", default=None,
                    help="folder holding paper17/ (default: $GRASPLIB_DATASETS, then ./datasets, then the "
                         "checkout grasplib runs from)")
+    add_params_argument(p)
     p.set_defaults(run=run)
 
 
@@ -87,7 +90,6 @@ def run(args) -> int:
     from grasplib.indexdata import QueryFeatures
     from grasplib.library import Library
     from grasplib.mesh import load_mesh
-    from grasplib.params import DEFAULT
     from grasplib.query import GraspQuery
     from ingest.pipeline import ingest_manifest
 
@@ -100,7 +102,7 @@ def run(args) -> int:
     lib_dir = out / "library"
     if lib_dir.exists():
         shutil.rmtree(lib_dir)
-    params = DEFAULT
+    params = params_from_args(args)
 
     print(f"1/4 ingest {data / 'manifest.toml'} -> {lib_dir}")
     rep = ingest_manifest(data / "manifest.toml", lib_dir, params, progress=False)
