@@ -58,14 +58,12 @@ def params_from_args(args, snapshot=None) -> Params:
 
     ``--seed`` (where a command has one) overrides the seed of whichever was chosen.
     """
+    params: Params = DEFAULT
     if getattr(args, "params", None):
         params = read_params(args.params)
-    else:
-        params = None
-        if snapshot is not None:
-            from ..indexdata import stored_params
+    elif snapshot is not None:
+        from ..indexdata import stored_params
 
-            params = stored_params(snapshot)
-        params = params or DEFAULT
+        params = stored_params(snapshot) or DEFAULT
     seed = getattr(args, "seed", None)
     return params if seed is None else params.replace(seed=seed)
