@@ -1,9 +1,9 @@
-"""Pictures of grasps: PNG (matplotlib, Agg) and GLB scenes (trimesh).
+"""Pictures of grasps: PNG (a numpy z-buffer, :mod:`grasplib.raster`, written by Pillow) and GLB scenes (trimesh).
 
 The posed hand is drawn from its collision capsules (shaded tubes), its 38 sites as dots (contacts
-highlighted) and the object mesh, all in the frame the wrist pose maps into (the object frame). Large meshes
-are simplified by vertex clustering before plotting so that a figure stays around a second.
-matplotlib and trimesh are imported inside the functions: importing this module is cheap.
+highlighted) and the object mesh, all in the frame the wrist pose maps into (the object frame). Very large
+meshes are simplified by vertex clustering first. Pillow and trimesh are imported inside the functions:
+importing this module is cheap.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 __all__ = ["render_grasp_png", "export_glb", "export_grasp_glb", "hand_mesh", "capsule_polygons",
            "simplify_mesh", "VIEWS"]
 
-#: name -> (elevation, azimuth) in degrees for matplotlib's 3-D axes (object frame, +z up)
+#: name -> (elevation, azimuth) in degrees, matplotlib's convention (object frame, +z up)
 VIEWS = {"front": (12.0, -90.0), "side": (12.0, 0.0), "top": (89.0, -90.0), "iso": (25.0, -55.0),
          "back": (12.0, 90.0)}
 
@@ -140,41 +140,54 @@ def _contact_indices(hand, contacts):
 
 
 def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=("front", "side"), title=None,
-                     extra_hands=(), max_faces: int = 3000, dpi: int = 110, show_sites: bool = True):
-    """Draw a posed hand (and optionally an object) in several views side by side, equal axis scale.
+                     extra_hands=(), max_faces: int = 20000, dpi: int = 110, show_sites: bool = True):
+    """Draw a posed hand (and optionally an object) in several views side by side, equal scale.
+
+    Every pixel shows its nearest surface (a z-buffer, :mod:`grasplib.raster`), so a finger inside the
+    object is hidden where it is inside; the object is drawn semi-transparent over the hand behind it, and
+    outlines mark both silhouettes. A scale bar gives the size.
 
     Parameters
     ----------
-    path : output PNG file
+    path : str or Path
+        Output PNG file (folders are created).
     hand : HandModel
-    q : (21,) joint angles, rad
+    q : (n_dof,) joint angles, rad
     wrist : (4, 4) hand frame in the object frame, or None (hand frame)
     mesh : trimesh / ObjectRecord / (vertices, faces), in the object frame, or None
-    contacts : site names or indices to highlight
-    views : names from :data:`VIEWS` or (elev, azim) pairs
+    contacts : site names or indices to highlight (red)
+    views : names from :data:`VIEWS` or (elev, azim) pairs in degrees
     title : figure title
     extra_hands : more hands to draw, a sequence of (q, wrist, rgba)
-    max_faces : the mesh is simplified to at most this many faces for plotting
+    max_faces : the mesh is simplified to at most this many faces
+    dpi : pixels per inch of a 4.6-inch view (110: 506 pixels a view)
+    show_sites : draw the contact sites (visible ones dark, hidden ones faint)
 
     Returns
     -------
     Path of the written file.
     """
-    import matplotlib
+    from PIL import Image, ImageDraw
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    from .raster import orthographic, rasterize
+
+    for v in views:
+        if isinstance(v, str) and v not in VIEWS:
+            raise ValueError(f"unknown view {v!r}; views: {', '.join(VIEWS)} or (elev, azim)")
+    views = [VIEWS[v] if isinstance(v, str) else tuple(v) for v in views]
 
     q = np.asarray(q, np.float64)
     hands = [(q, wrist, HAND_RGBA)] + [(np.asarray(h[0], np.float64), h[1], h[2]) for h in extra_hands]
-    hand_quads, hand_nrm, hand_rgba = [], [], []
+    hand_tris, hand_nrm, hand_rgb = [], [], []
     for hq, hw, rgba in hands:
         a, b, r = hand.capsules(hq, hw)
         qd, nm = capsule_polygons(a, b, r)
-        hand_quads.append(qd)
-        hand_nrm.append(nm)
-        hand_rgba.append(np.broadcast_to(np.asarray(rgba, np.float64), (len(qd), 4)))
+        hand_tris.append(np.concatenate([qd[:, [0, 1, 2]], qd[:, [0, 2, 3]]]))
+        hand_nrm.append(np.concatenate([nm, nm]))
+        hand_rgb.append(np.broadcast_to(np.asarray(rgba[:3], np.float64), (2 * len(qd), 3)))
+    hand_tris = np.concatenate(hand_tris)
+    hand_nrm = np.concatenate(hand_nrm)
+    hand_rgb = np.concatenate(hand_rgb)
     pos, nrm = hand.sites(q, wrist)
     contact_idx = _contact_indices(hand, contacts)
 
@@ -186,13 +199,11 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
         tri_nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         tri_nrm /= np.maximum(np.linalg.norm(tri_nrm, axis=1, keepdims=True), 1e-300)
 
-    all_pts = [x.reshape(-1, 3) for x in hand_quads] + ([tri.reshape(-1, 3)] if tri is not None else [])
-    allp = np.concatenate(all_pts)
-    # matplotlib refuses NaN/inf axis limits ("Axis limits cannot be NaN or Inf"): bound the view by the
-    # finite points only, and say which input was not finite instead of failing inside matplotlib
+    allp = np.concatenate([hand_tris.reshape(-1, 3)] + ([tri.reshape(-1, 3)] if tri is not None else []))
+    # bound the view by the finite points only, and say which input was not finite
     finite = np.all(np.isfinite(allp), axis=1)
     if not finite.all():
-        bad = [name for name, arr in (("hand (q, wrist)", np.concatenate([x.reshape(-1, 3) for x in hand_quads])),
+        bad = [name for name, arr in (("hand (q, wrist)", hand_tris.reshape(-1, 3)),
                                       ("mesh", tri.reshape(-1, 3) if tri is not None else np.zeros((0, 3))))
                if not np.all(np.isfinite(arr))]
         log.warning("render %s: non-finite coordinates in %s are not drawn", path, " and ".join(bad))
@@ -201,58 +212,121 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
         allp = allp[finite]
     lo, hi = allp.min(0), allp.max(0)
     centre = 0.5 * (lo + hi)
-    half = 0.5 * float(np.max(hi - lo)) * 1.02
+    # the bounding sphere fits every view direction; 4 % margin
+    half = 1.04 * 0.5 * float(np.linalg.norm(hi - lo))
     if not half > 0:  # a single point: any small cube around it
         half = 0.05
 
-    for v in views:
-        if isinstance(v, str) and v not in VIEWS:
-            raise ValueError(f"unknown view {v!r}; views: {', '.join(VIEWS)} or (elev, azim)")
-    views = [VIEWS[v] if isinstance(v, str) else tuple(v) for v in views]
-    fig = plt.figure(figsize=(4.6 * len(views), 4.8), dpi=dpi)
+    size = int(round(4.6 * dpi))
+    ss = 1.5  # supersampling for smooth edges
+    S = int(round(size * ss))
+    band = int(round(0.22 * dpi)) if title else 0
+    label_h = int(round(0.16 * dpi))
+    canvas = Image.new("RGB", (size * len(views), size + band), "white")
+    draw = ImageDraw.Draw(canvas)
+    font = _font(int(round(0.1 * dpi)))
     for i, (elev, azim) in enumerate(views):
-        ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
         eye = _view_vector(elev, azim)
-        polys, colours = [], []
-        for qd, nm, rgba in zip(hand_quads, hand_nrm, hand_rgba):
-            polys.append(qd)
-            colours.append(_shade(rgba, nm, eye))
-        if tri is not None:
-            polys.append(tri)
-            colours.append(_shade((*OBJECT_RGBA[:3], 0.55), tri_nrm, eye))
-        # one collection for everything so matplotlib depth-sorts hand and object polygons together
-        verts = [p for block in polys for p in block]
-        coll = Poly3DCollection(verts, facecolors=np.concatenate(colours), edgecolors="none", linewidths=0)
-        ax.add_collection3d(coll)
+        img = _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S)
+        view = Image.fromarray(img)
         if show_sites:
-            facing = nrm @ eye > -0.2  # fade sites on the far side of the hand
-            is_c = np.zeros(len(pos), bool)
-            is_c[contact_idx] = True
-            for sel, col, size, alpha in ((facing & ~is_c, SITE_RGB, 8, 0.9), (~facing & ~is_c, SITE_RGB, 6, 0.25),
-                                          (is_c, CONTACT_RGB, 30, 1.0)):
-                if sel.any():
-                    p = pos[sel] + 0.002 * nrm[sel]
-                    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=size, c=[col], alpha=alpha, depthshade=False,
-                               zorder=10)
-        ax.set_xlim(centre[0] - half, centre[0] + half)
-        ax.set_ylim(centre[1] - half, centre[1] + half)
-        ax.set_zlim(centre[2] - half, centre[2] + half)
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_xlabel("x", labelpad=-8)
-        ax.set_ylabel("y", labelpad=-8)
-        ax.set_zlabel("z", labelpad=-8)
-        ax.tick_params(labelsize=6, pad=-2)
-        ax.set_title(f"elev {elev:.0f}, azim {azim:.0f}", fontsize=8)
+            _draw_sites(view, pos, nrm, contact_idx, eye, centre, half, S, ss,
+                        orthographic, rasterize_depth=img.zbuf)
+        view = view.resize((size, size), Image.LANCZOS)
+        canvas.paste(view, (i * size, band))
+        _scale_bar(draw, i * size, band + size, size, half, font)
+        draw.text((i * size + 6, band + 4), f"elev {elev:.0f}, azim {azim:.0f}", fill=(90, 90, 90), font=font)
     if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+        draw.text((8, max(2, (band - label_h) // 2)), str(title), fill=(20, 20, 20), font=_font(int(0.13 * dpi)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    canvas.save(path, optimize=False)
     log.info("wrote %s", path)
     return path
+
+
+class _ViewImage(np.ndarray):
+    """An (S, S, 3) uint8 image that carries the nearest depth of what it shows (for site visibility)."""
+
+    zbuf: np.ndarray
+
+
+def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S):
+    """One view: the hand and the object rasterised separately, then composited (object 40 % transparent)."""
+    from .raster import orthographic, rasterize
+
+    bg = np.ones(3)
+    xy, z = orthographic(hand_tris, eye, centre, half, S)
+    zh, th = rasterize(xy, z, S, S)
+    hand_col = _shade(np.concatenate([hand_rgb, np.ones((len(hand_rgb), 1))], axis=1), hand_nrm, eye)[:, :3]
+    out = np.broadcast_to(bg, (S, S, 3)).copy()
+    has_h = th >= 0
+    out[has_h] = hand_col[th[has_h]]
+    zbuf = zh
+    if tri is not None:
+        xy, z = orthographic(tri, eye, centre, half, S)
+        zo, to = rasterize(xy, z, S, S)
+        obj_col = _shade((*OBJECT_RGBA[:3], 1.0), tri_nrm, eye)[:, :3]
+        has_o = to >= 0
+        over = has_o & ~(has_h & (zh <= zo))  # the object is in front (or alone) at these pixels
+        alpha = 0.6
+        out[over] = alpha * obj_col[to[over]] + (1 - alpha) * out[over]
+        zbuf = np.minimum(zh, zo)
+        _outline(out, has_o, (0.25, 0.3, 0.4))
+    _outline(out, has_h, (0.35, 0.22, 0.15))
+    img = (np.clip(out, 0, 1) * 255).astype(np.uint8).view(_ViewImage)
+    img.zbuf = zbuf
+    return img
+
+
+def _outline(out, mask, rgb):
+    """Darken the pixels of ``mask`` that border pixels outside it (a silhouette line)."""
+    edge = np.zeros_like(mask)
+    edge[1:] |= mask[1:] != mask[:-1]
+    edge[:, 1:] |= mask[:, 1:] != mask[:, :-1]
+    edge &= mask
+    out[edge] = rgb
+
+
+def _draw_sites(view, pos, nrm, contact_idx, eye, centre, half, S, ss, orthographic, rasterize_depth):
+    """Sites as dots: dark where visible, faint where hidden; contacts larger and red."""
+    from PIL import ImageDraw
+
+    d = ImageDraw.Draw(view)
+    lift = pos + 0.002 * nrm
+    xy, z = orthographic(lift, eye, centre, half, S)
+    px = np.clip(xy.astype(np.int64), 0, S - 1)
+    visible = z <= rasterize_depth[px[:, 1], px[:, 0]] + 0.002
+    is_c = np.zeros(len(pos), bool)
+    is_c[contact_idx] = True
+    for k in np.argsort(is_c, kind="stable"):  # contacts drawn last, on top
+        r = (4 if is_c[k] else 2) * ss
+        col = tuple(int(255 * c) for c in (CONTACT_RGB if is_c[k] else SITE_RGB))
+        if not visible[k]:
+            col = tuple(int(0.35 * c + 0.65 * 255) for c in col)
+        x, y = xy[k]
+        d.ellipse([x - r, y - r, x + r, y + r], fill=col)
+
+
+def _scale_bar(draw, x0, y_bottom, size, half, font):
+    """A bar of a round length (1, 2 or 5 × 10^k m) about a quarter of the view wide, bottom left."""
+    target = 0.5 * half  # a quarter of the view width (2 * half)
+    k = np.floor(np.log10(target))
+    length = max(m * 10 ** k for m in (1, 2, 5) if m * 10 ** k <= target)
+    px = length / (2 * half) * size
+    y = y_bottom - 14
+    draw.line([(x0 + 10, y), (x0 + 10 + px, y)], fill=(40, 40, 40), width=3)
+    label = f"{length * 100:g} cm" if length >= 0.01 else f"{length * 1000:g} mm"
+    draw.text((x0 + 14 + px, y - 7), label, fill=(40, 40, 40), font=font)
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=max(8, size))
+    except TypeError:  # Pillow < 10.1: one bitmap size only
+        return ImageFont.load_default()
 
 
 def hand_mesh(hand, q, wrist=None, rgba=HAND_RGBA, sections: int = 12):
