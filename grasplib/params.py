@@ -32,6 +32,14 @@ INDEX_FIELDS = (
     "index_seed",
 )
 
+#: Fields that decide what ingest stores in a record (contacts, limits). Changing one does not touch stored
+#: records: re-ingest the captures to apply it.
+INGEST_FIELDS = (
+    "contact_threshold",
+    "ingest_limit_tolerance",
+    "mapping_residual_warning",
+)
+
 
 @dataclass(frozen=True)
 class Params:
@@ -52,7 +60,7 @@ class Params:
     top_poses: int = 5  #: poses passed on to alignment (A8)
 
     # --- alignment (§6) ---
-    eps_edge: float = 0.5 * CM  #: triangle edge-length tolerance
+    eps_edge: float = 0.5 * CM  #: m, triangle edge-length tolerance
     eps_angle: float = 0.5  #: rad, triangle normal-angle tolerance
     max_alignments_per_pose: int = 2000  #: cap on accepted transforms kept per pose (memory bound)
 
@@ -64,19 +72,19 @@ class Params:
     # --- clustering (§8) ---
     cluster_min_alignments: int = 8  #: poses with this many alignments or fewer are not clustered
     cluster_k: tuple[int, ...] = (2, 3, 4)  #: candidate k for Krzanowski-Lai (A12)
-    kmeans_n_init: int = 10
+    kmeans_n_init: int = 10  #: k-means++ restarts per k
 
     # --- refinement (§9, A14) ---
-    ik_damping: float = 0.1
+    ik_damping: float = 0.1  #: damped least squares lambda (m), for the IK's Jacobian pseudo-inverse
     ik_max_step: float = 2 * DEG  #: rad per joint per iteration
-    ik_max_iter: int = 100
+    ik_max_iter: int = 100  #: IK iterations at most
     ik_tol: float = 0.1 * CM  #: stop when all residuals are under 1 mm
     ik_too_far: float = 0.5 * CM  #: contacts farther than this at the start are left alone
     ik_limit_window: float = 20 * DEG  #: joint limits = anatomical ROM  ∩  captured ± this
 
     # --- quality (§10, A15-A19) ---
     friction: float = 1.0  #: Coulomb mu (A15)
-    pyramid_sides: int = 4
+    pyramid_sides: int = 4  #: edges of the linearised friction cone (pyramid) per contact
     task_tilt: float = 20 * DEG  #: "near vertical" tilt of the four side directions (A16)
     task_up: tuple[float, float, float] = (0.0, 0.0, 1.0)  #: "up" in the object frame (YCB and datasets/: +z)
     gravity: float = 9.81  #: m/s^2
@@ -180,3 +188,52 @@ def _digest(d: dict) -> str:
 
 
 DEFAULT = Params()
+
+
+def describe() -> list[dict]:
+    """One row per field: ``name``, ``default``, ``doc`` (its ``#:`` comment) and ``invalidates``.
+
+    The documentation comes from this module's source, so the table in docs/architecture.md (written by
+    ``python docs/make_params_table.py``) cannot drift from the code without a test noticing.
+    """
+    import inspect
+    import re
+
+    lines = inspect.getsource(Params).splitlines()
+    docs: dict[str, str] = {}
+    name = None
+    for line in lines:
+        m = re.match(r"^    (\w+): [^=]+=.*?#:\s*(.*)$", line)
+        if m:
+            name = m.group(1)
+            docs[name] = m.group(2).strip()
+            continue
+        m = re.match(r"^\s+#:\s*(.*)$", line)  # a continued comment
+        if m and name is not None:
+            docs[name] += " " + m.group(1).strip()
+        elif not line.strip().startswith("#"):
+            name = None
+    rows = []
+    for f in dataclasses.fields(Params):
+        if f.name == "extra":
+            continue
+        if f.name in INDEX_FIELDS:
+            inv = "the index (rebuild)"
+        elif f.name in INGEST_FIELDS:
+            inv = "records (re-ingest)"
+        else:
+            inv = "query / evaluate results only"
+        default = getattr(DEFAULT, f.name)
+        rows.append({"name": f.name, "default": repr(list(default) if isinstance(default, tuple) else default),
+                     "doc": docs.get(f.name, ""), "invalidates": inv})
+    return rows
+
+
+def markdown_table() -> str:
+    """The :func:`describe` rows as a markdown table (the block docs/architecture.md holds)."""
+    out = ["| field | default (SI) | meaning, unit | a change invalidates |", "|---|---|---|---|"]
+    for r in describe():
+        doc = r["doc"].replace("|", "\\|")
+        out.append(f"| `{r['name']}` | `{r['default']}` | {doc} | {r['invalidates']} |")
+    return "\n".join(out) + "\n"
+

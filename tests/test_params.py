@@ -66,3 +66,19 @@ def test_cli_bad_params_file_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and str(f) in err[0] and "alpha" in err[0]
     assert not (tmp_path / "demo" / "library").exists()
+
+
+def test_every_field_is_documented_and_the_docs_table_is_current():
+    import importlib.util
+    from pathlib import Path
+
+    from grasplib.params import describe
+
+    undocumented = [r["name"] for r in describe() if not r["doc"]]
+    assert undocumented == [], f"Params fields without a #: comment: {undocumented}"
+    script = Path(__file__).resolve().parents[1] / "docs" / "make_params_table.py"
+    spec = importlib.util.spec_from_file_location("make_params_table", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    text = mod.DOC.read_text(encoding="utf-8")
+    assert mod.render(text) == text, "docs/architecture.md's Params table is stale: python docs/make_params_table.py"
