@@ -3,14 +3,37 @@
 Every error a user can cause names *where* (a file, a record id) and *what* is wrong. The CLI turns a
 :class:`GrasplibError` into one line on stderr and a non-zero exit code; anything else is a bug and keeps
 its traceback.
+
+Exit codes of the ``grasplib`` command (docs/architecture.md, "Exit codes"):
+
+==  ======================================================================================
+0   success
+1   a check answered "no": ``validate`` found problems, ``index status`` is not fresh, an
+    ``ingest --keep-going`` refused some entries
+2   usage: a bad option or argument value (argparse, :class:`UsageError`)
+3   the library is locked by another writer (:class:`LibraryLockedError`)
+4   the index is stale for the records or parameters (:class:`StaleIndexError`)
+5   data: an input file or the library was refused (every other :class:`GrasplibError`)
+6   system: the machine refused (disk full, permission denied, ...): an ``OSError``
+70  internal error: a bug in grasplib (one line; ``-vv`` shows the traceback)
+==  ======================================================================================
 """
 from __future__ import annotations
+
+EXIT_OK = 0
+EXIT_CHECK_FAILED = 1
+EXIT_USAGE = 2
+EXIT_LOCKED = 3
+EXIT_STALE = 4
+EXIT_DATA = 5
+EXIT_SYSTEM = 6
+EXIT_INTERNAL = 70
 
 
 class GrasplibError(Exception):
     """Base class. ``path`` and ``record`` say where the problem is, when known."""
 
-    exit_code = 2
+    exit_code = EXIT_DATA
 
     def __init__(self, message: str, *, path: str | None = None, record: str | None = None):
         self.message = message
@@ -35,7 +58,21 @@ class LibraryError(GrasplibError):
 class LibraryLockedError(LibraryError):
     """Another writer holds the library's lock."""
 
-    exit_code = 3
+    exit_code = EXIT_LOCKED
+
+
+class ChecksumError(LibraryError):
+    """A stored file's bytes differ from the digest the manifest recorded for it (bit rot, a bad copy)."""
+
+
+class UsageError(GrasplibError):
+    """A command-line option or argument has a bad value (exit code 2, like argparse's own errors)."""
+
+    exit_code = EXIT_USAGE
+
+
+class InputError(GrasplibError):
+    """An input file cannot be read safely: not a regular file, too big, nested too deep, bad text..."""
 
 
 class SchemaError(LibraryError):
@@ -61,7 +98,7 @@ class ManifestError(GrasplibError):
 class StaleIndexError(GrasplibError):
     """The library's index does not match its records or parameters."""
 
-    exit_code = 4
+    exit_code = EXIT_STALE
 
 
 class QueryError(GrasplibError):

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from grasplib.errors import LibraryError, LibraryLockedError, RecordError, SchemaError
+from grasplib.errors import EXIT_DATA
 from grasplib.library import SCHEMA_VERSION, Library, validate_library
+from grasplib.library.checksum import file_digest
 from grasplib.library import columns as C
 from grasplib.library.segment import write_tables
 from grasplib.records import GraspRecord, HandRecord, ObjectRecord
@@ -460,7 +462,9 @@ def test_validate_reports_broken_references(filled, rng):
     tables["grasps"] = C.grasps_table([orphan])
     write_tables(lib.path / rel, tables)
     d = json.loads((lib.path / "manifest.json").read_text())
-    d["segments"].append({"file": rel})
+    digest, size = file_digest(lib.path / rel)
+    d["segments"].append({"file": rel, "sha256": digest, "bytes": size})
+    d["next_segment"] = 100
     d["tombstones"].append("feedfacefeedface")
     (lib.path / "manifest.json").write_text(json.dumps(d))
     problems = validate_library(lib.path)
@@ -495,8 +499,9 @@ def test_cli_init_info_validate(tmp_path, capsys, rng):
     (tmp_path / "lib" / "segments").joinpath(os.listdir(tmp_path / "lib" / "segments")[0]).write_bytes(b"junk")
     capsys.readouterr()
     assert main(["validate", "--library", d]) == 1
-    assert "HDF5" in capsys.readouterr().out
-    assert main(["info", "--library", str(tmp_path / "nope")]) == 2
+    out = capsys.readouterr().out
+    assert "checksum" in out or "bytes" in out
+    assert main(["info", "--library", str(tmp_path / "nope")]) == EXIT_DATA
 
 
 # --- many commits, concurrent readers ------------------------------------------------------------------

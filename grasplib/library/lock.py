@@ -1,14 +1,15 @@
-"""The writer lock: an exclusive ``fcntl.flock`` on ``<library>/lock``.
+"""The writer lock: an exclusive OS file lock on ``<library>/lock``, through :mod:`filelock` (``flock(2)``
+on POSIX, ``LockFileEx`` on Windows), so :mod:`grasplib.library` imports on every platform.
 
 The holder writes its pid into the lock file (so a blocked writer can name it) and empties the file again
-on release, so taking and releasing the lock leaves the file's bytes as they were. The kernel drops a
-flock when its holder dies, so a crashed writer never leaves the library locked.
+on release, so taking and releasing the lock leaves the file's bytes as they were. The OS drops the lock
+when its holder dies, so a crashed writer never leaves the library locked.
 """
 from __future__ import annotations
 
-import fcntl
 import os
-import time
+
+import filelock
 
 from ..errors import LibraryLockedError
 
@@ -25,17 +26,21 @@ class WriterLock:
     def __init__(self, path, library=None):
         self.path = str(path)
         self.library = str(library or path)
-        self._f = None
+        # preserve_lock_file: the file is part of the library layout; no soft fallback: a library on a
+        # file system without locks must fail loudly rather than be guarded by marker files
+        self._lock = filelock.FileLock(self.path, thread_local=False, preserve_lock_file=True,
+                                       fallback_to_soft=False)
+        self._held = False
 
     @property
     def held(self) -> bool:
-        return self._f is not None
+        return self._held
 
     def holder(self) -> str:
         """The pid recorded by the current holder, or "unknown"."""
         try:
             with open(self.path) as f:
-                text = f.read().strip()
+                text = f.read(64).strip()
         except OSError:
             text = ""
         return text or "unknown"
@@ -48,39 +53,35 @@ class WriterLock:
         LibraryLockedError
             another writer still holds the lock after ``timeout`` seconds.
         """
-        if self._f is not None:
+        if self._held:
             raise LibraryLockedError("this writer already holds the lock", path=self.library)
-        f = open(self.path, "a+")
-        deadline = time.monotonic() + max(0.0, float(timeout))
-        delay = 0.005
-        while True:
-            try:
-                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() >= deadline:
-                    holder = self.holder()
-                    f.close()
-                    raise LibraryLockedError(
-                        f"library is locked by another writer (pid {holder}); waited {timeout:g} s",
-                        path=self.library) from None
-                time.sleep(min(delay, max(0.0, deadline - time.monotonic())))
-                delay = min(delay * 2, 0.1)
-        f.seek(0)
-        f.truncate()
-        f.write(str(os.getpid()))
-        f.flush()
-        self._f = f
+        timeout = max(0.0, float(timeout))
+        try:
+            self._lock.acquire(timeout=timeout, poll_interval=min(0.05, max(0.005, timeout / 20)))
+        except filelock.Timeout:
+            raise LibraryLockedError(
+                f"library is locked by another writer (pid {self.holder()}); waited {timeout:g} s",
+                path=self.library) from None
+        self._held = True
+        try:
+            self._write(str(os.getpid()))
+        except BaseException:
+            self.release()
+            raise
+
+    def _write(self, text: str) -> None:
+        with open(self.path, "r+") as f:
+            f.truncate()
+            f.write(text)
 
     def release(self) -> None:
         """Empty the lock file and drop the lock (idempotent)."""
-        f, self._f = self._f, None
-        if f is None:
+        if not self._held:
             return
+        self._held = False
         try:
-            f.seek(0)
-            f.truncate()
-            f.flush()
+            self._write("")
+        except OSError:
+            pass
         finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-            f.close()
+            self._lock.release(force=True)

@@ -15,11 +15,14 @@ from pathlib import Path
 
 from ..errors import LibraryError, SchemaError
 from ..records import content_id
+from .checksum import DIGEST_RE
 from .schema import MANIFEST_FORMAT, MANIFEST_NAME, SCHEMA_VERSION
 
 SEGMENT_FILE_RE = re.compile(r"^segments/seg-\d{6,}\.h5$")
 INDEX_FILE_RE = re.compile(r"^index/[A-Za-z0-9_.-]+\.h5$")
 INDEX_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+INDEX_COMMIT_RE = re.compile(r"-c(\d{6,})\.h5$")
+RECORDS_ID_RE = re.compile(r"^[0-9a-f]{16}$")
 
 #: records_id of a library with no records.
 EMPTY_RECORDS_ID = content_id("records")
@@ -105,18 +108,59 @@ def parse_manifest(text: str | bytes, path, allow_older: bool = True) -> Manifes
             raise _bad(path, f"{key!r} is a {type(d[key]).__name__}, expected {typ.__name__}")
         setattr(m, key, d[key])
     m.updated = str(d.get("updated", ""))
+    _check_invariants(m, path)
+    return m
+
+
+def _check_entry_digest(e: dict, what: str, version: int, path) -> None:
+    if version < 2 and "sha256" not in e:
+        return
+    if not isinstance(e.get("sha256"), str) or not DIGEST_RE.match(e["sha256"]):
+        raise _bad(path, f"{what} has no valid sha256 (64 lowercase hex digits)")
+    n = e.get("bytes")
+    if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+        raise _bad(path, f"{what} has no valid size ('bytes' must be an int >= 0)")
+
+
+def _check_invariants(m: Manifest, path) -> None:
+    """Everything a writer relies on: a manifest passing this cannot make a writer overwrite live data."""
+    if m.commit < 0:
+        raise _bad(path, f"commit is {m.commit}, expected >= 0")
+    if not RECORDS_ID_RE.match(m.records_id):
+        raise _bad(path, f"records_id {m.records_id!r} is not 16 hex digits")
     for s in m.segments:
         if not isinstance(s, dict) or not isinstance(s.get("file"), str) or not SEGMENT_FILE_RE.match(s["file"]):
             raise _bad(path, f"bad segment entry {s!r}")
+        for k in ("hands", "objects", "regions", "grasps"):
+            if k in s and (not isinstance(s[k], int) or isinstance(s[k], bool) or s[k] < 0):
+                raise _bad(path, f"segment {s['file']}: {k!r} is {s[k]!r}, expected an int >= 0")
+        _check_entry_digest(s, f"segment {s['file']}", m.schema_version, path)
     if len({s["file"] for s in m.segments}) != len(m.segments):
         raise _bad(path, "a segment is listed twice")
+    highest = max((segment_number(s["file"]) for s in m.segments), default=0)
+    if m.next_segment < 1 or m.next_segment <= highest:
+        raise _bad(path, f"next_segment is {m.next_segment} but segment {highest} is listed: the next commit "
+                         f"would overwrite live data (`grasplib repair` fixes the counter)")
     if not all(isinstance(t, str) for t in m.tombstones):
         raise _bad(path, "tombstones must be grasp id strings")
+    files = {s["file"] for s in m.segments}
     for name, e in m.indices.items():
         if (not INDEX_NAME_RE.match(name) or not isinstance(e, dict) or not isinstance(e.get("file"), str)
                 or not INDEX_FILE_RE.match(e["file"]) or not isinstance(e.get("meta"), dict)):
             raise _bad(path, f"bad index entry {name!r}")
-    return m
+        if e["file"] in files:
+            raise _bad(path, f"index {name!r}: file {e['file']} is listed twice")
+        files.add(e["file"])
+        c = INDEX_COMMIT_RE.search(e["file"])
+        if c is not None and int(c.group(1)) > m.commit:
+            raise _bad(path, f"index {name!r}: file {e['file']} is from a commit after {m.commit}: the next "
+                             f"commit could overwrite it (`grasplib repair` fixes the counter)")
+        _check_entry_digest(e, f"index {name!r}", m.schema_version, path)
+
+
+def segment_number(rel: str) -> int:
+    """``NNNNNN`` of ``segments/seg-NNNNNN.h5``."""
+    return int(rel.rsplit("-", 1)[1].split(".", 1)[0])
 
 
 def read_manifest(root, allow_older: bool = True) -> Manifest:
@@ -147,14 +191,23 @@ def atomic_write(path, data: bytes, checkpoint=None) -> None:
     """Replace ``path`` by ``data``: temp file in the same directory, fsync, rename, fsync the directory."""
     path = Path(path)
     tmp = path.with_name(f".tmp-{path.name}-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            if checkpoint:
+                checkpoint("manifest:tmp-written")
+            os.fsync(f.fileno())
         if checkpoint:
-            checkpoint("manifest:tmp-written")
-        os.fsync(f.fileno())
-    if checkpoint:
-        checkpoint("manifest:tmp-fsynced")
+            checkpoint("manifest:tmp-fsynced")
+    except OSError as e:
+        # disk full, quota, I/O error: leave nothing behind and say which file could not be written
+        tmp.unlink(missing_ok=True)
+        raise LibraryError(f"cannot write {path.name}: {e.strerror or e}; nothing was committed",
+                           path=str(path)) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
     if checkpoint:
         checkpoint("manifest:replaced")

@@ -11,11 +11,12 @@ Everything a reader in another language needs is here and in ``docs/schema.md``.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 #: Version of the library format this grasplib writes. Bump it when a file's meaning changes and register
 #: a migration from the previous version in :data:`MIGRATIONS`.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 #: ``format`` key of manifest.json and root attribute ``format`` of every segment / index file.
 MANIFEST_FORMAT = "grasplib-library"
@@ -106,7 +107,28 @@ def _migrate_0_to_1(manifest: dict, root) -> dict:
     return out
 
 
+def _migrate_1_to_2(manifest: dict, root) -> dict:
+    """Version 2 lists a SHA-256 and the size of every segment and index file: hash the files as they are
+    now (run ``grasplib validate`` before migrating to check their content)."""
+    from pathlib import Path
+
+    from ..errors import LibraryError
+    from .checksum import file_digest
+
+    out = json.loads(json.dumps(manifest))
+    entries = list(out.get("segments", [])) + list(out.get("indices", {}).values())
+    for e in entries:
+        p = Path(root) / e["file"]
+        try:
+            e["sha256"], e["bytes"] = file_digest(p)
+        except OSError as err:
+            raise LibraryError(f"cannot migrate: listed file unreadable ({err.strerror or err})",
+                               path=str(p)) from None
+    out["schema_version"] = 2
+    return out
+
+
 #: Migrations: ``MIGRATIONS[v](manifest_dict, library_path)`` returns the version ``v + 1`` manifest dict.
 #: It runs under the writer lock; a migration that rewrites segments writes new files (never edits old
-#: ones) and lists them in the manifest it returns. None needs to yet.
-MIGRATIONS = {0: _migrate_0_to_1}
+#: ones) and lists them in the manifest it returns.
+MIGRATIONS = {0: _migrate_0_to_1, 1: _migrate_1_to_2}

@@ -14,9 +14,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..errors import LibraryError
+from ..errors import ChecksumError, LibraryError
 from ..records import GraspRecord, HandRecord, ObjectRecord
 from . import columns as C
+from .checksum import verify_file
 from .manifest import Manifest, read_manifest
 from .schema import INDEX_DIR, TABLES
 from .segment import SegmentFile
@@ -363,6 +364,8 @@ def _open_files(root: Path, m: Manifest, lenient_index: bool = False):
     segments, index_files = [], {}
     try:
         for s in m.segments:
+            # the digest is checked before HDF5 parses the file: damaged bytes never reach the parser
+            verify_file(root / s["file"], s)
             segments.append(SegmentFile(root / s["file"]))
         for name, e in m.indices.items():
             p = root / e["file"]
@@ -370,6 +373,11 @@ def _open_files(root: Path, m: Manifest, lenient_index: bool = False):
                 if not lenient_index:
                     raise FileNotFoundError(str(p))
                 index_files[name] = LibraryError(f"index {name!r}: manifest names a missing file", path=str(p))
+                continue
+            try:
+                verify_file(p, e)
+            except ChecksumError as err:
+                index_files[name] = ChecksumError(f"index {name!r}: {err.message}", path=err.path)
                 continue
             try:
                 index_files[name] = h5py.File(p, "r", locking=False)

@@ -12,9 +12,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..errors import GrasplibError, LibraryError
+from ..errors import ChecksumError, GrasplibError, LibraryError
 from ..records import WHOLE
 from . import columns as C
+from .checksum import verify_file
 from .manifest import read_manifest
 from .schema import INDEX_FORMAT, TABLES
 from .segment import SegmentFile
@@ -46,14 +47,32 @@ def _read_segment(seg: SegmentFile) -> dict[str, dict]:
     return tables
 
 
-def validate_library(path) -> list[Problem]:
+def _checksum_problem(p: Path, entry: dict) -> str | None:
+    try:
+        verify_file(p, entry, use_cache=False)
+    except ChecksumError as e:
+        return e.message
+    except OSError as e:
+        return f"cannot read: {e.strerror or e}"
+    return None
+
+
+def validate_library(path, deep: bool = False) -> list[Problem]:
     """Every problem of the library at ``path``; an empty list means it is sound.
 
-    Checks: the manifest (format, keys, schema version); every listed segment and index file exists and
-    is a readable grasplib file whose datasets have the schema's names, dtypes, shapes and consistent
-    offsets; each record's stored id matches its content and the record validates; ids are unique;
-    region masks are 0/1 and as long as the object's faces; every grasp's hand, object and region exist,
-    its sites are in the hand's range and its triangle is valid; tombstones name stored grasps.
+    Checks: the manifest (format, keys, schema version, and the invariants writers rely on, e.g.
+    ``next_segment`` above every listed segment); every listed segment and index file exists, has the
+    SHA-256 and size the manifest recorded (recomputed, never cached: a damaged file is reported and not
+    parsed further), and is a readable grasplib file whose datasets have the schema's names, dtypes,
+    shapes and consistent offsets; each record's stored id matches its content and the record validates;
+    ids are unique; region masks are 0/1 and as long as the object's faces; every grasp's hand, object
+    and region exist, its sites are in the hand's range and its triangle is valid; tombstones name stored
+    grasps.
+
+    Parameters
+    ----------
+    deep : also read every array of every index artefact, and check derived data: an index artefact
+        claiming to be built from the current records indexes exactly the live grasps
     """
     root = Path(path)
     problems: list[Problem] = []
@@ -71,6 +90,11 @@ def validate_library(path) -> list[Problem]:
     face_counts: dict[str, int] = {}
     for entry in m.segments:
         p = root / entry["file"]
+        if p.is_file():
+            bad = _checksum_problem(p, entry)
+            if bad is not None:
+                add(p, None, bad)
+                continue
         try:
             seg = SegmentFile(p)
         except FileNotFoundError:
@@ -125,12 +149,21 @@ def validate_library(path) -> list[Problem]:
         if not p.is_file():
             add(manifest_path, None, f"manifest names a missing index file {e['file']} ({p_idx_name!r})")
             continue
+        bad = _checksum_problem(p, e)
+        if bad is not None:
+            add(p, None, f"index {p_idx_name!r}: {bad}")
+            continue
         try:
             with h5py.File(p, "r", locking=False) as f:
                 fmt = f.attrs.get("format")
                 if fmt != INDEX_FORMAT:
                     add(p, None, f"index {p_idx_name!r}: not a grasplib index file (format {fmt!r})")
-        except OSError as err:
+                elif deep:
+                    names = []
+                    f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+                    for n in names:
+                        f[n][()]
+        except (OSError, ValueError, RuntimeError) as err:
             add(p, None, f"index {p_idx_name!r}: not a readable HDF5 file: {err}")
 
     for hid, (rec, p) in hands.items():
@@ -182,6 +215,32 @@ def validate_library(path) -> list[Problem]:
         add(manifest_path, t, "tombstone names a grasp no segment holds")
     if len(tomb) != len(m.tombstones):
         add(manifest_path, None, "a tombstone is listed twice")
+    if deep and not problems:
+        problems.extend(_index_freshness(root))
     log.info("validated %s: %d hands, %d objects, %d grasps, %d problems", root, len(hands), len(objects),
              len(seen) - len(tomb & set(seen)), len(problems))
     return problems
+
+
+def _index_freshness(root: Path, params) -> list[Problem]:
+    """Deep check of derived data: an index artefact whose ``meta["snapshot_id"]`` says it was built from
+    the current records must index exactly the live grasps (``meta["grasp_ids"]``, when it lists them).
+    A stale index is not a problem (it is the normal state after an ingest); ``index status`` says so."""
+    from .store import Library
+
+    out = []
+    try:
+        with Library.open(root).snapshot() as snap:
+            live = set(snap.grasp_ids)
+            for name in snap.index_names:
+                art = snap.index(name)
+                ids = art.meta.get("grasp_ids")
+                if art.meta.get("snapshot_id") != snap.id or not isinstance(ids, list):
+                    continue
+                if set(ids) != live:
+                    out.append(Problem(art.path, None, f"index {name!r} claims records {snap.id} but indexes "
+                                                       f"{len(set(ids) - live)} grasps not live and misses "
+                                                       f"{len(live - set(ids))} live ones"))
+    except GrasplibError as e:
+        out.append(Problem(e.path or str(root), e.record, e.message))
+    return out

@@ -15,9 +15,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..errors import LibraryError, RecordError
+from ..errors import LibraryError, RecordError, StaleIndexError
 from ..records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance, content_id
 from . import columns as C
+from .checksum import file_digest, remember
 from .lock import WriterLock
 from .manifest import INDEX_NAME_RE, Manifest, fsync_path, write_manifest
 from .schema import INDEX_DIR, INDEX_FORMAT, LOCK_NAME, MANIFEST_NAME, SCHEMA_VERSION, SEGMENT_DIR, TABLES
@@ -83,6 +84,37 @@ def _write_index_file(path, arrays: dict[str, np.ndarray]) -> None:
             else:
                 f.create_dataset(key, data=a)
     fsync_path(path)
+
+
+def _write_new_file(write, tmp: Path, final: Path) -> tuple[str, int]:
+    """Run ``write(tmp)``; return ``(sha256, bytes)`` of what it wrote. On failure ``tmp`` is removed, and a
+    full disk or another I/O error (h5py raises OSError or RuntimeError) becomes one LibraryError naming
+    the file that could not be written."""
+    try:
+        write(tmp)
+        return file_digest(tmp)
+    except (OSError, RuntimeError) as e:
+        tmp.unlink(missing_ok=True)
+        why = getattr(e, "strerror", None) or str(e) or type(e).__name__
+        raise LibraryError(f"cannot write {final.name}: {why} (disk full?); nothing was committed",
+                           path=str(final)) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _refuse_live_name(root: Path, rel: str, live: set) -> None:
+    """Never publish over a file the manifest lists (or any file: debris was removed when the writer
+    opened, so an existing name means the manifest's counters are wrong)."""
+    if rel in live or (root / rel).exists():
+        raise LibraryError(f"refusing to write {rel}: a file of that name is live (the manifest's counters "
+                           f"are inconsistent; run `grasplib validate`)", path=str(root / rel))
+
+
+def _moved_on(name: str, expected: str, current: str, root) -> StaleIndexError:
+    return StaleIndexError(f"index {name!r} was built from records {expected}, but the library now holds "
+                           f"records {current} (another writer committed during the build): nothing was "
+                           f"stored; build the index again", path=str(root))
 
 
 # --- the writer ----------------------------------------------------------------------------------------
@@ -382,7 +414,8 @@ class Writer:
             self._deleted.append(grasp_id)
         self._changes.append(f"g-{grasp_id}")
 
-    def put_index(self, name: str, arrays: Mapping[str, np.ndarray], meta: dict) -> None:
+    def put_index(self, name: str, arrays: Mapping[str, np.ndarray], meta: dict,
+                  expect_snapshot: str | None = None) -> None:
         """Store (or replace) index artefact ``name``: named arrays in an HDF5 file, ``meta`` in the manifest.
 
         The arrays are written now to a temporary file and published at commit; the artefact it replaces
@@ -393,19 +426,27 @@ class Writer:
         name : 1-64 characters of ``[A-Za-z0-9_.-]``
         arrays : name -> ndarray of numbers, bool, bytes (``S``) or str (``U``); uint8 for serialised FAISS
         meta : small JSON-serialisable dict (kept in manifest.json)
+        expect_snapshot : the ``Snapshot.id`` of the records the index was computed from. The commit is
+            refused (:class:`~grasplib.errors.StaleIndexError`, nothing stored) when the records it
+            publishes are not those: another writer committed records while the index was being built.
+
+        Raises
+        ------
+        StaleIndexError
+            ``expect_snapshot`` is not the current records id (raised here, or at commit when this writer
+            itself changed the records after the call).
         """
         self._require_open()
         arrays, meta_json = _check_index_inputs(name, arrays, meta)
+        if expect_snapshot is not None and not self._changes and expect_snapshot != self._base.id:
+            raise _moved_on(name, expect_snapshot, self._base.id, self._lib.path)
         old = self._indices.get(name)
         if old is not None and old[0].exists():
             old[0].unlink()
         tmp = self._lib.path / INDEX_DIR / f".tmp-{name}-{os.getpid()}-{uuid.uuid4().hex[:8]}.h5"
-        try:
-            _write_index_file(tmp, arrays)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        self._indices[name] = (tmp, json.loads(meta_json))
+        digest, size = _write_new_file(lambda p: _write_index_file(p, arrays), tmp,
+                                       self._lib.path / INDEX_DIR / f"{name}.h5")
+        self._indices[name] = (tmp, json.loads(meta_json), digest, size, expect_snapshot)
 
     def delete_index(self, name: str) -> None:
         """Remove index artefact ``name`` at commit (no error when there is none)."""
@@ -424,7 +465,16 @@ class Writer:
 
     # -- commit
     def commit(self) -> None:
-        """Publish the buffered changes as one commit (done automatically on a clean ``with`` exit)."""
+        """Publish the buffered changes as one commit (done automatically on a clean ``with`` exit).
+
+        Raises
+        ------
+        LibraryError
+            a file could not be written (disk full...): every file this commit wrote is removed again,
+            the library is unchanged, and the message names the file.
+        StaleIndexError
+            an index given with ``expect_snapshot`` does not match the records this commit publishes.
+        """
         self._require_open()
         root = self._lib.path
         m = Manifest(**{k: getattr(self._m, k) for k in ("schema_version", "commit", "records_id",
@@ -437,39 +487,53 @@ class Writer:
         if not (has_rows or self._deleted or self._undeleted or index_changes):
             self._done = True
             return
-        _checkpoint("commit:start")
-        obsolete = []
-        if has_rows:
-            region_rows = [(oid, n, mask) for oid, o in self._objects.items() for n, mask in o.regions.items()]
-            region_rows += self._new_regions
-            tables = {"hands": C.hands_table(list(self._hands.values())),
-                      "objects": C.objects_table(list(self._objects.values())),
-                      "regions": C.regions_table(region_rows),
-                      "grasps": C.grasps_table(list(self._grasps.values()))}
-            seq = m.next_segment
-            rel = f"{SEGMENT_DIR}/seg-{seq:06d}.h5"
-            self._publish(lambda p: write_tables(p, tables), rel, "segment")
-            m.segments.append({"file": rel, **{k: C.n_rows(k, t) for k, t in tables.items()}})
-            m.next_segment = seq + 1
-        for name, pending in index_changes.items():
-            if name in m.indices:
-                obsolete.append(m.indices.pop(name)["file"])
-            if pending is not None:
-                tmp, meta = pending
-                rel = f"{INDEX_DIR}/{name}-c{m.commit + 1:06d}.h5"
-                os.replace(tmp, root / rel)
-                _checkpoint("index:published")
-                m.indices[name] = {"file": rel, "meta": meta}
-        self._indices.clear()
-        if index_changes:
-            fsync_path(root / INDEX_DIR)
-        if self._deleted or self._undeleted:
-            tomb = [t for t in m.tombstones if t not in self._undeleted]
-            m.tombstones = tomb + [d for d in self._deleted if d not in set(tomb)]
         if self._changes:
             m.records_id = content_id("records", m.records_id, self._changes)
-        m.commit += 1
-        write_manifest(root, m, checkpoint=_checkpoint)
+        for name, pending in index_changes.items():
+            if pending is not None and pending[4] is not None and pending[4] != m.records_id:
+                raise _moved_on(name, pending[4], m.records_id, root)
+        _checkpoint("commit:start")
+        obsolete, published = [], []
+        live = set(self._m.files())
+        try:
+            if has_rows:
+                region_rows = [(oid, n, mask) for oid, o in self._objects.items() for n, mask in o.regions.items()]
+                region_rows += self._new_regions
+                tables = {"hands": C.hands_table(list(self._hands.values())),
+                          "objects": C.objects_table(list(self._objects.values())),
+                          "regions": C.regions_table(region_rows),
+                          "grasps": C.grasps_table(list(self._grasps.values()))}
+                seq = m.next_segment
+                rel = f"{SEGMENT_DIR}/seg-{seq:06d}.h5"
+                digest, size = self._publish(lambda p: write_tables(p, tables), rel, "segment", live)
+                published.append(rel)
+                m.segments.append({"file": rel, **{k: C.n_rows(k, t) for k, t in tables.items()},
+                                   "sha256": digest, "bytes": size})
+                m.next_segment = seq + 1
+            for name, pending in index_changes.items():
+                if name in m.indices:
+                    obsolete.append(m.indices.pop(name)["file"])
+                if pending is not None:
+                    tmp, meta, digest, size, _ = pending
+                    rel = f"{INDEX_DIR}/{name}-c{m.commit + 1:06d}.h5"
+                    _refuse_live_name(root, rel, live)
+                    os.replace(tmp, root / rel)
+                    published.append(rel)
+                    remember(root / rel, digest)
+                    _checkpoint("index:published")
+                    m.indices[name] = {"file": rel, "meta": meta, "sha256": digest, "bytes": size}
+            self._indices.clear()
+            if index_changes:
+                fsync_path(root / INDEX_DIR)
+            if self._deleted or self._undeleted:
+                tomb = [t for t in m.tombstones if t not in self._undeleted]
+                m.tombstones = tomb + [d for d in self._deleted if d not in set(tomb)]
+            m.commit += 1
+            write_manifest(root, m, checkpoint=_checkpoint)
+        except BaseException:
+            # nothing references what this commit published: remove it so a refusal leaves no debris
+            self._delete_obsolete(published, checkpoint=False)
+            raise
         _checkpoint("manifest:published")
         self._delete_obsolete(obsolete)
         _checkpoint("commit:done")
@@ -482,27 +546,28 @@ class Writer:
             self._done = False
             self._compact(drop_stale_indices=False)
 
-    def _publish(self, write, rel: str, what: str) -> None:
+    def _publish(self, write, rel: str, what: str, live: set) -> tuple[str, int]:
+        """Write a new file under a temporary name, then rename it to ``rel``; ``(sha256, bytes)``."""
         root = self._lib.path
         final = root / rel
+        _refuse_live_name(root, rel, live)
         tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}")
-        try:
-            write(tmp)
-            _checkpoint(f"{what}:written")
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        digest, size = _write_new_file(write, tmp, final)
+        _checkpoint(f"{what}:written")
         os.replace(tmp, final)
+        remember(final, digest)
         _checkpoint(f"{what}:published")
         fsync_path(final.parent)
+        return digest, size
 
-    def _delete_obsolete(self, rels: list[str]) -> None:
+    def _delete_obsolete(self, rels: list[str], checkpoint: bool = True) -> None:
         for rel in rels:
             try:
                 (self._lib.path / rel).unlink()
             except FileNotFoundError:
                 pass
-            _checkpoint("cleanup:deleted")
+            if checkpoint:
+                _checkpoint("cleanup:deleted")
 
     def _compact(self, drop_stale_indices: bool) -> dict:
         self._require_open()
@@ -522,12 +587,19 @@ class Writer:
                      next_segment=m_old.next_segment, segments=[], tombstones=[],
                      indices={n: e for n, e in m_old.indices.items() if n not in dropped_idx})
         tables = {kind: snap.table(kind) for kind in TABLES}
-        if any(C.n_rows(k, t) for k, t in tables.items()):
-            rel = f"{SEGMENT_DIR}/seg-{m.next_segment:06d}.h5"
-            self._publish(lambda p: write_tables(p, tables), rel, "segment")
-            m.segments = [{"file": rel, **{k: C.n_rows(k, t) for k, t in tables.items()}}]
-            m.next_segment += 1
-        write_manifest(self._lib.path, m, checkpoint=_checkpoint)
+        published = []
+        try:
+            if any(C.n_rows(k, t) for k, t in tables.items()):
+                rel = f"{SEGMENT_DIR}/seg-{m.next_segment:06d}.h5"
+                digest, size = self._publish(lambda p: write_tables(p, tables), rel, "segment", set(m_old.files()))
+                published.append(rel)
+                m.segments = [{"file": rel, **{k: C.n_rows(k, t) for k, t in tables.items()},
+                               "sha256": digest, "bytes": size}]
+                m.next_segment += 1
+            write_manifest(self._lib.path, m, checkpoint=_checkpoint)
+        except BaseException:
+            self._delete_obsolete(published, checkpoint=False)
+            raise
         _checkpoint("manifest:published")
         self._delete_obsolete([s["file"] for s in m_old.segments] +
                               [m_old.indices[n]["file"] for n in dropped_idx])

@@ -1,0 +1,108 @@
+"""File checksums: every file a writer publishes is listed in the manifest with its SHA-256 and size.
+
+The manifest (schema 2) stores, for each segment and index artefact, ``"sha256"`` (64 hex digits of the
+whole file's bytes) and ``"bytes"`` (its size). :func:`verify_file` checks a file against its entry:
+
+- ``grasplib validate`` recomputes every digest (no cache);
+- a snapshot (``info``, ``query``, a writer's base) verifies each file it opens once per *file version*:
+  digests are cached in-process by ``(device, inode, size, mtime_ns)``, so a second snapshot of an
+  unchanged library costs one ``stat`` per file, and any rewrite of a file (which changes its mtime or
+  inode) is hashed again.
+
+A whole-file digest covers every byte HDF5 stores (data, metadata, attributes, free space), so it needs no
+knowledge of what the file holds: new artefact kinds are covered as soon as a writer publishes them.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import threading
+
+from ..errors import ChecksumError
+
+ALGORITHM = "sha256"
+DIGEST_RE = re.compile(r"^[0-9a-f]{64}$")
+_CHUNK = 1 << 20
+
+_cache: dict[tuple, str] = {}
+_cache_lock = threading.Lock()
+
+
+def _key(st: os.stat_result) -> tuple:
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def file_digest(path) -> tuple[str, int]:
+    """``(sha256 hex, size in bytes)`` of a file, read in 1 MiB chunks (no cache)."""
+    h = hashlib.sha256()
+    n = 0
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(_CHUNK)
+            if not b:
+                break
+            h.update(b)
+            n += len(b)
+    return h.hexdigest(), n
+
+
+def remember(path, digest: str) -> None:
+    """Record the digest of a file just written (so the writer's next snapshot need not re-hash it)."""
+    st = os.stat(path)
+    with _cache_lock:
+        _cache[_key(st)] = digest
+
+
+def cached_digest(path) -> tuple[str, int]:
+    """Digest of ``path``, from the in-process cache when this file version was hashed before."""
+    st = os.stat(path)
+    key = _key(st)
+    with _cache_lock:
+        d = _cache.get(key)
+    if d is not None:
+        return d, st.st_size
+    d, n = file_digest(path)
+    st2 = os.stat(path)
+    if _key(st2) == key:  # the file did not change while we read it
+        with _cache_lock:
+            if len(_cache) > 100_000:
+                _cache.clear()
+            _cache[key] = d
+    return d, n
+
+
+def clear_cache() -> None:
+    """Forget every cached digest (tests; or after editing files in place)."""
+    with _cache_lock:
+        _cache.clear()
+
+
+def verify_file(path, entry: dict, use_cache: bool = True) -> None:
+    """Check ``path`` against its manifest ``entry`` (``sha256`` and ``bytes``).
+
+    Entries without a ``sha256`` (a schema-1 manifest read before migration) are not checked.
+
+    Raises
+    ------
+    ChecksumError
+        the file's size or digest differs from the manifest: it changed after it was written.
+    FileNotFoundError
+        the file is missing (the caller decides: a writer may have deleted it after a newer commit).
+    """
+    want = entry.get("sha256")
+    if want is None:
+        return
+    try:
+        actual = os.stat(path).st_size
+    except FileNotFoundError:
+        raise FileNotFoundError(str(path)) from None
+    size = entry.get("bytes")
+    if size is not None:
+        if actual != size:
+            raise ChecksumError(f"file has {actual} bytes, the manifest says {size}: damaged or truncated "
+                                f"since it was written (run `grasplib validate`)", path=str(path))
+    got, _ = cached_digest(path) if use_cache else file_digest(path)
+    if got != want:
+        raise ChecksumError(f"checksum mismatch (sha256 {got[:12]}..., manifest {want[:12]}...): the file "
+                            f"changed since it was written (run `grasplib validate`)", path=str(path))
