@@ -265,7 +265,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     t_write = time.perf_counter()
     with lib.writer() as w:
         meta["timings"]["total_before_write"] = round(time.perf_counter() - t0, 4)
-        w.put_index(INDEX_NAME, arrays, meta)
+        w.put_index(INDEX_NAME, arrays, meta, expect_snapshot=snap.id)
     report.timings = dict(meta["timings"], write=round(time.perf_counter() - t_write, 4),
                           total=round(time.perf_counter() - t0, 4))
     report.regions_sampled = len(report.sampled)

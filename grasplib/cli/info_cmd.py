@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import sys
 
+from . import _args
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("init", help="create an empty library",
@@ -24,19 +26,32 @@ def add_parser(subparsers) -> None:
                                           "Exit 0 only when there is none.")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
     p.add_argument("--json", action="store_true", help="print the problems as JSON")
+    p.add_argument("--deep", action="store_true",
+                   help="also read every index array and check derived data (an index claiming the current "
+                        "records indexes exactly the live grasps)")
     p.set_defaults(run=run_validate)
+
+    p = subparsers.add_parser("repair", help="fix what a crash or a hand edit can leave (never live records)",
+                              description="Finish an interrupted init, delete debris of interrupted commits, "
+                                          "raise manifest counters that could make a commit overwrite live "
+                                          "data, drop damaged or missing index artefacts (rebuild them with "
+                                          "`grasplib index build`). A damaged segment is named, not touched.")
+    p.add_argument("--library", required=True, metavar="DIR", help="library directory")
+    p.set_defaults(run=run_repair)
 
     p = subparsers.add_parser("migrate", help="upgrade a library written by an older schema",
                               description="Upgrade a library in place to this grasplib's schema version.")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
-    p.add_argument("--timeout", type=float, default=0.0, help="seconds to wait for another writer")
+    p.add_argument("--timeout", type=_args.non_negative_float, default=0.0,
+                   help="seconds to wait for another writer")
     p.set_defaults(run=run_migrate)
 
     p = subparsers.add_parser("compact", help="rewrite a library into one segment, purging deleted grasps",
                               description="Rewrite the live records into one segment so deleted grasps leave "
                                           "no bytes on disk; stale index artefacts are dropped too.")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
-    p.add_argument("--timeout", type=float, default=0.0, help="seconds to wait for another writer")
+    p.add_argument("--timeout", type=_args.non_negative_float, default=0.0,
+                   help="seconds to wait for another writer")
     p.add_argument("--keep-stale-indices", action="store_true", help="keep index artefacts of older records")
     p.set_defaults(run=run_compact)
 
@@ -97,11 +112,17 @@ def run_info(args) -> int:
 
 
 def run_validate(args) -> int:
-    from grasplib.library import validate_library
-    from grasplib.library.manifest import read_manifest
+    from pathlib import Path
 
-    read_manifest(args.library)  # not a library at all: one clear error, exit code 2
-    problems = validate_library(args.library)
+    from grasplib.errors import LibraryError
+    from grasplib.library import validate_library
+
+    root = Path(args.library)
+    if not (root / "manifest.json").is_file():  # not a library at all: one clear error, exit code 5
+        raise LibraryError("not a grasplib library (no manifest.json)" + (
+            "; an interrupted `grasplib init` left it: run `grasplib repair`" if root.is_dir() else ""),
+            path=str(root))
+    problems = validate_library(args.library, deep=args.deep)
     if args.json:
         print(json.dumps([{"path": p.path, "record": p.record, "message": p.message} for p in problems]))
     else:
@@ -112,6 +133,16 @@ def run_validate(args) -> int:
         else:
             print(f"{args.library}: ok")
     return 1 if problems else 0
+
+
+def run_repair(args) -> int:
+    from grasplib.library.repair import repair_library
+
+    done = repair_library(args.library)
+    for line in done:
+        print(line)
+    print(f"{args.library}: " + ("repaired" if done else "nothing to repair"))
+    return 0
 
 
 def run_migrate(args) -> int:

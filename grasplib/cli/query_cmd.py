@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import math
 
+from . import _args
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -19,10 +21,10 @@ def add_parser(subparsers) -> None:
                         "'{\"box\": {\"min\": [..], \"max\": [..]}}' (default: the whole mesh)")
     p.add_argument("--task", default="hold", metavar="NAME|FILE",
                    help="built-in task (hold, lift, pour, any) or a task file (.toml/.json); default hold")
-    p.add_argument("--mass", type=float, default=math.nan, metavar="KG",
+    p.add_argument("--mass", type=_args.finite_positive_float, default=math.nan, metavar="KG",
                    help="query object mass for the task forces (default: unit forces, ranking only)")
-    p.add_argument("--top", type=int, default=10, metavar="K", help="candidates to keep and draw (default 10)")
-    p.add_argument("--seed", type=int, default=None, metavar="S", help="random seed (default params.seed)")
+    p.add_argument("--top", type=_args.positive_int, default=10, metavar="K", help="candidates to keep and draw (default 10)")
+    p.add_argument("--seed", type=_args.seed, default=None, metavar="S", help="random seed (default params.seed)")
     p.add_argument("--explain", action="append", default=[], metavar="POSE",
                    help="say where and why a pose (grasp id prefix or object name) fell out; repeatable")
     p.add_argument("--rebuild-index", action="store_true", help="rebuild a stale or missing index first")

@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
+import uuid
 from pathlib import Path
 
 from ..errors import LibraryError, SchemaError
 from .lock import WriterLock
-from .manifest import Manifest, parse_manifest, read_manifest, write_manifest
+from .manifest import Manifest, fsync_path, parse_manifest, read_manifest, write_manifest
 from .schema import INDEX_DIR, LOCK_NAME, MANIFEST_NAME, MIGRATIONS, SCHEMA_VERSION, SEGMENT_DIR
 from .snapshot import IndexArtifact, Snapshot, _open_snapshot
 from .writer import Writer
@@ -27,6 +30,67 @@ from .writer import Writer
 log = logging.getLogger(__name__)
 
 __all__ = ["Library", "Snapshot", "Writer", "IndexArtifact"]
+
+#: Hidden sibling a library is built in before it is renamed into place: ``.<name>.tmp-init-<pid>-<rand>``.
+INIT_PREFIX = ".{name}.tmp-init-"
+
+
+def _init_checkpoint(name: str) -> None:
+    from . import writer
+
+    writer._checkpoint(name)
+
+
+def is_init_leftover(root: Path) -> bool:
+    """True when ``root`` holds only what an interrupted ``init`` can leave (empty ``segments/`` and
+    ``index/`` folders and the lock file, no manifest): nothing of value, safe to build a library in."""
+    if (root / MANIFEST_NAME).exists():
+        return False
+    for p in root.iterdir():
+        if p.name in (SEGMENT_DIR, INDEX_DIR) and p.is_dir() and not p.is_symlink() and not any(p.iterdir()):
+            continue
+        if p.name == LOCK_NAME and p.is_file() and not p.is_symlink() and p.stat().st_size <= 32:
+            continue
+        if p.name.startswith(f".tmp-{MANIFEST_NAME}-") and p.is_file():
+            continue
+        return False
+    return True
+
+
+def _clear_leftover(root: Path) -> None:
+    for p in root.iterdir():
+        if p.is_dir():
+            p.rmdir()
+        else:
+            p.unlink()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def remove_dead_init_dirs(root: Path) -> list[Path]:
+    """Delete hidden ``init`` build folders for ``root`` whose creating process is gone; returns them."""
+    parent = root.absolute().parent
+    prefix = INIT_PREFIX.format(name=root.name)
+    removed = []
+    if not parent.is_dir():
+        return removed
+    for p in [parent / n for n in os.listdir(parent) if n.startswith(prefix)]:
+        try:
+            pid = int(p.name[len(prefix):].split("-", 1)[0])
+        except ValueError:
+            continue
+        if p.is_dir() and not p.is_symlink() and not _pid_alive(pid):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
 
 
 # --- the library ---------------------------------------------------------------------------------------
@@ -62,22 +126,39 @@ class Library:
             raise LibraryError("a library already exists here", path=str(root))
         if root.exists() and not root.is_dir():
             raise LibraryError("exists and is not a directory", path=str(root))
-        if root.is_dir() and any(p.name != LOCK_NAME for p in root.iterdir()):
+        leftover = root.is_dir() and is_init_leftover(root)
+        if root.is_dir() and not leftover and any(root.iterdir()):
             raise LibraryError("directory is not empty and is not a library; choose a new directory",
                                path=str(root))
-        root.mkdir(parents=True, exist_ok=True)
-        lock = WriterLock(root / LOCK_NAME, root)
-        lock.acquire(5.0)
+        parent = root.absolute().parent
+        parent.mkdir(parents=True, exist_ok=True)
+        remove_dead_init_dirs(root)
+        # build the whole library in a hidden sibling and rename it into place: a crash leaves either no
+        # library or a complete one (the sibling is removed by the next init or `grasplib repair`)
+        tmp = parent / f"{INIT_PREFIX.format(name=root.name)}{os.getpid()}-{uuid.uuid4().hex[:8]}"
         try:
-            if (root / MANIFEST_NAME).exists():  # lost a race with another create
-                if exist_ok:
-                    return cls.open(root)
-                raise LibraryError("a library already exists here", path=str(root))
-            (root / SEGMENT_DIR).mkdir(exist_ok=True)
-            (root / INDEX_DIR).mkdir(exist_ok=True)
-            write_manifest(root, Manifest())
+            tmp.mkdir()
+            (tmp / SEGMENT_DIR).mkdir()
+            (tmp / INDEX_DIR).mkdir()
+            (tmp / LOCK_NAME).touch()
+            write_manifest(tmp, Manifest(), checkpoint=_init_checkpoint)
+            fsync_path(tmp)
+            _init_checkpoint("init:built")
+            if leftover:  # an interrupted init of an older grasplib: only empty folders and the lock file
+                _clear_leftover(root)
+            try:
+                os.rename(tmp, root)  # onto a missing or empty directory
+            except OSError:
+                if (root / MANIFEST_NAME).exists():  # lost a race with another create
+                    if exist_ok:
+                        return cls.open(root)
+                    raise LibraryError("a library already exists here", path=str(root)) from None
+                raise
+            _init_checkpoint("init:renamed")
+            fsync_path(parent)
         finally:
-            lock.release()
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
         log.info("created library %s", root)
         return cls(root, _checked=True)
 
