@@ -65,12 +65,45 @@ class MeshReport:
     warnings: list = field(default_factory=list)
 
 
+_UNIT_WORDS = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
+
+#: Without declared units, another unit that would make the mesh at least this large (m) makes the file
+#: ambiguous (a 1.9-unit mesh is 1.9 m or 1.9 cm): its units must then be given.
+AMBIGUOUS_MIN_SIZE = 0.01
+
+
+def _check_stl(path: Path) -> None:
+    """Refuse a binary STL whose triangle count disagrees with its size (trimesh would guess ASCII and
+    fail obscurely) and an ASCII STL that is not text."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(84)
+    if size < 84 and not head.lstrip().startswith(b"solid"):
+        raise MeshError(f"STL file is {size} bytes: too short for a binary STL header (84 bytes)", path=str(path))
+    if len(head) == 84:
+        n = int(np.frombuffer(head[80:84], "<u4")[0])
+        if size == 84 + 50 * n:
+            return  # a well-formed binary STL (even if its header starts with "solid")
+        if not head.lstrip().startswith(b"solid"):
+            raise MeshError(f"binary STL header says {n} triangles ({84 + 50 * n} bytes) but the file has "
+                            f"{size} bytes: truncated or corrupt", path=str(path))
+    with open(path, "rb") as f:
+        sample = f.read(1 << 16)
+    try:
+        sample.decode("ascii")
+    except UnicodeDecodeError:
+        raise MeshError("STL file starts with 'solid' but is neither ASCII STL nor a binary STL of "
+                        "consistent size: truncated or corrupt", path=str(path)) from None
+
+
 def _read_any(path: Path) -> trimesh.Trimesh:
     """Read a file into one Trimesh (scenes concatenated with node transforms), geometry only."""
     ext = path.suffix.lower()
     if ext not in _FORMATS:
         raise MeshError(f"unsupported mesh format {ext!r} (use one of {', '.join(sorted(_FORMATS))})",
                         path=str(path))
+    if ext == ".stl":
+        _check_stl(path)
     # process=False: we clean ourselves and count what we change. Materials are never needed, and skipping
     # them means a missing .mtl (the YCB scans) cannot fail the load.
     kwargs = {"skip_materials": True} if ext == ".obj" else {}
@@ -209,14 +242,61 @@ def clean_mesh(vertices, faces, source: str = "<arrays>", units: str = "m",
     return mesh, report
 
 
+def _likely_units(largest: float, lo: float, hi: float) -> list[str]:
+    """Units (best first) in which a raw largest extent is a plausible hand-held size."""
+    ok = [u for u, s in UNIT_SCALE.items() if lo <= largest * s <= hi]
+    return sorted(ok, key=lambda u: abs(np.log10(max(largest * UNIT_SCALE[u], 1e-300) / 0.1)))
+
+
+def check_size(largest: float, units: str | None, path) -> str:
+    """The units to use for a mesh whose raw largest extent is ``largest`` (file units), or MeshError.
+
+    Plausible hand-held sizes are ``[Params.mesh_min_size, Params.mesh_max_size]`` (5 mm - 2 m by default,
+    set through :func:`grasplib.inputs.use_limits`; ``--any-size`` widens them). Declared units giving a
+    size outside are refused, naming the size and the likely unit. Without declared units the file must be
+    metres and unambiguous: no other unit may give a size of at least :data:`AMBIGUOUS_MIN_SIZE`.
+    """
+    from .inputs import limits
+
+    lim = limits()
+    lo, hi = lim.mesh_min_size, lim.mesh_max_size
+    likely = _likely_units(largest, lo, hi)
+
+    def hint(exclude):
+        cand = [u for u in likely if u != exclude]
+        if not cand:
+            return "no unit makes it a hand-held size"
+        u = cand[0]
+        return (f"the file looks like {_UNIT_WORDS[u]} ({largest * UNIT_SCALE[u]:.4g} m): give its units: "
+                f"units=\"{u}\" (on the command line --units {u})")
+
+    where = f"plausible hand-held sizes are {lo:g}-{hi:g} m (Params.mesh_min_size/mesh_max_size; --any-size)"
+    if units is not None:
+        size = largest * UNIT_SCALE[units]
+        if not lo <= size <= hi:
+            raise MeshError(f"largest extent {largest:.4g} {units} = {size:.4g} m is implausible for a hand-held "
+                            f"object ({where}); {hint(units)}", path=str(path))
+        return units
+    if "m" not in likely:
+        raise MeshError(f"extents are implausible in metres (largest {largest:.4g}; {where}); {hint('m')}",
+                        path=str(path))
+    rivals = [u for u in UNIT_SCALE if u != "m" and AMBIGUOUS_MIN_SIZE <= largest * UNIT_SCALE[u] <= hi]
+    if rivals:
+        u = rivals[0]
+        raise MeshError(f"units not given and ambiguous: largest extent {largest:.4g} is {largest:.4g} m or "
+                        f"{largest * UNIT_SCALE[u]:.4g} m in {_UNIT_WORDS[u]}; give its units: units = \"m\" "
+                        f"or \"{u}\" (on the command line --units)", path=str(path))
+    return "m"
+
+
 def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshReport]:
     """Load, convert to metres and clean a mesh file.
 
     Parameters
     ----------
     path : OBJ, STL, PLY, OFF, GLB or GLTF file. A missing OBJ material (.mtl) is harmless.
-    units : "m", "cm" or "mm"; None = detect: a largest extent above :data:`MM_SUSPECT_EXTENT` is refused
-        (pass ``units="mm"``), anything else is taken as metres and the report says so.
+    units : "m", "cm" or "mm"; None = metres when unambiguous (see :func:`check_size`; the report says
+        so). Either way a size implausible for a hand-held object is refused with the likely unit.
 
     Returns
     -------
@@ -226,13 +306,18 @@ def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshRepo
     Raises
     ------
     MeshError
-        missing or unreadable file, empty mesh, non-finite vertices, ambiguous units.
+        missing or unreadable file, empty mesh, non-finite vertices, ambiguous units, implausible size.
+    InputError
+        a directory, FIFO or device (also behind a symlink), or a file over ``Params.input_max_bytes``.
     """
+    from .inputs import check_regular_file
+
     path = Path(path)
     if units is not None and units not in UNIT_SCALE:
         raise MeshError(f"units must be one of m, cm, mm, got {units!r}", path=str(path))
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise MeshError("mesh file not found", path=str(path))
+    check_regular_file(path, "mesh file")
     raw = _read_any(path)
     v = np.asarray(raw.vertices, np.float64)
     if len(v) == 0 or len(raw.faces) == 0:
@@ -241,14 +326,10 @@ def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshRepo
         bad = int((~np.isfinite(v)).any(axis=1).sum())
         raise MeshError(f"{bad} vertices are NaN or infinite", path=str(path))
     report = MeshReport(source=str(path))
-    if units is None:
-        ext = v.max(axis=0) - v.min(axis=0)
-        largest = float(ext.max())
-        if largest > MM_SUSPECT_EXTENT:
-            raise MeshError(f"extents {np.round(ext, 4).tolist()} are implausible in metres (largest "
-                            f"{largest:g} > {MM_SUSPECT_EXTENT:g}); the file looks like millimetres: give its "
-                            f"units: units=\"mm\" (or \"cm\"); on the command line --units mm", path=str(path))
-        units = "m"
+    largest = float((v.max(axis=0) - v.min(axis=0)).max())
+    declared = units
+    units = check_size(largest, units, path)
+    if declared is None:
         report.warnings.append(f"units not given: assumed metres (largest extent {largest:.4g} m)")
     report.units = units
     v = v * UNIT_SCALE[units]

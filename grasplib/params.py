@@ -103,6 +103,16 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
+    # --- input limits and sanity (grasplib.inputs; docs/architecture.md "Reading inputs") ---
+    input_max_bytes: int = 1 << 30  #: bytes: larger mesh or capture files are refused (1 GiB)
+    input_max_text_bytes: int = 256 << 20  #: bytes: larger JSON / TOML / BVH / CSV files are refused
+    input_max_depth: int = 64  #: nesting levels of JSON / TOML / BVH hierarchies and --region selectors
+    input_max_digits: int = 18  #: digits of an integer literal in an input (more is refused as absurd)
+    input_max_text: int = 4096  #: characters of one name, label or other text field
+    mesh_min_size: float = 0.005  #: m: a mesh whose largest extent is below this is refused (units?)
+    mesh_max_size: float = 2.0  #: m: ... or above this (not a hand-held object; override: --any-size)
+    hand_reach: float = 0.30  #: m: contacts farther than this from the wrist are refused (units?)
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def replace(self, **changes) -> "Params":

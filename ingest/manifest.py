@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grasplib import _toml as tomllib
+from grasplib.inputs import clean_text, load_toml
 from grasplib.errors import ManifestError
 from grasplib.records import WHOLE
 
@@ -97,13 +97,16 @@ class Manifest:
     extra: dict = field(default_factory=dict)
 
 
-def read_manifest(path, mesh_root=None) -> Manifest:
+def read_manifest(path, mesh_root=None, allow_outside: bool = False) -> Manifest:
     """Read and check a manifest.
 
     Parameters
     ----------
     path : the TOML file
-    mesh_root : overrides ``[dataset] mesh_root`` (relative to the working directory)
+    mesh_root : overrides ``[dataset] mesh_root`` (relative to the working directory); meshes may then
+        live under it
+    allow_outside : let mesh, capture, mapping and hand paths point outside the manifest's folder (by
+        default a path that resolves elsewhere, e.g. ``../../x`` or ``/etc/x``, is refused)
 
     Raises
     ------
@@ -111,22 +114,14 @@ def read_manifest(path, mesh_root=None) -> Manifest:
     types, unknown formats, references to undefined objects or regions.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise ManifestError("manifest file not found", path=str(path)) from None
-    except tomllib.TOMLDecodeError as e:
-        raise ManifestError(f"not valid TOML: {e}", path=str(path)) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ManifestError(f"cannot read manifest: {e}", path=str(path)) from None
-    return manifest_from_dict(doc, path, mesh_root)
+    doc = load_toml(path, "manifest file")
+    return manifest_from_dict(doc, path, mesh_root, allow_outside=allow_outside)
 
 
 def _str(v, where, path, allow_empty=False) -> str:
     if not isinstance(v, str) or (not allow_empty and not v):
         raise ManifestError(f"{where} must be a non-empty string, got {v!r}", path=path)
-    return v
+    return clean_text(v, where, path)
 
 
 def _entries(doc, key, path) -> list:
@@ -136,20 +131,39 @@ def _entries(doc, key, path) -> list:
     return v
 
 
-def manifest_from_dict(doc: dict, path, mesh_root=None) -> Manifest:
-    """A :class:`Manifest` from a decoded TOML document (see :func:`read_manifest`)."""
+def _inside(p: Path, folders: list[Path]) -> bool:
+    r = p.resolve()
+    return any(r == f or f in r.parents for f in folders)
+
+
+def manifest_from_dict(doc: dict, path, mesh_root=None, allow_outside: bool = False) -> Manifest:
+    """A :class:`Manifest` from a decoded TOML document (see :func:`read_manifest`).
+
+    Relative paths (meshes, captures, mappings, ``hand = "x.json"``) resolve from the manifest's folder.
+    """
     path = Path(path)
     P = str(path)
     E = ManifestError
-    base = path.parent
+    base = path.absolute().parent
     check_keys(doc, _TOP, "the manifest", P, E)
     ds = doc.get("dataset", {})
     check_keys(ds, _DATASET, "[dataset]", P, E)
     if mesh_root is not None:
-        root = Path(mesh_root)
+        root = Path(mesh_root).absolute()
     else:
         root = base / _str(ds.get("mesh_root", "."), "[dataset] mesh_root", P)
+    allowed = [base.resolve()] + ([root.resolve()] if mesh_root is not None else [])
+
+    def policy(p: Path, where: str) -> Path:
+        if not allow_outside and not _inside(p, allowed):
+            raise E(f"{where}: path {str(p)!r} is outside the manifest's folder {str(base)!r} (pass "
+                    f"--allow-outside-paths to allow it)", path=P)
+        return p
+
     hand = _str(ds.get("hand", "default"), "[dataset] hand", P)
+    if hand.endswith(".json"):
+        hand = str(policy(base / hand, "[dataset] hand"))
+    mesh_files: dict = {}
 
     objects: dict = {}
     for i, o in enumerate(_entries(doc, "objects", P), start=1):
@@ -169,7 +183,12 @@ def manifest_from_dict(doc: dict, path, mesh_root=None) -> Manifest:
         if "pose" in o:
             pose = parse_pose(o["pose"], f"{where} pose", P, E)
         file = _str(o["file"], f"{where} file", P)
-        objects[name] = ObjectEntry(i, name, root / file, units, float(mass), pose, source=file)
+        mesh_path = policy(root / file, f"{where} file")
+        same = mesh_files.setdefault(mesh_path.resolve(), name)
+        if same != name:
+            raise E(f"{where}: objects {same!r} and {name!r} use the same mesh file {file!r}; the library "
+                    f"stores one object per geometry, so one name would be lost", path=P)
+        objects[name] = ObjectEntry(i, name, mesh_path, units, float(mass), pose, source=file)
 
     regions: list = []
     names_by_object: dict = {n: set() for n in objects}
@@ -194,7 +213,7 @@ def manifest_from_dict(doc: dict, path, mesh_root=None) -> Manifest:
         where = f"[[grasps]] entry {i} ({gname!r})"
         obj = _object_ref(g["object"], objects, where, P)
         capture_src = _str(g["capture"], f"{where} capture", P)
-        capture = base / capture_src
+        capture = policy(base / capture_src, f"{where} capture")
         fmt = g.get("format")
         if fmt is None:
             fmt = _EXT_FORMAT.get(capture.suffix.lower())
@@ -217,7 +236,7 @@ def manifest_from_dict(doc: dict, path, mesh_root=None) -> Manifest:
         if "mapping" in g:
             if fmt != "bvh":
                 raise E(f"{where}: a mapping file is for BVH captures only (format is {fmt!r})", path=P)
-            mapping = base / _str(g["mapping"], f"{where} mapping", P)
+            mapping = policy(base / _str(g["mapping"], f"{where} mapping", P), f"{where} mapping")
         elif fmt == "bvh":
             raise E(f"{where}: a BVH capture needs a mapping file (mapping = \"...toml\")", path=P)
         contacts = g.get("contacts", "auto")

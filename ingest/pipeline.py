@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from grasplib.inputs import use_limits
 from grasplib.errors import CaptureError, GrasplibError, LibraryError, ManifestError
 from grasplib.geometry import invert_rigid
 from grasplib.params import DEFAULT, Params
@@ -108,7 +109,7 @@ def _context(e: GrasplibError, where: str, path) -> GrasplibError:
 
 
 def ingest_manifest(path, library, params: Params = DEFAULT, *, mesh_root=None, keep_going: bool = False,
-                    dry_run: bool = False, progress: bool = True) -> IngestReport:
+                    dry_run: bool = False, progress: bool = True, allow_outside: bool = False) -> IngestReport:
     """Ingest every entry of a manifest into a library (created if missing).
 
     Parameters
@@ -120,14 +121,16 @@ def ingest_manifest(path, library, params: Params = DEFAULT, *, mesh_root=None, 
     keep_going : write the good entries and report the bad ones (else the first bad entry raises)
     dry_run : build and validate everything, write nothing
     progress : tqdm bar over the grasps
+    allow_outside : allow paths outside the manifest's folder (and ``mesh_root``)
 
     Raises
     ------
     GrasplibError (ManifestError, MeshError, CaptureError, RecordError, LibraryError) naming the manifest,
     the entry and the file at fault; with ``keep_going`` only for problems of the manifest as a whole.
     """
-    manifest = read_manifest(path, mesh_root=mesh_root)
-    return _ingest(manifest, library, params, keep_going=keep_going, dry_run=dry_run, progress=progress)
+    with use_limits(params):
+        manifest = read_manifest(path, mesh_root=mesh_root, allow_outside=allow_outside)
+        return _ingest(manifest, library, params, keep_going=keep_going, dry_run=dry_run, progress=progress)
 
 
 def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: str | None = None,
@@ -162,12 +165,14 @@ def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: s
         g["contacts"] = list(contacts)
     doc = {"dataset": {"name": "quick-add", "hand": hand}, "objects": [obj], "grasps": [g]}
     try:
-        manifest = manifest_from_dict(doc, Path.cwd() / QUICK_ADD, mesh_root="/")
+        # the files were named on the command line: no path policy
+        manifest = manifest_from_dict(doc, Path.cwd() / QUICK_ADD, mesh_root="/", allow_outside=True)
     except ManifestError as e:
         # said in manifest terms ("[[grasps]] entry 1: ... mapping = ..."): restate for the arguments given
         msg = _ENTRY_PREFIX.sub("", e.message).replace('(mapping = "...toml")', "(--mapping FILE, or mapping=)")
         raise ManifestError(msg, path=str(capture)) from None
-    return _ingest(manifest, library, params, keep_going=False, dry_run=dry_run, progress=progress)
+    with use_limits(params):
+        return _ingest(manifest, library, params, keep_going=False, dry_run=dry_run, progress=progress)
 
 
 def _ingest(manifest: Manifest, library, params: Params, *, keep_going: bool, dry_run: bool,
