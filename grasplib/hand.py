@@ -55,9 +55,10 @@ def load_hand(name: str = "default") -> "HandModel":
     """Load a hand by package name (``"default"``) or from a path to a ``grasplib-hand`` JSON file."""
     if name.endswith(".json"):
         path = name
+        from .inputs import load_json
+
         try:
-            with open(path, encoding="utf-8") as fh:
-                d = json.load(fh)
+            d = load_json(path, "hand definition")
         except (OSError, json.JSONDecodeError) as e:
             raise HandError(f"cannot read hand definition: {e}", path=path) from None
     else:

@@ -29,6 +29,8 @@ def _bad(selector, msg: str) -> RecordError:
 def _vec(selector, d: dict, key: str, n: int = 3) -> np.ndarray:
     if key not in d:
         raise _bad(selector, f"missing {key!r}")
+    if isinstance(d[key], bool) or (isinstance(d[key], (list, tuple)) and any(isinstance(v, bool) for v in d[key])):
+        raise _bad(selector, f"{key!r} must be {n} numbers, got {d[key]!r}")
     try:
         a = np.asarray(d[key], dtype=np.float64)
     except (TypeError, ValueError):
@@ -41,6 +43,8 @@ def _vec(selector, d: dict, key: str, n: int = 3) -> np.ndarray:
 def _num(selector, d: dict, key: str, positive: bool = True) -> float:
     if key not in d:
         raise _bad(selector, f"missing {key!r}")
+    if isinstance(d[key], bool):  # `radius = true` is not 1.0
+        raise _bad(selector, f"{key!r} must be a number, got {d[key]!r}")
     try:
         x = float(d[key])
     except (TypeError, ValueError):

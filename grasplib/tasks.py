@@ -30,7 +30,6 @@ Task files (:func:`load_task`) are TOML or JSON::
 """
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -38,7 +37,6 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _toml as tomllib
 from .errors import TaskError
 from .params import DEFAULT, Params
 
@@ -238,17 +236,22 @@ def load_task(path, mass: float | None = None, params: Params = DEFAULT) -> Task
         Naming the file and the problem.
     """
     path = Path(path)
+    from .errors import InputError
+    from .inputs import loads_json, loads_toml, read_text
+
     try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        _fail(path, f"cannot read task file: {exc.strerror or exc}")
+        raw = read_text(path, "task file")  # bounded, regular files only
+    except InputError as exc:
+        _fail(path, f"cannot read task file: {exc.message}")
     try:
         if path.suffix.lower() == ".json":
-            d = json.loads(raw.decode("utf-8"))
+            d = loads_json(raw, path, "task file")
         elif path.suffix.lower() == ".toml":
-            d = tomllib.loads(raw.decode("utf-8"))
+            d = loads_toml(raw, path, "task file")
         else:
             _fail(path, f"task file must end in .toml or .json, not {path.suffix!r}")
+    except InputError as exc:
+        _fail(path, f"task file {exc.message}")
     except (ValueError, UnicodeDecodeError) as exc:
         _fail(path, f"task file is not valid {path.suffix[1:].upper()}: {exc}")
     if not isinstance(d, dict):

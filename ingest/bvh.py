@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from grasplib.inputs import check_depth, read_text
 from grasplib.errors import CaptureError
 
 log = logging.getLogger(__name__)
@@ -205,12 +206,7 @@ def read_bvh(path) -> Bvh:
         non-numeric or non-finite values, wrong number of values in a motion row, missing frames.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        raise CaptureError("capture file not found", path=str(path)) from None
-    except OSError as e:
-        raise CaptureError(f"cannot read capture file: {e.strerror}", path=str(path)) from None
+    text = read_text(path, "capture file")  # bounded; regular files only
     return parse_bvh(text, str(path))
 
 
@@ -223,6 +219,7 @@ def parse_bvh(text: str, path: str = "<string>") -> Bvh:
             motion_line = i
             break
     head = lines if motion_line is None else lines[:motion_line]
+    check_depth("\n".join(head), "the BVH hierarchy", path, "{", "}")  # no RecursionError on deep nesting
     toks = _Tokens(head, path)
     if not toks.items:
         raise CaptureError("line 1: empty file, expected 'HIERARCHY'", path=path)

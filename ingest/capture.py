@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from grasplib.inputs import load_json, read_text
 from grasplib.errors import CaptureError
 from grasplib.geometry import matrix_to_quat, quat_to_matrix
 
@@ -114,15 +115,7 @@ def _number(v, where: str, path: str) -> float:
 def read_capture_json(path) -> Capture:
     """Read a ``grasplib-capture`` JSON file (see docs/ingest.md)."""
     path = str(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-    except FileNotFoundError:
-        raise CaptureError("capture file not found", path=path) from None
-    except json.JSONDecodeError as e:
-        raise CaptureError(f"line {e.lineno}: not valid JSON: {e.msg}", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CaptureError(f"cannot read capture file: {e}", path=path) from None
+    doc = load_json(path, "capture file")
     return capture_from_dict(doc, path)
 
 
@@ -227,12 +220,7 @@ def read_capture_csv(path, angle_units: str | None = None, length_units: str | N
     are required from one place or the other.
     """
     path = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CaptureError("capture file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CaptureError(f"cannot read capture file: {e}", path=path) from None
+    text = read_text(path, "capture file")  # bounded; a UTF-8 BOM is dropped
     meta: dict = {}
     lines = text.splitlines()
     first = 0

@@ -83,6 +83,21 @@ def _make(hand, idx, sd, pts, nrm) -> Contacts:
 FAR_FROM_OBJECT = 0.5
 
 
+def check_reach(c: Contacts, wrist, where: str = "", path=None) -> None:
+    """Refuse contacts farther from the wrist than a hand reaches (``Params.hand_reach``): the stored contact
+    is the closest surface point, so a hand inside an object scaled 1000x (a millimetre mesh declared as
+    metres) would otherwise store contacts metres away."""
+    from grasplib.inputs import limits
+
+    reach = limits().hand_reach
+    d = np.linalg.norm(c.points - np.asarray(wrist, np.float64)[:3, 3], axis=1)
+    if len(d) and d.max() > reach:
+        k = int(np.argmax(d))
+        raise CaptureError(f"{where}contact {c.names[k]} is {d[k]:.3g} m from the wrist, farther than a hand "
+                           f"reaches ({reach:g} m, Params.hand_reach): check the mesh's units and the "
+                           f"capture's length_units", path=path)
+
+
 def auto_contacts(hand, q, wrist, surface, threshold: float, where: str = "", path=None) -> Contacts:
     """Every site within ``threshold`` metres of the surface or inside the object.
 
@@ -100,7 +115,9 @@ def auto_contacts(hand, q, wrist, surface, threshold: float, where: str = "", pa
                 if sd[near[0]] > FAR_FROM_OBJECT else "")
         raise CaptureError(f"{where}only {len(idx)} contact(s) within {threshold * 1000:g} mm of the object "
                            f"(a grasp needs at least {MIN_CONTACTS}); nearest sites: {desc}{hint}", path=path)
-    return _make(hand, idx, sd, pts, nrm)
+    c = _make(hand, idx, sd, pts, nrm)
+    check_reach(c, wrist, where, path)
+    return c
 
 
 def manual_contacts(hand, q, wrist, surface, names, where: str = "", path=None, far: float | None = None
@@ -125,6 +142,7 @@ def manual_contacts(hand, q, wrist, surface, names, where: str = "", path=None, 
     sd, pts, nrm, _ = site_surface(hand, q, wrist, surface)
     idx = [hand.site_names.index(n) for n in names]
     c = _make(hand, idx, sd, pts, nrm)
+    check_reach(c, wrist, where, path)
     if far is not None:
         bad = [f"{n} {d * 1000:.1f} mm" for n, d in zip(c.names, c.distances) if d > far]
         if bad:

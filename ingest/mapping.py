@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grasplib import _toml as tomllib
+from grasplib.inputs import load_toml
 from grasplib.errors import CaptureError
 from grasplib.geometry import matrix_to_quat
 
@@ -104,13 +104,7 @@ class Mapping:
 def read_mapping(path) -> Mapping:
     """Read and check a mapping file (TOML). Raises CaptureError naming the file and the key."""
     path = str(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise CaptureError("mapping file not found", path=path) from None
-    except tomllib.TOMLDecodeError as e:
-        raise CaptureError(f"not valid TOML: {e}", path=path) from None
+    doc = load_toml(path, "mapping file")
     return mapping_from_dict(doc, path)
 
 

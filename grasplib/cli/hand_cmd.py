@@ -37,10 +37,12 @@ def _load_json_arg(text: str):
 
     from ..errors import GrasplibError
 
+    from ..inputs import load_json, loads_json
+
     try:
         if text.strip().startswith(("{", "[")):
-            return json.loads(text)
-        return json.loads(Path(text).read_text(encoding="utf-8"))
+            return loads_json(text, "argument", "JSON argument")
+        return load_json(Path(text), "JSON file")
     except (OSError, json.JSONDecodeError) as e:
         raise GrasplibError(f"cannot read JSON argument {text!r}: {e}") from None
 

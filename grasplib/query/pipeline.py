@@ -63,12 +63,9 @@ def _resolve_region(mesh, region):
     if isinstance(region, str):
         text = region.strip()
         if text.startswith("{"):
-            import json
+            from ..inputs import loads_json
 
-            try:
-                selector = json.loads(text)
-            except ValueError as e:
-                raise QueryError(f"region {region!r} is not valid JSON: {e}") from None
+            selector = loads_json(text, "--region", "region selector")  # bounded: depth, duplicate keys
         else:
             selector = parse_selector_string(text)
     else:
