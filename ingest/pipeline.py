@@ -181,6 +181,7 @@ def _ingest(manifest: Manifest, library, params: Params, *, keep_going: bool, dr
 
     hand = load_hand(manifest.hand)
     built = _build(manifest, hand, params, keep_going, progress)
+    _refuse_shared_geometry(built.objects, manifest.path)
     lib = _open_library(library)
     hand_ids, grasp_ids, stored_regions = set(), set(), None
     if lib is not None:
@@ -245,6 +246,18 @@ def _ingest(manifest: Manifest, library, params: Params, *, keep_going: bool, dr
         log.info("%s: wrote %d object(s), %d grasp(s)", library, len(to_add_objects), len(to_add_grasps))
     return IngestReport(entries=pd.DataFrame(built.rows, columns=list(COLUMNS)), library=str(library),
                         dry_run=dry_run, snapshot_id=snapshot_id, errors=built.errors)
+
+
+def _refuse_shared_geometry(objects: dict, path) -> None:
+    """Objects are stored once per geometry (their id hashes the mesh): two names for one geometry would
+    silently lose one name."""
+    by_id: dict = {}
+    for name, rec in objects.items():
+        other = by_id.setdefault(rec.id, name)
+        if other != name:
+            raise ManifestError(f"objects {other!r} and {name!r} have the same mesh geometry; the library stores "
+                                f"one object per geometry, so one name would be lost (keep one object)",
+                                path=str(path))
 
 
 def _open_library(path):

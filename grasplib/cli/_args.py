@@ -80,3 +80,13 @@ def non_negative_float(s: str) -> float:
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {v:g}")
     return v
+
+
+def size_params(args, params=None):
+    """``params`` (default: the defaults) with the mesh size check lifted when ``args.any_size``."""
+    from grasplib.params import DEFAULT
+
+    params = DEFAULT if params is None else params
+    if getattr(args, "any_size", False):
+        params = params.replace(mesh_min_size=0.0, mesh_max_size=1e12)
+    return params

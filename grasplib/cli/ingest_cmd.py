@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 
+from . import _args
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -24,11 +25,15 @@ def add_parser(subparsers) -> None:
     p.add_argument("--keep-going", action="store_true",
                    help="write the good entries, list the bad ones (exit code 1 if any was refused)")
     p.add_argument("--dry-run", action="store_true", help="build and validate everything, write nothing")
+    p.add_argument("--allow-outside-paths", action="store_true",
+                   help="let the manifest name files outside its folder (../, absolute paths)")
+    p.add_argument("--any-size", action="store_true",
+                   help="accept meshes of any size (default: 5 mm to 2 m, the sizes of hand-held objects)")
     q = p.add_argument_group("quick add (instead of MANIFEST)")
     q.add_argument("--capture", metavar="FILE", help="capture file (JSON, CSV or BVH)")
     q.add_argument("--mesh", metavar="FILE", help="object mesh (OBJ, PLY, STL, OFF, GLB)")
     q.add_argument("--units", choices=("m", "cm", "mm"), help="length units of the mesh")
-    q.add_argument("--mass", type=float, metavar="KG", help="object mass in kg")
+    q.add_argument("--mass", type=_args.finite_positive_float, metavar="KG", help="object mass in kg")
     q.add_argument("--format", choices=("json", "csv", "bvh"), help="capture format (default: from the extension)")
     q.add_argument("--mapping", metavar="FILE", help="BVH mapping file (TOML)")
     q.add_argument("--angle-units", choices=("deg", "rad"),
@@ -37,7 +42,7 @@ def add_parser(subparsers) -> None:
                    help="length units of a CSV capture whose header does not say")
     g = q.add_mutually_exclusive_group()
     g.add_argument("--frame", type=int, metavar="N", help="grasp frame (negative counts from the end; default -1)")
-    g.add_argument("--time", type=float, metavar="S", help="grasp time in seconds (nearest frame)")
+    g.add_argument("--time", type=_args.finite_float, metavar="S", help="grasp time in seconds (nearest frame)")
     q.add_argument("--contacts", metavar="SITES",
                    help="comma-separated contact site names (default: automatic)")
     q.add_argument("--triangle", metavar="A,B,C", help="three contact site names for the alignment triangle")
@@ -56,7 +61,8 @@ def run(args) -> int:
                                      "triangle", "angle_units", "length_units") if getattr(args, k) is not None]
         if stray:
             args._parser.error(f"{', '.join(stray)} only apply to the quick add (--capture)")
-        report = ingest_manifest(args.manifest, args.library, mesh_root=args.mesh_root,
+        report = ingest_manifest(args.manifest, args.library, _args.size_params(args), mesh_root=args.mesh_root,
+                                 allow_outside=args.allow_outside_paths,
                                  keep_going=args.keep_going, dry_run=args.dry_run,
                                  progress=not args.no_progress)
     else:
@@ -64,7 +70,8 @@ def run(args) -> int:
             args._parser.error("--capture needs --mesh")
         contacts = "auto" if args.contacts is None else [s.strip() for s in args.contacts.split(",") if s.strip()]
         triangle = None if args.triangle is None else [s.strip() for s in args.triangle.split(",")]
-        report = ingest_capture(args.capture, args.mesh, args.library, units=args.units, mass=args.mass,
+        report = ingest_capture(args.capture, args.mesh, args.library, _args.size_params(args),
+                                units=args.units, mass=args.mass,
                                 format=args.format, mapping=args.mapping, frame=args.frame, time=args.time,
                                 contacts=contacts, triangle=triangle, labels=args.label,
                                 angle_units=args.angle_units, length_units=args.length_units,
