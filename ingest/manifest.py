@@ -297,6 +297,8 @@ def manifest_from_dict(doc: dict, path, mesh_root=None, allow_outside: bool = Fa
         grasps.append(GraspEntry(i, gname, obj, capture, fmt, frame, None if time is None else float(time),
                                  mapping, contacts, triangle, region, region_sel, subject, tuple(labels),
                                  units["angle_units"], units["length_units"], object_pose, capture_src))
+    if not objects and not grasps:
+        raise E("the manifest defines no [[objects]] and no [[grasps]]: nothing to ingest", path=P)
     names = [g.name for g in grasps]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

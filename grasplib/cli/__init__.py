@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     name = f"grasplib {args.command}"
     try:
         return int(args.run(args) or 0)
+    except SystemExit as e:  # a command's own parser.error(): already one line
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     except GrasplibError as e:
         print(f"{name}: error: {_one_line(str(e))}", file=sys.stderr)
         return e.exit_code
