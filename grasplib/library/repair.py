@@ -114,5 +114,7 @@ def _fix_manifest(root: Path) -> list[str]:
                                path=e.path) from None
     if done:
         m.commit += 1
-        write_manifest(root, m)
+        from .writer import _checkpoint
+
+        write_manifest(root, m, checkpoint=_checkpoint)
     return done

@@ -213,7 +213,7 @@ class Library:
             if v != m.schema_version:
                 new = parse_manifest(json.dumps(d), root / MANIFEST_NAME, allow_older=False)
                 new.commit = m.commit + 1
-                write_manifest(root, new)
+                write_manifest(root, new, checkpoint=_init_checkpoint)
         finally:
             lock.release()
         return cls(root, _checked=True)
