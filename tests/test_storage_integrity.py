@@ -357,3 +357,53 @@ def test_repair_drops_a_damaged_index_and_refuses_a_damaged_segment(base, tmp_pa
     with pytest.raises(LibraryError, match="backup"):
         repair_library(path)
     assert tree_hash(path) == before
+
+
+def test_vectorised_precheck_never_clears_an_invalid_grasp(rng):
+    """validate() skips GraspRecord.validate only for rows the column-wise pre-check proves valid."""
+    from grasplib.errors import RecordError
+    from grasplib.library import columns as C
+    from grasplib.library.validate import _grasps_clearly_valid
+    from grasplib.library.writer import _hand_counts
+    from grasplib.records import GraspRecord
+
+    hand = make_hand()
+    hid = hand.id
+    counts = {hid: _hand_counts(hand.definition)}
+    n_dof, n_sites = counts[hid]
+    recs = []
+    for k in range(300):
+        g = make_grasp(rng, hid, "0" * 16, m=int(rng.integers(3, 9)))
+        kw = {f: getattr(g, f) for f in ("hand_id", "object_id", "joint_angles", "wrist_pose", "contact_sites",
+                                          "contact_points", "contact_normals", "triangle", "region", "provenance")}
+        kw = {k2: (v.copy() if isinstance(v, np.ndarray) else v) for k2, v in kw.items()}
+        kind = k % 10
+        if kind == 1:
+            kw["contact_normals"][0] *= 1 + 10 ** rng.uniform(-8, -4)
+        elif kind == 2:
+            kw["wrist_pose"][0, 1] += 10 ** rng.uniform(-8, -4)
+        elif kind == 3:
+            kw["contact_sites"][1] = kw["contact_sites"][0]
+        elif kind == 4:
+            kw["contact_points"][kw["triangle"][2]] = kw["contact_points"][kw["triangle"][0]] * (1 + 1e-9)
+        elif kind == 5:
+            kw["joint_angles"][int(rng.integers(n_dof))] = np.nan
+        elif kind == 6:
+            kw["contact_sites"][-1] = n_sites + int(rng.integers(0, 3))
+        elif kind == 7:
+            kw["triangle"] = np.array([0, 0, 1], np.int32)
+        elif kind == 8:
+            kw["wrist_pose"][3, 0] = 1e-7
+        recs.append(GraspRecord(**kw))
+    t = C.grasps_table(recs)
+    clear = _grasps_clearly_valid(t, counts)
+    n_invalid = 0
+    for rec, ok in zip(recs, clear):
+        try:
+            rec.validate(n_dof, n_sites)
+            valid = True
+        except RecordError:
+            valid = False
+            n_invalid += 1
+        assert not (ok and not valid)
+    assert n_invalid > 150 and clear.sum() >= 25  # the mutations bite, and valid rows are cleared

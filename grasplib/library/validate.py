@@ -86,7 +86,8 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
         return [Problem(e.path or str(root), e.record, e.message)]
     manifest_path = root / "manifest.json"
 
-    hands, objects, regions, grasps = {}, {}, {}, []  # id -> (record, file); grasps: (id, rec, file)
+    hands, objects, regions, grasps = {}, {}, {}, []  # id -> (record, file); grasps: (id, rec, file, table)
+    grasp_tables: list[dict] = []
     face_counts: dict[str, int] = {}
     for entry in m.segments:
         p = root / entry["file"]
@@ -141,8 +142,9 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
                 continue
             objects[oid] = (rec, p)
             face_counts[oid] = len(rec.faces)
+        grasp_tables.append(tables["grasps"])
         for gid, rec in C.grasps_from_table(tables["grasps"]).items():
-            grasps.append((gid, rec, p))
+            grasps.append((gid, rec, p, len(grasp_tables) - 1))
 
     for p_idx_name, e in m.indices.items():
         p = root / e["file"]
@@ -190,7 +192,12 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
 
     tomb = set(m.tombstones)
     seen = {}
-    for gid, rec, p in grasps:
+    counts = {hid: _hand_counts(h[0].definition) for hid, h in hands.items()}
+    clear = {}  # grasp id -> True when the vectorised pre-check proves GraspRecord.validate would pass
+    for t in grasp_tables:
+        ok = _grasps_clearly_valid(t, counts)
+        clear.update(zip(t["ids"].tolist(), ok.tolist()))
+    for gid, rec, p, _ in grasps:
         if gid in seen:
             add(p, gid, f"grasp stored twice (also in {seen[gid]})")
             continue
@@ -206,6 +213,8 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
             add(p, gid, f"grasp refers to object {rec.object_id}, which is not stored")
         elif rec.region != WHOLE and (rec.object_id, rec.region) not in regions:
             add(p, gid, f"grasp uses region {rec.region!r}, which object {rec.object_id} does not have")
+        if clear.get(gid):
+            continue
         n_dof, n_sites = _hand_counts(hand[0].definition) if hand is not None else (None, None)
         try:
             rec.validate(n_dof, n_sites)
@@ -220,6 +229,62 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
     log.info("validated %s: %d hands, %d objects, %d grasps, %d problems", root, len(hands), len(objects),
              len(seen) - len(tomb & set(seen)), len(problems))
     return problems
+
+
+def _grasps_clearly_valid(t: dict, counts: dict) -> np.ndarray:
+    """(n,) bool over a grasps table: True where every check of ``GraspRecord.validate`` passes with a
+    margin (tolerances halved), computed over whole columns. Rows not proven valid are checked one by one
+    by ``GraspRecord.validate`` (which words the problem), so this only skips work, never a fault."""
+    n = len(t["ids"])
+    if n == 0:
+        return np.zeros(0, bool)
+    ok = np.ones(n, bool)
+    hid = t["hand_ids"].tolist()
+    dof = np.array([(counts.get(h) or (None, None))[0] or -1 for h in hid])
+    nsites = np.array([(counts.get(h) or (None, None))[1] or -1 for h in hid])
+    ok &= np.array([h in counts for h in hid]) & (dof >= 0) & (nsites >= 0)
+    jo, co = t["joint_offsets"], t["contact_offsets"]
+    ok &= np.diff(jo) == dof
+    ja = t["joint_angles"]
+    if len(ja):
+        bad = ~np.isfinite(ja)
+        ok &= np.add.reduceat(bad, jo[:-1].clip(max=len(ja) - 1)) * (np.diff(jo) > 0) == 0
+    P = t["wrist_poses"]
+    ok &= np.isfinite(P).all(axis=(1, 2))
+    with np.errstate(invalid="ignore", over="ignore"):
+        R = P[:, :3, :3]
+        ok &= (np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)) <= 0.5e-6).all(axis=(1, 2))
+        ok &= np.abs(np.linalg.det(np.nan_to_num(R)) - 1) <= 0.5e-6
+        ok &= (np.abs(P[:, 3] - [0, 0, 0, 1]) <= 0.5e-8).all(axis=1)
+    m = np.diff(co)
+    ok &= m >= 3
+    owner = np.repeat(np.arange(n), m)
+    sites = t["contact_sites"].astype(np.int64)
+    if len(sites):
+        order = np.lexsort((sites, owner))
+        so, oo = sites[order], owner[order]
+        dup = (so[1:] == so[:-1]) & (oo[1:] == oo[:-1])
+        ok[oo[1:][dup]] = False
+        out = (sites < 0) | (sites >= nsites[owner])
+        ok[owner[out]] = False
+        pts, nrm = t["contact_points"], t["contact_normals"]
+        badp = ~(np.isfinite(pts).all(axis=1) & np.isfinite(nrm).all(axis=1))
+        with np.errstate(invalid="ignore"):
+            badp |= ~(np.abs(np.linalg.norm(nrm, axis=1) - 1) <= 0.5e-6)
+        ok[owner[badp]] = False
+    tri = t["triangles"].astype(np.int64)
+    ok &= (tri >= 0).all(axis=1) & (tri < m[:, None]).all(axis=1)
+    ok &= (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+    idx = np.where(ok[:, None], co[:-1, None] + tri, 0)
+    if len(t["contact_points"]):
+        a, b, c = (t["contact_points"][idx[:, k]] for k in range(3))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            longest = np.maximum.reduce([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                                         np.linalg.norm(a - c, axis=1)])
+            ratio = np.linalg.norm(np.cross(b - a, c - a), axis=1) / longest**2
+        ok &= (longest > 0) & (ratio >= 0.05 * 1.01)
+    ok &= np.array([bool(r) for r in t["regions"].tolist()])
+    return ok
 
 
 def _index_freshness(root: Path, params) -> list[Problem]:
