@@ -31,8 +31,10 @@ log = logging.getLogger(__name__)
 
 #: name of the main index artefact of a library
 INDEX_NAME = "main"
-#: version of the index artefact's layout (bumped when the arrays change meaning)
-INDEX_FORMAT = 1
+#: version of the index artefact's layout (bumped when the arrays change meaning); 2: append-only segments
+INDEX_FORMAT = 2
+#: segment artefacts are named ``main.000001``, ``main.000002``, ... (listed by the root artefact ``main``)
+SEGMENT_PREFIX = INDEX_NAME + "."
 #: exhaustive scoring below this many poses; the pre-filter's bookkeeping is not worth it under it
 PREFILTER_MIN_POSES = 2000
 #: poses ranked by the FAISS descriptors and scored exactly before the bound is applied: max(this, 4·top)
@@ -360,35 +362,215 @@ def _build_hint(snapshot) -> str:
 
 def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
     """(state, reason): state is ``"fresh"``, ``"stale"`` or ``"missing"``; reason says why, for people."""
-    art = snapshot.index(INDEX_NAME)
-    if art is None:
+    state = read_state(snapshot)
+    if state is None:
         n = len(snapshot.grasp_ids)
         return "missing", f"no index built ({_plural(n, 'grasp')}); run: {_build_hint(snapshot)}"
-    why = staleness(snapshot, params, art.meta)
+    why = staleness(snapshot, params, state.staleness_meta())
     if why is not None:
         return "stale", why
-    built = art.meta.get("built_at", "")
-    return "fresh", f"{_plural(len(art.meta.get('grasp_ids', ())), 'pose')} indexed" + (
-        f" at {built}" if built else "")
+    built = state.meta.get("built_at", "")
+    extra = f"; {_plural(state.n_segments, 'segment')}"
+    pre = state.meta.get("prefilter") or {}
+    if pre.get("kind"):
+        extra += f"; pre-filter {pre['kind']}"
+        if pre.get("recall_at_5") is not None:
+            extra += f" (descriptor recall@5 {pre['recall_at_5']:.3f} against exhaustive)"
+    return "fresh", f"{_plural(state.n_poses, 'pose')} indexed" + (f" at {built}" if built else "") + extra
 
 
 def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
-    """The snapshot's index build, checked fresh for ``params``.
+    """The snapshot's index build (its segments merged), checked fresh for ``params``.
 
     Raises
     ------
     StaleIndexError
         naming why: no index; parameters changed (which fields); grasps added or removed (how many).
     """
-    art = snapshot.index(INDEX_NAME)
-    if art is None:
+    state = read_state(snapshot)
+    if state is None:
         raise StaleIndexError(f"library has no index; run: {_build_hint(snapshot)}",
                               path=getattr(snapshot, "path", None))
-    why = staleness(snapshot, params, art.meta)
+    why = staleness(snapshot, params, state.staleness_meta())
     if why is not None:
         raise StaleIndexError(f"index is stale: {why}; run: {_build_hint(snapshot)}",
                               path=getattr(snapshot, "path", None))
-    return LibraryIndex(art.arrays, art.meta, region_loader=_RegionLoader(snapshot, params))
+    arrays, meta = state.merged(params)
+    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params))
+
+
+# --- segments: reading ----------------------------------------------------------------------------------
+#: arrays of one pose in a segment / of one feature row; concatenated over segments on read
+_POSE_ARRAYS = ("grasp_ids", "object_ids", "regions", "eps")
+_ROW_ARRAYS = ("pose_feats", "pose_pairs", "numerator", "denominator", "feat_bin", "feat_cell_dist")
+
+
+class IndexState:
+    """The stored index of a snapshot: its segments read and concatenated, their changes applied.
+
+    Rows (pose features) and poses are numbered over every segment in order, including poses a later
+    segment removed ("dead" until compaction): segment deltas address rows by these global numbers.
+
+    Attributes
+    ----------
+    meta : the root artefact's metadata ; names : segment artefact names, in order
+    grasp_ids, object_ids, regions : (P,) str arrays over every stored pose ; alive : (P,) bool
+    offsets : (P + 1,) int64 ; feats (R, 3) ; pairs (R, 2) ; eps (P,) ; numerator, denominator (R,) int64
+    (deltas applied) ; feat_bin (R,) ; cells: ``cell_centres`` (M, 3), ``feat_cell`` (R,) (global),
+    ``feat_cell_dist`` (R,) ; bin_centres (B, 3)
+    """
+
+    def __init__(self, meta: dict, names: list, parts: list, root_arrays):
+        self.meta, self.names = meta, list(names)
+        self._parts = parts
+        cat = lambda k, **kw: np.concatenate([np.asarray(p[k], **kw) for p in parts]) if parts else None  # noqa
+        self.grasp_ids = cat("grasp_ids").astype(str) if parts else np.zeros(0, str)
+        self.object_ids = cat("object_ids").astype(str) if parts else np.zeros(0, str)
+        self.regions = cat("regions").astype(str) if parts else np.zeros(0, str)
+        self.eps = cat("eps", dtype=np.float64) if parts else np.zeros(0)
+        counts = [np.diff(np.asarray(p["pose_offsets"], np.int64)) for p in parts]
+        self.offsets = np.concatenate([[0], np.cumsum(np.concatenate(counts))]).astype(np.int64) if parts \
+            else np.zeros(1, np.int64)
+        R = int(self.offsets[-1])
+        self.feats = cat("pose_feats", dtype=np.float64).reshape(-1, 3) if parts else np.zeros((0, 3))
+        self.pairs = cat("pose_pairs").reshape(-1, 2).astype(np.int32) if parts else np.zeros((0, 2), np.int32)
+        self.numerator = cat("numerator", dtype=np.int64) if parts else np.zeros(0, np.int64)
+        self.denominator = (cat("denominator", dtype=np.int64) if parts else np.zeros(0, np.int64)).copy()
+        self.feat_bin = cat("feat_bin", dtype=np.int64) if parts else np.zeros(0, np.int64)
+        self.feat_cell_dist = cat("feat_cell_dist", dtype=np.float64) if parts else np.zeros(0)
+        centres, cells, base = [], [], 0
+        removed = set()
+        for p in parts:
+            c = np.asarray(p["cell_centres"], np.float64).reshape(-1, 3)
+            centres.append(c)
+            cells.append(np.asarray(p["feat_cell"], np.int64) + base)
+            base += len(c)
+            rows = np.asarray(p["delta_rows"], np.int64)
+            if len(rows):  # rows are unique within a segment, so fancy-index addition is exact
+                self.denominator[rows] += np.asarray(p["delta_counts"], np.int64)
+            removed.update(np.asarray(p["removed"]).astype(str).tolist())
+        self.cell_centres = np.concatenate(centres) if parts else np.zeros((0, 3))
+        self.feat_cell = np.concatenate(cells) if parts else np.zeros(0, np.int64)
+        self.alive = ~np.isin(self.grasp_ids, np.array(sorted(removed), dtype=str)) if removed else \
+            np.ones(len(self.grasp_ids), bool)
+        self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
+        assert len(self.feats) == R
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.names)
+
+    @property
+    def live(self) -> np.ndarray:
+        """(D,) global numbers of the live poses, in index order."""
+        return np.flatnonzero(self.alive)
+
+    @property
+    def n_poses(self) -> int:
+        return int(self.alive.sum())
+
+    @property
+    def n_features(self) -> int:
+        live = self.live
+        return int((self.offsets[live + 1] - self.offsets[live]).sum())
+
+    @property
+    def live_grasp_ids(self) -> list:
+        return self.grasp_ids[self.alive].tolist()
+
+    def staleness_meta(self) -> dict:
+        """What :func:`staleness` compares: format, parameters and the live grasp ids."""
+        return {"format": self.meta.get("format"), "params_hash": self.meta.get("params_hash"),
+                "params": self.meta.get("params", {}), "grasp_ids": self.live_grasp_ids}
+
+    def merged(self, params: Params) -> tuple[dict, dict]:
+        """Arrays and meta of the live index, as a single build would have them (for :class:`LibraryIndex`).
+
+        Weights are computed here from the merged counts (Eq. 5 with A6), and the pre-filter's descriptors
+        from the stored bin of every row, so they always reflect every segment.
+        """
+        from .matching import segment_sums
+
+        live = self.live
+        rows = rows_of(self.offsets, live)
+        offsets = subset_offsets(self.offsets, live)
+        num, den = self.numerator[rows], self.denominator[rows]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = num.astype(np.float64) / (den.astype(np.float64) + float(params.denominator_smoothing))
+        bad = ~np.isfinite(w)
+        if bad.any():  # the same cap as index.weights.weights_from_counts
+            w[bad] = num[bad].astype(np.float64)
+        W = segment_sums(w, offsets)
+        arrays = {
+            "grasp_keys": np.array([grasp_key(g) for g in self.grasp_ids[live]], dtype=np.int64),
+            "pose_offsets": offsets, "pose_feats": self.feats[rows], "pose_pairs": self.pairs[rows],
+            "eps": self.eps[live], "numerator": num, "denominator": den, "weights": w, "W": W,
+        }
+        if len(self.bin_centres):
+            arrays.update(_prefilter(self, rows, offsets, w, W))
+        meta = dict(self.meta)
+        meta.update(grasp_ids=self.grasp_ids[live].tolist(), object_ids=self.object_ids[live].tolist(),
+                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(rows))
+        return arrays, meta
+
+
+def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
+    """Pre-filter arrays of the merged index: descriptors from the stored bins, cells of every segment."""
+    import faiss
+
+    B = len(state.bin_centres)
+    counts = np.diff(offsets)
+    D = len(counts)
+    pose_of_row = np.repeat(np.arange(D), counts)
+    zero = W <= 0  # scored with uniform weights (grasplib.matching): describe them that way
+    ww = np.where(zero[pose_of_row], 1.0, w)
+    norm = np.where(zero, counts, W).astype(np.float64)
+    h = np.bincount(pose_of_row * B + state.feat_bin[rows], weights=ww, minlength=D * B).reshape(D, B)
+    desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
+    index = faiss.IndexFlatIP(B)
+    if D:
+        index.add(np.ascontiguousarray(desc))
+    used = np.unique(state.feat_cell[rows])
+    remap = np.full(len(state.cell_centres), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return {"bin_centres": state.bin_centres, "descriptors": desc,
+            "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
+            "cell_centres": state.cell_centres[used], "feat_cell": remap[state.feat_cell[rows]],
+            "feat_cell_dist": state.feat_cell_dist[rows]}
+
+
+def read_state(snapshot) -> IndexState | None:
+    """The stored index of a snapshot (None when there is none, or only an index of an older format)."""
+    root = snapshot.index(INDEX_NAME)
+    if root is None:
+        return None
+    meta = root.meta
+    if meta.get("format") != INDEX_FORMAT:
+        return _OldFormat(meta)
+    names = list(meta.get("segments", ()))
+    parts = []
+    for name in names:
+        art = snapshot.index(name)
+        if art is None:
+            raise StaleIndexError(f"index segment {name!r} listed by {INDEX_NAME!r} is missing (run: "
+                                  f"{_build_hint(snapshot)} --force)", path=getattr(snapshot, "path", None))
+        parts.append(art.arrays)
+    return IndexState(meta, names, parts, root.arrays)
+
+
+class _OldFormat:
+    """A stored index of another format: stale (rebuilt in full), never read."""
+
+    n_segments = 0
+    n_poses = 0
+    n_features = 0
+    names: list = []
+
+    def __init__(self, meta):
+        self.meta = {"format": meta.get("format")}
+
+    def staleness_meta(self) -> dict:
+        return self.meta
 
 
 class _RegionLoader:

@@ -103,6 +103,9 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
+    # --- index build (none of these changes an index's contents: not in INDEX_FIELDS; see docs/index.md) ---
+    index_max_segments: int = 16  #: an update leaving more index segments than this compacts them into one
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def replace(self, **changes) -> "Params":

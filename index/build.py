@@ -1,46 +1,48 @@
 """Building (and incrementally updating) a library's index.
 
 :func:`compute_index` is the array-level core: given every pose's contacts and a source of region samples
-(and optionally the previous build) it returns the arrays of the ``"main"`` artefact. :func:`build` wraps it
-for a :class:`grasplib.library.Library`: reads the snapshot, reuses the stored build where it can, and writes
-the result with ``writer.put_index``.
+(and optionally the previous build) it returns the merged index arrays. :func:`build` wraps it for a
+:class:`grasplib.library.Library` and stores the result as append-only segments (:mod:`index.segments`):
+a full build writes one base segment; adding or removing grasps writes one small segment holding the
+added poses and the exact integer changes of the kept poses' denominators; compaction merges them.
 
-Incremental rule (exact, equal to a full rebuild): with the previous build made with the same index
-parameters, a pose kept from it keeps its ε, its numerator counts and its denominator counts plus the
-matches of the added poses' features minus those of the removed poses' (integer deltas); only added poses
-get their numerators computed (sampling their object region afresh: region samples are not stored, see
-below) and their denominators counted against the whole library.
+Incremental rule (exact, equal to a full rebuild): a pose kept from the previous build (same index
+parameters) keeps its ε, its numerator counts and its denominator counts plus the matches of the added
+poses' features minus those of the removed poses' (integer deltas, counted only for the rows that can be
+within ε of a changed feature: :func:`index.weights.near_rows`); added poses get their numerators (their
+object region sampled afresh: region samples are not stored) and their denominators counted against the
+library.
 
-Region samples (an object region's oriented points and its 1000-per-cm² pair features) are *derived* data:
-seeded by the index seed, the object id and the region name (:func:`grasplib.indexdata.region_rng`), they are
-re-created identically whenever needed. Storing them made paper17's index 150 MB for 17 grasps; resampling a
-region costs ~0.1-0.3 s and is needed only for regions of added poses. When more poses changed than were kept, a full build is
-cheaper and is done instead.
+Streaming: the numerators are counted one object region at a time (sampled, counted, released) and the
+denominators in row blocks against one counting tree, so memory holds the pose features and one region's
+samples at a time (docs/index.md, "Memory"). With an ``executor`` (:mod:`index.distributed`) the regions and
+row blocks run as Dask tasks; the counts are integers, so the result is identical.
 """
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm import tqdm
 
-from grasplib.indexdata import INDEX_FORMAT, INDEX_NAME, QueryFeatures, grasp_key, sample_region, staleness, utc_now
-from grasplib.errors import RecordError
+from grasplib.errors import GrasplibError, RecordError
+from grasplib.indexdata import (INDEX_FORMAT, QueryFeatures, grasp_key, read_state, sample_region, staleness,
+                                utc_now)
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import DEFAULT, Params
 
-from . import descriptors, weights
+from . import descriptors, segments, weights
 from .features import pose_feature_sets
 
 log = logging.getLogger(__name__)
 
 
-
 @dataclass
 class BuildReport:
-    """What :func:`build` did. ``mode`` is "full", "incremental" or "up-to-date"."""
+    """What :func:`build` did. ``mode`` is "full", "incremental", "compacted" or "up-to-date"."""
 
     mode: str
     n_poses: int
@@ -49,12 +51,15 @@ class BuildReport:
     removed: int = 0
     regions_sampled: int = 0
     n_features: int = 0
+    #: rows of kept poses whose denominators changed (stored sparsely in the new segment)
+    delta_rows: int = 0
+    #: bytes of index files this build wrote
+    bytes_written: int = 0
+    n_segments: int = 0
     timings: dict = field(default_factory=dict)
-    #: region samples this build computed, (object_id, region) -> QueryFeatures (not stored)
-    sampled: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "sampled"}
+        return dict(self.__dict__)
 
 
 class _Timer:
@@ -74,9 +79,60 @@ class _Timer:
         return _Ctx()
 
 
+def progress_bar(total: int, desc: str, progress: bool):
+    """A tqdm bar with a true total, shown only when asked and stderr is a terminal."""
+    return tqdm(total=total, desc=desc, unit="step", leave=False,
+                disable=not (progress and sys.stderr.isatty()))
+
+
+class _Counting:
+    """The two counting stages of a build, run locally or on an executor, with one progress bar."""
+
+    def __init__(self, timer: _Timer, region_source, region_keys, executor, bar):
+        self.timer, self.region_source, self.region_keys = timer, region_source, region_keys
+        self.executor, self.bar = executor, bar
+        self.sampled = 0
+
+    def _step(self, r=None):
+        self.sampled += 1
+        self.bar.update(1)
+
+    def numerators(self, feats, offsets, eps, pose_region, poses=None) -> np.ndarray:
+        if self.executor is not None:
+            with self.timer("numerators"):
+                return self.executor.numerators(feats, offsets, eps, pose_region, self.region_keys,
+                                                self.region_source, poses=poses, on_region=self._step)
+
+        def region_feats(r: int) -> np.ndarray:
+            t0 = time.perf_counter()
+            qf = self.region_source(*self.region_keys[r])
+            self.timer.t["region_samples"] = self.timer.t.get("region_samples", 0.0) + time.perf_counter() - t0
+            self._step()
+            return qf.feats
+
+        t_samples = self.timer.t.get("region_samples", 0.0)
+        with self.timer("numerators"):
+            # looked up on the module, so a benchmark may substitute the counting (bench_query.py does)
+            num = weights.numerators(feats, offsets, eps, pose_region, region_feats, poses=poses)
+        # region sampling happened inside the numerator stage: report the two apart
+        self.timer.t["numerators"] -= self.timer.t.get("region_samples", 0.0) - t_samples
+        return num
+
+    def denominators(self, feats, offsets, eps, own) -> np.ndarray:
+        with self.timer("denominators"):
+            if self.executor is not None:
+                return self.executor.denominators(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1))
+            fn = weights.denominators
+            if getattr(fn, "__module__", "") != weights.__name__:  # a benchmark's substitute: no progress hook
+                out = fn(feats, offsets, eps, own)
+                self.bar.update(weights.n_den_blocks(len(feats)))
+                return out
+            return fn(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1))
+
+
 def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list, normals: list,
-                  region_source, params: Params = DEFAULT, old=None, progress: bool = False):
-    """Arrays and metadata of an index build.
+                  region_source, params: Params = DEFAULT, old=None, progress: bool = False, executor=None):
+    """Arrays and metadata of an index build (all poses merged, in the order given).
 
     Parameters
     ----------
@@ -86,7 +142,8 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
     params : Params
     old : optional previous build ``(arrays, meta)`` to update incrementally (ignored if its parameters
         differ)
-    progress : tqdm bar over the region samples
+    progress : tqdm bar (regions and denominator blocks: a true total)
+    executor : optional :class:`index.distributed.DaskExecutor` running the counting stages as Dask tasks
 
     Returns
     -------
@@ -104,30 +161,21 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
     pose_region = np.array([key_index[k] for k in zip(object_ids, regions)], dtype=np.int64)
 
     plan = _plan_incremental(grasp_ids, params, old)
-    sampled: dict = {}
-    bar = tqdm(total=0, desc="region samples", unit="region", disable=not progress, leave=False)
-
-    def region_feats(r: int) -> np.ndarray:
-        with timer("region_samples"):
-            qf = region_source(*region_keys[r])
-        sampled[region_keys[r]] = qf
-        bar.total += 1
-        bar.update(1)
-        return qf.feats
-
     if plan is None:
         mode = "full"
+        bar = progress_bar(len(region_keys) + weights.n_den_blocks(N), "index build", progress)
+        counting = _Counting(timer, region_source, region_keys, executor, bar)
         with timer("eps"):
             eps, own = weights.pose_eps_and_own(feats, offsets, params.eps_fraction)
-        with timer("numerators"):
-            num = weights.numerators(feats, offsets, eps, pose_region, region_feats)
-        with timer("denominators"):
-            den = weights.denominators(feats, offsets, eps, own)
-        kept_n, added_n, removed_n = 0, D, 0
+        num = counting.numerators(feats, offsets, eps, pose_region)
+        den = counting.denominators(feats, offsets, eps, own)
+        kept_n, added_n, removed_n, n_delta = 0, D, 0, 0
     else:
         mode = "incremental"
         o_arrays, kept, kept_old, added, removed_old = plan
         o_offsets = np.asarray(o_arrays["pose_offsets"], np.int64)
+        bar = progress_bar(len(np.unique(pose_region[added])) + 1, "index update", progress)
+        counting = _Counting(timer, region_source, region_keys, executor, bar)
         rows_k = rows_of(offsets, kept)
         rows_k_old = rows_of(o_offsets, kept_old)
         rows_a = rows_of(offsets, added)
@@ -139,32 +187,26 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
             eps_a, own_a = weights.pose_eps_and_own(feats[rows_a], subset_offsets(offsets, added),
                                                     params.eps_fraction)
             eps[added] = eps_a
-        with timer("numerators"):
-            num[rows_k] = np.asarray(o_arrays["numerator"])[rows_k_old]
-            if len(added):
-                num_new = weights.numerators(feats, offsets, eps, pose_region, region_feats, poses=added)
-                num[rows_a] = num_new[rows_a]
+        num[rows_k] = np.asarray(o_arrays["numerator"])[rows_k_old]
+        if len(added):
+            num_new = counting.numerators(feats, offsets, eps, pose_region, poses=added)
+            num[rows_a] = num_new[rows_a]
         with timer("denominators"):
-            eps_rows_k = weights.row_eps(eps[kept], subset_offsets(offsets, kept))
             removed_feats = np.asarray(o_arrays["pose_feats"])[rows_of(o_offsets, removed_old)]
-            den[rows_k] = (np.asarray(o_arrays["denominator"])[rows_k_old]
-                           + weights.counts_against(feats[rows_a], feats[rows_k], eps_rows_k)
-                           - weights.counts_against(removed_feats, feats[rows_k], eps_rows_k))
-            if len(added):
-                eps_rows_a = weights.row_eps(eps_a, subset_offsets(offsets, added))
-                den[rows_a] = weights.counts_against(feats, feats[rows_a], eps_rows_a) - own_a
+            delta_rows, delta = weights_delta(feats[rows_k], weights.row_eps(eps[kept], subset_offsets(offsets, kept)),
+                                              feats[rows_a], removed_feats)
+            den[rows_k] = np.asarray(o_arrays["denominator"])[rows_k_old]
+            den[rows_k[delta_rows]] += delta
+            den[rows_a] = added_denominators(feats[rows_k], feats[rows_a], eps_a,
+                                             subset_offsets(offsets, added), own_a)
             den = weights.non_negative(den)
-        kept_n, added_n, removed_n = len(kept), len(added), len(removed_old)
+        bar.update(1)
+        kept_n, added_n, removed_n, n_delta = len(kept), len(added), len(removed_old), len(delta_rows)
     bar.close()
-    # region sampling happened inside the numerator stage: report the two apart
-    timer.t["numerators"] = timer.t.get("numerators", 0.0) - timer.t.get("region_samples", 0.0)
 
     with timer("weights"):
         w, W = weights.weights_from_counts(num, den, offsets, params.denominator_smoothing)
-    zero = np.flatnonzero(W <= 0)
-    if len(zero):
-        log.warning("%d pose(s) match nothing on their own object region (W = 0), e.g. grasp %s: they are "
-                    "scored with uniform weights", len(zero), grasp_ids[zero[0]])
+    _warn_zero(W, grasp_ids)
 
     with timer("prefilter"):
         bins = None
@@ -179,24 +221,63 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
         "eps": eps, "numerator": num, "denominator": den, "weights": w, "W": W,
         **pre,
     }
-    bins, cells = pre["bin_centres"], pre["cell_centres"]
-    meta = {
+    meta = _meta(grasp_ids, object_ids, regions, region_keys, N, pre, mode, timer)
+    meta.update(params_hash=params.index_hash(), params=params.to_dict())
+    report = BuildReport(mode=mode, n_poses=D, kept=kept_n, added=added_n, removed=removed_n,
+                         regions_sampled=counting.sampled, n_features=int(N), delta_rows=n_delta,
+                         timings=meta["timings"])
+    return arrays, meta, report
+
+
+def _meta(grasp_ids, object_ids, regions, region_keys, N, pre, mode, timer) -> dict:
+    return {
         "format": INDEX_FORMAT,
-        "params_hash": params.index_hash(),
-        "params": params.to_dict(),
         "grasp_ids": list(grasp_ids),
         "object_ids": list(object_ids),
         "regions": list(regions),
         "region_keys": [list(k) for k in region_keys],
-        "n_poses": D, "n_features": int(N),
-        "n_bins": int(len(bins)), "cell_size": descriptors.CELL_SIZE, "n_cells": int(len(cells)),
+        "n_poses": len(grasp_ids), "n_features": int(N),
+        "n_bins": int(len(pre["bin_centres"])), "cell_size": descriptors.CELL_SIZE,
+        "n_cells": int(len(pre["cell_centres"])),
         "built_at": utc_now(),
         "mode": mode,
         "timings": {k: round(v, 4) for k, v in timer.t.items()},
     }
-    report = BuildReport(mode=mode, n_poses=D, kept=kept_n, added=added_n, removed=removed_n,
-                         n_features=int(N), timings=meta["timings"], sampled=sampled)
-    return arrays, meta, report
+
+
+def _warn_zero(W, grasp_ids) -> None:
+    zero = np.flatnonzero(W <= 0)
+    if len(zero):
+        log.warning("%d pose(s) match nothing on their own object region (W = 0), e.g. grasp %s: they are "
+                    "scored with uniform weights", len(zero), grasp_ids[zero[0]])
+
+
+def weights_delta(kept_feats: np.ndarray, kept_eps_rows: np.ndarray, added_feats: np.ndarray,
+                  removed_feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact change of the kept rows' denominators: + added features within ε − removed features within ε.
+
+    Only rows near the changed features are counted (:func:`index.weights.near_rows`); the others cannot
+    change. Returns ``(rows, delta)``: positions into ``kept_feats`` and their non-zero int64 changes.
+    """
+    changed = np.concatenate([added_feats.reshape(-1, 3), removed_feats.reshape(-1, 3)])
+    if len(changed) == 0 or len(kept_feats) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    cand = weights.near_rows(kept_feats, changed, float(kept_eps_rows.max()))
+    q, e = kept_feats[cand], kept_eps_rows[cand]
+    delta = weights.counts_against(added_feats, q, e) - weights.counts_against(removed_feats, q, e)
+    nz = delta != 0
+    return cand[nz], delta[nz]
+
+
+def added_denominators(kept_feats: np.ndarray, added_feats: np.ndarray, eps_added: np.ndarray,
+                       added_offsets: np.ndarray, own_added: np.ndarray) -> np.ndarray:
+    """Denominators of added poses' rows: kept and added pose features within their ε, minus their own pose's."""
+    if len(added_feats) == 0:
+        return np.zeros(0, np.int64)
+    eps_rows = weights.row_eps(eps_added, added_offsets)
+    cand = weights.near_rows(kept_feats, added_feats, float(eps_rows.max()))
+    pool = np.concatenate([kept_feats[cand], added_feats])
+    return weights.counts_against(pool, added_feats, eps_rows) - own_added
 
 
 def _plan_incremental(grasp_ids, params: Params, old):
@@ -204,7 +285,7 @@ def _plan_incremental(grasp_ids, params: Params, old):
     if old is None:
         return None
     o_arrays, o_meta = old
-    if o_meta.get("format") != INDEX_FORMAT or o_meta.get("params_hash") != params.index_hash():
+    if o_meta.get("params_hash") != params.index_hash():
         return None
     o_pos = {g: i for i, g in enumerate(o_meta["grasp_ids"])}
     new_set = set(grasp_ids)
@@ -230,15 +311,33 @@ def _check_finite(grasps) -> None:
                           "(run: grasplib validate)", record=grasps[owner].id)
 
 
-def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = False) -> BuildReport:
-    """Build or update the index of a library and store it (artefact ``"main"`` + one per object region).
+class RecordRegions:
+    """``region_source`` over a snapshot's object records (picklable per object for Dask tasks)."""
+
+    def __init__(self, objects: dict, params: Params):
+        self.objects, self.params = objects, params
+
+    def __call__(self, object_id: str, region: str) -> QueryFeatures:
+        return sample_region(self.objects[object_id], region, self.params)
+
+    def for_key(self, object_id: str, region: str) -> "RecordRegions":
+        """The same source holding only the one object a task needs."""
+        return RecordRegions({object_id: self.objects[object_id]}, self.params)
+
+
+def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = False, executor=None,
+          compact: bool = False) -> BuildReport:
+    """Build or update the index of a library and store it as segments (:mod:`index.segments`).
 
     Parameters
     ----------
     lib : grasplib.library.Library
     params : Params (its index fields decide the build; ``params.index_hash()`` is stored)
-    progress : tqdm progress bars
+    progress : tqdm progress bar (only on a terminal)
     force : rebuild everything, reusing nothing
+    executor : optional :class:`index.distributed.DaskExecutor` for the counting stages
+    compact : merge the stored segments into one (also done when there are more than
+        ``params.index_max_segments``)
 
     Returns
     -------
@@ -246,30 +345,55 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     """
     t0 = time.perf_counter()
     snap = lib.snapshot()
-    art = None if force else snap.index(INDEX_NAME)
-    if art is not None and staleness(snap, params, art.meta) is None:
-        return BuildReport(mode="up-to-date", n_poses=len(art.meta["grasp_ids"]),
-                           n_features=int(art.meta.get("n_features", 0)))
+    try:
+        stored = read_state(snap)
+    except GrasplibError:
+        if not force:
+            raise
+        stored = None  # a damaged index is what --force is for
+    state = None if force else stored
+    stored_ok = state is not None and state.meta.get("params_hash") == params.index_hash()
+    why = staleness(snap, params, state.staleness_meta()) if state is not None else "missing"
+    if why is None and not (compact and state.n_segments > 1):
+        return BuildReport(mode="up-to-date", n_poses=state.n_poses, n_features=state.n_features,
+                           n_segments=state.n_segments)
+    if stored_ok and why is None:  # compaction only
+        return _store(lib, snap, segments.compacted(state, params), t0)
+    if stored_ok:
+        live = set(snap.grasp_ids)
+        have = set(state.grasp_ids)
+        added_ids = [g for g in snap.grasp_ids if g not in have]
+        removed = [g for g in state.grasp_ids if g not in live]
+        if len(added_ids) + len(removed) <= state.n_poses - len(removed):
+            grasps = snap.grasps_by_id(added_ids) if hasattr(snap, "grasps_by_id") else \
+                [snap.grasps[g] for g in added_ids]
+            _check_finite(grasps)
+            seg, report = segments.delta_segment(state, grasps, removed, RecordRegions(snap.objects, params),
+                                                 params, progress=progress, executor=executor)
+            result = segments.appended(state, seg, params, report)
+            if compact or result.n_segments > params.index_max_segments:
+                result = segments.compacted(result.apply(), params, report=report)
+            return _store(lib, snap, result, t0)
     grasp_ids = list(snap.grasp_ids)
     grasps = [snap.grasps[g] for g in grasp_ids]
     _check_finite(grasps)
-
-    def region_source(object_id: str, region: str) -> QueryFeatures:
-        return sample_region(snap.objects[object_id], region, params)
-
     arrays, meta, report = compute_index(
         grasp_ids, [g.object_id for g in grasps], [g.region for g in grasps],
         [g.contact_points for g in grasps], [g.contact_normals for g in grasps],
-        region_source, params, old=None if art is None else (art.arrays, art.meta), progress=progress)
-    meta["snapshot_id"] = snap.id
+        RecordRegions(snap.objects, params), params, progress=progress, executor=executor)
+    return _store(lib, snap, segments.full(arrays, meta, params, report, old=stored), t0)
+
+
+def _store(lib, snap, result, t0) -> BuildReport:
+    """Write a :class:`index.segments.Plan` (new segments, root, artefacts to drop) in one commit."""
     t_write = time.perf_counter()
+    report = result.report
     with lib.writer() as w:
-        meta["timings"]["total_before_write"] = round(time.perf_counter() - t0, 4)
-        w.put_index(INDEX_NAME, arrays, meta)
-    report.timings = dict(meta["timings"], write=round(time.perf_counter() - t_write, 4),
+        report.bytes_written = result.write(w, snap.id)
+    report.timings = dict(report.timings, write=round(time.perf_counter() - t_write, 4),
                           total=round(time.perf_counter() - t0, 4))
-    report.regions_sampled = len(report.sampled)
-    log.info("index %s: %d poses (%d kept, %d added, %d removed), %d features, %.2f s", report.mode,
-             report.n_poses, report.kept, report.added, report.removed, report.n_features,
-             report.timings["total"])
+    report.n_segments = result.n_segments
+    log.info("index %s: %d poses (%d kept, %d added, %d removed), %d features, %d segment(s), %d bytes "
+             "written, %.2f s", report.mode, report.n_poses, report.kept, report.added, report.removed,
+             report.n_features, report.n_segments, report.bytes_written, report.timings["total"])
     return report

@@ -10,9 +10,14 @@ For pose ``i`` with features ``P_ik`` (rows ``offsets[i]:offsets[i+1]`` of the c
   ``ε_i`` minus those of pose ``i`` itself (its own count includes the feature itself);
 - ``w_ik = num_ik / (den_ik + denominator_smoothing)`` (A6) and ``W_i = Σ_k w_ik`` (Eq. 4).
 
-Counts are integers and exact (k-d tree range counts, ``grasplib.matching.match_counts``), so an
+Counts are integers and exact (output-insensitive counting trees, :mod:`index.counting`: whole k-d nodes
+inside the ε-ball are added by their count, only nodes on the sphere are checked point by point), so an
 incremental build that adds or removes poses changes existing denominators by exact integer deltas and
 equals a full rebuild.
+
+Memory: the numerators are counted one object region at a time (sampled, counted, released), the
+denominators in blocks of rows against one counting tree of every pose feature, so a build holds the pose
+features (~100 bytes each with their tree) and one region's samples, never all of them.
 """
 from __future__ import annotations
 
@@ -20,12 +25,16 @@ import logging
 
 import numpy as np
 
-from grasplib.matching import feature_tree, match_counts, rows_of, segment_sums
+from grasplib.matching import rows_of, segment_sums
+
+from .counting import RangeCounter
 
 log = logging.getLogger(__name__)
 
 #: elements of the (B, n, n) pairwise-distance blocks computed at once (memory ~ 32 bytes each)
 _BLOCK = 2_000_000
+#: denominator rows counted per block (one progress step; one Dask task of a distributed build)
+DEN_BLOCK = 200_000
 
 
 def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -72,15 +81,17 @@ def row_eps(eps: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 
 
 def numerators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, pose_region: np.ndarray,
-               region_feats, poses=None) -> np.ndarray:
-    """matchCount(Q_region(i), P_ik) for the features of the given poses.
+               region_feats, poses=None, on_region=None) -> np.ndarray:
+    """matchCount(Q_region(i), P_ik) for the features of the given poses, one region at a time.
 
     Parameters
     ----------
     feats : (N, 3) ; offsets : (D + 1,) ; eps : (D,)
     pose_region : (D,) int, index of pose i's object region in ``region_feats``
-    region_feats : sequence or mapping int -> (n_r, 3) float64 region feature sets (or a callable r -> array)
+    region_feats : sequence or mapping int -> (n_r, 3) float64 region feature sets (or a callable r -> array);
+        a callable is called once per region and its result released before the next one
     poses : optional (p,) int, compute only these poses' rows (others are returned as 0)
+    on_region : optional callable ``(r) -> None`` after each region (progress)
 
     Returns
     -------
@@ -94,25 +105,64 @@ def numerators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, pose_reg
         sel = poses[pose_region[poses] == r]
         rows = rows_of(offsets, sel)
         q = region_feats(int(r)) if callable(region_feats) else region_feats[int(r)]
-        if len(q) == 0 or len(rows) == 0:
-            continue
-        num[rows] = match_counts(feature_tree(q), feats[rows], np.repeat(eps[sel], np.diff(offsets)[sel]))
+        if len(q) and len(rows):
+            num[rows] = region_counts(q, feats[rows], np.repeat(eps[sel], np.diff(offsets)[sel]))
+        del q
+        if on_region is not None:
+            on_region(int(r))
     return num
 
 
-def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: np.ndarray) -> np.ndarray:
-    """Σ_{j≠i} matchCount(P_j, P_ik) for every row: one tree over all pose features, minus own-pose counts."""
+def region_counts(region: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
+    """(n,) int64 region features strictly within each row's ε (one counting tree over the region)."""
+    return RangeCounter(region).count(feats, eps_rows)
+
+
+def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: np.ndarray,
+                 on_block=None) -> np.ndarray:
+    """Σ_{j≠i} matchCount(P_j, P_ik) for every row: one counting tree over all pose features, minus own-pose
+    counts; rows counted in blocks of :data:`DEN_BLOCK` (``on_block(n_rows)`` after each)."""
     if len(feats) == 0:
         return np.zeros(0, dtype=np.int64)
-    total = match_counts(feature_tree(feats), feats, row_eps(eps, offsets))
+    counter = RangeCounter(feats)
+    eps_rows = row_eps(eps, offsets)
+    total = np.empty(len(feats), dtype=np.int64)
+    for s in range(0, len(feats), DEN_BLOCK):
+        e = min(len(feats), s + DEN_BLOCK)
+        total[s:e] = counter.count(feats[s:e], eps_rows[s:e])
+        if on_block is not None:
+            on_block(e - s)
     return non_negative(total - own)
+
+
+def n_den_blocks(n_rows: int) -> int:
+    """Progress steps of :func:`denominators` for ``n_rows`` rows."""
+    return -(-int(n_rows) // DEN_BLOCK)
 
 
 def counts_against(other_feats: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
     """(N,) int64: how many rows of ``other_feats`` lie within each row's ε (0 when there are none)."""
     if len(other_feats) == 0 or len(feats) == 0:
         return np.zeros(len(feats), dtype=np.int64)
-    return match_counts(feature_tree(other_feats), feats, eps_rows)
+    return RangeCounter(other_feats).count(feats, eps_rows)
+
+
+def near_rows(feats: np.ndarray, others: np.ndarray, reach: float) -> np.ndarray:
+    """Rows of ``feats`` (N, 3) that may lie within ``reach`` of some row of ``others`` (M, 3).
+
+    Exact as a filter: a row outside the bounding box of ``others`` grown by ``reach`` (per coordinate, with
+    a relative margin for rounding) is farther than ``reach`` from all of them. Used by incremental builds:
+    only these rows' denominators can change when ``others`` are added or removed.
+    """
+    if len(others) == 0 or len(feats) == 0:
+        return np.zeros(0, dtype=np.int64)
+    pad = reach * (1 + 1e-9) + 1e-15
+    lo = others.min(axis=0) - pad
+    hi = others.max(axis=0) + pad
+    inside = np.ones(len(feats), dtype=bool)
+    for d in range(3):
+        inside &= (feats[:, d] > lo[d]) & (feats[:, d] < hi[d])
+    return np.flatnonzero(inside)
 
 
 def weights_from_counts(num: np.ndarray, den: np.ndarray, offsets: np.ndarray,

@@ -88,6 +88,23 @@ def test_build_status_and_staleness(tmp_path):
     assert "2 grasps removed" in index_status(lib.snapshot(), FAST)[1]
 
 
+def _by_grasp(index):
+    """{grasp id: (eps, numerator, denominator, weights, W)} of a loaded index (pose order may differ)."""
+    out = {}
+    for i, g in enumerate(index.grasp_ids):
+        s = slice(index.offsets[i], index.offsets[i + 1])
+        out[g] = (index.eps[i], index.numerator[s], index.denominator[s], index.weights[s], index.W[i])
+    return out
+
+
+def assert_same_index(a, b):
+    ga, gb = _by_grasp(a), _by_grasp(b)
+    assert set(ga) == set(gb)
+    for g in ga:
+        for name, x, y in zip(("eps", "numerator", "denominator", "weights", "W"), ga[g], gb[g]):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0, err_msg=f"{name} of {g}")
+
+
 def test_incremental_build_equals_full_rebuild(tmp_path):
     lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=9)
     build(lib, FAST, progress=False)
@@ -96,14 +113,12 @@ def test_incremental_build_equals_full_rebuild(tmp_path):
     rep = build(lib, FAST, progress=False)
     assert rep.mode == "incremental" and rep.added == 1 and rep.kept == 9
     assert rep.regions_sampled == 1  # only the added pose's region is sampled
-    inc = lib.snapshot().index(INDEX_NAME)
-    inc_arrays = {k: np.asarray(inc.arrays[k]) for k in ("weights", "W", "numerator", "denominator", "eps")}
+    inc = load_index(lib.snapshot(), FAST)
     rep2 = build(lib, FAST, progress=False, force=True)
     assert rep2.mode == "full" and rep2.regions_sampled == 6
-    full = lib.snapshot().index(INDEX_NAME)
-    for k, v in inc_arrays.items():
-        np.testing.assert_allclose(v, np.asarray(full.arrays[k]), rtol=1e-12, atol=0, err_msg=k)
-    assert load_index(lib.snapshot(), FAST).meta["mode"] == "full"
+    full = load_index(lib.snapshot(), FAST)
+    assert_same_index(inc, full)
+    assert full.meta["mode"] == "full"
 
 
 def test_scores_from_library_index(tmp_path):

@@ -1,0 +1,216 @@
+"""Index storage as append-only segments, like record storage: O(added) bytes per update, compaction merges.
+
+Stored with the library's artefact API (``writer.put_index`` / ``writer.delete_index``):
+
+- root artefact ``"main"``: arrays ``bin_centres`` (B, 3) and ``segments`` (names); meta: format, parameters,
+  the segment list, counts, timings, the pre-filter kind (small: no per-pose lists, so a commit that adds a
+  segment rewrites a few hundred bytes of manifest);
+- segment artefacts ``"main.000001"``, ``"main.000002"``, ...: the poses a build added (ids, features, ε,
+  numerators, denominators as counted then, each row's descriptor bin and feature cell), the grasp ids it
+  removed, and the exact integer changes of earlier rows' denominators (``delta_rows`` / ``delta_counts``:
+  only rows within ε of an added or removed feature, :func:`index.weights.near_rows`).
+
+Reading (:func:`grasplib.indexdata.read_state`) concatenates the segments, adds the deltas and drops removed
+poses; the weights and the pre-filter's descriptors are computed from the merged counts on load, so the
+merged index equals a full rebuild (counts exactly, weights to the last bit). Compaction
+(:func:`compacted`) writes the merged state as one base segment (no recounting) and drops the others; a
+build compacts when there are more than ``params.index_max_segments`` segments, or on request.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from grasplib.indexdata import INDEX_FORMAT, INDEX_NAME, SEGMENT_PREFIX, IndexState, utc_now
+from grasplib.matching import rows_of, subset_offsets
+from grasplib.params import Params
+
+from . import descriptors, weights
+from .features import pose_feature_sets
+
+log = logging.getLogger(__name__)
+
+
+def segment_name(k: int) -> str:
+    return f"{SEGMENT_PREFIX}{k:06d}"
+
+
+@dataclass
+class Plan:
+    """What a build stores: new segment artefacts, the new root, the artefacts it drops."""
+
+    segments: dict  # name -> arrays
+    root_arrays: dict
+    root_meta: dict
+    drop: list
+    report: object
+    state: IndexState | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.root_meta["segments"])
+
+    def write(self, w, snapshot_id: str) -> int:
+        """Stage every artefact on writer ``w`` (published by its commit); returns the bytes written."""
+        self.root_meta["snapshot_id"] = snapshot_id
+        written = 0
+        for name, arrays in self.segments.items():
+            w.put_index(name, arrays, {"format": INDEX_FORMAT, "n_poses": int(len(arrays["eps"])),
+                                       "n_features": int(len(arrays["pose_feats"]))})
+            written += _staged_size(w, name)
+        w.put_index(INDEX_NAME, self.root_arrays, self.root_meta)
+        written += _staged_size(w, INDEX_NAME)
+        for name in self.drop:
+            w.delete_index(name)
+        return written
+
+    def apply(self) -> IndexState:
+        """The state after this plan (in memory), e.g. to compact right after appending."""
+        return _state_from(self.root_meta, self.root_arrays, self.state, self.segments)
+
+
+def _staged_size(w, name) -> int:
+    staged = getattr(w, "_indices", {}).get(name)  # the writer's temporary file, before commit
+    try:
+        return int(os.path.getsize(staged[0])) if staged else 0
+    except OSError:
+        return 0
+
+
+def _root(params: Params, names: list, bins: np.ndarray, n_poses: int, n_features: int, mode: str,
+          timings: dict, next_segment: int, prefilter: dict | None = None) -> tuple[dict, dict]:
+    arrays = {"bin_centres": np.asarray(bins, np.float64), "segments": np.array(names, dtype=str)}
+    meta = {"format": INDEX_FORMAT, "params_hash": params.index_hash(), "params": params.to_dict(),
+            "segments": list(names), "next_segment": int(next_segment), "n_poses": int(n_poses),
+            "n_features": int(n_features), "n_bins": int(len(bins)), "cell_size": descriptors.CELL_SIZE,
+            "built_at": utc_now(), "mode": mode, "timings": {k: round(v, 4) for k, v in timings.items()},
+            "prefilter": prefilter or {"kind": "flat"}}
+    return arrays, meta
+
+
+def _cells_and_bins(feats: np.ndarray, bins: np.ndarray) -> dict:
+    centres, feat_cell, feat_cell_dist = descriptors.feature_cells(feats)
+    nb = descriptors.assign_bins(feats, bins) if len(feats) else np.zeros(0, np.int64)
+    return {"feat_bin": nb.astype(np.int16), "cell_centres": centres, "feat_cell": feat_cell,
+            "feat_cell_dist": feat_cell_dist}
+
+
+def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, num, den, bins,
+                    delta_rows=None, delta_counts=None, removed=()) -> dict:
+    return {
+        "grasp_ids": np.array(list(grasp_ids), dtype=str), "object_ids": np.array(list(object_ids), dtype=str),
+        "regions": np.array(list(regions), dtype=str),
+        "pose_offsets": np.asarray(offsets, np.int64), "pose_feats": np.asarray(feats, np.float64).reshape(-1, 3),
+        "pose_pairs": np.asarray(pairs, np.int32).reshape(-1, 2), "eps": np.asarray(eps, np.float64),
+        "numerator": np.asarray(num, np.int64), "denominator": np.asarray(den, np.int64),
+        "delta_rows": np.zeros(0, np.int64) if delta_rows is None else np.asarray(delta_rows, np.int64),
+        "delta_counts": np.zeros(0, np.int64) if delta_counts is None else np.asarray(delta_counts, np.int64),
+        "removed": np.array(list(removed), dtype=str),
+        **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins),
+    }
+
+
+def full(arrays: dict, meta: dict, params: Params, report, old: IndexState | None = None) -> Plan:
+    """A full build (``compute_index`` output) as one base segment; every old segment is dropped."""
+    bins = arrays["bin_centres"]
+    seg = _segment_arrays(meta["grasp_ids"], meta["object_ids"], meta["regions"], arrays["pose_offsets"],
+                          arrays["pose_feats"], arrays["pose_pairs"], arrays["eps"], arrays["numerator"],
+                          arrays["denominator"], bins)
+    start = int(old.meta.get("next_segment", 1)) if old is not None and hasattr(old, "names") else 1
+    name = segment_name(start)
+    root_arrays, root_meta = _root(params, [name], bins, meta["n_poses"], meta["n_features"], "full",
+                                   meta["timings"], start + 1)
+    drop = [n for n in getattr(old, "names", []) if n != name]
+    return Plan({name: seg}, root_arrays, root_meta, drop, report)
+
+
+def delta_segment(state: IndexState, grasps: list, removed: list, region_source, params: Params,
+                  progress: bool = False, executor=None):
+    """The segment adding ``grasps`` and removing the grasp ids ``removed`` from ``state``.
+
+    Returns
+    -------
+    (segment arrays, BuildReport)
+    """
+    from .build import BuildReport, _Counting, _Timer, _warn_zero, added_denominators, progress_bar, \
+        weights_delta
+
+    timer = _Timer()
+    with timer("pose_features"):
+        fa, pa, oa = pose_feature_sets([g.contact_points for g in grasps], [g.contact_normals for g in grasps],
+                                       params.alpha)
+    live = state.live
+    gid_index = {g: i for i, g in enumerate(state.grasp_ids.tolist())}
+    removed_poses = np.array(sorted(gid_index[g] for g in removed), dtype=np.int64)
+    kept = np.setdiff1d(live, removed_poses)
+    rows_k = rows_of(state.offsets, kept)
+    rows_r = rows_of(state.offsets, removed_poses)
+    keys = list(dict.fromkeys((g.object_id, g.region) for g in grasps))
+    key_index = {k: i for i, k in enumerate(keys)}
+    pose_region = np.array([key_index[(g.object_id, g.region)] for g in grasps], dtype=np.int64)
+    bar = progress_bar(len(keys) + 1, "index update", progress)
+    counting = _Counting(timer, region_source, keys, executor, bar)
+    with timer("eps"):
+        eps_a, own_a = weights.pose_eps_and_own(fa, oa, params.eps_fraction)
+    num_a = counting.numerators(fa, oa, eps_a, pose_region) if len(grasps) else np.zeros(0, np.int64)
+    with timer("denominators"):
+        eps_rows_k = np.repeat(state.eps[kept], np.diff(subset_offsets(state.offsets, kept)))
+        pos, delta = weights_delta(state.feats[rows_k], eps_rows_k, fa, state.feats[rows_r])
+        den_a = added_denominators(state.feats[rows_k], fa, eps_a, oa, own_a)
+        if (den_a < 0).any() or (state.denominator[rows_k[pos]] + delta < 0).any():
+            log.warning("denominator counts rounded below zero in an incremental update")
+    bar.update(1)
+    bar.close()
+    with timer("weights"):
+        _, W = weights.weights_from_counts(num_a, den_a, oa, params.denominator_smoothing)
+    _warn_zero(W, [g.id for g in grasps])
+    with timer("segment"):
+        seg = _segment_arrays([g.id for g in grasps], [g.object_id for g in grasps], [g.region for g in grasps],
+                              oa, fa, pa, eps_a, num_a, den_a, state.bin_centres,
+                              delta_rows=rows_k[pos], delta_counts=delta, removed=removed)
+    report = BuildReport(mode="incremental", n_poses=len(kept) + len(grasps), kept=len(kept), added=len(grasps),
+                         removed=len(removed), regions_sampled=counting.sampled,
+                         n_features=int(len(rows_k) + len(fa)), delta_rows=int(len(pos)),
+                         timings={k: round(v, 4) for k, v in timer.t.items()})
+    return seg, report
+
+
+def appended(state: IndexState, seg: dict, params: Params, report) -> Plan:
+    """The plan appending ``seg`` to the stored segments (nothing else is rewritten)."""
+    k = int(state.meta.get("next_segment", len(state.names) + 1))
+    name = segment_name(k)
+    names = state.names + [name]
+    root_arrays, root_meta = _root(params, names, state.bin_centres, report.n_poses, report.n_features,
+                                   "incremental", report.timings, k + 1, state.meta.get("prefilter"))
+    return Plan({name: seg}, root_arrays, root_meta, [], report, state=state)
+
+
+def compacted(state: IndexState, params: Params, report=None) -> Plan:
+    """The plan merging every segment of ``state`` into one (live poses only; no recounting)."""
+    from .build import BuildReport
+
+    live = state.live
+    rows = rows_of(state.offsets, live)
+    offsets = subset_offsets(state.offsets, live)
+    seg = _segment_arrays(state.grasp_ids[live], state.object_ids[live], state.regions[live], offsets,
+                          state.feats[rows], state.pairs[rows], state.eps[live], state.numerator[rows],
+                          state.denominator[rows], state.bin_centres)
+    k = int(state.meta.get("next_segment", len(state.names) + 1))
+    name = segment_name(k)
+    if report is None:
+        report = BuildReport(mode="compacted", n_poses=len(live), kept=len(live), n_features=len(rows))
+    else:
+        report.mode = report.mode + "+compacted"
+    root_arrays, root_meta = _root(params, [name], state.bin_centres, len(live), len(rows), report.mode,
+                                   report.timings, k + 1, state.meta.get("prefilter"))
+    return Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name], report)
+
+
+def _state_from(root_meta, root_arrays, old: IndexState, new_segments: dict) -> IndexState:
+    """An in-memory IndexState of old's segments plus new ones (their arrays as staged)."""
+    parts = list(old._parts) + [new_segments[n] for n in root_meta["segments"] if n in new_segments]
+    return IndexState(root_meta, root_meta["segments"], parts, root_arrays)
