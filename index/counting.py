@@ -9,12 +9,13 @@ answer. Here a k-d tree stores, for every node, its tight bounding box and its p
 - a node whose box lies entirely inside the ball adds its count without being opened;
 - a node whose box lies entirely outside is skipped;
 - only leaves that straddle the sphere are checked point by point, with the exact strict test
-  ``sqrt(dx² + dy² + dz²) < ε`` that a brute-force distance matrix applies.
+  ``sqrt(dx² + dy² + dz²) < ε`` that a brute-force distance matrix applies (as a comparison of squared
+  distances with the largest square whose root is below ε, :func:`strict_thresholds`).
 
 So the cost per query is proportional to the number of nodes the sphere's surface crosses, not to the
 number of points inside it. The node tests are exact, not approximate: for a point in a box, every
 per-coordinate distance to the query is at most the box's farthest and at least its nearest per-coordinate
-distance, and rounded subtraction, squaring, addition and square root are monotone, so the computed point
+distance, and rounded subtraction, squaring, and addition are monotone, so the computed point
 distance lies between the computed box bounds. A box declared inside (outside) therefore holds only points
 that the point test would accept (reject): counts equal brute force bit for bit.
 
@@ -29,7 +30,7 @@ import numba
 import numpy as np
 
 #: points per leaf of a counting tree (leaves straddling a sphere are checked point by point)
-LEAFSIZE = 16
+LEAFSIZE = 64
 #: DFS stack of a query; a median-split tree over n points is ~log2(n / LEAFSIZE) + 1 deep
 _STACK = 128
 
@@ -94,7 +95,7 @@ def _build(pts, leafsize):
 
 @numba.njit(cache=True, inline="always")
 def _box_bounds(q0, q1, q2, lo, hi, node):
-    """(nearest, farthest) distance from a query to a node's box, computed like the point distance."""
+    """(nearest, farthest) squared distance from a query to a node's box, summed like a point's."""
     near2 = 0.0
     far2 = 0.0
     for d in range(3):
@@ -110,40 +111,76 @@ def _box_bounds(q0, q1, q2, lo, hi, node):
         df = max(q - a, b - q)
         near2 += dn * dn
         far2 += df * df
-    return math.sqrt(near2), math.sqrt(far2)
+    return near2, far2
 
 
 @numba.njit(cache=True, parallel=True)
-def _count(P, lo, hi, start, end, left, right, q, eps, out):
+def _count(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out):
     nq = q.shape[0]
-    for i in numba.prange(nq):
+    for j in numba.prange(nq):
+        i = order[j]
         stack = np.empty(_STACK, np.int64)
         q0, q1, q2 = q[i, 0], q[i, 1], q[i, 2]
-        r = eps[i]
+        ti = t[i]
         c = 0
         top = 1
         stack[0] = 0
         while top > 0:
             top -= 1
             node = stack[top]
-            near, far = _box_bounds(q0, q1, q2, lo, hi, node)
-            if near >= r:
+            near2, far2 = _box_bounds(q0, q1, q2, lo, hi, node)
+            if near2 > ti:
                 continue
-            if far < r:
+            if far2 <= ti:
                 c += end[node] - start[node]
                 continue
             if left[node] < 0:
                 for k in range(start[node], end[node]):
-                    dx = P[k, 0] - q0
-                    dy = P[k, 1] - q1
-                    dz = P[k, 2] - q2
-                    if math.sqrt(dx * dx + dy * dy + dz * dz) < r:
-                        c += 1
+                    dx = X[k] - q0
+                    dy = Y[k] - q1
+                    dz = Z[k] - q2
+                    c += (dx * dx + dy * dy + dz * dz) <= ti
                 continue
             stack[top] = left[node]
             stack[top + 1] = right[node]
             top += 2
         out[i] = c
+
+
+def strict_thresholds(eps: np.ndarray) -> np.ndarray:
+    """The largest squared distance ``t`` with ``sqrt(t) < eps``, per element (exact, float64).
+
+    ``sqrt`` is correctly rounded and monotone, so ``sqrt(x) < eps`` holds exactly when ``x <= t``: the
+    kernels compare squared distances with ``t`` and decide like a brute-force ``sqrt(...) < eps``.
+    """
+    eps = np.asarray(eps, dtype=np.float64)
+    t = eps * eps
+    for _ in range(8):
+        down = np.sqrt(t) >= eps
+        if not down.any():
+            break
+        t = np.where(down, np.nextafter(t, -np.inf), t)
+    for _ in range(8):
+        nxt = np.nextafter(t, np.inf)
+        up = np.sqrt(nxt) < eps
+        if not up.any():
+            break
+        t = np.where(up, nxt, t)
+    return np.where(eps > 0, t, -1.0)  # eps <= 0 matches nothing, not even a distance of 0
+
+
+def spatial_order(q: np.ndarray) -> np.ndarray:
+    """A permutation visiting the (n, 3) points in Morton (Z-curve) order: neighbours run one after the
+    other, so consecutive counting queries touch the same tree nodes (measured ~2x fewer cache misses)."""
+    if len(q) < 2:
+        return np.arange(len(q))
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    cell = np.floor((q - lo) / np.maximum(hi - lo, 1e-300) * 1023.0).astype(np.uint64)
+    code = np.zeros(len(q), np.uint64)
+    for bit in range(10):
+        for d in range(3):
+            code |= ((cell[:, d] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + d)
+    return np.argsort(code, kind="stable")
 
 
 class RangeCounter:
@@ -163,9 +200,11 @@ class RangeCounter:
         if self.n == 0:
             return
         idx, self.lo, self.hi, self.start, self.end, self.left, self.right = _build(pts, int(leafsize))
-        self.points = np.ascontiguousarray(pts[idx])  # leaf-contiguous copy: the leaf scans read memory in order
-        self.nbytes = sum(a.nbytes for a in (self.points, self.lo, self.hi, self.start, self.end, self.left,
-                                             self.right))
+        # leaf-contiguous coordinate columns: the leaf scans read memory in order (and vectorise)
+        p = pts[idx]
+        self.X, self.Y, self.Z = (np.ascontiguousarray(p[:, d]) for d in range(3))
+        self.nbytes = sum(a.nbytes for a in (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end,
+                                             self.left, self.right))
 
     def count(self, queries: np.ndarray, eps) -> np.ndarray:
         """(q,) int64: points at distance strictly below ``eps`` (a float or one per query) of each query."""
@@ -173,8 +212,9 @@ class RangeCounter:
         out = np.zeros(len(q), dtype=np.int64)
         if self.n == 0 or len(q) == 0:
             return out
-        e = np.ascontiguousarray(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),)))
-        _count(self.points, self.lo, self.hi, self.start, self.end, self.left, self.right, q, e, out)
+        t = strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),)))
+        _count(self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end, self.left, self.right, q,
+               np.ascontiguousarray(t), spatial_order(q), out)
         return out
 
 

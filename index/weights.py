@@ -22,7 +22,9 @@ features (~100 bytes each with their tree) and one region's samples, never all o
 from __future__ import annotations
 
 import logging
+import math
 
+import numba
 import numpy as np
 
 from grasplib.matching import rows_of, segment_sums
@@ -31,8 +33,6 @@ from .counting import RangeCounter
 
 log = logging.getLogger(__name__)
 
-#: elements of the (B, n, n) pairwise-distance blocks computed at once (memory ~ 32 bytes each)
-_BLOCK = 2_000_000
 #: denominator rows counted per block (one progress step; one Dask task of a distributed build)
 DEN_BLOCK = 200_000
 
@@ -40,8 +40,7 @@ DEN_BLOCK = 200_000
 def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """ε of every pose and the within-pose match count of every feature.
 
-    Poses with the same feature count are processed together as ``(B, n, n)`` distance blocks, so the
-    Python loop runs over distinct sizes and blocks, not over poses.
+    One compiled pass over each pose's feature pairs (O(Σ n_i²) time, no (n, n) matrices in memory).
 
     Parameters
     ----------
@@ -54,25 +53,36 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
     eps : (D,) float64, metres: fraction × the largest distance between two features of the pose
     own : (N,) int64, features of the same pose at Dist < ε_i, the feature itself included
     """
-    offsets = np.asarray(offsets, dtype=np.int64)
-    counts = np.diff(offsets)
-    eps = np.zeros(len(counts))
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    feats = np.ascontiguousarray(feats, dtype=np.float64).reshape(-1, 3)
+    eps = np.zeros(len(offsets) - 1)
     own = np.zeros(len(feats), dtype=np.int64)
-    for n in np.unique(counts):
-        if n == 0:
-            continue
-        poses = np.flatnonzero(counts == n)
-        per = max(1, _BLOCK // int(n * n))
-        for s in range(0, len(poses), per):
-            b = poses[s:s + per]
-            rows = offsets[b][:, None] + np.arange(n)  # (B, n)
-            x = feats[rows]  # (B, n, 3)
-            diff = x[:, :, None, :] - x[:, None, :, :]
-            dist = np.sqrt(np.einsum("bijk,bijk->bij", diff, diff))
-            e = fraction * dist.max(axis=(1, 2))
-            eps[b] = e
-            own[rows] = np.count_nonzero(dist < e[:, None, None], axis=2)
+    if len(feats):
+        _eps_and_own(feats, offsets, float(fraction), eps, own)
     return eps, own
+
+
+@numba.njit(cache=True, parallel=True)
+def _eps_and_own(feats, offsets, fraction, eps, own):
+    for i in numba.prange(len(offsets) - 1):
+        s, e = offsets[i], offsets[i + 1]
+        m2 = 0.0
+        for a in range(s, e):
+            for b in range(s, e):
+                dx = feats[a, 0] - feats[b, 0]
+                dy = feats[a, 1] - feats[b, 1]
+                dz = feats[a, 2] - feats[b, 2]
+                m2 = max(m2, dx * dx + dy * dy + dz * dz)
+        r = fraction * math.sqrt(m2)
+        eps[i] = r
+        for a in range(s, e):
+            c = 0
+            for b in range(s, e):
+                dx = feats[a, 0] - feats[b, 0]
+                dy = feats[a, 1] - feats[b, 1]
+                dz = feats[a, 2] - feats[b, 2]
+                c += math.sqrt(dx * dx + dy * dy + dz * dz) < r
+            own[a] = c
 
 
 def row_eps(eps: np.ndarray, offsets: np.ndarray) -> np.ndarray:
