@@ -448,11 +448,12 @@ class IndexState:
             rows = np.asarray(p["delta_rows"], np.int64)
             if len(rows):  # rows are unique within a segment, so fancy-index addition is exact
                 self.denominator[rows] += np.asarray(p["delta_counts"], np.int64)
-            removed.update(np.asarray(p["removed"]).astype(str).tolist())
+            removed.update(np.asarray(p["removed"], np.int64).tolist())  # global pose numbers
         self.cell_centres = np.concatenate(centres) if parts else np.zeros((0, 3))
         self.feat_cell = np.concatenate(cells) if parts else np.zeros(0, np.int64)
-        self.alive = ~np.isin(self.grasp_ids, np.array(sorted(removed), dtype=str)) if removed else \
-            np.ones(len(self.grasp_ids), bool)
+        self.alive = np.ones(len(self.grasp_ids), bool)
+        if removed:
+            self.alive[np.array(sorted(removed), dtype=np.int64)] = False
         self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
         assert len(self.feats) == R
 

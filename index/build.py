@@ -361,9 +361,9 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
         return _store(lib, snap, segments.compacted(state, params), t0)
     if stored_ok:
         live = set(snap.grasp_ids)
-        have = set(state.grasp_ids)
+        have = set(state.live_grasp_ids)
         added_ids = [g for g in snap.grasp_ids if g not in have]
-        removed = [g for g in state.grasp_ids if g not in live]
+        removed = [g for g in state.live_grasp_ids if g not in live]
         if len(added_ids) + len(removed) <= state.n_poses - len(removed):
             grasps = snap.grasps_by_id(added_ids) if hasattr(snap, "grasps_by_id") else \
                 [snap.grasps[g] for g in added_ids]

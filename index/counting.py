@@ -36,6 +36,32 @@ _STACK = 128
 
 
 @numba.njit(cache=True)
+def _select(idx, pts, dim, lo, hi, k):
+    """Reorder ``idx[lo:hi+1]`` so that position k holds the k-th smallest ``pts[idx, dim]``, smaller
+    (or equal) keys before it and larger (or equal) after it (quickselect, median-of-three pivots: O(n))."""
+    while hi > lo:
+        mid = (lo + hi) // 2
+        a, b, c = pts[idx[lo], dim], pts[idx[mid], dim], pts[idx[hi], dim]
+        pivot = max(min(a, b), min(max(a, b), c))
+        i, j = lo, hi
+        while i <= j:
+            while pts[idx[i], dim] < pivot:
+                i += 1
+            while pts[idx[j], dim] > pivot:
+                j -= 1
+            if i <= j:
+                idx[i], idx[j] = idx[j], idx[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            return
+
+
+@numba.njit(cache=True)
 def _build(pts, leafsize):
     n = pts.shape[0]
     idx = np.arange(n)
@@ -77,10 +103,8 @@ def _build(pts, leafsize):
                 dim = d
         if span <= 0.0:  # every point identical: a leaf, however many
             continue
-        seg = idx[s:e].copy()
-        order = np.argsort(pts[seg, dim], kind="mergesort")
-        idx[s:e] = seg[order]
         mid = (s + e) // 2
+        _select(idx, pts, dim, s, e - 1, mid)
         a, b = count, count + 1
         count += 2
         start[a], end[a] = s, mid

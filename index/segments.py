@@ -6,8 +6,8 @@ Stored with the library's artefact API (``writer.put_index`` / ``writer.delete_i
   the segment list, counts, timings, the pre-filter kind (small: no per-pose lists, so a commit that adds a
   segment rewrites a few hundred bytes of manifest);
 - segment artefacts ``"main.000001"``, ``"main.000002"``, ...: the poses a build added (ids, features, ε,
-  numerators, denominators as counted then, each row's descriptor bin and feature cell), the grasp ids it
-  removed, and the exact integer changes of earlier rows' denominators (``delta_rows`` / ``delta_counts``:
+  numerators, denominators as counted then, each row's descriptor bin and feature cell), the global numbers of the
+  poses it removed, and the exact integer changes of earlier rows' denominators (``delta_rows`` / ``delta_counts``:
   only rows within ε of an added or removed feature, :func:`index.weights.near_rows`).
 
 Reading (:func:`grasplib.indexdata.read_state`) concatenates the segments, adds the deltas and drops removed
@@ -109,7 +109,7 @@ def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, 
         "numerator": np.asarray(num, np.int64), "denominator": np.asarray(den, np.int64),
         "delta_rows": np.zeros(0, np.int64) if delta_rows is None else np.asarray(delta_rows, np.int64),
         "delta_counts": np.zeros(0, np.int64) if delta_counts is None else np.asarray(delta_counts, np.int64),
-        "removed": np.array(list(removed), dtype=str),
+        "removed": np.asarray(removed, dtype=np.int64),
         **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins),
     }
 
@@ -144,7 +144,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
         fa, pa, oa = pose_feature_sets([g.contact_points for g in grasps], [g.contact_normals for g in grasps],
                                        params.alpha)
     live = state.live
-    gid_index = {g: i for i, g in enumerate(state.grasp_ids.tolist())}
+    gid_index = {state.grasp_ids[i]: i for i in live}
     removed_poses = np.array(sorted(gid_index[g] for g in removed), dtype=np.int64)
     kept = np.setdiff1d(live, removed_poses)
     rows_k = rows_of(state.offsets, kept)
@@ -171,7 +171,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     with timer("segment"):
         seg = _segment_arrays([g.id for g in grasps], [g.object_id for g in grasps], [g.region for g in grasps],
                               oa, fa, pa, eps_a, num_a, den_a, state.bin_centres,
-                              delta_rows=rows_k[pos], delta_counts=delta, removed=removed)
+                              delta_rows=rows_k[pos], delta_counts=delta, removed=removed_poses)
     report = BuildReport(mode="incremental", n_poses=len(kept) + len(grasps), kept=len(kept), added=len(grasps),
                          removed=len(removed), regions_sampled=counting.sampled,
                          n_features=int(len(rows_k) + len(fa)), delta_rows=int(len(pos)),

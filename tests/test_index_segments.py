@@ -1,0 +1,88 @@
+"""Index segments: an update appends one small segment, the merged index equals a full rebuild, compaction."""
+from __future__ import annotations
+
+import numpy as np
+
+from grasplib.indexdata import INDEX_NAME, SEGMENT_PREFIX, index_status, load_index
+from index import build
+
+from tests.test_index_library import FAST, assert_same_index, make_grasp, make_library
+
+
+def _segments(lib):
+    return [n for n in lib.snapshot().index_names if n.startswith(SEGMENT_PREFIX)]
+
+
+def _full_rebuild_equals(lib, params=FAST):
+    inc = load_index(lib.snapshot(), params)
+    rep = build(lib, params, progress=False, force=True)
+    assert rep.mode == "full"
+    assert_same_index(inc, load_index(lib.snapshot(), params))
+    assert len(_segments(lib)) == 1  # a full build drops every older segment
+
+
+def test_add_appends_a_small_segment(tmp_path):
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=12)
+    full = build(lib, FAST, progress=False)
+    assert full.n_segments == 1 and _segments(lib) == [SEGMENT_PREFIX + "000001"]
+    base_file = lib.snapshot().index(SEGMENT_PREFIX + "000001").path
+    with lib.writer() as w:
+        w.add_grasp(make_grasp(oids[0], meshes[0], rng))
+    rep = build(lib, FAST, progress=False)
+    assert rep.mode == "incremental" and rep.added == 1 and rep.n_segments == 2
+    # the base segment is untouched (same file), the new one holds one pose
+    snap = lib.snapshot()
+    assert snap.index(SEGMENT_PREFIX + "000001").path == base_file
+    seg = snap.index(SEGMENT_PREFIX + "000002")
+    assert len(seg.arrays["eps"]) == 1
+    # HDF5 files cost ~1.5 kB per array, so a 1-pose segment is mostly overhead: what matters is that its arrays
+    # hold the added pose only (and the sparse deltas), never the library
+    assert rep.bytes_written < full.bytes_written
+    assert len(seg.arrays["pose_feats"]) == 56
+    # the kept poses' denominators changed by the new pose's matches, stored sparsely
+    assert rep.delta_rows == len(seg.arrays["delta_rows"]) > 0
+    assert index_status(snap, FAST)[0] == "fresh"
+    assert "2 segments" in index_status(snap, FAST)[1]
+    _full_rebuild_equals(lib)
+
+
+def test_remove_and_add_then_compact(tmp_path):
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=12)
+    build(lib, FAST, progress=False)
+    for step in range(3):
+        with lib.writer() as w:
+            w.delete_grasp(lib.snapshot().grasp_ids[step])
+            w.add_grasp(make_grasp(oids[step % 3], meshes[step % 3], rng, region="top"))
+        rep = build(lib, FAST, progress=False)
+        assert rep.mode == "incremental" and rep.removed == 1 and rep.added == 1
+    assert len(_segments(lib)) == 4
+    before = load_index(lib.snapshot(), FAST)
+    rep = build(lib, FAST, progress=False, compact=True)
+    assert rep.mode == "compacted" and rep.n_segments == 1 and len(_segments(lib)) == 1
+    assert_same_index(before, load_index(lib.snapshot(), FAST))
+    _full_rebuild_equals(lib)
+
+
+def test_auto_compaction(tmp_path):
+    params = FAST.replace(index_max_segments=2)
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=9)
+    build(lib, params, progress=False)
+    modes = []
+    for step in range(3):
+        with lib.writer() as w:
+            w.add_grasp(make_grasp(oids[step % 3], meshes[step % 3], rng))
+        modes.append(build(lib, params, progress=False).mode)
+    # 2 segments are allowed; the update making a third merges them all into one
+    assert modes == ["incremental", "incremental+compacted", "incremental"]
+    assert len(_segments(lib)) == 2
+    _full_rebuild_equals(lib, params)
+
+
+def test_root_meta_is_small(tmp_path):
+    """The manifest holds no per-pose lists: a commit adding a segment rewrites O(segments) bytes of it."""
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=12)
+    build(lib, FAST, progress=False)
+    meta = lib.snapshot().index(INDEX_NAME).meta
+    assert "grasp_ids" not in meta and meta["n_poses"] == 12
+    ids = np.asarray(lib.snapshot().index(SEGMENT_PREFIX + "000001").arrays["grasp_ids"]).astype(str)
+    assert sorted(ids) == sorted(lib.snapshot().grasp_ids)
