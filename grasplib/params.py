@@ -129,6 +129,9 @@ class Params:
     mesh_max_size: float = 2.0  #: m: ... or above this (not a hand-held object; override: --any-size)
     hand_reach: float = 0.30  #: m: contacts farther than this from the wrist are refused (units?)
 
+    # --- index build (none of these changes an index's contents: not in INDEX_FIELDS; see docs/index.md) ---
+    index_max_segments: int = 16  #: an update leaving more index segments than this compacts them into one
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def __post_init__(self):
