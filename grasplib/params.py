@@ -132,6 +132,16 @@ class Params:
     # --- index build (none of these changes an index's contents: not in INDEX_FIELDS; see docs/index.md) ---
     index_max_segments: int = 16  #: an update leaving more index segments than this compacts them into one
 
+    # --- other hands (MJCF import, retargeting: grasplib/hands) ---
+    hand_import_skin_spacing: float = 0.9 * CM  #: m: skin sample spacing on an imported hand's capsules
+    hand_import_site_proximal: float = 1 / 3  #: a phalanx's site _1 at this fraction of its capsule (0 = proximal)
+    hand_import_site_distal: float = 2 / 3  #: ... and its site _2 at this fraction
+    retarget_max_iter: int = 100  #: damped Gauss-Newton steps of contact-point IK at most
+    retarget_damping: float = 1e-6  #: m^2: Levenberg-Marquardt damping of the retargeting IK's normal equations
+    retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
+    retarget_restarts: int = 4  #: seeded random starting postures tried per retargeted grasp (plus 3 fixed)
+    retarget_posture_weight: float = 1e-3  #: m/rad: 1 rad from the carried-over posture costs as 1 mm of contact
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def __post_init__(self):
