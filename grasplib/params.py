@@ -87,6 +87,26 @@ class Params:
     contact_threshold: float = 0.4 * CM  #: a site within this of the surface (or inside it) is a contact
     ingest_limit_tolerance: float = 10 * DEG  #: captured angles further past a joint limit are refused
 
+    # --- marker and joint-position captures (ingest/markers, ingest/joints; docs/ingest.md) ---
+    marker_fit_sigma: float = 0.005  #: m, typical marker misfit (skin motion, offsets): the unit of every prior
+    marker_smooth_speed: float = 0.5  #: m/s, wrist movement the smoothness term allows (per frame: / rate)
+    marker_smooth_angular_speed: float = 10.0  #: rad/s, wrist and joint rotation the smoothness term allows per frame
+    marker_posture_sigma: float = 1.5  #: rad, weak prior pulling joint angles no marker constrains toward the zero pose
+    marker_penetration_sigma: float = 0.0005  #: m, tolerance of the soft-object clamp (contact sites inside the mesh)
+    marker_max_iterations: int = 60  #: solver evaluations per frame at most
+    marker_window: float = 0.15  #: s, frames fitted before a grasp frame (warm start and smoothing)
+    marker_calibration_frames: int = 12  #: frames fitted jointly to calibrate the hand scale and palm-marker placement
+    marker_calibration_offset_sigma: float = 0.02  #: m, prior spread of the palm markers' placement correction
+    marker_calibration_rotation_sigma: float = 0.35  #: rad, prior spread of the palm markers' rotation correction
+    marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)
+    marker_scale_max: float = 1.4  #: largest subject hand scale accepted
+    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged and labelled
+    grasp_still_speed: float = 0.05  #: m/s, hand speed (relative to the object) below which the hand is still
+    grasp_contact_band: float = 0.03  #: m, a (nail) fingertip marker this near the surface, or inside, is near
+    grasp_min_fingers: int = 3  #: fingertip markers near the surface for a grasp frame
+    grasp_min_duration: float = 0.2  #: s, shortest still-and-near episode that is a grasp
+    soft_max_depth: float = 0.04  #: m, deepest sinking of a site into a soft object's mesh that is clamped
+
     # --- queries ---
     seed: int = 0  #: seed of every random draw in a query
 

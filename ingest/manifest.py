@@ -20,8 +20,11 @@ from grasplib.records import WHOLE
 
 from .checks import LENGTH_UNITS, ANGLE_UNITS, check_keys, parse_pose, suggest
 
-FORMATS = ("json", "csv", "bvh")
-_EXT_FORMAT = {".json": "json", ".csv": "csv", ".bvh": "bvh"}
+FORMATS = ("json", "csv", "bvh", "qualisys", "c3d", "joints")
+_EXT_FORMAT = {".json": "json", ".csv": "csv", ".bvh": "bvh", 
+               ".tsv": "qualisys", ".c3d": "c3d"}
+#: formats fitted from 3-D points (ingest.markers, ingest.joints); qualisys and c3d need a marker set
+POINT_FORMATS = ("qualisys", "c3d", "joints")
 SELECTORS = ("sphere", "box", "halfspace", "faces", "near_contacts")
 
 _TOP = ("dataset", "objects", "regions", "grasps")
@@ -29,7 +32,7 @@ _DATASET = ("name", "mesh_root", "hand", "description")
 _OBJECT = ("name", "file", "units", "mass", "pose")
 _REGION = ("object", "name", "selector")
 _GRASP = ("name", "object", "capture", "format", "frame", "time", "mapping", "contacts", "triangle", "region",
-          "subject", "labels", "angle_units", "length_units", "object_pose")
+          "subject", "labels", "angle_units", "length_units", "object_pose", "markerset")
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,7 @@ class GraspEntry:
     length_units: str | None = None
     object_pose: str = "auto"
     source: str = ""  # the capture as the manifest names it
+    markerset: Path | None = None  # qualisys / c3d: the marker-set TOML
 
 
 @dataclass(frozen=True)
@@ -220,6 +224,13 @@ def manifest_from_dict(doc: dict, path, mesh_root=None) -> Manifest:
             mapping = base / _str(g["mapping"], f"{where} mapping", P)
         elif fmt == "bvh":
             raise E(f"{where}: a BVH capture needs a mapping file (mapping = \"...toml\")", path=P)
+        markerset = None
+        if "markerset" in g:
+            if fmt not in ("qualisys", "c3d"):
+                raise E(f"{where}: a marker set is for marker captures (qualisys, c3d), format is {fmt!r}", path=P)
+            markerset = base / _str(g["markerset"], f"{where} markerset", P)
+        elif fmt in ("qualisys", "c3d"):
+            raise E(f"{where}: a {fmt} capture needs a marker set (markerset = \"...toml\")", path=P)
         contacts = g.get("contacts", "auto")
         if contacts != "auto":
             if (not isinstance(contacts, list) or not all(isinstance(c, str) and c for c in contacts)):
@@ -277,7 +288,8 @@ def manifest_from_dict(doc: dict, path, mesh_root=None) -> Manifest:
             raise E(f"{where}: object_pose = \"manifest\" but object {obj!r} has no pose", path=P)
         grasps.append(GraspEntry(i, gname, obj, capture, fmt, frame, None if time is None else float(time),
                                  mapping, contacts, triangle, region, region_sel, subject, tuple(labels),
-                                 units["angle_units"], units["length_units"], object_pose, capture_src))
+                                 units["angle_units"], units["length_units"], object_pose, capture_src,
+                                 markerset=markerset))
     names = [g.name for g in grasps]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

@@ -31,7 +31,7 @@ from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance
 from .bvh import read_bvh
 from .capture import Capture, read_capture_csv, read_capture_json
 from .contacts import auto_contacts, choose_triangle, manual_contacts
-from .manifest import GraspEntry, Manifest, manifest_from_dict, read_manifest
+from .manifest import POINT_FORMATS, GraspEntry, Manifest, manifest_from_dict, read_manifest
 from .mapping import apply_mapping, hand_joint_axes, read_mapping, residual_notes
 
 log = logging.getLogger(__name__)
@@ -86,6 +86,7 @@ class _Built:
     grasps: list = field(default_factory=list)  # (row index, GraspRecord)
     rows: list = field(default_factory=list)
     errors: list = field(default_factory=list)
+    extra_hands: dict = field(default_factory=dict)  # id -> HandRecord: subjects' scaled hands (point captures)
 
 
 def _row(kind, entry, name, status="", rid="", reason=""):
@@ -221,6 +222,9 @@ def _ingest(manifest: Manifest, library, params: Params, *, keep_going: bool, dr
     hand_row["status"] = "ingested" if new_hand and writes else "present" if not new_hand else "skipped"
     if hand_row["status"] == "skipped":
         hand_row["reason"] = "nothing else to write"
+    for row in built.rows[1:]:  # subjects' scaled hands of point captures
+        if row["kind"] == "hand":
+            row["status"] = "present" if row["id"] in hand_ids else "ingested"
     if dry_run:
         for row in built.rows:
             if row["status"] in ("ingested", "updated"):
@@ -231,6 +235,9 @@ def _ingest(manifest: Manifest, library, params: Params, *, keep_going: bool, dr
         with lib.writer() as w:
             if new_hand:
                 w.add_hand(built.hand)
+            for hid, hrec in built.extra_hands.items():
+                if hid not in hand_ids and hid != built.hand.id:
+                    w.add_hand(hrec)
             for rec in to_add_objects:
                 w.add_object(rec)
             for rec in to_add_grasps:
@@ -334,6 +341,24 @@ def _build(manifest: Manifest, hand, params: Params, keep_going: bool, progress:
         mesh = meshes[g.object][0]
         if g.object not in surfaces:
             surfaces[g.object] = SurfaceQuery(mesh)
+        if g.format in POINT_FORMATS:  # marker / joint-position captures: one entry, its grasp frames' records
+            try:
+                made = _point_capture_grasps(g, manifest, hand, mesh, surfaces[g.object], object_ids[g.object],
+                                             params, where, select_region)
+            except GrasplibError as e:
+                refuse("grasp", g.index, g.name, _context(e, where, mpath))
+                continue
+            for b in made:
+                if b.mask is not None:
+                    regions[g.object][g.region] = b.mask
+                if b.hand is not hand:
+                    hrec = HandRecord(name=b.hand.name, definition=b.hand.definition)
+                    if hrec.id not in built.extra_hands:
+                        built.extra_hands[hrec.id] = hrec
+                        built.rows.append(_row("hand", 0, hrec.name, rid=hrec.id, reason="subject's scaled hand"))
+                built.rows.append(_row("grasp", g.index, b.name, rid=b.record.id, reason="; ".join(b.notes)))
+                built.grasps.append((len(built.rows) - 1, b.record))
+            continue
         try:
             rec, notes, mask = _grasp_record(g, manifest, hand, axes, mesh, surfaces[g.object],
                                              object_ids[g.object], params, where, select_region)
@@ -358,6 +383,15 @@ def _build(manifest: Manifest, hand, params: Params, keep_going: bool, progress:
             continue
         built.objects[name] = rec
     return built
+
+
+def _point_capture_grasps(g: GraspEntry, manifest, hand, mesh, surface, object_id, params, where, select_region):
+    """The grasp records of a marker (qualisys, c3d) or joint-position capture entry (ingest.markers)."""
+    if g.format == "joints":
+        from .joints import joint_capture_grasps as make
+    else:
+        from .markers.capture import marker_capture_grasps as make
+    return make(g, manifest, hand, mesh, surface, object_id, params, where, select_region)
 
 
 def load_capture(g: GraspEntry, hand, axes=None) -> tuple[Capture, float | None]:

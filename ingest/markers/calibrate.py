@@ -1,0 +1,173 @@
+"""Per-subject calibration: the hand's scale and the palm markers' placement, from the recording itself.
+
+A few frames spread over the recording (every hand marker seen) are fitted **jointly** with three shared
+unknowns besides each frame's wrist pose and joint angles: the scale ``s`` of the subject's hand (every
+length of the model times ``s``), and a rigid correction ``G = (exp(ω_G), t_G)`` of where the palm markers
+sit on the back of the hand (a marker set's palm offsets are placed by eye; a few millimetres there tilt the
+whole hand). Palm markers (scale 1 offsets ``o``) then sit at ``exp(ω_G) o + t_G``. The finger markers tie
+the palm to the fingers' kinematics, so the distances between markers across the hand fix ``s`` and ``G``.
+``G`` has a prior (``marker_calibration_offset_sigma``, ``marker_calibration_rotation_sigma``); ``s`` is
+bounded by ``[marker_scale_min, marker_scale_max]``, and a scale at a bound is refused: a hand 1000× too big
+is a units mistake, not a subject.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import least_squares
+
+from grasplib.errors import CaptureError
+from grasplib.geometry import skew
+
+from .fit import N_POSE, PointFitter, so3_exp, so3_left_jacobian
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Calibration", "calibrate", "calibration_frames"]
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """scale : the subject's hand scale (rounded to 1e-3, so that re-reading the same data gives the same hand)
+    markers : the marker set's hand markers with the palm offsets corrected
+    frames : the frames used
+    rms : (M,) rms residual of each marker over those frames, metres
+    """
+
+    scale: float
+    markers: tuple
+    frames: tuple
+    rms: np.ndarray
+
+
+def calibration_frames(seen: np.ndarray, n: int, candidates=None) -> np.ndarray:
+    """``n`` frame indices with every marker seen, evenly spread over the recording (``candidates`` first
+    when given: e.g. the frames near the object, where the hand's posture varies most)."""
+    full = np.flatnonzero(seen.all(axis=1))
+    if candidates is not None and len(candidates):
+        pool = np.intersect1d(full, np.asarray(candidates))
+        if len(pool) >= n:
+            full = pool
+    if len(full) == 0:
+        return full
+    pick = np.unique(np.round(np.linspace(0, len(full) - 1, min(n, len(full)))).astype(int))
+    return full[pick]
+
+
+def calibrate(fitter: PointFitter, Y, seen, frames, path=None) -> Calibration:
+    """Fit ``s`` and the palm correction ``G`` jointly with each frame's pose (see the module docstring).
+
+    Parameters
+    ----------
+    fitter : a :class:`PointFitter` at scale 1 with the marker set's offsets
+    Y : (F, M, 3) observed positions, metres
+    seen : (F, M) bool
+    frames : the frames to use (each with every marker seen)
+    """
+    p = fitter.params
+    frames = np.asarray(frames, int)
+    K = len(frames)
+    if K == 0:
+        raise CaptureError("no frame shows every hand marker: cannot calibrate the hand scale (set "
+                           "[markerset] calibrate = false to use the marker set as it is)", path=path)
+    M = len(fitter.markers)
+    nq = fitter.hand.n_dof
+    nx = N_POSE + nq
+    palm = fitter.palm
+    o = np.array([m.offset for m in fitter.markers])[palm]
+    sw = np.sqrt(fitter.weights)
+    sig, _, _, wq = fitter._weights()
+    wgr = sig / p.marker_calibration_rotation_sigma
+    wgt = sig / p.marker_calibration_offset_sigma
+    # per-frame warm starts at scale 1
+    starts = []
+    for f in frames:
+        r = fitter.start_frame(Y[f], seen[f])
+        starts.append(r)
+    R0 = np.array([r[0] for r in starts])
+    z0 = np.concatenate([[1.0], np.zeros(6)] + [np.concatenate([np.zeros(3), r[1], r[2]]) for r in starts])
+    y = Y[frames]
+
+    def fun_jac(z):
+        s, wG, tG = z[0], z[1:4], z[4:7]
+        X = z[7:].reshape(K, nx)
+        R = so3_exp(X[:, :3]) @ R0
+        q = X[:, 6:]
+        ph = fitter.model.sites(q)[0][:, fitter.idx]  # (K, M, 3)
+        J = fitter.model.site_jacobian(q, sites=fitter.idx)  # (K, M, 3, nq)
+        EG = so3_exp(wG)
+        ph[:, palm] = o @ EG.T + tG
+        Rp = np.einsum("kij,kmj->kmi", R, ph)  # (K, M, 3)
+        pw = s * Rp + X[:, None, 3:6]
+        res = (pw - y) * sw[None, :, None]
+        rows = K * M * 3
+        Jz = np.zeros((rows, 7 + K * nx))
+        Jk = np.zeros((K, M, 3, 7 + K * nx))
+        Jk[..., 0] = Rp
+        JlG = so3_left_jacobian(wG)
+        dG = -skew(o @ EG.T) @ JlG  # (P, 3, 3)
+        Jk[:, palm, :, 1:4] = s * np.einsum("kij,pjl->kpil", R, dG)
+        Jk[:, palm, :, 4:7] = s * R[:, None]
+        for k in range(K):
+            c = 7 + k * nx
+            Jl = so3_left_jacobian(X[k, :3])
+            Jk[k, :, :, c:c + 3] = -skew(s * Rp[k]) @ Jl
+            Jk[k, :, :, c + 3:c + 6] = np.eye(3)
+            Jk[k, :, :, c + 6:c + nx] = s * np.einsum("ij,mjl->mil", R[k], J[k])
+        Jk *= sw[None, :, None, None]
+        Jz = Jk.reshape(rows, -1)
+        keep = np.repeat(seen[frames].reshape(-1), 3)
+        r_list = [res.reshape(-1)[keep], wG * wgr, tG * wgt, (q * wq).reshape(-1)]
+        Jp = np.zeros((6 + K * nq, 7 + K * nx))
+        Jp[0:3, 1:4] = np.eye(3) * wgr
+        Jp[3:6, 4:7] = np.eye(3) * wgt
+        for k in range(K):
+            c = 7 + k * nx + N_POSE
+            Jp[6 + k * nq:6 + (k + 1) * nq, c:c + nq] = np.eye(nq) * wq
+        return np.concatenate(r_list), sparse.csr_matrix(np.vstack([Jz[keep], Jp]))
+
+    cache = {}
+
+    def fun(z):
+        cache["z"] = z.copy()
+        cache["rj"] = fun_jac(z)
+        return cache["rj"][0]
+
+    def jac(z):
+        if "z" not in cache or not np.array_equal(cache["z"], z):
+            fun(z)
+        return cache["rj"][1]
+
+    lo = np.concatenate([[p.marker_scale_min], np.full(6, -np.inf),
+                         np.tile(np.concatenate([np.full(N_POSE, -np.inf), fitter.lo]), K)])
+    hi = np.concatenate([[p.marker_scale_max], np.full(6, np.inf),
+                         np.tile(np.concatenate([np.full(N_POSE, np.inf), fitter.hi]), K)])
+    z0 = np.clip(z0, lo, hi)
+    res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=200,
+                        tr_solver="lsmr",
+                        ftol=1e-10, xtol=1e-10, gtol=1e-10)
+    z = res.x
+    s = float(z[0])
+    span = p.marker_scale_max - p.marker_scale_min
+    if s <= p.marker_scale_min + 1e-3 * span or s >= p.marker_scale_max - 1e-3 * span:
+        raise CaptureError(f"the hand would be {s:.3g} times the model's size ({p.marker_scale_min:g}..."
+                           f"{p.marker_scale_max:g} accepted): check the file's length units and the marker "
+                           "set's offsets (metres)", path=path)
+    EG, tG = so3_exp(z[1:4]), z[4:7]
+    markers = list(fitter.markers)
+    pi = 0
+    for i, m in enumerate(markers):
+        if palm[i]:
+            markers[i] = replace(m, offset=EG @ m.offset + tG)
+            pi += 1
+    r = fun_jac(z)[0][:int(seen[frames].sum()) * 3].reshape(-1, 3)
+    d = np.full((K, M), np.nan)
+    d[seen[frames]] = np.linalg.norm(r, axis=1) / np.broadcast_to(sw, (K, M))[seen[frames]]
+    rms = np.sqrt(np.nanmean(d**2, axis=0))
+    log.info("calibration over %d frames: scale %.3f, palm markers moved by %.1f mm / %.1f deg, rms %s mm", K, s,
+             1000 * float(np.linalg.norm(tG)), np.degrees(np.linalg.norm(z[1:4])),
+             np.round(rms * 1000, 1).tolist())
+    return Calibration(scale=round(s, 3), markers=tuple(markers), frames=tuple(int(f) for f in frames), rms=rms)

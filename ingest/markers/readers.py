@@ -1,0 +1,252 @@
+"""Marker trajectories from optical motion capture: Qualisys TSV and C3D readers (and a C3D writer).
+
+Both readers return a :class:`MarkerData`: every labelled marker's 3-D position per frame, in **metres**, in
+the capture's lab frame, with NaN where the marker was not seen. Units are taken from the file, never
+guessed: a Qualisys TSV export is in millimetres (the format's definition), a C3D states them in
+``POINT:UNITS`` (m, cm, mm accepted; anything else is refused).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from grasplib.errors import CaptureError
+
+from ..checks import LENGTH_UNITS
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MarkerData", "read_qualisys_tsv", "read_c3d", "write_c3d", "read_markers"]
+
+#: header keys a Qualisys TSV export must have before its data rows
+_TSV_REQUIRED = ("NO_OF_FRAMES", "NO_OF_MARKERS", "FREQUENCY", "MARKER_NAMES")
+
+
+@dataclass(frozen=True)
+class MarkerData:
+    """Marker trajectories.
+
+    Attributes
+    ----------
+    path : the source file
+    names : (M,) marker labels
+    times : (F,) seconds, increasing
+    positions : (F, M, 3) float64 metres, lab frame; NaN = not seen in that frame
+    rate : frames per second
+    capture_system : e.g. "qualisys", "c3d"
+    date : ISO 8601 date of the recording when the file states it, else ""
+    """
+
+    path: str
+    names: tuple
+    times: np.ndarray
+    positions: np.ndarray
+    rate: float
+    capture_system: str = ""
+    date: str = ""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def seen(self) -> np.ndarray:
+        """(F, M) bool: the marker has a position in the frame."""
+        return np.all(np.isfinite(self.positions), axis=-1)
+
+
+def _fail(path, msg):
+    raise CaptureError(msg, path=str(path))
+
+
+def read_qualisys_tsv(path) -> MarkerData:
+    """Read a Qualisys Track Manager 3-D TSV export.
+
+    The file is a header block of ``KEY<TAB>value...`` lines (``NO_OF_FRAMES``, ``NO_OF_MARKERS``,
+    ``FREQUENCY``, ``MARKER_NAMES``, optionally ``TIME_STAMP``, ``TRAJECTORY_TYPES`` and others), an
+    optional column-name row (``Frame Time name X name Y ...``), then one row a frame: optionally the frame
+    number and time, then X Y Z per marker in millimetres. An empty cell is a marker not seen.
+
+    Raises
+    ------
+    CaptureError naming the file and line: missing header keys, a row of the wrong length, a non-numeric
+    value, a frame count that differs from ``NO_OF_FRAMES``.
+    """
+    path = str(path)
+    try:
+        with open(path, encoding="utf-8-sig") as fh:
+            lines = fh.read().splitlines()
+    except FileNotFoundError:
+        _fail(path, "marker file not found")
+    except (OSError, UnicodeDecodeError) as e:
+        _fail(path, f"cannot read marker file: {e}")
+    header: dict = {}
+    first = None
+    for i, line in enumerate(lines):
+        cells = line.rstrip("\r").split("\t")
+        key = cells[0].strip()
+        if not key:
+            continue
+        if key.isupper() and not _is_number(key):
+            header[key] = [c.strip() for c in cells[1:]]
+            continue
+        first = i
+        break
+    missing = [k for k in _TSV_REQUIRED if k not in header]
+    if missing:
+        _fail(path, f"not a Qualisys TSV export: the header lacks {', '.join(missing)}")
+    names = tuple(n for n in header["MARKER_NAMES"] if n)
+    try:
+        n_frames = int(header["NO_OF_FRAMES"][0])
+        n_markers = int(header["NO_OF_MARKERS"][0])
+        rate = float(header["FREQUENCY"][0])
+    except (IndexError, ValueError):
+        _fail(path, "NO_OF_FRAMES, NO_OF_MARKERS and FREQUENCY must be numbers")
+    if not (math.isfinite(rate) and rate > 0):
+        _fail(path, f"FREQUENCY must be positive, got {rate}")
+    if len(names) != n_markers:
+        _fail(path, f"MARKER_NAMES lists {len(names)} names, NO_OF_MARKERS says {n_markers}")
+    if len(set(names)) != len(names):
+        _fail(path, f"MARKER_NAMES repeats a name: {sorted({n for n in names if names.count(n) > 1})}")
+    if first is None:
+        _fail(path, "no data rows after the header")
+    lead = 0
+    if lines[first].split("\t")[0].strip() == "Frame":  # the column-name row of newer exports
+        cols = [c.strip() for c in lines[first].split("\t")]
+        lead = 2 if len(cols) > 1 and cols[1] == "Time" else 1
+        first += 1
+    rows = []
+    for ln in range(first, len(lines)):
+        line = lines[ln].rstrip("\r")
+        if not line.strip():
+            continue
+        cells = line.split("\t")
+        while cells and cells[-1].strip() == "" and len(cells) > lead + 3 * n_markers:
+            cells.pop()  # the trailing tab of every row
+        if len(cells) == 3 * n_markers and lead and not rows:
+            lead = 0
+        if len(cells) < lead + 3 * n_markers:  # trailing empty cells of unseen markers may be cut
+            cells += [""] * (lead + 3 * n_markers - len(cells))
+        if len(cells) != lead + 3 * n_markers:
+            _fail(path, f"line {ln + 1}: {len(cells)} cells, expected {lead + 3 * n_markers} "
+                        f"({'frame, time, ' if lead == 2 else ''}X Y Z of {n_markers} markers)")
+        try:
+            rows.append([float(c) if c.strip() else math.nan for c in cells])
+        except ValueError:
+            bad = next(c for c in cells if c.strip() and not _is_number(c))
+            _fail(path, f"line {ln + 1}: non-numeric value {bad.strip()!r}")
+    if not rows:
+        _fail(path, "no data rows after the header")
+    data = np.asarray(rows, np.float64)
+    if len(data) != n_frames:
+        _fail(path, f"{len(data)} data rows, NO_OF_FRAMES says {n_frames} (truncated export?)")
+    xyz = data[:, lead:].reshape(len(data), n_markers, 3)
+    if np.any(np.isinf(xyz)):
+        _fail(path, "infinite marker coordinate")
+    partial = np.isnan(xyz).any(-1) & ~np.isnan(xyz).all(-1)
+    if partial.any():
+        f, m = np.argwhere(partial)[0]
+        _fail(path, f"line {first + 1 + f}: marker {names[m]!r} has some coordinates empty and others not")
+    times = data[:, 1] if lead == 2 else np.arange(len(data)) / rate
+    if np.any(np.diff(times) <= 0):
+        _fail(path, "frame times must increase")
+    date = ""
+    if "TIME_STAMP" in header and header["TIME_STAMP"]:
+        date = header["TIME_STAMP"][0].split(",")[0].strip()
+    return MarkerData(path=path, names=names, times=times, positions=xyz * LENGTH_UNITS["mm"], rate=rate,
+                      capture_system="qualisys", date=date,
+                      meta={"trajectory_types": tuple(header.get("TRAJECTORY_TYPES", ()))})
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _ezc3d():
+    try:
+        import ezc3d
+    except ImportError:  # an optional extra: fail only when a C3D is used
+        raise CaptureError("reading C3D needs the 'ezc3d' package: pip install 'grasplib[c3d]'") from None
+    return ezc3d
+
+
+def read_c3d(path) -> MarkerData:
+    """Read the labelled 3-D points of a C3D file (via ``ezc3d``).
+
+    Units come from ``POINT:UNITS`` (m, cm or mm; anything else is refused). Points ezc3d marks invalid
+    (negative residual) are NaN. Labels are stripped of surrounding blanks.
+    """
+    path = str(path)
+    if not Path(path).is_file():
+        _fail(path, "marker file not found")
+    ezc3d = _ezc3d()
+    try:
+        c = ezc3d.c3d(path)
+    except (RuntimeError, ValueError, OSError, IndexError) as e:
+        _fail(path, f"not a readable C3D file: {e}")
+    params = c["parameters"]
+    point = params.get("POINT", {})
+    units_raw = point.get("UNITS", {}).get("value", [])
+    units = (units_raw[0] if len(units_raw) else "").strip()
+    if units not in LENGTH_UNITS:
+        _fail(path, f"POINT:UNITS is {units!r}; this reader accepts {', '.join(LENGTH_UNITS)} "
+                    "(convert the file, or fix its POINT:UNITS parameter)")
+    names = tuple(str(n).strip() for n in point.get("LABELS", {}).get("value", []))
+    pts = np.asarray(c["data"]["points"], np.float64)  # (4, M, F)
+    if pts.ndim != 3 or pts.shape[1] == 0:
+        _fail(path, "the C3D holds no 3-D points")
+    if len(names) != pts.shape[1]:
+        _fail(path, f"POINT:LABELS has {len(names)} labels for {pts.shape[1]} points")
+    if len(set(names)) != len(names):
+        _fail(path, f"POINT:LABELS repeats a label: {sorted({n for n in names if names.count(n) > 1})}")
+    rate = float(c["header"]["points"]["frame_rate"])
+    if not (math.isfinite(rate) and rate > 0):
+        _fail(path, f"the point frame rate must be positive, got {rate}")
+    xyz = np.moveaxis(pts[:3], 0, -1).transpose(1, 0, 2) * LENGTH_UNITS[units]  # (F, M, 3)
+    first = int(c["header"]["points"]["first_frame"])
+    times = (first + np.arange(xyz.shape[0])) / rate
+    return MarkerData(path=path, names=names, times=times, positions=np.ascontiguousarray(xyz), rate=rate,
+                      capture_system="c3d", meta={"units": units})
+
+
+def write_c3d(path, data: MarkerData, units: str = "mm") -> Path:
+    """Write marker trajectories as a C3D file (float points, NaN = not seen), in ``units``.
+
+    Used to convert a Qualisys TSV to C3D (``write_c3d(out, read_qualisys_tsv(tsv))``). C3D stores 32-bit
+    floats: positions come back to within ~1e-7 of their magnitude.
+    """
+    if units not in LENGTH_UNITS:
+        raise CaptureError(f"unknown length unit {units!r} (one of {', '.join(LENGTH_UNITS)})", path=str(path))
+    ezc3d = _ezc3d()
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(data.rate)]
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(data.names)
+    c["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    F, M = data.positions.shape[:2]
+    pts = np.ones((4, M, F))
+    pts[:3] = np.moveaxis(data.positions / LENGTH_UNITS[units], -1, 0).transpose(0, 2, 1)
+    c["data"]["points"] = pts
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    c.write(str(path))
+    return path
+
+
+def read_markers(path, format: str) -> MarkerData:
+    """Read a marker file in ``format`` ("qualisys" or "c3d")."""
+    if format == "qualisys":
+        return read_qualisys_tsv(path)
+    if format == "c3d":
+        return read_c3d(path)
+    raise CaptureError(f"unknown marker format {format!r} (qualisys or c3d)", path=str(path))
