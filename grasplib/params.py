@@ -96,6 +96,7 @@ class Params:
     marker_max_iterations: int = 60  #: solver evaluations per frame at most
     marker_window: float = 0.15  #: s, frames fitted before a grasp frame (warm start and smoothing)
     marker_calibration_frames: int = 12  #: frames fitted jointly to calibrate the hand scale and palm-marker placement
+    marker_calibration_iterations: int = 40  #: solver evaluations of the calibration at most
     marker_calibration_offset_sigma: float = 0.02  #: m, prior spread of the palm markers' placement correction
     marker_calibration_rotation_sigma: float = 0.35  #: rad, prior spread of the palm markers' rotation correction
     marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)

@@ -136,7 +136,7 @@ def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: s
                    time: float | None = None, contacts="auto", triangle=None, region=None, subject=None,
                    labels=(), object_name: str | None = None, hand: str = "default",
                    angle_units: str | None = None, length_units: str | None = None, dry_run: bool = False,
-                   progress: bool = False) -> IngestReport:
+                   progress: bool = False, markerset=None) -> IngestReport:
     """Ingest one capture of one mesh (the quick add): the same checks as a one-grasp manifest.
 
     ``region`` is None (whole object) or an inline selector table with a ``name``; other arguments as the
@@ -159,6 +159,8 @@ def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: s
             g[key] = list(value) if key == "triangle" else value
     if mapping is not None:
         g["mapping"] = str(Path(mapping).absolute())
+    if markerset is not None:  # marker captures (qualisys, c3d)
+        g["markerset"] = str(Path(markerset).absolute())
     if contacts != "auto":
         g["contacts"] = list(contacts)
     doc = {"dataset": {"name": "quick-add", "hand": hand}, "objects": [obj], "grasps": [g]}
@@ -167,6 +169,7 @@ def ingest_capture(capture, mesh, library, params: Params = DEFAULT, *, units: s
     except ManifestError as e:
         # said in manifest terms ("[[grasps]] entry 1: ... mapping = ..."): restate for the arguments given
         msg = _ENTRY_PREFIX.sub("", e.message).replace('(mapping = "...toml")', "(--mapping FILE, or mapping=)")
+        msg = msg.replace('(markerset = "...toml")', "(--markerset FILE, or markerset=)")
         raise ManifestError(msg, path=str(capture)) from None
     return _ingest(manifest, library, params, keep_going=False, dry_run=dry_run, progress=progress)
 

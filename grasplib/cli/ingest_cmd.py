@@ -29,7 +29,9 @@ def add_parser(subparsers) -> None:
     q.add_argument("--mesh", metavar="FILE", help="object mesh (OBJ, PLY, STL, OFF, GLB)")
     q.add_argument("--units", choices=("m", "cm", "mm"), help="length units of the mesh")
     q.add_argument("--mass", type=float, metavar="KG", help="object mass in kg")
-    q.add_argument("--format", choices=("json", "csv", "bvh"), help="capture format (default: from the extension)")
+    q.add_argument("--format", choices=("json", "csv", "bvh", "qualisys", "c3d", "joints"),
+                   help="capture format (default: from the extension; .tsv = qualisys, .c3d = c3d)")
+    q.add_argument("--markerset", metavar="FILE", help="marker set (TOML) of a marker capture (qualisys, c3d)")
     q.add_argument("--mapping", metavar="FILE", help="BVH mapping file (TOML)")
     q.add_argument("--angle-units", choices=("deg", "rad"),
                    help="angle units of a CSV capture whose header does not say")
@@ -53,7 +55,8 @@ def run(args) -> int:
         args._parser.error("give a MANIFEST or --capture with --mesh (not both)")
     if args.manifest is not None:
         stray = [f"--{k.replace('_', '-')}" for k in ("mesh", "units", "mass", "format", "mapping", "frame", "time", "contacts",
-                                     "triangle", "angle_units", "length_units") if getattr(args, k) is not None]
+                                     "triangle", "angle_units", "length_units", "markerset")
+                 if getattr(args, k) is not None]
         if stray:
             args._parser.error(f"{', '.join(stray)} only apply to the quick add (--capture)")
         report = ingest_manifest(args.manifest, args.library, mesh_root=args.mesh_root,
@@ -68,7 +71,7 @@ def run(args) -> int:
                                 format=args.format, mapping=args.mapping, frame=args.frame, time=args.time,
                                 contacts=contacts, triangle=triangle, labels=args.label,
                                 angle_units=args.angle_units, length_units=args.length_units,
-                                dry_run=args.dry_run, progress=not args.no_progress)
+                                dry_run=args.dry_run, progress=not args.no_progress, markerset=args.markerset)
     for err in report.errors:
         print(f"grasplib ingest: refused: {err}", file=sys.stderr)
     print(report.table())

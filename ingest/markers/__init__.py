@@ -5,7 +5,7 @@
 
 Formats and the method: docs/ingest.md ("Marker captures").
 """
-from .calibrate import Calibration, calibrate, calibration_frames
+from .calibration import Calibration, calibrate, calibration_frames
 from .capture import MARKER_FORMATS, marker_capture_grasps
 from .detect import Episode, detect_grasps, fingertip_distances, hand_speed
 from .fit import FrameFit, PointFitter

@@ -15,7 +15,7 @@ import numpy as np
 from grasplib.errors import CaptureError, GrasplibError
 from grasplib.geometry import invert_rigid
 
-from .calibrate import calibrate, calibration_frames
+from .calibration import calibrate, calibration_frames
 from .detect import detect_grasps, fingertip_distances, hand_speed
 from .fit import PointFitter
 from .grasps import first_error, fit_grasp_frame, grasp_from_fit, scaled_hand
@@ -60,6 +60,8 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
     ix = [data.index(n) for n in ms.hand_names]
     Y = data.positions[:, ix]
     seen = seen_all[:, ix]
+    palm = np.array([hand.segment_index(m.segment) == 0 for m in ms.hand])
+    _check_size(Y[:, palm], np.array([m.offset for m in ms.hand])[palm], params, path)
     T_obj = _object_track(data, ms, g, manifest, path)
     tracked = np.all(np.isfinite(T_obj.reshape(len(T_obj), -1)), axis=1)
     Ti = np.full_like(T_obj, np.nan)
@@ -75,7 +77,6 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
                    "the marker set's [object] to_mesh")
             log.warning("%s: %s", path, msg)
             notes.append(msg)
-    palm = np.array([hand.segment_index(m.segment) == 0 for m in ms.hand])
     tips = np.array([m.segment.endswith("_distal") for m in ms.hand])
     if g.frame is not None or g.time is not None:
         frames = [_frame_index(data, g, path)]
@@ -118,6 +119,19 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
     return out
 
 
+def _check_size(palm_world, offsets, params, path) -> None:
+    """Refuse a capture whose palm markers are spaced unlike the marker set's by more than the accepted hand
+    scales (before any fitting: nearly always the file's length units)."""
+    i, j = np.triu_indices(len(offsets), 1)
+    model = np.linalg.norm(offsets[i] - offsets[j], axis=-1)
+    seen = np.linalg.norm(palm_world[:, i] - palm_world[:, j], axis=-1)
+    ratio = float(np.nanmedian(seen / model))
+    if not params.marker_scale_min <= ratio <= params.marker_scale_max:
+        raise CaptureError(f"the palm markers are {ratio:.3g} times as far apart as the marker set places them "
+                           f"({params.marker_scale_min:g}...{params.marker_scale_max:g} accepted): check the "
+                           "file's length units and the marker set's offsets (metres)", path=path)
+
+
 def _frame_index(data, g, path) -> int:
     n = data.n_frames
     if g.time is not None:
@@ -139,5 +153,5 @@ def _no_grasp_message(tips, Ti, surface, speed, tracked, params) -> str:
     f = int(np.argmin(closest))
     return (f"no grasp frame found: no frame has the hand still (< {params.grasp_still_speed:g} m/s) with "
             f"{k} fingertip markers within {params.grasp_contact_band * 1000:g} mm of the object; the "
-            f"fingertips come nearest at frame {f} ({closest[f] * 1000:.0f} mm, hand at {speed[f]:.2f} m/s): "
+            f"fingertips come nearest at frame {f} ({closest[f] * 1000:.0f} mm, hand at {np.nan_to_num(speed[f], nan=np.inf):.2f} m/s): "
             "check the object's pose and units, or give the grasp's frame")

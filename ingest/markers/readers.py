@@ -20,7 +20,7 @@ from ..checks import LENGTH_UNITS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MarkerData", "read_qualisys_tsv", "read_c3d", "write_c3d", "read_markers"]
+__all__ = ["MarkerData", "read_qualisys_tsv", "write_qualisys_tsv", "read_c3d", "write_c3d", "read_markers"]
 
 #: header keys a Qualisys TSV export must have before its data rows
 _TSV_REQUIRED = ("NO_OF_FRAMES", "NO_OF_MARKERS", "FREQUENCY", "MARKER_NAMES")
@@ -163,6 +163,25 @@ def read_qualisys_tsv(path) -> MarkerData:
     return MarkerData(path=path, names=names, times=times, positions=xyz * LENGTH_UNITS["mm"], rate=rate,
                       capture_system="qualisys", date=date,
                       meta={"trajectory_types": tuple(header.get("TRAJECTORY_TYPES", ()))})
+
+
+def write_qualisys_tsv(path, data: MarkerData) -> Path:
+    """Write marker trajectories as a Qualisys 3-D TSV export (millimetres, 3 decimals, empty = not seen)."""
+    F, M = data.positions.shape[:2]
+    head = [("NO_OF_FRAMES", F), ("NO_OF_CAMERAS", 0), ("NO_OF_MARKERS", M), ("FREQUENCY", f"{data.rate:g}"),
+            ("NO_OF_ANALOG", 0), ("ANALOG_FREQUENCY", 0), ("DESCRIPTION", "--"),
+            ("TIME_STAMP", f"{data.date or '1970-01-01'}, 00:00:00.000\t0.0"), ("DATA_INCLUDED", "3D"),
+            ("MARKER_NAMES", "\t".join(data.names)), ("TRAJECTORY_TYPES", "\t".join(["Measured"] * M))]
+    lines = [f"{k}\t{v}" for k, v in head]
+    lines.append("\t".join(["Frame", "Time"] + [f"{n} {a}" for n in data.names for a in "XYZ"]) + "\t")
+    mm = data.positions / LENGTH_UNITS["mm"]
+    for f in range(F):
+        cells = ["" if not np.isfinite(v) else f"{v:.3f}" for v in mm[f].reshape(-1)]
+        lines.append("\t".join([str(f + 1), f"{data.times[f]:.5f}"] + cells))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
 
 
 def _is_number(s: str) -> bool:

@@ -146,9 +146,10 @@ def calibrate(fitter: PointFitter, Y, seen, frames, path=None) -> Calibration:
     hi = np.concatenate([[p.marker_scale_max], np.full(6, np.inf),
                          np.tile(np.concatenate([np.full(N_POSE, np.inf), fitter.hi]), K)])
     z0 = np.clip(z0, lo, hi)
-    res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=200,
-                        tr_solver="lsmr",
-                        ftol=1e-10, xtol=1e-10, gtol=1e-10)
+    # sparse trust-region steps (lsmr): the Jacobian is block-diagonal but for the 7 shared columns
+    res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                        max_nfev=p.marker_calibration_iterations, tr_solver="lsmr", ftol=1e-8, xtol=1e-8, gtol=1e-8)
+    log.debug("calibration: %d evaluations, %s", res.nfev, res.message)
     z = res.x
     s = float(z[0])
     span = p.marker_scale_max - p.marker_scale_min
