@@ -54,3 +54,11 @@ def test_readme_two_line_example(small_library, tmp_path):
     # no params given: the ones stored with the index (index_seed=7) are used, so the index is not "stale"
     assert result.meta["params"]["index_seed"] == params.index_seed
     assert len(result.candidates) >= 1
+
+
+def test_query_is_callable_after_the_subpackage_is_imported(small_library):
+    import grasplib.query  # rebinds the package attribute `query` to the subpackage
+
+    lib, _ = small_library
+    result = grasplib.query(PAPER17 / "meshes" / "mug.obj", library=lib, task="hold", mass=0.35, units="m", top=1)
+    assert len(result.candidates) <= 1
