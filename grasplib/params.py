@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 
 CM = 0.01  # metres per centimetre
@@ -29,6 +30,14 @@ INDEX_FIELDS = (
     "denominator_smoothing",
     "smooth_normals",
     "index_seed",
+)
+
+#: Fields that decide what ingest stores in a record (contacts, limits). Changing one does not touch stored
+#: records: re-ingest the captures to apply it.
+INGEST_FIELDS = (
+    "contact_threshold",
+    "ingest_limit_tolerance",
+    "mapping_residual_warning",
 )
 
 
@@ -51,7 +60,7 @@ class Params:
     top_poses: int = 5  #: poses passed on to alignment (A8)
 
     # --- alignment (§6) ---
-    eps_edge: float = 0.5 * CM  #: triangle edge-length tolerance
+    eps_edge: float = 0.5 * CM  #: m, triangle edge-length tolerance
     eps_angle: float = 0.5  #: rad, triangle normal-angle tolerance
     max_alignments_per_pose: int = 2000  #: cap on accepted transforms kept per pose (memory bound)
 
@@ -63,29 +72,57 @@ class Params:
     # --- clustering (§8) ---
     cluster_min_alignments: int = 8  #: poses with this many alignments or fewer are not clustered
     cluster_k: tuple[int, ...] = (2, 3, 4)  #: candidate k for Krzanowski-Lai (A12)
-    kmeans_n_init: int = 10
+    kmeans_n_init: int = 10  #: k-means++ restarts per k
 
     # --- refinement (§9, A14) ---
-    ik_damping: float = 0.1
+    ik_damping: float = 0.1  #: damped least squares lambda (m), for the IK's Jacobian pseudo-inverse
     ik_max_step: float = 2 * DEG  #: rad per joint per iteration
-    ik_max_iter: int = 100
+    ik_max_iter: int = 100  #: IK iterations at most
     ik_tol: float = 0.1 * CM  #: stop when all residuals are under 1 mm
     ik_too_far: float = 0.5 * CM  #: contacts farther than this at the start are left alone
     ik_limit_window: float = 20 * DEG  #: joint limits = anatomical ROM  ∩  captured ± this
 
     # --- quality (§10, A15-A19) ---
     friction: float = 1.0  #: Coulomb mu (A15)
-    pyramid_sides: int = 4
+    pyramid_sides: int = 4  #: edges of the linearised friction cone (pyramid) per contact
     task_tilt: float = 20 * DEG  #: "near vertical" tilt of the four side directions (A16)
     task_up: tuple[float, float, float] = (0.0, 0.0, 1.0)  #: "up" in the object frame (YCB and datasets/: +z)
     gravity: float = 9.81  #: m/s^2
     palm_contacts: str = "exclude"  #: "exclude" or "cap" (A18)
     palm_force_cap: float = 50.0  #: N, normal force cap when palm_contacts == "cap"
     min_quality: float = 0.0  #: candidates with Q <= this are dropped by task-based pruning
+    pour_lever: float = 5 * CM  #: m, the weight's lever arm off the grasp in the "pour" task (not a paper number)
+    saturation_tol: float = 1e-6  #: a tendon with activation above 1 - this is reported as saturated
 
     # --- ingest ---
     contact_threshold: float = 0.4 * CM  #: a site within this of the surface (or inside it) is a contact
     ingest_limit_tolerance: float = 10 * DEG  #: captured angles further past a joint limit are refused
+    mapping_residual_warning: float = 10 * DEG  #: rad; a mapped joint rotation's residual above this is reported
+                                                #: (a mapping file's [capture] residual_warning overrides it)
+
+    # --- analytics ---
+    similarity_group_threshold: float = 0.25  #: average-linkage cut of the confusion distance (within 25 %)
+
+    # --- marker and joint-position captures (ingest/markers, ingest/joints; docs/ingest.md) ---
+    marker_fit_sigma: float = 0.005  #: m, typical marker misfit (skin motion, offsets): the unit of every prior
+    marker_smooth_speed: float = 0.5  #: m/s, wrist movement the smoothness term allows (per frame: / rate)
+    marker_smooth_angular_speed: float = 10.0  #: rad/s, wrist and joint rotation the smoothness term allows per frame
+    marker_posture_sigma: float = 1.5  #: rad, weak prior pulling joint angles no marker constrains toward the zero pose
+    marker_penetration_sigma: float = 0.0005  #: m, tolerance of the soft-object clamp (contact sites inside the mesh)
+    marker_max_iterations: int = 60  #: solver evaluations per frame at most
+    marker_window: float = 0.15  #: s, frames fitted before a grasp frame (warm start and smoothing)
+    marker_calibration_frames: int = 12  #: frames fitted jointly to calibrate the hand scale and palm-marker placement
+    marker_calibration_iterations: int = 40  #: solver evaluations of the calibration at most
+    marker_calibration_offset_sigma: float = 0.02  #: m, prior spread of the palm markers' placement correction
+    marker_calibration_rotation_sigma: float = 0.35  #: rad, prior spread of the palm markers' rotation correction
+    marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)
+    marker_scale_max: float = 1.4  #: largest subject hand scale accepted
+    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged and labelled
+    grasp_still_speed: float = 0.05  #: m/s, hand speed (relative to the object) below which the hand is still
+    grasp_contact_band: float = 0.03  #: m, a (nail) fingertip marker this near the surface, or inside, is near
+    grasp_min_fingers: int = 3  #: fingertip markers near the surface for a grasp frame
+    grasp_min_duration: float = 0.2  #: s, shortest still-and-near episode that is a grasp
+    soft_max_depth: float = 0.04  #: m, deepest sinking of a site into a soft object's mesh that is clamped
 
     # --- queries ---
     seed: int = 0  #: seed of every random draw in a query
@@ -103,6 +140,19 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
+    # --- input limits and sanity (grasplib.inputs; docs/architecture.md "Reading inputs") ---
+    input_max_bytes: int = 1 << 30  #: bytes: larger mesh or capture files are refused (1 GiB)
+    input_max_text_bytes: int = 256 << 20  #: bytes: larger JSON / TOML / BVH / CSV files are refused
+    input_max_depth: int = 64  #: nesting levels of JSON / TOML / BVH hierarchies and --region selectors
+    input_max_digits: int = 18  #: digits of an integer literal in an input (more is refused as absurd)
+    input_max_text: int = 4096  #: characters of one name, label or other text field
+    mesh_min_size: float = 0.005  #: m: a mesh whose largest extent is below this is refused (units?)
+    mesh_max_size: float = 2.0  #: m: ... or above this (not a hand-held object; override: --any-size)
+    hand_reach: float = 0.30  #: m: contacts farther than this from the wrist are refused (units?)
+
+    # --- index build (none of these changes an index's contents: not in INDEX_FIELDS; see docs/index.md) ---
+    index_max_segments: int = 16  #: an update leaving more index segments than this compacts them into one
+
     # --- other hands (MJCF import, retargeting: grasplib/hands) ---
     hand_import_skin_spacing: float = 0.9 * CM  #: m: skin sample spacing on an imported hand's capsules
     hand_import_site_proximal: float = 1 / 3  #: a phalanx's site _1 at this fraction of its capsule (0 = proximal)
@@ -117,6 +167,26 @@ class Params:
     retarget_normal_weight: float = 0.5  #: weight of those points (a site facing away costs 2 x offset x weight)
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
+
+    def __post_init__(self):
+        # validate once, at the boundary (a TOML file, a keyword), then every stage trusts the values
+        for f in dataclasses.fields(self):
+            if f.name == "extra":
+                continue
+            value = getattr(self, f.name)
+            kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+            if kind.startswith("tuple"):
+                if not isinstance(value, (tuple, list)) or isinstance(value, str):
+                    raise TypeError(f"parameter {f.name} must be a list of numbers, got {value!r}")
+                object.__setattr__(self, f.name, tuple(value))
+                for v in value:
+                    _check_number(f.name, v, "int" if "int" in kind else "float")
+            elif kind in ("float", "int"):
+                _check_number(f.name, value, kind)
+            elif kind == "bool" and not isinstance(value, bool):
+                raise TypeError(f"parameter {f.name} must be true or false, got {value!r}")
+            elif kind == "str" and not isinstance(value, str):
+                raise TypeError(f"parameter {f.name} must be a string, got {value!r}")
 
     def replace(self, **changes) -> "Params":
         """A copy with some fields changed (unknown names raise ``TypeError``)."""
@@ -151,9 +221,66 @@ class Params:
         return _digest({k: d[k] for k in INDEX_FIELDS})
 
 
+def _check_number(name: str, value, kind: str) -> None:
+    """``value`` is a real number of the field's kind (ints are floats too; booleans are neither) and not NaN."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral if kind == "int" else numbers.Real):
+        raise TypeError(f"parameter {name} must be {'an integer' if kind == 'int' else 'a number'}, got {value!r}")
+    if value != value:
+        raise ValueError(f"parameter {name} must not be NaN")
+
+
 def _digest(d: dict) -> str:
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=float).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
 DEFAULT = Params()
+
+
+def describe() -> list[dict]:
+    """One row per field: ``name``, ``default``, ``doc`` (its ``#:`` comment) and ``invalidates``.
+
+    The documentation comes from this module's source, so the table in docs/architecture.md (written by
+    ``python docs/make_params_table.py``) cannot drift from the code without a test noticing.
+    """
+    import inspect
+    import re
+
+    lines = inspect.getsource(Params).splitlines()
+    docs: dict[str, str] = {}
+    name = None
+    for line in lines:
+        m = re.match(r"^    (\w+): [^=]+=.*?#:\s*(.*)$", line)
+        if m:
+            name = m.group(1)
+            docs[name] = m.group(2).strip()
+            continue
+        m = re.match(r"^\s+#:\s*(.*)$", line)  # a continued comment
+        if m and name is not None:
+            docs[name] += " " + m.group(1).strip()
+        elif not line.strip().startswith("#"):
+            name = None
+    rows = []
+    for f in dataclasses.fields(Params):
+        if f.name == "extra":
+            continue
+        if f.name in INDEX_FIELDS:
+            inv = "the index (rebuild)"
+        elif f.name in INGEST_FIELDS:
+            inv = "records (re-ingest)"
+        else:
+            inv = "query / evaluate results only"
+        default = getattr(DEFAULT, f.name)
+        rows.append({"name": f.name, "default": repr(list(default) if isinstance(default, tuple) else default),
+                     "doc": docs.get(f.name, ""), "invalidates": inv})
+    return rows
+
+
+def markdown_table() -> str:
+    """The :func:`describe` rows as a markdown table (the block docs/architecture.md holds)."""
+    out = ["| field | default (SI) | meaning, unit | a change invalidates |", "|---|---|---|---|"]
+    for r in describe():
+        doc = r["doc"].replace("|", "\\|")
+        out.append(f"| `{r['name']}` | `{r['default']}` | {doc} | {r['invalidates']} |")
+    return "\n".join(out) + "\n"
+

@@ -45,9 +45,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grasplib import _toml as tomllib
+from grasplib.inputs import load_toml
 from grasplib.errors import CaptureError
-from grasplib.geometry import matrix_to_quat
+from grasplib.params import DEFAULT
+from grasplib.geometry import axis_angle_matrix, matrix_to_quat, rotation_angle
 
 from .bvh import Bvh
 from .capture import Capture
@@ -55,8 +56,8 @@ from .checks import LENGTH_UNITS, as_vector, check_keys, length_scale, parse_pos
 
 log = logging.getLogger(__name__)
 
-#: default residual rotation (degrees) above which a joint's mapping is reported
-RESIDUAL_WARNING_DEG = 10.0
+#: default residual rotation (degrees) above which a joint's mapping is reported (Params.mapping_residual_warning)
+RESIDUAL_WARNING_DEG = math.degrees(DEFAULT.mapping_residual_warning)
 
 _TOP = ("capture", "world", "wrist_offset", "joints", "ignore", "defaults")
 _CAPTURE = ("length_units", "wrist", "object", "residual_warning", "hand", "capture_system", "subject")
@@ -104,13 +105,7 @@ class Mapping:
 def read_mapping(path) -> Mapping:
     """Read and check a mapping file (TOML). Raises CaptureError naming the file and the key."""
     path = str(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise CaptureError("mapping file not found", path=path) from None
-    except tomllib.TOMLDecodeError as e:
-        raise CaptureError(f"not valid TOML: {e}", path=path) from None
+    doc = load_toml(path, "mapping file")
     return mapping_from_dict(doc, path)
 
 
@@ -200,20 +195,6 @@ def _list(v, k: int, where: str, path: str):
 
 
 # --- rotation decomposition -------------------------------------------------------------------------------
-
-def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations by ``angle`` (n,) radians about the unit ``axis`` (3,) (Rodrigues)."""
-    a = np.asarray(axis, np.float64)
-    th = np.asarray(angle, np.float64)[..., None, None]
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
-
-
-def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """(...,) rotation angle in [0, pi] of (..., 3, 3) rotations."""
-    c = (np.trace(R, axis1=-2, axis2=-1) - 1) / 2
-    return np.arccos(np.clip(c, -1.0, 1.0))
-
 
 def twist_angle(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """(n,) swing-twist twist angle in (-pi, pi] of rotations (n, 3, 3) about the unit ``axis``."""
@@ -376,4 +357,4 @@ def residual_notes(capture: Capture, frame: int, threshold: float) -> list:
 
 
 __all__ = ["Mapping", "JointMap", "read_mapping", "mapping_from_dict", "apply_mapping", "decompose", "compose",
-           "twist_angle", "axis_angle_matrix", "residual_notes", "hand_joint_axes", "RESIDUAL_WARNING_DEG"]
+           "twist_angle", "residual_notes", "hand_joint_axes", "RESIDUAL_WARNING_DEG"]
