@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from grasplib.errors import RecordError
+from grasplib.errors import EXIT_DATA, RecordError
 from grasplib.library import Library
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,7 +161,7 @@ def test_edited_parquet_is_refused_library_unchanged(lib17, tmp_path, capsys):
     target = Library.create(tmp_path / "target")
     before = target.snapshot().commit
     rc, _, err = _cli(["ingest", "--parquet", tmp_path / "pq", "--library", tmp_path / "target"], capsys)
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "grasps.parquet" in err
+    assert rc == EXIT_DATA and len(err.strip().splitlines()) == 1 and "grasps.parquet" in err
     assert Library.open(tmp_path / "target").snapshot().commit == before
 
 
