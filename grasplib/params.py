@@ -158,7 +158,7 @@ class Params:
     hand_import_site_proximal: float = 1 / 3  #: a phalanx's site _1 at this fraction of its capsule (0 = proximal)
     hand_import_site_distal: float = 2 / 3  #: ... and its site _2 at this fraction
     retarget_max_iter: int = 100  #: damped Gauss-Newton steps of contact-point IK at most
-    retarget_damping: float = 1e-6  #: m^2: Levenberg-Marquardt damping of the retargeting IK's normal equations
+    retarget_damping: float = 1e-6  #: initial Levenberg-Marquardt damping, relative to the normal equations' diagonal
     retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
     retarget_restarts: int = 4  #: seeded random starting postures tried per retargeted grasp (plus 3 fixed)
     retarget_posture_weight: float = 1e-3  #: m/rad: 1 rad from the carried-over posture costs as 1 mm of contact
