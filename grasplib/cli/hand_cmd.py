@@ -62,6 +62,7 @@ def add_parser(subparsers) -> None:
                     help="target hand: package name, grasplib-hand JSON, or a hand id prefix / name in the library")
     rt.add_argument("--grasps", default=None, metavar="IDS", help="comma-separated grasp id prefixes (default all)")
     rt.add_argument("--csv", default=None, metavar="FILE", help="write the residual report here")
+    rt.add_argument("--png", default=None, metavar="DIR", help="draw each retargeted grasp on its object here")
     rt.add_argument("--seed", type=int, default=None, help="seed of the IK's starting postures (default: per grasp)")
     rt.add_argument("--no-progress", action="store_true", help="no progress bar")
     rt.set_defaults(run=run_retarget, _parser=rt)
@@ -262,6 +263,16 @@ def run_retarget(args) -> int:
         rng = None if args.seed is None else np.random.default_rng([args.seed, int(gid, 16) & 0xFFFFFFFF])
         r = retarget_grasp(g, models[g.hand_id], target, snap.objects[g.object_id], target_hand_id=rec.id, rng=rng)
         records.append(r.record)
+        if args.png:
+            from pathlib import Path
+
+            from ..render import render_grasp_png
+
+            obj = snap.objects[g.object_id]
+            render_grasp_png(Path(args.png) / f"{obj.name}_{gid[:8]}_{target.name}.png", target,
+                             r.record.joint_angles, r.record.wrist_pose, mesh=obj, contacts=list(r.target_sites),
+                             title=f"{obj.name}: {models[g.hand_id].name} -> {target.name} (RMS "
+                                   f"{1e3 * r.rms:.1f} mm, skin depth {1e3 * r.penetration:.1f} mm)")
         rows.append({"source": gid, "target": r.record.id, "object": snap.objects[g.object_id].name,
                      "contacts": len(r.target_sites), "rms_mm": 1e3 * r.rms, "max_mm": 1e3 * r.max,
                      "depth_mm": 1e3 * r.penetration, "dropped": " ".join(r.dropped)})
