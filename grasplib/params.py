@@ -88,6 +88,7 @@ class Params:
     ingest_limit_tolerance: float = 10 * DEG  #: captured angles further past a joint limit are refused
 
     # --- marker and joint-position captures (ingest/markers, ingest/joints; docs/ingest.md) ---
+    marker_resolution: float = 1e-6  #: m, marker positions are rounded to this on reading (TSV and C3D agree)
     marker_fit_sigma: float = 0.005  #: m, typical marker misfit (skin motion, offsets): the unit of every prior
     marker_smooth_speed: float = 0.5  #: m/s, wrist movement the smoothness term allows (per frame: / rate)
     marker_smooth_angular_speed: float = 10.0  #: rad/s, wrist and joint rotation the smoothness term allows per frame

@@ -159,11 +159,11 @@ def calibrate(fitter: PointFitter, Y, seen, frames, path=None) -> Calibration:
                            "set's offsets (metres)", path=path)
     EG, tG = so3_exp(z[1:4]), z[4:7]
     markers = list(fitter.markers)
-    pi = 0
     for i, m in enumerate(markers):
         if palm[i]:
-            markers[i] = replace(m, offset=EG @ m.offset + tG)
-            pi += 1
+            # 0.1 mm steps: the placement is not known better, and re-reading the same data (a TSV, its C3D
+            # in 32-bit floats) must give the same hand and markers
+            markers[i] = replace(m, offset=np.round(EG @ m.offset + tG, 4))
     r = fun_jac(z)[0][:int(seen[frames].sum()) * 3].reshape(-1, 3)
     d = np.full((K, M), np.nan)
     d[seen[frames]] = np.linalg.norm(r, axis=1) / np.broadcast_to(sw, (K, M))[seen[frames]]

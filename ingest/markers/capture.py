@@ -49,7 +49,7 @@ def _object_track(data, ms, g, manifest, path):
 def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, where, select_region) -> list:
     """Grasp records (a list of :class:`~ingest.markers.grasps.BuiltGrasp`) of one marker-capture entry."""
     path = str(g.capture)
-    data = read_markers(g.capture, g.format)
+    data = read_markers(g.capture, g.format, params.marker_resolution)
     ms = read_markerset(g.markerset, hand)
     ms.check_against(data.names, path)
     seen_all = data.seen()
@@ -151,7 +151,8 @@ def _no_grasp_message(tips, Ti, surface, speed, tracked, params) -> str:
     k = params.grasp_min_fingers
     closest = np.sort(np.nan_to_num(sd, nan=np.inf), axis=1)[:, :k].mean(axis=1)
     f = int(np.argmin(closest))
+    v = float(np.nan_to_num(speed[f], nan=np.inf))
     return (f"no grasp frame found: no frame has the hand still (< {params.grasp_still_speed:g} m/s) with "
             f"{k} fingertip markers within {params.grasp_contact_band * 1000:g} mm of the object; the "
-            f"fingertips come nearest at frame {f} ({closest[f] * 1000:.0f} mm, hand at {np.nan_to_num(speed[f], nan=np.inf):.2f} m/s): "
+            f"fingertips come nearest at frame {f} ({closest[f] * 1000:.0f} mm, hand at {v:.2f} m/s): "
             "check the object's pose and units, or give the grasp's frame")

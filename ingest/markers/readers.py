@@ -66,13 +66,16 @@ def _fail(path, msg):
     raise CaptureError(msg, path=str(path))
 
 
-def read_qualisys_tsv(path) -> MarkerData:
+def read_qualisys_tsv(path, resolution: float | None = None) -> MarkerData:
     """Read a Qualisys Track Manager 3-D TSV export.
 
     The file is a header block of ``KEY<TAB>value...`` lines (``NO_OF_FRAMES``, ``NO_OF_MARKERS``,
     ``FREQUENCY``, ``MARKER_NAMES``, optionally ``TIME_STAMP``, ``TRAJECTORY_TYPES`` and others), an
     optional column-name row (``Frame Time name X name Y ...``), then one row a frame: optionally the frame
     number and time, then X Y Z per marker in millimetres. An empty cell is a marker not seen.
+
+    ``resolution`` (m): positions are rounded to multiples of it (:func:`quantise`), e.g.
+    ``Params.marker_resolution``; None keeps them as read.
 
     Raises
     ------
@@ -160,7 +163,8 @@ def read_qualisys_tsv(path) -> MarkerData:
     date = ""
     if "TIME_STAMP" in header and header["TIME_STAMP"]:
         date = header["TIME_STAMP"][0].split(",")[0].strip()
-    return MarkerData(path=path, names=names, times=times, positions=xyz * LENGTH_UNITS["mm"], rate=rate,
+    return MarkerData(path=path, names=names, times=times, positions=quantise(xyz * LENGTH_UNITS["mm"], resolution),
+                      rate=rate,
                       capture_system="qualisys", date=date,
                       meta={"trajectory_types": tuple(header.get("TRAJECTORY_TYPES", ()))})
 
@@ -184,6 +188,19 @@ def write_qualisys_tsv(path, data: MarkerData) -> Path:
     return path
 
 
+def quantise(x: np.ndarray, resolution: float | None) -> np.ndarray:
+    """``x`` rounded to multiples of ``resolution`` (NaN stays NaN).
+
+    Why: a Qualisys export has 1 µm resolution and a C3D holds 32-bit floats (about 0.03 µm error at half a
+    metre). Rounding both to 1 µm -- far below any optical system's accuracy -- makes a recording and its C3D
+    conversion the same numbers, so that they ingest to the same records (the fit of weakly constrained DOFs
+    would otherwise amplify float32 noise to ~1e-6 rad).
+    """
+    if resolution is None:
+        return x
+    return np.round(x / resolution) * resolution
+
+
 def _is_number(s: str) -> bool:
     try:
         float(s)
@@ -200,11 +217,12 @@ def _ezc3d():
     return ezc3d
 
 
-def read_c3d(path) -> MarkerData:
+def read_c3d(path, resolution: float | None = None) -> MarkerData:
     """Read the labelled 3-D points of a C3D file (via ``ezc3d``).
 
     Units come from ``POINT:UNITS`` (m, cm or mm; anything else is refused). Points ezc3d marks invalid
-    (negative residual) are NaN. Labels are stripped of surrounding blanks.
+    (negative residual) are NaN. Labels are stripped of surrounding blanks. ``resolution``: as
+    :func:`read_qualisys_tsv`.
     """
     path = str(path)
     if not Path(path).is_file():
@@ -235,7 +253,8 @@ def read_c3d(path) -> MarkerData:
     xyz = np.moveaxis(pts[:3], 0, -1).transpose(1, 0, 2) * LENGTH_UNITS[units]  # (F, M, 3)
     first = int(c["header"]["points"]["first_frame"])
     times = (first + np.arange(xyz.shape[0])) / rate
-    return MarkerData(path=path, names=names, times=times, positions=np.ascontiguousarray(xyz), rate=rate,
+    return MarkerData(path=path, names=names, times=times, positions=quantise(np.ascontiguousarray(xyz), resolution),
+                      rate=rate,
                       capture_system="c3d", meta={"units": units})
 
 
@@ -262,10 +281,10 @@ def write_c3d(path, data: MarkerData, units: str = "mm") -> Path:
     return path
 
 
-def read_markers(path, format: str) -> MarkerData:
-    """Read a marker file in ``format`` ("qualisys" or "c3d")."""
+def read_markers(path, format: str, resolution: float | None = None) -> MarkerData:
+    """Read a marker file in ``format`` ("qualisys" or "c3d"), positions rounded to ``resolution`` (m)."""
     if format == "qualisys":
-        return read_qualisys_tsv(path)
+        return read_qualisys_tsv(path, resolution)
     if format == "c3d":
-        return read_c3d(path)
+        return read_c3d(path, resolution)
     raise CaptureError(f"unknown marker format {format!r} (qualisys or c3d)", path=str(path))
