@@ -108,7 +108,7 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
             fit = fit_grasp_frame(fitter, Y, seen, f, window)
             out.append(grasp_from_fit(fitter, fit, Y[f], seen[f], T_obj[f], hand_s, surface, object_id, g, params,
                                       select_region, mesh, capture_system=data.capture_system, date=data.date,
-                                      notes=notes + ep, where=""))
+                                      notes=notes, lead=ep))
         except GrasplibError as e:
             if len(frames) == 1:
                 raise

@@ -73,7 +73,7 @@ def fit_grasp_frame(fitter: PointFitter, Y, seen, frame: int, window: int):
 
 def grasp_from_fit(fitter: PointFitter, fit, y, seen, T_obj, hand_s: HandModel, surface, object_id: str, g,
                    params, select_region, mesh, capture_system: str = "", date: str = "", notes=(),
-                   where: str = "") -> BuiltGrasp:
+                   where: str = "", lead=()) -> BuiltGrasp:
     """Clamp the fit at one frame onto the object, then make the grasp record (module docstring, 2-4).
 
     Parameters
@@ -83,6 +83,7 @@ def grasp_from_fit(fitter: PointFitter, fit, y, seen, T_obj, hand_s: HandModel, 
     T_obj : (4, 4) the object (mesh) frame in the world
     hand_s : the subject's hand (``fitter``'s base hand at ``fitter.scale``)
     g : the manifest's :class:`~ingest.manifest.GraspEntry`
+    lead, notes : labels put before and after this function's own (clamp depths, scale, marker residuals)
     """
     f = fit.frame
     path = str(g.capture)
@@ -98,7 +99,7 @@ def grasp_from_fit(fitter: PointFitter, fit, y, seen, T_obj, hand_s: HandModel, 
                            path=path)
     q, wrist, resid = fit.q, wrist0, fit.residuals
     clamped = np.flatnonzero(sd0 < 0)
-    labels = list(notes)
+    labels = list(lead)
     if len(clamped):
         R, t, q, resid, _, _ = fitter.fit_frame(y_obj, seen, wrist0[:3, :3], wrist0[:3, 3], fit.q, prev=True,
                                                  surface=(surface, np.eye(4)))
@@ -112,6 +113,7 @@ def grasp_from_fit(fitter: PointFitter, fit, y, seen, T_obj, hand_s: HandModel, 
     labels.append(f"hand scale {fitter.scale:.3f}")
     for name, r, s in zip(fitter.names, resid, seen):
         labels.append(f"marker residual {name} {r * 1000:.1f} mm" if s else f"marker missing {name}")
+    labels += list(notes)
     worst = np.nanmax(resid) if np.isfinite(resid).any() else math.nan
     if worst > params.marker_residual_warning:
         i = int(np.nanargmax(resid))
