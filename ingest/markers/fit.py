@@ -100,11 +100,6 @@ class PointFitter:
         """(..., M, 3) marker positions in the hand frame at scale 1."""
         return self.model.sites(q)[0][..., self.idx, :]
 
-    def _terms(self, q):
-        p = self.model.sites(q)[0][self.idx]
-        J = self.model.site_jacobian(q, sites=self.idx)
-        return p, J
-
     def initial_wrist(self, y, seen) -> np.ndarray | None:
         """(4, 4) wrist from the palm markers seen (Kabsch), or None with fewer than 3."""
         use = self.palm & seen
@@ -150,66 +145,68 @@ class PointFitter:
         if pen:
             sq, Tinv = surface
             wp = sig / self.params.marker_penetration_sigma
-            site_ids = np.arange(self.hand.n_sites)
 
         def unpack(x):
             R = so3_exp(x[:3]) @ R0
             return R, x[3:6], x[6:]
 
-        def fun_jac(x):
-            R, t, q = unpack(x)
-            p, J = self._terms(q)
-            Rp = (s * p[seen]) @ R.T
-            r = [(sw * (Rp + t - ys)).ravel()]
-            Jl = so3_left_jacobian(x[:3])
-            nm = int(seen.sum())
-            Jm = np.zeros((nm, 3, N_POSE + nq))
-            Jm[:, :, :3] = -skew(Rp) @ Jl
-            Jm[:, :, 3:6] = np.eye(3)
-            Jm[:, :, 6:] = s * np.einsum("ij,mjk->mik", R, J[seen])
-            Js = [(sw[:, :, None] * Jm).reshape(-1, N_POSE + nq)]
-            if smooth:
-                r.append(np.concatenate([x[:3] * wr, (t - t0) * wt, (q - q0) * wr]))
-                Js.append(np.diag(np.concatenate([np.full(3, wr), np.full(3, wt), np.full(nq, wr)])))
-            r.append(q * wq)
-            Jp = np.zeros((nq, N_POSE + nq))
-            Jp[:, 6:] = np.eye(nq) * wq
-            Js.append(Jp)
-            if pen:
-                ps, Jsite = self.model.sites(q)[0][site_ids], self.model.site_jacobian(q, sites=site_ids)
-                Rps = (s * ps) @ R.T
-                pw = Rps + t
-                po = pw @ Tinv[:3, :3].T + Tinv[:3, 3]
-                sd, _, _, nrm = sq.signed_distance(po, return_closest=True)
-                inside = sd < 0
-                r.append(np.minimum(sd, 0.0) * wp)
-                n_w = nrm @ Tinv[:3, :3]  # the normal in the points' frame
-                Jw = np.zeros((len(site_ids), 3, N_POSE + nq))
-                Jw[:, :, :3] = -skew(Rps) @ Jl
-                Jw[:, :, 3:6] = np.eye(3)
-                Jw[:, :, 6:] = s * np.einsum("ij,mjk->mik", R, Jsite)
-                Jpen = np.einsum("mi,mik->mk", n_w, Jw) * wp
-                Jpen[~inside] = 0.0
-                Js.append(Jpen)
-            return np.concatenate(r), np.vstack(Js)
-
+        n_sites = self.hand.n_sites
+        jac_ids = np.concatenate([np.arange(n_sites), self.idx]) if pen else self.idx
+        smooth_diag = np.diag(np.concatenate([np.full(3, wr), np.full(3, wt), np.full(nq, wr)]))
+        prior_rows = np.zeros((nq, N_POSE + nq))
+        prior_rows[:, 6:] = np.eye(nq) * wq
         cache = {}
 
         def fun(x):
-            cache["x"] = x.copy()
-            cache["rj"] = fun_jac(x)
-            return cache["rj"][0]
+            # residuals only (one forward kinematics); jac() reuses what is cached here
+            R, t, q = unpack(x)
+            P = self.model.sites(q)[0]
+            Rp = (s * P[self.idx][seen]) @ R.T
+            r = [(sw * (Rp + t - ys)).ravel()]
+            if smooth:
+                r.append(np.concatenate([x[:3] * wr, (t - t0) * wt, (q - q0) * wr]))
+            r.append(q * wq)
+            c = {"x": x.copy(), "R": R, "Rp": Rp}
+            if pen:
+                Rps = (s * P[:n_sites]) @ R.T
+                po = (Rps + t) @ Tinv[:3, :3].T + Tinv[:3, 3]
+                sd, _, _, nrm = sq.signed_distance(po, return_closest=True)
+                r.append(np.minimum(sd, 0.0) * wp)
+                c.update(Rps=Rps, sd=sd, nrm=nrm)
+            cache.update(c)
+            return np.concatenate(r)
+
+        def pose_rows(Rp, Jq, R, Jl):
+            J = np.zeros((len(Rp), 3, N_POSE + nq))
+            J[:, :, :3] = -skew(Rp) @ Jl
+            J[:, :, 3:6] = np.eye(3)
+            J[:, :, 6:] = s * np.einsum("ij,mjk->mik", R, Jq)
+            return J
 
         def jac(x):
             if "x" not in cache or not np.array_equal(cache["x"], x):
                 fun(x)
-            return cache["rj"][1]
+            R, q = cache["R"], x[6:]
+            Jall = self.model.site_jacobian(q, sites=jac_ids)
+            Jl = so3_left_jacobian(x[:3])
+            Jm = pose_rows(cache["Rp"], Jall[-len(self.idx):][seen], R, Jl)
+            Js = [(sw[:, :, None] * Jm).reshape(-1, N_POSE + nq)]
+            if smooth:
+                Js.append(smooth_diag)
+            Js.append(prior_rows)
+            if pen:
+                Jw = pose_rows(cache["Rps"], Jall[:n_sites], R, Jl)
+                n_w = np.nan_to_num(cache["nrm"]) @ Tinv[:3, :3]  # the normal in the points' frame
+                Jpen = np.einsum("mi,mik->mk", n_w, Jw) * wp
+                Jpen[~(cache["sd"] < 0)] = 0.0
+                Js.append(Jpen)
+            return np.vstack(Js)
 
         lb = np.concatenate([np.full(N_POSE, -np.inf), self.lo])
         ub = np.concatenate([np.full(N_POSE, np.inf), self.hi])
         x0 = np.concatenate([np.zeros(3), t0, q0])
         res = least_squares(fun, x0, jac=jac, bounds=(lb, ub), method="trf", x_scale="jac",
-                            ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                            ftol=1e-9, xtol=1e-9, gtol=1e-9,
                             max_nfev=max_nfev or self.params.marker_max_iterations)
         R, t, q = unpack(res.x)
         resid = np.full(len(self.markers), np.nan)
