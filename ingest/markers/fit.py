@@ -215,15 +215,16 @@ class PointFitter:
         return R, t, q, resid, bool(res.success), float(res.cost)
 
     def start_frame(self, y, seen):
-        """Fit a frame with no previous solution: the palm markers' Kabsch pose, then a few joint starts."""
+        """Fit a frame with no previous solution: the palm markers' Kabsch pose, then one or two joint starts."""
         T = self.initial_wrist(y, seen)
         if T is None:
             return None
-        best = None
+        # a lightly flexed start; the flat hand as a second start only when a marker stays far off
         mid = 0.5 * (self.lo + self.hi)
-        for q0 in (np.zeros(self.hand.n_dof), np.clip(0.35 * mid, self.lo, self.hi)):
-            out = self.fit_frame(y, seen, T[:3, :3], T[:3, 3], q0)
-            if best is None or out[5] < best[5]:
+        best = self.fit_frame(y, seen, T[:3, :3], T[:3, 3], np.clip(0.35 * mid, self.lo, self.hi))
+        if np.nanmax(best[3]) > self.params.marker_residual_warning:
+            out = self.fit_frame(y, seen, T[:3, :3], T[:3, 3], np.zeros(self.hand.n_dof))
+            if out[5] < best[5]:
                 best = out
         return best
 
