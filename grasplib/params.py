@@ -100,6 +100,7 @@ class Params:
     marker_calibration_iterations: int = 40  #: solver evaluations of the calibration at most
     marker_calibration_offset_sigma: float = 0.02  #: m, prior spread of the palm markers' placement correction
     marker_calibration_rotation_sigma: float = 0.35  #: rad, prior spread of the palm markers' rotation correction
+    marker_calibration_finger_sigma: float = 0.005  #: m, prior spread of each finger marker's offset correction
     marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)
     marker_scale_max: float = 1.4  #: largest subject hand scale accepted
     marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged and labelled

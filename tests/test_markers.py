@@ -236,8 +236,14 @@ def test_synthetic_capture_ingests_its_grasp(tmp_path):
         res = {lab.split()[2]: float(lab.split()[3]) for lab in g.provenance.labels
                if lab.startswith("marker residual")}
         assert len(res) >= 12 and max(res.values()) < 3.0  # mm; 0.3 mm noise
-        # the fitted hand is the true one (scaled scene): wrist within 3 mm
-        assert np.linalg.norm(g.wrist_pose[:3, 3] - wrist_true[:3, 3]) < 0.003
+        # the fitted hand is the true one: its contact sites within 5 mm (the wrist joint centre, which no marker
+        # shows, within 1 cm)
+        from grasplib.hand import HandModel
+
+        fitted = HandModel.from_definition(hand.definition).sites(g.joint_angles, g.wrist_pose)[0]
+        true = scaled_hand(HAND, SCALE).sites(q_true, wrist_true)[0]
+        assert np.linalg.norm(fitted - true, axis=1).max() < 0.005
+        assert np.linalg.norm(g.wrist_pose[:3, 3] - wrist_true[:3, 3]) < 0.01
 
 
 @pytest.mark.slow

@@ -107,7 +107,8 @@ def grasp_from_fit(fitter: PointFitter, fit, y, seen, T_obj, hand_s: HandModel, 
         wrist[:3, :3], wrist[:3, 3] = R, t
         sd1 = site_surface(hand_s, q, wrist, surface)[0]
         labels.append(f"soft object: {len(clamped)} site(s) sank up to {-sd0.min() * 1000:.1f} mm into the mesh, "
-                      f"clamped to {max(0.0, -sd1.min()) * 1000:.1f} mm")
+                      f"clamped to {max(0.0, -sd1.min()) * 1000:.1f} mm (largest marker residual "
+                      f"{np.nanmax(fit.residuals) * 1000:.1f} mm before the clamp)")
         for i in clamped:
             labels.append(f"clamped {hand_s.site_names[i]} {-sd0[i] * 1000:.1f} mm")
     labels.append(f"hand scale {fitter.scale:.3f}")
