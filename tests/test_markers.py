@@ -276,3 +276,14 @@ def test_c3d_with_wrong_units_is_refused(tmp_path, capsys):
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert rc != 0 and len(err) == 1 and "mm_as_m.c3d" in err[0] and "length units" in err[0], err
     assert not lib.exists()
+    # a C3D in inches: refused by name of its POINT:UNITS, through the quick add
+    import ezc3d
+
+    raw = ezc3d.c3d(str(write_c3d(tmp_path / "x.c3d", d)))
+    raw["parameters"]["POINT"]["UNITS"]["value"] = ["in"]
+    raw.write(str(tmp_path / "inches.c3d"))
+    rc = main(["ingest", "--capture", str(tmp_path / "inches.c3d"), "--markerset", str(tmp_path / "markers.toml"),
+               "--mesh", str(mesh), "--units", "m", "--library", str(lib), "--no-progress"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc != 0 and len(err) == 1 and "inches.c3d: POINT:UNITS is 'in'" in err[0], err
+    assert not lib.exists()

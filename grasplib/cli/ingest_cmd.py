@@ -1,8 +1,8 @@
 """``grasplib ingest``: captures + meshes (a manifest, or one capture and one mesh) into a library.
 
     grasplib ingest MANIFEST --library DIR [--mesh-root DIR] [--keep-going] [--dry-run]
-    grasplib ingest --capture FILE --mesh FILE --units m [--mass KG] [--format json|csv|bvh]
-                    [--mapping FILE] [--frame N | --time S] --library DIR
+    grasplib ingest --capture FILE --mesh FILE --units m [--mass KG] [--format json|csv|bvh|qualisys|c3d|joints]
+                    [--mapping FILE] [--markerset FILE] [--frame N | --time S] --library DIR
 
 All records are built and validated before one library commit; a refused entry leaves the library
 unchanged (with ``--keep-going`` the good entries are written, the bad listed, and the exit code is 1).
