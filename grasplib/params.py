@@ -108,6 +108,7 @@ class Params:
     grasp_contact_band: float = 0.03  #: m, a (nail) fingertip marker this near the surface, or inside, is near
     grasp_min_fingers: int = 3  #: fingertip markers near the surface for a grasp frame
     grasp_min_duration: float = 0.2  #: s, shortest still-and-near episode that is a grasp
+    grasp_max_gap: float = 0.1  #: s, longer breaks end a grasp episode (shorter ones: a marker lost for a moment)
     soft_max_depth: float = 0.04  #: m, deepest sinking of a site into a soft object's mesh that is clamped
 
     # --- queries ---

@@ -287,3 +287,20 @@ def test_c3d_with_wrong_units_is_refused(tmp_path, capsys):
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert rc != 0 and len(err) == 1 and "inches.c3d: POINT:UNITS is 'in'" in err[0], err
     assert not lib.exists()
+
+
+def test_grasp_detection_needs_still_near_and_long_enough():
+    from ingest.markers import detect_grasps
+
+    rate = 100.0
+    sd = np.full((300, 5), 0.1)
+    sd[20:80, :3] = 0.01  # near for 0.6 s ...
+    sd[50:53] = np.nan  # ... a fingertip lost for 30 ms: still one grasp
+    sd[60, :3] = 0.0  # the firmest frame
+    sd[150:160, :3] = 0.0  # 0.1 s: too short
+    sd[200:280, :3] = 0.0  # near but moving
+    speed = np.zeros(300)
+    speed[200:280] = 0.3
+    eps = detect_grasps(sd, speed, rate, DEFAULT)
+    assert [(e.start, e.stop, e.frame) for e in eps] == [(20, 80, 60)]
+    assert detect_grasps(sd, np.full(300, 0.3), rate, DEFAULT) == []

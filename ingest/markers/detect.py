@@ -9,7 +9,8 @@ A recording holds approach, grasp and release. A frame is a grasp candidate when
   ``Params.grasp_contact_band`` of the object's surface or inside it (a nail marker sits a finger's
   thickness above the pad that touches).
 
-Runs of candidate frames lasting ``Params.grasp_min_duration`` or longer are grasp episodes; each yields one
+Runs of candidate frames (gaps up to ``Params.grasp_max_gap`` bridged: a marker lost for a moment) lasting
+``Params.grasp_min_duration`` or longer are grasp episodes; each yields one
 grasp frame: the one whose ``grasp_min_fingers`` nearest fingertip markers are nearest the surface on
 average (the hand closed most firmly). Only those frames (and a short window before each) are fitted.
 """
@@ -71,12 +72,17 @@ def detect_grasps(sd, speed, rate: float, params) -> list:
     near = np.sum(np.nan_to_num(sd, nan=np.inf) <= band, axis=1)
     cand = (near >= k) & (np.nan_to_num(speed, nan=np.inf) <= params.grasp_still_speed)
     min_len = max(1, int(round(params.grasp_min_duration * rate)))
+    max_gap = int(round(params.grasp_max_gap * rate))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], cand.astype(np.int8), [0]])))
+    for a, b in zip(edges[1:-1:2], edges[2::2]):  # a marker lost for a moment does not end a grasp
+        if b - a <= max_gap:
+            cand[a:b] = True
     out = []
     edges = np.flatnonzero(np.diff(np.concatenate([[0], cand.astype(np.int8), [0]])))
     for a, b in zip(edges[::2], edges[1::2]):
         if b - a < min_len:
             continue
         closest = np.sort(np.nan_to_num(sd[a:b], nan=np.inf), axis=1)[:, :k].mean(axis=1)
-        f = a + int(np.argmin(closest))
+        f = int(a) + int(np.argmin(closest))
         out.append(Episode(int(a), int(b), f, int(near[f]), float(speed[f])))
     return out
