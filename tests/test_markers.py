@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -98,6 +100,14 @@ markerset = "markers.toml"
     return m
 
 
+def _relabel_units(src, dst, label):
+    """Copy a C3D with its POINT:UNITS set to ``label`` (in a child process: ezc3d cannot write once faiss,
+    also SWIG-wrapped, is loaded -- see ingest.markers.readers.write_c3d)."""
+    code = ("import sys, ezc3d; c = ezc3d.c3d(sys.argv[1]); c['parameters']['POINT']['UNITS']['value'] = "
+            "[sys.argv[3]]; c.write(sys.argv[2])")
+    subprocess.run([sys.executable, "-c", code, str(src), str(dst), label], check=True)
+
+
 # ----------------------------------------------------------------------------------------------- readers
 def test_tsv_reader_units_missing_and_header(tmp_path):
     tsv, *_ = synthetic_capture(tmp_path)
@@ -132,11 +142,7 @@ def test_c3d_round_trip_and_units(tmp_path):
         assert c.names == d.names and c.rate == d.rate
         assert np.array_equal(np.isnan(c.positions), np.isnan(d.positions))
         assert np.nanmax(np.abs(c.positions - d.positions)) < 1e-6  # float32 storage
-    import ezc3d
-
-    raw = ezc3d.c3d(str(tmp_path / "x_mm.c3d"))
-    raw["parameters"]["POINT"]["UNITS"]["value"] = ["in"]
-    raw.write(str(tmp_path / "inches.c3d"))
+    _relabel_units(tmp_path / "x_mm.c3d", tmp_path / "inches.c3d", "in")
     with pytest.raises(CaptureError, match="inches.c3d: POINT:UNITS is 'in'"):
         read_c3d(tmp_path / "inches.c3d")
 
@@ -277,11 +283,7 @@ def test_c3d_with_wrong_units_is_refused(tmp_path, capsys):
     assert rc != 0 and len(err) == 1 and "mm_as_m.c3d" in err[0] and "length units" in err[0], err
     assert not lib.exists()
     # a C3D in inches: refused by name of its POINT:UNITS, through the quick add
-    import ezc3d
-
-    raw = ezc3d.c3d(str(write_c3d(tmp_path / "x.c3d", d)))
-    raw["parameters"]["POINT"]["UNITS"]["value"] = ["in"]
-    raw.write(str(tmp_path / "inches.c3d"))
+    _relabel_units(write_c3d(tmp_path / "x.c3d", d), tmp_path / "inches.c3d", "in")
     rc = main(["ingest", "--capture", str(tmp_path / "inches.c3d"), "--markerset", str(tmp_path / "markers.toml"),
                "--mesh", str(mesh), "--units", "m", "--library", str(lib), "--no-progress"])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]

@@ -64,6 +64,9 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
     _check_size(Y[:, palm], np.array([m.offset for m in ms.hand])[palm], params, path)
     T_obj = _object_track(data, ms, g, manifest, path)
     tracked = np.all(np.isfinite(T_obj.reshape(len(T_obj), -1)), axis=1)
+    if not tracked.any():
+        raise CaptureError(f"the object's markers {', '.join(ms.object_markers)} are never all seen in one frame",
+                           path=path)
     Ti = np.full_like(T_obj, np.nan)
     Ti[tracked] = invert_rigid(T_obj[tracked])
     notes = [f"marker set {ms.name}"]

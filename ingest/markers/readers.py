@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -263,22 +267,45 @@ def write_c3d(path, data: MarkerData, units: str = "mm") -> Path:
 
     Used to convert a Qualisys TSV to C3D (``write_c3d(out, read_qualisys_tsv(tsv))``). C3D stores 32-bit
     floats: positions come back to within ~1e-7 of their magnitude.
+
+    The file is written by ``ezc3d`` in a child process: once ``faiss`` (also SWIG-wrapped) is loaded, ezc3d's
+    writer cannot convert its parameters' dimensions any more ("Wrong number or type of arguments for
+    overloaded function 'Parameter_set'"), and grasplib loads faiss for every index or query.
     """
     if units not in LENGTH_UNITS:
         raise CaptureError(f"unknown length unit {units!r} (one of {', '.join(LENGTH_UNITS)})", path=str(path))
-    ezc3d = _ezc3d()
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [float(data.rate)]
-    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(data.names)
-    c["parameters"]["POINT"]["UNITS"]["value"] = [units]
-    F, M = data.positions.shape[:2]
-    pts = np.ones((4, M, F))
-    pts[:3] = np.moveaxis(data.positions / LENGTH_UNITS[units], -1, 0).transpose(0, 2, 1)
-    c["data"]["points"] = pts
+    _ezc3d()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    c.write(str(path))
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = Path(tmp) / "points.npz"
+        np.savez(npz, positions=data.positions / LENGTH_UNITS[units], rate=float(data.rate),
+                 names=np.array(data.names, dtype=str), units=units)
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+        code = "import sys; from ingest.markers.readers import _write_c3d_file as w; w(sys.argv[1], sys.argv[2])"
+        run = subprocess.run([sys.executable, "-c", code, str(npz), str(path)], env=env, capture_output=True,
+                             text=True)
+        if run.returncode != 0:
+            last = (run.stderr.strip().splitlines() or ["?"])[-1]
+            raise CaptureError(f"cannot write the C3D file: {last}", path=str(path))
     return path
+
+
+def _write_c3d_file(npz: str, out: str) -> None:
+    """Write the C3D (the child process of :func:`write_c3d`)."""
+    ezc3d = _ezc3d()
+    d = np.load(npz)
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(d["rate"])]
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(str(n) for n in d["names"])
+    c["parameters"]["POINT"]["UNITS"]["value"] = [str(d["units"])]
+    P = d["positions"]
+    F, M = P.shape[:2]
+    pts = np.ones((4, M, F))
+    pts[:3] = np.moveaxis(P, -1, 0).transpose(0, 2, 1)
+    c["data"]["points"] = pts
+    c.write(out)
 
 
 def read_markers(path, format: str, resolution: float | None = None) -> MarkerData:
