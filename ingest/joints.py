@@ -6,8 +6,10 @@ docs/ingest.md) and fits the hand by the same solver as marker captures (:class:
 each joint is a point of the hand -- the wrist at the palm frame's origin, CMC / MCP / PIP / DIP / IP at their
 segment's origin (the joint centre), the tip at the distal segment's length along its bone.
 
-Layout ``openpose21``: 0 wrist; 1-4 thumb CMC, MCP, IP, tip; 5-8 index MCP, PIP, DIP, tip; 9-12 middle;
-13-16 ring; 17-20 little. A joint may be ``null`` in a frame (not seen); the subject's scale is the median
+Layouts: ``openpose21`` (ContactPose): 0 wrist; 1-4 thumb CMC, MCP, IP, tip; 5-8 index MCP, PIP, DIP, tip;
+9-12 middle; 13-16 ring; 17-20 little. ``mano16``: MANO's joints without tips: 0 wrist; 1-3 index MCP, PIP,
+DIP; 4-6 middle; 7-9 little; 10-12 ring; 13-15 thumb CMC, MCP, IP (no tip: the DIP and IP flexions then
+rest on the posture prior). A joint may be ``null`` in a frame (not seen); the subject's scale is the median
 ratio of measured to model bone lengths.
 """
 from __future__ import annotations
@@ -32,7 +34,8 @@ from .markers.markerset import HandMarker, marker_hand_definition
 
 log = logging.getLogger(__name__)
 
-__all__ = ["JointCapture", "OPENPOSE21", "joint_markers", "hand_joint_positions", "read_joints_json",
+__all__ = ["JointCapture", "OPENPOSE21", "MANO16", "LAYOUTS", "layout_markers", "joint_markers",
+           "hand_joint_positions", "read_joints_json",
            "write_joints_json", "joint_scale", "joint_capture_grasps"]
 
 FORMAT_NAME = "grasplib-joints"
@@ -41,11 +44,14 @@ _FINGERS = ("thumb", "index", "middle", "ring", "little")
 #: OpenPose hand joint names, in order
 OPENPOSE21 = ("wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip") + tuple(
     f"{f}_{j}" for f in _FINGERS[1:] for j in ("mcp", "pip", "dip", "tip"))
-LAYOUTS = {"openpose21": OPENPOSE21}
-#: bones (joint index pairs) of the layout, for the subject's scale
-_BONES = ((0, 1), (1, 2), (2, 3), (3, 4)) + tuple(
-    b for k in range(4) for b in ((0, 5 + 4 * k), (5 + 4 * k, 6 + 4 * k), (6 + 4 * k, 7 + 4 * k),
-                                  (7 + 4 * k, 8 + 4 * k)))
+#: MANO's 16 joints (no tips), in MANO's order: wrist, index, middle, little, ring, thumb (3 joints each)
+MANO16 = ("wrist",) + tuple(f"{f}_{j}" for f in ("index", "middle", "little", "ring") for j in ("mcp", "pip", "dip")) \
+    + ("thumb_cmc", "thumb_mcp", "thumb_ip")
+LAYOUTS = {"openpose21": OPENPOSE21, "mano16": MANO16}
+#: each joint's parent joint (the bones, for the subject's scale)
+_PARENT = {"thumb_cmc": "wrist", "thumb_mcp": "thumb_cmc", "thumb_ip": "thumb_mcp", "thumb_tip": "thumb_ip"}
+for _f in _FINGERS[1:]:
+    _PARENT.update({f"{_f}_mcp": "wrist", f"{_f}_pip": f"{_f}_mcp", f"{_f}_dip": f"{_f}_pip", f"{_f}_tip": f"{_f}_dip"})
 _TOP = ("format", "version", "layout", "length_units", "joints_frame", "hand", "capture_system", "subject",
         "date", "frames")
 _FRAME = ("time", "joints", "object")
@@ -61,6 +67,7 @@ class JointCapture:
     joints: np.ndarray
     names: tuple
     object: np.ndarray | None = None
+    layout: str = "openpose21"
     hand: str = "default"
     capture_system: str = ""
     subject: str = ""
@@ -91,16 +98,27 @@ def joint_markers(hand) -> tuple:
     return tuple(out)
 
 
-def hand_joint_positions(hand, q, wrist=None) -> np.ndarray:
-    """(..., 21, 3) the layout's joint positions of ``hand`` posed by ``q`` (..., 21) and ``wrist``."""
-    model = HandModel.from_definition(marker_hand_definition(hand, joint_markers(hand)), source=f"{hand.name} joints")
+def layout_markers(hand, names=OPENPOSE21) -> tuple:
+    """The markers (:func:`joint_markers`) of a layout's joint ``names``, in its order."""
+    by_name = {m.name: m for m in joint_markers(hand)}
+    return tuple(by_name[n] for n in names)
+
+
+def hand_joint_positions(hand, q, wrist=None, layout: str = "openpose21") -> np.ndarray:
+    """(..., J, 3) the layout's joint positions of ``hand`` posed by ``q`` (..., 21) and ``wrist``."""
+    model = HandModel.from_definition(marker_hand_definition(hand, layout_markers(hand, LAYOUTS[layout])),
+                                      source=f"{hand.name} joints")
     return model.sites(q, wrist)[0][..., hand.n_sites:, :]
 
 
-def joint_scale(joints, hand) -> float:
-    """The subject's hand scale: median over frames and bones of measured / model bone length (1e-3 steps)."""
-    model = hand_joint_positions(hand, np.zeros(hand.n_dof))
-    a, b = np.array(_BONES).T
+def joint_scale(joints, hand, names=OPENPOSE21) -> float:
+    """The subject's hand scale: median over frames and bones of measured / model bone length (1e-3 steps).
+
+    joints : (F, J, 3) in the layout of joint ``names``
+    """
+    names = list(names)
+    model = hand_joint_positions(hand, np.zeros(hand.n_dof))[[OPENPOSE21.index(n) for n in names]]
+    a, b = np.array([(names.index(n), names.index(_PARENT[n])) for n in names if _PARENT.get(n) in names]).T
     L0 = np.linalg.norm(model[a] - model[b], axis=-1)
     L = np.linalg.norm(joints[:, a] - joints[:, b], axis=-1)
     ratio = L / L0
@@ -179,19 +197,22 @@ def read_joints_json(path) -> JointCapture:
     never = [names[k] for k in range(len(names)) if np.isnan(J[:, k, 0]).all()]
     if len(never) == len(names):
         raise E("no joint is given in any frame", path=path)
-    return JointCapture(path=path, times=times, joints=J, names=names, object=obj,
+    return JointCapture(path=path, times=times, joints=J, names=names, object=obj, layout=layout,
                         hand=str(doc.get("hand", "default")), capture_system=str(doc.get("capture_system", "")),
                         subject=str(doc.get("subject", "")), date=str(doc.get("date", "")))
 
 
 def write_joints_json(path, joints, *, times=None, object=None, length_units: str = "m", hand: str = "default",
-                      capture_system: str = "", subject: str = "", date: str = "") -> Path:
-    """Write joint positions (F, 21, 3) metres, object frame (NaN = null) as ``grasplib-joints`` JSON."""
+                      capture_system: str = "", subject: str = "", date: str = "", layout: str = "openpose21"
+                      ) -> Path:
+    """Write joint positions (F, J, 3) metres, object frame (NaN = null), in ``layout``, as ``grasplib-joints``
+    JSON."""
     J = np.asarray(joints, np.float64)
     if J.ndim == 2:
         J = J[None]
-    if J.shape[1:] != (len(OPENPOSE21), 3):
-        raise CaptureError(f"joints must be (F, {len(OPENPOSE21)}, 3), got {J.shape}", path=str(path))
+    n = len(LAYOUTS[layout])
+    if J.shape[1:] != (n, 3):
+        raise CaptureError(f"joints must be (F, {n}, 3) for layout {layout}, got {J.shape}", path=str(path))
     u = LENGTH_UNITS[length_units]
     t = np.arange(len(J)) / 30.0 if times is None else np.asarray(times, np.float64)
     O = None if object is None else np.broadcast_to(np.asarray(object, np.float64), (len(J), 4, 4))
@@ -203,7 +224,7 @@ def write_joints_json(path, joints, *, times=None, object=None, length_units: st
             fr["object"] = {"position": [float(v) for v in O[i, :3, 3] / u],
                             "quaternion": [float(v) for v in matrix_to_quat(O[i, :3, :3])]}
         frames.append(fr)
-    doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "layout": "openpose21", "length_units": length_units,
+    doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "layout": layout, "length_units": length_units,
            "joints_frame": "object", "hand": hand, "capture_system": capture_system, "subject": subject,
            "date": date, "frames": frames}
     path = Path(path)
@@ -227,12 +248,12 @@ def joint_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, wh
         frame = g.frame % n
     else:
         frame = n - 1
-    s = joint_scale(cap.joints, hand)
+    s = joint_scale(cap.joints, hand, cap.names)
     if not params.marker_scale_min < s < params.marker_scale_max:
         raise CaptureError(f"the joints describe a hand {s:.3g} times the model's size ({params.marker_scale_min:g}"
                            f"...{params.marker_scale_max:g} accepted): check length_units", path=path)
     rate = 1.0 / float(np.median(np.diff(cap.times))) if n > 1 else 30.0
-    fitter = PointFitter(hand, joint_markers(hand), params, scale=s, rate=rate)
+    fitter = PointFitter(hand, layout_markers(hand, cap.names), params, scale=s, rate=rate)
     seen = np.isfinite(cap.joints[..., 0])
     window = int(round(params.marker_window * rate))
     errors = []
@@ -241,7 +262,7 @@ def joint_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, wh
         built = grasp_from_fit(fitter, fit, cap.joints[frame], seen[frame], np.eye(4), scaled_hand(hand, s),
                                surface, object_id, g, params, select_region, mesh,
                                capture_system=cap.capture_system or "joints", date=cap.date,
-                               notes=[f"joint positions ({len(cap.names)}, openpose21)"])
+                               notes=[f"joint positions ({cap.layout}, {len(cap.names)} joints)"])
     except GrasplibError as e:
         errors.append(e)
         raise first_error(errors, "frames", path) from None

@@ -105,3 +105,24 @@ def test_bad_joint_files_are_refused(tmp_path):
     (tmp_path / "nan.json").write_text(json.dumps(bad))
     with pytest.raises(CaptureError, match="joints\\[3\\] \\(thumb_ip\\)"):
         read_joints_json(tmp_path / "nan.json")
+
+
+def test_mano16_layout_round_trip(tmp_path, rng):
+    """MANO's 16 joints (no tips, MANO's finger order) read and fit within 2 mm."""
+    from ingest.joints import MANO16
+
+    lo, hi = HAND.limits.T
+    q = lo + (hi - lo) * rng.uniform(0.1, 0.6, HAND.n_dof)
+    J = hand_joint_positions(HAND, q, layout="mano16")
+    assert J.shape == (16, 3)
+    full = hand_joint_positions(HAND, q)
+    assert np.allclose(J[MANO16.index("little_pip")], full[OPENPOSE21.index("little_pip")])
+    cap = read_joints_json(write_joints_json(tmp_path / "m.json", J, layout="mano16"))
+    assert cap.names == MANO16 and joint_scale(cap.joints, HAND, cap.names) == 1.0
+    from ingest.joints import layout_markers
+
+    R, t, q1, *_ = PointFitter(HAND, layout_markers(HAND, MANO16), DEFAULT).start_frame(cap.joints[0],
+                                                                                        np.ones(16, bool))
+    W = np.eye(4)
+    W[:3, :3], W[:3, 3] = R, t
+    assert np.abs(hand_joint_positions(HAND, q1, W, layout="mano16") - J).max() < 0.002
