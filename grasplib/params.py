@@ -103,7 +103,7 @@ class Params:
     marker_calibration_finger_sigma: float = 0.005  #: m, prior spread of each finger marker's offset correction
     marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)
     marker_scale_max: float = 1.4  #: largest subject hand scale accepted
-    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged and labelled
+    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged (all are labelled)
     grasp_still_speed: float = 0.05  #: m/s, hand speed (relative to the object) below which the hand is still
     grasp_contact_band: float = 0.03  #: m, a (nail) fingertip marker this near the surface, or inside, is near
     grasp_min_fingers: int = 3  #: fingertip markers near the surface for a grasp frame
