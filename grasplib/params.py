@@ -104,6 +104,7 @@ class Params:
     similarity_group_threshold: float = 0.25  #: average-linkage cut of the confusion distance (within 25 %)
 
     # --- marker and joint-position captures (ingest/markers, ingest/joints; docs/ingest.md) ---
+    marker_resolution: float = 1e-6  #: m, marker positions are rounded to this on reading (TSV and C3D agree)
     marker_fit_sigma: float = 0.005  #: m, typical marker misfit (skin motion, offsets): the unit of every prior
     marker_smooth_speed: float = 0.5  #: m/s, wrist movement the smoothness term allows (per frame: / rate)
     marker_smooth_angular_speed: float = 10.0  #: rad/s, wrist and joint rotation the smoothness term allows per frame
@@ -115,13 +116,15 @@ class Params:
     marker_calibration_iterations: int = 40  #: solver evaluations of the calibration at most
     marker_calibration_offset_sigma: float = 0.02  #: m, prior spread of the palm markers' placement correction
     marker_calibration_rotation_sigma: float = 0.35  #: rad, prior spread of the palm markers' rotation correction
+    marker_calibration_finger_sigma: float = 0.005  #: m, prior spread of each finger marker's offset correction
     marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)
     marker_scale_max: float = 1.4  #: largest subject hand scale accepted
-    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged and labelled
+    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged (all are labelled)
     grasp_still_speed: float = 0.05  #: m/s, hand speed (relative to the object) below which the hand is still
     grasp_contact_band: float = 0.03  #: m, a (nail) fingertip marker this near the surface, or inside, is near
     grasp_min_fingers: int = 3  #: fingertip markers near the surface for a grasp frame
     grasp_min_duration: float = 0.2  #: s, shortest still-and-near episode that is a grasp
+    grasp_max_gap: float = 0.1  #: s, longer breaks end a grasp episode (shorter ones: a marker lost for a moment)
     soft_max_depth: float = 0.04  #: m, deepest sinking of a site into a soft object's mesh that is clamped
 
     # --- queries ---

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -98,6 +100,14 @@ markerset = "markers.toml"
     return m
 
 
+def _relabel_units(src, dst, label):
+    """Copy a C3D with its POINT:UNITS set to ``label`` (in a child process: ezc3d cannot write once faiss,
+    also SWIG-wrapped, is loaded -- see ingest.markers.readers.write_c3d)."""
+    code = ("import sys, ezc3d; c = ezc3d.c3d(sys.argv[1]); c['parameters']['POINT']['UNITS']['value'] = "
+            "[sys.argv[3]]; c.write(sys.argv[2])")
+    subprocess.run([sys.executable, "-c", code, str(src), str(dst), label], check=True)
+
+
 # ----------------------------------------------------------------------------------------------- readers
 def test_tsv_reader_units_missing_and_header(tmp_path):
     tsv, *_ = synthetic_capture(tmp_path)
@@ -132,11 +142,7 @@ def test_c3d_round_trip_and_units(tmp_path):
         assert c.names == d.names and c.rate == d.rate
         assert np.array_equal(np.isnan(c.positions), np.isnan(d.positions))
         assert np.nanmax(np.abs(c.positions - d.positions)) < 1e-6  # float32 storage
-    import ezc3d
-
-    raw = ezc3d.c3d(str(tmp_path / "x_mm.c3d"))
-    raw["parameters"]["POINT"]["UNITS"]["value"] = ["in"]
-    raw.write(str(tmp_path / "inches.c3d"))
+    _relabel_units(tmp_path / "x_mm.c3d", tmp_path / "inches.c3d", "in")
     with pytest.raises(CaptureError, match="inches.c3d: POINT:UNITS is 'in'"):
         read_c3d(tmp_path / "inches.c3d")
 
@@ -236,8 +242,14 @@ def test_synthetic_capture_ingests_its_grasp(tmp_path):
         res = {lab.split()[2]: float(lab.split()[3]) for lab in g.provenance.labels
                if lab.startswith("marker residual")}
         assert len(res) >= 12 and max(res.values()) < 3.0  # mm; 0.3 mm noise
-        # the fitted hand is the true one (scaled scene): wrist within 3 mm
-        assert np.linalg.norm(g.wrist_pose[:3, 3] - wrist_true[:3, 3]) < 0.003
+        # the fitted hand is the true one: its contact sites within 5 mm (the wrist joint centre, which no marker
+        # shows, within 1 cm)
+        from grasplib.hand import HandModel
+
+        fitted = HandModel.from_definition(hand.definition).sites(g.joint_angles, g.wrist_pose)[0]
+        true = scaled_hand(HAND, SCALE).sites(q_true, wrist_true)[0]
+        assert np.linalg.norm(fitted - true, axis=1).max() < 0.005
+        assert np.linalg.norm(g.wrist_pose[:3, 3] - wrist_true[:3, 3]) < 0.01
 
 
 @pytest.mark.slow
@@ -270,3 +282,27 @@ def test_c3d_with_wrong_units_is_refused(tmp_path, capsys):
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert rc != 0 and len(err) == 1 and "mm_as_m.c3d" in err[0] and "length units" in err[0], err
     assert not lib.exists()
+    # a C3D in inches: refused by name of its POINT:UNITS, through the quick add
+    _relabel_units(write_c3d(tmp_path / "x.c3d", d), tmp_path / "inches.c3d", "in")
+    rc = main(["ingest", "--capture", str(tmp_path / "inches.c3d"), "--markerset", str(tmp_path / "markers.toml"),
+               "--mesh", str(mesh), "--units", "m", "--library", str(lib), "--no-progress"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc != 0 and len(err) == 1 and "inches.c3d: POINT:UNITS is 'in'" in err[0], err
+    assert not lib.exists()
+
+
+def test_grasp_detection_needs_still_near_and_long_enough():
+    from ingest.markers import detect_grasps
+
+    rate = 100.0
+    sd = np.full((300, 5), 0.1)
+    sd[20:80, :3] = 0.01  # near for 0.6 s ...
+    sd[50:53] = np.nan  # ... a fingertip lost for 30 ms: still one grasp
+    sd[60, :3] = 0.0  # the firmest frame
+    sd[150:160, :3] = 0.0  # 0.1 s: too short
+    sd[200:280, :3] = 0.0  # near but moving
+    speed = np.zeros(300)
+    speed[200:280] = 0.3
+    eps = detect_grasps(sd, speed, rate, DEFAULT)
+    assert [(e.start, e.stop, e.frame) for e in eps] == [(20, 80, 60)]
+    assert detect_grasps(sd, np.full(300, 0.3), rate, DEFAULT) == []

@@ -49,7 +49,7 @@ def _object_track(data, ms, g, manifest, path):
 def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, where, select_region) -> list:
     """Grasp records (a list of :class:`~ingest.markers.grasps.BuiltGrasp`) of one marker-capture entry."""
     path = str(g.capture)
-    data = read_markers(g.capture, g.format)
+    data = read_markers(g.capture, g.format, params.marker_resolution)
     ms = read_markerset(g.markerset, hand)
     ms.check_against(data.names, path)
     seen_all = data.seen()
@@ -64,6 +64,9 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
     _check_size(Y[:, palm], np.array([m.offset for m in ms.hand])[palm], params, path)
     T_obj = _object_track(data, ms, g, manifest, path)
     tracked = np.all(np.isfinite(T_obj.reshape(len(T_obj), -1)), axis=1)
+    if not tracked.any():
+        raise CaptureError(f"the object's markers {', '.join(ms.object_markers)} are never all seen in one frame",
+                           path=path)
     Ti = np.full_like(T_obj, np.nan)
     Ti[tracked] = invert_rigid(T_obj[tracked])
     notes = [f"marker set {ms.name}"]
@@ -108,7 +111,7 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
             fit = fit_grasp_frame(fitter, Y, seen, f, window)
             out.append(grasp_from_fit(fitter, fit, Y[f], seen[f], T_obj[f], hand_s, surface, object_id, g, params,
                                       select_region, mesh, capture_system=data.capture_system, date=data.date,
-                                      notes=notes + ep, where=""))
+                                      notes=notes, lead=ep))
         except GrasplibError as e:
             if len(frames) == 1:
                 raise
@@ -151,7 +154,8 @@ def _no_grasp_message(tips, Ti, surface, speed, tracked, params) -> str:
     k = params.grasp_min_fingers
     closest = np.sort(np.nan_to_num(sd, nan=np.inf), axis=1)[:, :k].mean(axis=1)
     f = int(np.argmin(closest))
+    v = float(np.nan_to_num(speed[f], nan=np.inf))
     return (f"no grasp frame found: no frame has the hand still (< {params.grasp_still_speed:g} m/s) with "
             f"{k} fingertip markers within {params.grasp_contact_band * 1000:g} mm of the object; the "
-            f"fingertips come nearest at frame {f} ({closest[f] * 1000:.0f} mm, hand at {np.nan_to_num(speed[f], nan=np.inf):.2f} m/s): "
+            f"fingertips come nearest at frame {f} ({closest[f] * 1000:.0f} mm, hand at {v:.2f} m/s): "
             "check the object's pose and units, or give the grasp's frame")

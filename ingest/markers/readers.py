@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -66,13 +70,16 @@ def _fail(path, msg):
     raise CaptureError(msg, path=str(path))
 
 
-def read_qualisys_tsv(path) -> MarkerData:
+def read_qualisys_tsv(path, resolution: float | None = None) -> MarkerData:
     """Read a Qualisys Track Manager 3-D TSV export.
 
     The file is a header block of ``KEY<TAB>value...`` lines (``NO_OF_FRAMES``, ``NO_OF_MARKERS``,
     ``FREQUENCY``, ``MARKER_NAMES``, optionally ``TIME_STAMP``, ``TRAJECTORY_TYPES`` and others), an
     optional column-name row (``Frame Time name X name Y ...``), then one row a frame: optionally the frame
     number and time, then X Y Z per marker in millimetres. An empty cell is a marker not seen.
+
+    ``resolution`` (m): positions are rounded to multiples of it (:func:`quantise`), e.g.
+    ``Params.marker_resolution``; None keeps them as read.
 
     Raises
     ------
@@ -160,7 +167,8 @@ def read_qualisys_tsv(path) -> MarkerData:
     date = ""
     if "TIME_STAMP" in header and header["TIME_STAMP"]:
         date = header["TIME_STAMP"][0].split(",")[0].strip()
-    return MarkerData(path=path, names=names, times=times, positions=xyz * LENGTH_UNITS["mm"], rate=rate,
+    return MarkerData(path=path, names=names, times=times, positions=quantise(xyz * LENGTH_UNITS["mm"], resolution),
+                      rate=rate,
                       capture_system="qualisys", date=date,
                       meta={"trajectory_types": tuple(header.get("TRAJECTORY_TYPES", ()))})
 
@@ -184,6 +192,19 @@ def write_qualisys_tsv(path, data: MarkerData) -> Path:
     return path
 
 
+def quantise(x: np.ndarray, resolution: float | None) -> np.ndarray:
+    """``x`` rounded to multiples of ``resolution`` (NaN stays NaN).
+
+    Why: a Qualisys export has 1 µm resolution and a C3D holds 32-bit floats (about 0.03 µm error at half a
+    metre). Rounding both to 1 µm -- far below any optical system's accuracy -- makes a recording and its C3D
+    conversion the same numbers, so that they ingest to the same records (the fit of weakly constrained DOFs
+    would otherwise amplify float32 noise to ~1e-6 rad).
+    """
+    if resolution is None:
+        return x
+    return np.round(x / resolution) * resolution
+
+
 def _is_number(s: str) -> bool:
     try:
         float(s)
@@ -200,11 +221,12 @@ def _ezc3d():
     return ezc3d
 
 
-def read_c3d(path) -> MarkerData:
+def read_c3d(path, resolution: float | None = None) -> MarkerData:
     """Read the labelled 3-D points of a C3D file (via ``ezc3d``).
 
     Units come from ``POINT:UNITS`` (m, cm or mm; anything else is refused). Points ezc3d marks invalid
-    (negative residual) are NaN. Labels are stripped of surrounding blanks.
+    (negative residual) are NaN. Labels are stripped of surrounding blanks. ``resolution``: as
+    :func:`read_qualisys_tsv`.
     """
     path = str(path)
     if not Path(path).is_file():
@@ -235,7 +257,8 @@ def read_c3d(path) -> MarkerData:
     xyz = np.moveaxis(pts[:3], 0, -1).transpose(1, 0, 2) * LENGTH_UNITS[units]  # (F, M, 3)
     first = int(c["header"]["points"]["first_frame"])
     times = (first + np.arange(xyz.shape[0])) / rate
-    return MarkerData(path=path, names=names, times=times, positions=np.ascontiguousarray(xyz), rate=rate,
+    return MarkerData(path=path, names=names, times=times, positions=quantise(np.ascontiguousarray(xyz), resolution),
+                      rate=rate,
                       capture_system="c3d", meta={"units": units})
 
 
@@ -244,28 +267,51 @@ def write_c3d(path, data: MarkerData, units: str = "mm") -> Path:
 
     Used to convert a Qualisys TSV to C3D (``write_c3d(out, read_qualisys_tsv(tsv))``). C3D stores 32-bit
     floats: positions come back to within ~1e-7 of their magnitude.
+
+    The file is written by ``ezc3d`` in a child process: once ``faiss`` (also SWIG-wrapped) is loaded, ezc3d's
+    writer cannot convert its parameters' dimensions any more ("Wrong number or type of arguments for
+    overloaded function 'Parameter_set'"), and grasplib loads faiss for every index or query.
     """
     if units not in LENGTH_UNITS:
         raise CaptureError(f"unknown length unit {units!r} (one of {', '.join(LENGTH_UNITS)})", path=str(path))
-    ezc3d = _ezc3d()
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [float(data.rate)]
-    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(data.names)
-    c["parameters"]["POINT"]["UNITS"]["value"] = [units]
-    F, M = data.positions.shape[:2]
-    pts = np.ones((4, M, F))
-    pts[:3] = np.moveaxis(data.positions / LENGTH_UNITS[units], -1, 0).transpose(0, 2, 1)
-    c["data"]["points"] = pts
+    _ezc3d()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    c.write(str(path))
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = Path(tmp) / "points.npz"
+        np.savez(npz, positions=data.positions / LENGTH_UNITS[units], rate=float(data.rate),
+                 names=np.array(data.names, dtype=str), units=units)
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+        code = "import sys; from ingest.markers.readers import _write_c3d_file as w; w(sys.argv[1], sys.argv[2])"
+        run = subprocess.run([sys.executable, "-c", code, str(npz), str(path)], env=env, capture_output=True,
+                             text=True)
+        if run.returncode != 0:
+            last = (run.stderr.strip().splitlines() or ["?"])[-1]
+            raise CaptureError(f"cannot write the C3D file: {last}", path=str(path))
     return path
 
 
-def read_markers(path, format: str) -> MarkerData:
-    """Read a marker file in ``format`` ("qualisys" or "c3d")."""
+def _write_c3d_file(npz: str, out: str) -> None:
+    """Write the C3D (the child process of :func:`write_c3d`)."""
+    ezc3d = _ezc3d()
+    d = np.load(npz)
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(d["rate"])]
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(str(n) for n in d["names"])
+    c["parameters"]["POINT"]["UNITS"]["value"] = [str(d["units"])]
+    P = d["positions"]
+    F, M = P.shape[:2]
+    pts = np.ones((4, M, F))
+    pts[:3] = np.moveaxis(P, -1, 0).transpose(0, 2, 1)
+    c["data"]["points"] = pts
+    c.write(out)
+
+
+def read_markers(path, format: str, resolution: float | None = None) -> MarkerData:
+    """Read a marker file in ``format`` ("qualisys" or "c3d"), positions rounded to ``resolution`` (m)."""
     if format == "qualisys":
-        return read_qualisys_tsv(path)
+        return read_qualisys_tsv(path, resolution)
     if format == "c3d":
-        return read_c3d(path)
+        return read_c3d(path, resolution)
     raise CaptureError(f"unknown marker format {format!r} (qualisys or c3d)", path=str(path))
