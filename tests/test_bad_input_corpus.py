@@ -512,3 +512,25 @@ def test_input_limits_are_settable(tmp_path):
     with use_limits(DEFAULT.replace(input_max_text=10)):
         with pytest.raises(InputError, match="characters"):
             load_json(p)
+
+
+@pytest.mark.parametrize("which", ["segments", "index"])
+def test_query_refuses_a_damaged_library(corpus, tmp_path, capsys, which):
+    """A flipped bit in a segment or the index: `query` and `info` refuse in one line naming the file."""
+    from grasplib.library.manifest import read_manifest
+
+    lib = tmp_path / "lib"
+    shutil.copytree(corpus / "lib", lib)
+    m = read_manifest(lib)
+    rel = next(f for f in m.files() if f.startswith(which))
+    p = lib / rel
+    data = bytearray(p.read_bytes())
+    data[len(data) // 3] ^= 0x04
+    p.write_bytes(bytes(data))
+    w = Work(corpus / "data", lib)
+    for argv in (w.query(), ["info", "--library", str(lib)]):
+        capsys.readouterr()
+        assert main([str(a) for a in argv]) == DATA
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "checksum mismatch" in err[0] and p.name in err[0], err
+    assert not (corpus / "data" / "out").exists()
