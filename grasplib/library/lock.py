@@ -7,11 +7,21 @@ when its holder dies, so a crashed writer never leaves the library locked.
 """
 from __future__ import annotations
 
+import inspect
 import os
 
 import filelock
 
 from ..errors import LibraryLockedError
+
+
+# thread_local=False: one writer may be used from several threads. preserve_lock_file (filelock >= 4): the
+# file is part of the library layout. fallback_to_soft=False (filelock >= 4): a library on a file system
+# without locks must fail loudly rather than be guarded by marker files. Older filelock versions lack the
+# last two and already behave so on POSIX.
+_WANTED = {"thread_local": False, "preserve_lock_file": True, "fallback_to_soft": False}
+_PARAMS = inspect.signature(filelock.FileLock.__init__).parameters
+_OPTIONS = {k: v for k, v in _WANTED.items() if k in _PARAMS}
 
 
 class WriterLock:
@@ -26,10 +36,7 @@ class WriterLock:
     def __init__(self, path, library=None):
         self.path = str(path)
         self.library = str(library or path)
-        # preserve_lock_file: the file is part of the library layout; no soft fallback: a library on a
-        # file system without locks must fail loudly rather than be guarded by marker files
-        self._lock = filelock.FileLock(self.path, thread_local=False, preserve_lock_file=True,
-                                       fallback_to_soft=False)
+        self._lock = filelock.FileLock(self.path, **_OPTIONS)
         self._held = False
 
     @property
