@@ -154,7 +154,8 @@ capture = "{DATA / 'grasp.json'}"
 object = "ghost"
 capture = "{DATA / 'grasp.json'}"
 """)
-    code, out, err = _run(capsys, "ingest", m, "--library", tmp_path / "lib", "--keep-going", "--no-progress")
+    code, out, err = _run(capsys, "ingest", m, "--library", tmp_path / "lib", "--keep-going", "--no-progress",
+                          "--allow-outside-paths")
     refused = [ln for ln in err.splitlines() if "refused" in ln]
     assert code == 1 and len(refused) == 2, err
     assert "ghost.obj" in refused[0] and "set.toml" in refused[0]

@@ -118,6 +118,8 @@ def run_validate(args) -> int:
     from grasplib.library import validate_library
 
     root = Path(args.library)
+    if root.exists() and not root.is_dir():
+        raise LibraryError("not a library directory (it is a file)", path=str(root))
     if not (root / "manifest.json").is_file():  # not a library at all: one clear error, exit code 5
         raise LibraryError("not a grasplib library (no manifest.json)" + (
             "; an interrupted `grasplib init` left it: run `grasplib repair`" if root.is_dir() else ""),

@@ -104,5 +104,5 @@ def verify_file(path, entry: dict, use_cache: bool = True) -> None:
                                 f"since it was written (run `grasplib validate`)", path=str(path))
     got, _ = cached_digest(path) if use_cache else file_digest(path)
     if got != want:
-        raise ChecksumError(f"checksum mismatch (sha256 {got[:12]}..., manifest {want[:12]}...): the file "
-                            f"changed since it was written (run `grasplib validate`)", path=str(path))
+        raise ChecksumError(f"checksum mismatch (sha256 {got[:12]}..., manifest {want[:12]}...): the file is "
+                            f"damaged (changed since it was written); run `grasplib validate`", path=str(path))
