@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grasplib.inputs import check_depth, read_text
 from grasplib.errors import CaptureError
+from grasplib.inputs import check_depth, read_text
 
 log = logging.getLogger(__name__)
 

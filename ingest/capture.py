@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from grasplib.inputs import load_json, read_text
 from grasplib.errors import CaptureError
 from grasplib.geometry import matrix_to_quat, quat_to_matrix
+from grasplib.inputs import load_json, read_text
 
 from .checks import ANGLE_UNITS, LENGTH_UNITS, angle_scale, check_keys, length_scale, parse_pose, rigid, suggest
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grasplib.inputs import clean_text, load_toml
 from grasplib.errors import ManifestError
+from grasplib.inputs import clean_text, load_toml
 from grasplib.records import WHOLE
 
 from .checks import LENGTH_UNITS, ANGLE_UNITS, check_keys, parse_pose, suggest

@@ -45,9 +45,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grasplib.inputs import load_toml
 from grasplib.errors import CaptureError
 from grasplib.geometry import matrix_to_quat
+from grasplib.inputs import load_toml
 
 from .bvh import Bvh
 from .capture import Capture

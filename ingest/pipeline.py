@@ -23,9 +23,9 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from grasplib.inputs import use_limits
 from grasplib.errors import CaptureError, GrasplibError, LibraryError, ManifestError
 from grasplib.geometry import invert_rigid
+from grasplib.inputs import use_limits
 from grasplib.params import DEFAULT, Params
 from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance
 

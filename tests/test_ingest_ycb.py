@@ -63,7 +63,8 @@ region = {{ name = "grip", near_contacts = {{ radius = 0.03 }} }}
 labels = ["power"]
 """)
     lib = tmp_path / "lib"
-    assert main(["ingest", str(tmp_path / "m.toml"), "--library", str(lib), "--no-progress"]) == 0
+    assert main(["ingest", str(tmp_path / "m.toml"), "--library", str(lib), "--no-progress",
+                 "--allow-outside-paths"]) == 0  # the scans live in ../shared
     with Library.open(lib).snapshot() as snap:
         (g,) = snap.grasps.values()
         (o,) = snap.objects.values()
@@ -84,6 +85,7 @@ labels = ["power"]
     assert validate_library(lib) == []
     # idempotent: a second run adds nothing and leaves the library as it was
     before = sorted((p.name, p.stat().st_size) for p in lib.rglob("*") if p.is_file())
-    assert main(["ingest", str(tmp_path / "m.toml"), "--library", str(lib), "--no-progress"]) == 0
+    assert main(["ingest", str(tmp_path / "m.toml"), "--library", str(lib), "--no-progress",
+                 "--allow-outside-paths"]) == 0  # the scans live in ../shared
     assert "present" in capsys.readouterr().out
     assert sorted((p.name, p.stat().st_size) for p in lib.rglob("*") if p.is_file()) == before

@@ -161,9 +161,9 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
                 if fmt != INDEX_FORMAT:
                     add(p, None, f"index {p_idx_name!r}: not a grasplib index file (format {fmt!r})")
                 elif deep:
-                    names = []
-                    f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-                    for n in names:
+                    datasets: list = []
+                    f.visititems(lambda n, o, acc=datasets: acc.append(n) if isinstance(o, h5py.Dataset) else None)
+                    for n in datasets:
                         f[n][()]
         except (OSError, ValueError, RuntimeError) as err:
             add(p, None, f"index {p_idx_name!r}: not a readable HDF5 file: {err}")
