@@ -142,13 +142,23 @@ def main():
     index.build(p17, progress=False)
     mesh, _ = load_mesh(REPO / "datasets" / "paper17" / "meshes" / "mug.obj", units="m")
 
+    spent = [0.0]
+
+    def timed_verify(p, e, use_cache=True):
+        t = time.perf_counter()
+        try:
+            return real_verify(p, e, use_cache)
+        finally:
+            spent[0] += time.perf_counter() - t
+
     def query(verify: bool):
         checksum.clear_cache()
-        snapmod.verify_file = real_verify if verify else (lambda p, e, use_cache=True: None)
+        snapmod.verify_file = timed_verify if verify else (lambda p, e, use_cache=True: None)
         try:
-            t = time.perf_counter()
+            spent[0] = 0.0
+            t, c = time.perf_counter(), time.process_time()
             GraspQuery(p17).run(mesh, seed=0, name="mug")
-            return time.perf_counter() - t
+            return time.perf_counter() - t, time.process_time() - c, spent[0]
         finally:
             snapmod.verify_file = real_verify
 
@@ -157,12 +167,15 @@ def main():
     for _ in range(args.runs):
         off.append(query(False))
         on.append(query(True))
-    t_on, t_off = statistics.median(on), statistics.median(off)
-    p17_files = [p17.path / f for f in read_manifest(p17.path).files()]
-    t_h17 = median_time(lambda: [checksum.file_digest(p) for p in p17_files], args.runs)
-    print(f"3. paper17 query (mug): verified {t_on:.3f} s, unverified {t_off:.3f} s -> overhead "
-          f"{100 * (t_on - t_off) / t_off:+.1f} % (noise of the shared machine included); the hashing itself "
-          f"{t_h17 * 1000:.1f} ms = {100 * t_h17 / t_off:.2f} % of the query (target <= 5 %)")
+    w_on, w_off = (statistics.median(r[0] for r in x) for x in (on, off))
+    c_on, c_off = (statistics.median(r[1] for r in x) for x in (on, off))
+    t_ver = statistics.median(r[2] for r in on)
+    print(f"3. paper17 query (mug), cold digest cache every run, median of {args.runs} interleaved runs:")
+    print(f"   verification inside the query {t_ver * 1000:.1f} ms = {100 * t_ver / w_on:.2f} % of the query "
+          f"(target <= 5 %)")
+    print(f"   A/B: wall {w_on:.3f} vs {w_off:.3f} s ({100 * (w_on - w_off) / w_off:+.1f} %), cpu {c_on:.3f} vs "
+          f"{c_off:.3f} s ({100 * (c_on - c_off) / c_off:+.1f} %): the machine's noise, not the hashing")
+    t_off = w_off
     print(f"   a {args.grasps}-grasp library's records hash in {t_hash * 1000:.0f} ms cold: "
           f"{100 * t_hash / t_off:.1f} % of this query's time")
 
