@@ -469,6 +469,14 @@ def test_bom_is_accepted_in_json_csv_and_toml(corpus, tmp_path):
     m = Path(argv[1])
     m.write_bytes(b"\xef\xbb\xbf" + m.read_bytes())
     assert main(argv) == 0
+    from grasplib.hand import load_hand
+    from ingest import read_capture_json, write_capture_csv
+
+    dofs = load_hand().dof_names
+    cap = read_capture_json(d / "gen" / "scene.json")  # the same grasp as a CSV capture saved with a BOM
+    write_capture_csv(d / "c.csv", cap.joint_vector(dofs, 0), dofs, cap.wrist[0])
+    (d / "c.csv").write_bytes(b"\xef\xbb\xbf" + (d / "c.csv").read_bytes())
+    assert main(w.manifest(grasp={"capture": '"c.csv"'})) == 0
 
 
 def test_relative_hand_path_resolves_from_the_manifest_folder(corpus, tmp_path, monkeypatch):

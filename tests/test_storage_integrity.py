@@ -407,3 +407,13 @@ def test_vectorised_precheck_never_clears_an_invalid_grasp(rng):
             n_invalid += 1
         assert not (ok and not valid)
     assert n_invalid > 150 and clear.sum() >= 25  # the mutations bite, and valid rows are cleared
+
+
+def test_init_through_a_symlink_builds_where_it_points(tmp_path):
+    target = tmp_path / "real"
+    target.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    Library.create(link)
+    assert link.is_symlink() and (target / "manifest.json").is_file()
+    assert validate_library(link) == []

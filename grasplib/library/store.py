@@ -66,6 +66,8 @@ def _clear_leftover(root: Path) -> None:
 
 
 def _pid_alive(pid: int) -> bool:
+    if os.name == "nt":  # os.kill(pid, 0) would terminate the process there: keep the folder
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -120,6 +122,8 @@ class Library:
             ``path`` holds a library (and not ``exist_ok``), or is a non-empty directory that is not one.
         """
         root = Path(path)
+        if root.is_symlink():  # build where the link points (the rename below would replace the link)
+            root = root.resolve()
         if (root / MANIFEST_NAME).exists():
             if exist_ok:
                 return cls.open(root)
