@@ -30,6 +30,7 @@ from importlib import resources
 import numpy as np
 
 from .errors import HandError, RecordError
+from .geometry import segment_distance, skew
 
 log = logging.getLogger(__name__)
 
@@ -72,21 +73,8 @@ def load_hand(name: str = "default") -> "HandModel":
 
 def _rot_parts(axis: np.ndarray):
     """(K, K²) of the cross-product matrix of a unit axis: Rot(axis, θ) = I + sin θ K + (1 − cos θ) K²."""
-    x, y, z = axis
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    K = skew(axis)
     return K, K @ K
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices (..., 3, 3) of (..., 3)."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
 
 
 def _quat_matrix(q) -> np.ndarray:
@@ -132,8 +120,11 @@ class HandModel:
 
         dofs = d["dofs"]
         self.dof_names = tuple(x["name"] for x in dofs)
-        if self.dof_names != DOF_NAMES:
+        # an imported hand (grasplib.hands) names its own DOF: ``"dof_convention": "mjcf"``
+        if self.dof_names != DOF_NAMES and d.get("dof_convention", "grasplib") == "grasplib":
             self._fail(f"DOF names/order differ from the grasplib convention: {self.dof_names}")
+        if len(set(self.dof_names)) != len(self.dof_names):
+            self._fail("DOF names are not unique")
         self.n_dof = len(self.dof_names)
         self._limits = np.array([x["limits"] for x in dofs], np.float64)
         if self._limits.shape != (self.n_dof, 2) or np.any(self._limits[:, 0] > self._limits[:, 1]):
@@ -249,7 +240,7 @@ class HandModel:
             pw = p @ R0[0, g].T + t0[0, g]
             others = [o for o in range(len(r)) if o != c and nb[g, self.capsule_segment[o]]]
             if others:
-                dist = _segment_distance(pw[:, None, :], Aw[others][None], Bw[others][None]) - r[others][None]
+                dist = segment_distance(pw[:, None, :], Aw[others][None], Bw[others][None]) - r[others][None]
                 keep = np.all(dist > -1e-6, axis=1)  # points on a shared boundary stay
                 p, n = p[keep], n[keep]
             seg_out.append(np.full(len(p), g, np.int64))
@@ -352,7 +343,22 @@ class HandModel:
         spec = self._def.get("tendons")
         if not spec:
             self._fail("definition has no 'tendons' entry")
+        if spec.get("kind") == "mujoco":  # posture-dependent moment arms (imported hand): at the zero pose
+            return self.tendons_at(self.zero_pose)
         return load_tendons(spec, self.dof_names)
+
+    def tendons_at(self, q):
+        """The :class:`~grasplib.tendons.TendonModel` at posture ``q`` (n_dof,) rad.
+
+        Table III moment arms are constant, so for such a hand this is :attr:`tendons`; an imported hand's
+        (``tendons.kind = "mujoco"``) are computed by MuJoCo at ``q`` (:mod:`grasplib.hands.mujoco_tendons`).
+        """
+        spec = self._def.get("tendons") or {}
+        if spec.get("kind") != "mujoco":
+            return self.tendons
+        from .hands.mujoco_tendons import tendon_model_at
+
+        return tendon_model_at(self, spec, q)
 
     def __eq__(self, other) -> bool:
         return isinstance(other, HandModel) and self._def == other._def
@@ -489,7 +495,7 @@ class HandModel:
         """Signed distance (m) of points ``x`` (..., P, 3) to the capsule skin of pose(s) ``q``: < 0 inside."""
         a, b, r = self.capsules(q, wrist)
         x = np.asarray(x, np.float64)
-        d = _segment_distance(x[..., :, None, :], a[..., None, :, :], b[..., None, :, :]) - r
+        d = segment_distance(x[..., :, None, :], a[..., None, :, :], b[..., None, :, :]) - r
         return d.min(axis=-1)
 
     def site_jacobian(self, q, wrist=None, sites=None) -> np.ndarray:
@@ -518,17 +524,9 @@ class HandModel:
         # w × (p − o) = −[p]× w − (w × o): one batched matmul instead of an (N, n, 21, 3) cross product
         A = np.swapaxes(axes, 1, 2)  # (N, 3, 21)
         Cwo = np.swapaxes(np.cross(axes, origins), 1, 2)  # (N, 3, 21)
-        J = -(_skew(p) @ A[:, None]) - Cwo[:, None]
+        J = -(skew(p) @ A[:, None]) - Cwo[:, None]
         J *= self._site_dof_mask[idx][None, :, None, :]
         return J.reshape(batch + (len(idx), 3, self.n_dof))
-
-
-def _segment_distance(x, a, b) -> np.ndarray:
-    """Distance from points x to segments [a, b] (broadcasting, last axis 3)."""
-    ab = b - a
-    denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
-    s = np.clip(np.sum((x - a) * ab, axis=-1) / denom, 0.0, 1.0)
-    return np.linalg.norm(x - (a + s[..., None] * ab), axis=-1)
 
 
 def _capsule_surface(a, b, r, spacing):

@@ -8,6 +8,8 @@ trigger head, the sander's top half above z = 2 cm: its handle). Prints where ev
 """
 from __future__ import annotations
 
+from ._params import add_params_argument, params_from_args
+
 #: the paper's four queries (Fig. 16): (query name in queries.toml, whole or partial)
 DEMO_QUERIES = (("mouthwash", False), ("spray_bottle", False), ("sander", True), ("spray_bottle", True))
 
@@ -25,6 +27,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--datasets", metavar="DIR", default=None,
                    help="folder holding paper17/ (default: $GRASPLIB_DATASETS, then ./datasets, then the "
                         "checkout grasplib runs from)")
+    add_params_argument(p)
     p.set_defaults(run=run)
 
 
@@ -34,8 +37,8 @@ DATASETS_ENV = "GRASPLIB_DATASETS"
 
 def dataset_candidates(explicit=None) -> list:
     """Where the demo looks for ``datasets/``, in order: ``--datasets DIR``, ``$GRASPLIB_DATASETS``,
-    ``./datasets`` (the current directory, e.g. a clone installed with ``pip install .``), and next to the
-    package source (an editable install)."""
+    ``./datasets`` (the current directory, e.g. a clone installed with ``pip install .``), next to the
+    package source (an editable install), and the copy of paper17 an installed wheel ships (setup.py)."""
     import os
     from pathlib import Path
 
@@ -47,7 +50,9 @@ def dataset_candidates(explicit=None) -> list:
     if os.environ.get(DATASETS_ENV):
         out.append((f"${DATASETS_ENV}", Path(os.environ[DATASETS_ENV])))
     out.append(("./datasets", Path.cwd() / "datasets"))
-    out.append(("next to the package", Path(grasplib.__file__).resolve().parents[1] / "datasets"))
+    here = Path(grasplib.__file__).resolve().parent
+    out.append(("next to the package", here.parent / "datasets"))
+    out.append(("shipped with the package", here / "data" / "demo"))
     return out
 
 
@@ -68,8 +73,8 @@ def datasets_dir(explicit=None):
         if how == "--datasets":
             break
     raise QueryError("the demo dataset (paper17/manifest.toml) was not found; looked in:\n  " + "\n  ".join(tried)
-                     + f"\nrun from a clone of the repository, or pass --datasets DIR or set {DATASETS_ENV} to "
-                       "its datasets/ folder", path=tried[0].split(": ", 1)[1])
+                     + f"\nreinstall grasplib, run from a clone of the repository, or pass --datasets DIR or "
+                       f"set {DATASETS_ENV} to its datasets/ folder", path=tried[0].split(": ", 1)[1])
 
 
 def run(args) -> int:
@@ -85,7 +90,6 @@ def run(args) -> int:
     from grasplib.indexdata import QueryFeatures
     from grasplib.library import Library
     from grasplib.mesh import load_mesh
-    from grasplib.params import DEFAULT
     from grasplib.query import GraspQuery
     from ingest.pipeline import ingest_manifest
 
@@ -98,7 +102,7 @@ def run(args) -> int:
     lib_dir = out / "library"
     if lib_dir.exists():
         shutil.rmtree(lib_dir)
-    params = DEFAULT
+    params = params_from_args(args)
 
     print(f"1/4 ingest {data / 'manifest.toml'} -> {lib_dir}")
     rep = ingest_manifest(data / "manifest.toml", lib_dir, params, progress=False)
