@@ -22,6 +22,7 @@ import numpy as np
 
 from grasplib.errors import CaptureError, GrasplibError
 from grasplib.geometry import invert_rigid, matrix_to_quat
+from grasplib.inputs import load_json
 
 from .checks import LENGTH_UNITS, check_keys, length_scale, parse_pose
 from .markers.fit import PointFitter
@@ -114,15 +115,7 @@ def read_joints_json(path) -> JointCapture:
     """Read a ``grasplib-joints`` JSON file (docs/ingest.md)."""
     path = str(path)
     E = CaptureError
-    try:
-        with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except FileNotFoundError:
-        raise E("capture file not found", path=path) from None
-    except json.JSONDecodeError as e:
-        raise E(f"line {e.lineno}: not valid JSON: {e.msg}", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise E(f"cannot read capture file: {e}", path=path) from None
+    doc = load_json(path, "capture file")  # bounded: regular file, depth, duplicate keys (grasplib.inputs)
     check_keys(doc, _TOP, "the capture", path, E, required=("format", "layout", "length_units", "frames"))
     if doc["format"] != FORMAT_NAME:
         raise E(f"format is {doc['format']!r}, expected {FORMAT_NAME!r}", path=path)

@@ -13,7 +13,6 @@ the others use the defaults.
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 from ..errors import GrasplibError
 from ..params import DEFAULT, Params
@@ -33,8 +32,13 @@ def read_params(path) -> Params:
 
     from .. import _toml as tomllib
 
+    from ..errors import InputError
+    from ..inputs import loads_toml, read_text
+
     try:
-        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        doc = loads_toml(read_text(path, "parameters file"), path, "parameters file")  # bounded
+    except InputError as e:
+        raise GrasplibError(e.message.replace("not valid TOML", "not a valid TOML file:", 1), path=path) from None
     except OSError as e:
         raise GrasplibError(f"cannot read parameters: {e.strerror or e}", path=path) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:

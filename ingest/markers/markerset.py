@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grasplib import _toml as tomllib
 from grasplib.errors import CaptureError
+from grasplib.inputs import load_toml
 
 from ..checks import as_vector, check_keys, parse_pose, suggest
 
@@ -99,15 +99,7 @@ class MarkerSet:
 def read_markerset(path, hand) -> MarkerSet:
     """Read and check a marker-set TOML against a hand model (segment names)."""
     path = str(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CaptureError("marker-set file not found", path=path) from None
-    except tomllib.TOMLDecodeError as e:
-        raise CaptureError(f"not valid TOML: {e}", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CaptureError(f"cannot read marker-set file: {e}", path=path) from None
+    doc = load_toml(path, "marker-set file")  # bounded (grasplib.inputs)
     return markerset_from_dict(doc, hand, path)
 
 

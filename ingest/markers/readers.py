@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from grasplib.errors import CaptureError
+from grasplib.inputs import check_regular_file, read_text
 
 from ..checks import LENGTH_UNITS
 
@@ -80,13 +81,7 @@ def read_qualisys_tsv(path) -> MarkerData:
     value, a frame count that differs from ``NO_OF_FRAMES``.
     """
     path = str(path)
-    try:
-        with open(path, encoding="utf-8-sig") as fh:
-            lines = fh.read().splitlines()
-    except FileNotFoundError:
-        _fail(path, "marker file not found")
-    except (OSError, UnicodeDecodeError) as e:
-        _fail(path, f"cannot read marker file: {e}")
+    lines = read_text(path, "marker file").splitlines()  # bounded, regular files only, BOM dropped
     header: dict = {}
     first = None
     for i, line in enumerate(lines):
@@ -207,8 +202,9 @@ def read_c3d(path) -> MarkerData:
     (negative residual) are NaN. Labels are stripped of surrounding blanks.
     """
     path = str(path)
-    if not Path(path).is_file():
+    if not Path(path).exists():
         _fail(path, "marker file not found")
+    check_regular_file(path, "marker file")  # no FIFO, device or oversized file reaches ezc3d
     ezc3d = _ezc3d()
     try:
         c = ezc3d.c3d(path)
