@@ -13,6 +13,7 @@ import pytest
 
 from grasplib.errors import RecordError
 from grasplib.library import Library
+from grasplib.errors import EXIT_DATA  # data errors exit 5 (docs/architecture.md)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -161,7 +162,7 @@ def test_edited_parquet_is_refused_library_unchanged(lib17, tmp_path, capsys):
     target = Library.create(tmp_path / "target")
     before = target.snapshot().commit
     rc, out, err = _cli(["ingest", "--parquet", tmp_path / "pq", "--library", tmp_path / "target"], capsys)
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "grasps.parquet" in err
+    assert rc == EXIT_DATA and len(err.strip().splitlines()) == 1 and "grasps.parquet" in err
     assert Library.open(tmp_path / "target").snapshot().commit == before
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from grasplib.hand import HandModel
 from tests.hands_fixtures import SYNTHETIC_HAND, myohand_xml
+from grasplib.errors import EXIT_DATA  # data errors exit 5 (docs/architecture.md)
 
 mujoco = pytest.importorskip("mujoco", reason="mujoco is not installed (pip install 'grasplib[hands]')")
 
@@ -167,7 +168,7 @@ def test_mjcf_without_joints_one_line_library_unchanged(tmp_path, capsys):
     bad.write_text('<mujoco><worldbody><body name="b"><geom type="sphere" size="0.01"/></body>'
                    '</worldbody></mujoco>')
     rc, out, err = _cli(["hand", "import", str(bad), "--library", str(tmp_path / "lib")], capsys)
-    assert rc == 2
+    assert rc == EXIT_DATA
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "rigid.xml" in lines[0] and "no hinge joint" in lines[0]
     snap = Library.open(tmp_path / "lib").snapshot()
@@ -180,10 +181,10 @@ def test_unsupported_joints_and_files_are_one_line_errors(tmp_path, capsys):
                      '<body name="f"><joint name="s" type="slide"/><joint name="h" axis="1 0 0"/>'
                      '<geom type="sphere" size="0.01"/></body></body></worldbody></mujoco>')
     rc, _, err = _cli(["hand", "import", str(slide), "--out", str(tmp_path / "h.json")], capsys)
-    assert rc == 2 and "slide joint" in err and len(err.strip().splitlines()) == 1
+    assert rc == EXIT_DATA and "slide joint" in err and len(err.strip().splitlines()) == 1
     rc, _, err = _cli(["hand", "import", str(tmp_path / "missing.xml"), "--out", str(tmp_path / "h.json")],
                       capsys)
-    assert rc == 2 and "no such MJCF file" in err
+    assert rc == EXIT_DATA and "no such MJCF file" in err
     assert not (tmp_path / "h.json").exists()
 
 

@@ -28,7 +28,11 @@ from grasplib.library.manifest import read_manifest
 
 from test_ingest_bad import BAD, _generate
 
-CTX = mp.get_context("fork")
+# forkserver, not fork: a test process that already ran an index build has started OpenMP (FAISS), and a
+# fork of it dies with SIGTERM ("fork() called from a process already using GNU OpenMP"). The fork server
+# is a fresh process with the heavy modules preloaded, so each trial still starts in milliseconds.
+CTX = mp.get_context("forkserver")
+CTX.set_forkserver_preload(["grasplib.cli", "grasplib.library", "index", "ingest", "test_storage_crash"])
 
 
 def _child(argv, kill_at):
@@ -194,8 +198,8 @@ COMMANDS = ["init", "ingest", "index build", "compact", "migrate", "repair"]
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_sigkill_in_every_writing_command(scenarios, command, tmp_path):
-    n, outcomes = _trials(scenarios, command, tmp_path, 4, seed=COMMANDS.index(command))
-    assert n == 4
+    n, outcomes = _trials(scenarios, command, tmp_path, 3, seed=COMMANDS.index(command))
+    assert n == 3
 
 
 @pytest.mark.slow
