@@ -147,9 +147,15 @@ def _trials(scenarios, command, tmp_path, n_trials, seed):
         store._fault_hook = None
     after = _state(ref)
     assert after != before
+    # the random kills spread over a child's whole run (fork-server start-up included), measured so
+    timing = tmp_path / "timing"
+    if base is not None:
+        shutil.copytree(base, timing)
+    code, duration = _run([a.replace("{LIB}", str(timing)) for a in argv0])
+    assert code == 0
     rng = np.random.default_rng(seed)
     points = [(k, None) for k in range(1, len(names) + 1)][: max(1, n_trials // 2)]
-    points += [(None, float(x)) for x in rng.uniform(0, 1.3 * duration + 0.05, n_trials - len(points))]
+    points += [(None, float(x)) for x in rng.uniform(0, 1.1 * duration, n_trials - len(points))]
     outcomes = {"old": 0, "new": 0}
     for k, (kill_at, delay) in enumerate(points):
         path = tmp_path / f"t{k}"
