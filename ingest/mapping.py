@@ -45,10 +45,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grasplib.inputs import load_toml
 from grasplib.errors import CaptureError
-from grasplib.params import DEFAULT
 from grasplib.geometry import axis_angle_matrix, matrix_to_quat, rotation_angle
+from grasplib.inputs import load_toml
+from grasplib.params import DEFAULT
 
 from .bvh import Bvh
 from .capture import Capture

@@ -469,6 +469,14 @@ def test_bom_is_accepted_in_json_csv_and_toml(corpus, tmp_path):
     m = Path(argv[1])
     m.write_bytes(b"\xef\xbb\xbf" + m.read_bytes())
     assert main(argv) == 0
+    from grasplib.hand import load_hand
+    from ingest import read_capture_json, write_capture_csv
+
+    dofs = load_hand().dof_names
+    cap = read_capture_json(d / "gen" / "scene.json")  # the same grasp as a CSV capture saved with a BOM
+    write_capture_csv(d / "c.csv", cap.joint_vector(dofs, 0), dofs, cap.wrist[0])
+    (d / "c.csv").write_bytes(b"\xef\xbb\xbf" + (d / "c.csv").read_bytes())
+    assert main(w.manifest(grasp={"capture": '"c.csv"'})) == 0
 
 
 def test_relative_hand_path_resolves_from_the_manifest_folder(corpus, tmp_path, monkeypatch):
@@ -512,3 +520,25 @@ def test_input_limits_are_settable(tmp_path):
     with use_limits(DEFAULT.replace(input_max_text=10)):
         with pytest.raises(InputError, match="characters"):
             load_json(p)
+
+
+@pytest.mark.parametrize("which", ["segments", "index"])
+def test_query_refuses_a_damaged_library(corpus, tmp_path, capsys, which):
+    """A flipped bit in a segment or the index: `query` and `info` refuse in one line naming the file."""
+    from grasplib.library.manifest import read_manifest
+
+    lib = tmp_path / "lib"
+    shutil.copytree(corpus / "lib", lib)
+    m = read_manifest(lib)
+    rel = next(f for f in m.files() if f.startswith(which))
+    p = lib / rel
+    data = bytearray(p.read_bytes())
+    data[len(data) // 3] ^= 0x04
+    p.write_bytes(bytes(data))
+    w = Work(corpus / "data", lib)
+    for argv in (w.query(), ["info", "--library", str(lib)]):
+        capsys.readouterr()
+        assert main([str(a) for a in argv]) == DATA
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "checksum mismatch" in err[0] and p.name in err[0], err
+    assert not (corpus / "data" / "out").exists()

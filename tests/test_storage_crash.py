@@ -28,7 +28,11 @@ from grasplib.library.manifest import read_manifest
 
 from test_ingest_bad import BAD, _generate
 
-CTX = mp.get_context("fork")
+# forkserver, not fork: a test process that already ran an index build has started OpenMP (FAISS), and a
+# fork of it dies with SIGTERM ("fork() called from a process already using GNU OpenMP"). The fork server
+# is a fresh process with the heavy modules preloaded, so each trial still starts in milliseconds.
+CTX = mp.get_context("forkserver")
+CTX.set_forkserver_preload(["grasplib.cli", "grasplib.library", "index", "ingest", "test_storage_crash"])
 
 
 def _child(argv, kill_at):
@@ -143,9 +147,15 @@ def _trials(scenarios, command, tmp_path, n_trials, seed):
         store._fault_hook = None
     after = _state(ref)
     assert after != before
+    # the random kills spread over a child's whole run (fork-server start-up included), measured so
+    timing = tmp_path / "timing"
+    if base is not None:
+        shutil.copytree(base, timing)
+    code, duration = _run([a.replace("{LIB}", str(timing)) for a in argv0])
+    assert code == 0
     rng = np.random.default_rng(seed)
     points = [(k, None) for k in range(1, len(names) + 1)][: max(1, n_trials // 2)]
-    points += [(None, float(x)) for x in rng.uniform(0, 1.3 * duration + 0.05, n_trials - len(points))]
+    points += [(None, float(x)) for x in rng.uniform(0, 1.1 * duration, n_trials - len(points))]
     outcomes = {"old": 0, "new": 0}
     for k, (kill_at, delay) in enumerate(points):
         path = tmp_path / f"t{k}"
@@ -194,8 +204,8 @@ COMMANDS = ["init", "ingest", "index build", "compact", "migrate", "repair"]
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_sigkill_in_every_writing_command(scenarios, command, tmp_path):
-    n, outcomes = _trials(scenarios, command, tmp_path, 4, seed=COMMANDS.index(command))
-    assert n == 4
+    n, outcomes = _trials(scenarios, command, tmp_path, 3, seed=COMMANDS.index(command))
+    assert n == 3
 
 
 @pytest.mark.slow

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from grasplib.errors import CaptureError
+from grasplib.inputs import check_regular_file, read_text
 
 from ..checks import LENGTH_UNITS
 
@@ -87,13 +88,7 @@ def read_qualisys_tsv(path, resolution: float | None = None) -> MarkerData:
     value, a frame count that differs from ``NO_OF_FRAMES``.
     """
     path = str(path)
-    try:
-        with open(path, encoding="utf-8-sig") as fh:
-            lines = fh.read().splitlines()
-    except FileNotFoundError:
-        _fail(path, "marker file not found")
-    except (OSError, UnicodeDecodeError) as e:
-        _fail(path, f"cannot read marker file: {e}")
+    lines = read_text(path, "marker file").splitlines()  # bounded, regular files only, BOM dropped
     header: dict = {}
     first = None
     for i, line in enumerate(lines):
@@ -229,8 +224,9 @@ def read_c3d(path, resolution: float | None = None) -> MarkerData:
     :func:`read_qualisys_tsv`.
     """
     path = str(path)
-    if not Path(path).is_file():
+    if not Path(path).exists():
         _fail(path, "marker file not found")
+    check_regular_file(path, "marker file")  # no FIFO, device or oversized file reaches ezc3d
     ezc3d = _ezc3d()
     try:
         c = ezc3d.c3d(path)
