@@ -147,7 +147,9 @@ class LibraryIndex:
     numerator, denominator : (N,) int64 match counts
     """
 
-    def __init__(self, arrays: Mapping, meta: dict, region_loader=None):
+    def __init__(self, arrays: Mapping, meta: dict, region_loader=None, workers: int | None = None):
+        #: threads of the scoring tree queries (None: grasplib.matching.WORKERS; -1: every core)
+        self.workers = workers
         self.meta = dict(meta)
         self.grasp_ids = list(meta["grasp_ids"])
         self.object_ids = list(meta["object_ids"])
@@ -224,12 +226,13 @@ class LibraryIndex:
         if prefilter and top is not None and top < self.n_poses:
             idx, E, Ew = self._prefiltered(tree, int(top))
             return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
-        E, Ew = scores_from_distances(nn_distances(tree, self.feats), self.weights, self.offsets, self.W)
+        E, Ew = scores_from_distances(nn_distances(tree, self.feats, self.workers), self.weights, self.offsets,
+                                      self.W)
         return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
 
     def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows = rows_of(self.offsets, idx)
-        return scores_from_distances(nn_distances(tree, self.feats[rows]), self.weights[rows],
+        return scores_from_distances(nn_distances(tree, self.feats[rows], self.workers), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
 
     def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
@@ -268,7 +271,7 @@ class LibraryIndex:
     def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
         """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
         pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"])[pf["feat_cell"]]
+        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
         return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
 
     def lower_bounds(self, tree) -> np.ndarray:
@@ -278,7 +281,7 @@ class LibraryIndex:
     def approximate_ranking(self, tree, k: int) -> np.ndarray:
         """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
         pf = self._load_prefilter()
-        db = nn_distances(tree, pf["bin_centres"])
+        db = nn_distances(tree, pf["bin_centres"], self.workers)
         _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
         ids = ids[0]
         return ids[ids >= 0].astype(np.int64)
@@ -379,8 +382,10 @@ def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
     return "fresh", f"{_plural(state.n_poses, 'pose')} indexed" + (f" at {built}" if built else "") + extra
 
 
-def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
+def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -> LibraryIndex:
     """The snapshot's index build (its segments merged), checked fresh for ``params``.
+
+    ``workers``: threads its scoring uses (``LibraryIndex.workers``; None: grasplib.matching.WORKERS).
 
     Raises
     ------
@@ -396,7 +401,7 @@ def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
         raise StaleIndexError(f"index is stale: {why}; run: {_build_hint(snapshot)}",
                               path=getattr(snapshot, "path", None))
     arrays, meta = state.merged(params)
-    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params))
+    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params), workers=workers)
 
 
 # --- segments: reading ----------------------------------------------------------------------------------

@@ -40,11 +40,14 @@ def feature_tree(feats: np.ndarray) -> cKDTree:
     return cKDTree(feats, leafsize=FEATURE_LEAFSIZE, balanced_tree=False, compact_nodes=False)
 
 
-def nn_distances(tree: cKDTree, feats: np.ndarray) -> np.ndarray:
-    """Dist(b - NN(A, b)) for every row b of ``feats`` ``(n, 3)`` against the tree of A; ``(n,)`` metres."""
+def nn_distances(tree: cKDTree, feats: np.ndarray, workers: int | None = None) -> np.ndarray:
+    """Dist(b - NN(A, b)) for every row b of ``feats`` ``(n, 3)`` against the tree of A; ``(n,)`` metres.
+
+    ``workers``: threads of the tree query (default :data:`WORKERS`; -1: every core).
+    """
     if len(feats) == 0:
         return np.zeros(0)
-    d, _ = tree.query(feats, k=1, workers=WORKERS)
+    d, _ = tree.query(feats, k=1, workers=WORKERS if workers is None else int(workers))
     return d
 
 

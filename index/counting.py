@@ -19,8 +19,8 @@ distance, and rounded subtraction, squaring, and addition are monotone, so the c
 distance lies between the computed box bounds. A box declared inside (outside) therefore holds only points
 that the point test would accept (reject): counts equal brute force bit for bit.
 
-The kernels are compiled with numba (``parallel=True``: the query loop runs on every core numba is allowed,
-see :func:`set_threads`).
+The kernels are compiled with numba; the query loop runs on every core numba is allowed (:func:`set_threads`),
+or on the calling thread only (``parallel=False``, for Dask worker threads).
 """
 from __future__ import annotations
 
@@ -33,9 +33,11 @@ import numpy as np
 LEAFSIZE = 64
 #: DFS stack of a query; a median-split tree over n points is ~log2(n / LEAFSIZE) + 1 deep
 _STACK = 128
+#: queries per parallel work item (consecutive in Morton order, so they share cache lines)
+_CHUNK = 256
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _select(idx, pts, dim, lo, hi, k):
     """Reorder ``idx[lo:hi+1]`` so that position k holds the k-th smallest ``pts[idx, dim]``, smaller
     (or equal) keys before it and larger (or equal) after it (quickselect, median-of-three pivots: O(n))."""
@@ -61,7 +63,7 @@ def _select(idx, pts, dim, lo, hi, k):
             return
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _build(pts, leafsize):
     n = pts.shape[0]
     idx = np.arange(n)
@@ -117,7 +119,7 @@ def _build(pts, leafsize):
         left[:count].copy(), right[:count].copy()
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _box_bounds(q0, q1, q2, lo, hi, node):
     """(nearest, farthest) squared distance from a query to a node's box, summed like a point's."""
     near2 = 0.0
@@ -138,12 +140,12 @@ def _box_bounds(q0, q1, q2, lo, hi, node):
     return near2, far2
 
 
-@numba.njit(cache=True, parallel=True)
-def _count(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out):
-    nq = q.shape[0]
-    for j in numba.prange(nq):
+@numba.njit(cache=True, nogil=True)
+def _count_range(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, j0, j1):
+    """Count the queries ``order[j0:j1]`` (one thread's share)."""
+    stack = np.empty(_STACK, np.int64)
+    for j in range(j0, j1):
         i = order[j]
-        stack = np.empty(_STACK, np.int64)
         q0, q1, q2 = q[i, 0], q[i, 1], q[i, 2]
         ti = t[i]
         c = 0
@@ -169,6 +171,15 @@ def _count(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out):
             stack[top + 1] = right[node]
             top += 2
         out[i] = c
+
+
+@numba.njit(cache=True, parallel=True)
+def _count_parallel(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, chunk):
+    nq = q.shape[0]
+    n_chunks = (nq + chunk - 1) // chunk
+    for c in numba.prange(n_chunks):
+        _count_range(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, c * chunk,
+                     min(nq, (c + 1) * chunk))
 
 
 def strict_thresholds(eps: np.ndarray) -> np.ndarray:
@@ -230,23 +241,31 @@ class RangeCounter:
         self.nbytes = sum(a.nbytes for a in (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end,
                                              self.left, self.right))
 
-    def count(self, queries: np.ndarray, eps) -> np.ndarray:
-        """(q,) int64: points at distance strictly below ``eps`` (a float or one per query) of each query."""
+    def count(self, queries: np.ndarray, eps, parallel: bool = True) -> np.ndarray:
+        """(q,) int64: points at distance strictly below ``eps`` (a float or one per query) of each query.
+
+        ``parallel=False`` runs on the calling thread only (Dask tasks: numba's default threading layer must
+        not be entered from several threads at once).
+        """
         q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(len(q), dtype=np.int64)
         if self.n == 0 or len(q) == 0:
             return out
         t = strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),)))
-        _count(self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end, self.left, self.right, q,
-               np.ascontiguousarray(t), spatial_order(q), out)
+        args = (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end, self.left, self.right, q,
+                np.ascontiguousarray(t), spatial_order(q), out)
+        if parallel and len(q) > _CHUNK:
+            _count_parallel(*args, _CHUNK)
+        else:
+            _count_range(*args, 0, len(q))
         return out
 
 
-def range_counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
+def range_counts(points: np.ndarray, queries: np.ndarray, eps, parallel: bool = True) -> np.ndarray:
     """(q,) int64 exact counts of ``points`` strictly within ``eps`` of each query (one-off tree)."""
     if len(points) == 0:
         return np.zeros(len(queries), dtype=np.int64)
-    return RangeCounter(points).count(queries, eps)
+    return RangeCounter(points).count(queries, eps, parallel=parallel)
 
 
 def set_threads(n: int | None) -> None:

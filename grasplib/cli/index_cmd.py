@@ -1,4 +1,4 @@
-"""``grasplib index build|status --library DIR [--force] [--json]``: build or check a library's index."""
+"""``grasplib index build|status --library DIR [--force] [--compact] [--scheduler ADDR | --workers N] [--json]``."""
 from __future__ import annotations
 
 import json
@@ -7,16 +7,25 @@ import json
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("index", help="build or check the library's index (features, weights, pre-filter)",
                               description="Build the index a query needs (pose features, match-count weights, "
-                                          "region samples, pose pre-filter), or say whether it is fresh.")
+                                          "pose pre-filter), or say whether it is fresh. Updates append a "
+                                          "segment; --compact merges the segments.")
     p.add_argument("action", choices=("build", "status"), help="build (incremental when possible) or status")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
     p.add_argument("--force", action="store_true", help="rebuild everything, reusing nothing")
+    p.add_argument("--compact", action="store_true", help="merge the index segments into one")
+    dist = p.add_mutually_exclusive_group()
+    dist.add_argument("--scheduler", metavar="ADDRESS",
+                      help="run the counting on a Dask cluster (e.g. tcp://head:8786; workers need grasplib)")
+    dist.add_argument("--workers", type=int, metavar="N",
+                      help="run the counting on a local Dask cluster of N worker processes")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
+    import contextlib
+
     from grasplib.library import Library
     from grasplib.params import DEFAULT
 
@@ -30,7 +39,15 @@ def run(args) -> int:
         else:
             print(f"index: {state}: {reason}")
         return 0 if state == "fresh" else 1
-    report = index.build(lib, DEFAULT, progress=not (args.no_progress or args.json), force=args.force)
+    if args.scheduler or args.workers:
+        from index.distributed import connect
+
+        ctx = connect(scheduler=args.scheduler, workers=args.workers)
+    else:
+        ctx = contextlib.nullcontext(None)
+    with ctx as executor:
+        report = index.build(lib, DEFAULT, progress=not (args.no_progress or args.json), force=args.force,
+                             executor=executor, compact=args.compact)
     if args.json:
         print(json.dumps(report.to_dict(), sort_keys=True))
     elif report.mode == "up-to-date":
@@ -39,5 +56,6 @@ def run(args) -> int:
         t = report.timings
         print(f"index built ({report.mode}): {report.n_poses} poses, {report.n_features} pose features; "
               f"kept {report.kept}, added {report.added}, removed {report.removed}; {report.regions_sampled} region(s) "
-              f"sampled; {t.get('total', 0):.2f} s")
+              f"sampled; {report.n_segments} segment(s), {report.bytes_written / 1e6:.2f} MB written; "
+              f"{t.get('total', 0):.2f} s")
     return 0
