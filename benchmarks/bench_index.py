@@ -8,13 +8,13 @@ A. a YCB scan as the query (default 006_mustard_bottle) against the paper17 libr
    temporary library from datasets/paper17; a synthetic 17-pose library when that is absent): sampling +
    features, the feature tree, E^w over every pose; baseline: E^w by brute-force NN.
 B. the paper17 index build (full), then the incremental build after adding one grasp; baseline: full.
-C. a 1000-pose synthetic library on disk: full build vs adding one grasp (incremental).
-D. a 10,000-pose synthetic library: E^w top-5 with the pre-filter vs exhaustive scoring.
+C. a 1000-pose replica library (benchmarks/replica_library.py: the paper17 captures with wrists perturbed
+   by 1.5 mm / 1.5°, contacts re-derived by ingest; real features and weights, default parameters): full
+   build vs adding one grasp (incremental: one new index segment).
+D. a 10,000-pose replica library: E^w top-5 with the pre-filter vs exhaustive scoring (paper17 meshes as
+   queries).
 
-Section C uses coarser sampling and a smaller ε than the defaults (stated in its output) and section D
-random weights, so that they finish in minutes: the denominator counts of a full build grow with the
-square of the library size (see docs/index.md). What they measure (incremental cost, query-time
-pre-filter) does not depend on those choices.
+``--workdir DIR`` keeps the replica libraries (and their indexes) between runs. Nothing here imports tests/.
 """
 from __future__ import annotations
 
@@ -30,16 +30,14 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
 
-from grasplib.indexdata import LibraryIndex, QueryFeatures, load_index  # noqa: E402
+from grasplib.indexdata import QueryFeatures, load_index  # noqa: E402
 from grasplib.library import Library  # noqa: E402
 from grasplib.matching import brute_force_scores  # noqa: E402
 from grasplib.mesh import load_mesh  # noqa: E402
 from grasplib.params import DEFAULT  # noqa: E402
-from index import build, synthetic  # noqa: E402
-from grasplib.matching import segment_sums  # noqa: E402
-from index import descriptors  # noqa: E402
-from index.features import pose_feature_sets  # noqa: E402
+from index import build  # noqa: E402
 
 YCB = REPO.parent / "shared" / "datasets" / "ycb"
 
@@ -64,31 +62,12 @@ def paper17_library(tmp: Path):
     return Library.open(tmp / "paper17")
 
 
-def synthetic_library(path: Path, n: int, params, seed=0, n_objects=17):
-    """A Library on disk with n synthetic grasps on n_objects primitives (tests' record helpers)."""
-    sys.path.insert(0, str(REPO / "tests"))
-    from test_index_library import HAND, make_grasp  # noqa: E402
-    from grasplib.records import ObjectRecord
-
-    rng = np.random.default_rng(seed)
-    lib = Library.create(path)
-    objs = synthetic.random_objects(n_objects, rng)
-    with lib.writer() as w:
-        w.add_hand(HAND)
-        oids = [w.add_object(ObjectRecord(name=name, vertices=np.asarray(m.vertices, np.float64),
-                                          faces=np.asarray(m.faces, np.int64)))[0] for name, m in objs]
-        for k in range(n):
-            j = k % len(objs)
-            w.add_grasp(make_grasp(oids[j], objs[j][1], rng, m=int(rng.integers(8, 17))))
-    return lib, oids, objs, rng, make_grasp
-
-
 def section_a_b(args, tmp: Path):
     print("== A. query features + E^w against the paper17 library ==")
     lib = paper17_library(tmp)
     if lib is None:
-        print("datasets/paper17 not found: using a synthetic 17-pose library")
-        lib = synthetic_library(tmp / "syn17", 17, DEFAULT)[0]
+        print("datasets/paper17 not found: skipping A and B")
+        return None
     t_build, rep = timed(lambda: build(lib, DEFAULT, progress=False, force=True))
     index = load_index(lib.snapshot(), DEFAULT)
     mesh_path = YCB / args.ycb / "textured.obj"
@@ -141,48 +120,59 @@ def section_a_b(args, tmp: Path):
     return t_build, rep, lib
 
 
+def replicas(args, tmp: Path, n: int):
+    """The n-pose replica library (real features: benchmarks/replica_library.py), made once under --workdir."""
+    from replica_library import make_replica_library
+
+    root = Path(args.workdir) if args.workdir else tmp
+    path = root / f"rep{n}" / "library"
+    if path.is_dir():
+        return Library.open(path)
+    lib, secs, refused = make_replica_library(root / f"rep{n}", n)
+    print(f"  made the {n}-pose replica library in {secs:.0f} s ({refused} refused)")
+    return lib
+
+
 def section_c(args, tmp: Path):
     n = args.n_c
-    params = DEFAULT.replace(point_density=3e5, feature_density=1e6, eps_fraction=0.05)
-    print(f"== C. {n}-pose synthetic library: full build vs add one (30 points, 100 features per cm², "
-          f"eps_fraction 0.05) ==")
-    lib, oids, objs, rng, make_grasp = synthetic_library(tmp / "syn1000", n, params, seed=1)
-    t_full, rep = timed(lambda: build(lib, params, progress=False, force=True))
+    print(f"== C. {n}-pose replica library (paper17 captures, wrists perturbed 1.5 mm / 1.5°): full build vs "
+          f"add one grasp ==")
+    from replica_library import write_replica_manifest
+    from ingest.pipeline import ingest_manifest
+
+    lib = replicas(args, tmp, n)
+    t_full, rep = timed(lambda: build(lib, DEFAULT, progress=False, force=True))
     print(f"  full build      {t_full:7.2f} s  ({rep.n_features} pose features; stages {rep.timings})")
-    with lib.writer() as w:
-        w.add_grasp(make_grasp(oids[3], objs[3][1], rng, m=12))
-    t_inc, rep_inc = timed(lambda: build(lib, params, progress=False))
-    print(f"  add one grasp   {t_inc:7.2f} s  ({rep_inc.mode}: {t_full / t_inc:.1f}x faster; stages "
+    before = set(lib.snapshot().grasp_ids)
+    ingest_manifest(write_replica_manifest(tmp / "add-c", 1, seed=12345), lib.path, progress=False)
+    t_inc, rep_inc = timed(lambda: build(lib, DEFAULT, progress=False))
+    print(f"  add one grasp   {t_inc:7.2f} s  ({rep_inc.mode}: {t_full / t_inc:.1f}x faster; "
+          f"{rep_inc.bytes_written / 1e3:.1f} kB written, {rep_inc.delta_rows} kept rows changed; stages "
           f"{rep_inc.timings})")
+    with lib.writer() as w:  # leave the library as it was (a kept --workdir is reused)
+        for g in set(lib.snapshot().grasp_ids) - before:
+            w.delete_grasp(g)
+    build(lib, DEFAULT, progress=False)
 
 
-def section_d(args):
+def section_d(args, tmp: Path):
     n = args.n_d
-    print(f"== D. {n}-pose synthetic library: top-5 by E^w, pre-filter vs exhaustive ==")
-    rng = np.random.default_rng(0)
-    objs = synthetic.random_objects(40, rng)
-    lib = synthetic.synthetic_poses(n, objs, rng, contacts=(8, 20))
-    # a full build of 10k poses takes ~12 min here (the denominators grow with the square of the library),
-    # and the query-time pre-filter does not depend on how the weights came about: random weights stand in
-    feats, pairs, offsets = pose_feature_sets(lib["points"], lib["normals"], DEFAULT.alpha)
-    w = rng.random(len(feats)) ** 2
-    W = segment_sums(w, offsets)
-    t_pre, pre_arrays = timed(lambda: descriptors.prefilter_arrays(feats, offsets, w, W, DEFAULT))
-    zeros = np.zeros(len(feats), np.int64)
-    arrays = dict(pose_offsets=offsets, pose_feats=feats, pose_pairs=pairs, weights=w, W=W,
-                  eps=np.zeros(n), numerator=zeros, denominator=zeros, **pre_arrays)
-    meta = {"grasp_ids": lib["grasp_ids"], "object_ids": lib["object_ids"], "regions": lib["regions"]}
-    index = LibraryIndex(arrays, meta)
-    print(f"  {len(index.feats)} pose features (random weights); pre-filter structures built in {t_pre:.1f} s: "
-          f"{len(pre_arrays['cell_centres'])} cells, {len(pre_arrays['bin_centres'])} bins")
+    print(f"== D. {n}-pose replica library: top-5 by E^w, pre-filter vs exhaustive ==")
+    lib = replicas(args, tmp, n)
+    t_b, rep = timed(lambda: build(lib, DEFAULT, progress=False))
+    print(f"  index build {t_b:.1f} s ({rep.mode})")
+    t_load, index = timed(lambda: load_index(lib.snapshot(), DEFAULT))
+    print(f"  {index.n_poses} poses, {len(index.feats)} pose features (real weights); loaded in {t_load:.2f} s")
     qrng = np.random.default_rng(5)
-    for name, mesh in synthetic.random_objects(3, qrng, sizes=(0.03, 0.05)):
+    meshes = sorted((REPO / "datasets" / "paper17" / "meshes").glob("*.obj"))[:3]
+    for path in meshes:
+        mesh, _ = load_mesh(path)
         qf = QueryFeatures(mesh, None, DEFAULT, qrng)
         tree = qf.tree
         t_ex, full = timed(lambda: index.score(tree, top=5, prefilter=False), args.repeats)
         t_pf, pre = timed(lambda: index.score(tree, top=5, prefilter=True), args.repeats)
         same = pre.pose.tolist() == full.pose.tolist()
-        print(f"  query {name:18s} ({len(qf.feats)} features): exhaustive {t_ex:.3f} s, pre-filter "
+        print(f"  query {path.stem:18s} ({len(qf.feats)} features): exhaustive {t_ex:.3f} s, pre-filter "
               f"{t_pf:.3f} s ({t_ex / t_pf:.1f}x), scored {pre.attrs['n_scored']} of {index.n_poses} poses, "
               f"same top 5: {same}")
 
@@ -194,6 +184,7 @@ def main() -> int:
     ap.add_argument("--sections", default="abcd", help="which sections to run, e.g. 'ab' or 'd'")
     ap.add_argument("--n-c", type=int, default=1000, help="poses of section C")
     ap.add_argument("--n-d", type=int, default=10000, help="poses of section D")
+    ap.add_argument("--workdir", default=None, help="keep the replica libraries of C and D here (reused)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     with tempfile.TemporaryDirectory() as d:
@@ -202,8 +193,8 @@ def main() -> int:
             section_a_b(args, tmp)
         if "c" in args.sections:
             section_c(args, tmp)
-    if "d" in args.sections:
-        section_d(args)
+        if "d" in args.sections:
+            section_d(args, tmp)
     return 0
 
 

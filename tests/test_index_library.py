@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from grasplib.errors import StaleIndexError
-from grasplib.indexdata import INDEX_NAME, QueryFeatures, index_status, load_index, sample_region
+from grasplib.indexdata import QueryFeatures, index_status, load_index, sample_region
 from grasplib.library import Library
 from grasplib.params import Params
 from grasplib.records import WHOLE, GraspRecord, HandRecord, ObjectRecord, triangle_is_degenerate

@@ -1,0 +1,234 @@
+"""Index builds that scale: full build, +1 grasp, query process wall, Dask vs local, on real-feature libraries.
+
+Run: ``python benchmarks/bench_index_scale.py --sizes 1000,10000 --workdir /tmp/scale``
+
+The libraries are replicas of the bundled paper17 captures with perturbed wrists (1.5 mm / 1.5°), contacts
+re-derived by ingest (``benchmarks/replica_library.py``; made once per size under ``--workdir`` and reused).
+Every number is a separate process, as a user runs it: ``grasplib index build --force`` (wall time and peak
+RSS of that process, from ``os.wait4``), adding one replica and ``grasplib index build`` (its build time and
+the index bytes it wrote), ``grasplib query`` (process wall). ``--dask`` compares the counting of the
+smallest size on a 2-worker ``LocalCluster`` with the local build in this process (identical arrays
+required). ``--count-at N`` measures the counting stage of an N-pose library on a random sample of its rows
+(``--count-sample``) and extrapolates it to all rows, stated as such. The machine's load average is printed
+beside every measurement: the 2 cores are shared.
+
+Baseline: the growth exponent of the full build between the smallest and the largest size is printed
+(``log(t_large / t_small) / log(n_large / n_small)``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from replica_library import make_replica_library, write_replica_manifest  # noqa: E402
+
+QUERY_MESH = REPO / "datasets" / "paper17" / "meshes" / "mug.obj"
+
+
+def load() -> str:
+    return "load %.1f" % os.getloadavg()[0]
+
+
+def run_process(args: list) -> tuple[float, float, str]:
+    """(wall seconds, peak RSS GB, stdout) of one grasplib process."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    t = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as out:
+        p = subprocess.Popen([sys.executable, "-m", "grasplib", *args], stdout=out, stderr=subprocess.DEVNULL,
+                             env=env, cwd=str(REPO))
+        _, status, usage = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t
+        p.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        text = out.read()
+    if p.returncode != 0:
+        raise RuntimeError(f"grasplib {' '.join(args)} exited {p.returncode}: {text[-500:]}")
+    return wall, usage.ru_maxrss / 1e6, text  # ru_maxrss is in kB on Linux
+
+
+def library(workdir: Path, n: int):
+    from grasplib.library import Library
+
+    path = workdir / f"rep{n}" / "library"
+    if path.is_dir():
+        return Library.open(path)
+    lib, secs, refused = make_replica_library(workdir / f"rep{n}", n)
+    print(f"  made {n}-pose replica library in {secs:.0f} s ({refused} refused)")
+    return lib
+
+
+def index_bytes(lib) -> int:
+    snap = lib.snapshot()
+    return sum(os.path.getsize(snap.index(n).path) for n in snap.index_names)
+
+
+def add_one(lib, workdir: Path, seed: int) -> str:
+    """Ingest one more perturbed replica (seeded) into ``lib``; returns its grasp id."""
+    from ingest.pipeline import ingest_manifest
+
+    before = set(lib.snapshot().grasp_ids)
+    d = workdir / f"add-{seed}"
+    manifest = write_replica_manifest(d, 1, seed=seed)
+    ingest_manifest(manifest, lib.path, progress=False)
+    new = [g for g in lib.snapshot().grasp_ids if g not in before]
+    if len(new) != 1:
+        raise RuntimeError(f"adding one replica added {len(new)} grasps")
+    return new[0]
+
+
+def section_size(n: int, args, workdir: Path) -> dict:
+    print(f"== {n} poses ==")
+    lib = library(workdir, n)
+    lp = str(lib.path)
+    ld = load()
+    wall, rss, out = run_process(["index", "build", "--library", lp, "--force", "--json"])
+    rep = json.loads(out)
+    size = index_bytes(lib)
+    print(f"  full build: process wall {wall:.1f} s, build {rep['timings']['total']:.1f} s, peak RSS {rss:.2f} GB, "
+          f"index {size / 1e6:.1f} MB ({rep['n_features']} pose features; {ld})")
+    print("    stages: " + ", ".join(f"{k} {v:.1f}" for k, v in rep["timings"].items()))
+    row = {"poses": n, "full_wall": wall, "full_build": rep["timings"]["total"], "rss_gb": rss,
+           "index_mb": size / 1e6, "load_full": ld}
+    # add one grasp, then remove it again (both incremental)
+    gid = add_one(lib, workdir, seed=10_000 + n)
+    ld = load()
+    wall_a, _, out = run_process(["index", "build", "--library", lp, "--json"])
+    rep_a = json.loads(out)
+    print(f"  +1 grasp: build {rep_a['timings']['total']:.2f} s (process wall {wall_a:.1f} s), "
+          f"{rep_a['bytes_written'] / 1e3:.1f} kB written ({rep_a['delta_rows']} kept rows' denominators "
+          f"changed), {rep_a['mode']}; {ld}")
+    row.update(add_build=rep_a["timings"]["total"], add_wall=wall_a, add_kb=rep_a["bytes_written"] / 1e3,
+               add_delta_rows=rep_a["delta_rows"], load_add=ld)
+    if QUERY_MESH.is_file() and not args.no_query:
+        with tempfile.TemporaryDirectory() as out_dir:
+            ld = load()
+            wall_q, rss_q, _ = run_process(["query", str(QUERY_MESH), "--library", lp, "--top", "5",
+                                            "--no-render", "--out", out_dir])
+        print(f"  query {QUERY_MESH.stem}: process wall {wall_q:.1f} s, peak RSS {rss_q:.2f} GB; {ld}")
+        row.update(query_wall=wall_q, load_query=ld)
+    with lib.writer() as w:
+        w.delete_grasp(gid)
+    wall_r, _, out = run_process(["index", "build", "--library", lp, "--json"])
+    print(f"  -1 grasp: build {json.loads(out)['timings']['total']:.2f} s")
+    return row
+
+
+def section_dask(n: int, workdir: Path) -> None:
+    from grasplib.params import DEFAULT
+    from index.build import RecordRegions, compute_index
+    from index.distributed import connect
+
+    lib = library(workdir, n)
+    snap = lib.snapshot()
+    grasps = [snap.grasps[g] for g in snap.grasp_ids]
+    inputs = (list(snap.grasp_ids), [g.object_id for g in grasps], [g.region for g in grasps],
+              [g.contact_points for g in grasps], [g.contact_normals for g in grasps],
+              RecordRegions(snap.objects, DEFAULT), DEFAULT)
+    print(f"== Dask: {n} poses, 2-worker LocalCluster vs local ==")
+    ld = load()
+    t = time.perf_counter()
+    local, _, _ = compute_index(*inputs)
+    t_local = time.perf_counter() - t
+    with connect(workers=2, processes=True) as ex:
+        t = time.perf_counter()
+        dist, _, _ = compute_index(*inputs, executor=ex)
+        t_dask = time.perf_counter() - t
+    same = all(np.array_equal(local[k], dist[k]) for k in ("eps", "numerator", "denominator", "weights", "W"))
+    err = float(np.max(np.abs(local["weights"] - dist["weights"]))) if len(local["weights"]) else 0.0
+    print(f"  local {t_local:.1f} s, Dask {t_dask:.1f} s ({t_local / t_dask:.2f}x); identical: {same} "
+          f"(max weight difference {err:.1e}); {ld}")
+
+
+def section_count(n: int, sample: int, workdir: Path) -> None:
+    """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row."""
+    from grasplib.params import DEFAULT
+    from index import weights
+    from index.counting import RangeCounter
+    from index.features import pose_feature_sets
+
+    lib = library(workdir, n)
+    snap = lib.snapshot()
+    grasps = [snap.grasps[g] for g in snap.grasp_ids]
+    feats, _, offsets = pose_feature_sets([g.contact_points for g in grasps], [g.contact_normals for g in grasps],
+                                          DEFAULT.alpha)
+    N = len(feats)
+    print(f"== counting stage at {n} poses ({N} pose features), {sample} sampled rows ==")
+    ld = load()
+    t = time.perf_counter()
+    eps, _ = weights.pose_eps_and_own(feats, offsets, DEFAULT.eps_fraction)
+    t_eps = time.perf_counter() - t
+    rows = np.random.default_rng(0).choice(N, min(sample, N), replace=False)
+    eps_rows = weights.row_eps(eps, offsets)
+    t = time.perf_counter()
+    tree = RangeCounter(feats)
+    t_tree = time.perf_counter() - t
+    t = time.perf_counter()
+    c = tree.count(feats[rows], eps_rows[rows])
+    t_rows = time.perf_counter() - t
+    den_all = t_rows * N / len(rows)
+    # numerators: every region's tree, the sampled rows of its poses, extrapolated the same way
+    pose_of = np.repeat(np.arange(len(grasps)), np.diff(offsets))
+    keys = {}
+    for r in rows:
+        g = grasps[pose_of[r]]
+        keys.setdefault((g.object_id, g.region), []).append(r)
+    t_num, t_samp = 0.0, 0.0
+    from grasplib.indexdata import sample_region
+
+    for (oid, reg), rr in keys.items():
+        t = time.perf_counter()
+        q = sample_region(snap.objects[oid], reg, DEFAULT).feats
+        t_samp += time.perf_counter() - t
+        t = time.perf_counter()
+        RangeCounter(q).count(feats[rr], eps_rows[rr])
+        t_num += time.perf_counter() - t
+    num_all = t_num * N / len(rows)
+    print(f"  eps {t_eps:.1f} s (all rows); denominator tree {t_tree:.1f} s; denominators: {len(rows)} rows in "
+          f"{t_rows:.1f} s (mean count {c.mean():.0f}) -> all {N} rows ~{den_all:.0f} s (extrapolated); "
+          f"numerators: {len(rows)} rows in {t_num:.1f} s + region sampling {t_samp:.1f} s -> all rows "
+          f"~{num_all:.0f} s (extrapolated); counting stage total ~{(t_eps + t_tree + den_all + num_all + t_samp) / 60:.0f} "
+          f"min; {ld}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", default="1000", help="comma-separated library sizes (poses)")
+    ap.add_argument("--workdir", default=None, help="where the replica libraries are kept (default: a temp dir)")
+    ap.add_argument("--dask", action="store_true", help="Dask vs local on the smallest size")
+    ap.add_argument("--count-at", type=int, default=0, help="counting stage at this many poses (sampled rows)")
+    ap.add_argument("--count-sample", type=int, default=20000)
+    ap.add_argument("--no-query", action="store_true")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",") if s]
+    with tempfile.TemporaryDirectory() as tmp:
+        workdir = Path(args.workdir) if args.workdir else Path(tmp)
+        workdir.mkdir(parents=True, exist_ok=True)
+        rows = [section_size(n, args, workdir) for n in sizes]
+        if len(rows) > 1:
+            a, b = rows[0], rows[-1]
+            k = math.log(b["full_build"] / a["full_build"]) / math.log(b["poses"] / a["poses"])
+            kw = math.log(b["full_wall"] / a["full_wall"]) / math.log(b["poses"] / a["poses"])
+            print(f"growth exponent of the full build {a['poses']}-{b['poses']}: {k:.2f} (build), {kw:.2f} "
+                  f"(process wall)")
+        if args.dask and sizes:
+            section_dask(min(sizes), workdir)
+        if args.count_at:
+            section_count(args.count_at, args.count_sample, workdir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
