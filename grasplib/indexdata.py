@@ -428,6 +428,7 @@ class IndexState:
     def __init__(self, meta: dict, names: list, parts: list, root_arrays):
         self.meta, self.names = meta, list(names)
         self._parts = parts
+        self._graph = None
         cat = lambda k, **kw: np.concatenate([np.asarray(p[k], **kw) for p in parts]) if parts else None  # noqa
         self.grasp_ids = cat("grasp_ids").astype(str) if parts else np.zeros(0, str)
         self.object_ids = cat("object_ids").astype(str) if parts else np.zeros(0, str)
@@ -465,6 +466,10 @@ class IndexState:
     @property
     def n_segments(self) -> int:
         return len(self.names)
+
+    def graph(self):
+        """The stored HNSW descriptor graph (serialised FAISS bytes), or None for a flat pre-filter."""
+        return self._graph
 
     @property
     def live(self) -> np.ndarray:
@@ -533,9 +538,21 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
     norm = np.where(zero, counts, W).astype(np.float64)
     h = np.bincount(pose_of_row * B + state.feat_bin[rows], weights=ww, minlength=D * B).reshape(D, B)
     desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
-    index = faiss.IndexFlatIP(B)
-    if D:
-        index.add(np.ascontiguousarray(desc))
+    graph = state.graph()
+    if graph is not None:
+        # the HNSW graph of the last full build or compaction: ids are global pose numbers then; now rows
+        # of the merged index (-1: removed since). Poses appended since are not in it: the cell ranking and
+        # the exact bound reach them (docs/index.md, "The pre-filter")
+        index = faiss.deserialize_index(np.asarray(graph, np.uint8))
+        ids = faiss.vector_to_array(index.id_map).astype(np.int64)
+        merged_row = np.full(len(state.grasp_ids), -1, np.int64)
+        merged_row[state.live] = np.arange(len(state.live))
+        faiss.copy_array_to_vector(merged_row[ids], index.id_map)
+        index.construct_rev_map()
+    else:
+        index = faiss.IndexFlatIP(B)
+        if D:
+            index.add(np.ascontiguousarray(desc))
     used = np.unique(state.feat_cell[rows])
     remap = np.full(len(state.cell_centres), -1, np.int64)
     remap[used] = np.arange(len(used))
@@ -555,13 +572,21 @@ def read_state(snapshot) -> IndexState | None:
         return _OldFormat(meta)
     names = list(meta.get("segments", ()))
     parts = []
-    for name in names:
+    for name in names + _graph_name(meta):
         art = snapshot.index(name)
         if art is None:
             raise StaleIndexError(f"index segment {name!r} listed by {INDEX_NAME!r} is missing (run: "
                                   f"{_build_hint(snapshot)} --force)", path=getattr(snapshot, "path", None))
         parts.append(art.arrays)
-    return IndexState(meta, names, parts, root.arrays)
+    graph = parts.pop()["faiss_index"] if _graph_name(meta) else None
+    state = IndexState(meta, names, parts, root.arrays)
+    state._graph = graph
+    return state
+
+
+def _graph_name(meta: dict) -> list:
+    name = (meta.get("prefilter") or {}).get("artefact")
+    return [name] if name else []
 
 
 class _OldFormat:

@@ -105,6 +105,10 @@ class Params:
 
     # --- index build (none of these changes an index's contents: not in INDEX_FIELDS; see docs/index.md) ---
     index_max_segments: int = 16  #: an update leaving more index segments than this compacts them into one
+    prefilter_flat_max_poses: int = 200_000  #: descriptor search exhaustive (FAISS flat) up to this many poses
+    prefilter_hnsw_m: int = 32  #: beyond it FAISS HNSW: graph degree ...
+    prefilter_hnsw_ef: int = 128  #: ... and search breadth (efSearch; efConstruction is twice it)
+    prefilter_recall_queries: int = 200  #: poses whose own features measure the HNSW recall@5 at build time
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

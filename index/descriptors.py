@@ -138,3 +138,44 @@ def prefilter_arrays(feats: np.ndarray, offsets: np.ndarray, weights: np.ndarray
     cells, feat_cell, feat_cell_dist = feature_cells(feats, cell_size)
     return {"bin_centres": bins, "descriptors": desc, "faiss_index": faiss_ip_bytes(desc),
             "cell_centres": cells, "feat_cell": feat_cell, "feat_cell_dist": feat_cell_dist}
+
+
+# --- the descriptor index, chosen by library size -------------------------------------------------------
+def descriptor_kind(n_poses: int, params) -> str:
+    """"flat" (exhaustive inner products: exact ranking, O(D·B) a query) while the library has at most
+    ``params.prefilter_flat_max_poses`` poses, "hnsw" (FAISS graph index, approximate, ~log D) beyond."""
+    return "flat" if n_poses <= int(params.prefilter_flat_max_poses) else "hnsw"
+
+
+def hnsw_index(desc: np.ndarray, rows: np.ndarray, params):
+    """A FAISS HNSW inner-product index over the (D, B) descriptors, ids = ``rows``."""
+    import faiss
+
+    base = faiss.IndexHNSWFlat(desc.shape[1], int(params.prefilter_hnsw_m), faiss.METRIC_INNER_PRODUCT)
+    base.hnsw.efConstruction = 2 * int(params.prefilter_hnsw_ef)
+    base.hnsw.efSearch = int(params.prefilter_hnsw_ef)
+    index = faiss.IndexIDMap2(base)
+    index.add_with_ids(np.ascontiguousarray(desc, np.float32), np.asarray(rows, np.int64))
+    return index
+
+
+def query_vectors(feats: np.ndarray, offsets: np.ndarray, bins: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """(len(poses), B) float32 search vectors ``−D`` that each pose's own features, as a query, would give."""
+    out = np.zeros((len(poses), len(bins)), np.float32)
+    for k, i in enumerate(poses):
+        f = feats[offsets[i]:offsets[i + 1]]
+        if len(f):
+            out[k] = -cKDTree(f).query(bins)[0]
+    return out
+
+
+def recall_at(index, desc: np.ndarray, queries: np.ndarray, k: int = 5) -> float:
+    """Mean fraction of the exhaustive top ``k`` (by inner product with the descriptors) that ``index`` finds."""
+    import faiss
+
+    flat = faiss.IndexFlatIP(desc.shape[1])
+    flat.add(np.ascontiguousarray(desc, np.float32))
+    k = min(k, len(desc))
+    _, truth = flat.search(queries, k)
+    _, got = index.search(queries, k)
+    return float(np.mean([len(set(t) & set(g)) / k for t, g in zip(truth, got)]))

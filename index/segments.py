@@ -62,6 +62,9 @@ class Plan:
             w.put_index(name, arrays, {"format": INDEX_FORMAT, "n_poses": int(len(arrays["eps"])),
                                        "n_features": int(len(arrays["pose_feats"]))})
             written += _staged_size(w, name)
+        for name, arrays in self.extra.items():  # the descriptor graph of a large library
+            w.put_index(name, arrays, {"format": INDEX_FORMAT, "kind": "hnsw"})
+            written += _staged_size(w, name)
         w.put_index(INDEX_NAME, self.root_arrays, self.root_meta)
         written += _staged_size(w, INDEX_NAME)
         for name in self.drop:
@@ -124,8 +127,11 @@ def full(arrays: dict, meta: dict, params: Params, report, old: IndexState | Non
     name = segment_name(start)
     root_arrays, root_meta = _root(params, [name], bins, meta["n_poses"], meta["n_features"], "full",
                                    meta["timings"], start + 1)
-    drop = [n for n in getattr(old, "names", []) if n != name]
-    return Plan({name: seg}, root_arrays, root_meta, drop, report)
+    drop = [n for n in getattr(old, "names", []) if n != name] + _old_graph(old)
+    plan = Plan({name: seg}, root_arrays, root_meta, drop, report)
+    _choose_prefilter(plan, params, start, arrays["descriptors"], arrays["pose_feats"], arrays["pose_offsets"],
+                      bins, np.arange(meta["n_poses"]))
+    return plan
 
 
 def delta_segment(state: IndexState, grasps: list, removed: list, region_source, params: Params,
@@ -206,8 +212,46 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     else:
         report.mode = report.mode + "+compacted"
     root_arrays, root_meta = _root(params, [name], state.bin_centres, len(live), len(rows), report.mode,
-                                   report.timings, k + 1, state.meta.get("prefilter"))
-    return Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name], report)
+                                   report.timings, k + 1)
+    plan = Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name] + _old_graph(state),
+                report)
+    if descriptors.descriptor_kind(len(live), params) != "flat":
+        arrays, _ = state.merged(params)
+        _choose_prefilter(plan, params, k, arrays["descriptors"], arrays["pose_feats"], arrays["pose_offsets"],
+                          state.bin_centres, np.arange(len(live)))
+    return plan
+
+
+def _old_graph(state) -> list:
+    """The descriptor-graph artefact of a stored index (replaced by a full build or a compaction)."""
+    meta = getattr(state, "meta", None) or {}
+    name = (meta.get("prefilter") or {}).get("artefact")
+    return [name] if name else []
+
+
+def _choose_prefilter(plan: Plan, params: Params, k: int, desc, feats, offsets, bins, rows) -> None:
+    """Flat descriptor search while the library is small; beyond, an HNSW graph (its own artefact, kept
+    until the next full build or compaction) with its recall@5 against the flat search, measured now on
+    queries made from a seeded sample of the library's own poses."""
+    n = len(desc)
+    kind = descriptors.descriptor_kind(n, params)
+    if kind == "flat":
+        plan.root_meta["prefilter"] = {"kind": "flat", "recall_at_5": 1.0, "exhaustive": True}
+        return
+    import faiss
+
+    index = descriptors.hnsw_index(desc, rows, params)
+    rng = np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0x5EC])
+    sample = np.sort(rng.choice(n, min(n, int(params.prefilter_recall_queries)), replace=False))
+    queries = descriptors.query_vectors(feats, offsets, bins, sample)
+    recall = descriptors.recall_at(index, desc, queries, 5)
+    name = f"{INDEX_NAME}.hnsw-{k:06d}"
+    plan.extra[name] = {"faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8)}
+    plan.root_meta["prefilter"] = {"kind": "hnsw", "artefact": name, "recall_at_5": recall,
+                                   "recall_queries": len(sample), "n_poses": n, "m": int(params.prefilter_hnsw_m),
+                                   "ef_search": int(params.prefilter_hnsw_ef)}
+    log.info("pre-filter: HNSW over %d descriptors, recall@5 %.3f against exhaustive (%d queries)", n, recall,
+             len(sample))
 
 
 def _state_from(root_meta, root_arrays, old: IndexState, new_segments: dict) -> IndexState:

@@ -86,3 +86,32 @@ def test_root_meta_is_small(tmp_path):
     assert "grasp_ids" not in meta and meta["n_poses"] == 12
     ids = np.asarray(lib.snapshot().index(SEGMENT_PREFIX + "000001").arrays["grasp_ids"]).astype(str)
     assert sorted(ids) == sorted(lib.snapshot().grasp_ids)
+
+
+def test_hnsw_prefilter_beyond_the_flat_size(tmp_path):
+    """Past prefilter_flat_max_poses the descriptors go into an HNSW graph with its recall stored; the top
+    K stays exactly the exhaustive one (the bound certifies it), also after an appended segment."""
+    from grasplib.indexdata import QueryFeatures
+    from index import synthetic
+
+    params = FAST.replace(prefilter_flat_max_poses=10, prefilter_recall_queries=20)
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=30)
+    build(lib, params, progress=False)
+    meta = lib.snapshot().index(INDEX_NAME).meta["prefilter"]
+    assert meta["kind"] == "hnsw" and 0.0 <= meta["recall_at_5"] <= 1.0 and meta["recall_queries"] == 20
+    assert meta["artefact"] in lib.snapshot().index_names
+    assert "pre-filter hnsw" in index_status(lib.snapshot(), params)[1]
+    with lib.writer() as w:
+        w.delete_grasp(lib.snapshot().grasp_ids[3])
+        w.add_grasp(make_grasp(oids[1], meshes[1], rng))
+    assert build(lib, params, progress=False).mode == "incremental"
+    index = load_index(lib.snapshot(), params)
+    q = QueryFeatures(synthetic.primitive("sphere", 0.03), None, params, np.random.default_rng(3))
+    full = index.score(q)
+    for top in (1, 5):
+        pre = index.score(q, top=top, prefilter=True)
+        np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:top])
+    # a full rebuild replaces the graph artefact
+    old = meta["artefact"]
+    build(lib, params, progress=False, force=True)
+    assert old not in lib.snapshot().index_names
