@@ -414,14 +414,15 @@ class IndexState:
     """The stored index of a snapshot: its segments read and concatenated, their changes applied.
 
     Rows (pose features) and poses are numbered over every segment in order, including poses a later
-    segment removed ("dead" until compaction): segment deltas address rows by these global numbers.
+    segment removed ("dead" until compaction).
 
     Attributes
     ----------
     meta : the root artefact's metadata ; names : segment artefact names, in order
     grasp_ids, object_ids, regions : (P,) str arrays over every stored pose ; alive : (P,) bool
     offsets : (P + 1,) int64 ; feats (R, 3) ; pairs (R, 2) ; eps (P,) ; numerator, denominator (R,) int64
-    (deltas applied) ; feat_bin (R,) ; cells: ``cell_centres`` (M, 3), ``feat_cell`` (R,) (global),
+    (as stored: :meth:`current_denominators` applies later segments) ; feat_bin (R,) ; cells:
+    ``cell_centres`` (M, 3), ``feat_cell`` (R,) (global),
     ``feat_cell_dist`` (R,) ; bin_centres (B, 3)
     """
 
@@ -445,27 +446,56 @@ class IndexState:
         self.feat_bin = cat("feat_bin", dtype=np.int64) if parts else np.zeros(0, np.int64)
         self.feat_cell_dist = cat("feat_cell_dist", dtype=np.float64) if parts else np.zeros(0)
         centres, cells, base = [], [], 0
-        removed = set()
-        for p in parts:
+        #: segment number of every stored pose; segment that removed it (a large number while alive)
+        self.segment_of = np.concatenate([np.full(len(p["eps"]), k, np.int64) for k, p in enumerate(parts)]) \
+            if parts else np.zeros(0, np.int64)
+        self.removed_in = np.full(len(self.grasp_ids), np.iinfo(np.int64).max, np.int64)
+        for k, p in enumerate(parts):
             c = np.asarray(p["cell_centres"], np.float64).reshape(-1, 3)
             centres.append(c)
             cells.append(np.asarray(p["feat_cell"], np.int64) + base)
             base += len(c)
-            rows = np.asarray(p["delta_rows"], np.int64)
-            if len(rows):  # rows are unique within a segment, so fancy-index addition is exact
-                self.denominator[rows] += np.asarray(p["delta_counts"], np.int64)
-            removed.update(np.asarray(p["removed"], np.int64).tolist())  # global pose numbers
+            self.removed_in[np.asarray(p["removed"], np.int64)] = k  # global pose numbers
         self.cell_centres = np.concatenate(centres) if parts else np.zeros((0, 3))
         self.feat_cell = np.concatenate(cells) if parts else np.zeros(0, np.int64)
-        self.alive = np.ones(len(self.grasp_ids), bool)
-        if removed:
-            self.alive[np.array(sorted(removed), dtype=np.int64)] = False
+        self.alive = self.removed_in == np.iinfo(np.int64).max
+        self._den_done = len(parts) <= 1
         self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
         assert len(self.feats) == R
 
     @property
     def n_segments(self) -> int:
         return len(self.names)
+
+    def current_denominators(self) -> np.ndarray:
+        """(R,) int64 denominators as of now: each segment stores its rows' counts as of its own build; the
+        changes made by later segments are counted here (lazily, so an update writes only what it adds).
+
+        A row of segment s gains the features of poses in later segments that are still alive, and loses
+        those of poses of segments up to s that a later segment removed (exact integer counts, the same
+        kernels as a build). The cost is one tree query per stored row against the (few) changed features,
+        per segment with later ones; compaction stores the result and makes it free.
+        """
+        if self._den_done:
+            return self.denominator
+        from index.weights import counts_against  # compiled kernels: loaded only for a segmented index
+
+        den = self.denominator.copy()
+        pose_of_row = np.repeat(np.arange(len(self.grasp_ids)), np.diff(self.offsets))
+        eps_rows = self.eps[pose_of_row]
+        seg_row = self.segment_of[pose_of_row]
+        alive_row = self.alive[pose_of_row]
+        removed_row = self.removed_in[pose_of_row]
+        for s in range(self.n_segments - 1):
+            rows = np.flatnonzero((seg_row == s) & alive_row)
+            if len(rows) == 0:
+                continue
+            later = np.flatnonzero((seg_row > s) & alive_row)
+            gone = np.flatnonzero((seg_row <= s) & (removed_row > s) & ~alive_row)
+            q, e = self.feats[rows], eps_rows[rows]
+            den[rows] += counts_against(self.feats[later], q, e) - counts_against(self.feats[gone], q, e)
+        self.denominator, self._den_done = den, True
+        return den
 
     def graph(self):
         """The stored HNSW descriptor graph (serialised FAISS bytes), or None for a flat pre-filter."""
@@ -505,7 +535,7 @@ class IndexState:
         live = self.live
         rows = rows_of(self.offsets, live)
         offsets = subset_offsets(self.offsets, live)
-        num, den = self.numerator[rows], self.denominator[rows]
+        num, den = self.numerator[rows], self.current_denominators()[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
             w = num.astype(np.float64) / (den.astype(np.float64) + float(params.denominator_smoothing))
         bad = ~np.isfinite(w)

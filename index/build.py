@@ -51,7 +51,7 @@ class BuildReport:
     removed: int = 0
     regions_sampled: int = 0
     n_features: int = 0
-    #: rows of kept poses whose denominators changed (stored sparsely in the new segment)
+    #: rows of kept poses whose denominators changed (array-level incremental builds only)
     delta_rows: int = 0
     #: bytes of index files this build wrote
     bytes_written: int = 0

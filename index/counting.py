@@ -32,6 +32,8 @@ import numpy as np
 LEAFSIZE = 64
 #: DFS stack of a query; a median-split tree over n points is ~log2(n / LEAFSIZE) + 1 deep
 _STACK = 128
+#: trees of more points than this are queried in Morton order of the queries
+_SORT_MIN = 8192
 #: queries per parallel work item (consecutive in Morton order, so they share cache lines)
 _CHUNK = 256
 
@@ -251,13 +253,44 @@ class RangeCounter:
         if self.n == 0 or len(q) == 0:
             return out
         t = strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),)))
+        # a small tree stays in cache whatever the order; a large one is read in Morton order of the queries
+        order = spatial_order(q) if self.n > _SORT_MIN else np.arange(len(q))
         args = (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end, self.left, self.right, q,
-                np.ascontiguousarray(t), spatial_order(q), out)
+                np.ascontiguousarray(t), order, out)
         if parallel and len(q) > _CHUNK:
             _count_parallel(*args, _CHUNK)
         else:
             _count_range(*args, 0, len(q))
         return out
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _brute(X, Y, Z, q, t, out):
+    for i in numba.prange(q.shape[0]):
+        q0, q1, q2, ti = q[i, 0], q[i, 1], q[i, 2], t[i]
+        c = 0
+        for k in range(len(X)):
+            dx = X[k] - q0
+            dy = Y[k] - q1
+            dz = Z[k] - q2
+            c += (dx * dx + dy * dy + dz * dz) <= ti
+        out[i] = c
+
+
+def brute_counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
+    """(q,) int64 exact counts by scanning every point for every query (no tree to build).
+
+    For a few queries against many points (an incremental build's added pose against the library), where
+    building a tree over the points would cost more than the scan; the same strict test as the trees.
+    """
+    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(q), dtype=np.int64)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0 or len(q) == 0:
+        return out
+    t = np.ascontiguousarray(strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),))))
+    _brute(*(np.ascontiguousarray(pts[:, d]) for d in range(3)), q, t, out)
+    return out
 
 
 def range_counts(points: np.ndarray, queries: np.ndarray, eps, parallel: bool = True) -> np.ndarray:

@@ -6,13 +6,15 @@ Stored with the library's artefact API (``writer.put_index`` / ``writer.delete_i
   the segment list, counts, timings, the pre-filter kind (small: no per-pose lists, so a commit that adds a
   segment rewrites a few hundred bytes of manifest);
 - segment artefacts ``"main.000001"``, ``"main.000002"``, ...: the poses a build added (ids, features, ε,
-  numerators, denominators as counted then, each row's descriptor bin and feature cell), the global numbers of the
-  poses it removed, and the exact integer changes of earlier rows' denominators (``delta_rows`` / ``delta_counts``:
-  only rows within ε of an added or removed feature, :func:`index.weights.near_rows`).
+  numerators, denominators as counted then, each row's descriptor bin and feature cell) and the global
+  numbers of the poses it removed. Nothing about the kept poses is written, although most of their
+  denominators change (in a library of similar grasps one new pose's features lie within ε of ~70% of all
+  rows: writing those changes was 21 MB per added grasp at 10k poses).
 
-Reading (:func:`grasplib.indexdata.read_state`) concatenates the segments, adds the deltas and drops removed
-poses; the weights and the pre-filter's descriptors are computed from the merged counts on load, so the
-merged index equals a full rebuild (counts exactly, weights to the last bit). Compaction
+Reading (:func:`grasplib.indexdata.read_state`) concatenates the segments and drops removed poses; the
+kept rows' denominator changes are counted on read (:meth:`~grasplib.indexdata.IndexState.current_denominators`:
+one query per row against the few changed features), then the weights and the pre-filter's descriptors, so
+the merged index equals a full rebuild (counts exactly, weights to the last bit). Compaction
 (:func:`compacted`) writes the merged state as one base segment (no recounting) and drops the others; a
 build compacts when there are more than ``params.index_max_segments`` segments, or on request.
 """
@@ -103,15 +105,13 @@ def _cells_and_bins(feats: np.ndarray, bins: np.ndarray) -> dict:
 
 
 def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, num, den, bins,
-                    delta_rows=None, delta_counts=None, removed=()) -> dict:
+                    removed=()) -> dict:
     return {
         "grasp_ids": np.array(list(grasp_ids), dtype=str), "object_ids": np.array(list(object_ids), dtype=str),
         "regions": np.array(list(regions), dtype=str),
         "pose_offsets": np.asarray(offsets, np.int64), "pose_feats": np.asarray(feats, np.float64).reshape(-1, 3),
         "pose_pairs": np.asarray(pairs, np.int32).reshape(-1, 2), "eps": np.asarray(eps, np.float64),
         "numerator": np.asarray(num, np.int64), "denominator": np.asarray(den, np.int64),
-        "delta_rows": np.zeros(0, np.int64) if delta_rows is None else np.asarray(delta_rows, np.int64),
-        "delta_counts": np.zeros(0, np.int64) if delta_counts is None else np.asarray(delta_counts, np.int64),
         "removed": np.asarray(removed, dtype=np.int64),
         **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins),
     }
@@ -142,8 +142,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     -------
     (segment arrays, BuildReport)
     """
-    from .build import BuildReport, _Counting, _Timer, _warn_zero, added_denominators, progress_bar, \
-        weights_delta
+    from .build import BuildReport, _Counting, _Timer, _warn_zero, added_denominators, progress_bar
 
     timer = _Timer()
     with timer("pose_features"):
@@ -164,11 +163,8 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
         eps_a, own_a = weights.pose_eps_and_own(fa, oa, params.eps_fraction)
     num_a = counting.numerators(fa, oa, eps_a, pose_region) if len(grasps) else np.zeros(0, np.int64)
     with timer("denominators"):
-        eps_rows_k = np.repeat(state.eps[kept], np.diff(subset_offsets(state.offsets, kept)))
-        pos, delta = weights_delta(state.feats[rows_k], eps_rows_k, fa, state.feats[rows_r])
-        den_a = added_denominators(state.feats[rows_k], fa, eps_a, oa, own_a)
-        if (den_a < 0).any() or (state.denominator[rows_k[pos]] + delta < 0).any():
-            log.warning("denominator counts rounded below zero in an incremental update")
+        # the kept rows' changes are not written: readers count them (IndexState.current_denominators)
+        den_a = weights.non_negative(added_denominators(state.feats[rows_k], fa, eps_a, oa, own_a))
     bar.update(1)
     bar.close()
     with timer("weights"):
@@ -177,10 +173,10 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     with timer("segment"):
         seg = _segment_arrays([g.id for g in grasps], [g.object_id for g in grasps], [g.region for g in grasps],
                               oa, fa, pa, eps_a, num_a, den_a, state.bin_centres,
-                              delta_rows=rows_k[pos], delta_counts=delta, removed=removed_poses)
+                              removed=removed_poses)
     report = BuildReport(mode="incremental", n_poses=len(kept) + len(grasps), kept=len(kept), added=len(grasps),
                          removed=len(removed), regions_sampled=counting.sampled,
-                         n_features=int(len(rows_k) + len(fa)), delta_rows=int(len(pos)),
+                         n_features=int(len(rows_k) + len(fa)),
                          timings={k: round(v, 4) for k, v in timer.t.items()})
     return seg, report
 
@@ -204,7 +200,7 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     offsets = subset_offsets(state.offsets, live)
     seg = _segment_arrays(state.grasp_ids[live], state.object_ids[live], state.regions[live], offsets,
                           state.feats[rows], state.pairs[rows], state.eps[live], state.numerator[rows],
-                          state.denominator[rows], state.bin_centres)
+                          state.current_denominators()[rows], state.bin_centres)
     k = int(state.meta.get("next_segment", len(state.names) + 1))
     name = segment_name(k)
     if report is None:

@@ -29,7 +29,7 @@ import numpy as np
 
 from grasplib.matching import rows_of, segment_sums
 
-from .counting import RangeCounter
+from .counting import RangeCounter, brute_counts
 
 log = logging.getLogger(__name__)
 
@@ -57,9 +57,22 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
     feats = np.ascontiguousarray(feats, dtype=np.float64).reshape(-1, 3)
     eps = np.zeros(len(offsets) - 1)
     own = np.zeros(len(feats), dtype=np.int64)
-    if len(feats):
+    if len(offsets) - 1 <= _FEW_POSES:  # an update's few poses: numpy, no compiled kernel to load
+        for i in range(len(offsets) - 1):
+            x = feats[offsets[i]:offsets[i + 1]]
+            if len(x) == 0:
+                continue
+            d = x[:, None, :] - x[None, :, :]
+            dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+            eps[i] = fraction * dist.max()  # the same operations, in the same order, as _eps_and_own
+            own[offsets[i]:offsets[i + 1]] = np.count_nonzero(dist < eps[i], axis=1)
+    elif len(feats):
         _eps_and_own(feats, offsets, float(fraction), eps, own)
     return eps, own
+
+
+#: up to this many poses ε is computed with numpy (loading the compiled kernel costs more)
+_FEW_POSES = 32
 
 
 @numba.njit(cache=True, parallel=True)
@@ -150,10 +163,16 @@ def n_den_blocks(n_rows: int) -> int:
     return -(-int(n_rows) // DEN_BLOCK)
 
 
+#: below this many (query × point) pairs a scan is cheaper than building a tree over the points
+_SCAN_PAIRS = 5e8
+
+
 def counts_against(other_feats: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
     """(N,) int64: how many rows of ``other_feats`` lie within each row's ε (0 when there are none)."""
     if len(other_feats) == 0 or len(feats) == 0:
         return np.zeros(len(feats), dtype=np.int64)
+    if len(feats) <= 4096 and len(feats) * len(other_feats) < _SCAN_PAIRS:
+        return brute_counts(other_feats, feats, eps_rows)
     return RangeCounter(other_feats).count(feats, eps_rows)
 
 

@@ -145,3 +145,16 @@ def test_descriptors_rows_sum_to_one():
     assert arrays["faiss_index"].dtype == np.uint8
     c, fc, fd = descriptors.feature_cells(arrays["pose_feats"])
     assert np.all(fd <= descriptors.CELL_SIZE * np.sqrt(3) / 2 + 1e-15)
+
+
+def test_eps_numpy_path_equals_compiled(monkeypatch):
+    """Updates compute ε of a few poses with numpy, full builds with the compiled kernel: bit for bit equal."""
+    from index import weights
+
+    lib = _lib(40, 3, contacts=(4, 12))
+    feats, _, offsets = pose_feature_sets(lib["points"], lib["normals"], FAST.alpha)
+    e1, o1 = weights.pose_eps_and_own(feats, offsets, 0.1)
+    monkeypatch.setattr(weights, "_FEW_POSES", 10_000)
+    e2, o2 = weights.pose_eps_and_own(feats, offsets, 0.1)
+    np.testing.assert_array_equal(e1, e2)
+    np.testing.assert_array_equal(o1, o2)

@@ -50,3 +50,14 @@ def test_strict_boundary():
 def test_empty_inputs():
     assert RangeCounter(np.zeros((0, 3))).count(np.ones((3, 3)), 1.0).tolist() == [0, 0, 0]
     assert len(RangeCounter(np.ones((5, 3))).count(np.zeros((0, 3)), 1.0)) == 0
+
+
+def test_scan_equals_tree():
+    from index.counting import brute_counts
+
+    rng = np.random.default_rng(3)
+    a = rng.random((5000, 3))
+    b = rng.random((40, 3))
+    eps = rng.uniform(0, 0.5, 40)
+    np.testing.assert_array_equal(brute_counts(a, b, eps), _brute(a, b, eps))
+    np.testing.assert_array_equal(brute_counts(a, b, eps), RangeCounter(a).count(b, eps))

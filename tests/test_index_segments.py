@@ -39,8 +39,11 @@ def test_add_appends_a_small_segment(tmp_path):
     # hold the added pose only (and the sparse deltas), never the library
     assert rep.bytes_written < full.bytes_written
     assert len(seg.arrays["pose_feats"]) == 56
-    # the kept poses' denominators changed by the new pose's matches, stored sparsely
-    assert rep.delta_rows == len(seg.arrays["delta_rows"]) > 0
+    # the kept poses' denominators change by the new pose's matches: counted on read, not written
+    stored = np.asarray(snap.index(SEGMENT_PREFIX + "000001").arrays["denominator"])
+    merged = load_index(snap, FAST)
+    kept_rows = np.concatenate([np.arange(merged.offsets[i], merged.offsets[i + 1]) for i in range(12)])
+    assert (merged.denominator[kept_rows] > stored).any() and (merged.denominator[kept_rows] >= stored).all()
     assert index_status(snap, FAST)[0] == "fresh"
     assert "2 segments" in index_status(snap, FAST)[1]
     _full_rebuild_equals(lib)
