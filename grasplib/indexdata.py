@@ -10,6 +10,7 @@ region samples are not stored: they are re-created from their seed (:func:`regio
 """
 from __future__ import annotations
 
+import functools
 import logging
 import shlex
 import zlib
@@ -440,28 +441,62 @@ class IndexState:
             else np.zeros(1, np.int64)
         R = int(self.offsets[-1])
         self.feats = cat("pose_feats", dtype=np.float64).reshape(-1, 3) if parts else np.zeros((0, 3))
-        self.pairs = cat("pose_pairs").reshape(-1, 2).astype(np.int32) if parts else np.zeros((0, 2), np.int32)
-        self.numerator = cat("numerator", dtype=np.int64) if parts else np.zeros(0, np.int64)
-        self.denominator = (cat("denominator", dtype=np.int64) if parts else np.zeros(0, np.int64)).copy()
-        self.feat_bin = cat("feat_bin", dtype=np.int64) if parts else np.zeros(0, np.int64)
-        self.feat_cell_dist = cat("feat_cell_dist", dtype=np.float64) if parts else np.zeros(0)
-        centres, cells, base = [], [], 0
         #: segment number of every stored pose; segment that removed it (a large number while alive)
         self.segment_of = np.concatenate([np.full(len(p["eps"]), k, np.int64) for k, p in enumerate(parts)]) \
             if parts else np.zeros(0, np.int64)
         self.removed_in = np.full(len(self.grasp_ids), np.iinfo(np.int64).max, np.int64)
         for k, p in enumerate(parts):
-            c = np.asarray(p["cell_centres"], np.float64).reshape(-1, 3)
-            centres.append(c)
-            cells.append(np.asarray(p["feat_cell"], np.int64) + base)
-            base += len(c)
             self.removed_in[np.asarray(p["removed"], np.int64)] = k  # global pose numbers
-        self.cell_centres = np.concatenate(centres) if parts else np.zeros((0, 3))
-        self.feat_cell = np.concatenate(cells) if parts else np.zeros(0, np.int64)
         self.alive = self.removed_in == np.iinfo(np.int64).max
         self._den_done = len(parts) <= 1
         self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
         assert len(self.feats) == R
+
+    # the arrays an update does not need are read on first use
+    def _cat(self, key, dtype, shape=(-1,)) -> np.ndarray:
+        if not self._parts:
+            return np.zeros((0,) + tuple(shape[1:]), dtype)
+        return np.concatenate([np.asarray(p[key], dtype) for p in self._parts]).reshape(shape)
+
+    @functools.cached_property
+    def pairs(self) -> np.ndarray:
+        return self._cat("pose_pairs", np.int32, (-1, 2))
+
+    @functools.cached_property
+    def numerator(self) -> np.ndarray:
+        return self._cat("numerator", np.int64)
+
+    @functools.cached_property
+    def denominator(self) -> np.ndarray:
+        return self._cat("denominator", np.int64)
+
+    @functools.cached_property
+    def feat_bin(self) -> np.ndarray:
+        return self._cat("feat_bin", np.int64)
+
+    @functools.cached_property
+    def feat_cell_dist(self) -> np.ndarray:
+        return self._cat("feat_cell_dist", np.float64)
+
+    @functools.cached_property
+    def _cells(self) -> tuple[np.ndarray, np.ndarray]:
+        centres, cells, base = [], [], 0
+        for p in self._parts:
+            c = np.asarray(p["cell_centres"], np.float64).reshape(-1, 3)
+            centres.append(c)
+            cells.append(np.asarray(p["feat_cell"], np.int64) + base)
+            base += len(c)
+        if not centres:
+            return np.zeros((0, 3)), np.zeros(0, np.int64)
+        return np.concatenate(centres), np.concatenate(cells)
+
+    @property
+    def cell_centres(self) -> np.ndarray:
+        return self._cells[0]
+
+    @property
+    def feat_cell(self) -> np.ndarray:
+        return self._cells[1]
 
     @property
     def n_segments(self) -> int:
@@ -494,7 +529,7 @@ class IndexState:
             gone = np.flatnonzero((seg_row <= s) & (removed_row > s) & ~alive_row)
             q, e = self.feats[rows], eps_rows[rows]
             den[rows] += counts_against(self.feats[later], q, e) - counts_against(self.feats[gone], q, e)
-        self.denominator, self._den_done = den, True
+        self.__dict__["denominator"], self._den_done = den, True
         return den
 
     def graph(self):

@@ -347,6 +347,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     snap = lib.snapshot()
     try:
         stored = read_state(snap)
+        t_read = time.perf_counter() - t0
     except GrasplibError:
         if not force:
             raise
@@ -368,8 +369,10 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
             grasps = snap.grasps_by_id(added_ids) if hasattr(snap, "grasps_by_id") else \
                 [snap.grasps[g] for g in added_ids]
             _check_finite(grasps)
+            t_grasps = time.perf_counter() - t0 - t_read
             seg, report = segments.delta_segment(state, grasps, removed, RecordRegions(snap.objects, params),
                                                  params, progress=progress, executor=executor)
+            report.timings.update(read_index=round(t_read, 4), read_grasps=round(t_grasps, 4))
             result = segments.appended(state, seg, params, report)
             if compact or result.n_segments > params.index_max_segments:
                 result = segments.compacted(result.apply(), params, report=report)
