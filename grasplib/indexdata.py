@@ -568,8 +568,9 @@ class IndexState:
         from .matching import segment_sums
 
         live = self.live
-        rows = rows_of(self.offsets, live)
-        offsets = subset_offsets(self.offsets, live)
+        every = len(live) == len(self.grasp_ids)  # nothing removed: the stored arrays are used as they are
+        rows = slice(None) if every else rows_of(self.offsets, live)
+        offsets = self.offsets if every else subset_offsets(self.offsets, live)
         num, den = self.numerator[rows], self.current_denominators()[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
             w = num.astype(np.float64) / (den.astype(np.float64) + float(params.denominator_smoothing))
@@ -586,7 +587,7 @@ class IndexState:
             arrays.update(_prefilter(self, rows, offsets, w, W))
         meta = dict(self.meta)
         meta.update(grasp_ids=self.grasp_ids[live].tolist(), object_ids=self.object_ids[live].tolist(),
-                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(rows))
+                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(num))
         return arrays, meta
 
 
@@ -618,13 +619,16 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
         index = faiss.IndexFlatIP(B)
         if D:
             index.add(np.ascontiguousarray(desc))
-    used = np.unique(state.feat_cell[rows])
-    remap = np.full(len(state.cell_centres), -1, np.int64)
-    remap[used] = np.arange(len(used))
+    if state.n_segments == 1 and isinstance(rows, slice):  # one segment, nothing removed: cells as stored
+        centres, feat_cell = state.cell_centres, state.feat_cell
+    else:  # drop the cells only removed poses used (duplicates across segments are harmless)
+        used = np.unique(state.feat_cell[rows])
+        remap = np.full(len(state.cell_centres), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        centres, feat_cell = state.cell_centres[used], remap[state.feat_cell[rows]]
     return {"bin_centres": state.bin_centres, "descriptors": desc,
             "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
-            "cell_centres": state.cell_centres[used], "feat_cell": remap[state.feat_cell[rows]],
-            "feat_cell_dist": state.feat_cell_dist[rows]}
+            "cell_centres": centres, "feat_cell": feat_cell, "feat_cell_dist": state.feat_cell_dist[rows]}
 
 
 def read_state(snapshot) -> IndexState | None:
