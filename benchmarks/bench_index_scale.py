@@ -156,7 +156,7 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
     """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row."""
     from grasplib.params import DEFAULT
     from index import weights
-    from index.counting import RangeCounter
+    from grasplib.counting import RangeCounter
     from index.features import pose_feature_sets
 
     lib = library(workdir, n)

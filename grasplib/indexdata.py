@@ -513,7 +513,7 @@ class IndexState:
         """
         if self._den_done:
             return self.denominator
-        from index.weights import counts_against  # compiled kernels: loaded only for a segmented index
+        from .counting import counts  # compiled kernels: loaded only for a segmented index
 
         den = self.denominator.copy()
         pose_of_row = np.repeat(np.arange(len(self.grasp_ids)), np.diff(self.offsets))
@@ -528,7 +528,7 @@ class IndexState:
             later = np.flatnonzero((seg_row > s) & alive_row)
             gone = np.flatnonzero((seg_row <= s) & (removed_row > s) & ~alive_row)
             q, e = self.feats[rows], eps_rows[rows]
-            den[rows] += counts_against(self.feats[later], q, e) - counts_against(self.feats[gone], q, e)
+            den[rows] += counts(self.feats[later], q, e) - counts(self.feats[gone], q, e)
         self.__dict__["denominator"], self._den_done = den, True
         return den
 

@@ -27,7 +27,7 @@ import numpy as np
 from grasplib.matching import rows_of
 
 from . import weights
-from .counting import RangeCounter
+from grasplib.counting import RangeCounter
 
 log = logging.getLogger(__name__)
 

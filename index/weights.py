@@ -10,7 +10,7 @@ For pose ``i`` with features ``P_ik`` (rows ``offsets[i]:offsets[i+1]`` of the c
   ``ε_i`` minus those of pose ``i`` itself (its own count includes the feature itself);
 - ``w_ik = num_ik / (den_ik + denominator_smoothing)`` (A6) and ``W_i = Σ_k w_ik`` (Eq. 4).
 
-Counts are integers and exact (output-insensitive counting trees, :mod:`index.counting`: whole k-d nodes
+Counts are integers and exact (output-insensitive counting trees, :mod:`grasplib.counting`: whole k-d nodes
 inside the ε-ball are added by their count, only nodes on the sphere are checked point by point), so an
 incremental build that adds or removes poses changes existing denominators by exact integer deltas and
 equals a full rebuild.
@@ -29,7 +29,7 @@ import numpy as np
 
 from grasplib.matching import rows_of, segment_sums
 
-from .counting import RangeCounter, brute_counts
+from grasplib.counting import RangeCounter, counts
 
 log = logging.getLogger(__name__)
 
@@ -163,17 +163,9 @@ def n_den_blocks(n_rows: int) -> int:
     return -(-int(n_rows) // DEN_BLOCK)
 
 
-#: below this many (query × point) pairs a scan is cheaper than building a tree over the points
-_SCAN_PAIRS = 5e8
-
-
 def counts_against(other_feats: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
     """(N,) int64: how many rows of ``other_feats`` lie within each row's ε (0 when there are none)."""
-    if len(other_feats) == 0 or len(feats) == 0:
-        return np.zeros(len(feats), dtype=np.int64)
-    if len(feats) <= 4096 and len(feats) * len(other_feats) < _SCAN_PAIRS:
-        return brute_counts(other_feats, feats, eps_rows)
-    return RangeCounter(other_feats).count(feats, eps_rows)
+    return counts(other_feats, feats, eps_rows)
 
 
 def near_rows(feats: np.ndarray, others: np.ndarray, reach: float) -> np.ndarray:

@@ -1,10 +1,10 @@
-"""Output-insensitive range counts (index.counting) equal brute force, including on the boundary."""
+"""Output-insensitive range counts (grasplib.counting) equal brute force, including on the boundary."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from index.counting import RangeCounter, range_counts
+from grasplib.counting import RangeCounter, range_counts
 
 
 def _brute(a, b, eps):
@@ -53,7 +53,7 @@ def test_empty_inputs():
 
 
 def test_scan_equals_tree():
-    from index.counting import brute_counts
+    from grasplib.counting import brute_counts
 
     rng = np.random.default_rng(3)
     a = rng.random((5000, 3))

@@ -293,6 +293,20 @@ def brute_counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
     return out
 
 
+#: below this many (query × point) pairs a scan is cheaper than building a tree over the points
+_SCAN_PAIRS = 5e8
+
+
+def counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
+    """(q,) int64 exact counts of ``points`` strictly within ``eps`` of each query, by a scan for a few
+    queries (:func:`brute_counts`) and by a counting tree otherwise (0 everywhere when there are no points)."""
+    if len(points) == 0 or len(queries) == 0:
+        return np.zeros(len(queries), dtype=np.int64)
+    if len(queries) <= 4096 and len(queries) * len(points) < _SCAN_PAIRS:
+        return brute_counts(points, queries, eps)
+    return RangeCounter(points).count(queries, eps)
+
+
 def range_counts(points: np.ndarray, queries: np.ndarray, eps, parallel: bool = True) -> np.ndarray:
     """(q,) int64 exact counts of ``points`` strictly within ``eps`` of each query (one-off tree)."""
     if len(points) == 0:
