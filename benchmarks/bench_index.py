@@ -147,7 +147,7 @@ def section_c(args, tmp: Path):
     ingest_manifest(write_replica_manifest(tmp / "add-c", 1, seed=12345), lib.path, progress=False)
     t_inc, rep_inc = timed(lambda: build(lib, DEFAULT, progress=False))
     print(f"  add one grasp   {t_inc:7.2f} s  ({rep_inc.mode}: {t_full / t_inc:.1f}x faster; "
-          f"{rep_inc.bytes_written / 1e3:.1f} kB written, {rep_inc.delta_rows} kept rows changed; stages "
+          f"{rep_inc.bytes_written / 1e3:.1f} kB written; stages "
           f"{rep_inc.timings})")
     with lib.writer() as w:  # leave the library as it was (a kept --workdir is reused)
         for g in set(lib.snapshot().grasp_ids) - before:

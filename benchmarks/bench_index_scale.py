@@ -108,10 +108,9 @@ def section_size(n: int, args, workdir: Path) -> dict:
     wall_a, _, out = run_process(["index", "build", "--library", lp, "--json"])
     rep_a = json.loads(out)
     print(f"  +1 grasp: build {rep_a['timings']['total']:.2f} s (process wall {wall_a:.1f} s), "
-          f"{rep_a['bytes_written'] / 1e3:.1f} kB written ({rep_a['delta_rows']} kept rows' denominators "
-          f"changed), {rep_a['mode']}; {ld}")
+          f"{rep_a['bytes_written'] / 1e3:.1f} kB written, {rep_a['mode']}, {rep_a['n_segments']} segments; {ld}")
     row.update(add_build=rep_a["timings"]["total"], add_wall=wall_a, add_kb=rep_a["bytes_written"] / 1e3,
-               add_delta_rows=rep_a["delta_rows"], load_add=ld)
+               load_add=ld)
     if QUERY_MESH.is_file() and not args.no_query:
         with tempfile.TemporaryDirectory() as out_dir:
             ld = load()

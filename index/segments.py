@@ -153,7 +153,6 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     removed_poses = np.array(sorted(gid_index[g] for g in removed), dtype=np.int64)
     kept = np.setdiff1d(live, removed_poses)
     rows_k = rows_of(state.offsets, kept)
-    rows_r = rows_of(state.offsets, removed_poses)
     keys = list(dict.fromkeys((g.object_id, g.region) for g in grasps))
     key_index = {k: i for i, k in enumerate(keys)}
     pose_region = np.array([key_index[(g.object_id, g.region)] for g in grasps], dtype=np.int64)
