@@ -21,6 +21,7 @@ row blocks run as Dask tasks; the counts are integers, so the result is identica
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -392,7 +393,9 @@ def _store(lib, snap, result, t0) -> BuildReport:
     t_write = time.perf_counter()
     report = result.report
     with lib.writer() as w:
-        report.bytes_written = result.write(w, snap.id)
+        names = result.write(w, snap.id)
+    after = lib.snapshot()  # the files this commit published (the manifest's few hundred bytes not counted)
+    report.bytes_written = sum(os.path.getsize(after.index(n).path) for n in names if after.index(n) is not None)
     report.timings = dict(report.timings, write=round(time.perf_counter() - t_write, 4),
                           total=round(time.perf_counter() - t0, 4))
     report.n_segments = result.n_segments

@@ -21,7 +21,6 @@ build compacts when there are more than ``params.index_max_segments`` segments, 
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,34 +55,22 @@ class Plan:
     def n_segments(self) -> int:
         return len(self.root_meta["segments"])
 
-    def write(self, w, snapshot_id: str) -> int:
-        """Stage every artefact on writer ``w`` (published by its commit); returns the bytes written."""
+    def write(self, w, snapshot_id: str) -> list:
+        """Stage every artefact on writer ``w`` (published by its commit); returns the names written."""
         self.root_meta["snapshot_id"] = snapshot_id
-        written = 0
         for name, arrays in self.segments.items():
-            w.put_index(name, arrays, {"format": INDEX_FORMAT, "n_poses": int(len(arrays["eps"])),
-                                       "n_features": int(len(arrays["pose_feats"]))})
-            written += _staged_size(w, name)
+            w.put_index(name, arrays, {"format": INDEX_FORMAT, "n_poses": len(arrays["eps"]),
+                                       "n_features": len(arrays["pose_feats"])})
         for name, arrays in self.extra.items():  # the descriptor graph of a large library
             w.put_index(name, arrays, {"format": INDEX_FORMAT, "kind": "hnsw"})
-            written += _staged_size(w, name)
         w.put_index(INDEX_NAME, self.root_arrays, self.root_meta)
-        written += _staged_size(w, INDEX_NAME)
         for name in self.drop:
             w.delete_index(name)
-        return written
+        return [*self.segments, *self.extra, INDEX_NAME]
 
     def apply(self) -> IndexState:
         """The state after this plan (in memory), e.g. to compact right after appending."""
         return _state_from(self.root_meta, self.root_arrays, self.state, self.segments)
-
-
-def _staged_size(w, name) -> int:
-    staged = getattr(w, "_indices", {}).get(name)  # the writer's temporary file, before commit
-    try:
-        return int(os.path.getsize(staged[0])) if staged else 0
-    except OSError:
-        return 0
 
 
 def _root(params: Params, names: list, bins: np.ndarray, n_poses: int, n_features: int, mode: str,
