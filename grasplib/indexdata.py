@@ -375,6 +375,11 @@ def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
         return "stale", why
     built = state.meta.get("built_at", "")
     extra = f"; {_plural(state.n_segments, 'segment')}"
+    est = state.meta.get("estimator") or {}
+    if est:
+        extra += (f"; denominators ESTIMATED from a {est['sample']:.3g} sample (unbiased; relative standard "
+                  f"error of the weights' denominators: median {est['rse_median']:.2%}, 95th percentile "
+                  f"{est['rse_p95']:.2%}, max {est['rse_max']:.2%})")
     pre = state.meta.get("prefilter") or {}
     if pre.get("kind"):
         extra += f"; pre-filter {pre['kind']}"
@@ -468,7 +473,9 @@ class IndexState:
 
     @functools.cached_property
     def denominator(self) -> np.ndarray:
-        return self._cat("denominator", np.int64)
+        # float64 estimates when the build sampled them (params.index_den_sample < 1), else int64 counts
+        kinds = {np.asarray(p["denominator"]).dtype.kind for p in self._parts}
+        return self._cat("denominator", np.float64 if "f" in kinds else np.int64)
 
     @functools.cached_property
     def feat_bin(self) -> np.ndarray:

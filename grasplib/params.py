@@ -29,6 +29,7 @@ INDEX_FIELDS = (
     "denominator_smoothing",
     "smooth_normals",
     "index_seed",
+    "index_den_sample",
 )
 
 
@@ -103,12 +104,15 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
-    # --- index build (none of these changes an index's contents: not in INDEX_FIELDS; see docs/index.md) ---
+    # --- index build (only index_den_sample changes a build: in INDEX_FIELDS; see docs/index.md) ---
     index_max_segments: int = 16  #: an update leaving more index segments than this compacts them into one
     prefilter_flat_max_poses: int = 200_000  #: descriptor search exhaustive (FAISS flat) up to this many poses
     prefilter_hnsw_m: int = 32  #: beyond it FAISS HNSW: graph degree ...
     prefilter_hnsw_ef: int = 128  #: ... and search breadth (efSearch; efConstruction is twice it)
     prefilter_recall_queries: int = 200  #: poses whose own features measure the HNSW recall@5 at build time
+    #: fraction (0, 1] of pose features the denominators are counted against: 1 exact (default); below 1 an
+    #: opt-in unbiased estimate (seeded Bernoulli sample, scaled by 1/fraction) whose error `index status` shows
+    index_den_sample: float = 1.0
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

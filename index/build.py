@@ -119,16 +119,18 @@ class _Counting:
         self.timer.t["numerators"] -= self.timer.t.get("region_samples", 0.0) - t_samples
         return num
 
-    def denominators(self, feats, offsets, eps, own) -> np.ndarray:
+    def denominators(self, feats, offsets, eps, own, params: Params) -> np.ndarray:
+        est = {"sample": float(params.index_den_sample), "seed": int(params.index_seed)}
         with self.timer("denominators"):
             if self.executor is not None:
-                return self.executor.denominators(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1))
+                return self.executor.denominators(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1),
+                                                  **est)
             fn = weights.denominators
             if getattr(fn, "__module__", "") != weights.__name__:  # a benchmark's substitute: no progress hook
                 out = fn(feats, offsets, eps, own)
                 self.bar.update(weights.n_den_blocks(len(feats)))
                 return out
-            return fn(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1))
+            return fn(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1), **est)
 
 
 def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list, normals: list,
@@ -169,7 +171,8 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
         with timer("eps"):
             eps, own = weights.pose_eps_and_own(feats, offsets, params.eps_fraction)
         num = counting.numerators(feats, offsets, eps, pose_region)
-        den = counting.denominators(feats, offsets, eps, own)
+        den = counting.denominators(feats, offsets, eps, own, params)
+        estimator = weights.estimator_error(den, own, params.index_den_sample)
         kept_n, added_n, removed_n, n_delta = 0, D, 0, 0
     else:
         mode = "incremental"
@@ -203,6 +206,7 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
             den = weights.non_negative(den)
         bar.update(1)
         kept_n, added_n, removed_n, n_delta = len(kept), len(added), len(removed_old), len(delta_rows)
+        estimator = dict(old[1].get("estimator") or {})
     bar.close()
 
     with timer("weights"):
@@ -224,6 +228,8 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
     }
     meta = _meta(grasp_ids, object_ids, regions, region_keys, N, pre, mode, timer)
     meta.update(params_hash=params.index_hash(), params=params.to_dict())
+    if estimator:
+        meta["estimator"] = estimator
     report = BuildReport(mode=mode, n_poses=D, kept=kept_n, added=added_n, removed=removed_n,
                          regions_sampled=counting.sampled, n_features=int(N), delta_rows=n_delta,
                          timings=meta["timings"])

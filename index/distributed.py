@@ -42,12 +42,13 @@ def _numerator_task(source, key, feats: np.ndarray, eps_rows: np.ndarray) -> np.
     return RangeCounter(q).count(feats, eps_rows, parallel=False)
 
 
-def _denominator_task(token: str, feats: np.ndarray, eps_rows: np.ndarray, s: int, e: int) -> np.ndarray:
+def _denominator_task(token: str, points: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray, s: int,
+                      e: int) -> np.ndarray:
     with _TREES_LOCK:  # one tree per worker process, built by the first task that needs it
         tree = _TREES.get(token)
         if tree is None:
             _TREES.clear()  # trees of earlier builds
-            tree = _TREES[token] = RangeCounter(feats)
+            tree = _TREES[token] = RangeCounter(points)
     return tree.count(feats[s:e], eps_rows[s:e], parallel=False)
 
 
@@ -86,26 +87,28 @@ class DaskExecutor:
                 on_region(r)
         return num
 
-    def denominators(self, feats, offsets, eps, own, on_block=None) -> np.ndarray:
+    def denominators(self, feats, offsets, eps, own, on_block=None, sample: float = 1.0, seed: int = 0) -> np.ndarray:
         from distributed import as_completed
 
         if len(feats) == 0:
             return np.zeros(0, dtype=np.int64)
         eps_rows = weights.row_eps(eps, offsets)
         token = uuid.uuid4().hex
-        f_feats, f_eps = self.client.scatter([np.ascontiguousarray(feats), eps_rows], broadcast=True)
+        pts, scale = weights.denominator_points(feats, sample, seed)
+        f_pts, f_feats, f_eps = self.client.scatter([np.ascontiguousarray(pts), np.ascontiguousarray(feats),
+                                                     eps_rows], broadcast=True)
         total = np.zeros(len(feats), dtype=np.int64)
         futures = {}
         for s in range(0, len(feats), weights.DEN_BLOCK):
             e = min(len(feats), s + weights.DEN_BLOCK)
-            futures[self.client.submit(_denominator_task, token, f_feats, f_eps, s, e, pure=False)] = (s, e)
+            futures[self.client.submit(_denominator_task, token, f_pts, f_feats, f_eps, s, e, pure=False)] = (s, e)
         for fut in as_completed(list(futures)):
             s, e = futures[fut]
             total[s:e] = fut.result()
             if on_block is not None:
                 on_block(e - s)
         self.client.run(_forget, token)
-        return weights.non_negative(total - own)
+        return weights.finish_denominators(total, own, scale)
 
 
 @contextlib.contextmanager

@@ -98,7 +98,9 @@ def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, 
         "regions": np.array(list(regions), dtype=str),
         "pose_offsets": np.asarray(offsets, np.int64), "pose_feats": np.asarray(feats, np.float64).reshape(-1, 3),
         "pose_pairs": np.asarray(pairs, np.int32).reshape(-1, 2), "eps": np.asarray(eps, np.float64),
-        "numerator": np.asarray(num, np.int64), "denominator": np.asarray(den, np.int64),
+        "numerator": np.asarray(num, np.int64),
+        # int64 counts; float64 estimates when the denominators were sampled (params.index_den_sample < 1)
+        "denominator": np.asarray(den, np.float64 if np.asarray(den).dtype.kind == "f" else np.int64),
         "removed": np.asarray(removed, dtype=np.int64),
         **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins),
     }
@@ -115,6 +117,8 @@ def full(arrays: dict, meta: dict, params: Params, report, old: IndexState | Non
     root_arrays, root_meta = _root(params, [name], bins, meta["n_poses"], meta["n_features"], "full",
                                    meta["timings"], start + 1)
     drop = [n for n in getattr(old, "names", []) if n != name] + _old_graph(old)
+    if meta.get("estimator"):
+        root_meta["estimator"] = meta["estimator"]
     plan = Plan({name: seg}, root_arrays, root_meta, drop, report)
     _choose_prefilter(plan, params, start, arrays["descriptors"], arrays["pose_feats"], arrays["pose_offsets"],
                       bins, np.arange(meta["n_poses"]))
@@ -174,6 +178,8 @@ def appended(state: IndexState, seg: dict, params: Params, report) -> Plan:
     names = state.names + [name]
     root_arrays, root_meta = _root(params, names, state.bin_centres, report.n_poses, report.n_features,
                                    "incremental", report.timings, k + 1, state.meta.get("prefilter"))
+    if state.meta.get("estimator"):
+        root_meta["estimator"] = state.meta["estimator"]
     return Plan({name: seg}, root_arrays, root_meta, [], report, state=state)
 
 
@@ -195,6 +201,8 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
         report.mode = report.mode + "+compacted"
     root_arrays, root_meta = _root(params, [name], state.bin_centres, len(live), len(rows), report.mode,
                                    report.timings, k + 1)
+    if state.meta.get("estimator"):
+        root_meta["estimator"] = state.meta["estimator"]
     plan = Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name] + _old_graph(state),
                 report)
     if descriptors.descriptor_kind(len(live), params) != "flat":

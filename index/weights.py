@@ -141,13 +141,34 @@ def region_counts(region: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -
     return RangeCounter(region).count(feats, eps_rows)
 
 
+def denominator_points(feats: np.ndarray, sample: float = 1.0, seed: int = 0) -> tuple[np.ndarray, float]:
+    """(points, scale): the pose features the denominators count, and the factor making the count unbiased.
+
+    ``sample`` 1 (the default, ``params.index_den_sample``): every feature, scale 1, exact counts. Below 1
+    (opt-in, for libraries too large to count exactly): a Bernoulli sample keeping each feature with
+    probability ``sample`` (seeded by ``seed``), scale ``1 / sample``: ``scale × count`` is an unbiased
+    estimate of the full count (:func:`estimator_error` gives its standard error).
+    """
+    if sample >= 1:
+        return feats, 1.0
+    if sample <= 0:
+        raise ValueError(f"index_den_sample must be in (0, 1], got {sample}")
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xDE5])
+    return feats[rng.random(len(feats)) < sample], 1.0 / float(sample)
+
+
 def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: np.ndarray,
-                 on_block=None) -> np.ndarray:
+                 on_block=None, sample: float = 1.0, seed: int = 0) -> np.ndarray:
     """Σ_{j≠i} matchCount(P_j, P_ik) for every row: one counting tree over all pose features, minus own-pose
-    counts; rows counted in blocks of :data:`DEN_BLOCK` (``on_block(n_rows)`` after each)."""
+    counts; rows counted in blocks of :data:`DEN_BLOCK` (``on_block(n_rows)`` after each).
+
+    Returns int64 exact counts, or (``sample < 1``, :func:`denominator_points`) float64 unbiased estimates
+    ``max(count_sample / sample − own, 0)``.
+    """
     if len(feats) == 0:
         return np.zeros(0, dtype=np.int64)
-    counter = RangeCounter(feats)
+    pts, scale = denominator_points(feats, sample, seed)
+    counter = RangeCounter(pts)
     eps_rows = row_eps(eps, offsets)
     total = np.empty(len(feats), dtype=np.int64)
     for s in range(0, len(feats), DEN_BLOCK):
@@ -155,7 +176,29 @@ def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: n
         total[s:e] = counter.count(feats[s:e], eps_rows[s:e])
         if on_block is not None:
             on_block(e - s)
-    return non_negative(total - own)
+    return finish_denominators(total, own, scale)
+
+
+def finish_denominators(total: np.ndarray, own: np.ndarray, scale: float) -> np.ndarray:
+    """Counts of the library minus the pose's own: exact ints (scale 1) or scaled float estimates."""
+    if scale == 1.0:
+        return non_negative(total - own)
+    return np.maximum(total * scale - own, 0.0)
+
+
+def estimator_error(den: np.ndarray, own: np.ndarray, sample: float) -> dict:
+    """Relative standard error of estimated ``den + 1`` (the weights' denominators, A6) per row, summarised.
+
+    With each feature kept with probability f, the sampled count of a row whose full count is n has variance
+    n·f·(1 − f), so the estimate n̂ = count / f has standard error sqrt(n (1 − f) / f), evaluated at
+    n̂ = den + own; relative to den + 1 it is the relative error of the weight w = num / (den + 1).
+    """
+    if sample >= 1 or len(den) == 0:
+        return {}
+    n = np.asarray(den, np.float64) + own
+    rse = np.sqrt(n * (1 - sample) / sample) / (np.asarray(den, np.float64) + 1.0)
+    return {"sample": float(sample), "rse_median": float(np.median(rse)), "rse_p95": float(np.quantile(rse, 0.95)),
+            "rse_max": float(rse.max()), "unbiased": True}
 
 
 def n_den_blocks(n_rows: int) -> int:

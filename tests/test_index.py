@@ -158,3 +158,28 @@ def test_eps_numpy_path_equals_compiled(monkeypatch):
     e2, o2 = weights.pose_eps_and_own(feats, offsets, 0.1)
     np.testing.assert_array_equal(e1, e2)
     np.testing.assert_array_equal(o1, o2)
+
+
+def test_sampled_denominators_are_unbiased():
+    """Opt-in estimate (index_den_sample < 1): over independent samples the mean estimate approaches the exact
+    counts, within the standard error the build reports; sample 1 is the exact count."""
+    lib = _lib(30, 3, seed=2, contacts=(6, 10))
+    (exact, _, _), _ = _compute(lib)
+    f = 0.3
+    sums = []
+    for seed in range(40):
+        (est, meta, _), _ = _compute(lib, params=FAST.replace(index_den_sample=f, index_seed=seed))
+        assert est["denominator"].dtype == np.float64 and meta["estimator"]["sample"] == f
+        sums.append(est["denominator"].sum())
+    sums = np.array(sums)
+    true = exact["denominator"].sum()
+    assert true > 1000
+    assert abs(sums.mean() - true) < 4 * sums.std() / np.sqrt(len(sums)) + 1e-9
+    assert sums.std() > 0  # really sampled
+    assert meta["estimator"]["rse_median"] > 0
+
+
+def test_full_sample_is_exact():
+    lib = _lib(8, 2)
+    (a, meta, _), _ = _compute(lib, params=FAST.replace(index_den_sample=1.0))
+    assert a["denominator"].dtype == np.int64 and "estimator" not in meta

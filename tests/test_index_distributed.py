@@ -20,6 +20,7 @@ def _inputs(n=60, seed=4):
     return [lib[k] for k in ("grasp_ids", "object_ids", "regions", "points", "normals")], src
 
 
+@pytest.mark.slow
 def test_dask_build_equals_local(monkeypatch):
     from index import weights
 

@@ -118,3 +118,18 @@ def test_hnsw_prefilter_beyond_the_flat_size(tmp_path):
     old = meta["artefact"]
     build(lib, params, progress=False, force=True)
     assert old not in lib.snapshot().index_names
+
+
+def test_status_reports_the_estimator(tmp_path):
+    params = FAST.replace(index_den_sample=0.5)
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=9)
+    build(lib, params, progress=False)
+    state, reason = index_status(lib.snapshot(), params)
+    assert state == "fresh" and "ESTIMATED from a 0.5 sample" in reason and "median" in reason
+    # the exact default sees the estimated index as stale (a different build)
+    assert "index_den_sample" in index_status(lib.snapshot(), FAST)[1]
+    with lib.writer() as w:
+        w.add_grasp(make_grasp(oids[0], meshes[0], rng))
+    build(lib, params, progress=False)
+    assert "ESTIMATED" in index_status(lib.snapshot(), params)[1]
+    assert load_index(lib.snapshot(), params).n_poses == 10
