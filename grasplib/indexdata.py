@@ -10,6 +10,7 @@ region samples are not stored: they are re-created from their seed (:func:`regio
 """
 from __future__ import annotations
 
+import functools
 import logging
 import shlex
 import zlib
@@ -147,7 +148,9 @@ class LibraryIndex:
     numerator, denominator : (N,) int64 match counts
     """
 
-    def __init__(self, arrays: Mapping, meta: dict, region_loader=None):
+    def __init__(self, arrays: Mapping, meta: dict, region_loader=None, workers: int | None = None):
+        #: threads of the scoring tree queries (None: grasplib.matching.WORKERS; -1: every core)
+        self.workers = workers
         self.meta = dict(meta)
         self.grasp_ids = list(meta["grasp_ids"])
         self.object_ids = list(meta["object_ids"])
@@ -224,12 +227,13 @@ class LibraryIndex:
         if prefilter and top is not None and top < self.n_poses:
             idx, E, Ew = self._prefiltered(tree, int(top))
             return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
-        E, Ew = scores_from_distances(nn_distances(tree, self.feats), self.weights, self.offsets, self.W)
+        E, Ew = scores_from_distances(nn_distances(tree, self.feats, self.workers), self.weights, self.offsets,
+                                      self.W)
         return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
 
     def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows = rows_of(self.offsets, idx)
-        return scores_from_distances(nn_distances(tree, self.feats[rows]), self.weights[rows],
+        return scores_from_distances(nn_distances(tree, self.feats[rows], self.workers), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
 
     def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
@@ -268,7 +272,7 @@ class LibraryIndex:
     def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
         """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
         pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"])[pf["feat_cell"]]
+        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
         return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
 
     def lower_bounds(self, tree) -> np.ndarray:
@@ -278,7 +282,7 @@ class LibraryIndex:
     def approximate_ranking(self, tree, k: int) -> np.ndarray:
         """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
         pf = self._load_prefilter()
-        db = nn_distances(tree, pf["bin_centres"])
+        db = nn_distances(tree, pf["bin_centres"], self.workers)
         _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
         ids = ids[0]
         return ids[ids >= 0].astype(np.int64)
@@ -371,6 +375,11 @@ def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
         return "stale", why
     built = state.meta.get("built_at", "")
     extra = f"; {_plural(state.n_segments, 'segment')}"
+    est = state.meta.get("estimator") or {}
+    if est:
+        extra += (f"; denominators ESTIMATED from a {est['sample']:.3g} sample (unbiased; relative standard "
+                  f"error of the weights' denominators: median {est['rse_median']:.2%}, 95th percentile "
+                  f"{est['rse_p95']:.2%}, max {est['rse_max']:.2%})")
     pre = state.meta.get("prefilter") or {}
     if pre.get("kind"):
         extra += f"; pre-filter {pre['kind']}"
@@ -379,8 +388,10 @@ def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
     return "fresh", f"{_plural(state.n_poses, 'pose')} indexed" + (f" at {built}" if built else "") + extra
 
 
-def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
+def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -> LibraryIndex:
     """The snapshot's index build (its segments merged), checked fresh for ``params``.
+
+    ``workers``: threads its scoring uses (``LibraryIndex.workers``; None: grasplib.matching.WORKERS).
 
     Raises
     ------
@@ -396,7 +407,7 @@ def load_index(snapshot, params: Params = DEFAULT) -> LibraryIndex:
         raise StaleIndexError(f"index is stale: {why}; run: {_build_hint(snapshot)}",
                               path=getattr(snapshot, "path", None))
     arrays, meta = state.merged(params)
-    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params))
+    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params), workers=workers)
 
 
 # --- segments: reading ----------------------------------------------------------------------------------
@@ -409,20 +420,22 @@ class IndexState:
     """The stored index of a snapshot: its segments read and concatenated, their changes applied.
 
     Rows (pose features) and poses are numbered over every segment in order, including poses a later
-    segment removed ("dead" until compaction): segment deltas address rows by these global numbers.
+    segment removed ("dead" until compaction).
 
     Attributes
     ----------
     meta : the root artefact's metadata ; names : segment artefact names, in order
     grasp_ids, object_ids, regions : (P,) str arrays over every stored pose ; alive : (P,) bool
     offsets : (P + 1,) int64 ; feats (R, 3) ; pairs (R, 2) ; eps (P,) ; numerator, denominator (R,) int64
-    (deltas applied) ; feat_bin (R,) ; cells: ``cell_centres`` (M, 3), ``feat_cell`` (R,) (global),
+    (as stored: :meth:`current_denominators` applies later segments) ; feat_bin (R,) ; cells:
+    ``cell_centres`` (M, 3), ``feat_cell`` (R,) (global),
     ``feat_cell_dist`` (R,) ; bin_centres (B, 3)
     """
 
     def __init__(self, meta: dict, names: list, parts: list, root_arrays):
         self.meta, self.names = meta, list(names)
         self._parts = parts
+        self._graph = None
         cat = lambda k, **kw: np.concatenate([np.asarray(p[k], **kw) for p in parts]) if parts else None  # noqa
         self.grasp_ids = cat("grasp_ids").astype(str) if parts else np.zeros(0, str)
         self.object_ids = cat("object_ids").astype(str) if parts else np.zeros(0, str)
@@ -433,33 +446,102 @@ class IndexState:
             else np.zeros(1, np.int64)
         R = int(self.offsets[-1])
         self.feats = cat("pose_feats", dtype=np.float64).reshape(-1, 3) if parts else np.zeros((0, 3))
-        self.pairs = cat("pose_pairs").reshape(-1, 2).astype(np.int32) if parts else np.zeros((0, 2), np.int32)
-        self.numerator = cat("numerator", dtype=np.int64) if parts else np.zeros(0, np.int64)
-        self.denominator = (cat("denominator", dtype=np.int64) if parts else np.zeros(0, np.int64)).copy()
-        self.feat_bin = cat("feat_bin", dtype=np.int64) if parts else np.zeros(0, np.int64)
-        self.feat_cell_dist = cat("feat_cell_dist", dtype=np.float64) if parts else np.zeros(0)
+        #: segment number of every stored pose; segment that removed it (a large number while alive)
+        self.segment_of = np.concatenate([np.full(len(p["eps"]), k, np.int64) for k, p in enumerate(parts)]) \
+            if parts else np.zeros(0, np.int64)
+        self.removed_in = np.full(len(self.grasp_ids), np.iinfo(np.int64).max, np.int64)
+        for k, p in enumerate(parts):
+            self.removed_in[np.asarray(p["removed"], np.int64)] = k  # global pose numbers
+        self.alive = self.removed_in == np.iinfo(np.int64).max
+        self._den_done = len(parts) <= 1
+        self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
+        assert len(self.feats) == R
+
+    # the arrays an update does not need are read on first use
+    def _cat(self, key, dtype, shape=(-1,)) -> np.ndarray:
+        if not self._parts:
+            return np.zeros((0,) + tuple(shape[1:]), dtype)
+        return np.concatenate([np.asarray(p[key], dtype) for p in self._parts]).reshape(shape)
+
+    @functools.cached_property
+    def pairs(self) -> np.ndarray:
+        return self._cat("pose_pairs", np.int32, (-1, 2))
+
+    @functools.cached_property
+    def numerator(self) -> np.ndarray:
+        return self._cat("numerator", np.int64)
+
+    @functools.cached_property
+    def denominator(self) -> np.ndarray:
+        # float64 estimates when the build sampled them (params.index_den_sample < 1), else int64 counts
+        kinds = {np.asarray(p["denominator"]).dtype.kind for p in self._parts}
+        return self._cat("denominator", np.float64 if "f" in kinds else np.int64)
+
+    @functools.cached_property
+    def feat_bin(self) -> np.ndarray:
+        return self._cat("feat_bin", np.int64)
+
+    @functools.cached_property
+    def feat_cell_dist(self) -> np.ndarray:
+        return self._cat("feat_cell_dist", np.float64)
+
+    @functools.cached_property
+    def _cells(self) -> tuple[np.ndarray, np.ndarray]:
         centres, cells, base = [], [], 0
-        removed = set()
-        for p in parts:
+        for p in self._parts:
             c = np.asarray(p["cell_centres"], np.float64).reshape(-1, 3)
             centres.append(c)
             cells.append(np.asarray(p["feat_cell"], np.int64) + base)
             base += len(c)
-            rows = np.asarray(p["delta_rows"], np.int64)
-            if len(rows):  # rows are unique within a segment, so fancy-index addition is exact
-                self.denominator[rows] += np.asarray(p["delta_counts"], np.int64)
-            removed.update(np.asarray(p["removed"], np.int64).tolist())  # global pose numbers
-        self.cell_centres = np.concatenate(centres) if parts else np.zeros((0, 3))
-        self.feat_cell = np.concatenate(cells) if parts else np.zeros(0, np.int64)
-        self.alive = np.ones(len(self.grasp_ids), bool)
-        if removed:
-            self.alive[np.array(sorted(removed), dtype=np.int64)] = False
-        self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
-        assert len(self.feats) == R
+        if not centres:
+            return np.zeros((0, 3)), np.zeros(0, np.int64)
+        return np.concatenate(centres), np.concatenate(cells)
+
+    @property
+    def cell_centres(self) -> np.ndarray:
+        return self._cells[0]
+
+    @property
+    def feat_cell(self) -> np.ndarray:
+        return self._cells[1]
 
     @property
     def n_segments(self) -> int:
         return len(self.names)
+
+    def current_denominators(self) -> np.ndarray:
+        """(R,) int64 denominators as of now: each segment stores its rows' counts as of its own build; the
+        changes made by later segments are counted here (lazily, so an update writes only what it adds).
+
+        A row of segment s gains the features of poses in later segments that are still alive, and loses
+        those of poses of segments up to s that a later segment removed (exact integer counts, the same
+        kernels as a build). The cost is one tree query per stored row against the (few) changed features,
+        per segment with later ones; compaction stores the result and makes it free.
+        """
+        if self._den_done:
+            return self.denominator
+        from .counting import counts  # compiled kernels: loaded only for a segmented index
+
+        den = self.denominator.copy()
+        pose_of_row = np.repeat(np.arange(len(self.grasp_ids)), np.diff(self.offsets))
+        eps_rows = self.eps[pose_of_row]
+        seg_row = self.segment_of[pose_of_row]
+        alive_row = self.alive[pose_of_row]
+        removed_row = self.removed_in[pose_of_row]
+        for s in range(self.n_segments - 1):
+            rows = np.flatnonzero((seg_row == s) & alive_row)
+            if len(rows) == 0:
+                continue
+            later = np.flatnonzero((seg_row > s) & alive_row)
+            gone = np.flatnonzero((seg_row <= s) & (removed_row > s) & ~alive_row)
+            q, e = self.feats[rows], eps_rows[rows]
+            den[rows] += counts(self.feats[later], q, e) - counts(self.feats[gone], q, e)
+        self.__dict__["denominator"], self._den_done = den, True
+        return den
+
+    def graph(self):
+        """The stored HNSW descriptor graph (serialised FAISS bytes), or None for a flat pre-filter."""
+        return self._graph
 
     @property
     def live(self) -> np.ndarray:
@@ -493,9 +575,10 @@ class IndexState:
         from .matching import segment_sums
 
         live = self.live
-        rows = rows_of(self.offsets, live)
-        offsets = subset_offsets(self.offsets, live)
-        num, den = self.numerator[rows], self.denominator[rows]
+        every = len(live) == len(self.grasp_ids)  # nothing removed: the stored arrays are used as they are
+        rows = slice(None) if every else rows_of(self.offsets, live)
+        offsets = self.offsets if every else subset_offsets(self.offsets, live)
+        num, den = self.numerator[rows], self.current_denominators()[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
             w = num.astype(np.float64) / (den.astype(np.float64) + float(params.denominator_smoothing))
         bad = ~np.isfinite(w)
@@ -511,7 +594,7 @@ class IndexState:
             arrays.update(_prefilter(self, rows, offsets, w, W))
         meta = dict(self.meta)
         meta.update(grasp_ids=self.grasp_ids[live].tolist(), object_ids=self.object_ids[live].tolist(),
-                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(rows))
+                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(num))
         return arrays, meta
 
 
@@ -528,16 +611,31 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
     norm = np.where(zero, counts, W).astype(np.float64)
     h = np.bincount(pose_of_row * B + state.feat_bin[rows], weights=ww, minlength=D * B).reshape(D, B)
     desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
-    index = faiss.IndexFlatIP(B)
-    if D:
-        index.add(np.ascontiguousarray(desc))
-    used = np.unique(state.feat_cell[rows])
-    remap = np.full(len(state.cell_centres), -1, np.int64)
-    remap[used] = np.arange(len(used))
+    graph = state.graph()
+    if graph is not None:
+        # the HNSW graph of the last full build or compaction: ids are global pose numbers then; now rows
+        # of the merged index (-1: removed since). Poses appended since are not in it: the cell ranking and
+        # the exact bound reach them (docs/index.md, "The pre-filter")
+        index = faiss.deserialize_index(np.asarray(graph, np.uint8))
+        ids = faiss.vector_to_array(index.id_map).astype(np.int64)
+        merged_row = np.full(len(state.grasp_ids), -1, np.int64)
+        merged_row[state.live] = np.arange(len(state.live))
+        faiss.copy_array_to_vector(merged_row[ids], index.id_map)
+        index.construct_rev_map()
+    else:
+        index = faiss.IndexFlatIP(B)
+        if D:
+            index.add(np.ascontiguousarray(desc))
+    if state.n_segments == 1 and isinstance(rows, slice):  # one segment, nothing removed: cells as stored
+        centres, feat_cell = state.cell_centres, state.feat_cell
+    else:  # drop the cells only removed poses used (duplicates across segments are harmless)
+        used = np.unique(state.feat_cell[rows])
+        remap = np.full(len(state.cell_centres), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        centres, feat_cell = state.cell_centres[used], remap[state.feat_cell[rows]]
     return {"bin_centres": state.bin_centres, "descriptors": desc,
             "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
-            "cell_centres": state.cell_centres[used], "feat_cell": remap[state.feat_cell[rows]],
-            "feat_cell_dist": state.feat_cell_dist[rows]}
+            "cell_centres": centres, "feat_cell": feat_cell, "feat_cell_dist": state.feat_cell_dist[rows]}
 
 
 def read_state(snapshot) -> IndexState | None:
@@ -550,13 +648,21 @@ def read_state(snapshot) -> IndexState | None:
         return _OldFormat(meta)
     names = list(meta.get("segments", ()))
     parts = []
-    for name in names:
+    for name in names + _graph_name(meta):
         art = snapshot.index(name)
         if art is None:
             raise StaleIndexError(f"index segment {name!r} listed by {INDEX_NAME!r} is missing (run: "
                                   f"{_build_hint(snapshot)} --force)", path=getattr(snapshot, "path", None))
         parts.append(art.arrays)
-    return IndexState(meta, names, parts, root.arrays)
+    graph = parts.pop()["faiss_index"] if _graph_name(meta) else None
+    state = IndexState(meta, names, parts, root.arrays)
+    state._graph = graph
+    return state
+
+
+def _graph_name(meta: dict) -> list:
+    name = (meta.get("prefilter") or {}).get("artefact")
+    return [name] if name else []
 
 
 class _OldFormat:

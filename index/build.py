@@ -21,6 +21,7 @@ row blocks run as Dask tasks; the counts are integers, so the result is identica
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -51,7 +52,7 @@ class BuildReport:
     removed: int = 0
     regions_sampled: int = 0
     n_features: int = 0
-    #: rows of kept poses whose denominators changed (stored sparsely in the new segment)
+    #: rows of kept poses whose denominators changed (array-level incremental builds only)
     delta_rows: int = 0
     #: bytes of index files this build wrote
     bytes_written: int = 0
@@ -118,16 +119,18 @@ class _Counting:
         self.timer.t["numerators"] -= self.timer.t.get("region_samples", 0.0) - t_samples
         return num
 
-    def denominators(self, feats, offsets, eps, own) -> np.ndarray:
+    def denominators(self, feats, offsets, eps, own, params: Params) -> np.ndarray:
+        est = {"sample": float(params.index_den_sample), "seed": int(params.index_seed)}
         with self.timer("denominators"):
             if self.executor is not None:
-                return self.executor.denominators(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1))
+                return self.executor.denominators(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1),
+                                                  **est)
             fn = weights.denominators
             if getattr(fn, "__module__", "") != weights.__name__:  # a benchmark's substitute: no progress hook
                 out = fn(feats, offsets, eps, own)
                 self.bar.update(weights.n_den_blocks(len(feats)))
                 return out
-            return fn(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1))
+            return fn(feats, offsets, eps, own, on_block=lambda n: self.bar.update(1), **est)
 
 
 def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list, normals: list,
@@ -168,7 +171,8 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
         with timer("eps"):
             eps, own = weights.pose_eps_and_own(feats, offsets, params.eps_fraction)
         num = counting.numerators(feats, offsets, eps, pose_region)
-        den = counting.denominators(feats, offsets, eps, own)
+        den = counting.denominators(feats, offsets, eps, own, params)
+        estimator = weights.estimator_error(den, own, params.index_den_sample)
         kept_n, added_n, removed_n, n_delta = 0, D, 0, 0
     else:
         mode = "incremental"
@@ -202,6 +206,7 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
             den = weights.non_negative(den)
         bar.update(1)
         kept_n, added_n, removed_n, n_delta = len(kept), len(added), len(removed_old), len(delta_rows)
+        estimator = dict(old[1].get("estimator") or {})
     bar.close()
 
     with timer("weights"):
@@ -223,6 +228,8 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
     }
     meta = _meta(grasp_ids, object_ids, regions, region_keys, N, pre, mode, timer)
     meta.update(params_hash=params.index_hash(), params=params.to_dict())
+    if estimator:
+        meta["estimator"] = estimator
     report = BuildReport(mode=mode, n_poses=D, kept=kept_n, added=added_n, removed=removed_n,
                          regions_sampled=counting.sampled, n_features=int(N), delta_rows=n_delta,
                          timings=meta["timings"])
@@ -347,6 +354,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     snap = lib.snapshot()
     try:
         stored = read_state(snap)
+        t_read = time.perf_counter() - t0
     except GrasplibError:
         if not force:
             raise
@@ -368,8 +376,10 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
             grasps = snap.grasps_by_id(added_ids) if hasattr(snap, "grasps_by_id") else \
                 [snap.grasps[g] for g in added_ids]
             _check_finite(grasps)
+            t_grasps = time.perf_counter() - t0 - t_read
             seg, report = segments.delta_segment(state, grasps, removed, RecordRegions(snap.objects, params),
                                                  params, progress=progress, executor=executor)
+            report.timings.update(read_index=round(t_read, 4), read_grasps=round(t_grasps, 4))
             result = segments.appended(state, seg, params, report)
             if compact or result.n_segments > params.index_max_segments:
                 result = segments.compacted(result.apply(), params, report=report)
@@ -389,7 +399,9 @@ def _store(lib, snap, result, t0) -> BuildReport:
     t_write = time.perf_counter()
     report = result.report
     with lib.writer() as w:
-        report.bytes_written = result.write(w, snap.id)
+        names = result.write(w, snap.id)
+    after = lib.snapshot()  # the files this commit published (the manifest's few hundred bytes not counted)
+    report.bytes_written = sum(os.path.getsize(after.index(n).path) for n in names if after.index(n) is not None)
     report.timings = dict(report.timings, write=round(time.perf_counter() - t_write, 4),
                           total=round(time.perf_counter() - t0, 4))
     report.n_segments = result.n_segments

@@ -6,20 +6,21 @@ Stored with the library's artefact API (``writer.put_index`` / ``writer.delete_i
   the segment list, counts, timings, the pre-filter kind (small: no per-pose lists, so a commit that adds a
   segment rewrites a few hundred bytes of manifest);
 - segment artefacts ``"main.000001"``, ``"main.000002"``, ...: the poses a build added (ids, features, ε,
-  numerators, denominators as counted then, each row's descriptor bin and feature cell), the global numbers of the
-  poses it removed, and the exact integer changes of earlier rows' denominators (``delta_rows`` / ``delta_counts``:
-  only rows within ε of an added or removed feature, :func:`index.weights.near_rows`).
+  numerators, denominators as counted then, each row's descriptor bin and feature cell) and the global
+  numbers of the poses it removed. Nothing about the kept poses is written, although most of their
+  denominators change (in a library of similar grasps one new pose's features lie within ε of ~70% of all
+  rows: writing those changes was 21 MB per added grasp at 10k poses).
 
-Reading (:func:`grasplib.indexdata.read_state`) concatenates the segments, adds the deltas and drops removed
-poses; the weights and the pre-filter's descriptors are computed from the merged counts on load, so the
-merged index equals a full rebuild (counts exactly, weights to the last bit). Compaction
+Reading (:func:`grasplib.indexdata.read_state`) concatenates the segments and drops removed poses; the
+kept rows' denominator changes are counted on read (:meth:`~grasplib.indexdata.IndexState.current_denominators`:
+one query per row against the few changed features), then the weights and the pre-filter's descriptors, so
+the merged index equals a full rebuild (counts exactly, weights to the last bit). Compaction
 (:func:`compacted`) writes the merged state as one base segment (no recounting) and drops the others; a
 build compacts when there are more than ``params.index_max_segments`` segments, or on request.
 """
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,33 +55,23 @@ class Plan:
     def n_segments(self) -> int:
         return len(self.root_meta["segments"])
 
-    def write(self, w, snapshot_id: str) -> int:
-        """Stage every artefact on writer ``w`` (published by its commit); returns the bytes written."""
+    def write(self, w, snapshot_id: str) -> list:
+        """Stage every artefact on writer ``w`` (published by its commit); returns the names written."""
         self.root_meta["snapshot_id"] = snapshot_id
-        written = 0
         for name, arrays in self.segments.items():
-            w.put_index(name, arrays, {"format": INDEX_FORMAT, "n_poses": int(len(arrays["eps"])),
-                                       "n_features": int(len(arrays["pose_feats"]))},
-                        expect_snapshot=snapshot_id)
-            written += _staged_size(w, name)
+            w.put_index(name, arrays, {"format": INDEX_FORMAT, "n_poses": len(arrays["eps"]),
+                                       "n_features": len(arrays["pose_feats"])}, expect_snapshot=snapshot_id)
+        for name, arrays in self.extra.items():  # the descriptor graph of a large library
+            w.put_index(name, arrays, {"format": INDEX_FORMAT, "kind": "hnsw"}, expect_snapshot=snapshot_id)
         # the records may have moved on while the index was computed: the writer refuses a stale index
         w.put_index(INDEX_NAME, self.root_arrays, self.root_meta, expect_snapshot=snapshot_id)
-        written += _staged_size(w, INDEX_NAME)
         for name in self.drop:
             w.delete_index(name)
-        return written
+        return [*self.segments, *self.extra, INDEX_NAME]
 
     def apply(self) -> IndexState:
         """The state after this plan (in memory), e.g. to compact right after appending."""
         return _state_from(self.root_meta, self.root_arrays, self.state, self.segments)
-
-
-def _staged_size(w, name) -> int:
-    staged = getattr(w, "_indices", {}).get(name)  # the writer's temporary file, before commit
-    try:
-        return int(os.path.getsize(staged[0])) if staged else 0
-    except OSError:
-        return 0
 
 
 def _root(params: Params, names: list, bins: np.ndarray, n_poses: int, n_features: int, mode: str,
@@ -102,15 +93,15 @@ def _cells_and_bins(feats: np.ndarray, bins: np.ndarray) -> dict:
 
 
 def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, num, den, bins,
-                    delta_rows=None, delta_counts=None, removed=()) -> dict:
+                    removed=()) -> dict:
     return {
         "grasp_ids": np.array(list(grasp_ids), dtype=str), "object_ids": np.array(list(object_ids), dtype=str),
         "regions": np.array(list(regions), dtype=str),
         "pose_offsets": np.asarray(offsets, np.int64), "pose_feats": np.asarray(feats, np.float64).reshape(-1, 3),
         "pose_pairs": np.asarray(pairs, np.int32).reshape(-1, 2), "eps": np.asarray(eps, np.float64),
-        "numerator": np.asarray(num, np.int64), "denominator": np.asarray(den, np.int64),
-        "delta_rows": np.zeros(0, np.int64) if delta_rows is None else np.asarray(delta_rows, np.int64),
-        "delta_counts": np.zeros(0, np.int64) if delta_counts is None else np.asarray(delta_counts, np.int64),
+        "numerator": np.asarray(num, np.int64),
+        # int64 counts; float64 estimates when the denominators were sampled (params.index_den_sample < 1)
+        "denominator": np.asarray(den, np.float64 if np.asarray(den).dtype.kind == "f" else np.int64),
         "removed": np.asarray(removed, dtype=np.int64),
         **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins),
     }
@@ -126,8 +117,13 @@ def full(arrays: dict, meta: dict, params: Params, report, old: IndexState | Non
     name = segment_name(start)
     root_arrays, root_meta = _root(params, [name], bins, meta["n_poses"], meta["n_features"], "full",
                                    meta["timings"], start + 1)
-    drop = [n for n in getattr(old, "names", []) if n != name]
-    return Plan({name: seg}, root_arrays, root_meta, drop, report)
+    drop = [n for n in getattr(old, "names", []) if n != name] + _old_graph(old)
+    if meta.get("estimator"):
+        root_meta["estimator"] = meta["estimator"]
+    plan = Plan({name: seg}, root_arrays, root_meta, drop, report)
+    _choose_prefilter(plan, params, start, arrays["descriptors"], arrays["pose_feats"], arrays["pose_offsets"],
+                      bins, np.arange(meta["n_poses"]))
+    return plan
 
 
 def delta_segment(state: IndexState, grasps: list, removed: list, region_source, params: Params,
@@ -138,8 +134,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     -------
     (segment arrays, BuildReport)
     """
-    from .build import BuildReport, _Counting, _Timer, _warn_zero, added_denominators, progress_bar, \
-        weights_delta
+    from .build import BuildReport, _Counting, _Timer, _warn_zero, added_denominators, progress_bar
 
     timer = _Timer()
     with timer("pose_features"):
@@ -150,7 +145,6 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     removed_poses = np.array(sorted(gid_index[g] for g in removed), dtype=np.int64)
     kept = np.setdiff1d(live, removed_poses)
     rows_k = rows_of(state.offsets, kept)
-    rows_r = rows_of(state.offsets, removed_poses)
     keys = list(dict.fromkeys((g.object_id, g.region) for g in grasps))
     key_index = {k: i for i, k in enumerate(keys)}
     pose_region = np.array([key_index[(g.object_id, g.region)] for g in grasps], dtype=np.int64)
@@ -160,11 +154,8 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
         eps_a, own_a = weights.pose_eps_and_own(fa, oa, params.eps_fraction)
     num_a = counting.numerators(fa, oa, eps_a, pose_region) if len(grasps) else np.zeros(0, np.int64)
     with timer("denominators"):
-        eps_rows_k = np.repeat(state.eps[kept], np.diff(subset_offsets(state.offsets, kept)))
-        pos, delta = weights_delta(state.feats[rows_k], eps_rows_k, fa, state.feats[rows_r])
-        den_a = added_denominators(state.feats[rows_k], fa, eps_a, oa, own_a)
-        if (den_a < 0).any() or (state.denominator[rows_k[pos]] + delta < 0).any():
-            log.warning("denominator counts rounded below zero in an incremental update")
+        # the kept rows' changes are not written: readers count them (IndexState.current_denominators)
+        den_a = weights.non_negative(added_denominators(state.feats[rows_k], fa, eps_a, oa, own_a))
     bar.update(1)
     bar.close()
     with timer("weights"):
@@ -173,10 +164,10 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     with timer("segment"):
         seg = _segment_arrays([g.id for g in grasps], [g.object_id for g in grasps], [g.region for g in grasps],
                               oa, fa, pa, eps_a, num_a, den_a, state.bin_centres,
-                              delta_rows=rows_k[pos], delta_counts=delta, removed=removed_poses)
+                              removed=removed_poses)
     report = BuildReport(mode="incremental", n_poses=len(kept) + len(grasps), kept=len(kept), added=len(grasps),
                          removed=len(removed), regions_sampled=counting.sampled,
-                         n_features=int(len(rows_k) + len(fa)), delta_rows=int(len(pos)),
+                         n_features=int(len(rows_k) + len(fa)),
                          timings={k: round(v, 4) for k, v in timer.t.items()})
     return seg, report
 
@@ -188,6 +179,8 @@ def appended(state: IndexState, seg: dict, params: Params, report) -> Plan:
     names = state.names + [name]
     root_arrays, root_meta = _root(params, names, state.bin_centres, report.n_poses, report.n_features,
                                    "incremental", report.timings, k + 1, state.meta.get("prefilter"))
+    if state.meta.get("estimator"):
+        root_meta["estimator"] = state.meta["estimator"]
     return Plan({name: seg}, root_arrays, root_meta, [], report, state=state)
 
 
@@ -200,7 +193,7 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     offsets = subset_offsets(state.offsets, live)
     seg = _segment_arrays(state.grasp_ids[live], state.object_ids[live], state.regions[live], offsets,
                           state.feats[rows], state.pairs[rows], state.eps[live], state.numerator[rows],
-                          state.denominator[rows], state.bin_centres)
+                          state.current_denominators()[rows], state.bin_centres)
     k = int(state.meta.get("next_segment", len(state.names) + 1))
     name = segment_name(k)
     if report is None:
@@ -208,8 +201,48 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     else:
         report.mode = report.mode + "+compacted"
     root_arrays, root_meta = _root(params, [name], state.bin_centres, len(live), len(rows), report.mode,
-                                   report.timings, k + 1, state.meta.get("prefilter"))
-    return Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name], report)
+                                   report.timings, k + 1)
+    if state.meta.get("estimator"):
+        root_meta["estimator"] = state.meta["estimator"]
+    plan = Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name] + _old_graph(state),
+                report)
+    if descriptors.descriptor_kind(len(live), params) != "flat":
+        arrays, _ = state.merged(params)
+        _choose_prefilter(plan, params, k, arrays["descriptors"], arrays["pose_feats"], arrays["pose_offsets"],
+                          state.bin_centres, np.arange(len(live)))
+    return plan
+
+
+def _old_graph(state) -> list:
+    """The descriptor-graph artefact of a stored index (replaced by a full build or a compaction)."""
+    meta = getattr(state, "meta", None) or {}
+    name = (meta.get("prefilter") or {}).get("artefact")
+    return [name] if name else []
+
+
+def _choose_prefilter(plan: Plan, params: Params, k: int, desc, feats, offsets, bins, rows) -> None:
+    """Flat descriptor search while the library is small; beyond, an HNSW graph (its own artefact, kept
+    until the next full build or compaction) with its recall@5 against the flat search, measured now on
+    queries made from a seeded sample of the library's own poses."""
+    n = len(desc)
+    kind = descriptors.descriptor_kind(n, params)
+    if kind == "flat":
+        plan.root_meta["prefilter"] = {"kind": "flat", "recall_at_5": 1.0, "exhaustive": True}
+        return
+    import faiss
+
+    index = descriptors.hnsw_index(desc, rows, params)
+    rng = np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0x5EC])
+    sample = np.sort(rng.choice(n, min(n, int(params.prefilter_recall_queries)), replace=False))
+    queries = descriptors.query_vectors(feats, offsets, bins, sample)
+    recall = descriptors.recall_at(index, desc, queries, 5)
+    name = f"{INDEX_NAME}.hnsw-{k:06d}"
+    plan.extra[name] = {"faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8)}
+    plan.root_meta["prefilter"] = {"kind": "hnsw", "artefact": name, "recall_at_5": recall,
+                                   "recall_queries": len(sample), "n_poses": n, "m": int(params.prefilter_hnsw_m),
+                                   "ef_search": int(params.prefilter_hnsw_ef)}
+    log.info("pre-filter: HNSW over %d descriptors, recall@5 %.3f against exhaustive (%d queries)", n, recall,
+             len(sample))
 
 
 def _state_from(root_meta, root_arrays, old: IndexState, new_segments: dict) -> IndexState:

@@ -10,7 +10,7 @@ For pose ``i`` with features ``P_ik`` (rows ``offsets[i]:offsets[i+1]`` of the c
   ``ε_i`` minus those of pose ``i`` itself (its own count includes the feature itself);
 - ``w_ik = num_ik / (den_ik + denominator_smoothing)`` (A6) and ``W_i = Σ_k w_ik`` (Eq. 4).
 
-Counts are integers and exact (output-insensitive counting trees, :mod:`index.counting`: whole k-d nodes
+Counts are integers and exact (output-insensitive counting trees, :mod:`grasplib.counting`: whole k-d nodes
 inside the ε-ball are added by their count, only nodes on the sphere are checked point by point), so an
 incremental build that adds or removes poses changes existing denominators by exact integer deltas and
 equals a full rebuild.
@@ -29,7 +29,7 @@ import numpy as np
 
 from grasplib.matching import rows_of, segment_sums
 
-from .counting import RangeCounter
+from grasplib.counting import RangeCounter, counts
 
 log = logging.getLogger(__name__)
 
@@ -57,9 +57,22 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
     feats = np.ascontiguousarray(feats, dtype=np.float64).reshape(-1, 3)
     eps = np.zeros(len(offsets) - 1)
     own = np.zeros(len(feats), dtype=np.int64)
-    if len(feats):
+    if len(offsets) - 1 <= _FEW_POSES:  # an update's few poses: numpy, no compiled kernel to load
+        for i in range(len(offsets) - 1):
+            x = feats[offsets[i]:offsets[i + 1]]
+            if len(x) == 0:
+                continue
+            d = x[:, None, :] - x[None, :, :]
+            dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+            eps[i] = fraction * dist.max()  # the same operations, in the same order, as _eps_and_own
+            own[offsets[i]:offsets[i + 1]] = np.count_nonzero(dist < eps[i], axis=1)
+    elif len(feats):
         _eps_and_own(feats, offsets, float(fraction), eps, own)
     return eps, own
+
+
+#: up to this many poses ε is computed with numpy (loading the compiled kernel costs more)
+_FEW_POSES = 32
 
 
 @numba.njit(cache=True, parallel=True)
@@ -128,13 +141,34 @@ def region_counts(region: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -
     return RangeCounter(region).count(feats, eps_rows)
 
 
+def denominator_points(feats: np.ndarray, sample: float = 1.0, seed: int = 0) -> tuple[np.ndarray, float]:
+    """(points, scale): the pose features the denominators count, and the factor making the count unbiased.
+
+    ``sample`` 1 (the default, ``params.index_den_sample``): every feature, scale 1, exact counts. Below 1
+    (opt-in, for libraries too large to count exactly): a Bernoulli sample keeping each feature with
+    probability ``sample`` (seeded by ``seed``), scale ``1 / sample``: ``scale × count`` is an unbiased
+    estimate of the full count (:func:`estimator_error` gives its standard error).
+    """
+    if sample >= 1:
+        return feats, 1.0
+    if sample <= 0:
+        raise ValueError(f"index_den_sample must be in (0, 1], got {sample}")
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xDE5])
+    return feats[rng.random(len(feats)) < sample], 1.0 / float(sample)
+
+
 def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: np.ndarray,
-                 on_block=None) -> np.ndarray:
+                 on_block=None, sample: float = 1.0, seed: int = 0) -> np.ndarray:
     """Σ_{j≠i} matchCount(P_j, P_ik) for every row: one counting tree over all pose features, minus own-pose
-    counts; rows counted in blocks of :data:`DEN_BLOCK` (``on_block(n_rows)`` after each)."""
+    counts; rows counted in blocks of :data:`DEN_BLOCK` (``on_block(n_rows)`` after each).
+
+    Returns int64 exact counts, or (``sample < 1``, :func:`denominator_points`) float64 unbiased estimates
+    ``max(count_sample / sample − own, 0)``.
+    """
     if len(feats) == 0:
         return np.zeros(0, dtype=np.int64)
-    counter = RangeCounter(feats)
+    pts, scale = denominator_points(feats, sample, seed)
+    counter = RangeCounter(pts)
     eps_rows = row_eps(eps, offsets)
     total = np.empty(len(feats), dtype=np.int64)
     for s in range(0, len(feats), DEN_BLOCK):
@@ -142,7 +176,29 @@ def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: n
         total[s:e] = counter.count(feats[s:e], eps_rows[s:e])
         if on_block is not None:
             on_block(e - s)
-    return non_negative(total - own)
+    return finish_denominators(total, own, scale)
+
+
+def finish_denominators(total: np.ndarray, own: np.ndarray, scale: float) -> np.ndarray:
+    """Counts of the library minus the pose's own: exact ints (scale 1) or scaled float estimates."""
+    if scale == 1.0:
+        return non_negative(total - own)
+    return np.maximum(total * scale - own, 0.0)
+
+
+def estimator_error(den: np.ndarray, own: np.ndarray, sample: float) -> dict:
+    """Relative standard error of estimated ``den + 1`` (the weights' denominators, A6) per row, summarised.
+
+    With each feature kept with probability f, the sampled count of a row whose full count is n has variance
+    n·f·(1 − f), so the estimate n̂ = count / f has standard error sqrt(n (1 − f) / f), evaluated at
+    n̂ = den + own; relative to den + 1 it is the relative error of the weight w = num / (den + 1).
+    """
+    if sample >= 1 or len(den) == 0:
+        return {}
+    n = np.asarray(den, np.float64) + own
+    rse = np.sqrt(n * (1 - sample) / sample) / (np.asarray(den, np.float64) + 1.0)
+    return {"sample": float(sample), "rse_median": float(np.median(rse)), "rse_p95": float(np.quantile(rse, 0.95)),
+            "rse_max": float(rse.max()), "unbiased": True}
 
 
 def n_den_blocks(n_rows: int) -> int:
@@ -152,9 +208,7 @@ def n_den_blocks(n_rows: int) -> int:
 
 def counts_against(other_feats: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
     """(N,) int64: how many rows of ``other_feats`` lie within each row's ε (0 when there are none)."""
-    if len(other_feats) == 0 or len(feats) == 0:
-        return np.zeros(len(feats), dtype=np.int64)
-    return RangeCounter(other_feats).count(feats, eps_rows)
+    return counts(other_feats, feats, eps_rows)
 
 
 def near_rows(feats: np.ndarray, others: np.ndarray, reach: float) -> np.ndarray:

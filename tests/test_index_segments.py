@@ -39,8 +39,11 @@ def test_add_appends_a_small_segment(tmp_path):
     # hold the added pose only (and the sparse deltas), never the library
     assert rep.bytes_written < full.bytes_written
     assert len(seg.arrays["pose_feats"]) == 56
-    # the kept poses' denominators changed by the new pose's matches, stored sparsely
-    assert rep.delta_rows == len(seg.arrays["delta_rows"]) > 0
+    # the kept poses' denominators change by the new pose's matches: counted on read, not written
+    stored = np.asarray(snap.index(SEGMENT_PREFIX + "000001").arrays["denominator"])
+    merged = load_index(snap, FAST)
+    kept_rows = np.concatenate([np.arange(merged.offsets[i], merged.offsets[i + 1]) for i in range(12)])
+    assert (merged.denominator[kept_rows] > stored).any() and (merged.denominator[kept_rows] >= stored).all()
     assert index_status(snap, FAST)[0] == "fresh"
     assert "2 segments" in index_status(snap, FAST)[1]
     _full_rebuild_equals(lib)
@@ -86,3 +89,47 @@ def test_root_meta_is_small(tmp_path):
     assert "grasp_ids" not in meta and meta["n_poses"] == 12
     ids = np.asarray(lib.snapshot().index(SEGMENT_PREFIX + "000001").arrays["grasp_ids"]).astype(str)
     assert sorted(ids) == sorted(lib.snapshot().grasp_ids)
+
+
+def test_hnsw_prefilter_beyond_the_flat_size(tmp_path):
+    """Past prefilter_flat_max_poses the descriptors go into an HNSW graph with its recall stored; the top
+    K stays exactly the exhaustive one (the bound certifies it), also after an appended segment."""
+    from grasplib.indexdata import QueryFeatures
+    from index import synthetic
+
+    params = FAST.replace(prefilter_flat_max_poses=10, prefilter_recall_queries=20)
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=30)
+    build(lib, params, progress=False)
+    meta = lib.snapshot().index(INDEX_NAME).meta["prefilter"]
+    assert meta["kind"] == "hnsw" and 0.0 <= meta["recall_at_5"] <= 1.0 and meta["recall_queries"] == 20
+    assert meta["artefact"] in lib.snapshot().index_names
+    assert "pre-filter hnsw" in index_status(lib.snapshot(), params)[1]
+    with lib.writer() as w:
+        w.delete_grasp(lib.snapshot().grasp_ids[3])
+        w.add_grasp(make_grasp(oids[1], meshes[1], rng))
+    assert build(lib, params, progress=False).mode == "incremental"
+    index = load_index(lib.snapshot(), params)
+    q = QueryFeatures(synthetic.primitive("sphere", 0.03), None, params, np.random.default_rng(3))
+    full = index.score(q)
+    for top in (1, 5):
+        pre = index.score(q, top=top, prefilter=True)
+        np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:top])
+    # a full rebuild replaces the graph artefact
+    old = meta["artefact"]
+    build(lib, params, progress=False, force=True)
+    assert old not in lib.snapshot().index_names
+
+
+def test_status_reports_the_estimator(tmp_path):
+    params = FAST.replace(index_den_sample=0.5)
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=9)
+    build(lib, params, progress=False)
+    state, reason = index_status(lib.snapshot(), params)
+    assert state == "fresh" and "ESTIMATED from a 0.5 sample" in reason and "median" in reason
+    # the exact default sees the estimated index as stale (a different build)
+    assert "index_den_sample" in index_status(lib.snapshot(), FAST)[1]
+    with lib.writer() as w:
+        w.add_grasp(make_grasp(oids[0], meshes[0], rng))
+    build(lib, params, progress=False)
+    assert "ESTIMATED" in index_status(lib.snapshot(), params)[1]
+    assert load_index(lib.snapshot(), params).n_poses == 10
