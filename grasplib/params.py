@@ -103,6 +103,20 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
+    # --- evaluation (validity) --- (grasplib.evaluate; query-only, none in INDEX_FIELDS; docs/evaluate.md)
+    valid_penetration: float = 0.2 * CM  #: m, a valid grasp's whole-skin penetration is at most this
+    valid_min_contacts: int = 3  #: a valid grasp touches the object with at least this many hand segments
+    valid_min_patches: int = 3  #: ... in at least this many distinct contact patches (one on the thumb)
+    eval_friction: float = 1.0  #: Coulomb mu of the Ferrari-Canny epsilon (and the validity force closure)
+    eval_cone_edges: int = 8  #: edges of the pyramid inscribed in each friction cone (epsilon)
+    eval_skin_spacing: float = 0.2 * CM  #: m, spacing of the capsule-axis points of the hand-in-object depth
+    eval_surface_spacing: float = 0.2 * CM  #: m, covering radius of the object-surface grid points
+    eval_patch_link: float = 0.4 * CM  #: m, contact points this close on the same/adjacent segment: one patch
+    eval_patch_points: int = 2  #: contact points kept per patch for epsilon (deepest, then farthest-point)
+    eval_max_contacts: int = 12  #: contact points for epsilon at most (patches take turns, largest first)
+    eval_thumb_opposition: float = 100 * DEG  #: rad, a non-thumb patch pushes at least this far from the thumb
+    eval_force_closure_eps: float = 1e-6  #: epsilon above this counts as force closure
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def replace(self, **changes) -> "Params":

@@ -1,0 +1,15 @@
+"""Grasp evaluation: the validity checks every stage shares, and the metrics ``grasplib evaluate`` reports.
+
+- :func:`check_grasp` / :func:`check_grasps` (:mod:`.check`): whole-skin penetration (both ways), contacts
+  per segment, patches, thumb opposition, Ferrari–Canny ε; ``valid`` and the first failing check. Cheap.
+- :mod:`.penetration`, :mod:`.contacts`, :mod:`.wrench`: the measurements themselves.
+
+Definitions and protocol: docs/evaluate.md.
+"""
+from .check import CHECKS, GraspCheck, check_grasp, check_grasps
+from .penetration import solid_intersection_volume
+from .surface import eval_surface
+from .wrench import ferrari_canny
+
+__all__ = ["CHECKS", "GraspCheck", "check_grasp", "check_grasps", "eval_surface", "ferrari_canny",
+           "solid_intersection_volume"]

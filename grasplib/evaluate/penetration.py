@@ -1,0 +1,103 @@
+"""Whole-hand penetration, measured both ways, and the object points touching the hand.
+
+1. **Object inside the hand**: a deterministic grid of object surface points (every surface point within
+   ``Params.eval_surface_spacing`` of one, plus the vertices; :func:`~.surface.surface_grid_points`) against
+   every capsule: the grid point's signed distance to the hand skin is ``distance to the capsule's axis
+   segment − radius`` (minimum over capsules), its depth the negative of that. This is what finds a thin
+   wall or a rim passing *between* skin samples (a bowl wall through the fingers).
+2. **Hand inside the object**: points along every capsule's axis (at most ``Params.eval_skin_spacing``
+   apart) and their exact signed distance ``sd`` to the mesh (:class:`~grasplib.proximity.SurfaceQuery`,
+   pseudo-normal sign); depth of the capsule's skin there ``radius − sd``. Where the axis is inside the
+   object this is the depth of the deepest skin point for a locally flat surface (an upper bound: sd is
+   1-Lipschitz), which test 1 cannot see once the surface has left the capsule (a finger buried deep).
+   Where the axis is outside, ``radius − sd`` never exceeds test 1's exact value, so taking the larger of
+   the two never double counts.
+
+The grasp's penetration is the larger of the two maxima, clipped at 0 (metres).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..hand import _segment_distance
+
+__all__ = ["grid_skin_distance", "axis_depth", "solid_intersection_volume"]
+
+
+def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: float):
+    """Object grid points within ``reach`` of the hand skin, with their signed distance to it.
+
+    Parameters
+    ----------
+    es : :class:`~grasplib.evaluate.surface.EvalSurface`
+    a, b : (C, 3) capsule axis ends, object frame, metres
+    r : (C,) radii, metres
+    reach : metres (>= 0)
+
+    Returns
+    -------
+    idx : (n,) int64 grid point indices, ascending
+    s : (n,) metres, signed distance to the skin (negative: inside the hand), ``<= reach``
+    capsule : (n,) int64, the capsule attaining it
+    """
+    mid = 0.5 * (a + b)
+    lists = es.grid_tree.query_ball_point(mid, 0.5 * np.linalg.norm(b - a, axis=1) + r + reach)
+    lengths = np.fromiter((len(li) for li in lists), np.int64, len(lists))
+    if lengths.sum() == 0:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
+    idx = np.concatenate([np.asarray(li, np.int64) for li in lists])
+    cap = np.repeat(np.arange(len(r)), lengths)
+    d = _segment_distance(es.grid[idx], a[cap], b[cap]) - r[cap]
+    # per grid point the nearest capsule: sort by (point, distance), keep the first of each point
+    order = np.lexsort((d, idx))
+    idx, d, cap = idx[order], d[order], cap[order]
+    first = np.r_[True, idx[1:] != idx[:-1]]
+    idx, d, cap = idx[first], d[first], cap[first]
+    ok = d <= reach
+    return idx[ok], d[ok], cap[ok]
+
+
+def axis_depth(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, spacing: float) -> np.ndarray:
+    """(C,) metres: per capsule, ``max(0, radius − sd)`` over points along its axis at most ``spacing``
+    apart (ends included); sd exact below ``radius`` (farther points cannot penetrate)."""
+    L = np.linalg.norm(b - a, axis=1)
+    n = np.maximum(2, np.ceil(L / spacing).astype(np.int64) + 1)
+    cap = np.repeat(np.arange(len(r)), n)
+    t = np.concatenate([np.linspace(0.0, 1.0, k) for k in n])
+    x = a[cap] + t[:, None] * (b - a)[cap]
+    sd = es.surface.signed_distance(x, clip=float(r.max()) * 1.01)
+    depth = np.zeros(len(r))
+    np.maximum.at(depth, cap, r[cap] - sd)
+    return np.maximum(depth, 0.0)
+
+
+def solid_intersection_volume(hand, q, wrist, surface, pitch: float) -> float:
+    """Volume (m³) of the intersection of the hand's solid capsules with the solid object, on a voxel grid.
+
+    Voxel centres at ``pitch`` spacing over the box where the hand's capsules and the object overlap; a voxel
+    counts when its centre is inside a capsule (``hand.skin_distance < 0``) and inside the object (exact
+    signed distance ``< 0``, pseudo-normal sign: solid for a closed mesh, and for an open scan the side of the
+    nearest surface piece). Volume = count × pitch³. Deterministic: the grid is anchored at multiples of
+    ``pitch`` in the object frame.
+    """
+    from ..proximity import SurfaceQuery
+
+    sq = surface if isinstance(surface, SurfaceQuery) else getattr(surface, "surface", None) or SurfaceQuery(surface)
+    a, b, r = hand.capsules(q, wrist)
+    lo = np.maximum(np.min(np.minimum(a, b) - r[:, None], axis=0), sq.vertices.min(axis=0))
+    hi = np.minimum(np.max(np.maximum(a, b) + r[:, None], axis=0), sq.vertices.max(axis=0))
+    if np.any(hi <= lo):
+        return 0.0
+    i0 = np.floor(lo / pitch).astype(np.int64)
+    i1 = np.ceil(hi / pitch).astype(np.int64)
+    axes = [(np.arange(i0[k], i1[k] + 1) + 0.5) * pitch for k in range(3)]
+    total = 0
+    # slab by slab along x: bounded memory whatever the pitch
+    for x in axes[0]:
+        g = np.stack(np.meshgrid([x], axes[1], axes[2], indexing="ij"), -1).reshape(-1, 3)
+        inside_hand = _segment_distance(g[:, None, :], a[None], b[None]) - r[None] < 0
+        g = g[inside_hand.any(axis=1)]
+        if len(g):
+            # only the sign matters: clip lets far points take it from the flood-filled side grid
+            total += int(np.count_nonzero(sq.signed_distance(g, clip=pitch) < 0))
+    return total * pitch ** 3

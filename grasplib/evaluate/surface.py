@@ -1,0 +1,119 @@
+"""What the validity checks need of an object, built once per surface and cached: the exact
+:class:`~grasplib.proximity.SurfaceQuery`, its certain distance bounds, a dense deterministic grid of surface
+points (for the object-inside-the-hand test), the centre of mass and the torque scale of the wrench space.
+
+Also a dense hand skin (capsule-surface samples at a given spacing; the hand's own skin is spaced 1 cm),
+built once per hand and spacing, for pictures and the voxel measure.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..proximity import DistanceBounds, SurfaceQuery
+
+log = logging.getLogger(__name__)
+
+__all__ = ["EvalSurface", "eval_surface", "surface_grid_points", "dense_skin_hand"]
+
+_lock = threading.Lock()
+_surfaces: "weakref.WeakKeyDictionary[SurfaceQuery, dict]" = weakref.WeakKeyDictionary()
+_hands: dict = {}  # (id(hand), spacing) -> (weakref(hand), dense hand)
+
+
+def surface_grid_points(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic points covering a triangle mesh: every surface point is within ``spacing`` of one.
+
+    Each face is split into ``s × s`` similar sub-triangles with ``s = ceil(radius / spacing)`` (radius: the
+    largest centroid-to-corner distance of the face); the points are the sub-triangles' centroids, plus every
+    vertex. Depends only on the geometry (a permutation of faces permutes the points; the set is the same).
+
+    Returns
+    -------
+    points : (n, 3) metres
+    face : (n,) int64 face of each point (-1 for the vertices)
+    """
+    tris = vertices[faces]
+    centroids = tris.mean(axis=1)
+    radius = np.linalg.norm(tris - centroids[:, None, :], axis=2).max(axis=1)
+    s = np.maximum(1, np.ceil(radius / spacing - 1e-9)).astype(np.int64)
+    pts, owner = [centroids[s == 1], vertices], [np.flatnonzero(s == 1), np.full(len(vertices), -1)]
+    for level in np.unique(s[s > 1]):
+        ids = np.flatnonzero(s == level)
+        i, j = np.meshgrid(np.arange(level), np.arange(level), indexing="ij")
+        up = np.stack([i[i + j <= level - 1] + 1 / 3, j[i + j <= level - 1] + 1 / 3], 1) / level
+        down = np.stack([i[i + j <= level - 2] + 2 / 3, j[i + j <= level - 2] + 2 / 3], 1) / level
+        bc = np.concatenate([up, down])
+        w = np.concatenate([1 - bc.sum(1, keepdims=True), bc], 1)  # (s*s, 3) barycentric weights
+        pts.append(np.einsum("sk,fkj->fsj", w, tris[ids]).reshape(-1, 3))
+        owner.append(np.repeat(ids, len(w)))
+    return np.concatenate(pts), np.concatenate(owner).astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class EvalSurface:
+    """An object prepared for the checks (see :func:`eval_surface`)."""
+
+    surface: SurfaceQuery
+    bounds: DistanceBounds
+    grid: np.ndarray  #: (n, 3) surface points, metres, every surface point within ``spacing`` of one
+    grid_normal: np.ndarray  #: (n, 3) outward unit face normal of each grid point (NaN at the vertices)
+    grid_tree: cKDTree
+    spacing: float  #: m
+    com: np.ndarray  #: (3,) centre of mass (volume centroid if closed, else area centroid), metres
+    torque_scale: float  #: m, largest distance from the centre of mass to a vertex (wrench torque divisor)
+
+
+def eval_surface(surface, spacing: float) -> EvalSurface:
+    """The cached :class:`EvalSurface` of a SurfaceQuery (or a trimesh, wrapped in a new SurfaceQuery:
+    pass the SurfaceQuery to reuse the cache across calls)."""
+    from ..mesh import centre_of_mass
+
+    if isinstance(surface, EvalSurface):
+        return surface
+    if not isinstance(surface, SurfaceQuery):
+        surface = SurfaceQuery(surface)
+    key = float(spacing)
+    with _lock:
+        per = _surfaces.get(surface)
+        if per is not None and key in per:
+            return per[key]
+    bounds = DistanceBounds(surface)
+    grid, face = surface_grid_points(surface.vertices, surface.faces, key)
+    normal = np.full(grid.shape, np.nan)
+    normal[face >= 0] = surface.face_normals[face[face >= 0]]
+    com = np.asarray(centre_of_mass(surface.mesh), np.float64)
+    scale = float(np.linalg.norm(surface.vertices - com, axis=1).max())
+    es = EvalSurface(surface, bounds, grid, normal, cKDTree(grid), key, com, max(scale, 1e-6))
+    log.debug("eval surface: %d grid points at %.1f mm", len(grid), key * 1e3)
+    with _lock:
+        _surfaces.setdefault(surface, {})[key] = es
+    return es
+
+
+def dense_skin_hand(hand, spacing: float):
+    """A copy of ``hand`` whose skin samples are spaced ``spacing`` m (cached per hand object and spacing).
+
+    The hand model builds its skin (capsule-surface samples minus those buried in neighbouring capsules) from
+    the definition's ``skin.spacing``; only that changes, so kinematics are identical.
+    """
+    from ..hand import HandModel
+
+    key = (id(hand), float(spacing))
+    with _lock:
+        hit = _hands.get(key)
+        if hit is not None and hit[0]() is hand:
+            return hit[1]
+    d = hand.definition
+    d["skin"] = {**d.get("skin", {}), "spacing": float(spacing)}
+    dense = HandModel.from_definition(d, source=f"{hand.name} (skin {spacing * 1e3:.1f} mm)")
+    with _lock:
+        for k in [k for k, v in _hands.items() if v[0]() is None]:
+            del _hands[k]
+        _hands[key] = (weakref.ref(hand), dense)
+    return dense
