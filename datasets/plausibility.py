@@ -24,11 +24,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from grasplib.hand import load_hand  # noqa: E402
 from grasplib.mesh import load_mesh  # noqa: E402
-from ingest.author import MAX_PENETRATION, MIN_CONTACTS, ObjectDistance, contact_summary  # noqa: E402
+from grasplib.author import contact_summary  # noqa: E402
+from grasplib.proximity import CompoundDistance  # noqa: E402
 from ingest.capture import read_capture_json  # noqa: E402
 from ingest.manifest import read_manifest  # noqa: E402
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
+#: the table's plausibility rule (descriptive; datasets keep a grasp when grasplib.evaluate.check_grasp passes it)
+MIN_CONTACTS, MAX_PENETRATION = 4, 0.003
 COLUMNS = ("grasp", "object", "posture", "n_contacts", "max_penetration_mm", "palm_distance_mm",
            "unused_fingertip_max_mm", *[f"{f}_tip_mm" for f in FINGERS], "plausible")
 
@@ -44,7 +47,7 @@ def plausibility_rows(manifest_path, mesh_root=None) -> list[dict]:
             continue
         if g.object not in fields:
             entry = man.objects[g.object]
-            fields[g.object] = ObjectDistance(load_mesh(entry.file, units=entry.units or "m")[0])
+            fields[g.object] = CompoundDistance(load_mesh(entry.file, units=entry.units or "m")[0])
         cap = read_capture_json(g.capture)
         frame = cap.frame_index(g.frame, g.time)
         q = cap.joint_vector(hand.dof_names, frame)

@@ -78,3 +78,7 @@ class TaskError(GrasplibError):
 
 class QualityLPError(GrasplibError):
     """The quality LP failed: the solver reported unbounded/infeasible/error, or inputs are malformed."""
+
+
+class AuthorError(GrasplibError):
+    """An authoring request cannot be carried out (bad approach, unknown posture, the hand misses the object)."""

@@ -103,6 +103,27 @@ class Params:
     ik_stall_tol: float = 5e-5  #: m: IK stops when the largest residual improved less than this over ...
     ik_stall_window: int = 5  #: ... this many iterations (a target out of reach; fast path only)
 
+    # --- authoring (grasplib.author: GraspIt-style autograsp; not the paper's algorithm, none in INDEX_FIELDS) ---
+    author_step: float = 1.0 * DEG  #: rad, joint step per closing increment (times the posture's rate)
+    author_bisections: int = 6  #: halvings of a closing step to locate a first contact
+    author_contact_gap: float = 0.0008  #: m, a segment touches when a skin point is this close to an obstacle
+    author_palm_gap: float = 0.0015  #: m, the approach stops when the skin is this far from the object
+    author_approach_step: float = 0.004  #: m, coarse step of the approach search
+    author_penetration_tol: float = 0.001  #: m, skin deeper than this inside the object is backed off
+    author_self_clearance: float = 0.002  #: m, skin this close to another segment's capsule at the start is ignored
+    author_skin_spacing: float = 0.004  #: m, spacing of the dense hand skin used for collision
+    author_sample_density: float = 1.0e6  #: oriented samples per m^2 on the object for the fast distance field
+    author_field_bound: float = 0.015  #: m, the fast field's search radius (farther points read +inf)
+    author_field_cell: float = 0.0015  #: m, voxel of the fast field's sample lookup (0: a k-d tree, slower)
+    author_thumb_grid: int = 13  #: values per thumb CMC DOF in the thumb's pose search
+    author_thumb_curl_grid: int = 7  #: values per thumb MCP / IP flexion in that search (x 3 MCP ab/adductions)
+    author_thumb_reach: float = 0.015  #: m, a searched thumb pose is curled when a pad site is this near the object
+    author_thumb_step: float = 2.0 * DEG  #: rad, curl step of the batched thumb search
+    author_thumb_path: int = 12  #: curl steps tried from each searched thumb pose
+    author_thumb_paths: int = 400  #: at most this many searched thumb poses are curled
+    author_thumb_distinct: float = 10.0 * DEG  #: rad, refined thumb candidates start this far apart in some DOF
+    author_thumb_refine: int = 8  #: best distinct search candidates closed again exactly
+
     # --- evaluation (validity) --- (grasplib.evaluate; query-only, none in INDEX_FIELDS; docs/evaluate.md)
     valid_penetration: float = 0.2 * CM  #: m, a valid grasp's whole-skin penetration is at most this
     valid_min_contacts: int = 3  #: a valid grasp touches the object with at least this many hand segments

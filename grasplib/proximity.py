@@ -36,8 +36,8 @@ from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SurfaceQuery", "PointField", "VoxelField", "DistanceBounds", "NearestSampleGrid",
-           "closest_point_on_triangles"]
+__all__ = ["SurfaceQuery", "PointField", "CompoundDistance", "closed_parts", "VoxelField", "DistanceBounds",
+           "NearestSampleGrid", "closest_point_on_triangles"]
 
 # feature codes returned by closest_point_on_triangles
 FACE = 0
@@ -544,6 +544,116 @@ class PointField:
         ic = np.where(found, i, 0)
         sd = np.einsum("...j,...j->...", x - self.points[ic], self.normals[ic])
         return np.where(found, sd, np.inf)
+
+
+def closed_parts(mesh) -> list:
+    """The mesh's connected parts when it is several closed pieces (a compound object); else ``[mesh]``."""
+    try:
+        parts = mesh.split(only_watertight=False)
+    except (ValueError, ImportError):  # split needs a graph backend; a single part is always valid
+        return [mesh]
+    if len(parts) > 1 and all(p.is_watertight for p in parts):
+        return list(parts)
+    return [mesh]
+
+
+class CompoundDistance:
+    """Signed distance (positive outside) to an object that may be several overlapping closed parts.
+
+    A compound (a mug body and its handle concatenated, overlapping where they join) is the union of its
+    parts: the distance is the minimum over the parts, so a point inside either part is inside. A single
+    piece is its own only part. Two flavours: :meth:`fast` (a :class:`PointField` per part, for hot loops)
+    and :meth:`exact` / :meth:`exact_normals` (a :class:`SurfaceQuery` per part).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, metres
+    sample_density : oriented samples per m^2 of the fast field (face normals; a fixed seed, so the field
+        never depends on a caller's randomness)
+    bound : m, the fast field's search radius: points farther from every sample read ``+inf``
+    cell : m, > 0: the fast field looks samples up in a :class:`VoxelField` of this cell (band ``bound``)
+        instead of a k-d tree: several times faster per point, a little less exact
+    """
+
+    def __init__(self, mesh, sample_density: float = 1.0e6, bound: float = 0.015, cell: float = 0.0):
+        from grasplib.sampling import sample_oriented_points
+
+        self.mesh = mesh
+        self.parts = closed_parts(mesh)
+        rng = np.random.default_rng(0)
+        self.fields, self.voxels = [], []
+        for p in self.parts:
+            pts = sample_oriented_points(p, sample_density, rng, normals="face")
+            self.fields.append(PointField(pts.points, pts.normals))
+            if cell > 0:
+                self.voxels.append(VoxelField(pts.points, pts.normals, cell=cell, band=bound))
+        self.surfaces = [SurfaceQuery(p) for p in self.parts]
+        self.spacing = 1.0 / np.sqrt(sample_density)
+        self.cell = float(cell)
+        self.bound = float(bound)
+
+    def fast(self, x) -> np.ndarray:
+        """(...,) approximate signed distance of points (..., 3); ``+inf`` beyond :attr:`bound`.
+
+        From the nearest sample q (normal n) at distance r: inside (``(x − q)·n < −r/2``) the normal offset;
+        outside ``max((x − q)·n, r − spacing/2)``, because beside a convex edge the normal offset is near 0
+        however far the point is, while r over-estimates by at most the spacing. With ``cell > 0`` the sample
+        is the one of the point's voxel (:class:`VoxelField`: up to about a cell from the nearest, one gather
+        a point; r then over-estimates by up to a cell more), else the nearest (:class:`PointField`).
+        """
+        x = np.asarray(x, np.float64)
+        flat = x.reshape(-1, 3)
+        sd = np.full(len(flat), np.inf)
+        for k, f in enumerate(self.fields):
+            if self.voxels:
+                i = self._voxel_sample(self.voxels[k], flat)
+                found = i >= 0
+                ic = np.where(found, i, 0)
+                off = flat - f.points[ic]
+                r = np.sqrt(np.einsum("ij,ij->i", off, off))
+                found &= r <= self.bound
+                deep = i == -2
+            else:
+                r, i = f.nearest(flat, distance_upper_bound=self.bound)
+                found = i < len(f)
+                ic = np.where(found, i, 0)
+                off = flat - f.points[ic]
+                deep = np.zeros(len(flat), bool)
+            dot = np.einsum("ij,ij->i", off, f.normals[ic])
+            d = np.where(dot >= -0.5 * r, np.maximum(dot, r - 0.5 * self.spacing), dot)
+            d = np.where(found, d, np.where(deep, -self.bound, np.inf))
+            np.minimum(sd, d, out=sd)
+        return sd.reshape(x.shape[:-1])
+
+    @staticmethod
+    def _voxel_sample(v, x: np.ndarray) -> np.ndarray:
+        """(n,) the sample index of each point's voxel in :class:`VoxelField` ``v``; -1 far outside or off the
+        grid, -2 deep inside."""
+        ijk = np.floor((x - v.origin) / v.cell).astype(np.int64)
+        ingrid = np.all((ijk >= 0) & (ijk < v.dims), axis=1)
+        g = np.full(len(x), -1, np.int64)
+        g[ingrid] = v._flat[ijk[ingrid] @ v._strides]
+        return g
+
+    def exact(self, x) -> np.ndarray:
+        """(...,) exact signed distance of points (..., 3), the minimum over the parts."""
+        x = np.asarray(x, np.float64)
+        flat = x.reshape(-1, 3)
+        sd = np.full(len(flat), np.inf)
+        for s in self.surfaces:
+            np.minimum(sd, s.signed_distance(flat), out=sd)
+        return sd.reshape(x.shape[:-1])
+
+    def exact_normals(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Exact signed distance (n,) of points (n, 3) and the outward face normal (n, 3) of the nearest part."""
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        sd = np.full(len(x), np.inf)
+        nrm = np.zeros((len(x), 3))
+        for s in self.surfaces:
+            d, _, _, n = s.signed_distance(x, return_closest=True)
+            take = d < sd
+            sd[take], nrm[take] = d[take], n[take]
+        return sd, nrm
 
 
 class VoxelField:

@@ -8,8 +8,8 @@ import pytest
 import trimesh
 
 from grasplib.proximity import SurfaceQuery
-from ingest.author import (MAX_PENETRATION, AuthorError, AuthorSettings, author_grasp, hand_orientation,
-                           write_authored_capture)
+from grasplib.author import AuthorError, author_grasp, hand_orientation, write_authored_capture
+from grasplib.params import DEFAULT
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def sphere_grasp(hand, sphere):
 
 def _skin_depth(hand, mesh, q, wrist):
     d = hand.definition
-    d["skin"] = {"spacing": AuthorSettings.skin_spacing}
+    d["skin"] = {"spacing": DEFAULT.author_skin_spacing}
     from grasplib.hand import HandModel
 
     pts = HandModel.from_definition(d).skin(q, wrist)[0]
@@ -61,8 +61,8 @@ def test_grasp_has_four_contacts_and_no_penetration(request, hand, which):
     assert report.n_contacts >= 4, report.to_dict()
     # contacts on at least two digits: an opposing grasp, not one finger resting on the object
     assert len({s.split("_")[0] for s in report.contact_sites}) >= 2
-    assert report.max_penetration <= AuthorSettings.penetration_tol + 1e-4
-    assert _skin_depth(hand, mesh, q, wrist) <= MAX_PENETRATION
+    assert report.max_penetration <= DEFAULT.author_penetration_tol + 1e-4
+    assert _skin_depth(hand, mesh, q, wrist) <= DEFAULT.author_penetration_tol + 1e-4
     assert hand.within_limits(q).all()
     assert np.allclose(wrist[:3, :3] @ wrist[:3, :3].T, np.eye(3), atol=1e-9)
 

@@ -8,7 +8,8 @@ import pytest
 import trimesh
 
 from grasplib.params import DEFAULT
-from ingest.author import POSTURES, AuthorSettings, ObjectDistance, author_grasp
+from grasplib.author import POSTURES, author_grasp
+from grasplib.proximity import CompoundDistance
 
 C20, S20 = np.cos(np.radians(20)), np.sin(np.radians(20))
 
@@ -58,7 +59,7 @@ def test_thumb_pad_touches_the_bottle_opposite_the_fingers(hand, bottle, bottle_
     push = -n_t.mean(axis=0)
     to_f = p_f.mean(axis=0) - p_t.mean(axis=0)
     assert push @ to_f / np.linalg.norm(to_f) > 0.3
-    assert report.max_penetration <= AuthorSettings.penetration_tol + 1e-4
+    assert report.max_penetration <= DEFAULT.author_penetration_tol + 1e-4
     assert hand.within_limits(q).all()
 
 
@@ -71,7 +72,7 @@ def test_slab_thumb_on_top_fingers_beneath(hand, slab, slab_grasp):
     fingers = [n for n in report.contact_sites if n.split("_")[0] in ("index", "middle", "ring", "little")]
     _, n_f = _normals(hand, slab, q, wrist, fingers)
     assert np.sum(n_f[:, 2] < -0.9) >= 2  # at least two finger sites under the bottom face
-    assert report.max_penetration <= AuthorSettings.penetration_tol + 1e-4
+    assert report.max_penetration <= DEFAULT.author_penetration_tol + 1e-4
 
 
 def test_posture_thumb_mode_skips_the_search(hand, bottle, bottle_grasp):
@@ -107,7 +108,7 @@ def test_bottle_grasp_holds_with_the_tendons(hand, bottle, bottle_grasp):
 def test_exact_normals_match_surface_query(bottle):
     from grasplib.proximity import SurfaceQuery
 
-    d = ObjectDistance(bottle)
+    d = CompoundDistance(bottle)
     x = np.array([[0.05, 0, 0], [0, 0.02, 0.0], [0, 0, 0.1]])
     sd, n = d.exact_normals(x)
     sq = SurfaceQuery(bottle)

@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from grasplib.mesh import load_mesh
-    from ingest.author import AuthoredGrasp, author_dataset
+    from grasplib.author import AuthoredGrasp, author_dataset
 
     root = Path(args.mesh_root)
     table = read_objects(root)
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
             specs.append(AuthoredGrasp(name=name, object=oid, point=point, labels=("power", "ycb"),
                                        region={"name": f"{suffix}_grip", "near_contacts": {"radius": 0.03}},
                                        **spec))
-    kept = author_dataset(HERE, name="ycb", mesh_root=root, manifest_mesh_root="", mesh_files=files,
+    kept, report = author_dataset(HERE, name="ycb", mesh_root=root, manifest_mesh_root="", mesh_files=files,
                           masses=masses, grasps=specs, progress=args.verbose,
                           description="authored grasps on the YCB scans (Calli et al. 2015, CC BY 4.0); "
                                       "ingest with --mesh-root pointing at the scans")
@@ -102,6 +102,7 @@ def main(argv=None) -> int:
         status = "kept" if g in kept else "DROPPED"
         print(f"{g.name:28s} {status:8s} contacts={r.n_contacts if r else 0:2d} "
               f"penetration={1e3 * r.max_penetration if r else float('nan'):.2f} mm")
+    print(report.to_dict())
     print(f"{len(kept)} grasps on {len({g.object for g in kept})} objects")
     return 0
 

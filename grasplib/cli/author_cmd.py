@@ -35,8 +35,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--point", type=_vec3, metavar="X,Y,Z",
                    help="target point in metres, object frame (default: bounding-box centre)")
     p.add_argument("--posture", default="power_cylinder", metavar="NAME",
-                   help="starting posture: power_cylinder, power_sphere, flat, lateral, cone")
-    p.add_argument("--aim", default="palm", choices=("palm", "knuckles"),
+                   help="starting posture (grasplib.author.POSTURES): power_cylinder, power_sphere, flat, lateral, "
+                        "cone, precision_sphere, precision_disk, tripod, prismatic_2_finger, palmar_pinch, hook")
+    p.add_argument("--aim", default="palm", choices=("palm", "knuckles", "pads"),
                    help="hand point kept on the approach line through --point")
     p.add_argument("--hand", default="default", help="hand model name or JSON file")
     p.add_argument("--out", required=True, metavar="CAPTURE.json", help="output capture file")
@@ -52,8 +53,12 @@ def run(args) -> int:
 
     from grasplib.hand import load_hand
     from grasplib.mesh import load_mesh
-    from ingest.author import MAX_PENETRATION, MIN_CONTACTS, author_grasp, write_authored_capture
+    from grasplib.author import POSTURES, author_grasp, check_authored, write_authored_capture
+    from grasplib.errors import AuthorError
+    from grasplib.proximity import SurfaceQuery
 
+    if args.posture not in POSTURES:
+        raise AuthorError(f"unknown posture {args.posture!r} (known: {', '.join(POSTURES)})")
     hand = load_hand(args.hand)
     mesh, _ = load_mesh(args.mesh, units=args.units)
     point = args.point if args.point is not None else tuple(np.asarray(mesh.bounds).mean(axis=0))
@@ -70,8 +75,9 @@ def run(args) -> int:
         render_grasp_png(args.png, hand, q, wrist, mesh=mesh, contacts=report.contact_sites,
                          title=f"{args.posture} on {args.mesh}")
         print(f"rendered {args.png}")
-    if report.n_contacts < MIN_CONTACTS or report.max_penetration > MAX_PENETRATION:
-        print(f"grasplib author: warning: implausible grasp (needs >= {MIN_CONTACTS} contacts and <= "
-              f"{1e3 * MAX_PENETRATION:g} mm penetration): try another approach or posture", file=sys.stderr)
+    check = check_authored(hand, q, wrist, SurfaceQuery(mesh))
+    if not check.valid:
+        print(f"grasplib author: warning: the grasp fails grasplib evaluate's validity checks ({check.failed}): "
+              f"try another approach or posture", file=sys.stderr)
         return 1
     return 0

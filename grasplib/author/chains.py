@@ -1,0 +1,152 @@
+"""The hand as the authoring tool sees it: fingers as kinematic chains, the hand's orientation and aim point.
+
+:class:`HandChains` derives, from the hand model's public arrays, which DOF, segments, skin points and
+capsules belong to each finger, and keeps a copy of the hand with a denser skin for collision tests.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from grasplib.errors import AuthorError
+
+from .postures import DEG, FINGERS, Posture
+
+__all__ = ["HandChains", "aim_point", "hand_orientation", "posture_vectors", "capsule_clearance", "skin_points"]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# hand structure, derived from the model's public arrays
+# ---------------------------------------------------------------------------------------------------------
+
+class HandChains:
+    """Fingers as subtrees of the palm: which DOF, segments, skin points and capsules belong to each."""
+
+    def __init__(self, hand, skin_spacing: float):
+        from grasplib.hand import HandModel
+
+        d = hand.definition
+        d["skin"] = dict(d.get("skin", {}), spacing=float(skin_spacing))
+        self.hand = hand
+        self.dense = HandModel.from_definition(d)  # same kinematics and sites, denser skin for collision
+        parent = np.asarray(hand.segment_parent)
+        S = len(parent)
+        top = np.arange(S)
+        for g in range(S):  # the palm's child each segment hangs from (palm itself: -1)
+            h = g
+            while h >= 0 and parent[h] != 0:
+                h = parent[h]
+            top[g] = h if g != 0 else -1
+        anc = np.eye(S, dtype=bool)
+        for g in range(S):
+            h = parent[g]
+            while h >= 0:
+                anc[g, h] = True
+                h = parent[h]
+        self.ancestors = anc  # anc[g, h]: h is g or proximal to g
+        self.seg_dof = anc[:, np.asarray(hand.dof_segment)]  # (S, 21): DOF j moves segment g
+        names = hand.segment_names
+        self.finger_of_segment = {g: names[top[g]].split("_")[0] for g in range(1, S)}
+        self.fingers = []
+        for root in sorted(set(top[1:].tolist())):
+            fname = names[root].split("_")[0]
+            segs = np.flatnonzero(top == root)
+            self.fingers.append((fname, segs))
+        self.skin_seg = np.asarray(self.dense.skin_segment)
+        self.cap_seg = np.asarray(hand.capsule_segment)
+
+    def finger_names(self):
+        return [f for f, _ in self.fingers]
+
+    def segments(self, finger: str) -> np.ndarray:
+        return dict(self.fingers)[finger]
+
+    def dofs(self, finger: str) -> np.ndarray:
+        return np.flatnonzero(self.seg_dof[self.segments(finger)].any(axis=0))
+
+
+def hand_orientation(approach, finger) -> np.ndarray:
+    """(3, 3) rotation of the hand frame in the object frame: +z along ``approach``, +y toward ``finger``.
+
+    Raises
+    ------
+    AuthorError
+        zero or parallel directions.
+    """
+    z = np.asarray(approach, np.float64)
+    y = np.asarray(finger, np.float64)
+    if z.shape != (3,) or y.shape != (3,) or not np.all(np.isfinite(z)) or not np.all(np.isfinite(y)):
+        raise AuthorError(f"approach and finger directions must be 3 finite numbers, got {approach}, {finger}")
+    nz = np.linalg.norm(z)
+    if nz == 0:
+        raise AuthorError("approach direction is zero")
+    z = z / nz
+    y = y - (y @ z) * z
+    ny = np.linalg.norm(y)
+    if ny < 1e-6:
+        raise AuthorError(f"finger direction {list(finger)} is parallel to the approach {list(approach)}")
+    y = y / ny
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+
+def posture_vectors(hand, posture: Posture) -> tuple[np.ndarray, np.ndarray]:
+    q0 = np.zeros(hand.n_dof)
+    rate = np.zeros(hand.n_dof)
+    for k, v in posture.preshape.items():
+        q0[hand.dof_index(k)] = float(v) * DEG
+    for k, v in posture.closing.items():
+        rate[hand.dof_index(k)] = float(v)
+    return hand.clip(q0), rate
+
+
+def aim_point(hand, aim="palm", q=None, fingers=FINGERS) -> np.ndarray:
+    """(3,) the hand-frame point that :func:`~grasplib.author.closing.author_grasp` aims along the approach line.
+
+    ``"palm"``: the mean of the palm sites (the palm centre); ``"knuckles"``: the mean of the fingers'
+    ``<finger>_proximal_1`` sites (a cylinder held across the finger bases, as in a power grasp); ``"pads"``:
+    the mean of the distal pads (``<finger>_distal_2``) of ``fingers`` and the thumb at the pose ``q`` (the
+    preshape; a precision grasp's fingertips go to the target); a ``(3,)`` array: that point of the hand frame
+    (m). ``"palm"`` and ``"knuckles"`` at the zero pose.
+    """
+    if isinstance(aim, str):
+        pos = hand.sites(hand.zero_pose)[0]
+        if aim == "palm":
+            return pos[np.asarray(hand.site_is_palm)].mean(axis=0)
+        if aim == "knuckles":
+            idx = [hand.site_index(f"{f}_proximal_1") for f in FINGERS if f"{f}_proximal_1" in hand.site_names]
+            return pos[idx].mean(axis=0)
+        if aim == "pads":
+            pos = hand.sites(hand.zero_pose if q is None else q)[0]
+            idx = [hand.site_index(f"{f}_distal_2") for f in ("thumb", *fingers)
+                   if f"{f}_distal_2" in hand.site_names]
+            return pos[idx].mean(axis=0)
+        raise AuthorError(f"unknown aim {aim!r} (use 'palm', 'knuckles', 'pads' or a hand-frame point)")
+    a = np.asarray(aim, np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise AuthorError(f"aim must be 'palm', 'knuckles', 'pads' or 3 finite numbers (m), got {aim!r}")
+    return a
+
+
+def capsule_clearance(x, a, b, r) -> np.ndarray:
+    """(...,) distance of points x (..., 3) to the nearest of C capsules (axis a -> b (C, 3), radius r (C,)),
+    negative inside one.
+
+    The same distance as ``grasplib.hand``'s point-segment one, written as matrix products (points × capsules
+    at once, no (..., C, 3) temporaries): it runs on every step of every closing path.
+    """
+    x = np.asarray(x, np.float64)
+    shape = x.shape[:-1]
+    p = x.reshape(-1, 3)
+    ab = b - a
+    ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    pa = p @ ab.T - np.einsum("ij,ij->i", a, ab)  # (n, C) (x − a)·ab
+    t = np.clip(pa / ll, 0.0, 1.0)
+    xx = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * (p @ a.T) + np.einsum("ij,ij->i", a, a)  # |x − a|^2
+    d2 = np.maximum(xx - 2.0 * t * pa + t * t * ll, 0.0)
+    return (np.sqrt(d2) - r).min(axis=1).reshape(shape)
+
+
+def skin_points(ch, Q, wrist):
+    return ch.dense.skin(Q, wrist)[0]
+

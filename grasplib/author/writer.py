@@ -1,0 +1,288 @@
+"""Writing authored grasps: one capture JSON, or a whole dataset (captures + a TOML manifest + a report).
+
+:func:`author_dataset` authors every :class:`AuthoredGrasp` of a dataset (in worker processes when asked,
+one object per task, results in input order so the output never depends on the number of workers), keeps
+the ones that pass :func:`grasplib.evaluate.check_grasp` (the same validity checks ``grasplib evaluate``
+applies: contacts, whole-skin penetration, force closure), counts the rejected ones by reason, and writes
+``captures/<grasp>.json`` and ``manifest.toml`` (TOML through ``tomli-w``, so any name is written validly).
+
+The capture format belongs to :mod:`ingest.capture`; this module calls its writer (the one place
+``grasplib`` reaches into ``ingest``, as the authoring tool's output is an ingest input).
+"""
+from __future__ import annotations
+
+import logging
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from grasplib.errors import AuthorError, CaptureError
+from grasplib.params import DEFAULT, Params
+
+from .postures import DEG
+from .report import AuthorReport
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "AuthoredGrasp",
+    "DatasetReport",
+    "author_dataset",
+    "check_authored",
+    "toml_text",
+    "write_authored_capture",
+    "write_manifest",
+]
+
+
+def write_authored_capture(path, hand, q, wrist, date: str = "", subject: str = "authored") -> Path:
+    """Write an authored grasp as a ``grasplib-capture`` JSON (one frame; object at the origin).
+
+    Parameters
+    ----------
+    path : output file
+    hand : HandModel (its ``name`` and DOF order go into the file)
+    q : (21,) rad ; wrist : (4, 4), hand frame in the object frame (= capture frame)
+    date : ISO date; pass a fixed one for reproducible datasets
+    """
+    from ingest.capture import write_capture_json
+
+    q = np.asarray(q, np.float64)
+    wrist = np.asarray(wrist, np.float64)
+    if q.shape != (hand.n_dof,) or wrist.shape != (4, 4):
+        raise CaptureError(f"authored grasp must be q ({hand.n_dof},) and wrist (4, 4), got {q.shape}, "
+                           f"{wrist.shape}", path=str(path))
+    q, wrist = _rounded(hand, q, wrist)
+    return write_capture_json(path, q, hand.dof_names, wrist, angle_units="deg",
+                              length_units="m", hand=hand.name, capture_system="grasplib-author",
+                              subject=subject, date=date, object=np.eye(4))
+
+
+def _rounded(hand, q, wrist):
+    """The grasp as it reads back from its capture: angles rounded to 1e-6 deg (stable across platforms) and
+    kept a hair inside the limits (the round trip through degrees never reads as out of range)."""
+    lim = np.asarray(hand.limits, np.float64)
+    return np.clip(np.round(q / DEG, 6) * DEG, lim[:, 0] + 1e-7, lim[:, 1] - 1e-7), wrist
+
+
+def check_authored(hand, q, wrist, surface, params: Params = DEFAULT):
+    """``grasplib.evaluate.check_grasp`` of an authored grasp as it will be read back from its capture.
+
+    Returns the :class:`grasplib.evaluate.GraspCheck` (``.valid``, ``.failed``).
+    """
+    from grasplib.evaluate import check_grasp
+
+    q, wrist = _rounded(hand, np.asarray(q, np.float64), np.asarray(wrist, np.float64))
+    return check_grasp(hand, q, wrist, surface, params)
+
+
+@dataclass
+class AuthoredGrasp:
+    """One grasp of a dataset: the authoring inputs, the result and what goes into the manifest.
+
+    ``labels`` go into the manifest after ``"authored"`` and the posture (e.g. ``type:tripod``,
+    ``family:bottle``); ``failed`` is the validity check that rejected it (empty when kept).
+    """
+
+    name: str
+    object: str
+    posture: str
+    point: tuple
+    approach: tuple
+    finger: tuple
+    aim: object = "palm"
+    region: object = None  #: None (whole), a region name, or {"name": ..., <selector>: ...}
+    labels: tuple = ()
+    triangle: tuple | None = None
+    q: np.ndarray | None = None
+    wrist: np.ndarray | None = None
+    report: AuthorReport | None = None
+    failed: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.report is not None and not self.failed
+
+
+@dataclass
+class DatasetReport:
+    """What :func:`author_dataset` did: grasps tried, kept, and rejected by reason."""
+
+    tried: int = 0
+    kept: int = 0
+    rejected: dict = field(default_factory=dict)  #: reason -> count
+    objects: int = 0  #: objects with at least one kept grasp
+
+    def to_dict(self) -> dict:
+        return {"tried": self.tried, "kept": self.kept, "invalid_kept": 0,
+                "rejected": dict(sorted(self.rejected.items())), "rejected_total": sum(self.rejected.values()),
+                "objects": self.objects}
+
+
+def _author_object(task):
+    """Author the grasps of one object (a worker task): [(q, wrist, report, failed)] in order."""
+    from grasplib.hand import load_hand
+    from grasplib.proximity import CompoundDistance, SurfaceQuery
+
+    from .closing import author_grasp
+
+    hand_name, mesh_source, grasps, params = task
+    hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
+    mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
+    dist = CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
+                            params.author_field_cell)
+    surface = SurfaceQuery(mesh)
+    out = []
+    for g in grasps:
+        try:
+            q, wrist, report = author_grasp(hand, mesh, g.point, g.approach, g.finger, g.posture, params,
+                                            distance=dist, aim=g.aim)
+        except AuthorError as e:
+            out.append((None, None, None, f"authoring: {e.message}"))
+            continue
+        chk = check_authored(hand, q, wrist, surface, params)
+        failed = "" if chk.valid else "; ".join(chk.failed) if not isinstance(chk.failed, str) else chk.failed
+        out.append((q, wrist, report, failed))
+    return out
+
+
+def _load(path):
+    from grasplib.mesh import load_mesh
+
+    return load_mesh(path, units="m")[0]
+
+
+def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: dict, grasps: list,
+                   regions: dict | None = None, hand=None, params: Params | None = None, date: str = "2026-01-01",
+                   manifest_mesh_root: str | None = None, description: str = "", progress: bool = False,
+                   workers: int = 1, meshes: dict | None = None):
+    """Author every grasp of a dataset and write ``captures/<grasp>.json`` and ``manifest.toml``.
+
+    Parameters
+    ----------
+    out_dir : dataset folder (the manifest goes there; captures in ``captures/``)
+    name : dataset name
+    mesh_root : folder the mesh files are read from now
+    mesh_files : {object name: file relative to mesh_root}
+    masses : {object name: kg}
+    grasps : list of :class:`AuthoredGrasp` (filled in place with q, wrist, report, failed)
+    regions : {object name: {region name: selector}} written as ``[[regions]]``
+    manifest_mesh_root : the manifest's ``mesh_root`` (default: ``mesh_root`` relative to ``out_dir``);
+        ``""`` writes none, so ingest needs ``--mesh-root``
+    date : the captures' date (fixed, so a rerun writes identical files)
+    workers : processes authoring objects in parallel (1: in this process); the result does not depend on it
+    meshes : {object name: picklable callable returning the mesh} to build meshes in the workers instead of
+        reading ``mesh_root / mesh_files[name]``
+
+    Returns
+    -------
+    (kept, report) : the grasps that passed the validity check, in input order, and a :class:`DatasetReport`
+    """
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    mesh_root = Path(mesh_root)
+    params = params or DEFAULT
+    hand_ref = "default" if hand is None else (hand.name if workers > 1 else hand)
+    by_object: dict = {}
+    for g in grasps:
+        by_object.setdefault(g.object, []).append(g)
+    tasks = [(hand_ref, (meshes or {}).get(o) or mesh_root / mesh_files[o], gs, params)
+             for o, gs in by_object.items()]
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            results = list(tqdm(ex.map(_author_object, tasks, chunksize=1), total=len(tasks),
+                                desc=f"authoring {name}", unit="object", disable=not progress))
+    else:
+        results = [_author_object(t) for t in tqdm(tasks, desc=f"authoring {name}", unit="object",
+                                                   disable=not progress)]
+    from grasplib.hand import load_hand
+
+    hand = hand if hand is not None else load_hand("default")
+    report = DatasetReport(tried=len(grasps))
+    reasons: Counter = Counter()
+    for (_, _, gs, _), res in zip(tasks, results):
+        for g, (q, wrist, rep, failed) in zip(gs, res):
+            g.q, g.wrist, g.report, g.failed = q, wrist, rep, failed
+    kept = []
+    for g in grasps:
+        if g.failed:
+            reasons[g.failed.split(":")[0].split(";")[0].strip()] += 1
+            log.info("%s: grasp %s dropped: %s", name, g.name, g.failed)
+            continue
+        write_authored_capture(out_dir / "captures" / f"{g.name}.json", hand, g.q, g.wrist, date=date)
+        kept.append(g)
+    report.kept = len(kept)
+    report.rejected = dict(reasons)
+    report.objects = len({g.object for g in kept})
+    if manifest_mesh_root is None:
+        manifest_mesh_root = os.path.relpath(mesh_root, out_dir)
+    write_manifest(out_dir / "manifest.toml", name=name, kept=kept, mesh_files=mesh_files, masses=masses,
+                   regions=regions or {}, manifest_mesh_root=manifest_mesh_root, description=description)
+    return kept, report
+
+
+def _clean(v):
+    """A value TOML can hold: numpy scalars and arrays to Python, floats rounded to 1e-6, None dropped."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return round(float(v), 6) + 0.0
+    return v
+
+
+def toml_text(doc: dict, comment: str = "") -> str:
+    """TOML text of ``doc`` (tomli-w), with an optional ``#`` comment line first."""
+    import tomli_w
+
+    text = tomli_w.dumps(_clean(doc))
+    if comment:
+        text = "".join(f"# {line}\n" for line in comment.splitlines()) + "\n" + text
+    return text
+
+
+def write_manifest(path, *, name: str, kept: list, mesh_files: dict, masses: dict, regions: dict,
+                   manifest_mesh_root: str, description: str = "") -> Path:
+    """Write the ingest manifest of a dataset's kept grasps (objects in ``mesh_files`` order)."""
+    order = {o: i for i, o in enumerate(mesh_files)}
+    used = sorted({g.object for g in kept}, key=order.__getitem__)
+    dataset = {"name": name}
+    if manifest_mesh_root:
+        dataset["mesh_root"] = manifest_mesh_root
+    if description:
+        dataset["description"] = description
+    objects = [{"name": o, "file": str(mesh_files[o]), "units": "m", "mass": float(masses[o])} for o in used]
+    region_rows = [{"object": o, "name": rn, "selector": sel} for o in used
+                   for rn, sel in regions.get(o, {}).items()]
+    grasp_rows = []
+    for g in kept:
+        row = {"name": g.name, "object": g.object, "capture": f"captures/{g.name}.json", "format": "json",
+               "contacts": list(g.report.contact_sites)}
+        if g.triangle:
+            row["triangle"] = list(g.triangle)
+        if g.region is not None:
+            row["region"] = g.region
+        row["subject"] = "authored"
+        row["labels"] = ["authored", g.posture, *[x for x in g.labels if x not in ("authored", g.posture)]]
+        grasp_rows.append(row)
+    doc = {"dataset": dataset, "objects": objects}
+    if region_rows:
+        doc["regions"] = region_rows
+    doc["grasps"] = grasp_rows
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(toml_text(doc, f"{name}: authored grasps (grasplib author); generated, do not edit by hand"),
+                    encoding="utf-8")
+    return path
+
