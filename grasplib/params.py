@@ -136,7 +136,7 @@ class Params:
     eval_patch_points: int = 2  #: contact points kept per patch for epsilon (deepest, then farthest-point)
     eval_max_contacts: int = 12  #: contact points for epsilon at most (patches take turns, largest first)
     eval_thumb_opposition: float = 100 * DEG  #: rad, a non-thumb patch pushes at least this far from the thumb
-    eval_force_closure_eps: float = 1e-6  #: epsilon above this counts as force closure
+    eval_force_closure_eps: float = 1e-9  #: force closure when the LP margin (a contact weight, <= 1/n) exceeds this
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from ..params import DEFAULT, Params
 from .contacts import patch_representatives, patches, thumb_opposition, thumb_segments
 from .penetration import axis_depth, grid_skin_distance
 from .surface import eval_surface
-from .wrench import ferrari_canny
+from .wrench import contact_wrenches, ferrari_canny, force_closure_margin
 
 __all__ = ["GraspCheck", "check_grasp", "check_grasps", "CHECKS"]
 
@@ -47,7 +48,10 @@ class GraspCheck:
     thumb_contact : a thumb segment touches
     thumb_opposes : the thumb's push opposes the other patches' (angle >= ``eval_thumb_opposition``)
     thumb_angle : rad, that angle (NaN without thumb or other contacts)
-    epsilon : Ferrari–Canny ε (L1, μ = ``eval_friction``, ``eval_cone_edges`` edges), 0 = no force closure
+    force_closure : the contacts' friction pyramids (μ = ``eval_friction``, ``eval_cone_edges`` edges) are
+        in force closure (LP test, :func:`~.wrench.force_closure_margin`; the same as ``epsilon > 0``)
+    epsilon : Ferrari–Canny ε (L1, same μ and edges), 0 = no force closure; computed on first access (a 6-D
+        hull, tens of ms), so the check itself stays cheap
     valid : every check passes
     failed : name of the first failing check (:data:`CHECKS`) or None
     contact_points : (m, 3) surface points of the contacts used for ε (<= eval_patch_points per patch,
@@ -66,36 +70,46 @@ class GraspCheck:
     thumb_contact: bool
     thumb_opposes: bool
     thumb_angle: float
-    epsilon: float
+    force_closure: bool
     valid: bool
     failed: str | None
     contact_points: np.ndarray = field(compare=False)
     contact_normals: np.ndarray = field(compare=False)
     contact_segments: np.ndarray = field(compare=False)
     contact_patch: np.ndarray = field(compare=False)
+    #: (com (3,), torque scale m, mu, cone edges): the wrench-space protocol, for epsilon
+    wrench_frame: tuple = field(compare=False, default=None)
+
+    @cached_property
+    def epsilon(self) -> float:
+        """Ferrari–Canny ε of the contacts (L1 grasp wrench space; see :mod:`grasplib.evaluate.wrench`)."""
+        if not self.force_closure or self.wrench_frame is None:
+            return 0.0
+        com, scale, mu, edges = self.wrench_frame
+        return ferrari_canny(self.contact_points, self.contact_normals, com, mu, edges, scale)
 
     def __repr__(self) -> str:
         state = "valid" if self.valid else f"invalid ({self.failed})"
         return (f"GraspCheck({state}: penetration {self.max_penetration * 1e3:.2f} mm, {self.n_contacts} "
                 f"segments, {self.n_patches} patches, thumb {'opposing' if self.thumb_opposes else 'touching' if self.thumb_contact else 'off'}, "
-                f"eps {self.epsilon:.4g})")
+                f"{'force closure' if self.force_closure else 'no force closure'})")
 
     def to_dict(self) -> dict:
         """JSON-ready scalars (no arrays except the contacts, as lists)."""
         d = {k: getattr(self, k) for k in ("max_penetration", "skin_penetration", "object_penetration",
                                             "n_contacts", "n_patches", "thumb_contact", "thumb_opposes",
-                                            "epsilon", "valid", "failed")}
+                                            "force_closure", "epsilon", "valid", "failed")}
         d["thumb_angle"] = None if not math.isfinite(self.thumb_angle) else self.thumb_angle
         d["contacts_per_segment"] = dict(self.contacts_per_segment)
         return d
 
 
-def _first_failure(params: Params, pen, n_contacts, n_patches, thumb_contact, thumb_opposes, eps):
+def _first_failure(params: Params, pen, n_contacts, n_patches, thumb_contact, thumb_opposes, fc):
     tests = (pen <= params.valid_penetration,
              n_contacts >= params.valid_min_contacts,
              n_patches >= params.valid_min_patches,
              thumb_contact and thumb_opposes,
-             eps > params.eval_force_closure_eps)
+             fc)
     for name, ok in zip(CHECKS, tests):
         if not ok:
             return name
@@ -127,14 +141,16 @@ def _one(hand, es, caps, params: Params, thumb_seg, seg_names) -> GraspCheck:
 
     keep = patch_representatives(pts, s, labels, int(params.eval_patch_points), int(params.eval_max_contacts))
     cp, cn = pts[keep], nrm[keep]
-    eps = ferrari_canny(cp, cn, es.com, float(params.eval_friction), int(params.eval_cone_edges),
-                        es.torque_scale) if len(keep) else 0.0
-    failed = _first_failure(params, pen, n_contacts, n_patches, thumb_contact, thumb_opposes, eps)
+    frame = (es.com, es.torque_scale, float(params.eval_friction), int(params.eval_cone_edges))
+    fc = len(keep) >= 2 and force_closure_margin(contact_wrenches(cp, cn, *frame[:1], frame[2], frame[3],
+                                                                  frame[1])) > params.eval_force_closure_eps
+    failed = _first_failure(params, pen, n_contacts, n_patches, thumb_contact, thumb_opposes, fc)
     return GraspCheck(max_penetration=pen, skin_penetration=skin_pen, object_penetration=obj_pen,
                       n_contacts=n_contacts, contacts_per_segment=per_segment, n_patches=n_patches,
                       thumb_contact=thumb_contact, thumb_opposes=thumb_opposes, thumb_angle=angle,
-                      epsilon=eps, valid=failed is None, failed=failed, contact_points=cp, contact_normals=cn,
-                      contact_segments=seg[keep], contact_patch=labels[keep])
+                      force_closure=bool(fc), valid=failed is None, failed=failed, contact_points=cp,
+                      contact_normals=cn, contact_segments=seg[keep], contact_patch=labels[keep],
+                      wrench_frame=frame)
 
 
 def check_grasps(hand, Q, W, surface, params: Params = DEFAULT) -> list:

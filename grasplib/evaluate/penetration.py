@@ -40,13 +40,21 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
     s : (n,) metres, signed distance to the skin (negative: inside the hand), ``<= reach``
     capsule : (n,) int64, the capsule attaining it
     """
-    mid = 0.5 * (a + b)
-    lists = es.grid_tree.query_ball_point(mid, 0.5 * np.linalg.norm(b - a, axis=1) + r + reach)
+    # one ball per piece of axis no longer than the radius: a ball around a long capsule's middle would
+    # gather a sphere's worth of points for a cylinder's worth of volume
+    L = np.linalg.norm(b - a, axis=1)
+    n = np.maximum(1, np.ceil(L / r).astype(np.int64))
+    piece_cap = np.repeat(np.arange(len(r)), n)
+    k = np.concatenate([np.arange(m) for m in n])
+    t = (k + 0.5) / n[piece_cap]
+    mid = a[piece_cap] + t[:, None] * (b - a)[piece_cap]
+    rad = 0.5 * (L / n)[piece_cap] + r[piece_cap] + reach
+    lists = es.grid_tree.query_ball_point(mid, rad)
     lengths = np.fromiter((len(li) for li in lists), np.int64, len(lists))
     if lengths.sum() == 0:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
     idx = np.concatenate([np.asarray(li, np.int64) for li in lists])
-    cap = np.repeat(np.arange(len(r)), lengths)
+    cap = np.repeat(piece_cap, lengths)
     d = _segment_distance(es.grid[idx], a[cap], b[cap]) - r[cap]
     # per grid point the nearest capsule: sort by (point, distance), keep the first of each point
     order = np.lexsort((d, idx))
@@ -65,9 +73,14 @@ def axis_depth(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, spacing: float) 
     cap = np.repeat(np.arange(len(r)), n)
     t = np.concatenate([np.linspace(0.0, 1.0, k) for k in n])
     x = a[cap] + t[:, None] * (b - a)[cap]
-    sd = es.surface.signed_distance(x, clip=float(r.max()) * 1.01)
+    # an axis point certainly outside adds nothing to grid_skin_distance's exact depth (module docstring):
+    # measure only those inside or too near the surface to tell
+    side, _ = es.bounds.bounds(x)
+    keep = side <= 0
     depth = np.zeros(len(r))
-    np.maximum.at(depth, cap, r[cap] - sd)
+    if keep.any():
+        sd = es.surface.signed_distance(x[keep], clip=float(r.max()) * 1.01)
+        np.maximum.at(depth, cap[keep], r[cap[keep]] - sd)
     return np.maximum(depth, 0.0)
 
 

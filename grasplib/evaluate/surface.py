@@ -27,11 +27,13 @@ _hands: dict = {}  # (id(hand), spacing) -> (weakref(hand), dense hand)
 
 
 def surface_grid_points(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Deterministic points covering a triangle mesh: every surface point is within ``spacing`` of one.
+    """Deterministic points covering a triangle mesh: every surface point is within about ``spacing`` of one.
 
-    Each face is split into ``s × s`` similar sub-triangles with ``s = ceil(radius / spacing)`` (radius: the
-    largest centroid-to-corner distance of the face); the points are the sub-triangles' centroids, plus every
-    vertex. Depends only on the geometry (a permutation of faces permutes the points; the set is the same).
+    A face whose every point is within ``spacing`` of its centroid contributes its centroid (the scans'
+    faces, 1-2 mm). A larger face gets a lattice of rows parallel to its longest edge, rows and points on a
+    row ``spacing·√2`` apart at most, row ends on the edges (so points per face grow with area and perimeter,
+    not with the square of its length: long thin faces stay cheap). Every vertex is added too (corners and
+    rims are where a wall pokes into a hand). Depends only on the geometry, not on the frame.
 
     Returns
     -------
@@ -41,17 +43,34 @@ def surface_grid_points(vertices: np.ndarray, faces: np.ndarray, spacing: float)
     tris = vertices[faces]
     centroids = tris.mean(axis=1)
     radius = np.linalg.norm(tris - centroids[:, None, :], axis=2).max(axis=1)
-    s = np.maximum(1, np.ceil(radius / spacing - 1e-9)).astype(np.int64)
-    pts, owner = [centroids[s == 1], vertices], [np.flatnonzero(s == 1), np.full(len(vertices), -1)]
-    for level in np.unique(s[s > 1]):
-        ids = np.flatnonzero(s == level)
-        i, j = np.meshgrid(np.arange(level), np.arange(level), indexing="ij")
-        up = np.stack([i[i + j <= level - 1] + 1 / 3, j[i + j <= level - 1] + 1 / 3], 1) / level
-        down = np.stack([i[i + j <= level - 2] + 2 / 3, j[i + j <= level - 2] + 2 / 3], 1) / level
-        bc = np.concatenate([up, down])
-        w = np.concatenate([1 - bc.sum(1, keepdims=True), bc], 1)  # (s*s, 3) barycentric weights
-        pts.append(np.einsum("sk,fkj->fsj", w, tris[ids]).reshape(-1, 3))
-        owner.append(np.repeat(ids, len(w)))
+    tol = 1e-9  # relative: the same points for the same geometry in any frame (round-off of a rotation)
+    small = radius <= spacing * (1 + tol)
+    pts, owner = [centroids[small], vertices], [np.flatnonzero(small), np.full(len(vertices), -1)]
+    step = spacing * np.sqrt(2.0)
+    for f in np.flatnonzero(~small):
+        t = tris[f]
+        edge = np.linalg.norm(t[[1, 2, 0]] - t, axis=1)
+        i = int(np.flatnonzero(edge >= edge.max() * (1 - tol))[0])  # first longest: ties stay ties
+        A, B, C = t[i], t[(i + 1) % 3], t[(i + 2) % 3]
+        L = edge[i]
+        u = (B - A) / L
+        cx = float((C - A) @ u)
+        w = C - A - cx * u
+        H = float(np.linalg.norm(w))
+        if H <= 0:
+            continue
+        v = w / H
+        K = max(1, int(np.ceil(H / step - tol)))
+        y = H * np.arange(K + 1) / K
+        x0 = y / H * cx
+        x1 = L + y / H * (cx - L)
+        n = np.ceil((x1 - x0) / step - tol).astype(np.int64) + 1
+        row = np.repeat(np.arange(K + 1), n)
+        k = np.concatenate([np.arange(m) for m in n])
+        frac = np.where(n[row] > 1, k / np.maximum(n[row] - 1, 1), 0.5)
+        x = x0[row] + frac * (x1 - x0)[row]
+        pts.append(A + x[:, None] * u + y[row][:, None] * v)
+        owner.append(np.full(len(x), f))
     return np.concatenate(pts), np.concatenate(owner).astype(np.int64)
 
 

@@ -12,6 +12,14 @@ space is ``conv{w_jk}`` (total normal force at most 1); ε is the smallest dista
 of that hull, 0 when the origin is not strictly inside (no force closure), so ε is a dimensionless fraction
 of a unit total normal force. ``scipy.spatial.ConvexHull`` (qhull) in 6-D; a hull that is flat in some
 direction (e.g. every contact on one line) has no interior: ε = 0.
+
+:func:`force_closure_margin` decides force closure without the hull (the hull of a few hundred 6-D points
+costs tens of ms; the LP ~2 ms): the origin is strictly inside ``conv{w_i}`` iff some convex combination
+of *all* the w_i with every weight positive is zero, i.e. iff the optimum of::
+
+    maximise t  s.t.  Σ λ_i w_i = 0,  Σ λ_i = 1,  λ_i >= t
+
+is positive (HiGHS; scipy's linprog without highspy). ε > 0 exactly when that margin is > 0.
 """
 from __future__ import annotations
 
@@ -20,7 +28,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from ..quality import _tangent_frames
 
-__all__ = ["contact_wrenches", "ferrari_canny"]
+__all__ = ["contact_wrenches", "ferrari_canny", "force_closure_margin"]
 
 
 def contact_wrenches(points, normals, com, mu: float, edges: int, torque_scale: float) -> np.ndarray:
@@ -60,3 +68,51 @@ def ferrari_canny(points, normals, com, mu: float = 1.0, edges: int = 8, torque_
     # facets: normal · x + offset <= 0 inside, unit normals; the origin's distance to facet i is −offset_i
     eps = float(-hull.equations[:, -1].max())
     return max(eps, 0.0)
+
+
+def force_closure_margin(wrenches: np.ndarray) -> float:
+    """The LP margin ``t*`` of the module docstring for wrenches (n, 6): > 0 iff the origin is strictly
+    inside their convex hull (force closure), else <= 0 (0 when no zero combination exists... or on it)."""
+    w = np.asarray(wrenches, np.float64).reshape(-1, 6)
+    n = len(w)
+    if n < 7 or np.linalg.matrix_rank(w) < 6:
+        return 0.0
+    from scipy.sparse import csc_matrix, hstack, identity, vstack
+
+    # rows: 6 wrench equalities, the weights' sum, then λ_i − t >= 0
+    top = np.zeros((7, n + 1))
+    top[:6, :n] = w.T
+    top[6, :n] = 1.0
+    A = vstack([csc_matrix(top), hstack([identity(n, format="csc"), csc_matrix(-np.ones((n, 1)))])]).tocsc()
+    row_lo = np.r_[np.zeros(6), 1.0, np.zeros(n)]
+    row_hi = np.r_[np.zeros(6), 1.0, np.full(n, np.inf)]
+    from .. import quality
+
+    if quality.highspy is not None:
+        hp = quality.highspy
+        lp = hp.HighsLp()
+        lp.num_col_, lp.num_row_ = n + 1, 7 + n
+        lp.col_cost_ = np.r_[np.zeros(n), 1.0]
+        lp.col_lower_ = np.r_[np.zeros(n), -hp.kHighsInf]
+        lp.col_upper_ = np.full(n + 1, hp.kHighsInf)
+        lp.row_lower_ = row_lo
+        lp.row_upper_ = np.where(np.isinf(row_hi), hp.kHighsInf, row_hi)
+        lp.sense_ = hp.ObjSense.kMaximize
+        lp.a_matrix_.format_ = hp.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
+        lp.a_matrix_.index_ = A.indices.astype(np.int32)
+        lp.a_matrix_.value_ = A.data
+        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, 7 + n
+        h = quality._new_highs()
+        h.passModel(lp)
+        h.run()
+        if h.getModelStatus() != hp.HighsModelStatus.kOptimal:
+            return 0.0
+        return float(h.getInfo().objective_function_value)
+    from scipy.optimize import linprog
+
+    A = A.toarray()
+    c = np.r_[np.zeros(n), -1.0]
+    res = linprog(c, A_ub=-A[7:], b_ub=np.zeros(n), A_eq=A[:7], b_eq=row_lo[:7],
+                  bounds=[(0, None)] * n + [(None, None)], method="highs")
+    return float(-res.fun) if res.status == 0 else 0.0
