@@ -138,6 +138,23 @@ class Params:
     eval_thumb_opposition: float = 100 * DEG  #: rad, a non-thumb patch pushes at least this far from the thumb
     eval_force_closure_eps: float = 1e-9  #: force closure when the LP margin (a contact weight, <= 1/n) exceeds this
 
+    # --- query validity and stability ---
+    #: "grasp": a built-in task's horizontal axes turn about up with each candidate's hand (Q invariant under
+    #: rigid motion); "object": the object's x and y, as before issue 11
+    task_frame: str = "grasp"
+    cluster_method: str = "fit"  #: "fit" (best contact fit first, stable) or "kmeans" (the paper's k-means + KL)
+    cluster_distance: float = 2 * CM  #: m, "fit": alignments whose wrists are this close (and ...
+    cluster_angle: float = 20 * DEG  #: rad, ... this close in rotation) as the leader join its cluster
+    cluster_max_per_pose: int = 4  #: "fit": clusters (candidates) per pose at most (the paper's k <= 4)
+    refine_penetration: float = 0.1 * CM  #: m, settling keeps every skin point within this of the surface
+    refine_reach: float = 2 * CM  #: m, skin signed distances are exact below this (farther: clipped)
+    refine_clearance: float = 0.05 * CM  #: m, added to a wrist correction beyond the depth it resolves
+    refine_wrist_max: float = 2 * CM  #: m, total wrist translation settling may apply
+    refine_sweep: float = 40 * DEG  #: rad, a finger's flexion sweep reaches ± this from the IK angles
+    refine_sweep_step: float = 3 * DEG  #: rad, grid step of the finger sweep
+    refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
+    refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def replace(self, **changes) -> "Params":

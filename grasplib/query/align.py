@@ -219,7 +219,7 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     local_k = np.einsum("pij,pj->pi", pose_frames, tri_points[_PERMS[:, 2]] - tri_points[_PERMS[:, 0]])
 
     P, Nq = shape.points, shape.normals
-    found_tri = []
+    found_tri, found_err = [], []
     for p in range(6):
         sel = perm_of == p
         if not sel.any():
@@ -271,15 +271,21 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
         tri012 = np.empty_like(tq)
         tri012[:, _PERMS[p]] = tq  # columns back to pose vertices (0, 1, 2)
         found_tri.append(tri012)
+        found_err.append(err[order[lead]])
     if not found_tri:
         return empty
     tri = np.concatenate(found_tri)
+    err = np.concatenate(found_err)
     stats["accepted"] = int(len(tri))
-    tri = np.unique(tri, axis=0)
+    # distinct triangles, each with its smallest error, best fit first (ties by the triangle's points): the
+    # cap keeps the best-fitting ones. A random subsample here made the survivors, and so the winner, change
+    # when one near-threshold triangle more or less was accepted (a mesh saved in another format)
+    tri, first = np.unique(tri[np.argsort(err, kind="stable")], axis=0, return_index=True)
+    err = np.sort(err, kind="stable")[first]
     stats["unique"] = int(len(tri))
     cap = int(params.max_alignments_per_pose)
-    if len(tri) > cap:
-        tri = tri[np.sort(rng.choice(len(tri), size=cap, replace=False))]
+    best = np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0], err))[:cap]
+    tri = tri[best]
     stats["kept"] = int(len(tri))
     R, t = kabsch(np.broadcast_to(tri_points, (len(tri), 3, 3)), P[tri])
     T = np.zeros((len(tri), 4, 4))

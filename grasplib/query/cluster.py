@@ -179,10 +179,12 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator,
     ks = sorted(int(k) for k in params.cluster_k)
     kmax = ks[-1]
     seed = int(rng.integers(2**31 - 1))
-    # k-means and KL on a seeded subsample when there are many transforms (KL is a ratio of W's, which
-    # scale with the sample size); every transform is then labelled by its nearest centre
+    # k-means and KL on the first ``cluster_fit_max`` transforms when there are many (KL is a ratio of W's,
+    # which scale with the sample size); every transform is then labelled by its nearest centre. The first,
+    # not a random subsample: alignment lists its transforms best fit first, so the fitted set changes only
+    # at its tail when a transform more or less is found (a random subsample changed it entirely)
     fit_max = int(params.cluster_fit_max)
-    fit = X if n <= fit_max else X[np.sort(rng.choice(n, size=fit_max, replace=False))]
+    fit = X if n <= fit_max else X[:fit_max]
     W = {1: float(np.sum((fit - fit.mean(0)) ** 2))}
     fits = {}
     n_distinct = len(np.unique(np.round(fit, 9), axis=0))
@@ -216,3 +218,71 @@ def cluster_transforms(transforms: np.ndarray, params, rng: np.random.Generator,
     log.debug("clustered %d transforms into k=%d (KL %s)", n, k, kl)
     return Clustering(labels.astype(np.int64), reps.astype(np.int64), counts[labels[reps]].astype(np.int64),
                       int(k), kl, True)
+
+
+#: clustering methods of the pipeline: "fit" (default, stable: :func:`cluster_by_fit`) or "kmeans" (the
+#: paper's k-means with the Krzanowski-Lai k, :func:`cluster_transforms`)
+CLUSTER_METHODS = ("fit", "kmeans")
+
+
+def pose_distance(wrists: np.ndarray, other: np.ndarray, distance: float, angle: float) -> np.ndarray:
+    """(n, m) scaled distance between wrist poses: ``max(|Δt| / distance, ∠(R1ᵀR2) / angle)``.
+
+    So ``<= 1`` means within ``distance`` metres and ``angle`` radians of each other.
+    """
+    a = np.asarray(wrists, np.float64).reshape(-1, 4, 4)
+    b = np.asarray(other, np.float64).reshape(-1, 4, 4)
+    dt = np.linalg.norm(a[:, None, :3, 3] - b[None, :, :3, 3], axis=-1)
+    tr = rotation_vectors(a) @ rotation_vectors(b).T  # trace(R1ᵀ R2) = Σ R1 ∘ R2
+    ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    return np.maximum(dt / distance, ang / angle)
+
+
+def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray, params) -> Clustering:
+    """Stable clustering of one pose's surviving alignments: the best-fitting ones, greedily.
+
+    The alignment whose pose contacts fit the query surface best (smallest ``fit``: the pipeline's RMS
+    distance of all the pose's contacts, moved, to the query's surface samples) leads the first cluster: its
+    neighbours, the alignments whose wrist pose is within ``params.cluster_distance`` and
+    ``params.cluster_angle`` of its own (:func:`pose_distance` <= 1), are its members and it represents them.
+    The cluster is removed and the best-fitting of the rest leads the next, up to
+    ``params.cluster_max_per_pose`` clusters.
+
+    Why not the paper's k-means: the Krzanowski-Lai choice of k and the k-means partitions changed when one
+    alignment more or less survived (the same mesh saved as PLY instead of OBJ: k = 3 against 4 and other
+    representatives, measured on the cracker box), and so did the winner. The fit is a continuous function of
+    the transform, so the best-fitting alignments stay the best when alignments are added or removed at the
+    margins, and with other random samples the best fits are found near the same optima. A query containing
+    the pose's own contacts keeps its exact match (fit ≈ 0) as the first representative; on the paper17 mug
+    the densest clusters were flipped placements on the symmetric handle, the exact match's was the seventh.
+
+    Parameters
+    ----------
+    wrists : (n, 4, 4) wrist poses in the query frame of one pose's alignments
+    fit : (n,) float, smaller is better (ties: the earlier alignment)
+    params : Params (cluster_distance, cluster_angle, cluster_max_per_pose)
+
+    Returns
+    -------
+    Clustering (``k`` = clusters found, ``kl`` empty, ``clustered`` True when n > 0)
+    """
+    n = len(wrists)
+    if n == 0:
+        z = np.zeros(0, np.int64)
+        return Clustering(z, z, z, 0, {}, False)
+    order = np.argsort(np.asarray(fit, np.float64), kind="stable")
+    labels = np.full(n, -1, np.int64)
+    reps, sizes = [], []
+    left = np.ones(n, bool)
+    for j in range(int(params.cluster_max_per_pose)):
+        cand = order[left[order]]
+        if not len(cand):
+            break
+        lead = int(cand[0])
+        d = pose_distance(wrists[lead], wrists, params.cluster_distance, params.cluster_angle)[0]
+        members = np.flatnonzero((d <= 1.0) & left)
+        labels[members] = j
+        reps.append(lead)
+        sizes.append(len(members))
+        left[members] = False
+    return Clustering(labels, np.array(reps, np.int64), np.array(sizes, np.int64), len(reps), {}, True)

@@ -26,12 +26,12 @@ import numpy as np
 from ..errors import QueryError
 from ..params import DEFAULT, Params
 from .align import align_pose
-from .cluster import cluster_transforms
-from .prune import TESTS, capsule_samples, prune_transforms
-from .refine import refine
+from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms
+from .prune import TESTS, apply, capsule_samples, prune_transforms
+from .refine import refine, settle
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
 from .score import score_candidates
-from .shape import QueryShape
+from .shape import QueryShape, canonical_mesh
 
 log = logging.getLogger(__name__)
 
@@ -80,16 +80,60 @@ def _resolve_region(mesh, region):
 
 
 def _resolve_task(task, mass, params):
+    """(Task, built_in): a Task object or task file is taken as given (its wrenches are in the object frame);
+    a built-in name is built with ``params`` (its horizontal axes then follow each candidate's hand)."""
     from ..tasks import Task, builtin_task, load_task
 
     if isinstance(task, Task):
-        return task
+        return task, False
     mass = None if mass is None or (isinstance(mass, float) and math.isnan(mass)) else float(mass)
     if task is None:
         task = "hold"
     if isinstance(task, (str, Path)) and (str(task).endswith((".toml", ".json")) or Path(str(task)).is_file()):
-        return load_task(task, mass=mass, params=params)
-    return builtin_task(str(task), mass=mass, params=params)
+        return load_task(task, mass=mass, params=params), False
+    return builtin_task(str(task), mass=mass, params=params), True
+
+
+def candidate_tasks(task, wrists: np.ndarray, params) -> list:
+    """One task per candidate: a built-in task with its horizontal axes turned about up to the hand's.
+
+    The built-in tasks put their side forces (hold's four tilted forces, pour's torques, any's ±x/±y) along
+    the object's x and y (``grasplib.tasks.horizontal_axes``), which a rotation of the object about the
+    vertical does not move: the same grasp on the same object, turned, scored another Q. Here each
+    candidate's task is turned about ``params.task_up`` so that its first horizontal axis is the horizontal
+    part of the hand's palm normal (+z of the hand; its distal +y when the palm faces straight up or down):
+    the task is then fixed to the grasp, as the friction pyramids are (docs/quality.md, A15), and Q is
+    invariant under any rigid motion of the query that moves up with it.
+
+    Parameters
+    ----------
+    task : grasplib.tasks.Task, built in the object frame by ``builtin_task``
+    wrists : (C, 4, 4) wrist poses in the object frame
+    params : Params (``task_up``; ``task_frame``: "grasp" as above, "object" keeps the object's axes)
+
+    Returns
+    -------
+    list of C Task
+    """
+    from ..geometry import axis_angle_matrix
+    from ..tasks import horizontal_axes
+
+    wrists = np.asarray(wrists, np.float64).reshape(-1, 4, 4)
+    if params.task_frame == "object":
+        return [task] * len(wrists)
+    if params.task_frame != "grasp":
+        raise QueryError(f"params.task_frame must be 'grasp' or 'object', got {params.task_frame!r}")
+    up = np.asarray(params.task_up, np.float64)
+    up = up / np.linalg.norm(up)
+    h1, h2 = horizontal_axes(up)
+    out = []
+    for W in wrists:
+        d = W[:3, 2] - (W[:3, 2] @ up) * up
+        if np.linalg.norm(d) < 0.3:  # palm facing (nearly) straight up or down: its distal direction
+            d = W[:3, 1] - (W[:3, 1] @ up) * up
+        phi = math.atan2(float(d @ h2), float(d @ h1))
+        out.append(task.transformed(axis_angle_matrix(up, phi)))
+    return out
 
 
 class GraspQuery:
@@ -170,9 +214,11 @@ class GraspQuery:
             rng = np.random.default_rng(seed)
         r_sample, r_align, r_cluster = rng.spawn(3)
         align_key = int(r_align.integers(2**63 - 1))
-        task_obj = _resolve_task(task if task is not None else self.task_spec,
-                                 mass if mass is not None else self.mass, P)
+        task_obj, built_in = _resolve_task(task if task is not None else self.task_spec,
+                                           mass if mass is not None else self.mass, P)
         face_mask, region_desc = _resolve_region(mesh, region)
+        # faces in an order of the geometry's own, so that the samples do not depend on the file (item 3)
+        mesh, face_mask, _ = canonical_mesh(mesh, face_mask)
         meta = {"mesh": mesh_label, "region": region_desc, "task": task_obj.name,
                 "task_description": getattr(task_obj, "description", ""), "seed": seed,
                 "params_hash": P.hash(), "params": P.to_dict(), "library_snapshot": self.snapshot.id,
@@ -249,7 +295,8 @@ class GraspQuery:
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
-            return g, al, pr, t_al, time.perf_counter() - t
+            fit = contact_fit(al.transforms[pr.keep], g.contact_points, shape, P)
+            return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
         if self.fast and len(kept) > 1:
@@ -265,7 +312,7 @@ class GraspQuery:
         scale = wall / busy if busy > 0 else 1.0  # overlapping stage times shared out in proportion: the
         timings["align"] = scale * sum(d[3] for d in done)  # stages still sum to the wall time
         timings["prune"] = scale * sum(d[4] for d in done)
-        for p, (g, al, pr, _, _) in zip(kept, done):
+        for p, (g, al, pr, _, _, fit) in zip(kept, done):
             p.alignment = al.stats
             n_transforms += al.n
             p.pruned = pr.removed
@@ -276,7 +323,13 @@ class GraspQuery:
                           "every alignment was pruned")
                 continue
             t = time.perf_counter()
-            cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
+            if P.cluster_method == "fit":
+                cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
+            elif P.cluster_method == "kmeans":
+                cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
+            else:
+                raise QueryError(f"params.cluster_method must be one of {CLUSTER_METHODS}, got "
+                                 f"{P.cluster_method!r}")
             timings["cluster"] += time.perf_counter() - t
             p.clustered, p.k, p.kl = cl.clustered, cl.k, cl.kl
             p.cluster_sizes = cl.sizes.tolist()
@@ -305,6 +358,9 @@ class GraspQuery:
         iters = np.zeros(C, np.int64)
         r_start = np.full(C, np.nan)
         r_end = np.full(C, np.nan)
+        settled_pen = np.full(C, np.nan)
+        wrist_shift = np.zeros(C)
+        finger_state = np.full((C, 5), "", dtype=object)
         for hid in dict.fromkeys(hand_ids):
             idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
             hand = self.hand(hid)
@@ -313,10 +369,15 @@ class GraspQuery:
                 mask[row, reps[i][1].contact_sites] = True
             ref = refine(hand, q0[idx], wrists[idx], mask, shape, P,
                          stall=self.fast)
-            refined_q[idx] = ref.q
             iters[idx] = ref.iterations
             r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)
             r_end[idx] = _max_targeted(ref.final_residual, ref.is_target)
+            st = settle(hand, ref.q, wrists[idx], shape, P)
+            refined_q[idx] = st.q
+            wrists[idx] = st.wrists
+            settled_pen[idx] = st.penetration
+            wrist_shift[idx] = st.wrist_shift
+            finger_state[idx] = st.finger_state
         timings["refine"] = time.perf_counter() - t
 
         # --- score ------------------------------------------------------------------------------------
@@ -326,7 +387,8 @@ class GraspQuery:
         scores = [None] * C
         for hid in dict.fromkeys(hand_ids):
             idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
-            for i, s in zip(idx, score_candidates(self.hand(hid), refined_q[idx], wrists[idx], shape, task_obj,
+            tasks = candidate_tasks(task_obj, wrists[idx], P) if built_in else task_obj
+            for i, s in zip(idx, score_candidates(self.hand(hid), refined_q[idx], wrists[idx], shape, tasks,
                                                   P, com)):
                 scores[i] = s
         timings["score"] = time.perf_counter() - t
@@ -346,9 +408,10 @@ class GraspQuery:
                 wrist_pose=wrists[i], joint_angles=refined_q[i], captured_angles=q0[i], cluster=cl,
                 cluster_size=size, n_alignments=n_al, contact_sites=[names[k] for k in s.sites],
                 contact_points=s.points, contact_normals=s.normals, pose_contacts_reached=reached,
-                pose_contacts_missed=missed, max_penetration=s.max_penetration, ik_iterations=int(iters[i]),
+                pose_contacts_missed=missed, max_penetration=float(settled_pen[i]), ik_iterations=int(iters[i]),
                 ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), Q=s.Q, alphas=s.alphas,
                 binding=s.binding, pruned=dict(p.pruned), notes=list(s.notes),
+                wrist_shift=float(wrist_shift[i]), finger_state=[str(x) for x in finger_state[i]],
                 **breakdown_fields(s.quality, hand, s.sites)))
         order = sorted(range(C), key=lambda i: (-np.nan_to_num(cands[i].Q, nan=-np.inf), cands[i].retrieval_rank))
         kept_c, dropped = [], []
@@ -383,6 +446,17 @@ class GraspQuery:
         log.info("query %s: %d candidates (%d dropped) in %.3f s", mesh_label, len(kept_c), len(dropped),
                  timings["total"])
         return res
+
+
+def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, shape, params) -> np.ndarray:
+    """(n,) RMS distance (m) of a pose's contacts, moved by each transform, to the query's nearest surface
+    samples (the whole mesh's oriented points); the clustering's order (best fit first)."""
+    if len(transforms) == 0:
+        return np.zeros(0)
+    X = apply(transforms, np.asarray(contact_points, np.float64))
+    d, _ = shape.nearest_whole_point(X.reshape(-1, 3), upper=2.0 * params.contact_dist)
+    d = np.minimum(d, 2.0 * params.contact_dist).reshape(len(transforms), -1)
+    return np.sqrt(np.mean(d ** 2, axis=1))
 
 
 def _max_targeted(r: np.ndarray, is_target: np.ndarray) -> np.ndarray:

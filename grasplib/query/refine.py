@@ -177,3 +177,252 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
         e[idx], r[idx] = residual(q[idx], wrists[idx], tgt0[idx], is_target[idx])
     rf = np.where(is_target, r, np.nan)
     return Refinement(q, q0, lower, upper, tgt, is_target, r0, rf, iters)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Collision-aware settling (issue 11, item 2)
+# ----------------------------------------------------------------------------------------------------------
+
+#: finger chains of the hand, in DOF-name prefixes: each closes along its flexion DOFs
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+
+
+@dataclass
+class Settling:
+    """Joint angles and wrist poses after :func:`settle`, and what it did.
+
+    Attributes
+    ----------
+    q : (C, 21) rad ; wrists : (C, 4, 4) in the query's object frame
+    penetration : (C,) m, deepest skin point (``hand.skin``) after settling, exact below
+        ``params.refine_reach``
+    wrist_shift : (C,) m, how far the wrist moved in total
+    finger_state : (C, 5) str per finger of :data:`FINGERS`: "touch" (closed onto the surface), "free" (no
+        contact in the sweep: left as it was), "opened" (opened out of the object onto it), "stuck" (inside
+        the object however far it opens, before any wrist correction could free it)
+    rounds : (C,) int, rounds of wrist correction + finger sweep taken
+    """
+
+    q: np.ndarray
+    wrists: np.ndarray
+    penetration: np.ndarray
+    wrist_shift: np.ndarray
+    finger_state: np.ndarray
+    rounds: np.ndarray
+
+
+def _finger_groups(hand):
+    """Per finger: flexion DOF indices, and the skin-point indices of its segments; plus the palm's."""
+    names = list(hand.dof_names)
+    seg_names = list(hand.segment_names)
+    skin_seg = np.asarray(hand.skin_segment)
+    flex, skin = [], []
+    for f in FINGERS:
+        flex.append(np.array([i for i, n in enumerate(names) if n.startswith(f + "_") and n.endswith("_flex")],
+                             np.int64))
+        segs = [i for i, n in enumerate(seg_names) if n.startswith(f + "_")]
+        skin.append(np.flatnonzero(np.isin(skin_seg, segs)))
+    palm = np.flatnonzero(~np.isin(skin_seg, [i for i, n in enumerate(seg_names)
+                                             if n.startswith(tuple(f + "_" for f in FINGERS))]))
+    return flex, skin, palm
+
+
+def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool = False, exact: bool = True):
+    """Signed distance (m, > 0 outside) of skin points ``x`` (..., 3) to the whole query mesh, good below
+    ``reach``; farther points get a value beyond ±``reach``.
+
+    ``exact``: :meth:`grasplib.proximity.SurfaceQuery.signed_distance` with ``clip=reach`` (~15 µs a point
+    near a YCB scan). Otherwise the certain voxel bounds (:attr:`QueryShape.bounds`, ~0.4 µs a point) settle
+    the points certainly farther than ``reach`` and the approximate field (:attr:`QueryShape.field`, nearest
+    oriented sample, errors of a fraction of a millimetre at the default density) measures the rest: the
+    settling's sweeps use it, the final measurement is exact. With ``return_normal`` also an outward normal
+    at each point's nearest surface point (NaN where none was measured).
+    """
+    x = np.asarray(x, np.float64)
+    flat = x.reshape(-1, 3)
+    n = len(flat)
+    if exact:
+        if return_normal:
+            sd, _, _, nrm = shape.surface.signed_distance(flat, return_closest=True, clip=reach)
+            return sd.reshape(x.shape[:-1]), nrm.reshape(x.shape)
+        return shape.surface.signed_distance(flat, clip=reach).reshape(x.shape[:-1])
+    sd = np.empty(n)
+    nrm = np.full((n, 3), np.nan)
+    rest = np.ones(n, bool)
+    bounds = shape.bounds
+    if bounds is not None:
+        if shape.closed:
+            lo, hi = bounds.sd_interval(flat)
+            far, deep = lo > reach, hi < -reach
+            sd[far], sd[deep] = lo[far], hi[deep]
+            rest = ~(far | deep)
+        else:
+            _, lower = bounds.bounds(flat)
+            far = lower > reach
+            sd[far] = lower[far]
+            rest = ~far
+    if rest.any():
+        field = shape.field
+        xr = flat[rest]
+        d, i = field.nearest(xr, shape.field_reach)
+        found = i < len(field.points)
+        ic = np.where(found, i, 0)
+        nr = field.normals[ic]
+        sd[rest] = np.where(found, np.einsum("ij,ij->i", xr - field.points[ic], nr), np.inf)
+        nrm[np.flatnonzero(rest)[found]] = nr[found]
+    sd = sd.reshape(x.shape[:-1])
+    return (sd, nrm.reshape(x.shape)) if return_normal else sd
+
+
+def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
+    """Bring each candidate's skin out of the object while its fingers stay on it (GraspIt-style).
+
+    After the contact IK (:func:`refine`) the fingers reach their recorded contacts, but nothing keeps the
+    rest of the skin out of the object: measured on the YCB scans, the top candidates went 7 mm deep (median)
+    and up to 11 mm. Each round, batched over candidates:
+
+    1. **wrist correction**: the skin points deeper than ``params.refine_penetration`` that finger motion
+       cannot free (the palm's, and those of fingers found "stuck" in the previous sweep) push the wrist out
+       along the depth-weighted mean of the surface normals at their closest points, by the largest depth
+       along it plus ``params.refine_clearance`` (at most ``params.refine_wrist_max`` in all);
+    2. **finger sweep**: each finger moves along its flexion DOFs together (``q_f + s``, clipped to the
+       anatomical range), s on a grid of ``params.refine_sweep_step`` within ±``params.refine_sweep``. The
+       finger's deepest skin point ``m_f(s)`` (signed distance of its skin, ``hand.skin``) decides: a finger
+       within ``params.refine_penetration`` at s = 0 closes while it stays within it (onto the surface:
+       "touch"; if it meets nothing it stays at s = 0: "free"); one deeper opens to the first s within it
+       ("opened"), or, when no s is, takes its least deep s and counts as "stuck" (the next round's wrist
+       correction frees it). The step where the limit is crossed is bisected (``params.refine_bisect``
+       times) so the finger ends just within it.
+
+    Rounds stop when no skin point is deeper than the limit, or after ``params.refine_rounds``.
+    The whole skin is measured (``hand.skin``: 652 points on the capsules, ~1 cm apart; the exact
+    :class:`grasplib.proximity.SurfaceQuery`), not the capsule axes or the contact sites.
+
+    Parameters
+    ----------
+    hand : HandModel
+    q : (C, 21) joint angles after the contact IK, rad
+    wrists : (C, 4, 4) wrist poses in the query's object frame
+    shape : QueryShape (its exact surface query)
+    params : Params
+
+    Returns
+    -------
+    Settling
+    """
+    q = np.array(np.atleast_2d(q), np.float64)
+    W = np.array(np.asarray(wrists, np.float64).reshape(-1, 4, 4))
+    C = len(q)
+    limit = float(params.refine_penetration)
+    reach = float(params.refine_reach)
+    lo, hi = np.asarray(hand.limits, np.float64).T
+    flex, skin_idx, palm_idx = _finger_groups(hand)
+    F = len(FINGERS)
+    sweep = float(params.refine_sweep)
+    n_side = max(1, int(round(sweep / float(params.refine_sweep_step))))
+    s_grid = np.linspace(-sweep, sweep, 2 * n_side + 1)  # (G,), s_grid[n_side] == 0
+    G, i0 = len(s_grid), n_side
+    shift = np.zeros(C)
+    state = np.full((C, F), "free", dtype=object)
+    stuck = np.zeros((C, F), bool)
+    rounds = np.zeros(C, np.int64)
+    todo = np.ones(C, bool)
+
+    # the sweep only tells "within the limit" from "touching" from "clear": a few millimetres suffice
+    sweep_reach = 2.0 * max(float(params.contact_threshold), limit)
+
+    def posed(qq, ww):  # (n, K, 3) skin points
+        return hand.skin(qq, ww)[0]
+
+    def finger_depths(qq, ww):
+        """(n, F) deepest signed distance of each finger's skin (m; +reach when far)."""
+        sd = skin_signed_distance(shape, posed(qq, ww), sweep_reach, exact=False)
+        return np.stack([sd[:, ix].min(axis=1) for ix in skin_idx], axis=1)
+
+    for rnd in range(int(params.refine_rounds)):
+        idx = np.flatnonzero(todo)
+        if not len(idx):
+            break
+        rounds[idx] += 1
+        # 1. wrist correction from the points fingers cannot free
+        x = posed(q[idx], W[idx])
+        sd, nrm = skin_signed_distance(shape, x, reach, return_normal=True, exact=False)
+        fixed = np.zeros((len(idx), x.shape[1]), bool)
+        fixed[:, palm_idx] = True
+        for j in range(F):
+            fixed[:, skin_idx[j]] |= stuck[idx, j][:, None]
+        depth = np.where(fixed & (sd < -limit) & np.isfinite(nrm[..., 0]), -sd, 0.0)
+        nrm = np.nan_to_num(nrm)
+        for r, c in enumerate(idx):
+            log.debug("settle round %d candidate %d: %d fixed points deeper than the limit (deepest %.4f)",
+                      rnd, c, int((depth[r] > 0).sum()), float(depth[r].max(initial=0.0)))
+            if not depth[r].any():
+                continue
+            d = depth[r]
+            u = (d[:, None] * nrm[r]).sum(axis=0)
+            if np.linalg.norm(u) < 1e-12:
+                continue
+            u /= np.linalg.norm(u)
+            along = np.maximum(nrm[r] @ u, 0.5)
+            step = float(np.max(d / along)) + float(params.refine_clearance)
+            step = min(step, float(params.refine_wrist_max) - shift[c])
+            if step > 0:
+                W[c, :3, 3] += step * u
+                shift[c] += step
+        # 2. finger sweep: every finger at every s of the grid at once (fingers move independently)
+        n = len(idx)
+        qs = np.repeat(q[idx][:, None, :], G, axis=1)  # (n, G, 21)
+        for j in range(F):
+            qs[:, :, flex[j]] += s_grid[None, :, None]
+        qs = np.clip(qs, lo, hi)
+        m = finger_depths(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0)).reshape(n, G, F)
+        m = np.swapaxes(m, 1, 2)  # (n, F, G)
+        ok = m >= -limit
+        # closing from s = 0: the last grid step of the run of admissible steps starting at s = 0
+        run = np.cumprod(ok[:, :, i0:], axis=2).astype(bool)
+        up_last = i0 + run.sum(axis=2) - 1  # (n, F); i0 - 1 when s = 0 itself is too deep
+        m_run = np.where(run, m[:, :, i0:], np.inf)
+        touched = m_run.min(axis=2) <= params.contact_threshold
+        # a finger that touches but never reaches the limit within the sweep closes to where it is nearest
+        up_last = np.where(up_last == G - 1, i0 + np.argmin(m_run, axis=2), up_last)
+        # opening from s = 0: the first admissible step below it
+        below = ok[:, :, :i0][:, :, ::-1]  # nearest to 0 first
+        has_below = below.any(axis=2)
+        down_first = i0 - 1 - np.argmax(below, axis=2)
+        start_ok = ok[:, :, i0]
+        pick = np.where(start_ok, np.where(touched, up_last, i0), np.where(has_below, down_first,
+                                                                           np.argmax(m, axis=2)))
+        st = np.where(start_ok, np.where(touched, "touch", "free"),
+                      np.where(has_below, "opened", "stuck")).astype(object)
+        s_pick = s_grid[pick]
+        # bisect between the chosen step and its inadmissible neighbour (closing: the next; opening: the
+        # same side) so the finger ends just within the limit
+        bis = (st == "touch") & (pick < G - 1)
+        a = s_pick.copy()
+        b = np.where(bis, s_grid[np.minimum(pick + 1, G - 1)], a)
+        op = st == "opened"
+        b = np.where(op, s_grid[np.minimum(pick + 1, G - 1)], b)  # pick+1 is too deep when opening
+        bis |= op
+        for _ in range(int(params.refine_bisect)):
+            if not bis.any():
+                break
+            mid = 0.5 * (a + b)
+            qm = q[idx].copy()
+            for j in range(F):
+                qm[:, flex[j]] += mid[:, j][:, None]
+            qm = np.clip(qm, lo, hi)
+            mm = finger_depths(qm, W[idx])
+            good = mm >= -limit
+            a = np.where(bis & good, mid, a)
+            b = np.where(bis & ~good, mid, b)
+        for j in range(F):
+            q[idx[:, None], flex[j][None, :]] += a[:, j][:, None]
+        q[idx] = np.clip(q[idx], lo, hi)
+        state[idx] = st
+        stuck[idx] = st == "stuck"
+        # done when nothing is deeper than the limit (the sweep leaves fingers within it unless stuck)
+        x = posed(q[idx], W[idx])
+        deep = skin_signed_distance(shape, x, reach, exact=False).min(axis=1) < -limit
+        todo[idx] = deep & (shift[idx] < float(params.refine_wrist_max) - 1e-9)
+    pen = np.maximum(0.0, -skin_signed_distance(shape, posed(q, W), reach).min(axis=1))
+    return Settling(q, W, pen, shift, state, rounds)

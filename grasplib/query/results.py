@@ -47,7 +47,7 @@ class Candidate:
     contact_normals: np.ndarray  #: (c, 3) outward
     pose_contacts_reached: list  #: of the source pose's recorded contact sites, those reached
     pose_contacts_missed: list
-    max_penetration: float  #: m, deepest skin point after refinement
+    max_penetration: float  #: m, deepest skin point after refinement (whole skin, exact)
     ik_iterations: int
     ik_residual_start: float  #: m, largest targeted residual before refinement (NaN: nothing targeted)
     ik_residual_end: float
@@ -55,7 +55,16 @@ class Candidate:
     alphas: np.ndarray  #: (t,) per task direction
     binding: int  #: task direction attaining Q (-1: no LP)
     pruned: dict  #: what pruning removed for the source pose (test -> count)
-    dropped: str = ""  #: why task-based pruning dropped it ("" when kept)
+    dropped: str = ""  #: why it was dropped ("" when kept)
+    #: the stage that dropped it: "check" (a validity check failed), "quality" (task-based pruning),
+    #: "duplicate" (the same grasp as a better candidate), "top" (beyond --top); "" when kept
+    dropped_at: str = ""
+    failed_check: str = ""  #: the first failing check of grasplib.evaluate.check_grasp ("" when it passed)
+    check: dict = field(default_factory=dict)  #: the GraspCheck of the final validity check, as a dict
+    wrist_shift: float = 0.0  #: m, wrist translation applied by the settling refinement
+    finger_state: list = field(default_factory=list)  #: per finger (thumb..little): touch/free/opened/stuck
+    Q_unbounded: bool = False  #: True when the LP was unbounded along every task direction (see Q_rank)
+    Q_rank: float = float("nan")  #: the finite ranking key of Q (Q capped at params.quality_cap)
     notes: list = field(default_factory=list)
     #: binding direction's tendons, most active first: dicts tendon, activation, force_N, max_force_N, saturated
     tendons: list = field(default_factory=list)

@@ -70,7 +70,8 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     hand : HandModel
     q : (C, 21) refined joint angles ; wrists : (C, 4, 4) wrist poses in the query's object frame
     shape : QueryShape (the whole mesh's exact SurfaceQuery is used)
-    task : grasplib.tasks.Task
+    task : grasplib.tasks.Task, or a sequence of C tasks (one per candidate: the pipeline turns a built-in
+        task's horizontal axes with each candidate's hand, see ``pipeline.candidate_tasks``)
     params : Params
     com : (3,) centre of mass of the query mesh
 
@@ -85,6 +86,9 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     C = len(q)
     if C == 0:
         return []
+    tasks = list(task) if isinstance(task, (list, tuple)) else [task] * C
+    if len(tasks) != C:
+        raise ValueError(f"{len(tasks)} tasks for {C} candidates")
     pos, _ = hand.sites(q, wrists)
     S = pos.shape[1]
     sd, closest, _, fnorm = shape.surface.signed_distance(pos.reshape(-1, 3), return_closest=True)
@@ -100,6 +104,7 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     tendons = hand.tendons
     out = []
     for c in range(C):  # one LP per candidate: HiGHS dominates, the loop is not the cost
+        task = tasks[c]
         sites = np.flatnonzero(sd[c] <= params.contact_threshold)
         notes = []
         if len(sites) == 0:

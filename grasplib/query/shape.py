@@ -236,3 +236,44 @@ def sample_frame(points: np.ndarray) -> np.ndarray:
     axes[:2] *= np.where(s == 0, 1.0, s)[:, None]
     axes[2] = np.cross(axes[0], axes[1])
     return axes
+
+
+def canonical_mesh(mesh, face_mask=None):
+    """The same surface with its faces in an order made from the geometry alone (issue 11, item 3).
+
+    Sampling draws faces by position in the cumulative area and corners by position in the face, so a file
+    that lists the same faces in another order (PLY against OBJ, a re-export) or a mesh moved rigidly with a
+    re-ordered file would draw other points with the same seed. Here the faces are sorted by the distance of
+    their centroid from the area-weighted centroid of the surface (invariant under rigid motion, and every
+    face's own: a tiny perturbation of the vertices swaps only faces at nearly equal distances, which moves
+    only the draws landing in those faces), ties by face area; each face's corners are rotated (winding kept)
+    to start at the corner farthest from that centroid. Exact ties (faces of a perfectly symmetric mesh) keep
+    the file's order: such faces are symmetric copies of each other.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    face_mask : optional (f,) bool of ``mesh``'s faces
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh (``process=False``; the same vertices, faces re-ordered and rotated)
+    face_mask : the mask in the new face order (None stays None)
+    order : (f,) int64, new face i is old face ``order[i]``
+    """
+    import trimesh
+
+    v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    tri = v[f]
+    area = np.asarray(mesh.area_faces, np.float64)
+    cen = tri.mean(axis=1)
+    c = (area[:, None] * cen).sum(axis=0) / max(float(area.sum()), 1e-300)
+    r = np.linalg.norm(cen - c, axis=1)
+    order = np.lexsort((area, r))
+    f = f[order]
+    far = np.argmax(np.linalg.norm(v[f] - c, axis=2), axis=1)  # (f,) corner farthest from the centroid
+    f = f[np.arange(len(f))[:, None], (far[:, None] + np.arange(3)[None]) % 3]
+    out = trimesh.Trimesh(v, f, process=False)
+    mask = None if face_mask is None else np.asarray(face_mask, bool)[order]
+    return out, mask, order
