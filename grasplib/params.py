@@ -137,6 +137,16 @@ class Params:
     eval_max_contacts: int = 12  #: contact points for epsilon at most (patches take turns, largest first)
     eval_thumb_opposition: float = 100 * DEG  #: rad, a non-thumb patch pushes at least this far from the thumb
     eval_force_closure_eps: float = 1e-9  #: force closure when the LP margin (a contact weight, <= 1/n) exceeds this
+    eval_voxel_pitch: float = 0.1 * CM  #: m, voxel edge of the solid hand-object intersection volume
+    eval_sim_steps: int = 1000  #: MuJoCo steps per gravity direction of the hold test
+    eval_sim_timestep: float = 0.002  #: s, MuJoCo time step (1000 steps = 2 s)
+    eval_sim_timeconst: float = 0.005  #: s, contact solref time constant (stiff: >= 2 time steps)
+    eval_sim_squeeze: float = 0.1 * CM  #: m, touching capsules are pushed this far into the object (the grip)
+    eval_sim_torsion: float = 0.005  #: m, torsional friction of a contact (soft fingertip)
+    eval_sim_max_translation: float = 2 * CM  #: m, the object moved less than this: held
+    eval_sim_max_rotation: float = 20 * DEG  #: rad, ... and turned less than this
+    eval_sim_hulls: int = 16  #: convex pieces of the object's V-HACD decomposition at most
+    eval_sim_resolution: int = 50_000  #: V-HACD voxel resolution
 
     # --- query validity and stability ---
     #: "grasp": a built-in task's horizontal axes turn about up with each candidate's hand (Q invariant under
@@ -146,14 +156,22 @@ class Params:
     cluster_distance: float = 2 * CM  #: m, "fit": alignments whose wrists are this close (and ...
     cluster_angle: float = 20 * DEG  #: rad, ... this close in rotation) as the leader join its cluster
     cluster_max_per_pose: int = 4  #: "fit": clusters (candidates) per pose at most (the paper's k <= 4)
-    refine_penetration: float = 0.1 * CM  #: m, settling keeps every skin point within this of the surface
-    refine_reach: float = 2 * CM  #: m, skin signed distances are exact below this (farther: clipped)
+    refine_penetration: float = 0.1 * CM  #: m, settling keeps the capsule skin at most this deep in the object
+    refine_axis_spacing: float = 0.2 * CM  #: m, settling measures the capsules along their axes this often
     refine_clearance: float = 0.05 * CM  #: m, added to a wrist correction beyond the depth it resolves
     refine_wrist_max: float = 2 * CM  #: m, total wrist translation settling may apply
     refine_sweep: float = 40 * DEG  #: rad, a finger's flexion sweep reaches ± this from the IK angles
     refine_sweep_step: float = 3 * DEG  #: rad, grid step of the finger sweep
     refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
     refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
+    refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
+    retrieve_min_valid: int = 3  #: retrieval goes on in batches of top_poses until this many candidates pass ...
+    retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
+    retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
+    quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"
+    quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
+    dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...
+    dedup_angle: float = 10 * DEG  #: rad, ... this close in rotation) to a better one's is a duplicate
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

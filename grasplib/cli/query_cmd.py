@@ -68,8 +68,14 @@ def summary(res, paths: dict | None = None, label: str | None = None) -> str:
     if res.reason:
         lines.append(f"  no candidates: {res.reason}")
     for c in res.candidates[:5]:
-        lines.append(f"  #{c.rank}  {c.object_name:<16} Q = {c.Q:<8.4g} contacts {len(c.contact_sites):>2}  "
+        q = "unbounded" if c.Q_unbounded else f"{c.Q:.4g}"
+        lines.append(f"  #{c.rank}  {c.object_name:<16} Q = {q:<8} penetration {c.max_penetration * 1e3:.1f} mm  "
+                     f"{c.check.get('n_patches', 0)} patches  eps {float(c.check.get('epsilon') or 0):.3g}  "
                      f"(E^w rank {c.retrieval_rank}, cluster of {c.cluster_size})")
+    stages = m.get("stages", {}).get("dropped", {})
+    if stages:
+        lines.append("  dropped by stage: " + "; ".join(
+            f"{st}: " + ", ".join(f"{k} {v}" for k, v in d.items()) for st, d in stages.items()))
     if len(res.candidates) > 5:
         lines.append(f"  ... {len(res.candidates) - 5} more")
     t = m.get("timings", {})

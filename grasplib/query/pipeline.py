@@ -26,7 +26,7 @@ import numpy as np
 from ..errors import QueryError
 from ..params import DEFAULT, Params
 from .align import align_pose
-from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms
+from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms
 from .refine import refine, settle
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
@@ -258,7 +258,8 @@ class GraspQuery:
         # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
         exhaustive = self.index.n_poses < P.prefilter_min_poses
         try:
-            ranking = self.index.score(shape.query_features, top=None if exhaustive else n_top,
+            ranking = self.index.score(shape.query_features,
+                                       top=None if exhaustive else max(n_top, int(P.retrieve_max_poses)),
                                        prefilter=not exhaustive and self.index.has_prefilter)
         finally:
             if prep is not None:
@@ -269,16 +270,68 @@ class GraspQuery:
         poses = []
         for r, row in enumerate(ranking.itertuples(index=False)):
             poses.append(PoseReport(row.grasp_id, row.object_id, self._names.get(row.object_id, row.object_id),
-                                    row.region, r + 1, float(row.E), float(row.Ew), r < n_top))
-        kept = [p for p in poses if p.retrieved]
-        if not kept:
+                                    row.region, r + 1, float(row.E), float(row.Ew), False))
+        if not poses:
             return empty("the library has no pose to retrieve", poses, shape)
-
-        # --- align, prune, cluster per pose ------------------------------------------------------------
-        timings.update(align=0.0, prune=0.0, cluster=0.0)
-        reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
+        meta["stages"] = stages = {}  # what each stage passed on and dropped (reasons name the stage)
+        timings.update(align=0.0, prune=0.0, cluster=0.0, refine=0.0, check=0.0, score=0.0)
+        com = centre_of_mass(mesh)
+        cands: list[Candidate] = []
         n_transforms = 0
-        hands = {pid: self.hand(self.snapshot.grasps[pid].hand_id) for pid in (p.grasp_id for p in kept)}
+        # adaptive retrieval (issue 11, item 4): poses in E^w order, batches of top_poses with at most
+        # retrieve_per_object poses of one source object per batch, until retrieve_min_valid candidates pass
+        # every check with Q > min_quality or retrieve_max_poses poses have been aligned
+        pending = list(poses)
+        n_aligned = 0
+        max_poses = min(len(poses), max(n_top, int(P.retrieve_max_poses)))
+        while pending and n_aligned < max_poses:
+            batch = _next_batch(pending, min(n_top, max_poses - n_aligned), int(P.retrieve_per_object))
+            for p in batch:
+                p.retrieved = True
+            n_aligned += len(batch)
+            new, n_tr = self._candidates_of(batch, shape, P, align_key, r_cluster, task_obj, built_in, com,
+                                            timings)
+            n_transforms += n_tr
+            cands.extend(new)
+            good = sum(1 for c in cands if not c.dropped and c.Q_rank > P.min_quality)
+            if good >= int(P.retrieve_min_valid):
+                break
+        kept = [p for p in poses if p.retrieved]
+        meta["n_transforms"] = n_transforms
+        meta["n_retrieved"] = len(kept)
+        stages["retrieve"] = {"poses": len(kept)}
+        stages["align"] = {"transforms": n_transforms,
+                           "poses_without_alignment": sum(1 for p in kept if p.alignment.get("kept", 0) == 0)}
+        stages["prune"] = {k: sum(p.pruned.get(k, 0) for p in kept) for k in TESTS}
+        stages["cluster"] = {"candidates": len(cands)}
+        if not cands:
+            tot = stages["prune"]
+            if n_transforms == 0:
+                why = (f"alignment: no test triangle of the query matched the alignment triangle of any of the "
+                       f"{len(kept)} retrieved poses (edges within {P.eps_edge * 100:g} cm, normal angles "
+                       f"within {P.eps_angle:g} rad)")
+            else:
+                why = (f"pruning: {n_transforms} alignments of the {len(kept)} retrieved poses were found but "
+                       f"none survived (" + ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in tot.items())
+                       + ")")
+            return empty(why, poses, shape)
+
+        # --- rank -------------------------------------------------------------------------------------
+        t = time.perf_counter()
+        res = self._rank(cands, poses, meta, shape, task_obj, P, timings)
+        timings["rank"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t0
+        log.info("query %s: %d candidates (%d dropped) in %.3f s", mesh_label, len(res.candidates),
+                 len(res.dropped), timings["total"])
+        return res
+
+    # ------------------------------------------------------------------ stages
+    def _candidates_of(self, batch, shape, P, align_key, r_cluster, task_obj, built_in, com, timings):
+        """Align, prune, cluster, refine, settle, check and score the poses of one retrieval batch.
+
+        Returns the batch's candidates (those failing a check carry ``dropped``) and its transform count.
+        """
+        hands = {p.grasp_id: self.hand(self.snapshot.grasps[p.grasp_id].hand_id) for p in batch}
 
         def align_and_prune(p):
             g = self.snapshot.grasps[p.grasp_id]
@@ -299,20 +352,22 @@ class GraspQuery:
             return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
-        if self.fast and len(kept) > 1:
+        if self.fast and len(batch) > 1:
             # poses in 2 threads (numpy and the tree searches release the GIL): each pose has its own
             # generator and the shape is read-only once prepared, so the results are those of a loop; the
             # clustering (one shared generator) stays in pose order below
             with ThreadPoolExecutor(max_workers=POSE_THREADS, thread_name_prefix="grasplib-pose") as ex:
-                done = list(ex.map(align_and_prune, kept))
+                done = list(ex.map(align_and_prune, batch))
         else:
-            done = [align_and_prune(p) for p in kept]
+            done = [align_and_prune(p) for p in batch]
         wall = time.perf_counter() - t
         busy = sum(d[3] + d[4] for d in done)
         scale = wall / busy if busy > 0 else 1.0  # overlapping stage times shared out in proportion: the
-        timings["align"] = scale * sum(d[3] for d in done)  # stages still sum to the wall time
-        timings["prune"] = scale * sum(d[4] for d in done)
-        for p, (g, al, pr, _, _, fit) in zip(kept, done):
+        timings["align"] += scale * sum(d[3] for d in done)  # stages still sum to the wall time
+        timings["prune"] += scale * sum(d[4] for d in done)
+        reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
+        n_transforms = 0
+        for p, (g, al, pr, _, _, fit) in zip(batch, done):
             p.alignment = al.stats
             n_transforms += al.n
             p.pruned = pr.removed
@@ -335,20 +390,10 @@ class GraspQuery:
             p.cluster_sizes = cl.sizes.tolist()
             for j, r in enumerate(cl.representatives):
                 reps.append((p, g, T[r], j if cl.clustered else -1, int(cl.sizes[j]), len(T)))
-        meta["n_transforms"] = n_transforms
         if not reps:
-            tot = {k: sum(p.pruned.get(k, 0) for p in kept) for k in TESTS}
-            if n_transforms == 0:
-                why = (f"no test triangle of the query matched the alignment triangle of any of the "
-                       f"{len(kept)} retrieved poses (edges within {P.eps_edge * 100:g} cm, normal angles "
-                       f"within {P.eps_angle:g} rad)")
-            else:
-                why = (f"{n_transforms} alignments of the {len(kept)} retrieved poses were found but none "
-                       f"survived pruning (" + ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in tot.items())
-                       + ")")
-            return empty(why, poses, shape)
+            return [], n_transforms
 
-        # --- refine (batched per hand) -----------------------------------------------------------------
+        # --- refine (batched per hand): contact IK, then the collision-aware settling ------------------
         t = time.perf_counter()
         C = len(reps)
         q0 = np.stack([g.joint_angles for _, g, *_ in reps])
@@ -358,73 +403,136 @@ class GraspQuery:
         iters = np.zeros(C, np.int64)
         r_start = np.full(C, np.nan)
         r_end = np.full(C, np.nan)
-        settled_pen = np.full(C, np.nan)
         wrist_shift = np.zeros(C)
         finger_state = np.full((C, 5), "", dtype=object)
-        for hid in dict.fromkeys(hand_ids):
-            idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
+        groups = {hid: np.array([i for i, h in enumerate(hand_ids) if h == hid]) for hid in dict.fromkeys(hand_ids)}
+        for hid, idx in groups.items():
             hand = self.hand(hid)
             mask = np.zeros((len(idx), hand.n_sites), bool)
             for row, i in enumerate(idx):
                 mask[row, reps[i][1].contact_sites] = True
-            ref = refine(hand, q0[idx], wrists[idx], mask, shape, P,
-                         stall=self.fast)
+            ref = refine(hand, q0[idx], wrists[idx], mask, shape, P, stall=self.fast)
             iters[idx] = ref.iterations
             r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)
             r_end[idx] = _max_targeted(ref.final_residual, ref.is_target)
-            st = settle(hand, ref.q, wrists[idx], shape, P)
-            refined_q[idx] = st.q
-            wrists[idx] = st.wrists
-            settled_pen[idx] = st.penetration
-            wrist_shift[idx] = st.wrist_shift
-            finger_state[idx] = st.finger_state
-        timings["refine"] = time.perf_counter() - t
+            if P.refine_settle:
+                st = settle(hand, ref.q, wrists[idx], shape, P)
+                refined_q[idx] = st.q
+                wrists[idx] = st.wrists
+                wrist_shift[idx] = st.wrist_shift
+                finger_state[idx] = st.finger_state
+            else:
+                refined_q[idx] = ref.q
+        timings["refine"] += time.perf_counter() - t
 
-        # --- score ------------------------------------------------------------------------------------
-        meta["n_scored"] = C  # quality LPs solved: one per cluster representative
+        # --- check: the whole-skin validity of grasplib.evaluate, the same as `grasplib evaluate` -------
         t = time.perf_counter()
-        com = centre_of_mass(mesh)
-        scores = [None] * C
-        for hid in dict.fromkeys(hand_ids):
-            idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
-            tasks = candidate_tasks(task_obj, wrists[idx], P) if built_in else task_obj
-            for i, s in zip(idx, score_candidates(self.hand(hid), refined_q[idx], wrists[idx], shape, tasks,
-                                                  P, com)):
-                scores[i] = s
-        timings["score"] = time.perf_counter() - t
+        from ..evaluate import check_grasps
 
-        # --- rank -------------------------------------------------------------------------------------
+        checks = [None] * C
+        for hid, idx in groups.items():
+            for i, ch in zip(idx, check_grasps(self.hand(hid), refined_q[idx], wrists[idx], shape.surface, P)):
+                checks[i] = ch
+        timings["check"] += time.perf_counter() - t
+
+        # --- score: the tendon LP of the candidates that passed ----------------------------------------
+        t = time.perf_counter()
+        scores = [None] * C
+        for hid, idx in groups.items():
+            idx = np.array([i for i in idx if checks[i].valid], np.int64)
+            if not len(idx):
+                continue
+            tasks = candidate_tasks(task_obj, wrists[idx], P) if built_in else task_obj
+            for i, sc in zip(idx, score_candidates(self.hand(hid), refined_q[idx], wrists[idx], shape, tasks,
+                                                   P, com)):
+                scores[i] = sc
+        timings["score"] += time.perf_counter() - t
+
         cands = []
         for i, (p, g, T, cl, size, n_al) in enumerate(reps):
             hand = self.hand(g.hand_id)
-            s = scores[i]
+            ch = checks[i]
+            sc = scores[i]
             names = list(hand.site_names)
-            touching = set(s.sites.tolist())
-            reached = [names[k] for k in g.contact_sites if k in touching]
-            missed = [names[k] for k in g.contact_sites if k not in touching]
-            cands.append(Candidate(
+            kw = {}
+            if sc is not None:
+                touching = set(sc.sites.tolist())
+                kw = dict(contact_sites=[names[k] for k in sc.sites], contact_points=sc.points,
+                          contact_normals=sc.normals, Q=sc.Q, alphas=sc.alphas, binding=sc.binding,
+                          notes=list(sc.notes), **breakdown_fields(sc.quality, hand, sc.sites))
+            else:
+                touching = set()
+                kw = dict(contact_sites=[], contact_points=np.zeros((0, 3)), contact_normals=np.zeros((0, 3)),
+                          Q=float("nan"), alphas=np.full(task_obj.n, np.nan), binding=-1, notes=[])
+            c = Candidate(
                 rank=0, grasp_id=p.grasp_id, object_id=p.object_id, object_name=p.object_name,
                 source_region=p.region, retrieval_rank=p.retrieval_rank, Ew=p.Ew, transform=T,
                 wrist_pose=wrists[i], joint_angles=refined_q[i], captured_angles=q0[i], cluster=cl,
-                cluster_size=size, n_alignments=n_al, contact_sites=[names[k] for k in s.sites],
-                contact_points=s.points, contact_normals=s.normals, pose_contacts_reached=reached,
-                pose_contacts_missed=missed, max_penetration=float(settled_pen[i]), ik_iterations=int(iters[i]),
-                ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), Q=s.Q, alphas=s.alphas,
-                binding=s.binding, pruned=dict(p.pruned), notes=list(s.notes),
+                cluster_size=size, n_alignments=n_al,
+                pose_contacts_reached=[names[k] for k in g.contact_sites if k in touching],
+                pose_contacts_missed=[names[k] for k in g.contact_sites if k not in touching],
+                max_penetration=float(ch.max_penetration), ik_iterations=int(iters[i]),
+                ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), pruned=dict(p.pruned),
                 wrist_shift=float(wrist_shift[i]), finger_state=[str(x) for x in finger_state[i]],
-                **breakdown_fields(s.quality, hand, s.sites)))
-        order = sorted(range(C), key=lambda i: (-np.nan_to_num(cands[i].Q, nan=-np.inf), cands[i].retrieval_rank))
-        kept_c, dropped = [], []
-        for i in order:
-            c = cands[i]
-            if not (c.Q > P.min_quality):
-                c.dropped = (f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g}" if np.isfinite(c.Q)
-                             else "the quality LP failed")
+                check=ch.to_dict() if ch.valid else _check_dict(ch), failed_check=ch.failed or "", **kw)
+            c.Q_unbounded, c.Q_rank = quality_rank(c.Q, c.alphas, P)
+            if c.Q_unbounded:
+                c.notes.append(f"the quality LP is unbounded along every task direction: contact forces that "
+                               f"load no modelled joint can push along the task, so the tendon model bounds "
+                               f"nothing; ranked as Q = params.quality_cap = {P.quality_cap:g}")
+            if not ch.valid:
+                c.dropped_at = "check"
+                c.dropped = f"failed the {ch.failed!r} check: {_check_reason(ch, P)}"
+            cands.append(c)
+        return cands, n_transforms
+
+    def _rank(self, cands, poses, meta, shape, task_obj, P, timings) -> QueryResult:
+        """Rank, task-prune, de-duplicate and cut to ``top``; the reason names the stage when none is left.
+
+        The key (stated in docs/query.md): candidates that passed every check first; among them those with
+        ``Q_rank > params.min_quality`` by ``Q_rank`` (Q, capped at ``params.quality_cap`` where the LP is
+        unbounded); then (``params.quality_policy == "rank"``) those at or below it, by Ferrari–Canny ε of the
+        check's contacts (μ = ``params.eval_friction``); ties by E^w retrieval rank. ``"drop"`` drops those at
+        or below ``min_quality`` as the paper's task-based pruning does.
+        """
+        valid = [c for c in cands if not c.dropped]
+        low = [c for c in valid if not c.Q_rank > P.min_quality]
+        high = [c for c in valid if c.Q_rank > P.min_quality]
+        high.sort(key=lambda c: (-c.Q_rank, c.retrieval_rank))
+        dropped = [c for c in cands if c.dropped]
+        if P.quality_policy == "drop":
+            for c in low:
+                c.dropped_at = "quality"
+                c.dropped = (f"task-based pruning: Q = {c.Q:.4g} <= min_quality {P.min_quality:g}"
+                             if np.isfinite(c.Q) else "task-based pruning: the quality LP failed")
+            dropped = low + dropped
+            low = []
+        elif P.quality_policy != "rank":
+            raise QueryError(f"params.quality_policy must be 'rank' or 'drop', got {P.quality_policy!r}")
+        for c in low:
+            eps = float(c.check.get("epsilon", 0.0) or 0.0)
+            c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
+                           f"tendon LP is conservative, docs/quality.md): ranked after every candidate above "
+                           f"it, by Ferrari-Canny epsilon {eps:.4g}")
+        low.sort(key=lambda c: (-float(c.check.get("epsilon", 0.0) or 0.0), c.retrieval_rank))
+        ordered = high + low
+        # de-duplicate: a candidate whose wrist is within dedup_distance and dedup_angle of a better one is
+        # the same grasp (copies of a grasp in the library, neighbouring clusters)
+        kept_c = []
+        for c in ordered:
+            twin = next((k for k in kept_c if pose_distance(c.wrist_pose, k.wrist_pose, P.dedup_distance,
+                                                              P.dedup_angle)[0, 0] <= 1.0), None)
+            if twin is not None:
+                c.dropped_at = "duplicate"
+                c.dropped = (f"the same grasp as a better candidate (source {twin.object_name!r}, grasp "
+                             f"{twin.grasp_id[:8]}): wrists within {P.dedup_distance * 100:g} cm and "
+                             f"{np.degrees(P.dedup_angle):g} deg")
                 dropped.append(c)
             else:
                 kept_c.append(c)
         if self.top is not None and len(kept_c) > self.top:
             for c in kept_c[self.top:]:
+                c.dropped_at = "top"
                 c.dropped = f"beyond the top {self.top}"
             dropped = kept_c[self.top:] + dropped
             kept_c = kept_c[: self.top]
@@ -435,17 +543,95 @@ class GraspQuery:
             p.candidates = sum(1 for c in mine if not c.dropped)
             p.dropped = sum(1 for c in mine if c.dropped)
             if mine:
-                p.best_Q = max(float(np.nan_to_num(c.Q, nan=-np.inf)) for c in mine)
-        timings["total"] = time.perf_counter() - t0
+                p.best_Q = max(float(np.nan_to_num(c.Q_rank, nan=-np.inf)) for c in mine)
+        by_stage = {}
+        for c in dropped:
+            by_stage.setdefault(c.dropped_at, {}).setdefault(c.failed_check or c.dropped_at, 0)
+            by_stage[c.dropped_at][c.failed_check or c.dropped_at] += 1
+        meta["stages"]["dropped"] = by_stage
+        meta["ranking"] = ("passed every check; Q_rank > min_quality by Q_rank (Q, capped at quality_cap when "
+                           "unbounded); then " + ("Q_rank <= min_quality by Ferrari-Canny epsilon"
+                                                  if P.quality_policy == "rank" else "none (Q <= min_quality "
+                                                                                      "dropped)")
+                           + "; ties by retrieval rank; near-duplicate wrists dropped")
         reason = ""
         if not kept_c:
-            reason = (f"all {C} candidates were dropped by task-based pruning (Q <= {P.min_quality:g} for task "
-                      f"{task_obj.name!r}: the refined hands cannot push along every task direction)")
+            checks = by_stage.get("check", {})
+            if checks and len(checks) and sum(checks.values()) == len(cands):
+                reason = ("check: all {} candidates failed the whole-skin validity check after refinement "
+                          "({})".format(len(cands), ", ".join(f"{k}: {v}" for k, v in checks.items())))
+            else:
+                reason = (f"task-based pruning: every candidate that passed the checks has Q <= "
+                          f"{P.min_quality:g} for task {task_obj.name!r} (params.quality_policy = 'drop'); "
+                          + ", ".join(f"{k}: {v}" for st in by_stage.values() for k, v in st.items()))
         res = QueryResult(kept_c, dropped, poses, meta, reason, shape)
         res.hands = {c.grasp_id: self.hand(self.snapshot.grasps[c.grasp_id].hand_id) for c in cands}
-        log.info("query %s: %d candidates (%d dropped) in %.3f s", mesh_label, len(kept_c), len(dropped),
-                 timings["total"])
         return res
+
+
+def _next_batch(pending: list, n: int, per_object: int) -> list:
+    """Take up to ``n`` poses from ``pending`` (E^w order) with at most ``per_object`` of one source object;
+    the poses skipped stay pending for the next batch (diversity across source objects, issue 11 item 4)."""
+    batch, count = [], {}
+    for p in list(pending):
+        if len(batch) >= n:
+            break
+        if count.get(p.object_id, 0) >= per_object:
+            continue
+        count[p.object_id] = count.get(p.object_id, 0) + 1
+        batch.append(p)
+        pending.remove(p)
+    if not batch:  # only poses of objects already at the limit are left: take them in order
+        batch = pending[:n]
+        del pending[:n]
+    return batch
+
+
+def quality_rank(Q: float, alphas, params) -> tuple[bool, float]:
+    """(unbounded, ranking key) of a quality Q (issue 11, item 5).
+
+    ``Q = inf`` means the LP was unbounded along every task direction (contact forces that load no modelled
+    joint can push along the task: the tendon model bounds nothing). It is flagged and ranked as
+    ``params.quality_cap``; a finite Q ranks as itself (capped too); NaN (the LP failed) stays NaN (ranks
+    last). In candidates.json an unbounded Q is written as null beside ``Q_unbounded: true`` and ``Q_rank``.
+    """
+    Q = float(Q)
+    if math.isinf(Q) and Q > 0:
+        return True, float(params.quality_cap)
+    if math.isnan(Q):
+        return False, float("nan")
+    return False, min(Q, float(params.quality_cap))
+
+
+def _check_dict(ch) -> dict:
+    """A failed GraspCheck as a dict, without computing its ε (there is none without force closure, and a
+    failed candidate's ε is not reported)."""
+    d = {k: getattr(ch, k) for k in ("max_penetration", "skin_penetration", "object_penetration", "n_contacts",
+                                     "n_patches", "thumb_contact", "thumb_opposes", "force_closure", "valid",
+                                     "failed")}
+    d["thumb_angle"] = ch.thumb_angle if math.isfinite(ch.thumb_angle) else None
+    d["contacts_per_segment"] = dict(ch.contacts_per_segment)
+    return d
+
+
+def _check_reason(ch, P) -> str:
+    """One line on why a candidate failed its check (the check's own numbers)."""
+    f = ch.failed
+    if f == "penetration":
+        return (f"skin {ch.max_penetration * 1e3:.2f} mm inside the object (limit "
+                f"{P.valid_penetration * 1e3:g} mm)")
+    if f == "contacts":
+        return f"{ch.n_contacts} hand segments touch (at least {P.valid_min_contacts})"
+    if f == "patches":
+        return f"{ch.n_patches} contact patches (at least {P.valid_min_patches})"
+    if f == "thumb":
+        if not ch.thumb_contact:
+            return "the thumb does not touch"
+        ang = "-" if not math.isfinite(ch.thumb_angle) else f"{np.degrees(ch.thumb_angle):.0f} deg"
+        return f"the thumb touches but does not oppose the fingers ({ang} < {np.degrees(P.eval_thumb_opposition):g} deg)"
+    if f == "force_closure":
+        return f"the contacts are not in force closure at mu = {P.eval_friction:g}"
+    return str(f)
 
 
 def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, shape, params) -> np.ndarray:

@@ -212,30 +212,57 @@ class Settling:
 
 
 def _finger_groups(hand):
-    """Per finger: flexion DOF indices, and the skin-point indices of its segments; plus the palm's."""
+    """Per finger of :data:`FINGERS`: its flexion DOF indices and the indices of its capsules."""
     names = list(hand.dof_names)
     seg_names = list(hand.segment_names)
-    skin_seg = np.asarray(hand.skin_segment)
-    flex, skin = [], []
+    cap_seg = np.asarray(hand.capsule_segment)
+    flex, caps = [], []
     for f in FINGERS:
         flex.append(np.array([i for i, n in enumerate(names) if n.startswith(f + "_") and n.endswith("_flex")],
                              np.int64))
-        segs = [i for i, n in enumerate(seg_names) if n.startswith(f + "_")]
-        skin.append(np.flatnonzero(np.isin(skin_seg, segs)))
-    palm = np.flatnonzero(~np.isin(skin_seg, [i for i, n in enumerate(seg_names)
-                                             if n.startswith(tuple(f + "_" for f in FINGERS))]))
-    return flex, skin, palm
+        caps.append(np.flatnonzero(np.isin(cap_seg, [i for i, n in enumerate(seg_names) if n.startswith(f + "_")])))
+    return flex, caps
+
+
+class CapsuleAxes:
+    """Points along every collision capsule's axis, at most ``spacing`` apart (ends included), for batches.
+
+    The skin's depth in the object is ``radius − sd(axis point)`` at the deepest axis point: with the
+    points ~2 mm apart this is the hand-in-object depth :func:`grasplib.evaluate.check_grasp` measures
+    (``eval_skin_spacing``), edges and corners of the object included (the distance from an axis point is
+    to the nearest surface element). Capsule lengths do not change with the pose, so the parameters along
+    each axis are fixed once.
+    """
+
+    def __init__(self, hand, spacing: float):
+        a, b, r = hand.capsules(hand.zero_pose)
+        L = np.linalg.norm(b - a, axis=1)
+        n = np.maximum(2, np.ceil(L / spacing).astype(np.int64) + 1)
+        self.capsule = np.repeat(np.arange(len(r)), n)  # (k,) capsule of each point
+        self.t = np.concatenate([np.linspace(0.0, 1.0, m) for m in n])
+        self.radius = np.asarray(r, np.float64)[self.capsule]
+        self.hand = hand
+
+    def points(self, q, wrists) -> np.ndarray:
+        """(n, k, 3) axis points of poses ``q`` (n, 21) with wrists (n, 4, 4)."""
+        a, b, _ = self.hand.capsules(q, wrists)
+        a, b = a[:, self.capsule], b[:, self.capsule]
+        return a + self.t[None, :, None] * (b - a)
+
+    def of(self, capsules) -> np.ndarray:
+        """Indices of the axis points of the given capsules."""
+        return np.flatnonzero(np.isin(self.capsule, capsules))
 
 
 def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool = False, exact: bool = True):
-    """Signed distance (m, > 0 outside) of skin points ``x`` (..., 3) to the whole query mesh, good below
+    """Signed distance (m, > 0 outside) of points ``x`` (..., 3) to the whole query mesh, good below
     ``reach``; farther points get a value beyond ±``reach``.
 
     ``exact``: :meth:`grasplib.proximity.SurfaceQuery.signed_distance` with ``clip=reach`` (~15 µs a point
     near a YCB scan). Otherwise the certain voxel bounds (:attr:`QueryShape.bounds`, ~0.4 µs a point) settle
     the points certainly farther than ``reach`` and the approximate field (:attr:`QueryShape.field`, nearest
-    oriented sample, errors of a fraction of a millimetre at the default density) measures the rest: the
-    settling's sweeps use it, the final measurement is exact. With ``return_normal`` also an outward normal
+    oriented sample: its distance, signed by its normal; errors up to about the sample spacing, ~1 mm at the
+    default density) measures the rest: the settling's sweeps use it. With ``return_normal`` also an outward normal
     at each point's nearest surface point (NaN where none was measured).
     """
     x = np.asarray(x, np.float64)
@@ -268,7 +295,11 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
         found = i < len(field.points)
         ic = np.where(found, i, 0)
         nr = field.normals[ic]
-        sd[rest] = np.where(found, np.einsum("ij,ij->i", xr - field.points[ic], nr), np.inf)
+        # the distance to the nearest sample, signed by its normal: within ~the sample spacing of the true
+        # distance near the surface, and much closer to it than the tangent-plane distance ``(x − q)·n`` a
+        # centimetre away (capsule axes) near edges and corners
+        side = np.einsum("ij,ij->i", xr - field.points[ic], nr)
+        sd[rest] = np.where(found, np.where(side < 0, -d, d), np.inf)
         nrm[np.flatnonzero(rest)[found]] = nr[found]
     sd = sd.reshape(x.shape[:-1])
     return (sd, nrm.reshape(x.shape)) if return_normal else sd
@@ -279,44 +310,52 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
 
     After the contact IK (:func:`refine`) the fingers reach their recorded contacts, but nothing keeps the
     rest of the skin out of the object: measured on the YCB scans, the top candidates went 7 mm deep (median)
-    and up to 11 mm. Each round, batched over candidates:
+    and up to 11 mm. The skin is the hand's collision capsules, measured along their axes every
+    ``params.refine_axis_spacing`` (:class:`CapsuleAxes`: depth = radius − signed distance of the axis), as
+    the final check measures it. Each round, batched over candidates:
 
-    1. **wrist correction**: the skin points deeper than ``params.refine_penetration`` that finger motion
+    1. **wrist correction**: the axis points deeper than ``params.refine_penetration`` that finger motion
        cannot free (the palm's, and those of fingers found "stuck" in the previous sweep) push the wrist out
-       along the depth-weighted mean of the surface normals at their closest points, by the largest depth
-       along it plus ``params.refine_clearance`` (at most ``params.refine_wrist_max`` in all);
+       along the depth-weighted mean of the surface normals at their nearest surface points, by the largest
+       depth along it (of the points whose normal is within 60° of it) less the allowed penetration plus
+       ``params.refine_clearance`` (at most ``params.refine_wrist_max`` in all);
     2. **finger sweep**: each finger moves along its flexion DOFs together (``q_f + s``, clipped to the
        anatomical range), s on a grid of ``params.refine_sweep_step`` within ±``params.refine_sweep``. The
-       finger's deepest skin point ``m_f(s)`` (signed distance of its skin, ``hand.skin``) decides: a finger
-       within ``params.refine_penetration`` at s = 0 closes while it stays within it (onto the surface:
-       "touch"; if it meets nothing it stays at s = 0: "free"); one deeper opens to the first s within it
+       finger's deepest point ``m_f(s)`` decides: a finger within ``params.refine_penetration`` at s = 0
+       closes while it stays within it (onto the surface: "touch"; if it meets nothing within
+       ``params.contact_threshold`` it stays at s = 0: "free"); one deeper opens to the first s within it
        ("opened"), or, when no s is, takes its least deep s and counts as "stuck" (the next round's wrist
        correction frees it). The step where the limit is crossed is bisected (``params.refine_bisect``
        times) so the finger ends just within it.
 
-    Rounds stop when no skin point is deeper than the limit, or after ``params.refine_rounds``.
-    The whole skin is measured (``hand.skin``: 652 points on the capsules, ~1 cm apart; the exact
-    :class:`grasplib.proximity.SurfaceQuery`), not the capsule axes or the contact sites.
+    Rounds stop when no point is deeper than the limit, or after ``params.refine_rounds``. Distances come
+    from the fast path of :func:`skin_signed_distance` (voxel bounds + nearest oriented sample); the final
+    verdict is the caller's (the query runs :func:`grasplib.evaluate.check_grasps`).
 
     Parameters
     ----------
     hand : HandModel
     q : (C, 21) joint angles after the contact IK, rad
     wrists : (C, 4, 4) wrist poses in the query's object frame
-    shape : QueryShape (its exact surface query)
+    shape : QueryShape
     params : Params
 
     Returns
     -------
-    Settling
+    Settling (``penetration``: the fast estimate of the deepest axis point after settling)
     """
     q = np.array(np.atleast_2d(q), np.float64)
     W = np.array(np.asarray(wrists, np.float64).reshape(-1, 4, 4))
     C = len(q)
     limit = float(params.refine_penetration)
-    reach = float(params.refine_reach)
     lo, hi = np.asarray(hand.limits, np.float64).T
-    flex, skin_idx, palm_idx = _finger_groups(hand)
+    flex, caps = _finger_groups(hand)
+    axes = CapsuleAxes(hand, float(params.refine_axis_spacing))
+    finger_pts = [axes.of(c) for c in caps]
+    palm_pts = np.setdiff1d(np.arange(len(axes.t)), np.concatenate(finger_pts))
+    rad = axes.radius
+    # distances beyond a capsule radius plus the contact band need not be exact
+    reach = float(rad.max()) + 2.0 * max(float(params.contact_threshold), limit)
     F = len(FINGERS)
     sweep = float(params.refine_sweep)
     n_side = max(1, int(round(sweep / float(params.refine_sweep_step))))
@@ -328,16 +367,16 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
     rounds = np.zeros(C, np.int64)
     todo = np.ones(C, bool)
 
-    # the sweep only tells "within the limit" from "touching" from "clear": a few millimetres suffice
-    sweep_reach = 2.0 * max(float(params.contact_threshold), limit)
+    def clearance(qq, ww, normals=False):
+        """(n, k) signed clearance of the capsule surface at each axis point (m; < 0: inside the object)."""
+        x = axes.points(qq, ww)
+        if normals:
+            sd, nrm = skin_signed_distance(shape, x, reach, return_normal=True, exact=False)
+            return sd - rad, nrm
+        return skin_signed_distance(shape, x, reach, exact=False) - rad
 
-    def posed(qq, ww):  # (n, K, 3) skin points
-        return hand.skin(qq, ww)[0]
-
-    def finger_depths(qq, ww):
-        """(n, F) deepest signed distance of each finger's skin (m; +reach when far)."""
-        sd = skin_signed_distance(shape, posed(qq, ww), sweep_reach, exact=False)
-        return np.stack([sd[:, ix].min(axis=1) for ix in skin_idx], axis=1)
+    def finger_min(cl):
+        return np.stack([cl[:, ix].min(axis=1) for ix in finger_pts], axis=1)
 
     for rnd in range(int(params.refine_rounds)):
         idx = np.flatnonzero(todo)
@@ -345,17 +384,14 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             break
         rounds[idx] += 1
         # 1. wrist correction from the points fingers cannot free
-        x = posed(q[idx], W[idx])
-        sd, nrm = skin_signed_distance(shape, x, reach, return_normal=True, exact=False)
-        fixed = np.zeros((len(idx), x.shape[1]), bool)
-        fixed[:, palm_idx] = True
+        cl, nrm = clearance(q[idx], W[idx], normals=True)
+        fixed = np.zeros(cl.shape, bool)
+        fixed[:, palm_pts] = True
         for j in range(F):
-            fixed[:, skin_idx[j]] |= stuck[idx, j][:, None]
-        depth = np.where(fixed & (sd < -limit) & np.isfinite(nrm[..., 0]), -sd, 0.0)
+            fixed[:, finger_pts[j]] |= stuck[idx, j][:, None]
+        depth = np.where(fixed & (cl < -limit) & np.isfinite(nrm[..., 0]), -cl, 0.0)
         nrm = np.nan_to_num(nrm)
         for r, c in enumerate(idx):
-            log.debug("settle round %d candidate %d: %d fixed points deeper than the limit (deepest %.4f)",
-                      rnd, c, int((depth[r] > 0).sum()), float(depth[r].max(initial=0.0)))
             if not depth[r].any():
                 continue
             d = depth[r]
@@ -363,9 +399,16 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             if np.linalg.norm(u) < 1e-12:
                 continue
             u /= np.linalg.norm(u)
-            along = np.maximum(nrm[r] @ u, 0.5)
-            step = float(np.max(d / along)) + float(params.refine_clearance)
+            # the depth along u of the points that moving along u frees (a point whose nearest surface faces
+            # elsewhere, e.g. a side face near an edge, is freed by its neighbours' motion)
+            along = nrm[r] @ u
+            use = (d > 0) & (along >= 0.5)
+            if not use.any():
+                continue
+            step = float(np.max(d[use] / along[use])) - limit + float(params.refine_clearance)
             step = min(step, float(params.refine_wrist_max) - shift[c])
+            log.debug("settle round %d, candidate %d: wrist moved %.2f mm along %s", rnd, c, 1e3 * max(step, 0.0),
+                      np.round(u, 3))
             if step > 0:
                 W[c, :3, 3] += step * u
                 shift[c] += step
@@ -375,7 +418,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         for j in range(F):
             qs[:, :, flex[j]] += s_grid[None, :, None]
         qs = np.clip(qs, lo, hi)
-        m = finger_depths(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0)).reshape(n, G, F)
+        m = finger_min(clearance(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0))).reshape(n, G, F)
         m = np.swapaxes(m, 1, 2)  # (n, F, G)
         ok = m >= -limit
         # closing from s = 0: the last grid step of the run of admissible steps starting at s = 0
@@ -390,28 +433,25 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         has_below = below.any(axis=2)
         down_first = i0 - 1 - np.argmax(below, axis=2)
         start_ok = ok[:, :, i0]
-        pick = np.where(start_ok, np.where(touched, up_last, i0), np.where(has_below, down_first,
-                                                                           np.argmax(m, axis=2)))
+        pick = np.where(start_ok, np.where(touched, up_last, i0),
+                        np.where(has_below, down_first, np.argmax(m, axis=2)))
         st = np.where(start_ok, np.where(touched, "touch", "free"),
                       np.where(has_below, "opened", "stuck")).astype(object)
-        s_pick = s_grid[pick]
-        # bisect between the chosen step and its inadmissible neighbour (closing: the next; opening: the
-        # same side) so the finger ends just within the limit
-        bis = (st == "touch") & (pick < G - 1)
-        a = s_pick.copy()
-        b = np.where(bis, s_grid[np.minimum(pick + 1, G - 1)], a)
-        op = st == "opened"
-        b = np.where(op, s_grid[np.minimum(pick + 1, G - 1)], b)  # pick+1 is too deep when opening
-        bis |= op
+        # bisect between the chosen step (admissible) and the next one up (not: closing stopped there, or
+        # opening found nothing admissible between it and s = 0) so the finger ends just within the limit
+        a = s_grid[pick]
+        b = s_grid[np.minimum(pick + 1, G - 1)]
+        nxt = np.minimum(pick + 1, G - 1)
+        m_next = np.take_along_axis(m, nxt[..., None], axis=2)[..., 0]
+        bis = ((st == "touch") | (st == "opened")) & (pick < G - 1) & (m_next < -limit)
         for _ in range(int(params.refine_bisect)):
             if not bis.any():
                 break
-            mid = 0.5 * (a + b)
+            mid = np.where(bis, 0.5 * (a + b), a)
             qm = q[idx].copy()
             for j in range(F):
                 qm[:, flex[j]] += mid[:, j][:, None]
-            qm = np.clip(qm, lo, hi)
-            mm = finger_depths(qm, W[idx])
+            mm = finger_min(clearance(np.clip(qm, lo, hi), W[idx]))
             good = mm >= -limit
             a = np.where(bis & good, mid, a)
             b = np.where(bis & ~good, mid, b)
@@ -420,9 +460,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         q[idx] = np.clip(q[idx], lo, hi)
         state[idx] = st
         stuck[idx] = st == "stuck"
-        # done when nothing is deeper than the limit (the sweep leaves fingers within it unless stuck)
-        x = posed(q[idx], W[idx])
-        deep = skin_signed_distance(shape, x, reach, exact=False).min(axis=1) < -limit
+        deep = clearance(q[idx], W[idx]).min(axis=1) < -limit
         todo[idx] = deep & (shift[idx] < float(params.refine_wrist_max) - 1e-9)
-    pen = np.maximum(0.0, -skin_signed_distance(shape, posed(q, W), reach).min(axis=1))
+    pen = np.maximum(0.0, -clearance(q, W).min(axis=1))
     return Settling(q, W, pen, shift, state, rounds)

@@ -88,8 +88,8 @@ class Candidate:
         for k, v in d.items():
             if isinstance(v, np.ndarray):
                 d[k] = v.tolist()
-        for k in ("Ew", "max_penetration", "ik_residual_start", "ik_residual_end", "Q"):
-            d[k] = _finite_or_none(d[k])
+        for k in ("Ew", "max_penetration", "ik_residual_start", "ik_residual_end", "Q", "Q_rank"):
+            d[k] = _finite_or_none(d[k])  # Q = inf is null here beside Q_unbounded = true and a finite Q_rank
         d["alphas"] = [_finite_or_none(a) for a in d["alphas"]]
         return d
 
