@@ -66,21 +66,26 @@ def test_own_pose_recovered(mug_result):
 def test_candidates_are_consistent(mug_result):
     _, _, _, res = mug_result
     assert res.candidates, res.reason
-    qs = [c.Q for c in res.candidates]
-    assert qs == sorted(qs, reverse=True)
-    assert [c.rank for c in res.candidates] == list(range(1, len(qs) + 1))
     P = Params()
+    # the ranking key (issue 11): Q_rank > min_quality first, by Q_rank; then the rest by epsilon
+    high = [c for c in res.candidates if c.Q_rank > P.min_quality]
+    assert res.candidates[: len(high)] == high
+    assert [c.Q_rank for c in high] == sorted((c.Q_rank for c in high), reverse=True)
+    low = res.candidates[len(high):]
+    assert [c.check["epsilon"] for c in low] == sorted((c.check["epsilon"] for c in low), reverse=True)
+    assert [c.rank for c in res.candidates] == list(range(1, len(res.candidates) + 1))
     for c in res.candidates:
-        assert c.Q > P.min_quality
+        assert c.check["valid"] and not c.failed_check
         np.testing.assert_allclose(c.wrist_pose[:3, :3] @ c.wrist_pose[:3, :3].T, np.eye(3), atol=1e-9)
-        lo = np.minimum(np.maximum(res.hands[c.grasp_id].limits[:, 0], c.captured_angles - P.ik_limit_window),
-                        c.captured_angles)
-        hi = np.maximum(np.minimum(res.hands[c.grasp_id].limits[:, 1], c.captured_angles + P.ik_limit_window),
-                        c.captured_angles)
+        # the contact IK keeps the captured angles +- ik_limit_window; the settling then moves fingers along
+        # their flexion within the anatomical range (issue 11): the anatomical range holds for every joint
+        lim = res.hands[c.grasp_id].limits
+        lo = np.minimum(lim[:, 0], c.captured_angles)
+        hi = np.maximum(lim[:, 1], c.captured_angles)
         assert np.all(c.joint_angles >= lo - 1e-9) and np.all(c.joint_angles <= hi + 1e-9)
         assert len(c.contact_sites) == len(c.contact_points)
     for c in res.dropped:
-        assert c.dropped
+        assert c.dropped and c.dropped_at
 
 
 def test_rigid_motion_moves_the_candidates(query, mug_result):

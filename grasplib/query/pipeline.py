@@ -267,6 +267,13 @@ class GraspQuery:
         if prep is not None:
             prepared.result()  # re-raises an error of the builds
         timings["retrieve"] = time.perf_counter() - t
+        # the final check's surface (grasplib.evaluate.eval_surface: a dense surface grid, ~0.1-0.7 s) is
+        # built in the background while poses are aligned; it only reads the surface query, built by now
+        from ..evaluate import eval_surface
+
+        ev_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-check")
+        self._ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
+        ev_pool.shutdown(wait=False)
         poses = []
         for r, row in enumerate(ranking.itertuples(index=False)):
             poses.append(PoseReport(row.grasp_id, row.object_id, self._names.get(row.object_id, row.object_id),
@@ -429,6 +436,7 @@ class GraspQuery:
         t = time.perf_counter()
         from ..evaluate import check_grasps
 
+        self._ev_surface.result()  # cached for the surface query: check_grasps finds it
         checks = [None] * C
         for hid, idx in groups.items():
             for i, ch in zip(idx, check_grasps(self.hand(hid), refined_q[idx], wrists[idx], shape.surface, P)):
@@ -474,7 +482,8 @@ class GraspQuery:
                 max_penetration=float(ch.max_penetration), ik_iterations=int(iters[i]),
                 ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), pruned=dict(p.pruned),
                 wrist_shift=float(wrist_shift[i]), finger_state=[str(x) for x in finger_state[i]],
-                check=ch.to_dict() if ch.valid else _check_dict(ch), failed_check=ch.failed or "", **kw)
+                check=_check_dict(ch), failed_check=ch.failed or "", **kw)
+            c._grasp_check = ch  # its epsilon (~40 ms, a 6-D hull) is computed in _rank where it is needed
             c.Q_unbounded, c.Q_rank = quality_rank(c.Q, c.alphas, P)
             if c.Q_unbounded:
                 c.notes.append(f"the quality LP is unbounded along every task direction: contact forces that "
@@ -510,11 +519,11 @@ class GraspQuery:
         elif P.quality_policy != "rank":
             raise QueryError(f"params.quality_policy must be 'rank' or 'drop', got {P.quality_policy!r}")
         for c in low:
-            eps = float(c.check.get("epsilon", 0.0) or 0.0)
+            eps = _epsilon(c)
             c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                            f"tendon LP is conservative, docs/quality.md): ranked after every candidate above "
                            f"it, by Ferrari-Canny epsilon {eps:.4g}")
-        low.sort(key=lambda c: (-float(c.check.get("epsilon", 0.0) or 0.0), c.retrieval_rank))
+        low.sort(key=lambda c: (-_epsilon(c), c.retrieval_rank))
         ordered = high + low
         # de-duplicate: a candidate whose wrist is within dedup_distance and dedup_angle of a better one is
         # the same grasp (copies of a grasp in the library, neighbouring clusters)
@@ -538,6 +547,7 @@ class GraspQuery:
             kept_c = kept_c[: self.top]
         for r, c in enumerate(kept_c):
             c.rank = r + 1
+            _epsilon(c)
         for p in poses:
             mine = [c for c in cands if c.grasp_id == p.grasp_id]
             p.candidates = sum(1 for c in mine if not c.dropped)
@@ -603,14 +613,23 @@ def quality_rank(Q: float, alphas, params) -> tuple[bool, float]:
     return False, min(Q, float(params.quality_cap))
 
 
+def _epsilon(c) -> float:
+    """The Ferrari-Canny ε of a candidate's check, computed once and stored in ``c.check["epsilon"]``."""
+    if c.check.get("epsilon") is None:
+        ch = getattr(c, "_grasp_check", None)
+        c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
+    return float(c.check["epsilon"])
+
+
 def _check_dict(ch) -> dict:
-    """A failed GraspCheck as a dict, without computing its ε (there is none without force closure, and a
-    failed candidate's ε is not reported)."""
+    """A GraspCheck as a dict without computing its ε (``epsilon`` None: filled in by :func:`_epsilon` for
+    the candidates that are ranked by it or returned; a 6-D hull each)."""
     d = {k: getattr(ch, k) for k in ("max_penetration", "skin_penetration", "object_penetration", "n_contacts",
                                      "n_patches", "thumb_contact", "thumb_opposes", "force_closure", "valid",
                                      "failed")}
     d["thumb_angle"] = ch.thumb_angle if math.isfinite(ch.thumb_angle) else None
     d["contacts_per_segment"] = dict(ch.contacts_per_segment)
+    d["epsilon"] = None if ch.force_closure else 0.0
     return d
 
 

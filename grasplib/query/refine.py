@@ -256,7 +256,7 @@ class CapsuleAxes:
 
 def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool = False, exact: bool = True):
     """Signed distance (m, > 0 outside) of points ``x`` (..., 3) to the whole query mesh, good below
-    ``reach``; farther points get a value beyond ±``reach``.
+    ``reach`` (m, a scalar or one per point); farther points get a value beyond ±``reach``.
 
     ``exact``: :meth:`grasplib.proximity.SurfaceQuery.signed_distance` with ``clip=reach`` (~15 µs a point
     near a YCB scan). Otherwise the certain voxel bounds (:attr:`QueryShape.bounds`, ~0.4 µs a point) settle
@@ -269,13 +269,15 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
     flat = x.reshape(-1, 3)
     n = len(flat)
     if exact:
+        clip = float(np.max(reach))
         if return_normal:
-            sd, _, _, nrm = shape.surface.signed_distance(flat, return_closest=True, clip=reach)
+            sd, _, _, nrm = shape.surface.signed_distance(flat, return_closest=True, clip=clip)
             return sd.reshape(x.shape[:-1]), nrm.reshape(x.shape)
-        return shape.surface.signed_distance(flat, clip=reach).reshape(x.shape[:-1])
+        return shape.surface.signed_distance(flat, clip=clip).reshape(x.shape[:-1])
     sd = np.empty(n)
     nrm = np.full((n, 3), np.nan)
     rest = np.ones(n, bool)
+    reach = np.broadcast_to(np.asarray(reach, np.float64), x.shape[:-1]).reshape(-1)
     bounds = shape.bounds
     if bounds is not None:
         if shape.closed:
@@ -291,7 +293,7 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
     if rest.any():
         field = shape.field
         xr = flat[rest]
-        d, i = field.nearest(xr, shape.field_reach)
+        d, i = field.nearest(xr, min(float(shape.field_reach), 1.5 * float(reach[rest].max())))
         found = i < len(field.points)
         ic = np.where(found, i, 0)
         nr = field.normals[ic]
@@ -354,8 +356,11 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
     finger_pts = [axes.of(c) for c in caps]
     palm_pts = np.setdiff1d(np.arange(len(axes.t)), np.concatenate(finger_pts))
     rad = axes.radius
-    # distances beyond a capsule radius plus the contact band need not be exact
-    reach = float(rad.max()) + 2.0 * max(float(params.contact_threshold), limit)
+    # distances beyond a point's capsule radius plus the contact band need not be exact
+    reach = rad + 2.0 * max(float(params.contact_threshold), limit)
+    fingers_all = np.concatenate(finger_pts)
+    ends = np.cumsum([len(ix) for ix in finger_pts])
+    local = [np.arange(e - len(ix), e) for e, ix in zip(ends, finger_pts)]  # each finger's within fingers_all
     F = len(FINGERS)
     sweep = float(params.refine_sweep)
     n_side = max(1, int(round(sweep / float(params.refine_sweep_step))))
@@ -367,16 +372,22 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
     rounds = np.zeros(C, np.int64)
     todo = np.ones(C, bool)
 
-    def clearance(qq, ww, normals=False):
-        """(n, k) signed clearance of the capsule surface at each axis point (m; < 0: inside the object)."""
+    def clearance(qq, ww, normals=False, sub=None):
+        """(n, k) signed clearance of the capsule surface at each axis point (m; < 0: inside the object),
+        of the points ``sub`` only when given."""
         x = axes.points(qq, ww)
+        r, rc = (rad, reach) if sub is None else (rad[sub], reach[sub])
+        if sub is not None:
+            x = x[:, sub]
         if normals:
-            sd, nrm = skin_signed_distance(shape, x, reach, return_normal=True, exact=False)
-            return sd - rad, nrm
-        return skin_signed_distance(shape, x, reach, exact=False) - rad
+            sd, nrm = skin_signed_distance(shape, x, rc, return_normal=True, exact=False)
+            return sd - r, nrm
+        return skin_signed_distance(shape, x, rc, exact=False) - r
 
-    def finger_min(cl):
-        return np.stack([cl[:, ix].min(axis=1) for ix in finger_pts], axis=1)
+    def finger_min(qq, ww):
+        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out)."""
+        cl = clearance(qq, ww, sub=fingers_all)
+        return np.stack([cl[:, ix].min(axis=1) for ix in local], axis=1)
 
     for rnd in range(int(params.refine_rounds)):
         idx = np.flatnonzero(todo)
@@ -418,7 +429,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         for j in range(F):
             qs[:, :, flex[j]] += s_grid[None, :, None]
         qs = np.clip(qs, lo, hi)
-        m = finger_min(clearance(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0))).reshape(n, G, F)
+        m = finger_min(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0)).reshape(n, G, F)
         m = np.swapaxes(m, 1, 2)  # (n, F, G)
         ok = m >= -limit
         # closing from s = 0: the last grid step of the run of admissible steps starting at s = 0
@@ -451,7 +462,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             qm = q[idx].copy()
             for j in range(F):
                 qm[:, flex[j]] += mid[:, j][:, None]
-            mm = finger_min(clearance(np.clip(qm, lo, hi), W[idx]))
+            mm = finger_min(np.clip(qm, lo, hi), W[idx])
             good = mm >= -limit
             a = np.where(bis & good, mid, a)
             b = np.where(bis & ~good, mid, b)

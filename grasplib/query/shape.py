@@ -136,8 +136,8 @@ class QueryShape:
 
     def prepare(self, params) -> None:
         """Build now the structures the fast path's alignment and pruning use (otherwise built on first use):
-        the exact surface query, its certain bounds, the third points' sample grid, the approximate field,
-        the contact tests' point tree and the final check's surface (``grasplib.evaluate.eval_surface``).
+        the exact surface query, its certain bounds, the third points' sample grid, the approximate field and
+        the contact tests' point tree.
 
         The pipeline calls it in a second thread while the retrieval runs (the builds are numpy, scipy and
         tree code that mostly release the GIL: ~100 ms of a query overlap on the machine's 2 cores). Nothing
@@ -145,9 +145,6 @@ class QueryShape:
         """
         if self.mesh is not None:
             _ = self.bounds, self.closed
-            from ..evaluate import eval_surface
-
-            eval_surface(self.surface, float(params.eval_surface_spacing))  # the final check's, cached
         if self.n_points:
             self.sample_grid(params.align_grid_cell, params.eps_edge)
             _ = self.field
