@@ -143,9 +143,12 @@ class Params:
     eval_sim_timeconst: float = 0.005  #: s, contact solref time constant (stiff: >= 2 time steps)
     eval_sim_squeeze: float = 0.1 * CM  #: m, touching capsules are pushed this far into the object (the grip)
     eval_sim_torsion: float = 0.005  #: m, torsional friction of a contact (soft fingertip)
+    eval_sim_impratio: float = 1.0  #: MuJoCo impratio (ratio of frictional to normal constraint impedance)
+    eval_sim_noslip: int = 10  #: MuJoCo noslip iterations: no soft-friction creep where friction suffices
     eval_sim_max_translation: float = 2 * CM  #: m, the object moved less than this: held
     eval_sim_max_rotation: float = 20 * DEG  #: rad, ... and turned less than this
-    eval_sim_hulls: int = 16  #: convex pieces of the object's V-HACD decomposition at most
+    eval_sim_hulls: int = 16  #: convex pieces of the object's V-HACD decomposition at most (first try)
+    eval_sim_max_hulls: int = 64  #: ... doubled up to this while the pieces swallow the hand
     eval_sim_resolution: int = 50_000  #: V-HACD voxel resolution
 
     # --- query validity and stability ---

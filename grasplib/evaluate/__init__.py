@@ -3,13 +3,17 @@
 - :func:`check_grasp` / :func:`check_grasps` (:mod:`.check`): whole-skin penetration (both ways), contacts
   per segment, patches, thumb opposition, Ferrari–Canny ε; ``valid`` and the first failing check. Cheap.
 - :mod:`.penetration`, :mod:`.contacts`, :mod:`.wrench`: the measurements themselves.
+- :mod:`.physics`: the MuJoCo hold test (optional extra ``sim``), imported on use.
+- :mod:`.report`: :func:`evaluate_grasps`, every metric of many grasps with the protocol (``grasplib evaluate``).
 
 Definitions and protocol: docs/evaluate.md.
 """
 from .check import CHECKS, GraspCheck, check_grasp, check_grasps
 from .penetration import solid_intersection_volume
+from .report import EvalObject, Evaluation, EvaluationError, GraspInput, evaluate_grasps
 from .surface import eval_surface
 from .wrench import ferrari_canny
 
 __all__ = ["CHECKS", "GraspCheck", "check_grasp", "check_grasps", "eval_surface", "ferrari_canny",
-           "solid_intersection_volume"]
+           "solid_intersection_volume", "EvalObject", "Evaluation", "EvaluationError", "GraspInput",
+           "evaluate_grasps"]
