@@ -124,6 +124,31 @@ class Params:
     author_thumb_distinct: float = 10.0 * DEG  #: rad, refined thumb candidates start this far apart in some DOF
     author_thumb_refine: int = 8  #: best distinct search candidates closed again exactly
 
+    # --- query validity and stability ---
+    #: "grasp": a built-in task's horizontal axes turn about up with each candidate's hand (Q invariant under
+    #: rigid motion); "object": the object's x and y, as before issue 11
+    task_frame: str = "grasp"
+    cluster_method: str = "fit"  #: "fit" (best contact fit first, stable) or "kmeans" (the paper's k-means + KL)
+    cluster_distance: float = 2 * CM  #: m, "fit": alignments whose wrists are this close (and ...
+    cluster_angle: float = 20 * DEG  #: rad, ... this close in rotation) as the leader join its cluster
+    cluster_max_per_pose: int = 4  #: "fit": clusters (candidates) per pose at most (the paper's k <= 4)
+    refine_penetration: float = 0.1 * CM  #: m, settling keeps the capsule skin at most this deep in the object
+    refine_axis_spacing: float = 0.2 * CM  #: m, settling measures the capsules along their axes this often
+    refine_clearance: float = 0.05 * CM  #: m, added to a wrist correction beyond the depth it resolves
+    refine_wrist_max: float = 2 * CM  #: m, total wrist translation settling may apply
+    refine_sweep: float = 40 * DEG  #: rad, a finger's flexion sweep reaches ± this from the IK angles
+    refine_sweep_step: float = 3 * DEG  #: rad, grid step of the finger sweep
+    refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
+    refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
+    refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
+    retrieve_min_valid: int = 3  #: retrieval goes on in batches of top_poses until this many candidates pass ...
+    retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
+    retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
+    quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"
+    quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
+    dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...
+    dedup_angle: float = 10 * DEG  #: rad, ... this close in rotation) to a better one's is a duplicate
+
     # --- evaluation (validity) --- (grasplib.evaluate; query-only, none in INDEX_FIELDS; docs/evaluate.md)
     valid_penetration: float = 0.2 * CM  #: m, a valid grasp's whole-skin penetration is at most this
     valid_min_contacts: int = 3  #: a valid grasp touches the object with at least this many hand segments
@@ -150,31 +175,6 @@ class Params:
     eval_sim_hulls: int = 16  #: convex pieces of the object's V-HACD decomposition at most (first try)
     eval_sim_max_hulls: int = 64  #: ... doubled up to this while the pieces swallow the hand
     eval_sim_resolution: int = 50_000  #: V-HACD voxel resolution
-
-    # --- query validity and stability ---
-    #: "grasp": a built-in task's horizontal axes turn about up with each candidate's hand (Q invariant under
-    #: rigid motion); "object": the object's x and y, as before issue 11
-    task_frame: str = "grasp"
-    cluster_method: str = "fit"  #: "fit" (best contact fit first, stable) or "kmeans" (the paper's k-means + KL)
-    cluster_distance: float = 2 * CM  #: m, "fit": alignments whose wrists are this close (and ...
-    cluster_angle: float = 20 * DEG  #: rad, ... this close in rotation) as the leader join its cluster
-    cluster_max_per_pose: int = 4  #: "fit": clusters (candidates) per pose at most (the paper's k <= 4)
-    refine_penetration: float = 0.1 * CM  #: m, settling keeps the capsule skin at most this deep in the object
-    refine_axis_spacing: float = 0.2 * CM  #: m, settling measures the capsules along their axes this often
-    refine_clearance: float = 0.05 * CM  #: m, added to a wrist correction beyond the depth it resolves
-    refine_wrist_max: float = 2 * CM  #: m, total wrist translation settling may apply
-    refine_sweep: float = 40 * DEG  #: rad, a finger's flexion sweep reaches ± this from the IK angles
-    refine_sweep_step: float = 3 * DEG  #: rad, grid step of the finger sweep
-    refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
-    refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
-    refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
-    retrieve_min_valid: int = 3  #: retrieval goes on in batches of top_poses until this many candidates pass ...
-    retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
-    retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
-    quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"
-    quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
-    dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...
-    dedup_angle: float = 10 * DEG  #: rad, ... this close in rotation) to a better one's is a duplicate
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

@@ -22,6 +22,7 @@ COMMANDS = (
     "author_cmd",
     "index_cmd",
     "query_cmd",
+    "evaluate_cmd",
     "analytics_cmd",
     "hand_cmd",
 )
