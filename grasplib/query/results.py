@@ -283,8 +283,11 @@ class QueryResult:
         top = self.meta.get("params", {}).get("top_poses", "?")
         lines = [f"pose {p.grasp_id} (grasp of {p.object_name!r}, region {p.region!r})"]
         rank = f"#{p.retrieval_rank} of {n_poses}" if p.retrieval_rank else "not scored exactly (pre-filter)"
+        n_ret = self.meta.get("n_retrieved", top)
         lines.append(f"  retrieval: E^w = {p.Ew * 100:.4g} cm (E = {p.E * 100:.4g} cm), rank {rank}; "
-                     + ("passed to alignment" if p.retrieved else f"not in the top {top}: stops here"))
+                     + ("passed to alignment" if p.retrieved else
+                        f"not retrieved (the adaptive retrieval stopped after {n_ret} poses, batches of "
+                        f"{top}): stops here"))
         if p.retrieved:
             a = p.alignment
             lines.append(f"  alignment: {a.get('pairs_found', 0)} feature pairs match an edge of the alignment "
@@ -305,12 +308,18 @@ class QueryResult:
                 if c.grasp_id != p.grasp_id:
                     continue
                 state = f"rank {c.rank}" if not c.dropped else f"dropped: {c.dropped}"
+                q = "unbounded (ranked as %g)" % c.Q_rank if c.Q_unbounded else f"{c.Q:.4g}"
+                fingers = ", ".join(f"{f} {s}" for f, s in zip(("thumb", "index", "middle", "ring", "little"),
+                                                               c.finger_state))
+                ch = c.check or {}
                 lines.append(
                     f"  candidate (cluster {c.cluster}, {c.cluster_size} members): IK {c.ik_iterations} it, "
-                    f"residual {_cm(c.ik_residual_start)} -> {_cm(c.ik_residual_end)} cm; "
-                    f"{len(c.pose_contacts_reached)}/{len(c.pose_contacts_reached) + len(c.pose_contacts_missed)}"
-                    f" recorded contacts reached, {len(c.contact_sites)} sites touching, "
-                    f"penetration {c.max_penetration * 100:.2g} cm; Q = {c.Q:.4g}; {state}")
+                    f"residual {_cm(c.ik_residual_start)} -> {_cm(c.ik_residual_end)} cm; settling: wrist "
+                    f"moved {c.wrist_shift * 1e3:.1f} mm, fingers {fingers or '-'}; check: penetration "
+                    f"{c.max_penetration * 1e3:.2f} mm, {ch.get('n_contacts', '-')} segments, "
+                    f"{ch.get('n_patches', '-')} patches, thumb "
+                    f"{'opposing' if ch.get('thumb_opposes') else 'touching' if ch.get('thumb_contact') else 'off'}"
+                    f", {'force closure' if ch.get('force_closure') else 'no force closure'}; Q = {q}; {state}")
                 lines.extend(_breakdown_lines(c))
         if p.note:
             lines.append(f"  note: {p.note}")
