@@ -25,18 +25,10 @@ sys.path.insert(0, str(HERE.parents[1]))
 
 import shapes  # noqa: E402
 
+from grasplib.author.shapes import write_obj  # noqa: E402
+
 log = logging.getLogger("paper17")
 CM = 0.01
-
-
-def write_obj(mesh, path: Path, comment: str = "") -> None:
-    """Write a mesh as OBJ text with fixed formatting (micrometre precision) so reruns are byte-identical."""
-    v = np.asarray(mesh.vertices, np.float64)
-    f = np.asarray(mesh.faces, np.int64) + 1
-    lines = [f"# {comment}", "# units: m, +z up"] if comment else ["# units: m, +z up"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.round(v, 6) + 0.0]
-    lines += [f"f {a} {b} {c}" for a, b, c in f]
-    path.write_text("\n".join(lines) + "\n")
 
 
 C20, S20 = float(np.cos(np.radians(20))), float(np.sin(np.radians(20)))

@@ -11,7 +11,7 @@ from grasplib.errors import AuthorError
 
 from .postures import DEG, FINGERS, Posture
 
-__all__ = ["HandChains", "aim_point", "hand_orientation", "posture_vectors", "capsule_clearance", "skin_points"]
+__all__ = ["HandChains", "aim_point", "hand_orientation", "posture_vectors", "capsule_clearance", "skin_points", "SkinSubset"]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -53,6 +53,14 @@ class HandChains:
             self.fingers.append((fname, segs))
         self.skin_seg = np.asarray(self.dense.skin_segment)
         self.cap_seg = np.asarray(hand.capsule_segment)
+        self._subsets: dict = {}
+
+    def subset(self, idx) -> "SkinSubset":
+        """The (cached) :class:`SkinSubset` of dense-skin points ``idx``."""
+        key = np.asarray(idx, np.int64).tobytes()
+        if key not in self._subsets:
+            self._subsets[key] = SkinSubset(self.dense, idx)
+        return self._subsets[key]
 
     def finger_names(self):
         return [f for f, _ in self.fingers]
@@ -147,6 +155,33 @@ def capsule_clearance(x, a, b, r) -> np.ndarray:
     return (np.sqrt(d2) - r).min(axis=1).reshape(shape)
 
 
-def skin_points(ch, Q, wrist):
-    return ch.dense.skin(Q, wrist)[0]
+def skin_points(ch, Q, wrist, idx=None):
+    """(..., K, 3) the dense skin posed at poses Q (..., 21); only the points ``idx`` when given (posed from
+    their segment frames: a finger's closing path needs its own points, not the whole hand's)."""
+    if idx is None:
+        return ch.dense.skin(Q, wrist)[0]
+    return ch.subset(idx).pose(Q, wrist)
+
+
+class SkinSubset:
+    """Some of the dense skin's points, kept in their segments' frames, posed by forward kinematics."""
+
+    def __init__(self, hand, idx):
+        self.hand = hand
+        self.idx = np.asarray(idx, np.int64)
+        self.seg = np.asarray(hand.skin_segment)[self.idx]
+        F0 = hand.segment_frames(hand.zero_pose)
+        p0 = hand.skin(hand.zero_pose)[0][self.idx]
+        self.local = np.einsum("kji,kj->ki", F0[self.seg, :3, :3], p0 - F0[self.seg, :3, 3])
+        self.groups = [(int(g), np.flatnonzero(self.seg == g)) for g in np.unique(self.seg)]
+
+    def pose(self, Q, wrist) -> np.ndarray:
+        """(..., K, 3) the points at poses Q (..., 21), wrist (4, 4)."""
+        F = self.hand.segment_frames(Q, wrist)
+        shape = F.shape[:-3]
+        F = F.reshape(-1, F.shape[-3], 4, 4)
+        out = np.empty((len(F), len(self.idx), 3))
+        for g, k in self.groups:
+            out[:, k] = np.swapaxes(F[:, g, :3, :3] @ self.local[k].T, 1, 2) + F[:, g, None, :3, 3]
+        return out.reshape(shape + (len(self.idx), 3))
 

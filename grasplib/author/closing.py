@@ -219,7 +219,7 @@ def resolve_penetration(ch, dist, q, rate, wrist, z, params: Params, lim, report
             # back off in quarter steps along the closing path, all candidates in one batch
             fr = np.arange(1, 161, dtype=np.float64) * 0.25
             Q = np.clip(q - fr[:, None] * r, lim[:, 0], lim[:, 1])
-            P = skin_points(ch, Q, wrist)[:, pts]
+            P = skin_points(ch, Q, wrist, np.flatnonzero(pts))
             ok = np.flatnonzero(np.maximum(0.0, -dist.fast(P)).max(axis=1) <= 0.5 * params.author_penetration_tol)
             k = int(ok[0]) if len(ok) else len(fr) - 1
             report.backoff[fname] = report.backoff.get(fname, 0.0) + float(fr[k] * params.author_step)

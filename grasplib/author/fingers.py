@@ -39,7 +39,7 @@ def open_clear(ch: HandChains, dist: CompoundDistance, q, rate, wrist, finger: s
         wide[k] = lim[k, 0] if lim[k, 0] < 0 else lim[k, 1]
         paths.append(q + t * (wide - q))
     for Q in paths:
-        md = dist.fast(ch.dense.skin(Q, wrist)[0][:, pts]).min(axis=1)
+        md = dist.fast(skin_points(ch, Q, wrist, np.flatnonzero(pts))).min(axis=1)
         ok = np.flatnonzero(md > p.author_palm_gap)
         if len(ok):
             return Q[int(ok[0])]
@@ -75,8 +75,9 @@ class Obstacles:
         sd = self.dist.fast(pts)
         obst = sd
         if len(self.caps) and self.self_ok.any():
-            ds = self._self_distance(pts)
-            obst = np.where(self.self_ok, np.minimum(sd, ds), sd)
+            obst = sd.copy()
+            k = self.self_ok
+            obst[:, k] = np.minimum(sd[:, k], self._self_distance(pts[:, k]))
         seg_min = np.stack([obst[:, self.pt_seg == g].min(axis=1) for g in self.segs], axis=1)
         return sd, seg_min
 
@@ -102,7 +103,7 @@ def close_finger(ch: HandChains, obst: Obstacles, q, rate, p: Params, lim):
             break
         steps = np.arange(1, n + 1, dtype=np.float64)
         Q = np.clip(q + steps[:, None] * r, lim[:, 0], lim[:, 1])
-        pts = skin_points(ch, Q, obst.wrist)[:, obst.pt_idx]
+        pts = skin_points(ch, Q, obst.wrist, obst.pt_idx)
         _, seg_min = obst.eval_points(pts)
         # only segments that still move and are not yet touching can make a new contact
         watch = np.array([(ch.seg_dof[g] & active).any() and int(g) not in touched for g in obst.segs])
@@ -123,13 +124,13 @@ def close_finger(ch: HandChains, obst: Obstacles, q, rate, p: Params, lim):
         for _ in range(p.author_bisections):
             mid = 0.5 * (lo + hi)
             qm = prev + mid * (nxt - prev)
-            _, sm = obst.eval_points(skin_points(ch, qm[None], obst.wrist)[:, obst.pt_idx])
+            _, sm = obst.eval_points(skin_points(ch, qm[None], obst.wrist, obst.pt_idx))
             if (sm[:, watch] <= p.author_contact_gap).any():
                 hi = mid
             else:
                 lo = mid
         q = prev + hi * (nxt - prev)
-        _, sm = obst.eval_points(skin_points(ch, q[None], obst.wrist)[:, obst.pt_idx])
+        _, sm = obst.eval_points(skin_points(ch, q[None], obst.wrist, obst.pt_idx))
         new = {int(g) for g in obst.segs[watch][sm[0, watch] <= p.author_contact_gap]}
         touched |= new
         for g in new:

@@ -69,6 +69,9 @@ def _spread(index: float, middle: float, ring: float, little: float) -> dict:
 _THUMB_OPPOSE = {"thumb_cmc_add": -0.6, "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.5, "thumb_ip_flex": 0.6}
 #: fingers a precision grasp does not use, curled into the palm out of the object's way (degrees)
 _CURLED = (75, 95, 60)
+#: the thumb opposed to the finger pads, a 2-5 cm aperture with fingers flexed 30-40 deg (a wider one)
+_OPPOSED = {"thumb_cmc_flex": 45, "thumb_cmc_add": -30, "thumb_mcp_flex": 20, "thumb_ip_flex": 30}
+_OPPOSED_WIDE = {"thumb_cmc_flex": 30, "thumb_cmc_add": -50, "thumb_mcp_flex": 10, "thumb_ip_flex": 10}
 
 POSTURES: dict[str, Posture] = {
     "power_cylinder": Posture(
@@ -99,35 +102,36 @@ POSTURES: dict[str, Posture] = {
                   **{f"{f}_dip_flex": 15 for f in FINGERS}},
         closing={**_fingers(1.0, 0.8, 0.9), "thumb_cmc_flex": 1.0, "thumb_mcp_flex": 0.6, "thumb_ip_flex": 0.7},
         description="fingers converge over a tapering object (a bulb held by its globe)", standoff=0.01),
-    # --- precision grasps: the fingertips go to the object (reach), the palm stays off it ---
+    # --- precision grasps: the fingertips go to the object (reach), the palm stays off it; the preshape opens
+    # an aperture between the finger pads and an opposed thumb, whose centre is the aim point ("pads") ---
     "precision_sphere": Posture(
         "precision_sphere",
-        preshape={**_spread(-14, -3, 9, 16), **_fingers(25, 35, 20), "thumb_cmc_flex": 0, "thumb_cmc_add": -40},
+        preshape={**_spread(-14, -3, 9, 16), **_fingers(20, 30, 15), **_OPPOSED_WIDE},
         closing={**_fingers(0.8, 1.0, 0.7), **_THUMB_OPPOSE},
         description="fingertips spread round a ball, the thumb opposite, the palm off it", reach=True),
     "precision_disk": Posture(
         "precision_disk",
-        preshape={**_spread(-18, -4, 11, 18), **_fingers(30, 30, 15), "thumb_cmc_flex": 0, "thumb_cmc_add": -45},
+        preshape={**_spread(-18, -4, 11, 18), **_fingers(15, 30, 15), **_OPPOSED_WIDE},
         closing={**_fingers(1.0, 0.7, 0.5), **_THUMB_OPPOSE},
         description="fingertips round the rim of a disc or lid held from above, the thumb opposite",
         reach=True),
     "tripod": Posture(
         "tripod",
-        preshape={**_spread(-4, 2, 0, 0), **_fingers(30, 35, 20, ("index", "middle")),
-                  **_fingers(*_CURLED, ("ring", "little")), "thumb_cmc_flex": 0, "thumb_cmc_add": -40},
+        preshape={**_spread(-4, 2, 0, 0), **_fingers(35, 40, 20, ("index", "middle")),
+                  **_fingers(*_CURLED, ("ring", "little")), **_OPPOSED},
         closing={**_fingers(0.8, 1.0, 0.7, ("index", "middle")), **_THUMB_OPPOSE},
         description="thumb, index and middle pads on a small object; ring and little curled", reach=True),
     "prismatic_2_finger": Posture(
         "prismatic_2_finger",
-        preshape={**_spread(1, 1, 0, 0), **_fingers(20, 20, 10, ("index", "middle")),
-                  **_fingers(*_CURLED, ("ring", "little")), "thumb_cmc_flex": 0, "thumb_cmc_add": -40},
+        preshape={**_spread(1, 1, 0, 0), **_fingers(30, 30, 15, ("index", "middle")),
+                  **_fingers(*_CURLED, ("ring", "little")), **_OPPOSED},
         closing={**_fingers(1.0, 0.6, 0.4, ("index", "middle")), **_THUMB_OPPOSE},
         description="index and middle pads side by side on a slim object, the thumb pad opposite",
         reach=True),
     "palmar_pinch": Posture(
         "palmar_pinch",
-        preshape={**_fingers(25, 30, 15, ("index",)), **_fingers(*_CURLED, ("middle", "ring", "little")),
-                  "thumb_cmc_flex": 0, "thumb_cmc_add": -40},
+        preshape={**_fingers(35, 40, 20, ("index",)), **_fingers(*_CURLED, ("middle", "ring", "little")),
+                  **_OPPOSED},
         closing={**_fingers(1.0, 0.8, 0.5, ("index",)), **_THUMB_OPPOSE},
         description="index pad against the thumb pad; the other fingers curled", reach=True),
     "hook": Posture(

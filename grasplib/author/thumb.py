@@ -244,7 +244,7 @@ def close_thumb(ch: HandChains, dist: CompoundDistance, q, wrist, others, params
         obst = Obstacles(ch, dist, "thumb", start, wrist, others, params)
         qc, status = close_finger(ch, obst, start, rate, params, lim)
         sc, n_th = thumb_score(hand, dist, qc, wrist, target, params, axial)
-        depth = max(0.0, -float(dist.fast(skin_points(ch, qc[None], wrist)[0][obst.pt_idx]).min()))
+        depth = max(0.0, -float(dist.fast(skin_points(ch, qc[None], wrist, obst.pt_idx)).min()))
         if depth > params.author_penetration_tol:
             sc -= 1.0
         log.debug("thumb candidate %s deg: score %.3f, %d thumb contacts, %s, depth %.2f mm",

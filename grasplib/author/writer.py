@@ -122,14 +122,59 @@ class DatasetReport:
                 "objects": self.objects}
 
 
+def _grasp_key(g: "AuthoredGrasp") -> list:
+    return [g.name, g.posture, list(map(float, g.point)), list(map(float, g.approach)), list(map(float, g.finger)),
+            g.aim if isinstance(g.aim, str) else list(map(float, g.aim))]
+
+
+def _cache_key(obj: str, grasps: list, params: Params, mesh_id: str) -> str:
+    import hashlib
+    import json
+
+    blob = json.dumps([obj, mesh_id, params.hash(), [_grasp_key(g) for g in grasps]], sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def _result_to_json(res) -> dict:
+    q, wrist, report, failed = res
+    if q is None:
+        return {"failed": failed}
+    return {"q": [float(x) for x in q], "wrist": [[float(x) for x in row] for row in wrist],
+            "report": {k: v for k, v in report.to_dict().items() if k != "n_contacts"}, "failed": failed}
+
+
+def _result_from_json(d: dict):
+    if "q" not in d:
+        return None, None, None, d["failed"]
+    return (np.asarray(d["q"], np.float64), np.asarray(d["wrist"], np.float64), AuthorReport(**d["report"]),
+            d["failed"])
+
+
 def _author_object(task):
-    """Author the grasps of one object (a worker task): [(q, wrist, report, failed)] in order."""
+    """Author the grasps of one object (a worker task): [(q, wrist, report, failed)] in order.
+
+    With a cache file, results already computed for the same object, grasps and Params are read back
+    (JSON floats round-trip exactly) and new ones are written there, so an interrupted build resumes.
+    """
+    import json
+
     from grasplib.hand import load_hand
     from grasplib.proximity import CompoundDistance, SurfaceQuery
 
     from .closing import author_grasp
 
-    hand_name, mesh_source, grasps, params = task
+    hand_name, obj, mesh_source, grasps, params, cache = task
+    key = None
+    if cache is not None:
+        key = _cache_key(obj, grasps, params, getattr(mesh_source, "cache_id", str(mesh_source)))
+        path = Path(cache) / f"{obj}.json"
+        if path.is_file():
+            try:
+                doc = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                doc = {}
+            if doc.get("key") == key:
+                return [_result_from_json(d) for d in doc["results"]]
     hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
     mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
     dist = CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
@@ -144,8 +189,13 @@ def _author_object(task):
             out.append((None, None, None, f"authoring: {e.message}"))
             continue
         chk = check_authored(hand, q, wrist, surface, params)
-        failed = "" if chk.valid else "; ".join(chk.failed) if not isinstance(chk.failed, str) else chk.failed
-        out.append((q, wrist, report, failed))
+        out.append((q, wrist, report, "" if chk.valid else str(chk.failed)))
+    if cache is not None:
+        path = Path(cache) / f"{obj}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"key": key, "results": [_result_to_json(r) for r in out]}), encoding="utf-8")
+        os.replace(tmp, path)
     return out
 
 
@@ -158,7 +208,7 @@ def _load(path):
 def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: dict, grasps: list,
                    regions: dict | None = None, hand=None, params: Params | None = None, date: str = "2026-01-01",
                    manifest_mesh_root: str | None = None, description: str = "", progress: bool = False,
-                   workers: int = 1, meshes: dict | None = None):
+                   workers: int = 1, meshes: dict | None = None, cache=None):
     """Author every grasp of a dataset and write ``captures/<grasp>.json`` and ``manifest.toml``.
 
     Parameters
@@ -175,7 +225,8 @@ def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: d
     date : the captures' date (fixed, so a rerun writes identical files)
     workers : processes authoring objects in parallel (1: in this process); the result does not depend on it
     meshes : {object name: picklable callable returning the mesh} to build meshes in the workers instead of
-        reading ``mesh_root / mesh_files[name]``
+        reading ``mesh_root / mesh_files[name]`` (a ``cache_id`` attribute names it in cache keys)
+    cache : folder of per-object results (reused when the object, its grasps and ``params`` are unchanged)
 
     Returns
     -------
@@ -190,29 +241,28 @@ def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: d
     by_object: dict = {}
     for g in grasps:
         by_object.setdefault(g.object, []).append(g)
-    tasks = [(hand_ref, (meshes or {}).get(o) or mesh_root / mesh_files[o], gs, params)
+    tasks = [(hand_ref, o, (meshes or {}).get(o) or mesh_root / mesh_files[o], gs, params, cache)
              for o, gs in by_object.items()]
+    bar = dict(desc=f"authoring {name}", unit="object", total=len(tasks), disable=not progress)
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=workers) as ex:
-            results = list(tqdm(ex.map(_author_object, tasks, chunksize=1), total=len(tasks),
-                                desc=f"authoring {name}", unit="object", disable=not progress))
+            results = list(tqdm(ex.map(_author_object, tasks, chunksize=1), **bar))
     else:
-        results = [_author_object(t) for t in tqdm(tasks, desc=f"authoring {name}", unit="object",
-                                                   disable=not progress)]
+        results = [_author_object(t) for t in tqdm(tasks, **bar)]
     from grasplib.hand import load_hand
 
     hand = hand if hand is not None else load_hand("default")
     report = DatasetReport(tried=len(grasps))
     reasons: Counter = Counter()
-    for (_, _, gs, _), res in zip(tasks, results):
-        for g, (q, wrist, rep, failed) in zip(gs, res):
+    for task, res in zip(tasks, results):
+        for g, (q, wrist, rep, failed) in zip(task[3], res):
             g.q, g.wrist, g.report, g.failed = q, wrist, rep, failed
     kept = []
     for g in grasps:
         if g.failed:
-            reasons[g.failed.split(":")[0].split(";")[0].strip()] += 1
+            reasons[g.failed.split(":")[0]] += 1
             log.info("%s: grasp %s dropped: %s", name, g.name, g.failed)
             continue
         write_authored_capture(out_dir / "captures" / f"{g.name}.json", hand, g.q, g.wrist, date=date)
