@@ -128,6 +128,9 @@ class Params:
     #: "grasp": a built-in task's horizontal axes turn about up with each candidate's hand (Q invariant under
     #: rigid motion); "object": the object's x and y, as before issue 11
     task_frame: str = "grasp"
+    #: "geometry": the query's samples are drawn from params.index_seed on the canonically ordered mesh, a
+    #: function of the geometry alone (any seed, any file, any pose: the same samples); "random": from the seed
+    query_sampling: str = "geometry"
     cluster_method: str = "fit"  #: "fit" (best contact fit first, stable) or "kmeans" (the paper's k-means + KL)
     cluster_distance: float = 2 * CM  #: m, "fit": alignments whose wrists are this close (and ...
     cluster_angle: float = 20 * DEG  #: rad, ... this close in rotation) as the leader join its cluster

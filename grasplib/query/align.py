@@ -19,8 +19,9 @@ within ``eps_angle`` of the alignment triangle's. On this machine that accepts 0
    ``eps_edge`` of arc, and each sample's nearest query point within ``eps_edge`` is a candidate third point;
 3. accept with the paper's test (edges within ``eps_edge``, normal angles within ``eps_angle``), keep for
    each first pair the best accepted third point (one test triangle per object feature, as in the paper),
-   remove duplicate triangles, solve the transforms by batched Kabsch (det +1) and subsample to
-   ``max_alignments_per_pose`` with the query's generator.
+   remove duplicate triangles, solve the transforms by batched Kabsch (det +1) and keep the
+   ``max_alignments_per_pose`` with the smallest acceptance error, best first (a random subsample changed
+   entirely with one accepted triangle more or less, and with it the winner: issue 11).
 
 A budget (``max_pairs``) on the first pairs per pose keeps the time bounded on big objects; the pairs kept
 are then those whose features are nearest the edge's (normalised by the box), which give the most
@@ -162,7 +163,7 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     shape : :class:`grasplib.query.shape.QueryShape`
     params : :class:`grasplib.params.Params` (eps_edge, eps_angle, alpha, max_alignments_per_pose,
         align_max_pairs, align_grid_cell)
-    rng : generator for the subsamples
+    rng : generator for the tie-breaks among first pairs of exactly equal deviation
     max_pairs : first pairs examined at most (default ``params.align_max_pairs``)
     method : how a predicted third point finds its query point (:data:`THIRD_POINT_METHODS`): "grid" takes
         the sample a voxel grid holds (built once per query, :meth:`QueryShape.sample_grid`) when it is within

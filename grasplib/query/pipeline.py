@@ -213,6 +213,12 @@ class GraspQuery:
             seed = P.seed if seed is None else int(seed)
             rng = np.random.default_rng(seed)
         r_sample, r_align, r_cluster = rng.spawn(3)
+        if P.query_sampling == "geometry":
+            # the samples a function of the geometry alone (the faces are put in a canonical order below):
+            # the seed must not pick the winner (issue 11, item 3)
+            r_sample = np.random.default_rng(int(P.index_seed))
+        elif P.query_sampling != "random":
+            raise QueryError(f"params.query_sampling must be 'geometry' or 'random', got {P.query_sampling!r}")
         align_key = int(r_align.integers(2**63 - 1))
         task_obj, built_in = _resolve_task(task if task is not None else self.task_spec,
                                            mass if mass is not None else self.mass, P)
