@@ -144,7 +144,7 @@ class Params:
     refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
     refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
     refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
-    retrieve_min_valid: int = 3  #: retrieval goes on in batches of top_poses until this many candidates pass ...
+    retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
     quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"

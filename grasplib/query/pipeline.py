@@ -558,6 +558,7 @@ class GraspQuery:
             mine = [c for c in cands if c.grasp_id == p.grasp_id]
             p.candidates = sum(1 for c in mine if not c.dropped)
             p.dropped = sum(1 for c in mine if c.dropped)
+            p.valid = sum(1 for c in mine if c.dropped_at != "check")
             if mine:
                 p.best_Q = max(float(np.nan_to_num(c.Q_rank, nan=-np.inf)) for c in mine)
         by_stage = {}

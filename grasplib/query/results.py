@@ -161,6 +161,7 @@ class PoseReport:
     cluster_sizes: list = field(default_factory=list)
     candidates: int = 0
     dropped: int = 0
+    valid: int = 0  #: of its candidates, those that passed the check after refinement (before ranking cuts)
     best_Q: float = float("nan")
     note: str = ""
 
@@ -249,6 +250,7 @@ class QueryResult:
                          "E": p.E, "Ew": p.Ew, "retrieved": p.retrieved,
                          "triangles": p.alignment.get("kept", 0), **{f"pruned_{k}": v for k, v in p.pruned.items()},
                          "survivors": p.survivors, "k": p.k, "candidates": p.candidates, "dropped": p.dropped,
+                         "valid": p.valid,
                          "best_Q": p.best_Q})
         return pd.DataFrame(rows)
 
