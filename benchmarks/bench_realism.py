@@ -374,6 +374,8 @@ def main(argv=None) -> int:
                     help="which parts to run (table, precision, invariance, wall)")
     ap.add_argument("--k", type=int, default=5, help="candidates kept (--top) and retrieval's k (default 5)")
     ap.add_argument("--no-physics", action="store_true", help="skip the MuJoCo hold test of the top-1")
+    ap.add_argument("--precision-scans", type=int, default=None, metavar="N",
+                    help="exhaustive alignment on the first N unseen scans only (it costs a query per pose)")
     ap.add_argument("--out", default=None, help="folder for the CSVs and realism.md")
     args = ap.parse_args(argv)
     if not (YCB / "objects.csv").is_file():
@@ -400,8 +402,9 @@ def main(argv=None) -> int:
             print(f"table: {len(items)} scans x {len(libs)} libraries", flush=True)
             table, timings = run_table(libs, items, seen, DEFAULT, args.k, physics)
         if "precision" in parts:
-            print(f"precision: {len(unseen)} unseen scans x {len(libs)} libraries, exhaustive alignment", flush=True)
-            prec = run_precision(libs, unseen, DEFAULT, args.k)
+            print(f"precision: {len(unseen[: args.precision_scans])} unseen scans x {len(libs)} libraries, exhaustive "
+                  f"alignment", flush=True)
+            prec = run_precision(libs, unseen[: args.precision_scans], DEFAULT, args.k)
         if "invariance" in parts:
             print(f"invariance: {len(unseen)} unseen scans x {len(libs)} libraries", flush=True)
             inv = run_invariance(libs, unseen, DEFAULT, args.k, tmp)

@@ -75,7 +75,7 @@ def force_closure_margin(wrenches: np.ndarray) -> float:
     inside their convex hull (force closure), else <= 0 (0 when no zero combination exists... or on it)."""
     w = np.asarray(wrenches, np.float64).reshape(-1, 6)
     n = len(w)
-    if n < 7 or np.linalg.matrix_rank(w) < 6:
+    if n < 7 or not np.all(np.isfinite(w)) or np.linalg.matrix_rank(w) < 6:
         return 0.0
     from scipy.sparse import csc_matrix, hstack, identity, vstack
 
