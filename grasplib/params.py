@@ -144,6 +144,9 @@ class Params:
     refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
     refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
     refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
+    refine_thumb_steps: int = 9  #: thumb CMC ab/adduction offsets tried where the thumb does not oppose (<2: off)
+    refine_thumb_abduction: float = 40 * DEG  #: rad, those offsets span ± this
+    refine_thumb_margin: float = 10 * DEG  #: rad, the thumb is turned when it opposes less than the check's angle + this
     retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)

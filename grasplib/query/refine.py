@@ -473,5 +473,85 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         stuck[idx] = st == "stuck"
         deep = clearance(q[idx], W[idx]).min(axis=1) < -limit
         todo[idx] = deep & (shift[idx] < float(params.refine_wrist_max) - 1e-9)
+    if params.refine_thumb_steps > 1:
+        q, moved = _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, flex[0], s_grid, params)
+        state[moved, 0] = "touch"
     pen = np.maximum(0.0, -clearance(q, W).min(axis=1))
     return Settling(q, W, pen, shift, state, rounds)
+
+
+def _push_directions(cl, nrm, groups, reach):
+    """(n, g, 3) push direction (−outward normal at the nearest surface point) of each group's closest axis
+    point, and (n, g) whether the group touches (its smallest clearance within ``reach``)."""
+    out = np.zeros(cl.shape[:1] + (len(groups), 3))
+    touch = np.zeros((len(cl), len(groups)), bool)
+    rows = np.arange(len(cl))
+    for j, ix in enumerate(groups):
+        k = ix[np.argmin(cl[:, ix], axis=1)]
+        out[:, j] = -np.nan_to_num(nrm[rows, k])
+        touch[:, j] = (cl[rows, k] <= reach) & np.isfinite(nrm[rows, k, 0])
+    return out, touch
+
+
+def _opposition(push, touch):
+    """(n,) largest angle (rad) between the thumb's push (group 0) and a touching other group's; 0 when the
+    thumb or every other group is off."""
+    cos = np.einsum("nj,ngj->ng", push[:, 0], push[:, 1:])
+    cos = np.where(touch[:, 1:] & touch[:, :1], cos, 1.0)
+    return np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0))
+
+
+def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex, s_grid, params):
+    """Turn the thumb to oppose the other contacts where it does not (the check's "thumb" verdict).
+
+    For candidates whose thumb push (−normal at the thumb's closest point) is less than
+    ``params.eval_thumb_opposition`` + ``params.refine_thumb_margin`` from every touching finger's and the
+    palm's, the thumb's CMC ab/adduction is offset over ``params.refine_thumb_steps`` values within
+    ±``params.refine_thumb_abduction`` and, for each, the thumb's flexion swept as in :func:`settle`; among the
+    thumb poses within ``params.refine_penetration`` that touch, the most opposing is taken if it opposes more
+    than the thumb did (ties: the smaller change). The check decides as ever.
+
+    Returns the new joint angles and the (C,) bool of candidates whose thumb moved.
+    """
+    limit = float(params.refine_penetration)
+    band = float(params.contact_threshold)
+    lo, hi = np.asarray(hand.limits, np.float64).T
+    thumb_pts = finger_pts[0]
+    groups = [thumb_pts] + [ix for ix in finger_pts[1:]] + [palm_pts]
+    cl, nrm = clearance(q, W, normals=True)
+    push, touch = _push_directions(cl, nrm, groups, band)
+    ang = _opposition(push, touch)
+    need = np.flatnonzero(ang < float(params.eval_thumb_opposition) + float(params.refine_thumb_margin))
+    moved = np.zeros(len(q), bool)
+    if not len(need):
+        return q, moved
+    add = hand.dof_index("thumb_cmc_add")
+    offs = np.linspace(-1.0, 1.0, int(params.refine_thumb_steps)) * float(params.refine_thumb_abduction)
+    s_thumb = s_grid[::2]  # a coarser flexion sweep: the choice is among poses, the check measures
+    A, S = len(offs), len(s_thumb)
+    n = len(need)
+    qq = np.repeat(q[need][:, None, None, :], A, axis=1).repeat(S, axis=2)  # (n, A, S, 21)
+    qq[..., add] += offs[None, :, None]
+    qq[..., thumb_flex] += s_thumb[None, None, :, None]
+    qq = np.clip(qq, lo, hi).reshape(-1, hand.n_dof)
+    Wr = np.repeat(W[need], A * S, axis=0)
+    # only the thumb moves: its points are measured, the others' push directions are those found above
+    clt, nrt = clearance(qq, Wr, normals=True, sub=thumb_pts)
+    rows = np.arange(len(qq))
+    k = np.argmin(clt, axis=1)
+    ok = clt.min(axis=1) >= -limit
+    t_touch = (clt[rows, k] <= band) & np.isfinite(nrt[rows, k, 0])
+    t_push = -np.nan_to_num(nrt[rows, k])  # (n·A·S, 3)
+    others = np.repeat(push[need, 1:], A * S, axis=0)
+    o_touch = np.repeat(touch[need, 1:], A * S, axis=0)
+    cos = np.where(o_touch, np.einsum("mj,mgj->mg", t_push, others), 1.0).min(axis=1)
+    a_new = np.where(ok & t_touch, np.arccos(np.clip(cos, -1.0, 1.0)), -1.0).reshape(n, A * S)
+    change = (np.abs(offs)[:, None] + np.abs(s_thumb)[None, :]).reshape(-1)
+    best = np.lexsort((np.broadcast_to(change, a_new.shape), -a_new), axis=1)[:, 0]
+    gain = a_new[np.arange(n), best] > ang[need] + 1e-6
+    qq = qq.reshape(n, A * S, hand.n_dof)
+    q = q.copy()
+    q[need[gain]] = qq[np.flatnonzero(gain), best[gain]]
+    moved[need[gain]] = True
+    log.debug("thumb opposition: %d of %d candidates below the threshold, %d turned", n, len(q), int(gain.sum()))
+    return q, moved

@@ -226,7 +226,9 @@ class QueryResult:
         for c in self.candidates:
             rows.append({
                 "rank": c.rank, "grasp_id": c.grasp_id, "object": c.object_name, "region": c.source_region,
-                "retrieval_rank": c.retrieval_rank, "Ew": c.Ew, "Q": c.Q, "binding": c.binding,
+                "retrieval_rank": c.retrieval_rank, "Ew": c.Ew, "Q": c.Q, "Q_unbounded": c.Q_unbounded,
+                "Q_rank": c.Q_rank, "epsilon": (c.check or {}).get("epsilon"),
+                "n_patches": (c.check or {}).get("n_patches"), "wrist_shift": c.wrist_shift, "binding": c.binding,
                 "cluster": c.cluster, "cluster_size": c.cluster_size, "n_alignments": c.n_alignments,
                 "n_contacts": len(c.contact_sites), "pose_contacts_reached": len(c.pose_contacts_reached),
                 "pose_contacts_missed": len(c.pose_contacts_missed), "max_penetration": c.max_penetration,
@@ -234,7 +236,8 @@ class QueryResult:
                 "wrist_x": c.wrist_pose[0, 3], "wrist_y": c.wrist_pose[1, 3], "wrist_z": c.wrist_pose[2, 3],
                 "saturated_tendons": " ".join(t["tendon"] for t in c.tendons if t.get("saturated")),
             })
-        cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "binding", "cluster",
+        cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "Q_unbounded", "Q_rank",
+                "epsilon", "n_patches", "wrist_shift", "binding", "cluster",
                 "cluster_size", "n_alignments", "n_contacts", "pose_contacts_reached", "pose_contacts_missed",
                 "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z",
                 "saturated_tendons"]
