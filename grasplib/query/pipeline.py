@@ -278,7 +278,7 @@ class GraspQuery:
         from ..evaluate import eval_surface
 
         ev_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-check")
-        self._ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
+        ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
         ev_pool.shutdown(wait=False)
         poses = []
         for r, row in enumerate(ranking.itertuples(index=False)):
@@ -303,7 +303,7 @@ class GraspQuery:
                 p.retrieved = True
             n_aligned += len(batch)
             new, n_tr = self._candidates_of(batch, shape, P, align_key, r_cluster, task_obj, built_in, com,
-                                            timings)
+                                            timings, ev_surface)
             n_transforms += n_tr
             cands.extend(new)
             good = sum(1 for c in cands if not c.dropped and c.Q_rank > P.min_quality)
@@ -339,7 +339,8 @@ class GraspQuery:
         return res
 
     # ------------------------------------------------------------------ stages
-    def _candidates_of(self, batch, shape, P, align_key, r_cluster, task_obj, built_in, com, timings):
+    def _candidates_of(self, batch, shape, P, align_key, r_cluster, task_obj, built_in, com, timings,
+                       ev_surface):
         """Align, prune, cluster, refine, settle, check and score the poses of one retrieval batch.
 
         Returns the batch's candidates (those failing a check carry ``dropped``) and its transform count.
@@ -442,7 +443,7 @@ class GraspQuery:
         t = time.perf_counter()
         from ..evaluate import check_grasps
 
-        self._ev_surface.result()  # cached for the surface query: check_grasps finds it
+        ev_surface.result()  # cached for the surface query: check_grasps finds it (re-raises a build error)
         checks = [None] * C
         for hid, idx in groups.items():
             for i, ch in zip(idx, check_grasps(self.hand(hid), refined_q[idx], wrists[idx], shape.surface, P)):
