@@ -164,6 +164,7 @@ class Params:
     eval_skin_spacing: float = 0.2 * CM  #: m, spacing of the capsule-axis points of the hand-in-object depth
     eval_surface_spacing: float = 0.2 * CM  #: m, covering radius of the object-surface grid points
     eval_patch_link: float = 0.4 * CM  #: m, contact points this close on the same/adjacent segment: one patch
+    eval_patch_cell: float = 0.15 * CM  #: m, contact points are binned per segment in hand-frame cubes this big
     eval_patch_points: int = 2  #: contact points kept per patch for epsilon (deepest, then farthest-point)
     eval_max_contacts: int = 12  #: contact points for epsilon at most (patches take turns, largest first)
     eval_thumb_opposition: float = 100 * DEG  #: rad, a non-thumb patch pushes at least this far from the thumb

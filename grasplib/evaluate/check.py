@@ -116,7 +116,7 @@ def _first_failure(params: Params, pen, n_contacts, n_patches, thumb_contact, th
     return None
 
 
-def _one(hand, es, caps, params: Params, thumb_seg, seg_names) -> GraspCheck:
+def _one(hand, es, caps, wrist, params: Params, thumb_seg, seg_names) -> GraspCheck:
     reach = float(params.contact_threshold)
     a, b, r = caps
     idx, s, cap = grid_skin_distance(es, a, b, r, reach)
@@ -132,7 +132,9 @@ def _one(hand, es, caps, params: Params, thumb_seg, seg_names) -> GraspCheck:
     counts = np.bincount(seg, minlength=hand.n_segments)
     per_segment = {seg_names[g]: int(counts[g]) for g in np.flatnonzero(counts)}
     n_contacts = len(per_segment)
-    labels = patches(hand, pts, seg, float(params.eval_patch_link))
+    # binned in the hand's frame: the same grasp of the same object moved rigidly gives the same patches
+    local = (pts - wrist[:3, 3]) @ wrist[:3, :3]
+    labels = patches(hand, local, seg, float(params.eval_patch_link), cell=float(params.eval_patch_cell))
     n_patches = int(labels.max()) + 1 if len(labels) else 0
     on_thumb = thumb_seg[seg]
     thumb_contact = bool(on_thumb.any())
@@ -176,7 +178,7 @@ def check_grasps(hand, Q, W, surface, params: Params = DEFAULT) -> list:
     a, b, r = hand.capsules(Q, W)
     thumb_seg = thumb_segments(hand)
     names = hand.segment_names
-    return [_one(hand, es, (a[i], b[i], r), params, thumb_seg, names) for i in range(len(Q))]
+    return [_one(hand, es, (a[i], b[i], r), W[i], params, thumb_seg, names) for i in range(len(Q))]
 
 
 def check_grasp(hand, q, wrist, surface, params: Params = DEFAULT, *, mesh=None) -> GraspCheck:

@@ -11,7 +11,9 @@ Definitions (docs/evaluate.md):
   ``Params.eval_patch_link`` (4 mm, twice the grid's covering radius: a contiguous contact region is one
   component) of each other *and* on the same segment or on a parent/child pair (so a finger rolling from
   its middle to its distal phalanx is one patch, and two neighbouring fingers side by side are two: each can
-  push on its own).
+  push on its own). The points are first binned per segment into cubes of ``Params.eval_patch_cell``
+  (1.5 mm) in the hand's frame and the bins linked by their first points (a scan carries a grid point every
+  ~1 mm²: binning divides the pairs several-fold; in the hand's frame it moves with the grasp).
 - **thumb opposition**: the thumb touches, and some other patch pushes against it: the largest angle
   between the thumb's push direction (the mean of −normal over its contact points) and a non-thumb patch's
   mean push direction is at least ``Params.eval_thumb_opposition``.
@@ -41,19 +43,33 @@ def _adjacent(hand) -> np.ndarray:
     return adj
 
 
-def patches(hand, points: np.ndarray, segments: np.ndarray, link: float) -> np.ndarray:
+def patches(hand, points: np.ndarray, segments: np.ndarray, link: float, cell: float | None = None) -> np.ndarray:
     """(m,) int patch label of each contact point (0..n_patches-1, numbered by first point).
 
     Parameters
     ----------
     hand : HandModel (segment tree)
-    points : (m, 3) contact skin points, metres (any frame)
+    points : (m, 3) contact points, metres, in the hand's frame (so that binning moves with the grasp)
     segments : (m,) segment of each point
     link : metres, linkage distance
+    cell : metres or None. With a cell, the points are first binned per segment into cubes of this edge and
+        the bins (their first point) linked at ``link``; every point takes its bin's label. Same patches for
+        contiguous regions, a fraction of the pairs (scans carry a grid point every ~1 mm²).
     """
     m = len(points)
     if m == 0:
         return np.zeros(0, np.int64)
+    if cell:
+        key = np.column_stack([segments, np.floor(points / cell).astype(np.int64)])
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        rep = patches(hand, points[first], segments[first], link)
+        lab = rep[inverse.reshape(-1)]
+        # renumber by first occurrence over all the points
+        _, f2 = np.unique(lab, return_index=True)
+        order = np.argsort(f2)
+        remap = np.empty(len(order), np.int64)
+        remap[order] = np.arange(len(order))
+        return remap[lab]
     pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
     if len(pairs):
         adj = _adjacent(hand)

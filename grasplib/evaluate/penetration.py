@@ -24,6 +24,14 @@ from ..hand import _segment_distance
 __all__ = ["grid_skin_distance", "axis_depth", "solid_intersection_volume"]
 
 
+def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n,) distances of points x (n, 3) to one segment [a, b]."""
+    ab = b - a
+    t = np.clip((x - a) @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+    diff = x - a - t[:, None] * ab
+    return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+
+
 def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: float):
     """Object grid points within ``reach`` of the hand skin, with their signed distance to it.
 
@@ -55,9 +63,19 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
     idx = np.concatenate([np.asarray(li, np.int64) for li in lists])
     cap = np.repeat(piece_cap, lengths)
-    d = _segment_distance(es.grid[idx], a[cap], b[cap]) - r[cap]
-    # per grid point the nearest capsule: sort by (point, distance), keep the first of each point
-    order = np.lexsort((d, idx))
+    # distances capsule by capsule on contiguous runs (pieces of a capsule are consecutive): no (n, 3) gathers
+    d = np.empty(len(idx))
+    bounds = np.r_[0, np.cumsum(np.bincount(cap, minlength=len(r)))]
+    for c in range(len(r)):
+        lo, hi = bounds[c], bounds[c + 1]
+        if hi > lo:
+            d[lo:hi] = _point_segment_distance(es.grid[idx[lo:hi]], a[c], b[c]) - r[c]
+    # per grid point its nearest capsule (the first one on ties)
+    best = np.full(len(es.grid), np.inf)
+    np.minimum.at(best, idx, d)
+    win = d == best[idx]
+    idx, d, cap = idx[win], d[win], cap[win]
+    order = np.argsort(idx, kind="stable")
     idx, d, cap = idx[order], d[order], cap[order]
     first = np.r_[True, idx[1:] != idx[:-1]]
     idx, d, cap = idx[first], d[first], cap[first]

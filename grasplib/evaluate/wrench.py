@@ -77,13 +77,15 @@ def force_closure_margin(wrenches: np.ndarray) -> float:
     n = len(w)
     if n < 7 or not np.all(np.isfinite(w)) or np.linalg.matrix_rank(w) < 6:
         return 0.0
-    from scipy.sparse import csc_matrix, hstack, identity, vstack
+    # rows: 6 wrench equalities, the weights' sum, then λ_i − t >= 0; built column-wise (CSC) directly:
+    # column i < n holds w_i (rows 0-5), 1 (row 6) and 1 (row 7 + i); column n holds −1 in rows 7..7+n−1
+    from scipy.sparse import csc_matrix
 
-    # rows: 6 wrench equalities, the weights' sum, then λ_i − t >= 0
-    top = np.zeros((7, n + 1))
-    top[:6, :n] = w.T
-    top[6, :n] = 1.0
-    A = vstack([csc_matrix(top), hstack([identity(n, format="csc"), csc_matrix(-np.ones((n, 1)))])]).tocsc()
+    data = np.concatenate([np.column_stack([w, np.ones(n), np.ones(n)]).ravel(), -np.ones(n)])
+    rows = np.concatenate([np.column_stack([np.tile(np.arange(7), (n, 1)), 7 + np.arange(n)]).ravel(),
+                           7 + np.arange(n)])
+    indptr = np.r_[np.arange(n + 1) * 8, 8 * n + n]
+    A = csc_matrix((data, rows, indptr), shape=(7 + n, n + 1))
     row_lo = np.r_[np.zeros(6), 1.0, np.zeros(n)]
     row_hi = np.r_[np.zeros(6), 1.0, np.full(n, np.inf)]
     from .. import quality
