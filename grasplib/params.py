@@ -115,14 +115,14 @@ class Params:
     author_sample_density: float = 1.0e6  #: oriented samples per m^2 on the object for the fast distance field
     author_field_bound: float = 0.015  #: m, the fast field's search radius (farther points read +inf)
     author_field_cell: float = 0.0015  #: m, voxel of the fast field's sample lookup (0: a k-d tree, slower)
-    author_thumb_grid: int = 13  #: values per thumb CMC DOF in the thumb's pose search
-    author_thumb_curl_grid: int = 7  #: values per thumb MCP / IP flexion in that search (x 3 MCP ab/adductions)
+    author_thumb_grid: int = 9  #: values per thumb CMC DOF in the thumb's pose search
+    author_thumb_curl_grid: int = 5  #: values per thumb MCP / IP flexion in that search (x 3 MCP ab/adductions)
     author_thumb_reach: float = 0.015  #: m, a searched thumb pose is curled when a pad site is this near the object
     author_thumb_step: float = 2.0 * DEG  #: rad, curl step of the batched thumb search
     author_thumb_path: int = 12  #: curl steps tried from each searched thumb pose
     author_thumb_paths: int = 400  #: at most this many searched thumb poses are curled
     author_thumb_distinct: float = 10.0 * DEG  #: rad, refined thumb candidates start this far apart in some DOF
-    author_thumb_refine: int = 8  #: best distinct search candidates closed again exactly
+    author_thumb_refine: int = 4  #: best distinct search candidates closed again exactly
 
     # --- query validity and stability ---
     #: "grasp": a built-in task's horizontal axes turn about up with each candidate's hand (Q invariant under

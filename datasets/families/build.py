@@ -62,6 +62,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--per-family", type=int, help="only the first N objects of each family (a smaller build)")
     ap.add_argument("--seed", type=int, help="override the config's seed")
+    ap.add_argument("--cache", help="folder of per-object authoring results (default OUT/cache; share it between "
+                                    "builds of the same seed)")
     ap.add_argument("--no-library", action="store_true", help="stop after the manifest (no ingest)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -89,7 +91,9 @@ def main(argv=None) -> int:
     mesh_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
 
-    tasks = [(f, i, seed, str(mesh_dir)) for f in counts for i in range(counts[f])]
+    # index-major (object 0 of every family, then object 1...): a partial build covers every family
+    tasks = [(f, i, seed, str(mesh_dir)) for i in range(max(counts.values(), default=0)) for f in counts
+             if i < counts[f]]
     bar = dict(total=len(tasks), desc="objects", unit="object", disable=not args.verbose)
     if args.workers > 1:
         with ProcessPoolExecutor(max_workers=args.workers) as ex:
@@ -110,7 +114,8 @@ def main(argv=None) -> int:
                                   mesh_files=files, masses=masses, grasps=specs, params=DEFAULT, date=date,
                                   description=f"generated objects ({GENERATOR} {GENERATOR_VERSION}, seed {seed}) "
                                               f"with authored grasps of the GRASP taxonomy",
-                                  progress=args.verbose, workers=args.workers, cache=out / "cache")
+                                  progress=args.verbose, workers=args.workers,
+                                  cache=Path(args.cache).expanduser() if args.cache else out / "cache")
     t_author = time.perf_counter() - t0 - t_mesh
 
     by_family, by_type = defaultdict(Counter), defaultdict(Counter)

@@ -11,7 +11,8 @@ from grasplib.errors import AuthorError
 
 from .postures import DEG, FINGERS, Posture
 
-__all__ = ["HandChains", "aim_point", "hand_orientation", "posture_vectors", "capsule_clearance", "skin_points", "SkinSubset"]
+__all__ = ["HandChains", "SkinSubset", "aim_point", "capsule_clearance", "hand_orientation", "posture_vectors",
+           "skin_points"]
 
 
 # ---------------------------------------------------------------------------------------------------------

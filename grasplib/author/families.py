@@ -36,6 +36,8 @@ CM = 0.01
 UP = np.array([0.0, 0.0, 1.0])
 #: m, precision grasps from above aim this far below an object's top (the pads take the rim, not the lid)
 PAD_DEPTH = 1.0 * CM
+#: m, edge grasps of slabs aim the knuckles this far below the bottom face (the thumb then reaches the top)
+EDGE_DROP = 0.5 * CM
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("cylinder", 1, 700.0, "cans and jars: 3-12 cm diameter, 5-25 cm tall, filleted edges"),
     Family("bottle", 2, 600.0, "bottles: 4-10 cm body, shoulder, 1.8-3.6 cm neck and cap, 14-32 cm tall"),
     Family("box", 3, 300.0, "boxes from thin (1 cm) to cubic, 3-25 cm sides, rounded edges"),
-    Family("sphere", 4, 450.0, "balls: 3-14 cm diameter"),
+    Family("sphere", 4, 450.0, "balls: 3-12 cm diameter"),
     Family("ellipsoid", 5, 900.0, "fruit-like ellipsoids: 3-16 cm axes, ratios up to 2.5"),
     Family("tool", 6, 700.0, "tapered handles 10-22 cm long, 2-4.5 cm thick, with a head (hammer, mallet) or "
                              "a shaft (screwdriver), lying along x"),
@@ -207,7 +209,7 @@ def _make_box(rng):
 
 
 def _make_sphere(rng):
-    d = rng.uniform(3, 14) * CM
+    d = rng.uniform(3, 12) * CM
     return [sh.sphere(d)], {"diameter": d}
 
 
@@ -294,8 +296,9 @@ def _make_ring(rng):
     return [_torus(major, minor)], {"major_radius": major, "minor_radius": minor}
 
 
-_BUILDERS = {"cylinder": _make_cylinder, "bottle": _make_bottle, "box": _make_box, "sphere": _make_sphere, "ellipsoid": _make_ellipsoid,
-             "tool": _make_tool, "mug": _make_mug, "disc": _make_disc, "rod": _make_rod, "ring": _make_ring}
+_BUILDERS = {"cylinder": _make_cylinder, "bottle": _make_bottle, "box": _make_box, "sphere": _make_sphere,
+             "ellipsoid": _make_ellipsoid, "tool": _make_tool, "mug": _make_mug, "disc": _make_disc,
+             "rod": _make_rod, "ring": _make_ring}
 
 
 def make_object(family: str, index: int, seed: int = 0) -> GeneratedObject:
@@ -385,9 +388,6 @@ def _vertical_body(obj, d, z_lo, z_hi, top, azimuths):
         out.append(_g("thumbside", "adducted_thumb", (0, 0, 0.5 * (z_lo + z_hi)), _side(azimuths[0], 70.0),
                       "knuckles"))
     grip = top - PAD_DEPTH  # precision grasps take the top rim between the pads
-    if d <= 9 * CM:
-        out.append(_g("disk0", "precision_disk", (0, 0, grip), _down(azimuths[0] + 90), "pads"))
-        out.append(_g("disk1", "precision_disk", (0, 0, grip), _down(azimuths[1] + 90), "pads"))
     if d <= 4.5 * CM:
         out.append(_g("tripod", "tripod", (0, 0, grip), _down(azimuths[0] + 90), "pads"))
         out.append(_g("pinch2", "prismatic_2_finger", (0, 0, grip), _down(azimuths[1] + 90), "pads"))
@@ -424,8 +424,6 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
             out.append(_g(f"wrap{k}", wrap_type(d), (0, 0, lo[2] + 0.45 * ex[2]), _side(phi), "knuckles"))
         out.append(_g("handle", "medium_wrap", (hi[0] - 0.4 * s["handle_reach"], 0, lo[2] + 0.55 * ex[2]),
                       _side(0.0, 75.0), "knuckles"))
-        if d <= 10 * CM:
-            out.append(_g("rim", "precision_disk", (lo[0] + d / 2, 0, hi[2] - PAD_DEPTH), _down(az[0]), "pads"))
         out.append(_g("top", "power_sphere", (lo[0] + d / 2, 0, hi[2]), _down(180.0)))
     elif f == "box":
         dims = {0: ex[0], 1: ex[1]}
@@ -441,7 +439,8 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
                 p = np.radians(phi)
                 edge = np.array([np.cos(p) * ex[0] / 2, np.sin(p) * ex[1] / 2, 0.0])
                 edge = edge - 0.015 * np.array([np.cos(p), np.sin(p), 0])  # in from the edge (the palm stops at it)
-                out.append(_g(f"edge{k}", "parallel_extension", edge - [0, 0, 0.3 * ex[2]],
+                # the knuckles a little below the bottom face, so the thumb reaches over the top
+                out.append(_g(f"edge{k}", "parallel_extension", edge + [0, 0, lo[2] - EDGE_DROP],
                               (_r([-np.cos(p), -np.sin(p), 0]), (0.0, 0.0, -1.0)), "knuckles"))
         if min(ex[0], ex[1]) <= 6 * CM:
             narrow = 90.0 if ex[1] < ex[0] else 0.0
@@ -452,6 +451,8 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
             out.append(_g("top", "power_sphere", (0, 0, hi[2]), _down(az[0])))
     elif f in ("sphere", "ellipsoid"):
         d = float(np.max(ex[:2]))
+        if d > 10.5 * CM:  # beyond the thumb's reach across the ball
+            return out
         for k, phi in enumerate(az):
             out.append(_g(f"down{k}", "power_sphere", (0, 0, 0), _down(phi), "knuckles" if d < 6 * CM else "palm"))
         out.append(_g("up0", "power_sphere", (0, 0, 0), _upward(az[0]), "knuckles" if d < 6 * CM else "palm"))
@@ -478,31 +479,26 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
         for k, phi in enumerate(az + [base + 60]):
             p = np.radians(phi)
             edge = np.array([np.cos(p), np.sin(p), 0.0]) * (d / 2 - 0.015)
-            out.append(_g(f"edge{k}", "parallel_extension", edge + [0, 0, -0.3 * t],
+            out.append(_g(f"edge{k}", "parallel_extension", edge + [0, 0, lo[2] - EDGE_DROP],
                           (_r([-np.cos(p), -np.sin(p), 0]), (0.0, 0.0, -1.0)), "knuckles"))
-        if d <= 9 * CM:
-            out.append(_g("disk0", "precision_disk", (0, 0, 0), _down(az[0]), "pads"))
-            out.append(_g("disk1", "precision_disk", (0, 0, 0), _down(az[1]), "pads"))
         if d <= 4.5 * CM:
             out.append(_g("tripod", "tripod", (0, 0, 0), _down(az[2]), "pads"))
     elif f == "rod":
         length, d = s["length"], s["diameter"]
-        for j, t in enumerate((0.3, 0.5, 0.7)):
+        # lying diagonally in an upturned palm, the thumb along it (a remote, a pen held to write), or palm down
+        for j, t in enumerate((0.35, 0.5, 0.65)):
             x = lo[0] + t * length
-            out.append(_g(f"wrap{j}", "small_diameter", (x, 0, 0), ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
-                          "knuckles"))
-        # precision grasps: the fingers point along the rod; it lies in the aperture between pads and thumb
-        out.append(_g("pinch2", "prismatic_2_finger", (0, 0, 0), ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0)), "pads"))
-        out.append(_g("tripod", "tripod", (lo[0] + 0.35 * length, 0, 0), ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0)),
+            out.append(_g(f"thumb{j}", "adducted_thumb", (x, 0, 0), ((0.0, 0.0, 1.0), _r([0.7, (-1) ** j * 0.7, 0])),
+                          "palm"))
+        out.append(_g("thumb_down", "adducted_thumb", (0, 0, 0), ((0.0, 0.0, -1.0), _r([0.7, 0.7, 0])), "palm"))
+        if d >= 1.5 * CM:
+            out.append(_g("wrap", "small_diameter", (0, 0, 0), ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)), "knuckles"))
+        # precision grasps from above: the fingers across the rod, which lies in the pads-thumb aperture
+        out.append(_g("pinch2", "prismatic_2_finger", (0, 0, 0), ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)), "pads"))
+        out.append(_g("tripod", "tripod", (lo[0] + 0.35 * length, 0, 0), ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
                       "pads"))
-        out.append(_g("pinch", "palmar_pinch", (lo[0] + 0.65 * length, 0, 0), ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0)),
-                      "pads"))
-        out.append(_g("thumb", "adducted_thumb", (0, 0, 0), ((0.0, 0.0, 1.0), _r([0.7, -0.7, 0])), "palm"))
     elif f == "ring":
         major = s["major_radius"]
-        if 2 * (major + s["minor_radius"]) <= 9 * CM:
-            out.append(_g("disk0", "precision_disk", (0, 0, 0), _down(az[0]), "pads"))
-            out.append(_g("disk1", "precision_disk", (0, 0, 0), _down(az[1]), "pads"))
         for k, phi in enumerate(az[:2]):
             p = np.radians(phi)
             out.append(_g(f"rim{k}", "small_diameter", (major * np.cos(p), major * np.sin(p), 0),

@@ -117,7 +117,7 @@ POSTURES: dict[str, Posture] = {
         reach=True),
     "tripod": Posture(
         "tripod",
-        preshape={**_spread(-4, 2, 0, 0), **_fingers(35, 40, 20, ("index", "middle")),
+        preshape={**_spread(6, -4, 0, 0), **_fingers(35, 40, 20, ("index", "middle")),
                   **_fingers(*_CURLED, ("ring", "little")), **_OPPOSED},
         closing={**_fingers(0.8, 1.0, 0.7, ("index", "middle")), **_THUMB_OPPOSE},
         description="thumb, index and middle pads on a small object; ring and little curled", reach=True),

@@ -123,15 +123,25 @@ class DatasetReport:
 
 
 def _grasp_key(g: "AuthoredGrasp") -> list:
-    return [g.name, g.posture, list(map(float, g.point)), list(map(float, g.approach)), list(map(float, g.finger)),
+    from .postures import POSTURES
+
+    posture = repr(POSTURES.get(g.posture, g.posture))  # its definition: a changed posture is authored again
+    return [g.name, posture, list(map(float, g.point)), list(map(float, g.approach)), list(map(float, g.finger)),
             g.aim if isinstance(g.aim, str) else list(map(float, g.aim))]
 
 
-def _cache_key(obj: str, grasps: list, params: Params, mesh_id: str) -> str:
+def _author_params(params: Params) -> dict:
+    """The Params an authored pose depends on (the ``author_*`` fields and ``contact_threshold``); the validity
+    check's own thresholds are not among them: it runs again on every build."""
+    d = params.to_dict()
+    return {k: v for k, v in d.items() if k.startswith("author_") or k == "contact_threshold"}
+
+
+def _cache_key(g: "AuthoredGrasp", params: Params, mesh_id: str) -> str:
     import hashlib
     import json
 
-    blob = json.dumps([obj, mesh_id, params.hash(), [_grasp_key(g) for g in grasps]], sort_keys=True)
+    blob = json.dumps([mesh_id, _author_params(params), _grasp_key(g)], sort_keys=True, default=float)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
@@ -153,8 +163,9 @@ def _result_from_json(d: dict):
 def _author_object(task):
     """Author the grasps of one object (a worker task): [(q, wrist, report, failed)] in order.
 
-    With a cache file, results already computed for the same object, grasps and Params are read back
-    (JSON floats round-trip exactly) and new ones are written there, so an interrupted build resumes.
+    With a cache folder, poses already authored for the same mesh, grasp (inputs and posture definition) and
+    authoring Params are read back from ``<cache>/<object>.json`` (JSON floats round-trip exactly) and new
+    ones are added there, so an interrupted or re-planned build resumes. The validity check always runs.
     """
     import json
 
@@ -164,38 +175,48 @@ def _author_object(task):
     from .closing import author_grasp
 
     hand_name, obj, mesh_source, grasps, params, cache = task
-    key = None
-    if cache is not None:
-        key = _cache_key(obj, grasps, params, getattr(mesh_source, "cache_id", str(mesh_source)))
-        path = Path(cache) / f"{obj}.json"
-        if path.is_file():
-            try:
-                doc = json.loads(path.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                doc = {}
-            if doc.get("key") == key:
-                return [_result_from_json(d) for d in doc["results"]]
+    mesh_id = getattr(mesh_source, "cache_id", None)
+    if mesh_id is None:  # a file: its bytes name it (a regenerated mesh is authored again)
+        import hashlib
+
+        mesh_id = hashlib.sha256(Path(mesh_source).read_bytes()).hexdigest()[:20]
+    keys = [_cache_key(g, params, mesh_id) for g in grasps]
+    done: dict = {}
+    path = None if cache is None else Path(cache) / f"{obj}.json"
+    if path is not None and path.is_file():
+        try:
+            done = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            done = {}
+    todo = [i for i, k in enumerate(keys) if k not in done]
     hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
     mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
-    dist = CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
-                            params.author_field_cell)
-    surface = SurfaceQuery(mesh)
-    out = []
-    for g in grasps:
+    if todo:
+        dist = CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
+                                params.author_field_cell)
+    for i in todo:
+        g = grasps[i]
         try:
             q, wrist, report = author_grasp(hand, mesh, g.point, g.approach, g.finger, g.posture, params,
                                             distance=dist, aim=g.aim)
+            res = (q, wrist, report, "")
         except AuthorError as e:
-            out.append((None, None, None, f"authoring: {e.message}"))
-            continue
-        chk = check_authored(hand, q, wrist, surface, params)
-        out.append((q, wrist, report, "" if chk.valid else str(chk.failed)))
-    if cache is not None:
-        path = Path(cache) / f"{obj}.json"
+            res = (None, None, None, f"authoring: {e.message}")
+        done[keys[i]] = _result_to_json(res)
+    if path is not None and todo:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"key": key, "results": [_result_to_json(r) for r in out]}), encoding="utf-8")
+        tmp.write_text(json.dumps({k: done[k] for k in keys}), encoding="utf-8")
         os.replace(tmp, path)
+    # the validity check runs every time (its thresholds are not part of the cache key)
+    surface = SurfaceQuery(mesh)
+    out = []
+    for k in keys:
+        q, wrist, report, failed = _result_from_json(done[k])
+        if q is not None:
+            chk = check_authored(hand, q, wrist, surface, params)
+            failed = "" if chk.valid else str(chk.failed)
+        out.append((q, wrist, report, failed))
     return out
 
 
