@@ -180,8 +180,8 @@ class Params:
     eval_sim_max_translation: float = 2 * CM  #: m, the object moved less than this: held
     eval_sim_max_rotation: float = 20 * DEG  #: rad, ... and turned less than this
     eval_sim_hulls: int = 16  #: convex pieces of the object's V-HACD decomposition at most (first try)
-    eval_sim_max_hulls: int = 64  #: ... doubled up to this while the pieces swallow the hand
-    eval_sim_resolution: int = 50_000  #: V-HACD voxel resolution
+    eval_sim_max_hulls: int = 128  #: ... doubled (with the resolution) up to this while the pieces swallow the hand
+    eval_sim_resolution: int = 50_000  #: V-HACD voxel resolution (first try; doubled with the hulls)
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

@@ -9,10 +9,10 @@ Protocol (every number a ``Params`` field, written into ``grasplib evaluate``'s 
   ``eval_sim_squeeze`` (capsules already deeper stay put). With MuJoCo's soft contacts that overlap is the
   grip.
 - **Object**: a free body, collision geometry a convex decomposition of the mesh (V-HACD via ``vhacdx``,
-  voxel resolution ``eval_sim_resolution``, synchronous so deterministic; cached by mesh hash under the user
-  cache dir, see :func:`cache_dir`), ``eval_sim_hulls`` pieces at most, doubled (up to
-  ``eval_sim_max_hulls``) while the pieces swallow more of the hand than the mesh does (a handle's hole
-  bridged by a hull would put the fingers inside it); its ``mass`` (kg) and the inertia of the solid mesh
+  synchronous so deterministic; cached by mesh hash under the user cache dir, see :func:`cache_dir`),
+  ``eval_sim_hulls`` pieces at most at ``eval_sim_resolution`` voxels, both doubled (up to
+  ``eval_sim_max_hulls`` pieces) while the pieces swallow more of the hand than the mesh does (a handle's
+  hole bridged by a hull would put the fingers inside it); its ``mass`` (kg) and the inertia of the solid mesh
   at uniform density (of its convex hull when the mesh is open).
 - **Contacts**: Coulomb friction ``eval_friction`` (elliptic cones), torsional friction
   ``eval_sim_torsion`` (m; a soft fingertip), ``multiccd`` on, ``solref`` time constant
@@ -80,11 +80,13 @@ def _mesh_hash(vertices, faces, hulls: int, resolution: int) -> str:
     return h.hexdigest()[:24]
 
 
-def convex_decomposition(mesh, params: Params = DEFAULT, hulls: int | None = None) -> list:
+def convex_decomposition(mesh, params: Params = DEFAULT, hulls: int | None = None,
+                         resolution: int | None = None) -> list:
     """Convex pieces ``[(vertices (k, 3), faces (f, 3)), ...]`` of a mesh (metres), V-HACD, cached on disk.
 
-    ``hulls``: the most pieces (default ``params.eval_sim_hulls``). The cache key is a hash of the vertex and
-    face arrays and the settings; a damaged cache file is rebuilt.
+    ``hulls``: the most pieces (default ``params.eval_sim_hulls``); ``resolution``: V-HACD's voxel count
+    (default ``params.eval_sim_resolution``). The cache key is a hash of the vertex and face arrays and the
+    settings; a damaged cache file is rebuilt.
     """
     _require_sim()
     import vhacdx
@@ -92,7 +94,8 @@ def convex_decomposition(mesh, params: Params = DEFAULT, hulls: int | None = Non
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64)
     hulls = int(params.eval_sim_hulls if hulls is None else hulls)
-    key = _mesh_hash(v, f, hulls, int(params.eval_sim_resolution))
+    resolution = int(params.eval_sim_resolution if resolution is None else resolution)
+    key = _mesh_hash(v, f, hulls, resolution)
     path = cache_dir() / f"{key}.npz"
     if path.is_file():
         try:
@@ -101,8 +104,8 @@ def convex_decomposition(mesh, params: Params = DEFAULT, hulls: int | None = Non
                 return [(z[f"v{i}"], z[f"f{i}"]) for i in range(n) if _solid(z[f"v{i}"])]
         except (OSError, KeyError, ValueError) as e:
             log.warning("decomposition cache %s unreadable (%s): rebuilding", path, e)
-    out = vhacdx.compute_vhacd(v, f.astype(np.uint32), maxConvexHulls=hulls,
-                               resolution=int(params.eval_sim_resolution), asyncACD=False, maxNumVerticesPerCH=32)
+    out = vhacdx.compute_vhacd(v, f.astype(np.uint32), maxConvexHulls=hulls, resolution=resolution,
+                               asyncACD=False, maxNumVerticesPerCH=32)
     parts = [(np.asarray(hv, np.float64), np.asarray(hf, np.int64).reshape(-1, 3)) for hv, hf in out]
     parts = [p for p in parts if _solid(p[0])]
     if not parts:  # a flat or degenerate mesh: its convex hull is the best we have
@@ -200,9 +203,10 @@ def protocol(params: Params) -> dict:
             "torsional_friction_m": float(params.eval_sim_torsion), "squeeze_mm": params.eval_sim_squeeze * 1e3,
             "solref_timeconst_s": float(params.eval_sim_timeconst), "max_translation_mm":
             params.eval_sim_max_translation * 1e3, "max_rotation_deg": float(np.degrees(params.eval_sim_max_rotation)),
-            "decomposition": f"V-HACD (vhacdx), {params.eval_sim_hulls} hulls doubled up to "
-                             f"{params.eval_sim_max_hulls} until the hand penetrates the pieces at most the squeeze "
-                             f"more than the mesh, resolution {params.eval_sim_resolution}, cache {cache_dir()}",
+            "decomposition": f"V-HACD (vhacdx), {params.eval_sim_hulls} hulls at resolution "
+                             f"{params.eval_sim_resolution}, both doubled up to {params.eval_sim_max_hulls} hulls "
+                             f"until the hand penetrates the pieces at most the squeeze more than the mesh; "
+                             f"cache {cache_dir()}",
             "impratio": float(params.eval_sim_impratio), "noslip_iterations": int(params.eval_sim_noslip),
             "hand": "capsules static at the grasp, touching ones squeezed into the object"}
 
@@ -274,16 +278,18 @@ def _object_depth(es, a, b, r, params: Params) -> float:
 
 
 def _faithful_decomposition(a, b, r, mesh, params: Params):
-    """The decomposition with the fewest hulls (``eval_sim_hulls``, doubled up to ``eval_sim_max_hulls``)
-    whose pieces the hand at the grasp penetrates at most ``eval_sim_squeeze`` deeper than the mesh itself:
-    a coarse decomposition bridges handles and gaps, and fingers inside a bridge would explode the test."""
+    """The coarsest decomposition (``eval_sim_hulls`` pieces at ``eval_sim_resolution`` voxels, both
+    doubled up to ``eval_sim_max_hulls`` pieces) whose pieces the hand at the grasp penetrates at most
+    ``eval_sim_squeeze`` deeper than the mesh itself: a coarse decomposition bridges handles and gaps, and
+    fingers inside a bridge would explode the test."""
     from .surface import eval_surface
 
     spacing = float(params.eval_surface_spacing)
     ref = _object_depth(eval_surface(mesh, spacing), a, b, r, params)
     n = int(params.eval_sim_hulls)
     while True:
-        parts = convex_decomposition(mesh, params, n)
+        res = int(params.eval_sim_resolution) * n // int(params.eval_sim_hulls)
+        parts = convex_decomposition(mesh, params, n, res)
         depth = _object_depth(eval_surface(decomposition_mesh(parts), spacing), a, b, r, params)
         if depth <= ref + float(params.eval_sim_squeeze) or n * 2 > int(params.eval_sim_max_hulls):
             if depth > ref + float(params.eval_sim_squeeze):
