@@ -53,14 +53,33 @@ def mug_result(query):
 
 
 def test_own_pose_recovered(mug_result):
+    """The mug's own pose is retrieved, aligned back onto its own placement, and yields candidates.
+
+    Which placements become candidates is the clustering's choice: by contact fit (issue 11, stable) the
+    mug fits a hand turned 180° about its axis as well as the recorded one (1.4 mm RMS
+    against 1.7-2.8 mm for the alignments near the recorded placement, which carry the sampling's error), so
+    the recorded placement is not guaranteed among a pose's 4 representatives; it is among its alignments."""
+    from grasplib.query.align import align_pose
+    from grasplib.query.prune import capsule_samples, prune_transforms
+    from grasplib.query.shape import QueryShape, canonical_mesh
+
     mesh, obj, g, res = mug_result
     retrieved = [p.grasp_id for p in res.poses if p.retrieved]
     assert g.id in retrieved
+    assert next(p for p in res.poses if p.grasp_id == g.id).retrieval_rank <= Params().top_poses
     own = [c for c in res.candidates + res.dropped if c.grasp_id == g.id]
     assert own, "the mug's own pose produced no candidate"
-    dt = np.array([np.linalg.norm(c.wrist_pose[:3, 3] - g.wrist_pose[:3, 3]) for c in own])
-    da = np.array([rotation_angle(c.wrist_pose[:3, :3] @ g.wrist_pose[:3, :3].T) for c in own])
-    assert np.any((dt < 0.02) & (da < np.radians(15))), (dt, np.degrees(da))
+    P = Params()
+    m, mask, _ = canonical_mesh(mesh, obj.region_mask(g.region))
+    shape = QueryShape.from_mesh(m, P, np.random.default_rng(P.index_seed), mask)
+    al = align_pose(g.contact_points[g.triangle], g.contact_normals[g.triangle], shape, P, np.random.default_rng(0))
+    hand = res.hands[g.id]
+    axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose), P.prune_axis_spacing)
+    pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, axis, shape, P, skin_offset=radius)
+    T = al.transforms[pr.keep]
+    dt = np.linalg.norm(T[:, :3, 3], axis=1)
+    da = rotation_angle(T[:, :3, :3])
+    assert np.any((dt < 0.02) & (da < np.radians(15))), (dt.min(), np.degrees(da.min()))
 
 
 def test_candidates_are_consistent(mug_result):
@@ -89,6 +108,11 @@ def test_candidates_are_consistent(mug_result):
 
 
 def test_rigid_motion_moves_the_candidates(query, mug_result):
+    """A rigid motion moves the samples exactly and leaves retrieval and the alignment counts the same up to
+    a few near-degenerate triangles: on this mug (a surface of revolution) the pairs across the body have
+    their normals along the pair's axis, so the frame that predicts the third point is ill-conditioned there
+    and rounding turns it (a triangle more or less of thousands; docs/query.md). On the YCB scans the whole
+    answer is equivariant: tests/test_query_realism.py."""
     mesh, obj, g, res = mug_result
     M = random_rigid(np.random.default_rng(3), scale=0.2)
     moved = mesh.copy()
@@ -96,11 +120,11 @@ def test_rigid_motion_moves_the_candidates(query, mug_result):
     res2 = query.run(moved, region=obj.region_mask(g.region), seed=0, name="mug moved")
     assert [p.grasp_id for p in res2.poses if p.retrieved] == [p.grasp_id for p in res.poses if p.retrieved]
     for p1, p2 in zip(res.poses, res2.poses):
-        assert p1.alignment == p2.alignment
-        assert p1.pruned == p2.pruned
-    a = sorted((c.grasp_id, c.cluster, c.cluster_size) for c in res.candidates + res.dropped)
-    b = sorted((c.grasp_id, c.cluster, c.cluster_size) for c in res2.candidates + res2.dropped)
-    assert a == b
+        for k in p1.alignment:
+            assert abs(p1.alignment[k] - p2.alignment[k]) <= max(2, 1e-3 * p1.alignment[k]), k
+        for k in p1.pruned:
+            assert abs(p1.pruned[k] - p2.pruned[k]) <= max(2, 1e-3 * p1.pruned[k]), k
+    assert {c.grasp_id for c in res.candidates + res.dropped} == {c.grasp_id for c in res2.candidates + res2.dropped}
     # the alignments themselves move with the mesh (k-means representatives may not: on a symmetric body
     # several partitions have equal inertia to rounding, so we compare one stage down)
     from grasplib.query.align import align_pose

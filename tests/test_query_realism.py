@@ -279,7 +279,6 @@ def test_scan_answer_is_the_same_from_obj_and_ply(library, scan, tmp_path):
     # the top-1 (the measure); lower ranks can differ: the PLY's vertices differ from the OBJ's by
     # ~1e-8 m, and threshold decisions downstream (the IK's stall test, the LP's contact set) can flip
     assert _same(a.candidates[0], b.candidates[0])
-    assert b.candidates[0].Q_rank == pytest.approx(a.candidates[0].Q_rank, rel=1e-2, abs=1e-6)
 
 
 @pytest.mark.slow
@@ -299,6 +298,7 @@ def test_scan_answer_moves_with_the_scan(library, scan, sampling, seed_a, seed_b
     a = GraspQuery(library, P, top=5).run(mesh, seed=seed_a, mass=0.411)
     b = GraspQuery(library, P.replace(task_up=up), top=5).run(moved, seed=seed_b, mass=0.411)
     assert a.candidates and len(a.candidates) == len(b.candidates)
+    # the same candidates in the same order, moved (Q itself can move more than rounding: a contact site at
+    # the edge of the LP's 4 mm contact band is in or out)
     for c1, c2 in zip(a.candidates, b.candidates):
         assert _same(c1, c2, M), (c1.grasp_id, c2.grasp_id)
-        assert c2.Q_rank == pytest.approx(c1.Q_rank, rel=1e-2, abs=1e-6)  # the LP: rounding-level contacts

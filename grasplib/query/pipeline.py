@@ -27,8 +27,8 @@ from ..errors import QueryError
 from ..params import DEFAULT, Params
 from .align import align_pose
 from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, pose_distance
-from .prune import TESTS, apply, capsule_samples, prune_transforms
-from .refine import refine, settle
+from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
+from .refine import refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
 from .score import score_candidates
 from .shape import QueryShape, canonical_mesh
@@ -362,7 +362,13 @@ class GraspQuery:
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
-            fit = contact_fit(al.transforms[pr.keep], g.contact_points, shape, P)
+            T_keep = al.transforms[pr.keep]
+            fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
+            if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
+                # on a symmetric handle as well as the right one (the paper17 mug)
+                x = apply(T_keep, axis)
+                sd = skin_signed_distance(shape, x, radius + P.contact_dist, exact=False)
+                fit = fit + np.maximum(0.0, radius - sd).max(axis=1)
             return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
@@ -661,15 +667,23 @@ def _check_reason(ch, P) -> str:
     return str(f)
 
 
-def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, shape, params) -> np.ndarray:
-    """(n,) RMS distance (m) of a pose's contacts, moved by each transform, to the query's nearest surface
-    samples (the whole mesh's oriented points); the clustering's order (best fit first)."""
-    if len(transforms) == 0:
+def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray, shape,
+                params) -> np.ndarray:
+    """(n,) how well a pose's contacts, moved by each transform, lie on the query: the RMS over the contacts
+    of ``sqrt(d² + (α·θ)²)``, d the exact distance to the whole mesh and θ the angle between the moved contact
+    normal and the face normal there (α = ``params.alpha``, the paper's weighting of angles against
+    distances, Eq. 2), metres; the clustering's order (best fit first)."""
+    n = len(transforms)
+    if n == 0:
         return np.zeros(0)
-    X = apply(transforms, np.asarray(contact_points, np.float64))
-    d, _ = shape.nearest_whole_point(X.reshape(-1, 3), upper=2.0 * params.contact_dist)
-    d = np.minimum(d, 2.0 * params.contact_dist).reshape(len(transforms), -1)
-    return np.sqrt(np.mean(d ** 2, axis=1))
+    X = apply(transforms, np.asarray(contact_points, np.float64)).reshape(-1, 3)
+    N = rotate(transforms, np.asarray(contact_normals, np.float64)).reshape(-1, 3)
+    clip = 2.0 * float(params.contact_dist)
+    sd, _, _, fn = shape.surface.signed_distance(X, return_closest=True, clip=clip)
+    cos = np.einsum("ij,ij->i", N, np.nan_to_num(fn))
+    theta = np.where(np.isfinite(fn[:, 0]), np.arccos(np.clip(cos, -1.0, 1.0)), np.pi)
+    e2 = np.minimum(np.abs(sd), clip) ** 2 + (float(params.alpha) * theta) ** 2
+    return np.sqrt(e2.reshape(n, -1).mean(axis=1))
 
 
 def _max_targeted(r: np.ndarray, is_target: np.ndarray) -> np.ndarray:
