@@ -412,7 +412,7 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
         d = s["diameter"]
         body_top = lo[2] + (s.get("body_height", s["height"]))
         out += _vertical_body(obj, d, lo[2] + 0.3 * min(ex[2], body_top - lo[2]),
-                              lo[2] + 0.7 * min(ex[2], body_top - lo[2]), hi[2], az)
+                              lo[2] + 0.7 * min(ex[2], body_top - lo[2]), hi[2], az + [base + 60])
         if f == "bottle":
             out.append(_g("neck", wrap_type(s["neck"]), (0, 0, hi[2] - 0.5 * (hi[2] - body_top)),
                           _side(az[1]), "knuckles"))
@@ -420,7 +420,7 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
     elif f == "mug":
         d = s["diameter"]
         # the handle is on +x: wrap the body from the other side and the two flanks
-        for k, phi in enumerate((180.0 + base % 60 - 30, 90.0, 270.0)):
+        for k, phi in enumerate((180.0 + base % 60 - 30, 90.0, 270.0, 135.0, 225.0)):
             out.append(_g(f"wrap{k}", wrap_type(d), (0, 0, lo[2] + 0.45 * ex[2]), _side(phi), "knuckles"))
         out.append(_g("handle", "medium_wrap", (hi[0] - 0.4 * s["handle_reach"], 0, lo[2] + 0.55 * ex[2]),
                       _side(0.0, 75.0), "knuckles"))
@@ -476,7 +476,7 @@ def plan_grasps(obj: GeneratedObject, rng: np.random.Generator | None = None) ->
                       "knuckles"))
     elif f == "disc":
         d, t = s["diameter"], s["thickness"]
-        for k, phi in enumerate(az + [base + 60]):
+        for k, phi in enumerate(az + [base + 60, base + 180, base + 300]):
             p = np.radians(phi)
             edge = np.array([np.cos(p), np.sin(p), 0.0]) * (d / 2 - 0.015)
             out.append(_g(f"edge{k}", "parallel_extension", edge + [0, 0, lo[2] - EDGE_DROP],
