@@ -108,23 +108,23 @@ def test_candidates_are_consistent(mug_result):
 
 
 def test_rigid_motion_moves_the_candidates(query, mug_result):
-    """A rigid motion moves the samples exactly and leaves retrieval and the alignment counts the same up to
-    a few near-degenerate triangles: on this mug (a surface of revolution) the pairs across the body have
-    their normals along the pair's axis, so the frame that predicts the third point is ill-conditioned there
-    and rounding turns it (a triangle more or less of thousands; docs/query.md). On the YCB scans the whole
-    answer is equivariant: tests/test_query_realism.py."""
+    """A rigid motion of the query (the task not moved: Q may differ) gives the same alignments and the
+    same candidates, moved (issue 11: samples from the geometry alone, pair frames from the samples' axes)."""
     mesh, obj, g, res = mug_result
     M = random_rigid(np.random.default_rng(3), scale=0.2)
     moved = mesh.copy()
     moved.apply_transform(M)
-    res2 = query.run(moved, region=obj.region_mask(g.region), seed=0, name="mug moved")
+    res2 = query.run(moved, region=obj.region_mask(g.region), seed=1, name="mug moved")
     assert [p.grasp_id for p in res2.poses if p.retrieved] == [p.grasp_id for p in res.poses if p.retrieved]
     for p1, p2 in zip(res.poses, res2.poses):
-        for k in p1.alignment:
-            assert abs(p1.alignment[k] - p2.alignment[k]) <= max(2, 1e-3 * p1.alignment[k]), k
-        for k in p1.pruned:
-            assert abs(p1.pruned[k] - p2.pruned[k]) <= max(2, 1e-3 * p1.pruned[k]), k
-    assert {c.grasp_id for c in res.candidates + res.dropped} == {c.grasp_id for c in res2.candidates + res2.dropped}
+        assert p1.alignment == p2.alignment
+        assert p1.pruned == p2.pruned
+    a = {(c.grasp_id, c.cluster): c for c in res.candidates + res.dropped}
+    b = {(c.grasp_id, c.cluster): c for c in res2.candidates + res2.dropped}
+    assert a and set(a) == set(b)
+    for k, c in a.items():
+        assert c.cluster_size == b[k].cluster_size
+        np.testing.assert_allclose(M @ c.wrist_pose, b[k].wrist_pose, atol=1e-6)
     # the alignments themselves move with the mesh (k-means representatives may not: on a symmetric body
     # several partitions have equal inertia to rounding, so we compare one stage down)
     from grasplib.query.align import align_pose

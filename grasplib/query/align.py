@@ -35,6 +35,7 @@ from itertools import permutations
 
 import numpy as np
 
+from ..features import features_of_pairs
 from ..geometry import angle_between, kabsch
 
 log = logging.getLogger(__name__)
@@ -100,17 +101,21 @@ def _unit(v, eps=1e-12):
     return v / np.maximum(n, eps), n[..., 0]
 
 
-def _pair_frames(p1, n1, p2, n2):
+def _pair_frames(p1, n1, p2, n2, axes=None):
     """Frames (..., 3, 3) (rows x, y, z) of oriented pairs and the length |s| of the normals' mean.
 
-    x runs from p1 to p2; y is the mean of the normals' parts perpendicular to x (an arbitrary perpendicular
-    when that mean vanishes); z = x × y.
+    x runs from p1 to p2; y is the mean of the normals' parts perpendicular to x; when that mean vanishes
+    (|s| < 1e-6: the normals along the pair's axis, e.g. across a cylinder or between opposite faces of a
+    box), y is the perpendicular part of the row of ``axes`` (3, 3) least aligned with x. The query passes
+    its samples' principal axes (:func:`grasplib.query.shape.sample_frame`), which move with the query, so
+    such pairs predict the same third points after a rigid motion; without ``axes`` (the pose's triangle)
+    the object frame's axes are used.
     """
     x, _ = _unit(p2 - p1)
     s = 0.5 * ((n1 - np.sum(n1 * x, -1, keepdims=True) * x) + (n2 - np.sum(n2 * x, -1, keepdims=True) * x))
     y, s_len = _unit(s)
-    # fallback perpendicular for degenerate pairs: the world axis least aligned with x
-    ref = np.eye(3)[np.argmin(np.abs(x), axis=-1)]
+    A = np.eye(3) if axes is None else np.asarray(axes, np.float64)
+    ref = A[np.argmin(np.abs(x @ A.T), axis=-1)]
     y_alt, _ = _unit(ref - np.sum(ref * x, -1, keepdims=True) * x)
     y = np.where((s_len < 1e-6)[..., None], y_alt, y)
     z = np.cross(x, y)
@@ -205,7 +210,10 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     if len(feat_of) > max_pairs:
         # the closest matches first: a pair whose feature is nearer the edge's gives a more accurate
         # transform (random ties broken by the generator so equal features are not taken in index order)
-        rel = np.take(shape.features, feat_of, axis=0)
+        # the deviation from features recomputed in float64: the stored ones are float32-computed (retrieval's
+        # speed), whose rounding (~1e-7 relative) differs after a rigid motion of the query and reordered the
+        # pairs at the cut (seven predictions and one triangle of thousands on the paper17 mug)
+        rel = features_of_pairs(shape.points, shape.normals, shape.pairs[feat_of], alpha)
         rel -= centres[perm_of]
         rel /= half
         dev = np.einsum("ij,ij->i", rel, rel)  # squared: same order
@@ -227,7 +235,7 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
             continue
         a_idx, b_idx = shape.pairs[feat_of[sel], 0], shape.pairs[feat_of[sel], 1]
         pa, pb, na, nb = P[a_idx], P[b_idx], Nq[a_idx], Nq[b_idx]
-        frames, _ = _pair_frames(pa, na, pb, nb)  # (B, 3, 3)
+        frames, _ = _pair_frames(pa, na, pb, nb, shape.frame_axes)  # (B, 3, 3)
         ux, uy, uz = local_k[p]
         rho = float(np.hypot(uy, uz))
         phi0 = float(np.arctan2(uz, uy))
@@ -285,7 +293,9 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     err = np.sort(err, kind="stable")[first]
     stats["unique"] = int(len(tri))
     cap = int(params.max_alignments_per_pose)
-    best = np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0], err))[:cap]
+    # err rounded (1e-9 of its scale of ~1) so that the exact ties of a symmetric mesh's mirror-image triangles,
+    # which rounding splits differently after a rigid motion, fall to the triangles' sample indices
+    best = np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0], np.round(err, 9)))[:cap]
     tri = tri[best]
     stats["kept"] = int(len(tri))
     R, t = kabsch(np.broadcast_to(tri_points, (len(tri), 3, 3)), P[tri])

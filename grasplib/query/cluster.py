@@ -270,7 +270,9 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray, params) -> Clustering:
     if n == 0:
         z = np.zeros(0, np.int64)
         return Clustering(z, z, z, 0, {}, False)
-    order = np.argsort(np.asarray(fit, np.float64), kind="stable")
+    # fit rounded to 1 nm: mirror-image placements on a symmetric mesh fit equally to rounding, and the tie
+    # must go to the earlier alignment whatever the rounding of a moved query does
+    order = np.argsort(np.round(np.asarray(fit, np.float64), 9), kind="stable")
     labels = np.full(n, -1, np.int64)
     reps, sizes = [], []
     left = np.ones(n, bool)

@@ -671,17 +671,22 @@ def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, contact_norm
                 params) -> np.ndarray:
     """(n,) how well a pose's contacts, moved by each transform, lie on the query: the RMS over the contacts
     of ``sqrt(d² + (α·θ)²)``, d the exact distance to the whole mesh and θ the angle between the moved contact
-    normal and the face normal there (α = ``params.alpha``, the paper's weighting of angles against
-    distances, Eq. 2), metres; the clustering's order (best fit first)."""
+    normal and the normal of the nearest surface sample (α = ``params.alpha``, the paper's weighting of
+    angles against distances, Eq. 2), metres; the clustering's order (best fit first)."""
     n = len(transforms)
     if n == 0:
         return np.zeros(0)
     X = apply(transforms, np.asarray(contact_points, np.float64)).reshape(-1, 3)
     N = rotate(transforms, np.asarray(contact_normals, np.float64)).reshape(-1, 3)
     clip = 2.0 * float(params.contact_dist)
-    sd, _, _, fn = shape.surface.signed_distance(X, return_closest=True, clip=clip)
-    cos = np.einsum("ij,ij->i", N, np.nan_to_num(fn))
-    theta = np.where(np.isfinite(fn[:, 0]), np.arccos(np.clip(cos, -1.0, 1.0)), np.pi)
+    sd = shape.surface.signed_distance(X, clip=clip)
+    # the normal of the nearest surface sample (smoothly interpolated), not of the nearest face: at an edge
+    # the nearest face flips with rounding and its normal jumps (a rigid motion changed a fit by 0.4 mm)
+    _, idx = shape.nearest_whole_point(X, upper=clip)
+    normals = shape.whole_normals
+    found = idx < len(normals)
+    cos = np.einsum("ij,ij->i", N, normals[np.where(found, idx, 0)])
+    theta = np.where(found, np.arccos(np.clip(cos, -1.0, 1.0)), np.pi)
     e2 = np.minimum(np.abs(sd), clip) ** 2 + (float(params.alpha) * theta) ** 2
     return np.sqrt(e2.reshape(n, -1).mean(axis=1))
 

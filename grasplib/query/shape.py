@@ -86,6 +86,14 @@ class QueryShape:
         return self._grids[key]
 
     @property
+    def frame_axes(self) -> np.ndarray:
+        """(3, 3) the region's samples' principal axes (:func:`sample_frame`, rows), which move with the query
+        (cached): alignment's fallback perpendicular for pairs whose normals lie along their axis."""
+        if "frame_axes" not in self._grids:
+            self._grids["frame_axes"] = sample_frame(self.points)
+        return self._grids["frame_axes"]
+
+    @property
     def feature_tree(self) -> cKDTree:
         """k-d tree over the region's pair features (reused from the retrieval step when it built one)."""
         if self._feature_tree is None:
@@ -146,6 +154,7 @@ class QueryShape:
         if self.mesh is not None:
             _ = self.bounds, self.closed
         if self.n_points:
+            _ = self.frame_axes
             self.sample_grid(params.align_grid_cell, params.eps_edge)
             _ = self.field
             if self.whole_points is None:  # the contact tests' tree (the field's otherwise)
