@@ -21,7 +21,8 @@ Protocol (every number a ``Params`` field, written into ``grasplib evaluate``'s 
   e.g. "up" for hold): gravity ``−gravity·d``, ``eval_sim_steps`` steps of ``eval_sim_timestep`` s from rest.
 - **Result**: per direction the object's translation (mm, its centre of mass) and rotation (degrees) at the
   end; success when every direction keeps them under ``eval_sim_max_translation`` and
-  ``eval_sim_max_rotation``.
+  ``eval_sim_max_rotation``. A run stops early (checked every 50 steps) once the object is 5× the
+  translation limit away: it has dropped, and the figure reported is where it was then.
 
 MuJoCo is deterministic for a given model and initial state on one machine, so the same grasp gives the
 same numbers on every run. ``mujoco`` and ``vhacdx`` are the optional extra ``sim``
@@ -337,8 +338,12 @@ def hold_test_capsules(a, b, r, mesh, mass: float, directions, params: Params = 
         model.opt.gravity[:] = -float(params.gravity) * d
         mujoco.mj_forward(model, data)
         x0 = data.xipos[1].copy()  # the body's COM in the world (= object) frame
-        for _ in range(int(params.eval_sim_steps)):
+        gone = 5.0 * float(params.eval_sim_max_translation)
+        for k in range(int(params.eval_sim_steps)):
             mujoco.mj_step(model, data)
+            # an object 5x the limit away has dropped: stop there (the rest is free fall)
+            if k % 50 == 49 and np.linalg.norm(data.xipos[1] - x0) > gone:
+                break
         trans[i] = float(np.linalg.norm(data.xipos[1] - x0)) * 1e3
         qw = float(np.clip(abs(data.qpos[3]), 0.0, 1.0))  # free joint quaternion [w, x, y, z]
         rot[i] = float(np.degrees(2.0 * np.arccos(qw)))
