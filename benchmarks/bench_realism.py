@@ -254,7 +254,7 @@ def run_wall(libs, items, tmp: Path) -> list:
             if not pictures:
                 cmd.append("--no-render")
             t = time.perf_counter()
-            p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(REPO))
+            p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(REPO), check=False)
             wall = time.perf_counter() - t
             inproc = math.nan
             for line in p.stdout.splitlines():
@@ -322,8 +322,8 @@ def markdown(table, timings, prec, inv, wall, k, physics) -> str:
             out.append("\nPer-stage time (median over the table's queries, in-process, s): "
                        + ", ".join(f"{kk} {statistics.median(t.get(kk, 0.0) for t in timings):.2f}" for kk in keys))
     if prec:
-        out.append(f"\nRetrieval against exhaustive alignment (valid = passes check_grasp after the query's refine; "
-                   f"random-k is the exact expectation k·|V|/N):\n")
+        out.append("\nRetrieval against exhaustive alignment (valid = passes check_grasp after the query's refine; "
+                   "random-k is the exact expectation k·|V|/N):\n")
         out.append(f"| library | scans | valid poses (mean) | E^w top-{k} finds (mean) | random-{k} finds | "
                    f"E^w / random | precision@{k} E^w / random | recall@{k} E^w / random |")
         out.append("|---|---|---|---|---|---|---|---|")

@@ -141,7 +141,7 @@ def test_single_contact_is_not_force_closure():
 
 def test_grid_points_cover_the_surface_and_follow_the_geometry(rng):
     mesh = trimesh.creation.cylinder(radius=0.03, height=0.2, sections=16)  # long thin side faces
-    pts, face = surface_grid_points(mesh.vertices, mesh.faces, 0.002)
+    pts, _ = surface_grid_points(mesh.vertices, mesh.faces, 0.002)
     probe = trimesh.sample.sample_surface(mesh, 3000, seed=1)[0]
     from scipy.spatial import cKDTree
 

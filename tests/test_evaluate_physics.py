@@ -10,8 +10,8 @@ import trimesh
 pytest.importorskip("mujoco", reason="the hold test needs the optional extra 'sim' (mujoco)")
 pytest.importorskip("vhacdx", reason="the hold test needs the optional extra 'sim' (vhacdx)")
 
-from grasplib.evaluate.physics import SimulationError, _require_sim, hold_test_capsules  # noqa: E402
-from grasplib.params import DEFAULT  # noqa: E402
+from grasplib.evaluate.physics import SimulationError, _require_sim, hold_test_capsules
+from grasplib.params import DEFAULT
 
 R, r = 0.03, 0.008
 #: the hold task's five force directions: up, and up tilted 20 degrees four ways

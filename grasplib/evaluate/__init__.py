@@ -14,6 +14,17 @@ from .report import EvalObject, Evaluation, EvaluationError, GraspInput, evaluat
 from .surface import eval_surface
 from .wrench import ferrari_canny
 
-__all__ = ["CHECKS", "GraspCheck", "check_grasp", "check_grasps", "eval_surface", "ferrari_canny",
-           "solid_intersection_volume", "EvalObject", "Evaluation", "EvaluationError", "GraspInput",
-           "evaluate_grasps"]
+__all__ = [
+           "CHECKS",
+           "EvalObject",
+           "Evaluation",
+           "EvaluationError",
+           "GraspCheck",
+           "GraspInput",
+           "check_grasp",
+           "check_grasps",
+           "eval_surface",
+           "evaluate_grasps",
+           "ferrari_canny",
+           "solid_intersection_volume",
+]

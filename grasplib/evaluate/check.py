@@ -25,7 +25,7 @@ from .penetration import axis_depth, grid_skin_distance
 from .surface import eval_surface
 from .wrench import contact_wrenches, ferrari_canny, force_closure_margin
 
-__all__ = ["GraspCheck", "check_grasp", "check_grasps", "CHECKS"]
+__all__ = ["CHECKS", "GraspCheck", "check_grasp", "check_grasps"]
 
 #: The checks, in the order they are applied; ``GraspCheck.failed`` names the first that fails.
 CHECKS = ("penetration", "contacts", "patches", "thumb", "force_closure")

@@ -25,7 +25,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["patches", "thumb_segments", "thumb_opposition", "patch_representatives"]
+__all__ = ["patch_representatives", "patches", "thumb_opposition", "thumb_segments"]
 
 
 def thumb_segments(hand) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..hand import _segment_distance
 
-__all__ = ["grid_skin_distance", "axis_depth", "solid_intersection_volume"]
+__all__ = ["axis_depth", "grid_skin_distance", "solid_intersection_volume"]
 
 
 def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

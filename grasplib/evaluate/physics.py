@@ -43,8 +43,15 @@ from ..params import DEFAULT, Params
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SimulationError", "HoldResult", "hold_test", "hold_test_capsules", "convex_decomposition",
-           "cache_dir", "task_directions"]
+__all__ = [
+    "HoldResult",
+    "SimulationError",
+    "cache_dir",
+    "convex_decomposition",
+    "hold_test",
+    "hold_test_capsules",
+    "task_directions",
+]
 
 DECOMP_VERSION = 1  # bump when the decomposition settings or file layout change
 

@@ -24,8 +24,15 @@ from .penetration import solid_intersection_volume
 
 log = logging.getLogger(__name__)
 
-__all__ = ["GraspInput", "EvalObject", "Evaluation", "EvaluationError", "evaluate_grasps", "tendon_quality",
-           "metric_protocol"]
+__all__ = [
+    "EvalObject",
+    "Evaluation",
+    "EvaluationError",
+    "GraspInput",
+    "evaluate_grasps",
+    "metric_protocol",
+    "tendon_quality",
+]
 
 
 class EvaluationError(GrasplibError):
@@ -291,7 +298,6 @@ def evaluate_grasps(grasps, objects: dict, params: Params = DEFAULT, task: str =
         if physics:
             if mass is None:
                 row["hold_success"] = None
-                row["failed"] = row["failed"] or ""
                 log.warning("%s: no mass for %s: hold test skipped", g.label, obj.name)
             else:
                 hold = hold_test(g.hand, q, W, obj.mesh, mass, t, params)
@@ -332,5 +338,5 @@ def _summary(f, physics: bool) -> dict:
     if physics and "hold_success" in f:
         done = f["hold_success"].dropna()
         s["n_held"] = int(done.astype(bool).sum())
-        s["n_hold_tested"] = int(len(done))
+        s["n_hold_tested"] = len(done)
     return s

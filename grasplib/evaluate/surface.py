@@ -1,9 +1,6 @@
 """What the validity checks need of an object, built once per surface and cached: the exact
 :class:`~grasplib.proximity.SurfaceQuery`, its certain distance bounds, a dense deterministic grid of surface
 points (for the object-inside-the-hand test), the centre of mass and the torque scale of the wrench space.
-
-Also a dense hand skin (capsule-surface samples at a given spacing; the hand's own skin is spaced 1 cm),
-built once per hand and spacing, for pictures and the voxel measure.
 """
 from __future__ import annotations
 
@@ -19,11 +16,10 @@ from ..proximity import DistanceBounds, SurfaceQuery
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EvalSurface", "eval_surface", "surface_grid_points", "dense_skin_hand"]
+__all__ = ["EvalSurface", "eval_surface", "surface_grid_points"]
 
 _lock = threading.Lock()
-_surfaces: "weakref.WeakKeyDictionary[SurfaceQuery, dict]" = weakref.WeakKeyDictionary()
-_hands: dict = {}  # (id(hand), spacing) -> (weakref(hand), dense hand)
+_surfaces: weakref.WeakKeyDictionary[SurfaceQuery, dict] = weakref.WeakKeyDictionary()
 
 
 def surface_grid_points(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -113,26 +109,3 @@ def eval_surface(surface, spacing: float) -> EvalSurface:
     with _lock:
         _surfaces.setdefault(surface, {})[key] = es
     return es
-
-
-def dense_skin_hand(hand, spacing: float):
-    """A copy of ``hand`` whose skin samples are spaced ``spacing`` m (cached per hand object and spacing).
-
-    The hand model builds its skin (capsule-surface samples minus those buried in neighbouring capsules) from
-    the definition's ``skin.spacing``; only that changes, so kinematics are identical.
-    """
-    from ..hand import HandModel
-
-    key = (id(hand), float(spacing))
-    with _lock:
-        hit = _hands.get(key)
-        if hit is not None and hit[0]() is hand:
-            return hit[1]
-    d = hand.definition
-    d["skin"] = {**d.get("skin", {}), "spacing": float(spacing)}
-    dense = HandModel.from_definition(d, source=f"{hand.name} (skin {spacing * 1e3:.1f} mm)")
-    with _lock:
-        for k in [k for k, v in _hands.items() if v[0]() is None]:
-            del _hands[k]
-        _hands[key] = (weakref.ref(hand), dense)
-    return dense
