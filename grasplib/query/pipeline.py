@@ -531,17 +531,11 @@ class GraspQuery:
             low = []
         elif P.quality_policy != "rank":
             raise QueryError(f"params.quality_policy must be 'rank' or 'drop', got {P.quality_policy!r}")
-        for c in low:
-            eps = _epsilon(c)
-            c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
-                           f"tendon LP is conservative, docs/quality.md): ranked after every candidate above "
-                           f"it, by Ferrari-Canny epsilon {eps:.4g}")
-        low.sort(key=lambda c: (-_epsilon(c), c.retrieval_rank))
-        ordered = high + low
         # de-duplicate: a candidate whose wrist is within dedup_distance and dedup_angle of a better one is
         # the same grasp (copies of a grasp in the library, neighbouring clusters)
         kept_c = []
-        for c in ordered:
+
+        def keep_distinct(c):
             twin = next((k for k in kept_c if pose_distance(c.wrist_pose, k.wrist_pose, P.dedup_distance,
                                                               P.dedup_angle)[0, 0] <= 1.0), None)
             if twin is not None:
@@ -552,6 +546,20 @@ class GraspQuery:
                 dropped.append(c)
             else:
                 kept_c.append(c)
+
+        for c in high:
+            keep_distinct(c)
+        if self.top is None or len(kept_c) < self.top:
+            # the rest ranks by epsilon (a 6-D hull each, computed only when they can still be returned)
+            for c in low:
+                c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
+                               f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
+                               f"above it, by Ferrari-Canny epsilon {_epsilon(c):.4g}")
+            low.sort(key=lambda c: (-_epsilon(c), c.retrieval_rank))
+        else:
+            low.sort(key=lambda c: c.retrieval_rank)
+        for c in low:
+            keep_distinct(c)
         if self.top is not None and len(kept_c) > self.top:
             for c in kept_c[self.top:]:
                 c.dropped_at = "top"
