@@ -228,8 +228,8 @@ def scan(ycb_dir):
     return path, load_mesh(path, "m")[0]
 
 
-def _same(c1, c2, M=np.eye(4)):
-    W2 = np.linalg.inv(M) @ c2.wrist_pose
+def _same(c1, c2, M=None):
+    W2 = c2.wrist_pose if M is None else np.linalg.inv(M) @ c2.wrist_pose
     dt = np.linalg.norm(c1.wrist_pose[:3, 3] - W2[:3, 3])
     da = rotation_angle(c1.wrist_pose[:3, :3].T @ W2[:3, :3])
     return c1.grasp_id == c2.grasp_id and dt <= 1e-3 and da <= np.radians(1)

@@ -1,16 +1,18 @@
-"""The query pipeline: sample → retrieve → align → prune → cluster → refine → score → rank.
+"""The query pipeline: sample → retrieve → align → prune → cluster → refine (IK, settle) → check → score → rank.
 
 >>> q = GraspQuery("mylib", task="hold", mass=0.4)            # doctest: +SKIP
 >>> res = q.run("bottle.obj", region={"box": {...}}, seed=0)  # doctest: +SKIP
 >>> res.to_frame(); print(res.explain("mug")); res.save("out")  # doctest: +SKIP
 
-Randomness: one generator (from ``seed``, default ``params.seed``, or passed as ``rng``) is split into
-independent streams for sampling, alignment and clustering, and each retrieved pose gets its own stream
-keyed by its grasp id, so a pose's alignments do not depend on which other poses were retrieved. The same
-mesh, moved rigidly, with the same seed, draws the same samples (moved), hence the same retrieval and the
-same alignments, moved. The fast path's threads (the shape's structures built during retrieval, two poses
-aligned and pruned at a time) change no result: the builds are deterministic and the per-pose streams do
-not depend on the order poses are processed in; clustering, which shares one stream, runs in pose order.
+Randomness and stability (issue 11): the query mesh's faces are put in an order of the geometry's own
+(:func:`grasplib.query.shape.canonical_mesh`) and, with ``params.query_sampling = "geometry"`` (default),
+sampled from a fixed stream (``params.index_seed``): the samples are a function of the geometry, whatever the
+file, the pose of the mesh or the seed. The seed (``seed``/``rng``, default ``params.seed``) is split into
+streams for the sampling (``query_sampling = "random"``), the alignment (one per retrieved pose, keyed by its
+grasp id: tie-breaks among exactly equal features) and the clustering (k-means only). Nothing after the
+sampling picks by chance: alignment keeps its best fits, clustering orders by contact fit, ties go to the
+earlier (E^w rank, alignment order, sample index). So a rigid motion of the query, with ``params.task_up``
+moved with it, moves the candidates with it (tested). The fast path's threads change no result.
 """
 from __future__ import annotations
 
@@ -191,7 +193,8 @@ class GraspQuery:
         ----------
         mesh : trimesh.Trimesh or path
         region : None (whole), a selector dict or string (grasplib.regions), or an (f,) bool face mask
-        rng, seed : the randomness (rng wins; default seed ``params.seed``)
+        rng, seed : the randomness (rng wins; default seed ``params.seed``); with the default
+            ``params.query_sampling = "geometry"`` the samples do not depend on it (module docstring)
         units : units of a mesh file (None: detect)
         name : label of the query in the metadata
         task, mass : override the query's task / mass for this run
@@ -475,7 +478,6 @@ class GraspQuery:
             ch = checks[i]
             sc = scores[i]
             names = list(hand.site_names)
-            kw = {}
             if sc is not None:
                 touching = set(sc.sites.tolist())
                 kw = dict(contact_sites=[names[k] for k in sc.sites], contact_points=sc.points,
@@ -483,8 +485,8 @@ class GraspQuery:
                           notes=list(sc.notes), **breakdown_fields(sc.quality, hand, sc.sites))
             else:
                 touching = set()
-                kw = dict(contact_sites=[], contact_points=np.zeros((0, 3)), contact_normals=np.zeros((0, 3)),
-                          Q=float("nan"), alphas=np.full(task_obj.n, np.nan), binding=-1, notes=[])
+                kw = {"contact_sites": [], "contact_points": np.zeros((0, 3)), "contact_normals": np.zeros((0, 3)),
+                      "Q": float("nan"), "alphas": np.full(task_obj.n, np.nan), "binding": -1, "notes": []}
             c = Candidate(
                 rank=0, grasp_id=p.grasp_id, object_id=p.object_id, object_name=p.object_name,
                 source_region=p.region, retrieval_rank=p.retrieval_rank, Ew=p.Ew, transform=T,

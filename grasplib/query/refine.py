@@ -363,7 +363,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
     local = [np.arange(e - len(ix), e) for e, ix in zip(ends, finger_pts)]  # each finger's within fingers_all
     F = len(FINGERS)
     sweep = float(params.refine_sweep)
-    n_side = max(1, int(round(sweep / float(params.refine_sweep_step))))
+    n_side = max(1, round(sweep / float(params.refine_sweep_step)))
     s_grid = np.linspace(-sweep, sweep, 2 * n_side + 1)  # (G,), s_grid[n_side] == 0
     G, i0 = len(s_grid), n_side
     shift = np.zeros(C)

@@ -313,7 +313,7 @@ class QueryResult:
                 if c.grasp_id != p.grasp_id:
                     continue
                 state = f"rank {c.rank}" if not c.dropped else f"dropped: {c.dropped}"
-                q = "unbounded (ranked as %g)" % c.Q_rank if c.Q_unbounded else f"{c.Q:.4g}"
+                q = f"unbounded (ranked as {c.Q_rank:g})" if c.Q_unbounded else f"{c.Q:.4g}"
                 fingers = ", ".join(f"{f} {s}" for f, s in zip(("thumb", "index", "middle", "ring", "little"),
                                                                c.finger_state))
                 ch = c.check or {}
