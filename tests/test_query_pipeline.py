@@ -53,49 +53,78 @@ def mug_result(query):
 
 
 def test_own_pose_recovered(mug_result):
+    """The mug's own pose is retrieved, aligned back onto its own placement, and yields candidates.
+
+    Which placements become candidates is the clustering's choice: by contact fit (issue 11, stable) the
+    mug fits a hand turned 180° about its axis as well as the recorded one (1.4 mm RMS
+    against 1.7-2.8 mm for the alignments near the recorded placement, which carry the sampling's error), so
+    the recorded placement is not guaranteed among a pose's 4 representatives; it is among its alignments."""
+    from grasplib.query.align import align_pose
+    from grasplib.query.prune import capsule_samples, prune_transforms
+    from grasplib.query.shape import QueryShape, canonical_mesh
+
     mesh, obj, g, res = mug_result
     retrieved = [p.grasp_id for p in res.poses if p.retrieved]
     assert g.id in retrieved
+    assert next(p for p in res.poses if p.grasp_id == g.id).retrieval_rank <= Params().top_poses
     own = [c for c in res.candidates + res.dropped if c.grasp_id == g.id]
     assert own, "the mug's own pose produced no candidate"
-    dt = np.array([np.linalg.norm(c.wrist_pose[:3, 3] - g.wrist_pose[:3, 3]) for c in own])
-    da = np.array([rotation_angle(c.wrist_pose[:3, :3] @ g.wrist_pose[:3, :3].T) for c in own])
-    assert np.any((dt < 0.02) & (da < np.radians(15))), (dt, np.degrees(da))
+    P = Params()
+    m, mask, _ = canonical_mesh(mesh, obj.region_mask(g.region))
+    shape = QueryShape.from_mesh(m, P, np.random.default_rng(P.index_seed), mask)
+    al = align_pose(g.contact_points[g.triangle], g.contact_normals[g.triangle], shape, P, np.random.default_rng(0))
+    hand = res.hands[g.id]
+    axis, radius = capsule_samples(*hand.capsules(g.joint_angles, g.wrist_pose), P.prune_axis_spacing)
+    pr = prune_transforms(al.transforms, g.contact_points, g.contact_normals, axis, shape, P, skin_offset=radius)
+    T = al.transforms[pr.keep]
+    dt = np.linalg.norm(T[:, :3, 3], axis=1)
+    da = rotation_angle(T[:, :3, :3])
+    assert np.any((dt < 0.02) & (da < np.radians(15))), (dt.min(), np.degrees(da.min()))
 
 
 def test_candidates_are_consistent(mug_result):
     _, _, _, res = mug_result
     assert res.candidates, res.reason
-    qs = [c.Q for c in res.candidates]
-    assert qs == sorted(qs, reverse=True)
-    assert [c.rank for c in res.candidates] == list(range(1, len(qs) + 1))
     P = Params()
+    # the ranking key (issue 11): Q_rank > min_quality first, by Q_rank; then the rest by epsilon
+    high = [c for c in res.candidates if c.Q_rank > P.min_quality]
+    assert res.candidates[: len(high)] == high
+    assert [c.Q_rank for c in high] == sorted((c.Q_rank for c in high), reverse=True)
+    low = res.candidates[len(high):]
+    assert [c.check["epsilon"] for c in low] == sorted((c.check["epsilon"] for c in low), reverse=True)
+    assert [c.rank for c in res.candidates] == list(range(1, len(res.candidates) + 1))
     for c in res.candidates:
-        assert c.Q > P.min_quality
+        assert c.check["valid"] and not c.failed_check
         np.testing.assert_allclose(c.wrist_pose[:3, :3] @ c.wrist_pose[:3, :3].T, np.eye(3), atol=1e-9)
-        lo = np.minimum(np.maximum(res.hands[c.grasp_id].limits[:, 0], c.captured_angles - P.ik_limit_window),
-                        c.captured_angles)
-        hi = np.maximum(np.minimum(res.hands[c.grasp_id].limits[:, 1], c.captured_angles + P.ik_limit_window),
-                        c.captured_angles)
+        # the contact IK keeps the captured angles +- ik_limit_window; the settling then moves fingers along
+        # their flexion within the anatomical range (issue 11): the anatomical range holds for every joint
+        lim = res.hands[c.grasp_id].limits
+        lo = np.minimum(lim[:, 0], c.captured_angles)
+        hi = np.maximum(lim[:, 1], c.captured_angles)
         assert np.all(c.joint_angles >= lo - 1e-9) and np.all(c.joint_angles <= hi + 1e-9)
         assert len(c.contact_sites) == len(c.contact_points)
     for c in res.dropped:
-        assert c.dropped
+        assert c.dropped and c.dropped_at
 
 
 def test_rigid_motion_moves_the_candidates(query, mug_result):
+    """A rigid motion of the query (the task not moved: Q may differ) gives the same alignments and the
+    same candidates, moved (issue 11: samples from the geometry alone, pair frames from the samples' axes)."""
     mesh, obj, g, res = mug_result
     M = random_rigid(np.random.default_rng(3), scale=0.2)
     moved = mesh.copy()
     moved.apply_transform(M)
-    res2 = query.run(moved, region=obj.region_mask(g.region), seed=0, name="mug moved")
+    res2 = query.run(moved, region=obj.region_mask(g.region), seed=1, name="mug moved")
     assert [p.grasp_id for p in res2.poses if p.retrieved] == [p.grasp_id for p in res.poses if p.retrieved]
     for p1, p2 in zip(res.poses, res2.poses):
         assert p1.alignment == p2.alignment
         assert p1.pruned == p2.pruned
-    a = sorted((c.grasp_id, c.cluster, c.cluster_size) for c in res.candidates + res.dropped)
-    b = sorted((c.grasp_id, c.cluster, c.cluster_size) for c in res2.candidates + res2.dropped)
-    assert a == b
+    a = {(c.grasp_id, c.cluster): c for c in res.candidates + res.dropped}
+    b = {(c.grasp_id, c.cluster): c for c in res2.candidates + res2.dropped}
+    assert a and set(a) == set(b)
+    for k, c in a.items():
+        assert c.cluster_size == b[k].cluster_size
+        np.testing.assert_allclose(M @ c.wrist_pose, b[k].wrist_pose, atol=1e-6)
     # the alignments themselves move with the mesh (k-means representatives may not: on a symmetric body
     # several partitions have equal inertia to rounding, so we compare one stage down)
     from grasplib.query.align import align_pose

@@ -1,16 +1,18 @@
-"""The query pipeline: sample → retrieve → align → prune → cluster → refine → score → rank.
+"""The query pipeline: sample → retrieve → align → prune → cluster → refine (IK, settle) → check → score → rank.
 
 >>> q = GraspQuery("mylib", task="hold", mass=0.4)            # doctest: +SKIP
 >>> res = q.run("bottle.obj", region={"box": {...}}, seed=0)  # doctest: +SKIP
 >>> res.to_frame(); print(res.explain("mug")); res.save("out")  # doctest: +SKIP
 
-Randomness: one generator (from ``seed``, default ``params.seed``, or passed as ``rng``) is split into
-independent streams for sampling, alignment and clustering, and each retrieved pose gets its own stream
-keyed by its grasp id, so a pose's alignments do not depend on which other poses were retrieved. The same
-mesh, moved rigidly, with the same seed, draws the same samples (moved), hence the same retrieval and the
-same alignments, moved. The fast path's threads (the shape's structures built during retrieval, two poses
-aligned and pruned at a time) change no result: the builds are deterministic and the per-pose streams do
-not depend on the order poses are processed in; clustering, which shares one stream, runs in pose order.
+Randomness and stability (issue 11): the query mesh's faces are put in an order of the geometry's own
+(:func:`grasplib.query.shape.canonical_mesh`) and, with ``params.query_sampling = "geometry"`` (default),
+sampled from a fixed stream (``params.index_seed``): the samples are a function of the geometry, whatever the
+file, the pose of the mesh or the seed. The seed (``seed``/``rng``, default ``params.seed``) is split into
+streams for the sampling (``query_sampling = "random"``), the alignment (one per retrieved pose, keyed by its
+grasp id: tie-breaks among exactly equal features) and the clustering (k-means only). Nothing after the
+sampling picks by chance: alignment keeps its best fits, clustering orders by contact fit, ties go to the
+earlier (E^w rank, alignment order, sample index). So a rigid motion of the query, with ``params.task_up``
+moved with it, moves the candidates with it (tested). The fast path's threads change no result.
 """
 from __future__ import annotations
 
@@ -26,12 +28,12 @@ import numpy as np
 from ..errors import QueryError
 from ..params import DEFAULT, Params
 from .align import align_pose
-from .cluster import cluster_transforms
-from .prune import TESTS, capsule_samples, prune_transforms
-from .refine import refine
+from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, pose_distance
+from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
+from .refine import refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
 from .score import score_candidates
-from .shape import QueryShape
+from .shape import QueryShape, canonical_mesh
 
 log = logging.getLogger(__name__)
 
@@ -77,16 +79,60 @@ def _resolve_region(mesh, region):
 
 
 def _resolve_task(task, mass, params):
+    """(Task, built_in): a Task object or task file is taken as given (its wrenches are in the object frame);
+    a built-in name is built with ``params`` (its horizontal axes then follow each candidate's hand)."""
     from ..tasks import Task, builtin_task, load_task
 
     if isinstance(task, Task):
-        return task
+        return task, False
     mass = None if mass is None or (isinstance(mass, float) and math.isnan(mass)) else float(mass)
     if task is None:
         task = "hold"
     if isinstance(task, (str, Path)) and (str(task).endswith((".toml", ".json")) or Path(str(task)).is_file()):
-        return load_task(task, mass=mass, params=params)
-    return builtin_task(str(task), mass=mass, params=params)
+        return load_task(task, mass=mass, params=params), False
+    return builtin_task(str(task), mass=mass, params=params), True
+
+
+def candidate_tasks(task, wrists: np.ndarray, params) -> list:
+    """One task per candidate: a built-in task with its horizontal axes turned about up to the hand's.
+
+    The built-in tasks put their side forces (hold's four tilted forces, pour's torques, any's ±x/±y) along
+    the object's x and y (``grasplib.tasks.horizontal_axes``), which a rotation of the object about the
+    vertical does not move: the same grasp on the same object, turned, scored another Q. Here each
+    candidate's task is turned about ``params.task_up`` so that its first horizontal axis is the horizontal
+    part of the hand's palm normal (+z of the hand; its distal +y when the palm faces straight up or down):
+    the task is then fixed to the grasp, as the friction pyramids are (docs/quality.md, A15), and Q is
+    invariant under any rigid motion of the query that moves up with it.
+
+    Parameters
+    ----------
+    task : grasplib.tasks.Task, built in the object frame by ``builtin_task``
+    wrists : (C, 4, 4) wrist poses in the object frame
+    params : Params (``task_up``; ``task_frame``: "grasp" as above, "object" keeps the object's axes)
+
+    Returns
+    -------
+    list of C Task
+    """
+    from ..geometry import axis_angle_matrix
+    from ..tasks import horizontal_axes
+
+    wrists = np.asarray(wrists, np.float64).reshape(-1, 4, 4)
+    if params.task_frame == "object":
+        return [task] * len(wrists)
+    if params.task_frame != "grasp":
+        raise QueryError(f"params.task_frame must be 'grasp' or 'object', got {params.task_frame!r}")
+    up = np.asarray(params.task_up, np.float64)
+    up = up / np.linalg.norm(up)
+    h1, h2 = horizontal_axes(up)
+    out = []
+    for W in wrists:
+        d = W[:3, 2] - (W[:3, 2] @ up) * up
+        if np.linalg.norm(d) < 0.3:  # palm facing (nearly) straight up or down: its distal direction
+            d = W[:3, 1] - (W[:3, 1] @ up) * up
+        phi = math.atan2(float(d @ h2), float(d @ h1))
+        out.append(task.transformed(axis_angle_matrix(up, phi)))
+    return out
 
 
 class GraspQuery:
@@ -144,7 +190,8 @@ class GraspQuery:
         ----------
         mesh : trimesh.Trimesh or path
         region : None (whole), a selector dict or string (grasplib.regions), or an (f,) bool face mask
-        rng, seed : the randomness (rng wins; default seed ``params.seed``)
+        rng, seed : the randomness (rng wins; default seed ``params.seed``); with the default
+            ``params.query_sampling = "geometry"`` the samples do not depend on it (module docstring)
         units : units of a mesh file (None: detect)
         name : label of the query in the metadata
         task, mass : override the query's task / mass for this run
@@ -166,10 +213,18 @@ class GraspQuery:
             seed = P.seed if seed is None else int(seed)
             rng = np.random.default_rng(seed)
         r_sample, r_align, r_cluster = rng.spawn(3)
+        if P.query_sampling == "geometry":
+            # the samples a function of the geometry alone (the faces are put in a canonical order below):
+            # the seed must not pick the winner (issue 11, item 3)
+            r_sample = np.random.default_rng(int(P.index_seed))
+        elif P.query_sampling != "random":
+            raise QueryError(f"params.query_sampling must be 'geometry' or 'random', got {P.query_sampling!r}")
         align_key = int(r_align.integers(2**63 - 1))
-        task_obj = _resolve_task(task if task is not None else self.task_spec,
-                                 mass if mass is not None else self.mass, P)
+        task_obj, built_in = _resolve_task(task if task is not None else self.task_spec,
+                                           mass if mass is not None else self.mass, P)
         face_mask, region_desc = _resolve_region(mesh, region)
+        # faces in an order of the geometry's own, so that the samples do not depend on the file (item 3)
+        mesh, face_mask, _ = canonical_mesh(mesh, face_mask)
         meta = {"mesh": mesh_label, "region": region_desc, "task": task_obj.name,
                 "task_description": getattr(task_obj, "description", ""), "seed": seed,
                 "params_hash": P.hash(), "params": P.to_dict(), "library_snapshot": self.snapshot.id,
@@ -209,7 +264,8 @@ class GraspQuery:
         # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
         exhaustive = self.index.n_poses < P.prefilter_min_poses
         try:
-            ranking = self.index.score(shape.query_features, top=None if exhaustive else n_top,
+            ranking = self.index.score(shape.query_features,
+                                       top=None if exhaustive else max(n_top, int(P.retrieve_max_poses)),
                                        prefilter=not exhaustive and self.index.has_prefilter)
         finally:
             if prep is not None:
@@ -217,19 +273,79 @@ class GraspQuery:
         if prep is not None:
             prepared.result()  # re-raises an error of the builds
         timings["retrieve"] = time.perf_counter() - t
+        # the final check's surface (grasplib.evaluate.eval_surface: a dense surface grid, ~0.1-0.7 s) is
+        # built in the background while poses are aligned; it only reads the surface query, built by now
+        from ..evaluate import eval_surface
+
+        ev_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-check")
+        ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
+        ev_pool.shutdown(wait=False)
         poses = []
         for r, row in enumerate(ranking.itertuples(index=False)):
             poses.append(PoseReport(row.grasp_id, row.object_id, self._names.get(row.object_id, row.object_id),
-                                    row.region, r + 1, float(row.E), float(row.Ew), r < n_top))
-        kept = [p for p in poses if p.retrieved]
-        if not kept:
+                                    row.region, r + 1, float(row.E), float(row.Ew), False))
+        if not poses:
             return empty("the library has no pose to retrieve", poses, shape)
-
-        # --- align, prune, cluster per pose ------------------------------------------------------------
-        timings.update(align=0.0, prune=0.0, cluster=0.0)
-        reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
+        meta["stages"] = stages = {}  # what each stage passed on and dropped (reasons name the stage)
+        timings.update(align=0.0, prune=0.0, cluster=0.0, refine=0.0, check=0.0, score=0.0)
+        com = centre_of_mass(mesh)
+        cands: list[Candidate] = []
         n_transforms = 0
-        hands = {pid: self.hand(self.snapshot.grasps[pid].hand_id) for pid in (p.grasp_id for p in kept)}
+        # adaptive retrieval (issue 11, item 4): poses in E^w order, batches of top_poses with at most
+        # retrieve_per_object poses of one source object per batch, until retrieve_min_valid candidates pass
+        # every check with Q > min_quality or retrieve_max_poses poses have been aligned
+        pending = list(poses)
+        n_aligned = 0
+        max_poses = min(len(poses), max(n_top, int(P.retrieve_max_poses)))
+        while pending and n_aligned < max_poses:
+            batch = _next_batch(pending, min(n_top, max_poses - n_aligned), int(P.retrieve_per_object))
+            for p in batch:
+                p.retrieved = True
+            n_aligned += len(batch)
+            new, n_tr = self._candidates_of(batch, shape, P, align_key, r_cluster, task_obj, built_in, com,
+                                            timings, ev_surface)
+            n_transforms += n_tr
+            cands.extend(new)
+            good = sum(1 for c in cands if not c.dropped and c.Q_rank > P.min_quality)
+            if good >= int(P.retrieve_min_valid):
+                break
+        kept = [p for p in poses if p.retrieved]
+        meta["n_transforms"] = n_transforms
+        meta["n_retrieved"] = len(kept)
+        stages["retrieve"] = {"poses": len(kept)}
+        stages["align"] = {"transforms": n_transforms,
+                           "poses_without_alignment": sum(1 for p in kept if p.alignment.get("kept", 0) == 0)}
+        stages["prune"] = {k: sum(p.pruned.get(k, 0) for p in kept) for k in TESTS}
+        stages["cluster"] = {"candidates": len(cands)}
+        if not cands:
+            tot = stages["prune"]
+            if n_transforms == 0:
+                why = (f"alignment: no test triangle of the query matched the alignment triangle of any of the "
+                       f"{len(kept)} retrieved poses (edges within {P.eps_edge * 100:g} cm, normal angles "
+                       f"within {P.eps_angle:g} rad)")
+            else:
+                why = (f"pruning: {n_transforms} alignments of the {len(kept)} retrieved poses were found but "
+                       f"none survived (" + ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in tot.items())
+                       + ")")
+            return empty(why, poses, shape)
+
+        # --- rank -------------------------------------------------------------------------------------
+        t = time.perf_counter()
+        res = self._rank(cands, poses, meta, shape, task_obj, P, timings)
+        timings["rank"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t0
+        log.info("query %s: %d candidates (%d dropped) in %.3f s", mesh_label, len(res.candidates),
+                 len(res.dropped), timings["total"])
+        return res
+
+    # ------------------------------------------------------------------ stages
+    def _candidates_of(self, batch, shape, P, align_key, r_cluster, task_obj, built_in, com, timings,
+                       ev_surface):
+        """Align, prune, cluster, refine, settle, check and score the poses of one retrieval batch.
+
+        Returns the batch's candidates (those failing a check carry ``dropped``) and its transform count.
+        """
+        hands = {p.grasp_id: self.hand(self.snapshot.grasps[p.grasp_id].hand_id) for p in batch}
 
         def align_and_prune(p):
             g = self.snapshot.grasps[p.grasp_id]
@@ -246,23 +362,32 @@ class GraspQuery:
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
-            return g, al, pr, t_al, time.perf_counter() - t
+            T_keep = al.transforms[pr.keep]
+            fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
+            if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
+                # on a symmetric handle as well as the right one (the paper17 mug)
+                x = apply(T_keep, axis)
+                sd = skin_signed_distance(shape, x, radius + P.contact_dist, exact=False)
+                fit = fit + np.maximum(0.0, radius - sd).max(axis=1)
+            return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
-        if self.fast and len(kept) > 1:
+        if self.fast and len(batch) > 1:
             # poses in 2 threads (numpy and the tree searches release the GIL): each pose has its own
             # generator and the shape is read-only once prepared, so the results are those of a loop; the
             # clustering (one shared generator) stays in pose order below
             with ThreadPoolExecutor(max_workers=POSE_THREADS, thread_name_prefix="grasplib-pose") as ex:
-                done = list(ex.map(align_and_prune, kept))
+                done = list(ex.map(align_and_prune, batch))
         else:
-            done = [align_and_prune(p) for p in kept]
+            done = [align_and_prune(p) for p in batch]
         wall = time.perf_counter() - t
         busy = sum(d[3] + d[4] for d in done)
         scale = wall / busy if busy > 0 else 1.0  # overlapping stage times shared out in proportion: the
-        timings["align"] = scale * sum(d[3] for d in done)  # stages still sum to the wall time
-        timings["prune"] = scale * sum(d[4] for d in done)
-        for p, (g, al, pr, _, _) in zip(kept, done):
+        timings["align"] += scale * sum(d[3] for d in done)  # stages still sum to the wall time
+        timings["prune"] += scale * sum(d[4] for d in done)
+        reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
+        n_transforms = 0
+        for p, (g, al, pr, _, _, fit) in zip(batch, done):
             p.alignment = al.stats
             n_transforms += al.n
             p.pruned = pr.removed
@@ -273,26 +398,22 @@ class GraspQuery:
                           "every alignment was pruned")
                 continue
             t = time.perf_counter()
-            cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
+            if P.cluster_method == "fit":
+                cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
+            elif P.cluster_method == "kmeans":
+                cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
+            else:
+                raise QueryError(f"params.cluster_method must be one of {CLUSTER_METHODS}, got "
+                                 f"{P.cluster_method!r}")
             timings["cluster"] += time.perf_counter() - t
             p.clustered, p.k, p.kl = cl.clustered, cl.k, cl.kl
             p.cluster_sizes = cl.sizes.tolist()
             for j, r in enumerate(cl.representatives):
                 reps.append((p, g, T[r], j if cl.clustered else -1, int(cl.sizes[j]), len(T)))
-        meta["n_transforms"] = n_transforms
         if not reps:
-            tot = {k: sum(p.pruned.get(k, 0) for p in kept) for k in TESTS}
-            if n_transforms == 0:
-                why = (f"no test triangle of the query matched the alignment triangle of any of the "
-                       f"{len(kept)} retrieved poses (edges within {P.eps_edge * 100:g} cm, normal angles "
-                       f"within {P.eps_angle:g} rad)")
-            else:
-                why = (f"{n_transforms} alignments of the {len(kept)} retrieved poses were found but none "
-                       f"survived pruning (" + ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in tot.items())
-                       + ")")
-            return empty(why, poses, shape)
+            return [], n_transforms
 
-        # --- refine (batched per hand) -----------------------------------------------------------------
+        # --- refine (batched per hand): contact IK, then the collision-aware settling ------------------
         t = time.perf_counter()
         C = len(reps)
         q0 = [g.joint_angles for _, g, *_ in reps]  # a list: hands of a library may differ in DOF count
@@ -302,86 +423,282 @@ class GraspQuery:
         iters = np.zeros(C, np.int64)
         r_start = np.full(C, np.nan)
         r_end = np.full(C, np.nan)
-        for hid in dict.fromkeys(hand_ids):
-            idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
+        wrist_shift = np.zeros(C)
+        finger_state = np.full((C, 5), "", dtype=object)
+        groups = {hid: np.array([i for i, h in enumerate(hand_ids) if h == hid]) for hid in dict.fromkeys(hand_ids)}
+        for hid, idx in groups.items():
             hand = self.hand(hid)
             mask = np.zeros((len(idx), hand.n_sites), bool)
             for row, i in enumerate(idx):
                 mask[row, reps[i][1].contact_sites] = True
             ref = refine(hand, np.stack([q0[i] for i in idx]), wrists[idx], mask, shape, P,
                          stall=self.fast)
-            for row, i in enumerate(idx):
-                refined_q[i] = ref.q[row]
             iters[idx] = ref.iterations
             r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)
             r_end[idx] = _max_targeted(ref.final_residual, ref.is_target)
-        timings["refine"] = time.perf_counter() - t
+            q_done = ref.q
+            if P.refine_settle:
+                st = settle(hand, ref.q, wrists[idx], shape, P)
+                q_done = st.q
+                wrists[idx] = st.wrists
+                wrist_shift[idx] = st.wrist_shift
+                finger_state[idx] = st.finger_state
+            for row, i in enumerate(idx):
+                refined_q[i] = q_done[row]
+        timings["refine"] += time.perf_counter() - t
 
-        # --- score ------------------------------------------------------------------------------------
-        meta["n_scored"] = C  # quality LPs solved: one per cluster representative
+        # --- check: the whole-skin validity of grasplib.evaluate, the same as `grasplib evaluate` -------
         t = time.perf_counter()
-        com = centre_of_mass(mesh)
-        scores = [None] * C
-        for hid in dict.fromkeys(hand_ids):
-            idx = np.array([i for i, h in enumerate(hand_ids) if h == hid])
-            q_h = np.stack([refined_q[i] for i in idx])
-            for i, s in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, task_obj,
-                                                  P, com)):
-                scores[i] = s
-        timings["score"] = time.perf_counter() - t
+        from ..evaluate import check_grasps
 
-        # --- rank -------------------------------------------------------------------------------------
+        ev_surface.result()  # cached for the surface query: check_grasps finds it (re-raises a build error)
+        checks = [None] * C
+        for hid, idx in groups.items():
+            q_h = np.stack([refined_q[i] for i in idx])
+            for i, ch in zip(idx, check_grasps(self.hand(hid), q_h, wrists[idx], shape.surface, P)):
+                checks[i] = ch
+        timings["check"] += time.perf_counter() - t
+
+        # --- score: the tendon LP of the candidates that passed ----------------------------------------
+        t = time.perf_counter()
+        scores = [None] * C
+        for hid, idx in groups.items():
+            idx = np.array([i for i in idx if checks[i].valid], np.int64)
+            if not len(idx):
+                continue
+            tasks = candidate_tasks(task_obj, wrists[idx], P) if built_in else task_obj
+            q_h = np.stack([refined_q[i] for i in idx])
+            for i, sc in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, tasks, P, com)):
+                scores[i] = sc
+        timings["score"] += time.perf_counter() - t
+
         cands = []
         for i, (p, g, T, cl, size, n_al) in enumerate(reps):
             hand = self.hand(g.hand_id)
-            s = scores[i]
+            ch = checks[i]
+            sc = scores[i]
             names = list(hand.site_names)
-            touching = set(s.sites.tolist())
-            reached = [names[k] for k in g.contact_sites if k in touching]
-            missed = [names[k] for k in g.contact_sites if k not in touching]
-            cands.append(Candidate(
+            if sc is not None:
+                touching = set(sc.sites.tolist())
+                kw = dict(contact_sites=[names[k] for k in sc.sites], contact_points=sc.points,
+                          contact_normals=sc.normals, Q=sc.Q, alphas=sc.alphas, binding=sc.binding,
+                          notes=list(sc.notes), **breakdown_fields(sc.quality, hand, sc.sites))
+            else:
+                touching = set()
+                kw = {"contact_sites": [], "contact_points": np.zeros((0, 3)), "contact_normals": np.zeros((0, 3)),
+                      "Q": float("nan"), "alphas": np.full(task_obj.n, np.nan), "binding": -1, "notes": []}
+            c = Candidate(
                 rank=0, grasp_id=p.grasp_id, object_id=p.object_id, object_name=p.object_name,
                 source_region=p.region, retrieval_rank=p.retrieval_rank, Ew=p.Ew, transform=T,
                 wrist_pose=wrists[i], joint_angles=refined_q[i], captured_angles=q0[i], cluster=cl,
-                cluster_size=size, n_alignments=n_al, contact_sites=[names[k] for k in s.sites],
-                contact_points=s.points, contact_normals=s.normals, pose_contacts_reached=reached,
-                pose_contacts_missed=missed, max_penetration=s.max_penetration, ik_iterations=int(iters[i]),
-                ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), Q=s.Q, alphas=s.alphas,
-                binding=s.binding, pruned=dict(p.pruned), notes=list(s.notes),
-                **breakdown_fields(s.quality, hand, s.sites)))
-        order = sorted(range(C), key=lambda i: (-np.nan_to_num(cands[i].Q, nan=-np.inf), cands[i].retrieval_rank))
-        kept_c, dropped = [], []
-        for i in order:
-            c = cands[i]
-            if not (c.Q > P.min_quality):
-                c.dropped = (f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g}" if np.isfinite(c.Q)
-                             else "the quality LP failed")
+                cluster_size=size, n_alignments=n_al,
+                pose_contacts_reached=[names[k] for k in g.contact_sites if k in touching],
+                pose_contacts_missed=[names[k] for k in g.contact_sites if k not in touching],
+                max_penetration=float(ch.max_penetration), ik_iterations=int(iters[i]),
+                ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), pruned=dict(p.pruned),
+                wrist_shift=float(wrist_shift[i]), finger_state=[str(x) for x in finger_state[i]],
+                check=_check_dict(ch), failed_check=ch.failed or "", **kw)
+            c._grasp_check = ch  # its epsilon (~40 ms, a 6-D hull) is computed in _rank where it is needed
+            c.Q_unbounded, c.Q_rank = quality_rank(c.Q, c.alphas, P)
+            if c.Q_unbounded:
+                c.notes.append(f"the quality LP is unbounded along every task direction: contact forces that "
+                               f"load no modelled joint can push along the task, so the tendon model bounds "
+                               f"nothing; ranked as Q = params.quality_cap = {P.quality_cap:g}")
+            if not ch.valid:
+                c.dropped_at = "check"
+                c.dropped = f"failed the {ch.failed!r} check: {_check_reason(ch, P)}"
+            cands.append(c)
+        return cands, n_transforms
+
+    def _rank(self, cands, poses, meta, shape, task_obj, P, timings) -> QueryResult:
+        """Rank, task-prune, de-duplicate and cut to ``top``; the reason names the stage when none is left.
+
+        The key (stated in docs/query.md): candidates that passed every check first; among them those with
+        ``Q_rank > params.min_quality`` by ``Q_rank`` (Q, capped at ``params.quality_cap`` where the LP is
+        unbounded); then (``params.quality_policy == "rank"``) those at or below it, by Ferrari–Canny ε of the
+        check's contacts (μ = ``params.eval_friction``); ties by E^w retrieval rank. ``"drop"`` drops those at
+        or below ``min_quality`` as the paper's task-based pruning does.
+        """
+        valid = [c for c in cands if not c.dropped]
+        low = [c for c in valid if not c.Q_rank > P.min_quality]
+        high = [c for c in valid if c.Q_rank > P.min_quality]
+        high.sort(key=lambda c: (-c.Q_rank, c.retrieval_rank))
+        dropped = [c for c in cands if c.dropped]
+        if P.quality_policy == "drop":
+            for c in low:
+                c.dropped_at = "quality"
+                c.dropped = (f"task-based pruning: Q = {c.Q:.4g} <= min_quality {P.min_quality:g}"
+                             if np.isfinite(c.Q) else "task-based pruning: the quality LP failed")
+            dropped = low + dropped
+            low = []
+        elif P.quality_policy != "rank":
+            raise QueryError(f"params.quality_policy must be 'rank' or 'drop', got {P.quality_policy!r}")
+        # de-duplicate: a candidate whose wrist is within dedup_distance and dedup_angle of a better one is
+        # the same grasp (copies of a grasp in the library, neighbouring clusters)
+        kept_c = []
+
+        def keep_distinct(c):
+            twin = next((k for k in kept_c if pose_distance(c.wrist_pose, k.wrist_pose, P.dedup_distance,
+                                                              P.dedup_angle)[0, 0] <= 1.0), None)
+            if twin is not None:
+                c.dropped_at = "duplicate"
+                c.dropped = (f"the same grasp as a better candidate (source {twin.object_name!r}, grasp "
+                             f"{twin.grasp_id[:8]}): wrists within {P.dedup_distance * 100:g} cm and "
+                             f"{np.degrees(P.dedup_angle):g} deg")
                 dropped.append(c)
             else:
                 kept_c.append(c)
+
+        for c in high:
+            keep_distinct(c)
+        if self.top is None or len(kept_c) < self.top:
+            # the rest ranks by epsilon (a 6-D hull each, computed only when they can still be returned)
+            for c in low:
+                c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
+                               f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
+                               f"above it, by Ferrari-Canny epsilon {_epsilon(c):.4g}")
+            low.sort(key=lambda c: (-_epsilon(c), c.retrieval_rank))
+        else:
+            low.sort(key=lambda c: c.retrieval_rank)
+        for c in low:
+            keep_distinct(c)
         if self.top is not None and len(kept_c) > self.top:
             for c in kept_c[self.top:]:
+                c.dropped_at = "top"
                 c.dropped = f"beyond the top {self.top}"
             dropped = kept_c[self.top:] + dropped
             kept_c = kept_c[: self.top]
         for r, c in enumerate(kept_c):
             c.rank = r + 1
+            _epsilon(c)
         for p in poses:
             mine = [c for c in cands if c.grasp_id == p.grasp_id]
             p.candidates = sum(1 for c in mine if not c.dropped)
             p.dropped = sum(1 for c in mine if c.dropped)
+            p.valid = sum(1 for c in mine if c.dropped_at != "check")
             if mine:
-                p.best_Q = max(float(np.nan_to_num(c.Q, nan=-np.inf)) for c in mine)
-        timings["total"] = time.perf_counter() - t0
+                p.best_Q = max(float(np.nan_to_num(c.Q_rank, nan=-np.inf)) for c in mine)
+        by_stage = {}
+        for c in dropped:
+            by_stage.setdefault(c.dropped_at, {}).setdefault(c.failed_check or c.dropped_at, 0)
+            by_stage[c.dropped_at][c.failed_check or c.dropped_at] += 1
+        meta["stages"]["dropped"] = by_stage
+        meta["ranking"] = ("passed every check; Q_rank > min_quality by Q_rank (Q, capped at quality_cap when "
+                           "unbounded); then " + ("Q_rank <= min_quality by Ferrari-Canny epsilon"
+                                                  if P.quality_policy == "rank" else "none (Q <= min_quality "
+                                                                                      "dropped)")
+                           + "; ties by retrieval rank; near-duplicate wrists dropped")
         reason = ""
         if not kept_c:
-            reason = (f"all {C} candidates were dropped by task-based pruning (Q <= {P.min_quality:g} for task "
-                      f"{task_obj.name!r}: the refined hands cannot push along every task direction)")
+            checks = by_stage.get("check", {})
+            if checks and len(checks) and sum(checks.values()) == len(cands):
+                reason = ("check: all {} candidates failed the whole-skin validity check after refinement "
+                          "({})".format(len(cands), ", ".join(f"{k}: {v}" for k, v in checks.items())))
+            else:
+                reason = (f"task-based pruning: every candidate that passed the checks has Q <= "
+                          f"{P.min_quality:g} for task {task_obj.name!r} (params.quality_policy = 'drop'); "
+                          + ", ".join(f"{k}: {v}" for st in by_stage.values() for k, v in st.items()))
         res = QueryResult(kept_c, dropped, poses, meta, reason, shape)
         res.hands = {c.grasp_id: self.hand(self.snapshot.grasps[c.grasp_id].hand_id) for c in cands}
-        log.info("query %s: %d candidates (%d dropped) in %.3f s", mesh_label, len(kept_c), len(dropped),
-                 timings["total"])
         return res
+
+
+def _next_batch(pending: list, n: int, per_object: int) -> list:
+    """Take up to ``n`` poses from ``pending`` (E^w order) with at most ``per_object`` of one source object;
+    the poses skipped stay pending for the next batch (diversity across source objects, issue 11 item 4)."""
+    batch, count = [], {}
+    for p in list(pending):
+        if len(batch) >= n:
+            break
+        if count.get(p.object_id, 0) >= per_object:
+            continue
+        count[p.object_id] = count.get(p.object_id, 0) + 1
+        batch.append(p)
+        pending.remove(p)
+    if not batch:  # only poses of objects already at the limit are left: take them in order
+        batch = pending[:n]
+        del pending[:n]
+    return batch
+
+
+def quality_rank(Q: float, alphas, params) -> tuple[bool, float]:
+    """(unbounded, ranking key) of a quality Q (issue 11, item 5).
+
+    ``Q = inf`` means the LP was unbounded along every task direction (contact forces that load no modelled
+    joint can push along the task: the tendon model bounds nothing). It is flagged and ranked as
+    ``params.quality_cap``; a finite Q ranks as itself (capped too); NaN (the LP failed) stays NaN (ranks
+    last). In candidates.json an unbounded Q is written as null beside ``Q_unbounded: true`` and ``Q_rank``.
+    """
+    Q = float(Q)
+    if math.isinf(Q) and Q > 0:
+        return True, float(params.quality_cap)
+    if math.isnan(Q):
+        return False, float("nan")
+    return False, min(Q, float(params.quality_cap))
+
+
+def _epsilon(c) -> float:
+    """The Ferrari-Canny ε of a candidate's check, computed once and stored in ``c.check["epsilon"]``."""
+    if c.check.get("epsilon") is None:
+        ch = getattr(c, "_grasp_check", None)
+        c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
+    return float(c.check["epsilon"])
+
+
+def _check_dict(ch) -> dict:
+    """A GraspCheck as a dict without computing its ε (``epsilon`` None: filled in by :func:`_epsilon` for
+    the candidates that are ranked by it or returned; a 6-D hull each)."""
+    d = {k: getattr(ch, k) for k in ("max_penetration", "skin_penetration", "object_penetration", "n_contacts",
+                                     "n_patches", "thumb_contact", "thumb_opposes", "force_closure", "valid",
+                                     "failed")}
+    d["thumb_angle"] = ch.thumb_angle if math.isfinite(ch.thumb_angle) else None
+    d["contacts_per_segment"] = dict(ch.contacts_per_segment)
+    d["epsilon"] = None if ch.force_closure else 0.0
+    return d
+
+
+def _check_reason(ch, P) -> str:
+    """One line on why a candidate failed its check (the check's own numbers)."""
+    f = ch.failed
+    if f == "penetration":
+        return (f"skin {ch.max_penetration * 1e3:.2f} mm inside the object (limit "
+                f"{P.valid_penetration * 1e3:g} mm)")
+    if f == "contacts":
+        return f"{ch.n_contacts} hand segments touch (at least {P.valid_min_contacts})"
+    if f == "patches":
+        return f"{ch.n_patches} contact patches (at least {P.valid_min_patches})"
+    if f == "thumb":
+        if not ch.thumb_contact:
+            return "the thumb does not touch"
+        ang = "-" if not math.isfinite(ch.thumb_angle) else f"{np.degrees(ch.thumb_angle):.0f} deg"
+        return f"the thumb touches but does not oppose the fingers ({ang} < {np.degrees(P.eval_thumb_opposition):g} deg)"
+    if f == "force_closure":
+        return f"the contacts are not in force closure at mu = {P.eval_friction:g}"
+    return str(f)
+
+
+def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray, shape,
+                params) -> np.ndarray:
+    """(n,) how well a pose's contacts, moved by each transform, lie on the query: the RMS over the contacts
+    of ``sqrt(d² + (α·θ)²)``, d the exact distance to the whole mesh and θ the angle between the moved contact
+    normal and the normal of the nearest surface sample (α = ``params.alpha``, the paper's weighting of
+    angles against distances, Eq. 2), metres; the clustering's order (best fit first)."""
+    n = len(transforms)
+    if n == 0:
+        return np.zeros(0)
+    X = apply(transforms, np.asarray(contact_points, np.float64)).reshape(-1, 3)
+    N = rotate(transforms, np.asarray(contact_normals, np.float64)).reshape(-1, 3)
+    clip = 2.0 * float(params.contact_dist)
+    sd = shape.surface.signed_distance(X, clip=clip)
+    # the normal of the nearest surface sample (smoothly interpolated), not of the nearest face: at an edge
+    # the nearest face flips with rounding and its normal jumps (a rigid motion changed a fit by 0.4 mm)
+    _, idx = shape.nearest_whole_point(X, upper=clip)
+    normals = shape.whole_normals
+    found = idx < len(normals)
+    cos = np.einsum("ij,ij->i", N, normals[np.where(found, idx, 0)])
+    theta = np.where(found, np.arccos(np.clip(cos, -1.0, 1.0)), np.pi)
+    e2 = np.minimum(np.abs(sd), clip) ** 2 + (float(params.alpha) * theta) ** 2
+    return np.sqrt(e2.reshape(n, -1).mean(axis=1))
 
 
 def _max_targeted(r: np.ndarray, is_target: np.ndarray) -> np.ndarray:

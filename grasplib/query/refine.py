@@ -177,3 +177,381 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
         e[idx], r[idx] = residual(q[idx], wrists[idx], tgt0[idx], is_target[idx])
     rf = np.where(is_target, r, np.nan)
     return Refinement(q, q0, lower, upper, tgt, is_target, r0, rf, iters)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Collision-aware settling (issue 11, item 2)
+# ----------------------------------------------------------------------------------------------------------
+
+#: finger chains of the hand, in DOF-name prefixes: each closes along its flexion DOFs
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+
+
+@dataclass
+class Settling:
+    """Joint angles and wrist poses after :func:`settle`, and what it did.
+
+    Attributes
+    ----------
+    q : (C, 21) rad ; wrists : (C, 4, 4) in the query's object frame
+    penetration : (C,) m, deepest skin point (``hand.skin``) after settling, exact below
+        ``params.refine_reach``
+    wrist_shift : (C,) m, how far the wrist moved in total
+    finger_state : (C, 5) str per finger of :data:`FINGERS`: "touch" (closed onto the surface), "free" (no
+        contact in the sweep: left as it was), "opened" (opened out of the object onto it), "stuck" (inside
+        the object however far it opens, before any wrist correction could free it)
+    rounds : (C,) int, rounds of wrist correction + finger sweep taken
+    """
+
+    q: np.ndarray
+    wrists: np.ndarray
+    penetration: np.ndarray
+    wrist_shift: np.ndarray
+    finger_state: np.ndarray
+    rounds: np.ndarray
+
+
+def _finger_groups(hand):
+    """Per finger of :data:`FINGERS`: its flexion DOF indices and the indices of its capsules."""
+    names = list(hand.dof_names)
+    seg_names = list(hand.segment_names)
+    cap_seg = np.asarray(hand.capsule_segment)
+    flex, caps = [], []
+    for f in FINGERS:
+        flex.append(np.array([i for i, n in enumerate(names) if n.startswith(f + "_") and n.endswith("_flex")],
+                             np.int64))
+        caps.append(np.flatnonzero(np.isin(cap_seg, [i for i, n in enumerate(seg_names) if n.startswith(f + "_")])))
+    return flex, caps
+
+
+class CapsuleAxes:
+    """Points along every collision capsule's axis, at most ``spacing`` apart (ends included), for batches.
+
+    The skin's depth in the object is ``radius − sd(axis point)`` at the deepest axis point: with the
+    points ~2 mm apart this is the hand-in-object depth :func:`grasplib.evaluate.check_grasp` measures
+    (``eval_skin_spacing``), edges and corners of the object included (the distance from an axis point is
+    to the nearest surface element). Capsule lengths do not change with the pose, so the parameters along
+    each axis are fixed once.
+    """
+
+    def __init__(self, hand, spacing: float):
+        a, b, r = hand.capsules(hand.zero_pose)
+        L = np.linalg.norm(b - a, axis=1)
+        n = np.maximum(2, np.ceil(L / spacing).astype(np.int64) + 1)
+        self.capsule = np.repeat(np.arange(len(r)), n)  # (k,) capsule of each point
+        self.t = np.concatenate([np.linspace(0.0, 1.0, m) for m in n])
+        self.radius = np.asarray(r, np.float64)[self.capsule]
+        self.hand = hand
+
+    def points(self, q, wrists) -> np.ndarray:
+        """(n, k, 3) axis points of poses ``q`` (n, 21) with wrists (n, 4, 4)."""
+        a, b, _ = self.hand.capsules(q, wrists)
+        a, b = a[:, self.capsule], b[:, self.capsule]
+        return a + self.t[None, :, None] * (b - a)
+
+    def of(self, capsules) -> np.ndarray:
+        """Indices of the axis points of the given capsules."""
+        return np.flatnonzero(np.isin(self.capsule, capsules))
+
+
+def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool = False, exact: bool = True):
+    """Signed distance (m, > 0 outside) of points ``x`` (..., 3) to the whole query mesh, good below
+    ``reach`` (m, a scalar or one per point); farther points get a value beyond ±``reach``.
+
+    ``exact``: :meth:`grasplib.proximity.SurfaceQuery.signed_distance` with ``clip=reach`` (~15 µs a point
+    near a YCB scan). Otherwise the certain voxel bounds (:attr:`QueryShape.bounds`, ~0.4 µs a point) settle
+    the points certainly farther than ``reach`` and the approximate field (:attr:`QueryShape.field`, nearest
+    oriented sample: its distance, signed by its normal; errors up to about the sample spacing, ~1 mm at the
+    default density) measures the rest: the settling's sweeps use it. With ``return_normal`` also an outward normal
+    at each point's nearest surface point (NaN where none was measured).
+    """
+    x = np.asarray(x, np.float64)
+    flat = x.reshape(-1, 3)
+    n = len(flat)
+    if exact:
+        clip = float(np.max(reach))
+        if return_normal:
+            sd, _, _, nrm = shape.surface.signed_distance(flat, return_closest=True, clip=clip)
+            return sd.reshape(x.shape[:-1]), nrm.reshape(x.shape)
+        return shape.surface.signed_distance(flat, clip=clip).reshape(x.shape[:-1])
+    sd = np.empty(n)
+    nrm = np.full((n, 3), np.nan)
+    rest = np.ones(n, bool)
+    reach = np.broadcast_to(np.asarray(reach, np.float64), x.shape[:-1]).reshape(-1)
+    bounds = shape.bounds
+    if bounds is not None:
+        if shape.closed:
+            lo, hi = bounds.sd_interval(flat)
+            far, deep = lo > reach, hi < -reach
+            sd[far], sd[deep] = lo[far], hi[deep]
+            rest = ~(far | deep)
+        else:
+            _, lower = bounds.bounds(flat)
+            far = lower > reach
+            sd[far] = lower[far]
+            rest = ~far
+    if rest.any():
+        field = shape.field
+        xr = flat[rest]
+        d, i = field.nearest(xr, min(float(shape.field_reach), 1.5 * float(reach[rest].max())))
+        found = i < len(field.points)
+        ic = np.where(found, i, 0)
+        nr = field.normals[ic]
+        # the distance to the nearest sample, signed by its normal: within ~the sample spacing of the true
+        # distance near the surface, and much closer to it than the tangent-plane distance ``(x − q)·n`` a
+        # centimetre away (capsule axes) near edges and corners
+        side = np.einsum("ij,ij->i", xr - field.points[ic], nr)
+        sd[rest] = np.where(found, np.where(side < 0, -d, d), np.inf)
+        nrm[np.flatnonzero(rest)[found]] = nr[found]
+    sd = sd.reshape(x.shape[:-1])
+    return (sd, nrm.reshape(x.shape)) if return_normal else sd
+
+
+def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
+    """Bring each candidate's skin out of the object while its fingers stay on it (GraspIt-style).
+
+    After the contact IK (:func:`refine`) the fingers reach their recorded contacts, but nothing keeps the
+    rest of the skin out of the object: measured on the YCB scans, the top candidates went 7 mm deep (median)
+    and up to 11 mm. The skin is the hand's collision capsules, measured along their axes every
+    ``params.refine_axis_spacing`` (:class:`CapsuleAxes`: depth = radius − signed distance of the axis), as
+    the final check measures it. Each round, batched over candidates:
+
+    1. **wrist correction**: the axis points deeper than ``params.refine_penetration`` that finger motion
+       cannot free (the palm's, and those of fingers found "stuck" in the previous sweep) push the wrist out
+       along the depth-weighted mean of the surface normals at their nearest surface points, by the largest
+       depth along it (of the points whose normal is within 60° of it) less the allowed penetration plus
+       ``params.refine_clearance`` (at most ``params.refine_wrist_max`` in all);
+    2. **finger sweep**: each finger moves along its flexion DOFs together (``q_f + s``, clipped to the
+       anatomical range), s on a grid of ``params.refine_sweep_step`` within ±``params.refine_sweep``. The
+       finger's deepest point ``m_f(s)`` decides: a finger within ``params.refine_penetration`` at s = 0
+       closes while it stays within it (onto the surface: "touch"; if it meets nothing within
+       ``params.contact_threshold`` it stays at s = 0: "free"); one deeper opens to the first s within it
+       ("opened"), or, when no s is, takes its least deep s and counts as "stuck" (the next round's wrist
+       correction frees it). The step where the limit is crossed is bisected (``params.refine_bisect``
+       times) so the finger ends just within it.
+
+    Rounds stop when no point is deeper than the limit, or after ``params.refine_rounds``. Distances come
+    from the fast path of :func:`skin_signed_distance` (voxel bounds + nearest oriented sample); the final
+    verdict is the caller's (the query runs :func:`grasplib.evaluate.check_grasps`).
+
+    Parameters
+    ----------
+    hand : HandModel
+    q : (C, 21) joint angles after the contact IK, rad
+    wrists : (C, 4, 4) wrist poses in the query's object frame
+    shape : QueryShape
+    params : Params
+
+    Returns
+    -------
+    Settling (``penetration``: the fast estimate of the deepest axis point after settling)
+    """
+    q = np.array(np.atleast_2d(q), np.float64)
+    W = np.array(np.asarray(wrists, np.float64).reshape(-1, 4, 4))
+    C = len(q)
+    limit = float(params.refine_penetration)
+    lo, hi = np.asarray(hand.limits, np.float64).T
+    flex, caps = _finger_groups(hand)
+    axes = CapsuleAxes(hand, float(params.refine_axis_spacing))
+    finger_pts = [axes.of(c) for c in caps]
+    palm_pts = np.setdiff1d(np.arange(len(axes.t)), np.concatenate(finger_pts))
+    rad = axes.radius
+    # distances beyond a point's capsule radius plus the contact band need not be exact
+    reach = rad + 2.0 * max(float(params.contact_threshold), limit)
+    fingers_all = np.concatenate(finger_pts)
+    ends = np.cumsum([len(ix) for ix in finger_pts])
+    local = [np.arange(e - len(ix), e) for e, ix in zip(ends, finger_pts)]  # each finger's within fingers_all
+    F = len(FINGERS)
+    sweep = float(params.refine_sweep)
+    n_side = max(1, round(sweep / float(params.refine_sweep_step)))
+    s_grid = np.linspace(-sweep, sweep, 2 * n_side + 1)  # (G,), s_grid[n_side] == 0
+    G, i0 = len(s_grid), n_side
+    shift = np.zeros(C)
+    state = np.full((C, F), "free", dtype=object)
+    stuck = np.zeros((C, F), bool)
+    rounds = np.zeros(C, np.int64)
+    todo = np.ones(C, bool)
+
+    def clearance(qq, ww, normals=False, sub=None):
+        """(n, k) signed clearance of the capsule surface at each axis point (m; < 0: inside the object),
+        of the points ``sub`` only when given."""
+        x = axes.points(qq, ww)
+        r, rc = (rad, reach) if sub is None else (rad[sub], reach[sub])
+        if sub is not None:
+            x = x[:, sub]
+        if normals:
+            sd, nrm = skin_signed_distance(shape, x, rc, return_normal=True, exact=False)
+            return sd - r, nrm
+        return skin_signed_distance(shape, x, rc, exact=False) - r
+
+    def finger_min(qq, ww):
+        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out)."""
+        cl = clearance(qq, ww, sub=fingers_all)
+        return np.stack([cl[:, ix].min(axis=1) for ix in local], axis=1)
+
+    for rnd in range(int(params.refine_rounds)):
+        idx = np.flatnonzero(todo)
+        if not len(idx):
+            break
+        rounds[idx] += 1
+        # 1. wrist correction from the points fingers cannot free
+        cl, nrm = clearance(q[idx], W[idx], normals=True)
+        fixed = np.zeros(cl.shape, bool)
+        fixed[:, palm_pts] = True
+        for j in range(F):
+            fixed[:, finger_pts[j]] |= stuck[idx, j][:, None]
+        depth = np.where(fixed & (cl < -limit) & np.isfinite(nrm[..., 0]), -cl, 0.0)
+        nrm = np.nan_to_num(nrm)
+        for r, c in enumerate(idx):
+            if not depth[r].any():
+                continue
+            d = depth[r]
+            u = (d[:, None] * nrm[r]).sum(axis=0)
+            if np.linalg.norm(u) < 1e-12:
+                continue
+            u /= np.linalg.norm(u)
+            # the depth along u of the points that moving along u frees (a point whose nearest surface faces
+            # elsewhere, e.g. a side face near an edge, is freed by its neighbours' motion)
+            along = nrm[r] @ u
+            use = (d > 0) & (along >= 0.5)
+            if not use.any():
+                continue
+            step = float(np.max(d[use] / along[use])) - limit + float(params.refine_clearance)
+            step = min(step, float(params.refine_wrist_max) - shift[c])
+            log.debug("settle round %d, candidate %d: wrist moved %.2f mm along %s", rnd, c, 1e3 * max(step, 0.0),
+                      np.round(u, 3))
+            if step > 0:
+                W[c, :3, 3] += step * u
+                shift[c] += step
+        # 2. finger sweep: every finger at every s of the grid at once (fingers move independently)
+        n = len(idx)
+        qs = np.repeat(q[idx][:, None, :], G, axis=1)  # (n, G, 21)
+        for j in range(F):
+            qs[:, :, flex[j]] += s_grid[None, :, None]
+        qs = np.clip(qs, lo, hi)
+        m = finger_min(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0)).reshape(n, G, F)
+        m = np.swapaxes(m, 1, 2)  # (n, F, G)
+        ok = m >= -limit
+        # closing from s = 0: the last grid step of the run of admissible steps starting at s = 0
+        run = np.cumprod(ok[:, :, i0:], axis=2).astype(bool)
+        up_last = i0 + run.sum(axis=2) - 1  # (n, F); i0 - 1 when s = 0 itself is too deep
+        m_run = np.where(run, m[:, :, i0:], np.inf)
+        touched = m_run.min(axis=2) <= params.contact_threshold
+        # a finger that touches but never reaches the limit within the sweep closes to where it is nearest
+        up_last = np.where(up_last == G - 1, i0 + np.argmin(m_run, axis=2), up_last)
+        # opening from s = 0: the first admissible step below it
+        below = ok[:, :, :i0][:, :, ::-1]  # nearest to 0 first
+        has_below = below.any(axis=2)
+        down_first = i0 - 1 - np.argmax(below, axis=2)
+        start_ok = ok[:, :, i0]
+        pick = np.where(start_ok, np.where(touched, up_last, i0),
+                        np.where(has_below, down_first, np.argmax(m, axis=2)))
+        st = np.where(start_ok, np.where(touched, "touch", "free"),
+                      np.where(has_below, "opened", "stuck")).astype(object)
+        # bisect between the chosen step (admissible) and the next one up (not: closing stopped there, or
+        # opening found nothing admissible between it and s = 0) so the finger ends just within the limit
+        a = s_grid[pick]
+        b = s_grid[np.minimum(pick + 1, G - 1)]
+        nxt = np.minimum(pick + 1, G - 1)
+        m_next = np.take_along_axis(m, nxt[..., None], axis=2)[..., 0]
+        bis = ((st == "touch") | (st == "opened")) & (pick < G - 1) & (m_next < -limit)
+        for _ in range(int(params.refine_bisect)):
+            if not bis.any():
+                break
+            mid = np.where(bis, 0.5 * (a + b), a)
+            qm = q[idx].copy()
+            for j in range(F):
+                qm[:, flex[j]] += mid[:, j][:, None]
+            mm = finger_min(np.clip(qm, lo, hi), W[idx])
+            good = mm >= -limit
+            a = np.where(bis & good, mid, a)
+            b = np.where(bis & ~good, mid, b)
+        for j in range(F):
+            q[idx[:, None], flex[j][None, :]] += a[:, j][:, None]
+        q[idx] = np.clip(q[idx], lo, hi)
+        state[idx] = st
+        stuck[idx] = st == "stuck"
+        deep = clearance(q[idx], W[idx]).min(axis=1) < -limit
+        todo[idx] = deep & (shift[idx] < float(params.refine_wrist_max) - 1e-9)
+    if params.refine_thumb_steps > 1:
+        q, moved = _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, flex[0], s_grid, params)
+        state[moved, 0] = "touch"
+    pen = np.maximum(0.0, -clearance(q, W).min(axis=1))
+    return Settling(q, W, pen, shift, state, rounds)
+
+
+def _push_directions(cl, nrm, groups, reach):
+    """(n, g, 3) push direction (−outward normal at the nearest surface point) of each group's closest axis
+    point, and (n, g) whether the group touches (its smallest clearance within ``reach``)."""
+    out = np.zeros(cl.shape[:1] + (len(groups), 3))
+    touch = np.zeros((len(cl), len(groups)), bool)
+    rows = np.arange(len(cl))
+    for j, ix in enumerate(groups):
+        k = ix[np.argmin(cl[:, ix], axis=1)]
+        out[:, j] = -np.nan_to_num(nrm[rows, k])
+        touch[:, j] = (cl[rows, k] <= reach) & np.isfinite(nrm[rows, k, 0])
+    return out, touch
+
+
+def _opposition(push, touch):
+    """(n,) largest angle (rad) between the thumb's push (group 0) and a touching other group's; 0 when the
+    thumb or every other group is off."""
+    cos = np.einsum("nj,ngj->ng", push[:, 0], push[:, 1:])
+    cos = np.where(touch[:, 1:] & touch[:, :1], cos, 1.0)
+    return np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0))
+
+
+def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex, s_grid, params):
+    """Turn the thumb to oppose the other contacts where it does not (the check's "thumb" verdict).
+
+    For candidates whose thumb push (−normal at the thumb's closest point) is less than
+    ``params.eval_thumb_opposition`` + ``params.refine_thumb_margin`` from every touching finger's and the
+    palm's, the thumb's CMC ab/adduction is offset over ``params.refine_thumb_steps`` values within
+    ±``params.refine_thumb_abduction`` and, for each, the thumb's flexion swept as in :func:`settle`; among the
+    thumb poses within ``params.refine_penetration`` that touch, the most opposing is taken if it opposes more
+    than the thumb did (ties: the smaller change). The check decides as ever.
+
+    Returns the new joint angles and the (C,) bool of candidates whose thumb moved.
+    """
+    limit = float(params.refine_penetration)
+    band = float(params.contact_threshold)
+    lo, hi = np.asarray(hand.limits, np.float64).T
+    thumb_pts = finger_pts[0]
+    groups = [thumb_pts] + [ix for ix in finger_pts[1:]] + [palm_pts]
+    cl, nrm = clearance(q, W, normals=True)
+    push, touch = _push_directions(cl, nrm, groups, band)
+    ang = _opposition(push, touch)
+    need = np.flatnonzero(ang < float(params.eval_thumb_opposition) + float(params.refine_thumb_margin))
+    moved = np.zeros(len(q), bool)
+    if not len(need):
+        return q, moved
+    add = hand.dof_index("thumb_cmc_add")
+    offs = np.linspace(-1.0, 1.0, int(params.refine_thumb_steps)) * float(params.refine_thumb_abduction)
+    s_thumb = s_grid[::2]  # a coarser flexion sweep: the choice is among poses, the check measures
+    A, S = len(offs), len(s_thumb)
+    n = len(need)
+    qq = np.repeat(q[need][:, None, None, :], A, axis=1).repeat(S, axis=2)  # (n, A, S, 21)
+    qq[..., add] += offs[None, :, None]
+    qq[..., thumb_flex] += s_thumb[None, None, :, None]
+    qq = np.clip(qq, lo, hi).reshape(-1, hand.n_dof)
+    Wr = np.repeat(W[need], A * S, axis=0)
+    # only the thumb moves: its points are measured, the others' push directions are those found above
+    clt, nrt = clearance(qq, Wr, normals=True, sub=thumb_pts)
+    rows = np.arange(len(qq))
+    k = np.argmin(clt, axis=1)
+    ok = clt.min(axis=1) >= -limit
+    t_touch = (clt[rows, k] <= band) & np.isfinite(nrt[rows, k, 0])
+    t_push = -np.nan_to_num(nrt[rows, k])  # (n·A·S, 3)
+    others = np.repeat(push[need, 1:], A * S, axis=0)
+    o_touch = np.repeat(touch[need, 1:], A * S, axis=0)
+    cos = np.where(o_touch, np.einsum("mj,mgj->mg", t_push, others), 1.0).min(axis=1)
+    a_new = np.where(ok & t_touch, np.arccos(np.clip(cos, -1.0, 1.0)), -1.0).reshape(n, A * S)
+    change = (np.abs(offs)[:, None] + np.abs(s_thumb)[None, :]).reshape(-1)
+    best = np.lexsort((np.broadcast_to(change, a_new.shape), -a_new), axis=1)[:, 0]
+    gain = a_new[np.arange(n), best] > ang[need] + 1e-6
+    qq = qq.reshape(n, A * S, hand.n_dof)
+    q = q.copy()
+    q[need[gain]] = qq[np.flatnonzero(gain), best[gain]]
+    moved[need[gain]] = True
+    log.debug("thumb opposition: %d of %d candidates below the threshold, %d turned", n, len(q), int(gain.sum()))
+    return q, moved

@@ -47,7 +47,7 @@ class Candidate:
     contact_normals: np.ndarray  #: (c, 3) outward
     pose_contacts_reached: list  #: of the source pose's recorded contact sites, those reached
     pose_contacts_missed: list
-    max_penetration: float  #: m, deepest skin point after refinement
+    max_penetration: float  #: m, deepest skin point after refinement (whole skin, exact)
     ik_iterations: int
     ik_residual_start: float  #: m, largest targeted residual before refinement (NaN: nothing targeted)
     ik_residual_end: float
@@ -55,7 +55,16 @@ class Candidate:
     alphas: np.ndarray  #: (t,) per task direction
     binding: int  #: task direction attaining Q (-1: no LP)
     pruned: dict  #: what pruning removed for the source pose (test -> count)
-    dropped: str = ""  #: why task-based pruning dropped it ("" when kept)
+    dropped: str = ""  #: why it was dropped ("" when kept)
+    #: the stage that dropped it: "check" (a validity check failed), "quality" (task-based pruning),
+    #: "duplicate" (the same grasp as a better candidate), "top" (beyond --top); "" when kept
+    dropped_at: str = ""
+    failed_check: str = ""  #: the first failing check of grasplib.evaluate.check_grasp ("" when it passed)
+    check: dict = field(default_factory=dict)  #: the GraspCheck of the final validity check, as a dict
+    wrist_shift: float = 0.0  #: m, wrist translation applied by the settling refinement
+    finger_state: list = field(default_factory=list)  #: per finger (thumb..little): touch/free/opened/stuck
+    Q_unbounded: bool = False  #: True when the LP was unbounded along every task direction (see Q_rank)
+    Q_rank: float = float("nan")  #: the finite ranking key of Q (Q capped at params.quality_cap)
     notes: list = field(default_factory=list)
     #: binding direction's tendons, most active first: dicts tendon, activation, force_N, max_force_N, saturated
     tendons: list = field(default_factory=list)
@@ -79,8 +88,8 @@ class Candidate:
         for k, v in d.items():
             if isinstance(v, np.ndarray):
                 d[k] = v.tolist()
-        for k in ("Ew", "max_penetration", "ik_residual_start", "ik_residual_end", "Q"):
-            d[k] = _finite_or_none(d[k])
+        for k in ("Ew", "max_penetration", "ik_residual_start", "ik_residual_end", "Q", "Q_rank"):
+            d[k] = _finite_or_none(d[k])  # Q = inf is null here beside Q_unbounded = true and a finite Q_rank
         d["alphas"] = [_finite_or_none(a) for a in d["alphas"]]
         return d
 
@@ -152,6 +161,7 @@ class PoseReport:
     cluster_sizes: list = field(default_factory=list)
     candidates: int = 0
     dropped: int = 0
+    valid: int = 0  #: of its candidates, those that passed the check after refinement (before ranking cuts)
     best_Q: float = float("nan")
     note: str = ""
 
@@ -216,7 +226,9 @@ class QueryResult:
         for c in self.candidates:
             rows.append({
                 "rank": c.rank, "grasp_id": c.grasp_id, "object": c.object_name, "region": c.source_region,
-                "retrieval_rank": c.retrieval_rank, "Ew": c.Ew, "Q": c.Q, "binding": c.binding,
+                "retrieval_rank": c.retrieval_rank, "Ew": c.Ew, "Q": c.Q, "Q_unbounded": c.Q_unbounded,
+                "Q_rank": c.Q_rank, "epsilon": (c.check or {}).get("epsilon"),
+                "n_patches": (c.check or {}).get("n_patches"), "wrist_shift": c.wrist_shift, "binding": c.binding,
                 "cluster": c.cluster, "cluster_size": c.cluster_size, "n_alignments": c.n_alignments,
                 "n_contacts": len(c.contact_sites), "pose_contacts_reached": len(c.pose_contacts_reached),
                 "pose_contacts_missed": len(c.pose_contacts_missed), "max_penetration": c.max_penetration,
@@ -224,7 +236,8 @@ class QueryResult:
                 "wrist_x": c.wrist_pose[0, 3], "wrist_y": c.wrist_pose[1, 3], "wrist_z": c.wrist_pose[2, 3],
                 "saturated_tendons": " ".join(t["tendon"] for t in c.tendons if t.get("saturated")),
             })
-        cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "binding", "cluster",
+        cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "Q_unbounded", "Q_rank",
+                "epsilon", "n_patches", "wrist_shift", "binding", "cluster",
                 "cluster_size", "n_alignments", "n_contacts", "pose_contacts_reached", "pose_contacts_missed",
                 "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z",
                 "saturated_tendons"]
@@ -240,6 +253,7 @@ class QueryResult:
                          "E": p.E, "Ew": p.Ew, "retrieved": p.retrieved,
                          "triangles": p.alignment.get("kept", 0), **{f"pruned_{k}": v for k, v in p.pruned.items()},
                          "survivors": p.survivors, "k": p.k, "candidates": p.candidates, "dropped": p.dropped,
+                         "valid": p.valid,
                          "best_Q": p.best_Q})
         return pd.DataFrame(rows)
 
@@ -274,8 +288,11 @@ class QueryResult:
         top = self.meta.get("params", {}).get("top_poses", "?")
         lines = [f"pose {p.grasp_id} (grasp of {p.object_name!r}, region {p.region!r})"]
         rank = f"#{p.retrieval_rank} of {n_poses}" if p.retrieval_rank else "not scored exactly (pre-filter)"
+        n_ret = self.meta.get("n_retrieved", top)
         lines.append(f"  retrieval: E^w = {p.Ew * 100:.4g} cm (E = {p.E * 100:.4g} cm), rank {rank}; "
-                     + ("passed to alignment" if p.retrieved else f"not in the top {top}: stops here"))
+                     + ("passed to alignment" if p.retrieved else
+                        f"not retrieved (the adaptive retrieval stopped after {n_ret} poses, batches of "
+                        f"{top}): stops here"))
         if p.retrieved:
             a = p.alignment
             lines.append(f"  alignment: {a.get('pairs_found', 0)} feature pairs match an edge of the alignment "
@@ -296,12 +313,18 @@ class QueryResult:
                 if c.grasp_id != p.grasp_id:
                     continue
                 state = f"rank {c.rank}" if not c.dropped else f"dropped: {c.dropped}"
+                q = f"unbounded (ranked as {c.Q_rank:g})" if c.Q_unbounded else f"{c.Q:.4g}"
+                fingers = ", ".join(f"{f} {s}" for f, s in zip(("thumb", "index", "middle", "ring", "little"),
+                                                               c.finger_state))
+                ch = c.check or {}
                 lines.append(
                     f"  candidate (cluster {c.cluster}, {c.cluster_size} members): IK {c.ik_iterations} it, "
-                    f"residual {_cm(c.ik_residual_start)} -> {_cm(c.ik_residual_end)} cm; "
-                    f"{len(c.pose_contacts_reached)}/{len(c.pose_contacts_reached) + len(c.pose_contacts_missed)}"
-                    f" recorded contacts reached, {len(c.contact_sites)} sites touching, "
-                    f"penetration {c.max_penetration * 100:.2g} cm; Q = {c.Q:.4g}; {state}")
+                    f"residual {_cm(c.ik_residual_start)} -> {_cm(c.ik_residual_end)} cm; settling: wrist "
+                    f"moved {c.wrist_shift * 1e3:.1f} mm, fingers {fingers or '-'}; check: penetration "
+                    f"{c.max_penetration * 1e3:.2f} mm, {ch.get('n_contacts', '-')} segments, "
+                    f"{ch.get('n_patches', '-')} patches, thumb "
+                    f"{'opposing' if ch.get('thumb_opposes') else 'touching' if ch.get('thumb_contact') else 'off'}"
+                    f", {'force closure' if ch.get('force_closure') else 'no force closure'}; Q = {q}; {state}")
                 lines.extend(_breakdown_lines(c))
         if p.note:
             lines.append(f"  note: {p.note}")
