@@ -19,17 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..hand import _segment_distance
+from ..geometry import segment_distance
 
 __all__ = ["axis_depth", "grid_skin_distance", "solid_intersection_volume"]
-
-
-def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n,) distances of points x (n, 3) to one segment [a, b]."""
-    ab = b - a
-    t = np.clip((x - a) @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0)
-    diff = x - a - t[:, None] * ab
-    return np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
 def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: float):
@@ -69,7 +61,7 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
     for c in range(len(r)):
         lo, hi = bounds[c], bounds[c + 1]
         if hi > lo:
-            d[lo:hi] = _point_segment_distance(es.grid[idx[lo:hi]], a[c], b[c]) - r[c]
+            d[lo:hi] = segment_distance(es.grid[idx[lo:hi]], a[c], b[c]) - r[c]
     # per grid point its nearest capsule (the first one on ties)
     best = np.full(len(es.grid), np.inf)
     np.minimum.at(best, idx, d)
@@ -126,7 +118,7 @@ def solid_intersection_volume(hand, q, wrist, surface, pitch: float) -> float:
     # slab by slab along x: bounded memory whatever the pitch
     for x in axes[0]:
         g = np.stack(np.meshgrid([x], axes[1], axes[2], indexing="ij"), -1).reshape(-1, 3)
-        inside_hand = _segment_distance(g[:, None, :], a[None], b[None]) - r[None] < 0
+        inside_hand = segment_distance(g[:, None, :], a[None], b[None]) - r[None] < 0
         g = g[inside_hand.any(axis=1)]
         if len(g):
             # only the sign matters: clip lets far points take it from the flood-filled side grid
