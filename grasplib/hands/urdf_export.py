@@ -29,9 +29,15 @@ __all__ = ["hand_to_urdf", "write_urdf"]
 
 def _rpy(R) -> np.ndarray:
     """URDF roll-pitch-yaw (fixed axes x, y, z: R = Rz(y) Ry(p) Rx(r)) of a rotation matrix."""
+    import warnings
+
     from scipy.spatial.transform import Rotation
 
-    return Rotation.from_matrix(np.asarray(R, np.float64)).as_euler("xyz")
+    with warnings.catch_warnings():
+        # at pitch ±90° scipy sets roll to 0 and warns; the angles it returns still compose to R exactly,
+        # which is all URDF needs (the FK test checks it)
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        return Rotation.from_matrix(np.asarray(R, np.float64)).as_euler("xyz")
 
 
 def _z_to(n) -> np.ndarray:
