@@ -81,7 +81,7 @@ def plot(rows: list, path: Path) -> None:
     n = [r["grasps"] for r in rows]
     axes[0].plot(n, [100 * r["valid_top1"] for r in rows], "o-", label="valid top-1")
     axes[0].plot(n, [100 * r["checks_top1"] for r in rows], "s--", label="top-1 passes check_grasp")
-    axes[0].set(xscale="log", xlabel="library size (grasps)", ylabel="% of unseen scans", ylim=(0, 100),
+    axes[0].set(xscale="log", xlabel="library size (grasps)", ylabel="% of unseen scans", ylim=(0, 105),
                 title="valid top-1 on unseen YCB scans")
     axes[0].legend()
     pr = [r for r in rows if r.get("ew_found") is not None]

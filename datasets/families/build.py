@@ -140,13 +140,14 @@ def main(argv=None) -> int:
 
         t1 = time.perf_counter()
         lib = out / "library"
-        rep = ingest_manifest(out / "manifest.toml", lib, DEFAULT, progress=args.verbose)
+        rep = ingest_manifest(out / "manifest.toml", lib, DEFAULT, progress=args.verbose, keep_going=True)
         from grasplib.library import Library
 
         with Library.open(lib).snapshot() as snap:
             n_grasps, n_objects = len(snap.grasp_ids), len(snap.object_ids)
         doc["library"] = {"path": str(lib), "grasps": n_grasps, "objects": n_objects,
-                          "ingested": rep.count("ingested"), "present": rep.count("present")}
+                          "ingested": rep.count("ingested"), "present": rep.count("present"),
+                          "refused": rep.count("refused")}
         doc["seconds"]["ingest"] = round(time.perf_counter() - t1, 1)
         if n_grasps != report.kept or n_objects != report.objects:
             log.error("library counts (%d grasps, %d objects) differ from the report (%d, %d)", n_grasps,

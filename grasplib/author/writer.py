@@ -68,6 +68,25 @@ def _rounded(hand, q, wrist):
     return np.clip(np.round(q / DEG, 6) * DEG, lim[:, 0] + 1e-7, lim[:, 1] - 1e-7), wrist
 
 
+def record_problem(hand, q, wrist, report) -> str:
+    """Why the grasp cannot become a library record ("" when it can): a record needs at least 3 contact sites
+    with a non-degenerate alignment triangle among them (``grasplib.records``), which the validity check,
+    counting contact patches of the whole skin, does not ask for."""
+    import itertools
+
+    sites = list(report.contact_sites)
+    if len(sites) < 3:
+        return "sites"
+    P = hand.sites(np.asarray(q, np.float64), np.asarray(wrist, np.float64))[0][hand.site_indices(sites)]
+    combos = np.array(list(itertools.combinations(range(len(P)), 3)), np.int64)
+    a, b, c = P[combos[:, 0]], P[combos[:, 1]], P[combos[:, 2]]
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest = np.max(np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                               np.linalg.norm(a - c, axis=1)]), axis=0)
+    ratio = twice_area / np.maximum(longest, 1e-12) ** 2
+    return "" if np.any(ratio >= 0.05) else "triangle"  # triangle_is_degenerate's threshold, vectorised
+
+
 def check_authored(hand, q, wrist, surface, params: Params = DEFAULT):
     """``grasplib.evaluate.check_grasp`` of an authored grasp as it will be read back from its capture.
 
@@ -215,7 +234,7 @@ def _author_object(task):
         q, wrist, report, failed = _result_from_json(done[k])
         if q is not None:
             chk = check_authored(hand, q, wrist, surface, params)
-            failed = "" if chk.valid else str(chk.failed)
+            failed = str(chk.failed) if not chk.valid else record_problem(hand, *_rounded(hand, q, wrist), report)
         out.append((q, wrist, report, failed))
     return out
 
