@@ -115,3 +115,26 @@ def test_authored_grasps_evaluate(tmp_path, dataset, request, monkeypatch):
     good = f[f["valid"]]
     assert len(good) >= len(f) - 2 * len(KNOWN_BAD)
     assert (good["max_penetration_mm"] <= 2.0).all() and good["force_closure"].all() and good["thumb_opposes"].all()
+
+
+@pytest.mark.slow
+def test_evaluate_a_query_folder(tmp_path, ycb_dir, monkeypatch):
+    """A query's --out folder evaluated: every returned candidate passes the query's own final check, and the
+    evaluation measures it the same way (the same check, the same numbers)."""
+    pytest.importorskip("mujoco")
+    monkeypatch.setenv("GRASPLIB_CACHE", str(tmp_path / "cache"))
+    lib = _build(tmp_path, ["paper17"])
+    assert main(["index", "build", "--library", str(lib)]) == 0
+    scan = ycb_dir / "025_mug" / "textured.obj"
+    q = tmp_path / "q"
+    assert main(["query", str(scan), "--units", "m", "--library", str(lib), "--mass", "0.118", "--top", "2",
+                 "--no-render", "--out", str(q)]) == 0
+    cands = json.loads((q / "candidates.json").read_text())["candidates"]
+    assert main(["evaluate", str(q), "--library", str(lib), "--mesh", str(scan), "--units", "m", "--mass", "0.118",
+                 "--out", str(tmp_path / "ev")]) == 0
+    f = pd.read_csv(tmp_path / "ev" / "evaluation.csv")
+    assert len(f) == len(cands) > 0
+    assert f["checks_valid"].all()
+    for c, (_, row) in zip(cands, f.iterrows()):
+        assert row["max_penetration_mm"] == pytest.approx(c["max_penetration"] * 1e3, abs=1e-6)
+    assert "hold_test" in json.loads((tmp_path / "ev" / "evaluation.json").read_text())["protocol"]

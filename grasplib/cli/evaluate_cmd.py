@@ -63,7 +63,10 @@ def _query_inputs(args, params):
     mesh_path = args.mesh or meta.get("mesh")
     if not mesh_path:
         raise EvaluationError("the query result names no mesh: pass --mesh", path=path)
-    if not Path(mesh_path).is_file() and (folder / mesh_path).is_file():
+    if not Path(mesh_path).is_file():
+        if not (folder / mesh_path).is_file():
+            raise EvaluationError(f"the query's mesh {mesh_path!r} is not found from here (a relative path is "
+                                  f"relative to where the query ran): pass --mesh", path=path)
         mesh_path = str(folder / mesh_path)
     mesh, _ = load_mesh(mesh_path, units=args.units or meta.get("units"))
     mass = args.mass if np.isfinite(args.mass) else float(meta.get("mass") or math.nan)
