@@ -370,8 +370,13 @@ class GraspQuery:
             if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
                 # on a symmetric handle as well as the right one (the paper17 mug)
                 x = apply(T_keep, axis)
-                sd = skin_signed_distance(shape, x, radius + P.contact_dist, exact=False)
-                fit = fit + np.maximum(0.0, radius - sd).max(axis=1)
+                # points certainly farther than their radius have no depth (the bounds skip them); the rest
+                # by the field, depths under 0.1 mm (its error) counted as none, so that whether the bounds
+                # certified a point (their grid is the object frame's) changes no fit
+                sd = skin_signed_distance(shape, x, radius, exact=False)
+                depth = np.maximum(0.0, radius - sd)
+                depth[depth < 1e-4] = 0.0
+                fit = fit + depth.max(axis=1)
             return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
