@@ -43,7 +43,7 @@ def load() -> str:
 
 
 def run_process(args: list) -> tuple[float, float, str]:
-    """(wall seconds, peak RSS GB, stdout) of one grasplib process."""
+    """(wall seconds, peak RSS GB, stdout) of one grasplib process; its CPU seconds in ``LAST_CPU[0]``."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out:
@@ -56,7 +56,11 @@ def run_process(args: list) -> tuple[float, float, str]:
         text = out.read()
     if p.returncode != 0:
         raise RuntimeError(f"grasplib {' '.join(args)} exited {p.returncode}: {text[-500:]}")
+    LAST_CPU[0] = usage.ru_utime + usage.ru_stime  # load-independent: what the process itself computed
     return wall, usage.ru_maxrss / 1e6, text  # ru_maxrss is in kB on Linux
+
+
+LAST_CPU = [0.0]
 
 
 def library(workdir: Path, n: int):
@@ -97,17 +101,18 @@ def section_size(n: int, args, workdir: Path) -> dict:
     wall, rss, out = run_process(["index", "build", "--library", lp, "--force", "--json"])
     rep = json.loads(out)
     size = index_bytes(lib)
-    print(f"  full build: process wall {wall:.1f} s, build {rep['timings']['total']:.1f} s, peak RSS {rss:.2f} GB, "
+    print(f"  full build: process wall {wall:.1f} s (CPU {LAST_CPU[0]:.0f} s), build {rep['timings']['total']:.1f} s, "
+          f"peak RSS {rss:.2f} GB, "
           f"index {size / 1e6:.1f} MB ({rep['n_features']} pose features; {ld})")
     print("    stages: " + ", ".join(f"{k} {v:.1f}" for k, v in rep["timings"].items()))
-    row = {"poses": n, "full_wall": wall, "full_build": rep["timings"]["total"], "rss_gb": rss,
+    row = {"poses": n, "full_wall": wall, "full_build": rep["timings"]["total"], "rss_gb": rss, "full_cpu": LAST_CPU[0],
            "index_mb": size / 1e6, "load_full": ld}
     # add one grasp, then remove it again (both incremental)
     gid = add_one(lib, workdir, seed=10_000 + n)
     ld = load()
     wall_a, _, out = run_process(["index", "build", "--library", lp, "--json"])
     rep_a = json.loads(out)
-    print(f"  +1 grasp: build {rep_a['timings']['total']:.2f} s (process wall {wall_a:.1f} s), "
+    print(f"  +1 grasp: build {rep_a['timings']['total']:.2f} s (process wall {wall_a:.1f} s, CPU {LAST_CPU[0]:.1f} s), "
           f"{rep_a['bytes_written'] / 1e3:.1f} kB written, {rep_a['mode']}, {rep_a['n_segments']} segments; {ld}")
     row.update(add_build=rep_a["timings"]["total"], add_wall=wall_a, add_kb=rep_a["bytes_written"] / 1e3,
                load_add=ld)
@@ -116,7 +121,8 @@ def section_size(n: int, args, workdir: Path) -> dict:
             ld = load()
             wall_q, rss_q, _ = run_process(["query", str(QUERY_MESH), "--library", lp, "--top", "5",
                                             "--no-render", "--out", out_dir])
-        print(f"  query {QUERY_MESH.stem}: process wall {wall_q:.1f} s, peak RSS {rss_q:.2f} GB; {ld}")
+        print(f"  query {QUERY_MESH.stem}: process wall {wall_q:.1f} s (CPU {LAST_CPU[0]:.1f} s), peak RSS "
+              f"{rss_q:.2f} GB; {ld}")
         row.update(query_wall=wall_q, load_query=ld)
     with lib.writer() as w:
         w.delete_grasp(gid)
@@ -220,8 +226,9 @@ def main() -> int:
             a, b = rows[0], rows[-1]
             k = math.log(b["full_build"] / a["full_build"]) / math.log(b["poses"] / a["poses"])
             kw = math.log(b["full_wall"] / a["full_wall"]) / math.log(b["poses"] / a["poses"])
+            kc = math.log(b["full_cpu"] / a["full_cpu"]) / math.log(b["poses"] / a["poses"])
             print(f"growth exponent of the full build {a['poses']}-{b['poses']}: {k:.2f} (build), {kw:.2f} "
-                  f"(process wall)")
+                  f"(process wall), {kc:.2f} (process CPU time)")
         if args.dask and sizes:
             section_dask(min(sizes), workdir)
         if args.count_at:
