@@ -97,18 +97,20 @@ def section_size(n: int, args, workdir: Path) -> dict:
     print(f"== {n} poses ==")
     lib = library(workdir, n)
     lp = str(lib.path)
-    ld = load()
-    wall, rss, out = run_process(["index", "build", "--library", lp, "--force", "--json"])
-    rep = json.loads(out)
-    size = index_bytes(lib)
-    print(f"  full build: process wall {wall:.1f} s (CPU {LAST_CPU[0]:.0f} s), build {rep['timings']['total']:.1f} s, "
-          f"peak RSS {rss:.2f} GB, "
-          f"index {size / 1e6:.1f} MB ({rep['n_features']} pose features; {ld})")
-    print("    stages: " + ", ".join(f"{k} {v:.1f}" for k, v in rep["timings"].items()))
-    row = {"poses": n, "full_wall": wall, "full_build": rep["timings"]["total"], "rss_gb": rss, "full_cpu": LAST_CPU[0],
-           "index_mb": size / 1e6, "load_full": ld}
+    row = {"poses": n}
+    if not args.skip_full:  # else: +1 grasp and query on the stored index
+        ld = load()
+        wall, rss, out = run_process(["index", "build", "--library", lp, "--force", "--json"])
+        rep = json.loads(out)
+        size = index_bytes(lib)
+        print(f"  full build: process wall {wall:.1f} s (CPU {LAST_CPU[0]:.0f} s), build {rep['timings']['total']:.1f} s, "
+              f"peak RSS {rss:.2f} GB, "
+              f"index {size / 1e6:.1f} MB ({rep['n_features']} pose features; {ld})")
+        print("    stages: " + ", ".join(f"{k} {v:.1f}" for k, v in rep["timings"].items()))
+        row.update({"full_wall": wall, "full_build": rep["timings"]["total"], "rss_gb": rss, "full_cpu": LAST_CPU[0],
+               "index_mb": size / 1e6, "load_full": ld})
     # add one grasp, then remove it again (both incremental)
-    gid = add_one(lib, workdir, seed=10_000 + n)
+    gid = add_one(lib, workdir, seed=10_000 + n + int(time.time()) % 1_000_000)  # a replica not seen before
     ld = load()
     wall_a, _, out = run_process(["index", "build", "--library", lp, "--json"])
     rep_a = json.loads(out)
@@ -216,13 +218,14 @@ def main() -> int:
     ap.add_argument("--count-at", type=int, default=0, help="counting stage at this many poses (sampled rows)")
     ap.add_argument("--count-sample", type=int, default=20000)
     ap.add_argument("--no-query", action="store_true")
+    ap.add_argument("--skip-full", action="store_true", help="measure +1 grasp and query on the stored index only")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s]
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(args.workdir) if args.workdir else Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
         rows = [section_size(n, args, workdir) for n in sizes]
-        if len(rows) > 1:
+        if len(rows) > 1 and not args.skip_full:
             a, b = rows[0], rows[-1]
             k = math.log(b["full_build"] / a["full_build"]) / math.log(b["poses"] / a["poses"])
             kw = math.log(b["full_wall"] / a["full_wall"]) / math.log(b["poses"] / a["poses"])
