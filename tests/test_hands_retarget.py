@@ -135,7 +135,8 @@ def test_query_with_myohand_grasps_runs(hand, lib17, myohand, tmp_path, capsys):
     res = GraspQuery(lib, DEFAULT, task="hold").run(mesh_from_record(query_obj), seed=0)
     assert any(p.grasp_id in mine for p in res.poses)  # MyoHand poses were retrieved and scored
     scored = [c for c in res.candidates + res.dropped if c.grasp_id in mine]
-    assert scored and all(np.isfinite(c.Q) for c in scored)
+    # each was scored by the LP or dropped by the whole-hand validity check, which names its reason
+    assert scored and all(np.isfinite(c.Q) or c.failed_check for c in scored)
     assert all(len(c.joint_angles) == myo.n_dof for c in scored)
     # exports of a two-hand library round-trip exactly
     s2 = lib.snapshot()

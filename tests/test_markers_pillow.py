@@ -38,7 +38,8 @@ def pillow_lib(pillow_dir, tmp_path_factory):
         args = ["ingest", "--capture", str(pillow_dir / "recording.tsv"), "--markerset", str(MARKERSET),
                 "--mesh", str(pillow_dir / "pillow_small.stl"), "--units", "m"]
     else:
-        args = ["ingest", str(MANIFEST)]
+        # the manifest points outside its folder (at ../shared), which the path policy allows only when asked
+        args = ["ingest", str(MANIFEST), "--allow-outside-paths"]
     assert main(args + ["--library", str(lib), "--no-progress"]) == 0
     return lib
 

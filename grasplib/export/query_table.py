@@ -21,7 +21,7 @@ __all__ = ["FORMAT", "read_query_parquet", "write_query_parquet"]
 
 FORMAT = "grasplib-query-table"
 VERSION = 1
-_JSON = ("pruned", "tendons", "contact_forces", "notes")
+_JSON = ("pruned", "tendons", "contact_forces", "notes", "check")
 _MATRIX = ("transform", "wrist_pose")
 
 
@@ -62,7 +62,9 @@ def write_query_parquet(result, path) -> str:
              "contact_normals": pa.list_(pa.list_(f64, 3)), "pose_contacts_reached": pa.list_(s),
              "pose_contacts_missed": pa.list_(s), "max_penetration": f64, "ik_iterations": pa.int64(),
              "ik_residual_start": f64, "ik_residual_end": f64, "Q": f64, "alphas": pa.list_(f64),
-             "binding": pa.int64(), "pruned": s, "dropped": s, "notes": s, "tendons": s, "contact_forces": s}
+             "binding": pa.int64(), "pruned": s, "dropped": s, "notes": s, "tendons": s, "contact_forces": s,
+             "dropped_at": s, "failed_check": s, "check": s, "wrist_shift": f64, "finger_state": pa.list_(s),
+             "Q_unbounded": pa.bool_(), "Q_rank": f64}
     from dataclasses import fields
 
     from ..query.results import Candidate

@@ -387,7 +387,8 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
     def finger_min(qq, ww):
         """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out)."""
         cl = clearance(qq, ww, sub=fingers_all)
-        return np.stack([cl[:, ix].min(axis=1) for ix in local], axis=1)
+        # a finger the hand model does not name (an imported hand) has no points: never in the way
+        return np.stack([cl[:, ix].min(axis=1, initial=np.inf) for ix in local], axis=1)
 
     for rnd in range(int(params.refine_rounds)):
         idx = np.flatnonzero(todo)
@@ -487,6 +488,8 @@ def _push_directions(cl, nrm, groups, reach):
     touch = np.zeros((len(cl), len(groups)), bool)
     rows = np.arange(len(cl))
     for j, ix in enumerate(groups):
+        if not len(ix):  # a finger an imported hand does not name: it pushes nowhere and touches nothing
+            continue
         k = ix[np.argmin(cl[:, ix], axis=1)]
         out[:, j] = -np.nan_to_num(nrm[rows, k])
         touch[:, j] = (cl[rows, k] <= reach) & np.isfinite(nrm[rows, k, 0])
@@ -517,12 +520,14 @@ def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex,
     band = float(params.contact_threshold)
     lo, hi = np.asarray(hand.limits, np.float64).T
     thumb_pts = finger_pts[0]
+    moved = np.zeros(len(q), bool)
+    if not len(thumb_pts) or "thumb_cmc_add" not in hand.dof_names:  # an imported hand without our thumb
+        return q, moved
     groups = [thumb_pts] + [ix for ix in finger_pts[1:]] + [palm_pts]
     cl, nrm = clearance(q, W, normals=True)
     push, touch = _push_directions(cl, nrm, groups, band)
     ang = _opposition(push, touch)
     need = np.flatnonzero(ang < float(params.eval_thumb_opposition) + float(params.refine_thumb_margin))
-    moved = np.zeros(len(q), bool)
     if not len(need):
         return q, moved
     add = hand.dof_index("thumb_cmc_add")
