@@ -116,7 +116,7 @@ def main():
         snapmod.verify_file = real_verify if verify else (lambda p, e, use_cache=True: None)
         try:
             with lib.snapshot() as s:
-                s.grasp_ids
+                s.grasp_ids  # noqa: B018 - the read being timed
         finally:
             snapmod.verify_file = real_verify
 

@@ -44,6 +44,8 @@ def _opposition_deg(names, normals) -> float:
 
 def dataset_quality(manifest, mesh_root=None, params=None) -> list[dict]:
     """One dict per grasp of a manifest: name, object, n_contacts, thumb, opposition_deg, Q, binding, alpha, t_ms."""
+    import trimesh
+
     from grasplib.hand import load_hand
     from grasplib.library import Library
     from grasplib.mesh import centre_of_mass
@@ -51,7 +53,6 @@ def dataset_quality(manifest, mesh_root=None, params=None) -> list[dict]:
     from grasplib.quality import grasp_quality
     from grasplib.tasks import builtin_task
     from ingest.pipeline import ingest_manifest
-    import trimesh
 
     params = params or DEFAULT
     hand = load_hand("default")

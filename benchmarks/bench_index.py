@@ -138,6 +138,7 @@ def section_c(args, tmp: Path):
     print(f"== C. {n}-pose replica library (paper17 captures, wrists perturbed 1.5 mm / 1.5°): full build vs "
           f"add one grasp ==")
     from replica_library import write_replica_manifest
+
     from ingest.pipeline import ingest_manifest
 
     lib = replicas(args, tmp, n)

@@ -161,9 +161,9 @@ def section_dask(n: int, workdir: Path) -> None:
 
 def section_count(n: int, sample: int, workdir: Path) -> None:
     """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row."""
+    from grasplib.counting import RangeCounter
     from grasplib.params import DEFAULT
     from index import weights
-    from grasplib.counting import RangeCounter
     from index.features import pose_feature_sets
 
     lib = library(workdir, n)

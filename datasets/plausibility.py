@@ -22,9 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from grasplib.author import contact_summary  # noqa: E402
 from grasplib.hand import load_hand  # noqa: E402
 from grasplib.mesh import load_mesh  # noqa: E402
-from grasplib.author import contact_summary  # noqa: E402
 from grasplib.proximity import CompoundDistance  # noqa: E402
 from ingest.capture import read_capture_json  # noqa: E402
 from ingest.manifest import read_manifest  # noqa: E402

@@ -33,12 +33,13 @@ _LAZY = {
 __all__ = ["Params", "DEFAULT", "__version__", "query", *_LAZY]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from index import build as build_index
-    from .hand import load_hand
-    from .library import Library
-    from .mesh import load_mesh
-    from .query import GraspQuery, QueryResult
-    from .tasks import builtin_task, load_task
+    from index import build as build_index  # noqa: F401
+
+    from .hand import load_hand  # noqa: F401
+    from .library import Library  # noqa: F401
+    from .mesh import load_mesh  # noqa: F401
+    from .query import GraspQuery, QueryResult  # noqa: F401
+    from .tasks import builtin_task, load_task  # noqa: F401
 
 
 def __getattr__(name: str):

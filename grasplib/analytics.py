@@ -6,8 +6,9 @@ in library order. ``E[row, pose]`` is the distance of the pose's features to the
 
 Discrimination (library rows only): within a row, poses are ranked by distance (1 = closest); the row's
 *own* poses are those captured on that object region (``own_by="region"``, the paper's one-grasp-per-object
-case) or on that object in any region (``own_by="object"``, for libraries with several grasps per object). Reported per row: the rank of its best own pose, top-1
-and top-3 hits; overall: top-1 / top-3 accuracy and the mean reciprocal rank, for E and E^w side by side.
+case) or on that object in any region (``own_by="object"``, for libraries with several grasps per object).
+Reported per row: the rank of its best own pose, top-1 and top-3 hits; overall: top-1 / top-3 accuracy and
+the mean reciprocal rank, for E and E^w side by side.
 
 Groups: objects the matrix confuses. The confusion distance of rows a and b is the mean over the two
 directions of ``M[a, own(b)] / M[a, own(a)] − 1`` (how much farther the other's pose is than one's own),
@@ -149,7 +150,6 @@ class SimilarityResult:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-
         from matplotlib.colors import LogNorm
 
         M = (self.Ew if which == "Ew" else self.E) * 100.0

@@ -24,7 +24,6 @@ or on the calling thread only (``parallel=False``, for Dask worker threads).
 """
 from __future__ import annotations
 
-
 import numba
 import numpy as np
 

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from .errors import QueryError, RecordError, StaleIndexError
 from .features import n_object_features, object_features
-from .matching import (feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets)
+from .matching import feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets
 from .mesh import surface_area
 from .params import DEFAULT, INDEX_FIELDS, Params
 from .sampling import sample_oriented_points

@@ -120,7 +120,8 @@ class Params:
     marker_calibration_finger_sigma: float = 0.005  #: m, prior spread of each finger marker's offset correction
     marker_scale_min: float = 0.7  #: smallest subject hand scale accepted (else refused: a units mistake)
     marker_scale_max: float = 1.4  #: largest subject hand scale accepted
-    marker_residual_warning: float = 0.015  #: m, marker residuals above this at a grasp frame are logged (all are labelled)
+    #: m, marker residuals above this at a grasp frame are logged (all are labelled)
+    marker_residual_warning: float = 0.015
     grasp_still_speed: float = 0.05  #: m/s, hand speed (relative to the object) below which the hand is still
     grasp_contact_band: float = 0.03  #: m, a (nail) fingertip marker this near the surface, or inside, is near
     grasp_min_fingers: int = 3  #: fingertip markers near the surface for a grasp frame
@@ -220,7 +221,8 @@ class Params:
     refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
     refine_thumb_steps: int = 9  #: thumb CMC ab/adduction offsets tried where the thumb does not oppose (<2: off)
     refine_thumb_abduction: float = 40 * DEG  #: rad, those offsets span ± this
-    refine_thumb_margin: float = 10 * DEG  #: rad, the thumb is turned when it opposes less than the check's angle + this
+    #: rad, the thumb is turned when it opposes less than the check's angle + this
+    refine_thumb_margin: float = 10 * DEG
     retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)

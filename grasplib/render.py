@@ -169,7 +169,7 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
     """
     from PIL import Image, ImageDraw
 
-    from .raster import orthographic, rasterize
+    from .raster import orthographic
 
     for v in views:
         if isinstance(v, str) and v not in VIEWS:

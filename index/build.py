@@ -30,8 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from grasplib.errors import GrasplibError, RecordError
-from grasplib.indexdata import (INDEX_FORMAT, QueryFeatures, grasp_key, read_state, sample_region, staleness,
-                                utc_now)
+from grasplib.indexdata import INDEX_FORMAT, QueryFeatures, grasp_key, read_state, sample_region, staleness, utc_now
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import DEFAULT, Params
 

@@ -24,10 +24,10 @@ import uuid
 
 import numpy as np
 
+from grasplib.counting import RangeCounter
 from grasplib.matching import rows_of
 
 from . import weights
-from grasplib.counting import RangeCounter
 
 log = logging.getLogger(__name__)
 

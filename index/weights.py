@@ -27,9 +27,8 @@ import math
 import numba
 import numpy as np
 
-from grasplib.matching import rows_of, segment_sums
-
 from grasplib.counting import RangeCounter, counts
+from grasplib.matching import rows_of, segment_sums
 
 log = logging.getLogger(__name__)
 

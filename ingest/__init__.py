@@ -7,8 +7,15 @@
 Formats (capture JSON/CSV, mapping files, manifests): docs/ingest.md.
 """
 from .bvh import Bvh, BvhJoint, format_bvh, parse_bvh, read_bvh
-from .capture import (Capture, capture_from_dict, capture_to_dict, read_capture_csv, read_capture_json,
-                      write_capture_csv, write_capture_json)
+from .capture import (
+                      Capture,
+                      capture_from_dict,
+                      capture_to_dict,
+                      read_capture_csv,
+                      read_capture_json,
+                      write_capture_csv,
+                      write_capture_json,
+)
 from .contacts import Contacts, auto_contacts, choose_triangle, manual_contacts
 from .manifest import Manifest, manifest_from_dict, read_manifest
 from .mapping import Mapping, apply_mapping, compose, decompose, hand_joint_axes, mapping_from_dict, read_mapping

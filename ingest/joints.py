@@ -24,13 +24,12 @@ import numpy as np
 
 from grasplib.errors import CaptureError, GrasplibError
 from grasplib.geometry import invert_rigid, matrix_to_quat
+from grasplib.hand import HandModel
 from grasplib.inputs import load_json
 
 from .checks import LENGTH_UNITS, check_keys, length_scale, parse_pose
 from .markers.fit import PointFitter
 from .markers.grasps import first_error, fit_grasp_frame, grasp_from_fit, scaled_hand
-from grasplib.hand import HandModel
-
 from .markers.markerset import HandMarker, marker_hand_definition
 
 log = logging.getLogger(__name__)

@@ -18,10 +18,10 @@ from grasplib.errors import ManifestError
 from grasplib.inputs import clean_text, load_toml
 from grasplib.records import WHOLE
 
-from .checks import LENGTH_UNITS, ANGLE_UNITS, check_keys, parse_pose, suggest
+from .checks import ANGLE_UNITS, LENGTH_UNITS, check_keys, parse_pose, suggest
 
 FORMATS = ("json", "csv", "bvh", "qualisys", "c3d", "joints")
-_EXT_FORMAT = {".json": "json", ".csv": "csv", ".bvh": "bvh", 
+_EXT_FORMAT = {".json": "json", ".csv": "csv", ".bvh": "bvh",
                ".tsv": "qualisys", ".c3d": "c3d"}
 #: formats fitted from 3-D points (ingest.markers, ingest.joints); qualisys and c3d need a marker set
 POINT_FORMATS = ("qualisys", "c3d", "joints")

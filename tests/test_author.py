@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from grasplib.proximity import SurfaceQuery
 from grasplib.author import AuthorError, author_grasp, hand_orientation, write_authored_capture
 from grasplib.params import DEFAULT
+from grasplib.proximity import SurfaceQuery
 
 
 @pytest.fixture(scope="module")

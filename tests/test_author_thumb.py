@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from grasplib.params import DEFAULT
 from grasplib.author import POSTURES, author_grasp
+from grasplib.params import DEFAULT
 from grasplib.proximity import CompoundDistance
 
 C20, S20 = np.cos(np.radians(20)), np.sin(np.radians(20))

@@ -16,11 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_ingest_bad import BAD, _generate
 
 from grasplib.cli import main
 from grasplib.errors import EXIT_DATA, EXIT_USAGE
-
-from test_ingest_bad import BAD, _generate
 
 USAGE, DATA = EXIT_USAGE, EXIT_DATA
 
@@ -392,8 +391,8 @@ CASES = {
 
 
 def _csv(w: Work, value: str) -> list:
-    from ingest import write_capture_csv
     from grasplib.hand import load_hand
+    from ingest import write_capture_csv
 
     h = load_hand()
     p = w.d / "c.csv"
@@ -480,8 +479,9 @@ def test_bom_is_accepted_in_json_csv_and_toml(corpus, tmp_path):
 
 
 def test_relative_hand_path_resolves_from_the_manifest_folder(corpus, tmp_path, monkeypatch):
-    from grasplib.hand import load_hand  # noqa: F401 - the packaged hand file is copied next to the manifest
     from importlib import resources
+
+    from grasplib.hand import load_hand  # noqa: F401 - the packaged hand file is copied next to the manifest
 
     d = tmp_path / "data"
     shutil.copytree(corpus / "data", d)
@@ -504,8 +504,7 @@ def test_any_size_and_outside_paths_flags(corpus, tmp_path):
 
 def test_input_limits_are_settable(tmp_path):
     from grasplib.errors import InputError
-    from grasplib.inputs import load_json
-    from grasplib.inputs import use_limits
+    from grasplib.inputs import load_json, use_limits
     from grasplib.params import DEFAULT
 
     p = tmp_path / "a.json"

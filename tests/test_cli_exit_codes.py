@@ -7,8 +7,17 @@ import pytest
 
 import grasplib
 from grasplib.cli import info_cmd, main
-from grasplib.errors import (EXIT_DATA, EXIT_INTERNAL, EXIT_LOCKED, EXIT_STALE, EXIT_SYSTEM, EXIT_USAGE,
-                             LibraryLockedError, StaleIndexError, UsageError)
+from grasplib.errors import (
+    EXIT_DATA,
+    EXIT_INTERNAL,
+    EXIT_LOCKED,
+    EXIT_STALE,
+    EXIT_SYSTEM,
+    EXIT_USAGE,
+    LibraryLockedError,
+    StaleIndexError,
+    UsageError,
+)
 
 
 def test_version(capsys):

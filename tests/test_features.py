@@ -10,8 +10,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from grasplib.features import (all_ordered_pairs, features_of_pairs, n_object_features, object_features,
-                               pair_features, pose_features)
+from grasplib.features import (
+    all_ordered_pairs,
+    features_of_pairs,
+    n_object_features,
+    object_features,
+    pair_features,
+    pose_features,
+)
 from grasplib.geometry import random_rotation
 from grasplib.params import Params
 from grasplib.sampling import sample_oriented_points

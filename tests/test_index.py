@@ -124,7 +124,7 @@ def test_prefilter_returns_exhaustive_top_k():
     index = LibraryIndex(arrays, meta)
     assert index.has_prefilter
     rng = np.random.default_rng(2)
-    for name, mesh in synthetic.random_objects(3, rng, sizes=(0.025, 0.05)):
+    for _name, mesh in synthetic.random_objects(3, rng, sizes=(0.025, 0.05)):
         q = QueryFeatures(mesh, None, FAST, rng)
         full = index.score(q)
         for top in (1, 5, 20, 100):

@@ -9,7 +9,6 @@ pytest.importorskip("distributed")
 from index import synthetic  # noqa: E402
 from index.build import compute_index  # noqa: E402
 from index.distributed import connect  # noqa: E402
-
 from tests.test_index import FAST  # noqa: E402
 
 

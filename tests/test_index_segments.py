@@ -5,7 +5,6 @@ import numpy as np
 
 from grasplib.indexdata import INDEX_NAME, SEGMENT_PREFIX, index_status, load_index
 from index import build
-
 from tests.test_index_library import FAST, assert_same_index, make_grasp, make_library
 
 

@@ -7,10 +7,9 @@ import shutil
 from pathlib import Path
 
 import pytest
+from test_ingest_util import HAND, posed_scene
 
 from grasplib.cli import main
-
-from test_ingest_util import HAND, posed_scene
 
 BAD = Path(__file__).parent / "data" / "bad"
 

@@ -4,14 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_ingest_util import HAND, mixamo_bvh, mixamo_mapping_text, posed_scene
 
 from grasplib import _toml
 from grasplib.errors import CaptureError
 from ingest import apply_mapping, compose, decompose, mapping_from_dict, parse_bvh, read_mapping
 from ingest.bvh import format_bvh
 from ingest.mapping import hand_joint_axes
-
-from test_ingest_util import HAND, mixamo_bvh, mixamo_mapping_text, posed_scene
 
 SIMPLE = """HIERARCHY
 ROOT Hips
@@ -119,9 +118,9 @@ def test_mixamo_mapping_recovers_angles_and_poses(tmp_path, rng):
 
 
 def test_mapping_explicit_axes_and_sign(tmp_path, rng):
-    from ingest.bvh import read_bvh
-
     from test_ingest_util import MIXAMO_R_OFF
+
+    from ingest.bvh import read_bvh
 
     ax = -(MIXAMO_R_OFF @ hand_joint_axes(HAND)["index_pip_flex"])  # reversed axis, flipped sign
     q, wrist, _ = _scene_bvh(tmp_path, rng, explicit=(ax, -1))

@@ -5,14 +5,21 @@ import math
 
 import numpy as np
 import pytest
+from test_ingest_util import CURL, HAND, pose, posed_scene
 
 from grasplib.errors import CaptureError, ManifestError
 from grasplib.params import DEFAULT
-from ingest import (choose_triangle, ingest_capture, ingest_manifest, manifest_from_dict, read_capture_csv,
-                    read_capture_json, write_capture_csv, write_capture_json)
+from ingest import (
+    choose_triangle,
+    ingest_capture,
+    ingest_manifest,
+    manifest_from_dict,
+    read_capture_csv,
+    read_capture_json,
+    write_capture_csv,
+    write_capture_json,
+)
 from ingest.contacts import Contacts
-
-from test_ingest_util import CURL, HAND, pose, posed_scene
 
 
 def _frames(rng, n=4):
@@ -101,9 +108,10 @@ def _scene(tmp_path, q=None):
 
 
 def test_auto_contacts_match_brute_force(tmp_path):
+    import trimesh
+
     from grasplib.library import Library
     from grasplib.proximity import SurfaceQuery
-    import trimesh
 
     q, wrist = _scene(tmp_path)
     rep = ingest_capture(tmp_path / "c.json", tmp_path / "box.obj", tmp_path / "lib", units="m", mass=0.2)

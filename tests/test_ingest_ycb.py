@@ -5,10 +5,9 @@ import csv
 
 import numpy as np
 import pytest
+from test_ingest_util import CURL, HAND, pose
 
 from grasplib.cli import main
-
-from test_ingest_util import CURL, HAND, pose
 
 
 def _place_hand(mesh, q, approach=np.array([1.0, 0.0, 0.0]), n_touch=5, gap=0.001):

@@ -6,16 +6,20 @@ import json
 import numpy as np
 import pytest
 import trimesh
+from test_ingest_util import HAND, TIPS, posed_scene
 
 from grasplib.cli import main
 from grasplib.errors import CaptureError
 from grasplib.params import DEFAULT
-
-from ingest.joints import (OPENPOSE21, hand_joint_positions, joint_markers, joint_scale, read_joints_json,
-                           write_joints_json)
+from ingest.joints import (
+    OPENPOSE21,
+    hand_joint_positions,
+    joint_markers,
+    joint_scale,
+    read_joints_json,
+    write_joints_json,
+)
 from ingest.markers import PointFitter, scaled_hand
-
-from test_ingest_util import HAND, TIPS, posed_scene
 
 
 def test_layout_matches_the_kinematics():

@@ -9,15 +9,14 @@ import time
 import h5py
 import numpy as np
 import pytest
+from test_library_helpers import assert_grasps_equal, make_grasp, make_hand, make_object, tree_hash
 
-from grasplib.errors import LibraryError, LibraryLockedError, RecordError, SchemaError
-from grasplib.errors import EXIT_DATA
+from grasplib.errors import EXIT_DATA, LibraryError, LibraryLockedError, RecordError, SchemaError
 from grasplib.library import SCHEMA_VERSION, Library, validate_library
-from grasplib.library.checksum import file_digest
 from grasplib.library import columns as C
+from grasplib.library.checksum import file_digest
 from grasplib.library.segment import write_tables
 from grasplib.records import GraspRecord, HandRecord, ObjectRecord
-from test_library_helpers import assert_grasps_equal, make_grasp, make_hand, make_object, tree_hash
 
 
 @pytest.fixture
@@ -113,7 +112,8 @@ def test_dedupe_is_a_noop(filled, rng):
     before = tree_hash(lib.path)
     with lib.writer() as w:
         assert w.add_hand(make_hand()) == (hid, False)
-        assert w.add_object(make_object(np.random.default_rng(12345), name="a", regions=("top", "side"))) == (oid, False)
+        again = make_object(np.random.default_rng(12345), name="a", regions=("top", "side"))
+        assert w.add_object(again) == (oid, False)
         assert w.add_grasp(gs[3]) == (gs[3].id, False)
     assert tree_hash(lib.path) == before  # nothing new: no commit
     with lib.writer() as w:
@@ -273,7 +273,7 @@ def test_bad_index_inputs_change_nothing(filled):
     with pytest.raises(ZeroDivisionError):  # any error in the block: the written temp file goes too
         with lib.writer() as w:
             w.put_index("main", {"a": np.zeros(1)}, {})
-            1 / 0
+            1 / 0  # noqa: B018 - an error inside the with block
     assert tree_hash(lib.path) == before
 
 
@@ -393,7 +393,7 @@ def test_damaged_library_gives_clear_error(filled, damage):
                                    "wrong-dtype") else "manifest.json"
     with pytest.raises(LibraryError, match=where):
         s = lib.snapshot()
-        s.hands  # columns are read on demand
+        s.hands  # noqa: B018 - columns are read on demand
     with pytest.raises(LibraryError, match=where):
         with lib.writer():
             pass

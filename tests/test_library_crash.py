@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 import pytest
+from test_library_helpers import make_grasp, make_hand, make_object
 
 from grasplib.library import Library, validate_library
 from grasplib.library import writer as store
-from test_library_helpers import make_grasp, make_hand, make_object
 
 CTX = mp.get_context("fork")
 

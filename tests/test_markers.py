@@ -14,17 +14,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_ingest_util import HAND, TIPS, posed_scene
 
 from grasplib.cli import main
 from grasplib.errors import CaptureError
 from grasplib.params import DEFAULT
-
-from ingest.markers import (MarkerData, PointFitter, calibrate, calibration_frames, read_c3d, read_markerset,
-                            read_qualisys_tsv, scaled_hand, write_c3d)
+from ingest.markers import (
+    MarkerData,
+    PointFitter,
+    calibrate,
+    calibration_frames,
+    read_c3d,
+    read_markerset,
+    read_qualisys_tsv,
+    scaled_hand,
+    write_c3d,
+)
 from ingest.markers.fit import so3_exp, so3_left_jacobian
 from ingest.markers.readers import write_qualisys_tsv
-
-from test_ingest_util import HAND, TIPS, posed_scene
 
 REPO = Path(__file__).resolve().parents[1]
 MARKERSET = REPO / "datasets" / "qualisys_pillow" / "markers.toml"

@@ -6,13 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import trimesh
+from conftest import SHARED
 
 from grasplib.cli import main
 from grasplib.params import DEFAULT
-
-from conftest import SHARED
 
 PILLOW = SHARED / "captures" / "qualisys_pillow"
 REPO = Path(__file__).resolve().parents[1]

@@ -4,8 +4,7 @@ import pytest
 import trimesh
 
 from grasplib.errors import MeshError, RecordError
-from grasplib.mesh import (centre_of_mass, clean_mesh, load_mesh, mesh_from_arrays, mesh_from_record,
-                           surface_area)
+from grasplib.mesh import centre_of_mass, clean_mesh, load_mesh, mesh_from_arrays, mesh_from_record, surface_area
 from grasplib.records import ObjectRecord
 from grasplib.regions import parse_selector_string, select_region
 

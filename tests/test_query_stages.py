@@ -7,7 +7,7 @@ import trimesh
 
 from grasplib.geometry import random_rigid, random_rotation, rotation_angle
 from grasplib.params import Params
-from grasplib.query.align import align_pose, triangle_descriptor, _edge_feature
+from grasplib.query.align import _edge_feature, align_pose, triangle_descriptor
 from grasplib.query.cluster import cluster_transforms, krzanowski_lai
 from grasplib.query.prune import prune_transforms
 from grasplib.query.refine import dls_step, joint_window, refine
@@ -112,7 +112,7 @@ def test_kl_picks_number_of_separated_clusters(rng, k_true):
         assert len(np.unique(c.labels[truth == j])) == 1
     # representatives are members nearest their cluster mean
     X = T[:, :3, :3].reshape(len(T), 9)
-    for j, r in enumerate(c.representatives):
+    for _j, r in enumerate(c.representatives):
         members = np.flatnonzero(c.labels == c.labels[r])
         mean = X[members].mean(0)
         assert np.linalg.norm(X[r] - mean) <= np.linalg.norm(X[members] - mean, axis=1).min() + 1e-12

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from grasplib.geometry import pose_matrix
-from grasplib.render import (capsule_polygons, export_glb, export_grasp_glb, hand_mesh, render_grasp_png,
-                             simplify_mesh)
+from grasplib.render import capsule_polygons, export_glb, export_grasp_glb, hand_mesh, render_grasp_png, simplify_mesh
 
 
 def _seg_dist(p, a, b):

@@ -19,14 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_ingest_bad import BAD, _generate
 
 from grasplib.cli import main
 from grasplib.errors import LibraryError
 from grasplib.library import Library, validate_library
 from grasplib.library import writer as store
 from grasplib.library.manifest import read_manifest
-
-from test_ingest_bad import BAD, _generate
 
 # forkserver, not fork: a test process that already ran an index build has started OpenMP (FAISS), and a
 # fork of it dies with SIGTERM ("fork() called from a process already using GNU OpenMP"). The fork server

@@ -15,13 +15,12 @@ import shutil
 
 import numpy as np
 import pytest
+from test_library_helpers import make_grasp, make_hand, make_object
 
 from grasplib.errors import ChecksumError, LibraryError, SchemaError, StaleIndexError
-from grasplib.library import Library, validate_library
-from grasplib.library import checksum
+from grasplib.library import Library, checksum, validate_library
 from grasplib.library import writer as store
 from grasplib.library.manifest import read_manifest
-from test_library_helpers import make_grasp, make_hand, make_object
 
 
 def tree_hash(root) -> dict:
@@ -298,8 +297,9 @@ def test_index_build_overlapping_an_ingest_is_refused(tmp_path, monkeypatch, rng
 
 def _scene_library(path):
     """A real one-grasp library ingested from the bad-input corpus's good manifest."""
-    from grasplib.cli import main
     from test_ingest_bad import BAD, _generate
+
+    from grasplib.cli import main
 
     data = path.parent / "data"
     shutil.copytree(BAD, data)

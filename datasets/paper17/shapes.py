@@ -17,9 +17,24 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from grasplib.author.shapes import (CM, arc, bottle_profile, centred, combine, cup_handle, cup_profile, lathe, loft,  # noqa: F401
-                                     ring_mesh, rounded_profile, slab, sphere, superellipse, transform, tube)
-
+from grasplib.author.shapes import (  # noqa: F401
+    CM,
+    arc,
+    bottle_profile,
+    centred,
+    combine,
+    cup_handle,
+    cup_profile,
+    lathe,
+    loft,
+    ring_mesh,
+    rounded_profile,
+    slab,
+    sphere,
+    superellipse,
+    transform,
+    tube,
+)
 
 # ---------------------------------------------------------------------------------------------------------
 # the 17 database objects and 3 query objects, from real-world dimensions

@@ -77,8 +77,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from grasplib.mesh import load_mesh
     from grasplib.author import AuthoredGrasp, author_dataset
+    from grasplib.mesh import load_mesh
 
     root = Path(args.mesh_root)
     table = read_objects(root)

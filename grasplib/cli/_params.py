@@ -13,7 +13,6 @@ the others use the defaults.
 """
 from __future__ import annotations
 
-
 from ..errors import GrasplibError
 from ..params import DEFAULT, Params
 
@@ -31,7 +30,6 @@ def read_params(path) -> Params:
     import difflib
 
     from .. import _toml as tomllib
-
     from ..errors import InputError
     from ..inputs import loads_toml, read_text
 

@@ -32,16 +32,14 @@ def add_parser(subparsers) -> None:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     import numpy as np
 
     from grasplib.analytics import format_summary, query_features_from_files, similarity
-    from grasplib.errors import StaleIndexError
+    from grasplib.errors import GrasplibError, StaleIndexError
     from grasplib.indexdata import index_status
     from grasplib.library import Library
-
-    from pathlib import Path
-
-    from grasplib.errors import GrasplibError
 
     if Path(args.out).exists() and not Path(args.out).is_dir():  # fail before minutes of work, not after
         raise GrasplibError("--out exists and is not a directory", path=args.out)

@@ -51,10 +51,10 @@ def run(args) -> int:
 
     import numpy as np
 
-    from grasplib.hand import load_hand
-    from grasplib.mesh import load_mesh
     from grasplib.author import POSTURES, author_grasp, check_authored, write_authored_capture
     from grasplib.errors import AuthorError
+    from grasplib.hand import load_hand
+    from grasplib.mesh import load_mesh
     from grasplib.proximity import SurfaceQuery
 
     if args.posture not in POSTURES:

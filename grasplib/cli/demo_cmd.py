@@ -80,7 +80,6 @@ def datasets_dir(explicit=None):
 def run(args) -> int:
     import shutil
     import time
-    from .. import _toml as tomllib
     from pathlib import Path
 
     import numpy as np
@@ -93,6 +92,7 @@ def run(args) -> int:
     from grasplib.query import GraspQuery
     from ingest.pipeline import ingest_manifest
 
+    from .. import _toml as tomllib
     from .query_cmd import summary
 
     t0 = time.perf_counter()

@@ -73,7 +73,6 @@ def _load_json_arg(text: str):
     from pathlib import Path
 
     from ..errors import GrasplibError
-
     from ..inputs import load_json, loads_json
 
     try:

@@ -26,10 +26,9 @@ def add_parser(subparsers) -> None:
 def run(args) -> int:
     import contextlib
 
+    import index
     from grasplib.library import Library
     from grasplib.params import DEFAULT
-
-    import index
 
     lib = Library.open(args.library)
     if args.action == "status":

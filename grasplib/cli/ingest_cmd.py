@@ -13,6 +13,7 @@ import sys
 
 from . import _args
 
+
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "ingest", help="captures + meshes -> validated records in a library",
@@ -75,7 +76,8 @@ def run(args) -> int:
     if (args.manifest is None) == (args.capture is None):
         args._parser.error("give a MANIFEST or --capture with --mesh (not both)")
     if args.manifest is not None:
-        stray = [f"--{k.replace('_', '-')}" for k in ("mesh", "units", "mass", "format", "mapping", "frame", "time", "contacts",
+        stray = [f"--{k.replace('_', '-')}" for k in ("mesh", "units", "mass", "format", "mapping", "frame", "time",
+                                                     "contacts",
                                      "triangle", "angle_units", "length_units", "markerset")
                  if getattr(args, k) is not None]
         if stray:

@@ -23,7 +23,8 @@ def add_parser(subparsers) -> None:
                    help="built-in task (hold, lift, pour, any) or a task file (.toml/.json); default hold")
     p.add_argument("--mass", type=_args.finite_positive_float, default=math.nan, metavar="KG",
                    help="query object mass for the task forces (default: unit forces, ranking only)")
-    p.add_argument("--top", type=_args.positive_int, default=10, metavar="K", help="candidates to keep and draw (default 10)")
+    p.add_argument("--top", type=_args.positive_int, default=10, metavar="K",
+                   help="candidates to keep and draw (default 10)")
     p.add_argument("--seed", type=_args.seed, default=None, metavar="S", help="random seed (default params.seed)")
     p.add_argument("--explain", action="append", default=[], metavar="POSE",
                    help="say where and why a pose (grasp id prefix or object name) fell out; repeatable")

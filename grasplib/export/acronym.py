@@ -106,8 +106,11 @@ def write_acronym(snapshot, object_id: str, path, qualities: dict | None = None,
             x.create_dataset("joint_angles", data=np.concatenate([g.joint_angles for g in gs]) if gs
                              else np.zeros(0))
             x.create_dataset("contact_offsets", data=_offsets([len(g.contact_sites) for g in gs]))
-            cat = (lambda key, shape, dt: np.concatenate([np.asarray(getattr(g, key), dt).reshape(shape)
-                                                          for g in gs]) if gs else np.zeros((0,) + shape[1:], dt))
+            def cat(key, shape, dt, gs=gs):
+                if not gs:
+                    return np.zeros((0,) + shape[1:], dt)
+                return np.concatenate([np.asarray(getattr(g, key), dt).reshape(shape) for g in gs])
+
             x.create_dataset("contact_sites", data=cat("contact_sites", (-1,), np.int32))
             x.create_dataset("contact_points", data=cat("contact_points", (-1, 3), np.float64))
             x.create_dataset("contact_normals", data=cat("contact_normals", (-1, 3), np.float64))

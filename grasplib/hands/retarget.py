@@ -9,7 +9,8 @@
    same digit (nearest in distance to it). Two source contacts that land on one target site keep the first.
 2. **IK**: the target's wrist (6 DOF) and joint angles (within limits) minimise ``Σ |p_site − c|²`` over the
    mapped contacts ``c`` (the source's contact points), plus ``w_n² Σ |(p_site − L n_site) − (c + L n_c)|²``
-   (a point behind each site to a point above its contact: the site faces the surface, not away from it), plus ``w² |q − q_start|²`` so that DOF the contacts
+   (a point behind each site to a point above its contact: the site faces the surface, not away from it), plus ``w²
+   |q − q_start|²`` so that DOF the contacts
    leave free stay at the carried-over posture, by damped Gauss-Newton (Levenberg-Marquardt with
    projection onto the limits), from the wrist that best fits (Kabsch) the sites at each starting posture:
    the source posture carried over (:func:`transfer_posture`: same-named DOF, else each digit segment's

@@ -10,7 +10,7 @@ See docs/architecture.md (the contract) and docs/schema.md (the file format).
 from .schema import SCHEMA_VERSION
 from .snapshot import IndexArtifact, Snapshot
 from .store import Library
-from .writer import Writer
 from .validate import Problem, validate_library
+from .writer import Writer
 
 __all__ = ["Library", "Snapshot", "Writer", "IndexArtifact", "SCHEMA_VERSION", "Problem", "validate_library"]

@@ -14,7 +14,6 @@ import filelock
 
 from ..errors import LibraryLockedError
 
-
 # thread_local=False: one writer may be used from several threads. preserve_lock_file (filelock >= 4): the
 # file is part of the library layout. fallback_to_soft=False (filelock >= 4): a library on a file system
 # without locks must fail loudly rather than be guarded by marker files. Older filelock versions lack the

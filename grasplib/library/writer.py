@@ -11,6 +11,7 @@ import os
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
@@ -24,6 +25,9 @@ from .manifest import INDEX_NAME_RE, Manifest, fsync_path, write_manifest
 from .schema import INDEX_DIR, INDEX_FORMAT, LOCK_NAME, MANIFEST_NAME, SCHEMA_VERSION, SEGMENT_DIR, TABLES
 from .segment import write_tables
 from .snapshot import Snapshot, _open_snapshot
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .store import Library
 
 log = logging.getLogger(__name__)
 

@@ -676,7 +676,8 @@ def _check_reason(ch, P) -> str:
         if not ch.thumb_contact:
             return "the thumb does not touch"
         ang = "-" if not math.isfinite(ch.thumb_angle) else f"{np.degrees(ch.thumb_angle):.0f} deg"
-        return f"the thumb touches but does not oppose the fingers ({ang} < {np.degrees(P.eval_thumb_opposition):g} deg)"
+        limit = np.degrees(P.eval_thumb_opposition)
+        return f"the thumb touches but does not oppose the fingers ({ang} < {limit:g} deg)"
     if f == "force_closure":
         return f"the contacts are not in force closure at mu = {P.eval_friction:g}"
     return str(f)

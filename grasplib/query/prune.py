@@ -26,7 +26,8 @@ verdicts are those of the measurement (the bounds never err), except that a poin
 missed it. The signed bounds need a closed mesh (their side comes from a flood fill); on an open mesh only
 the contact bound is used. The penetration bounds are taken first on every ``BOUNDS_STRIDE``-th point: the
 transforms those already put certainly too deep need no more (the verdicts are the same; such a transform's
-depth is a smaller lower bound, still above the limit). ``method="field"`` measures everything (the reference the fast path is tested
+depth is a smaller lower bound, still above the limit). ``method="field"`` measures everything (the reference the
+fast path is tested
 against).
 """
 from __future__ import annotations

@@ -182,7 +182,8 @@ class QueryShape:
         """(n,) signed distance (m, positive outside) of points ``x`` (n, 3) to the whole mesh.
 
         The approximate field only searches within :attr:`field_reach` (``params.field_reach``); beyond it a
-        point counts as far outside (``+inf``), which is safe for penetration tests since a hand's skin crosses the shallower
+        point counts as far outside (``+inf``), which is safe for penetration tests since a hand's skin crosses the
+        shallower
         depths first.
         """
         x = np.asarray(x, np.float64).reshape(-1, 3)

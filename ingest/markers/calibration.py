@@ -23,7 +23,6 @@ from scipy.optimize import least_squares
 
 from grasplib.errors import CaptureError
 from grasplib.geometry import skew
-
 from grasplib.hand import HandModel
 
 from .fit import N_POSE, PointFitter, so3_exp, so3_left_jacobian
