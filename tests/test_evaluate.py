@@ -16,8 +16,9 @@ PALM_DOWN = np.diag([1.0, -1.0, -1.0])  # hand +z (palmar) along world -z
 
 
 def _palm_down_on_box(hand, depth, top=0.05):
-    """Flat hand (thumb abducted into the palm plane), palm down, the palm's most palmar skin point ``depth`` m below the top face of a large
-    box; returns (q, wrist, the analytic penetration: the deepest capsule's palmar extent below the face)."""
+    """Flat hand (thumb abducted into the palm plane), palm down, the palm's most palmar skin point ``depth`` m
+    below the top face of a large box; returns (q, wrist, the analytic penetration: the deepest capsule's
+    palmar extent below the face)."""
     # thumb swung into the palm's plane (past its anatomical range, which the check does not look at)
     q = hand.pose_from_dict({"thumb_cmc_add": 40.0}, degrees=True)
     a, b, r = hand.capsules(q)

@@ -187,7 +187,8 @@ def summary_text(ev, what: str, paths: dict | None = None) -> str:
         for _, r in f.head(10).iterrows():
             hold = ""
             if "hold_max_translation_mm" in f and r.get("hold_success") is not None:
-                hold = f"  hold {'ok' if r['hold_success'] else 'DROP'} {min(r['hold_max_translation_mm'], 9999):.1f} mm"
+                moved = min(r["hold_max_translation_mm"], 9999)
+                hold = f"  hold {'ok' if r['hold_success'] else 'DROP'} {moved:.1f} mm"
             lines.append(f"  {str(r['label'])[:30]:<30} pen {r['max_penetration_mm']:5.2f} mm  patches "
                          f"{r['n_patches']:>2}  eps {r['epsilon']:.3g}  Q {r['tendon_Q']:.3g}{hold}  "
                          f"{'valid' if r['valid'] else 'invalid: ' + (r['failed'] or '?')}")

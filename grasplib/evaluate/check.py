@@ -91,7 +91,8 @@ class GraspCheck:
     def __repr__(self) -> str:
         state = "valid" if self.valid else f"invalid ({self.failed})"
         return (f"GraspCheck({state}: penetration {self.max_penetration * 1e3:.2f} mm, {self.n_contacts} "
-                f"segments, {self.n_patches} patches, thumb {'opposing' if self.thumb_opposes else 'touching' if self.thumb_contact else 'off'}, "
+                f"segments, {self.n_patches} patches, thumb "
+                f"{'opposing' if self.thumb_opposes else 'touching' if self.thumb_contact else 'off'}, "
                 f"{'force closure' if self.force_closure else 'no force closure'})")
 
     def to_dict(self) -> dict:

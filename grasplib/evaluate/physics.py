@@ -237,7 +237,9 @@ def _model_xml(a, b, r, parts, com, inertia, mass, params: Params) -> str:
     full = f"{I[0, 0]:.9g} {I[1, 1]:.9g} {I[2, 2]:.9g} {I[0, 1]:.9g} {I[0, 2]:.9g} {I[1, 2]:.9g}"
     return f"""<mujoco model="grasplib-hold">
   <compiler angle="radian" boundmass="1e-6" boundinertia="1e-12"/>
-  <option timestep="{params.eval_sim_timestep:.9g}" gravity="0 0 0" cone="elliptic" impratio="{params.eval_sim_impratio:.6g}" noslip_iterations="{int(params.eval_sim_noslip)}" integrator="implicitfast">
+  <option timestep="{params.eval_sim_timestep:.9g}" gravity="0 0 0" cone="elliptic"
+          impratio="{params.eval_sim_impratio:.6g}" noslip_iterations="{int(params.eval_sim_noslip)}"
+          integrator="implicitfast">
     <flag multiccd="enable"/>
   </option>
   <asset>
