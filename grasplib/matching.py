@@ -18,8 +18,8 @@ from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
 
-#: threads used by tree queries (the machine has 2 cores)
-WORKERS = 2
+#: threads of tree queries when a caller names none (-1: every core; a query passes Params.workers)
+WORKERS = -1
 
 
 #: points a leaf of :func:`feature_tree` holds

@@ -131,6 +131,9 @@ class Params:
 
     # --- queries ---
     seed: int = 0  #: seed of every random draw in a query
+    #: threads a query uses (its tree queries and the poses aligned at once); 0: every core of the machine.
+    #: No result depends on it.
+    workers: int = 0
 
     # --- query implementation (query-only: none of these is in INDEX_FIELDS; see docs/query.md) ---
     max_query_features: int = 6_000_000  #: larger query regions are refused (24 bytes a feature + its tree)
@@ -328,6 +331,18 @@ def _digest(d: dict) -> str:
 
 
 DEFAULT = Params()
+
+
+def resolve_workers(workers: int) -> int:
+    """Threads for ``Params.workers`` (0: the cores this process may use, at least 1)."""
+    import os
+
+    if workers > 0:
+        return int(workers)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def describe() -> list[dict]:

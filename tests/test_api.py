@@ -62,3 +62,19 @@ def test_query_is_callable_after_the_subpackage_is_imported(small_library):
     lib, _ = small_library
     result = grasplib.query(PAPER17 / "meshes" / "mug.obj", library=lib, task="hold", mass=0.35, units="m", top=1)
     assert len(result.candidates) <= 1
+
+
+def test_cli_query_uses_stored_params_and_workers(small_library, tmp_path):
+    import json
+
+    from grasplib.cli import main
+
+    lib, params = small_library
+    out = tmp_path / "q"
+    code = main(["query", str(PAPER17 / "meshes" / "mug.obj"), "--units", "m", "--library", str(lib),
+                 "--top", "1", "--workers", "1", "--no-render", "--out", str(out)])
+    assert code == 0
+    meta = json.loads((out / "candidates.json").read_text())["meta"]
+    # the index was built with index_seed=7 from Python: the CLI serves it instead of calling it stale
+    assert meta["params"]["index_seed"] == params.index_seed
+    assert meta["params"]["workers"] == 1

@@ -74,12 +74,17 @@ def test_demo_error_lists_where_it_looked(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_wheel_ships_the_demo_dataset(tmp_path):
     """`grasplib demo` must work from an installed wheel: the build copies paper17 into the package."""
+    import shutil
     import subprocess
     import sys
     import zipfile
 
+    # build from a copy: setuptools builds in the source tree and would leave build/ in the checkout
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "build", "*.egg-info", "__pycache__",
+                                                            ".venv", "grasplib-demo"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",
-                    "-w", str(tmp_path), str(REPO)], check=True, capture_output=True)
+                    "-w", str(tmp_path), str(src)], check=True, capture_output=True)
     (wheel,) = tmp_path.glob("grasplib-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     shipped = {n.split("data/demo/paper17/", 1)[1] for n in names if "grasplib/data/demo/paper17/" in n}

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 from . import _args
+from ._params import add_params_argument, params_from_args
 
 
 def add_parser(subparsers) -> None:
@@ -31,6 +32,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--rebuild-index", action="store_true", help="rebuild a stale or missing index first")
     p.add_argument("--no-render", action="store_true", help="skip the PNG and GLB pictures")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--workers", type=_args.non_negative_int, default=None, metavar="N",
+                   help="threads (default: Params.workers, 0 = every core); no result depends on it")
+    p.add_argument("--any-size", action="store_true",
+                   help="accept a mesh of any size (default: 5 mm to 2 m, the sizes of hand-held objects)")
+    add_params_argument(p)
     p.set_defaults(run=run)
 
 
@@ -38,22 +44,27 @@ def run(args) -> int:
     from pathlib import Path
 
     from grasplib.errors import StaleIndexError
+    from grasplib.inputs import use_limits
     from grasplib.library import Library
-    from grasplib.params import DEFAULT
     from grasplib.query import GraspQuery
 
     lib = Library.open(args.library)
+    # --params FILE, else the parameters the index was built with (and --seed, --any-size, --workers)
+    params = _args.size_params(args, params_from_args(args, lib.snapshot()))
+    if args.workers is not None:
+        params = params.replace(workers=args.workers)
     try:
-        gq = GraspQuery(lib, DEFAULT, task=args.task, mass=args.mass, top=args.top)
+        gq = GraspQuery(lib, params, task=args.task, mass=args.mass, top=args.top)
     except StaleIndexError as e:
         if not args.rebuild_index:
             raise StaleIndexError(f"{e.message} (or pass --rebuild-index)", path=args.library) from None
         import index
 
         print(f"rebuilding the index: {e.message}")
-        index.build(lib, DEFAULT, progress=True)
-        gq = GraspQuery(lib, DEFAULT, task=args.task, mass=args.mass, top=args.top)
-    res = gq.run(args.mesh, region=args.region, seed=args.seed, units=args.units, name=args.mesh)
+        index.build(lib, params, progress=True)
+        gq = GraspQuery(lib, params, task=args.task, mass=args.mass, top=args.top)
+    with use_limits(params):  # the mesh size check honours --any-size / --params
+        res = gq.run(args.mesh, region=args.region, seed=args.seed, units=args.units, name=args.mesh)
     paths = res.save(Path(args.out), render=not args.no_render)
     print(summary(res, paths))
     for key in args.explain:

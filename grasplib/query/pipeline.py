@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import QueryError
-from ..params import DEFAULT, Params
+from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
 from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
@@ -37,8 +37,6 @@ from .shape import QueryShape, canonical_mesh
 
 log = logging.getLogger(__name__)
 
-#: threads aligning and pruning the retrieved poses on the fast path (the machine has 2 cores)
-POSE_THREADS = 2
 
 
 def _open_snapshot(library):
@@ -164,7 +162,8 @@ class GraspQuery:
 
         self.params = params
         self.snapshot = _open_snapshot(library)
-        self.index = index if index is not None else load_index(self.snapshot, params)
+        self.index = (index if index is not None else
+                      load_index(self.snapshot, params, workers=resolve_workers(params.workers)))
         self.task_spec, self.mass = task, mass
         self.top = top
         self.max_pairs = int(params.align_max_pairs if max_pairs is None else max_pairs)
@@ -381,7 +380,7 @@ class GraspQuery:
             # poses in 2 threads (numpy and the tree searches release the GIL): each pose has its own
             # generator and the shape is read-only once prepared, so the results are those of a loop; the
             # clustering (one shared generator) stays in pose order below
-            with ThreadPoolExecutor(max_workers=POSE_THREADS, thread_name_prefix="grasplib-pose") as ex:
+            with ThreadPoolExecutor(max_workers=resolve_workers(P.workers), thread_name_prefix="grasplib-pose") as ex:
                 done = list(ex.map(align_and_prune, batch))
         else:
             done = [align_and_prune(p) for p in batch]
