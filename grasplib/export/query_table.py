@@ -10,12 +10,11 @@ query's ``meta`` (mesh, task, params and their hash, seed, timings) and ``reason
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
-from .table import ExportError
+from .table import ExportError, _write_parquet_atomic
 
 __all__ = ["FORMAT", "read_query_parquet", "write_query_parquet"]
 
@@ -41,7 +40,6 @@ def write_query_parquet(result, path) -> str:
     """Write a :class:`~grasplib.query.results.QueryResult`, or its ``to_dict()`` as ``candidates.json`` holds
     it, to ``path`` (Parquet); returns the path."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     if isinstance(result, dict):
         if result.get("format") != "grasplib-query":
@@ -79,13 +77,7 @@ def write_query_parquet(result, path) -> str:
     table = table.replace_schema_metadata(meta)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    try:
-        pq.write_table(table, tmp, compression="zstd")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    _write_parquet_atomic(table, path)
     return str(path)
 
 
