@@ -85,7 +85,8 @@ def test_dataset_report_counts_match_the_library(tmp_path, hand):
     assert sum(report.rejected.values()) == 2 and report.rejected.get("authoring") == 1
     assert sorted(p.name for p in (tmp_path / "ds" / "captures").glob("*.json")) == ["b_cap_tripod.json",
                                                                                     "b_wrap00.json"]
-    ingest_manifest(tmp_path / "ds" / "manifest.toml", tmp_path / "lib", progress=False)
+    # the meshes sit beside the dataset folder, not inside it: the path policy allows that only when asked
+    ingest_manifest(tmp_path / "ds" / "manifest.toml", tmp_path / "lib", progress=False, allow_outside=True)
     with Library.open(tmp_path / "lib").snapshot() as snap:
         assert len(snap.grasp_ids) == report.kept and len(snap.object_ids) == report.objects == 1
         labels = [set(g.provenance.labels) for g in snap.grasps.values()]
