@@ -102,3 +102,12 @@ def test_cli_hand(tmp_path, capsys):
     assert png.stat().st_size > 1000 and glb.stat().st_size > 1000
     assert main(["hand", "render", "--pose", "[1, 2]", "--out", str(png)]) != 0
     assert main(["hand", "render", "--out", str(png), "--contacts", "nosuch"]) != 0
+
+
+def test_cli_unknown_view_is_a_usage_error(tmp_path, capsys):
+    from grasplib.cli import main
+
+    code = main(["hand", "render", "--views", "front,nope", "--out", str(tmp_path / "h.png")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "nope" in err[0] and "Traceback" not in "\n".join(err)
+    assert not (tmp_path / "h.png").exists()

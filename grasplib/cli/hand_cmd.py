@@ -3,6 +3,20 @@
 from __future__ import annotations
 
 
+def _views(text: str) -> list[str]:
+    """``--views``: known view names, comma-separated (an unknown one is a usage error, exit 2)."""
+    import argparse
+
+    from ..render import VIEWS
+
+    views = [v.strip() for v in text.split(",") if v.strip()]
+    unknown = [v for v in views if v not in VIEWS]
+    if unknown or not views:
+        raise argparse.ArgumentTypeError(f"unknown view(s) {', '.join(unknown) or '(none given)'}; "
+                                         f"views: {', '.join(VIEWS)}")
+    return views
+
+
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("hand", help="show the hand model; render a hand pose",
                               description="Inspect the hand model (DOF, limits, sites, tendons) or render a pose.")
@@ -27,7 +41,8 @@ def add_parser(subparsers) -> None:
     r.add_argument("--wrist", default=None,
                    help='wrist pose in the mesh frame: JSON {"position": [..], "quaternion": [w, x, y, z]}')
     r.add_argument("--contacts", default="", help="comma-separated site names to highlight")
-    r.add_argument("--views", default="front,side", help="comma-separated views (front, side, top, iso, back)")
+    r.add_argument("--views", default="front,side", type=_views,
+                   help="comma-separated views (front, side, top, iso, back)")
     r.add_argument("--title", default=None)
     r.set_defaults(run=run_render)
 
@@ -161,8 +176,7 @@ def run_render(args) -> int:
     contacts = [c.strip() for c in args.contacts.split(",") if c.strip()]
     for c in contacts:
         hand.site_index(c)  # fail early on a misspelt site
-    views = [v.strip() for v in args.views.split(",") if v.strip()]
-    out = render_grasp_png(args.out, hand, q, wrist, mesh=mesh, contacts=contacts or None, views=views,
+    out = render_grasp_png(args.out, hand, q, wrist, mesh=mesh, contacts=contacts or None, views=args.views,
                            title=args.title)
     print(f"wrote {out}")
     if args.glb:
