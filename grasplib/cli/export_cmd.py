@@ -14,7 +14,8 @@ def add_parser(subparsers) -> None:
         "export", help="grasps as Parquet / ACRONYM HDF5; a query result as Parquet",
         description="Write a library's grasp table as Parquet (grasps, objects, hands: lossless, plus catalogue "
                     "columns), one ACRONYM-layout HDF5 per object, or a query result (candidates.json) as "
-                    "Parquet. Formats: docs/formats.md. Read back with grasplib ingest --parquet / --acronym.")
+                    "Parquet. Formats: docs/formats.md in the grasplib repository. Read back with grasplib ingest "
+                    "--parquet / --acronym.")
     p.add_argument("--library", metavar="DIR", help="library to export")
     p.add_argument("--parquet", metavar="OUT_DIR", help="write grasps/objects/hands.parquet here")
     p.add_argument("--acronym", metavar="OUT_DIR", help="write one ACRONYM-layout .h5 per object here")

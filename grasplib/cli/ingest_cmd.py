@@ -19,7 +19,7 @@ def add_parser(subparsers) -> None:
         "ingest", help="captures + meshes -> validated records in a library",
         description="Ingest a dataset manifest (TOML), or one capture of one mesh, into a library "
                     "(created if missing). Everything is validated before one commit: a refused entry leaves "
-                    "the library unchanged. Formats: docs/ingest.md.")
+                    "the library unchanged. Formats: docs/ingest.md in the grasplib repository.")
     p.add_argument("manifest", nargs="?", metavar="MANIFEST", help="dataset manifest (TOML)")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory (created if missing)")
     p.add_argument("--mesh-root", metavar="DIR", help="folder of the meshes (overrides the manifest's mesh_root)")
@@ -50,7 +50,7 @@ def add_parser(subparsers) -> None:
                    help="comma-separated contact site names (default: automatic)")
     q.add_argument("--triangle", metavar="A,B,C", help="three contact site names for the alignment triangle")
     q.add_argument("--label", action="append", default=[], metavar="LABEL", help="a label (repeatable)")
-    x = p.add_argument_group("exported grasps back in (instead of MANIFEST; docs/formats.md)")
+    x = p.add_argument_group("exported grasps back in (instead of MANIFEST; the repository's docs/formats.md)")
     x.add_argument("--parquet", metavar="DIR", help="a `grasplib export --parquet` folder")
     x.add_argument("--acronym", nargs="+", default=[], metavar="FILE", help="ACRONYM-layout .h5 files of grasplib")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
