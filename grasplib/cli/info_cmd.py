@@ -26,8 +26,8 @@ def add_parser(subparsers) -> None:
 
     p = subparsers.add_parser("validate", help="check every record and reference of a library",
                               description="Check every file against the schema (docs/schema.md in the "
-                                          "repository) and every reference between records; print each problem with its record id. "
-                                          "Exit 0 only when there is none.")
+                                          "repository) and every reference between records; print each problem "
+                                          "with its record id. Exit 0 only when there is none.")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
     p.add_argument("--json", action="store_true", help="print the problems as JSON")
     p.add_argument("--deep", action="store_true",
