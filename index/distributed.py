@@ -123,7 +123,13 @@ def connect(scheduler: str | None = None, workers: int | None = None, processes:
     processes : local workers as processes (True) or threads of this process
     memory_limit : per local worker (Dask syntax, e.g. ``"4GB"``); Dask pauses and restarts workers beyond it
     """
-    from distributed import Client, LocalCluster
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:  # an optional extra: one line for the user, not a traceback
+        from grasplib.errors import GrasplibError
+
+        raise GrasplibError("a Dask build (--scheduler / --workers) needs dask[distributed]: "
+                            "pip install 'grasplib[dask]'") from None
 
     if scheduler is not None:
         client = Client(scheduler)
