@@ -14,17 +14,9 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from bench_hand import best  # noqa: E402 - the same timing helper (benchmarks/ is on sys.path when run)
 
 from grasplib.hand import HandModel, load_hand
-
-
-def best(fn, repeat=3):
-    t = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        t.append(time.perf_counter() - t0)
-    return min(t)
 
 
 def myohand(folder: Path) -> HandModel:

@@ -31,3 +31,15 @@ def hand():
     from grasplib.hand import load_hand
 
     return load_hand("default")
+
+
+@pytest.fixture(scope="module")
+def lib17(tmp_path_factory):
+    """The bundled paper17 grasps ingested into a fresh library, not indexed (one per test module: modules
+    may index or otherwise change it)."""
+    from grasplib.library import Library
+    from ingest.pipeline import ingest_manifest
+
+    path = tmp_path_factory.mktemp("lib") / "paper17"
+    ingest_manifest(REPO / "datasets" / "paper17" / "manifest.toml", path, progress=False)
+    return Library.open(path)

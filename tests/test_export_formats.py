@@ -18,15 +18,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def lib17(tmp_path_factory):
-    from ingest.pipeline import ingest_manifest
-
-    path = tmp_path_factory.mktemp("lib") / "paper17"
-    ingest_manifest(ROOT / "datasets" / "paper17" / "manifest.toml", path, progress=False)
-    return Library.open(path)
-
-
-@pytest.fixture(scope="module")
 def qualities(lib17):
     from grasplib.export.quality import grasp_qualities
 

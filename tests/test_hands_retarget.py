@@ -16,15 +16,6 @@ FAST = DEFAULT.replace(retarget_restarts=1)
 
 
 @pytest.fixture(scope="module")
-def lib17(tmp_path_factory):
-    from ingest.pipeline import ingest_manifest
-
-    path = tmp_path_factory.mktemp("lib") / "paper17"
-    ingest_manifest(ROOT / "datasets" / "paper17" / "manifest.toml", path, progress=False)
-    return Library.open(path)
-
-
-@pytest.fixture(scope="module")
 def myohand(tmp_path_factory):
     pytest.importorskip("mujoco", reason="mujoco is not installed (pip install 'grasplib[hands]')")
     from grasplib.hands.mjcf_import import import_mjcf
