@@ -17,11 +17,11 @@ from ..errors import GrasplibError
 from ..params import DEFAULT, Params
 
 
-def add_params_argument(parser) -> None:
-    """Add ``--params FILE.toml`` to an argparse (sub)parser."""
+def add_params_argument(parser, default: str = "those stored with the library's index, else the built-in "
+                                               "defaults") -> None:
+    """Add ``--params FILE.toml`` to an argparse (sub)parser; ``default`` says what runs without it."""
     parser.add_argument("--params", metavar="FILE.toml", default=None,
-                        help="parameters (a flat TOML table of Params fields, SI units); default: those stored "
-                             "with the library's index, else the built-in defaults")
+                        help=f"parameters (a flat TOML table of Params fields, SI units); default: {default}")
 
 
 def read_params(path) -> Params:

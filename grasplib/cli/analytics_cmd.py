@@ -1,6 +1,8 @@
 """``grasplib analytics similarity --library DIR [--objects MESH ...] --out DIR``: pose × object matrices."""
 from __future__ import annotations
 
+from . import _args
+from ._json import add_json_argument, print_json
 from ._params import add_params_argument, params_from_args
 
 
@@ -24,10 +26,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--own-by", choices=("region", "object"), default="region",
                    help="a row's own poses: those of its object region (default) or of its object")
     p.add_argument("--no-library-rows", action="store_true", help="only the query meshes as rows")
-    p.add_argument("--seed", type=int, default=None, help="seed of the query meshes' sampling")
+    p.add_argument("--seed", type=_args.seed, default=None, help="seed of the query meshes' sampling")
     p.add_argument("--rebuild-index", action="store_true", help="build the index first if it is stale")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     add_params_argument(p)
+    add_json_argument(p, "the discrimination figures, groups and files written")
     p.set_defaults(run=run)
 
 
@@ -48,7 +51,7 @@ def run(args) -> int:
     if args.rebuild_index and index_status(lib.snapshot(), params)[0] != "fresh":
         import index
 
-        index.build(lib, params, progress=True)
+        index.build(lib, params, progress=not args.json)
     snap = lib.snapshot()
     queries = query_features_from_files(args.objects, params, units=args.units, region=args.region,
                                         rng=np.random.default_rng(params.seed))
@@ -57,6 +60,10 @@ def run(args) -> int:
     except StaleIndexError as e:
         raise StaleIndexError(f"{e.message} (or pass --rebuild-index)", path=args.library) from None
     paths = result.save(args.out, weighted=args.weighted)
+    if args.json:
+        print_json({"summary": result.summary(), "discrimination": result.discrimination().to_dict(orient="records"),
+                    "files": paths})
+        return 0
     print(format_summary(result))
     print()
     for k, v in paths.items():

@@ -12,12 +12,19 @@ from __future__ import annotations
 
 import sys
 
+from ._args import finite_float
+from ._json import add_json_argument, print_json
+from ._params import add_params_argument, params_from_args
+
 
 def _vec3(text: str):
+    """``X,Y,Z``: three finite numbers (anything else is a usage error, exit 2)."""
+    import argparse
+
     parts = [p for p in text.replace(" ", "").split(",") if p]
     if len(parts) != 3:
-        raise ValueError(f"expected three comma-separated numbers, got {text!r}")
-    return tuple(float(p) for p in parts)
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    return tuple(finite_float(p) for p in parts)
 
 
 def add_parser(subparsers) -> None:
@@ -43,6 +50,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="CAPTURE.json", help="output capture file")
     p.add_argument("--png", metavar="FILE", help="also render the grasp to this PNG")
     p.add_argument("--date", default="", help="ISO date written into the capture (default: today)")
+    add_params_argument(p, default="the built-in defaults (the author_* fields tune the search)")
+    add_json_argument(p, "the authoring report and the validity check")
     p.set_defaults(run=run, _parser=p)
 
 
@@ -54,28 +63,39 @@ def run(args) -> int:
     from grasplib.author import POSTURES, author_grasp, check_authored, write_authored_capture
     from grasplib.errors import AuthorError
     from grasplib.hand import load_hand
+    from grasplib.inputs import use_limits
     from grasplib.mesh import load_mesh
     from grasplib.proximity import SurfaceQuery
 
+    params = params_from_args(args)
     if args.posture not in POSTURES:
         raise AuthorError(f"unknown posture {args.posture!r} (known: {', '.join(POSTURES)})")
     hand = load_hand(args.hand)
-    mesh, _ = load_mesh(args.mesh, units=args.units)
+    with use_limits(params):  # the input and mesh size limits of --params
+        mesh, _ = load_mesh(args.mesh, units=args.units)
     point = args.point if args.point is not None else tuple(np.asarray(mesh.bounds).mean(axis=0))
-    q, wrist, report = author_grasp(hand, mesh, point, args.approach, args.finger, args.posture, aim=args.aim)
+    q, wrist, report = author_grasp(hand, mesh, point, args.approach, args.finger, args.posture, params=params,
+                                     aim=args.aim)
     date = args.date or datetime.date.today().isoformat()
     out = write_authored_capture(args.out, hand, q, wrist, date=date)
-    print(f"wrote {out}: {report.n_contacts} contacts ({', '.join(report.contact_sites)}), "
-          f"max penetration {1e3 * report.max_penetration:.2f} mm, palm {1e3 * report.palm_distance:.1f} mm")
-    for f, status in report.fingers.items():
-        print(f"  {f:7s} {status}")
+    if not args.json:
+        print(f"wrote {out}: {report.n_contacts} contacts ({', '.join(report.contact_sites)}), "
+              f"max penetration {1e3 * report.max_penetration:.2f} mm, palm {1e3 * report.palm_distance:.1f} mm")
+        for f, status in report.fingers.items():
+            print(f"  {f:7s} {status}")
     if args.png:
         from grasplib.render import render_grasp_png
 
         render_grasp_png(args.png, hand, q, wrist, mesh=mesh, contacts=report.contact_sites,
                          title=f"{args.posture} on {args.mesh}")
-        print(f"rendered {args.png}")
-    check = check_authored(hand, q, wrist, SurfaceQuery(mesh))
+        if not args.json:
+            print(f"rendered {args.png}")
+    check = check_authored(hand, q, wrist, SurfaceQuery(mesh), params)
+    if args.json:
+        print_json({"out": out, "png": args.png, "posture": report.posture, "n_contacts": report.n_contacts,
+                    "contact_sites": report.contact_sites, "max_penetration_m": report.max_penetration,
+                    "palm_distance_m": report.palm_distance, "fingers": report.fingers,
+                    "valid": bool(check.valid), "failed": check.failed or None})
     if not check.valid:
         print(f"grasplib author: warning: the grasp fails grasplib evaluate's validity checks ({check.failed}): "
               f"try another approach or posture", file=sys.stderr)

@@ -8,6 +8,7 @@ trigger head, the sander's top half above z = 2 cm: its handle). Prints where ev
 """
 from __future__ import annotations
 
+from . import _args
 from ._params import add_params_argument, params_from_args
 
 #: the paper's four queries (Fig. 16): (query name in queries.toml, whole or partial)
@@ -22,7 +23,7 @@ def add_parser(subparsers) -> None:
                     "mouthwash, whole spray bottle, part of the sander, part of the spray bottle).")
     p.add_argument("--out", default="grasplib-demo", metavar="DIR",
                    help="output directory (default ./grasplib-demo); its library/ is rebuilt")
-    p.add_argument("--top", type=int, default=5, metavar="K", help="candidates kept and drawn per query")
+    p.add_argument("--top", type=_args.positive_int, default=5, metavar="K", help="candidates kept and drawn per query")
     p.add_argument("--no-render", action="store_true", help="skip the pictures (faster)")
     p.add_argument("--datasets", metavar="DIR", default=None,
                    help="folder holding paper17/ (default: $GRASPLIB_DATASETS, then ./datasets, then the "

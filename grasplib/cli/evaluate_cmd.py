@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import math
 
+from . import _args
+from ._json import add_json_argument, print_json
+from ._params import add_params_argument, params_from_args
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -25,17 +29,20 @@ def add_parser(subparsers) -> None:
                    help="a grasplib-capture JSON (its last frame; wrist in the object frame) to evaluate on --mesh")
     p.add_argument("--mesh", default=None, metavar="FILE", help="the object mesh (overrides the query's)")
     p.add_argument("--units", choices=("m", "cm", "mm"), default=None, help="mesh units (default: detect)")
-    p.add_argument("--mass", type=float, default=math.nan, metavar="KG",
+    p.add_argument("--mass", type=_args.finite_positive_float, default=math.nan, metavar="KG",
                    help="object mass for the hold test and the task forces (default: the library's or the "
                         "query's; without one the hold test is skipped)")
     p.add_argument("--task", default=None, metavar="NAME",
                    help="built-in task (hold, lift, pour, any): the hold test's directions and the tendon Q "
                         "(default: the query's task, else hold)")
-    p.add_argument("--top", type=int, default=None, metavar="K", help="only the first K query candidates")
+    p.add_argument("--top", type=_args.positive_int, default=None, metavar="K",
+                   help="only the first K query candidates")
     p.add_argument("--no-physics", action="store_true", help="skip the MuJoCo hold test")
     p.add_argument("--no-volume", action="store_true", help="skip the voxel intersection volume")
     p.add_argument("--no-png", action="store_true", help="skip the summary picture")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    add_params_argument(p, default="the built-in defaults (the valid_* and eval_* fields)")
+    add_json_argument(p, "the summary, one row per grasp and the files written")
     p.set_defaults(run=run)
 
 
@@ -150,24 +157,30 @@ def _file_inputs(args, params):
 
 def run(args) -> int:
     from grasplib.evaluate.report import EvaluationError, evaluate_grasps
-    from grasplib.params import DEFAULT
+    from grasplib.inputs import use_limits
 
-    if args.source:
-        items, objects, task, what = _query_inputs(args, DEFAULT)
-    elif args.grasp_file:
-        items, objects, task, what = _file_inputs(args, DEFAULT)
-    elif args.library:
-        items, objects, task, what = _library_inputs(args, DEFAULT)
-    else:
+    params = params_from_args(args)
+    if not (args.source or args.grasp_file or args.library):
         raise EvaluationError("nothing to evaluate: give a query folder, --library DIR, or --grasp-file with --mesh")
+    with use_limits(params):  # the input and mesh size limits of --params
+        if args.source:
+            items, objects, task, what = _query_inputs(args, params)
+        elif args.grasp_file:
+            items, objects, task, what = _file_inputs(args, params)
+        else:
+            items, objects, task, what = _library_inputs(args, params)
     physics = not args.no_physics
     if physics:
         from grasplib.evaluate.physics import _require_sim
 
         _require_sim()
-    ev = evaluate_grasps(items, objects, DEFAULT, task, physics=physics, volume=not args.no_volume,
-                         progress=True)
+    ev = evaluate_grasps(items, objects, params, task, physics=physics, volume=not args.no_volume,
+                         progress=not args.json)
     paths = ev.save(args.out, png=not args.no_png)
+    if args.json:
+        print_json({"source": what, "task": task, "summary": ev.summary,
+                    "grasps": ev.frame.to_dict(orient="records"), "files": paths})
+        return 0
     print(summary_text(ev, what, paths))
     return 0
 

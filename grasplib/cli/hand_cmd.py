@@ -2,6 +2,8 @@
 (``import``), write one as MJCF or URDF (``export``) and map grasps onto another hand (``retarget``)."""
 from __future__ import annotations
 
+from . import _args
+
 
 def _views(text: str) -> list[str]:
     """``--views``: known view names, comma-separated (an unknown one is a usage error, exit 2)."""
@@ -78,7 +80,8 @@ def add_parser(subparsers) -> None:
     rt.add_argument("--grasps", default=None, metavar="IDS", help="comma-separated grasp id prefixes (default all)")
     rt.add_argument("--csv", default=None, metavar="FILE", help="write the residual report here")
     rt.add_argument("--png", default=None, metavar="DIR", help="draw each retargeted grasp on its object here")
-    rt.add_argument("--seed", type=int, default=None, help="seed of the IK's starting postures (default: per grasp)")
+    rt.add_argument("--seed", type=_args.seed, default=None,
+                    help="seed of the IK's starting postures (default: per grasp)")
     rt.add_argument("--no-progress", action="store_true", help="no progress bar")
     rt.set_defaults(run=run_retarget, _parser=rt)
 

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import json
 
+from . import _args
+from ._params import add_params_argument, params_from_args
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("index", help="build or check the library's index (features, weights, pre-filter)",
@@ -16,10 +19,12 @@ def add_parser(subparsers) -> None:
     dist = p.add_mutually_exclusive_group()
     dist.add_argument("--scheduler", metavar="ADDRESS",
                       help="run the counting on a Dask cluster (e.g. tcp://head:8786; workers need grasplib)")
-    dist.add_argument("--workers", type=int, metavar="N",
+    dist.add_argument("--workers", type=_args.positive_int, metavar="N",
                       help="run the counting on a local Dask cluster of N worker processes")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_params_argument(p, default="those the library's index was built with (an update keeps its tuning), "
+                                   "else the built-in defaults")
     p.set_defaults(run=run)
 
 
@@ -28,11 +33,12 @@ def run(args) -> int:
 
     import index
     from grasplib.library import Library
-    from grasplib.params import DEFAULT
-
     lib = Library.open(args.library)
+    # --params FILE, else the parameters the stored index was built with: an update (or --force) keeps a
+    # tuning made from Python instead of silently returning to the defaults
+    params = params_from_args(args, lib.snapshot())
     if args.action == "status":
-        state, reason = index.status(lib, DEFAULT)
+        state, reason = index.status(lib, params)
         if args.json:
             print(json.dumps({"state": state, "reason": reason}))
         else:
@@ -45,7 +51,7 @@ def run(args) -> int:
     else:
         ctx = contextlib.nullcontext(None)
     with ctx as executor:
-        report = index.build(lib, DEFAULT, progress=not (args.no_progress or args.json), force=args.force,
+        report = index.build(lib, params, progress=not (args.no_progress or args.json), force=args.force,
                              executor=executor, compact=args.compact)
     if args.json:
         print(json.dumps(report.to_dict(), sort_keys=True))

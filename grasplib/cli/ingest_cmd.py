@@ -12,6 +12,8 @@ from __future__ import annotations
 import sys
 
 from . import _args
+from ._json import add_json_argument, print_json
+from ._params import add_params_argument, params_from_args
 
 
 def add_parser(subparsers) -> None:
@@ -54,6 +56,8 @@ def add_parser(subparsers) -> None:
     x.add_argument("--parquet", metavar="DIR", help="a `grasplib export --parquet` folder")
     x.add_argument("--acronym", nargs="+", default=[], metavar="FILE", help="ACRONYM-layout .h5 files of grasplib")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_params_argument(p, default="the built-in defaults")
+    add_json_argument(p, "the report (one row per entry, counts by status)")
     p.set_defaults(run=run, _parser=p)
 
 
@@ -63,6 +67,10 @@ def _run_exported(args) -> int:
     if args.manifest is not None or args.capture is not None:
         args._parser.error("--parquet/--acronym replace MANIFEST and --capture")
     counts = ingest_exported(args.library, parquet=args.parquet, acronym=args.acronym, dry_run=args.dry_run)
+    if args.json:
+        print_json({"library": str(args.library), "dry_run": bool(args.dry_run), "ok": True,
+                    "added": {k: {"added": a, "of": n} for k, (a, n) in counts.items()}})
+        return 0
     print(("dry run: " if args.dry_run else "") + ", ".join(f"{a} of {n} {k} added" for k, (a, n) in counts.items())
           + f" -> {args.library}")
     return 0
@@ -71,8 +79,9 @@ def _run_exported(args) -> int:
 def run(args) -> int:
     from ingest import ingest_capture, ingest_manifest
 
+    params = _args.size_params(args, params_from_args(args))  # --params FILE (ingest: contact_threshold, ...)
     if args.parquet or args.acronym:
-        return _run_exported(args)
+        return _run_exported(args)  # exported records come back as they were: no parameter applies
     if (args.manifest is None) == (args.capture is None):
         args._parser.error("give a MANIFEST or --capture with --mesh (not both)")
     if args.manifest is not None:
@@ -82,25 +91,32 @@ def run(args) -> int:
                  if getattr(args, k) is not None]
         if stray:
             args._parser.error(f"{', '.join(stray)} only apply to the quick add (--capture)")
-        report = ingest_manifest(args.manifest, args.library, _args.size_params(args), mesh_root=args.mesh_root,
+        report = ingest_manifest(args.manifest, args.library, params, mesh_root=args.mesh_root,
                                  allow_outside=args.allow_outside_paths,
                                  keep_going=args.keep_going, dry_run=args.dry_run,
-                                 progress=not args.no_progress)
+                                 progress=not (args.no_progress or args.json))
     else:
         if args.mesh is None:
             args._parser.error("--capture needs --mesh")
         contacts = "auto" if args.contacts is None else [s.strip() for s in args.contacts.split(",") if s.strip()]
         triangle = None if args.triangle is None else [s.strip() for s in args.triangle.split(",")]
-        report = ingest_capture(args.capture, args.mesh, args.library, _args.size_params(args),
+        report = ingest_capture(args.capture, args.mesh, args.library, params,
                                 units=args.units, mass=args.mass,
                                 format=args.format, mapping=args.mapping, frame=args.frame, time=args.time,
                                 contacts=contacts, triangle=triangle, labels=args.label,
                                 angle_units=args.angle_units, length_units=args.length_units,
-                                dry_run=args.dry_run, progress=not args.no_progress, markerset=args.markerset)
+                                dry_run=args.dry_run, progress=not (args.no_progress or args.json),
+                                markerset=args.markerset)
     for err in report.errors:
         print(f"grasplib ingest: refused: {err}", file=sys.stderr)
-    print(report.table())
     counts = report.entries.groupby("status").size().to_dict()
+    if args.json:
+        print_json({"library": report.library, "dry_run": report.dry_run, "ok": report.ok,
+                    "snapshot_id": report.snapshot_id, "counts": counts,
+                    "entries": report.entries.to_dict(orient="records"),
+                    "errors": [str(e) for e in report.errors]})
+        return 0 if report.ok else 1
+    print(report.table())
     print(("dry run: " if report.dry_run else "") + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
           + f" -> {report.library}")
     return 0 if report.ok else 1

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import math
+import sys
 
 from . import _args
+from ._json import add_json_argument, print_json
 from ._params import add_params_argument, params_from_args
 
 
@@ -37,6 +39,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--any-size", action="store_true",
                    help="accept a mesh of any size (default: 5 mm to 2 m, the sizes of hand-held objects)")
     add_params_argument(p)
+    add_json_argument(p, "the summary (candidates, drops by stage, timings, files written, --explain texts)")
     p.set_defaults(run=run)
 
 
@@ -60,17 +63,35 @@ def run(args) -> int:
             raise StaleIndexError(f"{e.message} (or pass --rebuild-index)", path=args.library) from None
         import index
 
-        print(f"rebuilding the index: {e.message}")
+        print(f"rebuilding the index: {e.message}", file=sys.stderr if args.json else sys.stdout)
         index.build(lib, params, progress=True)
         gq = GraspQuery(lib, params, task=args.task, mass=args.mass, top=args.top)
     with use_limits(params):  # the mesh size check honours --any-size / --params
         res = gq.run(args.mesh, region=args.region, seed=args.seed, units=args.units, name=args.mesh)
     paths = res.save(Path(args.out), render=not args.no_render)
+    if args.json:
+        print_json(summary_doc(res, paths, {key: res.explain(key) for key in args.explain}))
+        return 0
     print(summary(res, paths))
     for key in args.explain:
         print()
         print(res.explain(key))
     return 0
+
+
+def summary_doc(res, paths: dict | None = None, explain: dict | None = None) -> dict:
+    """What :func:`summary` prints, as a JSON-ready dict (``--json``); the full result is candidates.json."""
+    m = res.meta
+    cands = [{"rank": c.rank, "grasp_id": c.grasp_id, "object": c.object_name, "region": c.source_region,
+              "Q": None if c.Q_unbounded else c.Q, "Q_unbounded": bool(c.Q_unbounded), "Q_rank": c.Q_rank,
+              "max_penetration_m": c.max_penetration, "n_patches": (c.check or {}).get("n_patches"),
+              "epsilon": (c.check or {}).get("epsilon"), "retrieval_rank": c.retrieval_rank,
+              "cluster_size": c.cluster_size} for c in res.candidates]
+    return {"mesh": m.get("mesh"), "region": m.get("region") if isinstance(m.get("region"), str) else "region",
+            "task": m.get("task"), "n_library_poses": m.get("n_library_poses"), "reason": res.reason,
+            "candidates": cands, "n_dropped": len(res.dropped),
+            "dropped_by_stage": m.get("stages", {}).get("dropped", {}), "timings_s": m.get("timings", {}),
+            "params_hash": m.get("params_hash"), "files": paths or {}, "explain": explain or {}}
 
 
 def summary(res, paths: dict | None = None, label: str | None = None) -> str:
