@@ -262,6 +262,15 @@ class Params:
     eval_sim_max_hulls: int = 128  #: ... doubled (with the resolution) up to this while the pieces swallow the hand
     eval_sim_resolution: int = 50_000  #: V-HACD voxel resolution (first try; doubled with the hulls)
 
+    # --- implementation thresholds (speed and memory only: no result depends on them; none in INDEX_FIELDS) ---
+    prune_bounds_stride: int = 4  #: pruning's certain bounds first test every this-many-th skin point (early exit)
+    query_threads_above: int = 50_000  #: points: k-d searches of smaller batches run in the calling thread
+    field_sort_above: int = 20_000  #: points: larger nearest-sample batches are sorted into grid cells ...
+    field_sort_cell: float = 1 * CM  #: m, ... this big before the k-d search (cache-friendly: ~2x when scattered)
+    #: a library commit leaving more record segments than this compacts the library (each segment costs every
+    #: snapshot read a few ms). The library writer takes no Params: it uses this default
+    library_max_segments: int = 16
+
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 
     def __post_init__(self):

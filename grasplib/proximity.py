@@ -34,6 +34,8 @@ import logging
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .params import DEFAULT
+
 log = logging.getLogger(__name__)
 
 __all__ = ["SurfaceQuery", "PointField", "CompoundDistance", "closed_parts", "VoxelField", "DistanceBounds",
@@ -469,11 +471,6 @@ class SurfaceQuery:
         return nrm / length
 
 
-#: PointField sorts query batches at least this large into grid cells of SORT_CELL metres before searching
-SORT_QUERIES_ABOVE = 20_000
-SORT_CELL = 0.01
-
-
 def _grid_order(x: np.ndarray, cell: float) -> np.ndarray:
     """Permutation putting points ``(n, 3)`` of the same ``cell``-sized grid cell next to each other."""
     q = np.floor((x - x.min(axis=0)) / cell).astype(np.int64)
@@ -489,9 +486,13 @@ class PointField:
     points : (n, 3) samples on the surface, metres
     normals : (n, 3) unit outward normals at the samples
     workers : threads for cKDTree queries (-1 = all cores)
+    sort_above : query batches at least this large are sorted into grid cells first
+        (``Params.field_sort_above``)
+    sort_cell : m, edge of those cells (``Params.field_sort_cell``)
     """
 
-    def __init__(self, points, normals, workers: int = 1):
+    def __init__(self, points, normals, workers: int = 1, sort_above: int = DEFAULT.field_sort_above,
+                 sort_cell: float = DEFAULT.field_sort_cell):
         p = np.asarray(points, np.float64)
         nn = np.asarray(normals, np.float64)
         if p.ndim != 2 or p.shape[1] != 3 or nn.shape != p.shape or len(p) == 0:
@@ -499,6 +500,7 @@ class PointField:
         self.points = p
         self.normals = nn
         self.workers = workers
+        self.sort_above, self.sort_cell = int(sort_above), float(sort_cell)
         self.tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
 
     def __len__(self) -> int:
@@ -521,9 +523,9 @@ class PointField:
         ub = np.inf if distance_upper_bound is None else float(distance_upper_bound)
         shape = x.shape[:-1]
         flat = x.reshape(-1, 3)
-        if len(flat) >= SORT_QUERIES_ABOVE:
+        if len(flat) >= self.sort_above:
             # spatially sorted queries walk the tree cache-friendly: ~2x faster on scattered input
-            order = _grid_order(flat, SORT_CELL)
+            order = _grid_order(flat, self.sort_cell)
             d = np.empty(len(flat))
             i = np.empty(len(flat), np.int64)
             d[order], i[order] = self.tree.query(flat[order], k=1, distance_upper_bound=ub,

@@ -79,17 +79,18 @@ def _make(hand, idx, sd, pts, nrm) -> Contacts:
                     distances=sd[idx].astype(np.float64))
 
 
-#: nearest site farther than this (m) from the object: the refusal suggests a units mistake
-FAR_FROM_OBJECT = 0.5
+def _reach() -> float:
+    """``Params.hand_reach`` of the current input limits: no contact is farther than that from a hand."""
+    from grasplib.inputs import limits
+
+    return limits().hand_reach
 
 
 def check_reach(c: Contacts, wrist, where: str = "", path=None) -> None:
     """Refuse contacts farther from the wrist than a hand reaches (``Params.hand_reach``): the stored contact
     is the closest surface point, so a hand inside an object scaled 1000x (a millimetre mesh declared as
     metres) would otherwise store contacts metres away."""
-    from grasplib.inputs import limits
-
-    reach = limits().hand_reach
+    reach = _reach()
     d = np.linalg.norm(c.points - np.asarray(wrist, np.float64)[:3, 3], axis=1)
     if len(d) and d.max() > reach:
         k = int(np.argmax(d))
@@ -112,7 +113,7 @@ def auto_contacts(hand, q, wrist, surface, threshold: float, where: str = "", pa
         desc = ", ".join(f"{hand.site_names[i]} {sd[i] * 1000:.1f} mm" for i in near)
         # a hand metres from the object is nearly always a units mistake (capture or mesh), not a bad grasp
         hint = ("; the hand is far from the object: check the capture's length_units and the mesh's units"
-                if sd[near[0]] > FAR_FROM_OBJECT else "")
+                if sd[near[0]] > _reach() else "")
         raise CaptureError(f"{where}only {len(idx)} contact(s) within {threshold * 1000:g} mm of the object "
                            f"(a grasp needs at least {MIN_CONTACTS}); nearest sites: {desc}{hint}", path=path)
     c = _make(hand, idx, sd, pts, nrm)

@@ -170,7 +170,7 @@ def test_point_field_sorted_batches_match_brute(rng):
     n = rng.normal(size=(3000, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     pf = PointField(p, n)
-    x = rng.uniform(-0.07, 0.07, (25_000, 3))  # above SORT_QUERIES_ABOVE: takes the sorted path
+    x = rng.uniform(-0.07, 0.07, (25_000, 3))  # above Params.field_sort_above: takes the sorted path
     d, i = pf.nearest(x.reshape(5, 5000, 3), distance_upper_bound=0.004)
     d0, i0 = cKDTree(p).query(x, distance_upper_bound=0.004)
     assert d.shape == (5, 5000)

@@ -71,8 +71,8 @@ def test_penetration_early_exit_keeps_verdicts_and_the_kept_depths(rng, monkeypa
     shape.bounds.sd_interval = lambda pts: rows_bounded.append(len(pts)) or sd_interval(pts)
     d = penetration_depth(shape, x, p, off, method="bounds")
     assert rows_bounded[0] == len(T) and 0 < rows_bounded[1] < len(T)  # the second pass on fewer transforms
-    monkeypatch.setattr(prune_mod, "BOUNDS_STRIDE", 1)  # the first pass on every point: the full bounds
-    d_all = penetration_depth(shape, x, p, off, method="bounds")
+    # the first pass on every point: the full bounds
+    d_all = penetration_depth(shape, x, p.replace(prune_bounds_stride=1), off, method="bounds")
     d_ref = penetration_depth(shape, x, p, off, method="field")
     bad = d > p.penetration
     np.testing.assert_array_equal(bad, d_all > p.penetration)

@@ -17,6 +17,7 @@ import h5py
 import numpy as np
 
 from ..errors import LibraryError, RecordError, StaleIndexError
+from ..params import DEFAULT
 from ..records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance, content_id
 from . import columns as C
 from .checksum import file_digest, remember
@@ -31,9 +32,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 log = logging.getLogger(__name__)
 
-#: A commit that leaves more segments than this compacts the library (each segment costs a few ms per
-#: snapshot read, so many small commits would otherwise slow every reader down).
-AUTO_COMPACT_SEGMENTS = 16
+#: A commit that leaves more segments than this compacts the library (``Params.library_max_segments``).
+AUTO_COMPACT_SEGMENTS = DEFAULT.library_max_segments
 
 #: Test hook: called with the name of each step of a commit (see tests/test_library_crash.py). Never set
 #: in production code.

@@ -24,7 +24,7 @@ penetrate too deep, one certainly inside and deeper than ``penetration − radiu
 verdicts are those of the measurement (the bounds never err), except that a point more than
 ``params.field_reach`` deep counts as penetrating where the field alone would have
 missed it. The signed bounds need a closed mesh (their side comes from a flood fill); on an open mesh only
-the contact bound is used. The penetration bounds are taken first on every ``BOUNDS_STRIDE``-th point: the
+the contact bound is used. The penetration bounds are taken first on every ``params.prune_bounds_stride``-th point: the
 transforms those already put certainly too deep need no more (the verdicts are the same; such a transform's
 depth is a smaller lower bound, still above the limit). ``method="field"`` measures everything (the reference the
 fast path is tested
@@ -42,8 +42,6 @@ log = logging.getLogger(__name__)
 #: Pruning tests in the order they run (keys of PruneResult.removed).
 TESTS = ("contact_distance", "contact_angle", "penetration")
 
-#: the fast penetration test's first pass bounds every this many skin points (see penetration_depth)
-BOUNDS_STRIDE = 4
 
 #: pruning methods: "bounds" (certain voxel bounds decide the easy cases first) or "field" (measure all)
 METHODS = ("bounds", "field")
@@ -127,10 +125,10 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
         return _measured_depth(shape, x, off, params, band)
     limit = params.penetration
     depth = np.empty(n)
-    # early exit: every BOUNDS_STRIDE-th point first; the transforms those certainly put too deep (most of
+    # early exit: every params.prune_bounds_stride-th point first; the transforms those certainly put too deep (most of
     # the pruned ones: a sunk capsule has several deep axis points) need no more bounds. Their depth is the
     # lower bound found (> limit), as for any transform the bounds remove
-    sub_cols = np.arange(0, k, BOUNDS_STRIDE)
+    sub_cols = np.arange(0, k, params.prune_bounds_stride)
     _, hi1 = bounds.sd_interval(x[:, sub_cols])
     lo1 = np.maximum(0.0, off[sub_cols] - hi1).max(axis=1)
     bad1 = lo1 > limit

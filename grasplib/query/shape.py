@@ -43,6 +43,7 @@ class QueryShape:
     query_features: object = None  #: the grasplib.indexdata.QueryFeatures the shape was built from, if any
     whole_points: tuple | None = None  #: (points, normals) of the whole mesh when the region is a part
     field_reach: float = DEFAULT.field_reach  #: metres the approximate signed distance searches (Params)
+    threads_above: int = DEFAULT.query_threads_above  #: k-d batches this large use threads (Params)
     _point_tree: cKDTree | None = field(default=None, repr=False)
     _feature_tree: cKDTree | None = field(default=None, repr=False)
     _surface: object = field(default=None, repr=False)
@@ -176,7 +177,8 @@ class QueryShape:
             op = sample_oriented_points(mesh, params.point_density, rng, normals=params.smooth_normals)
             whole = (op.points, op.normals)
         return cls(qf.points, qf.normals, qf.feats, qf.pairs, mesh=mesh, face_mask=face_mask,
-                   query_features=qf, whole_points=whole, field_reach=params.field_reach)
+                   query_features=qf, whole_points=whole, field_reach=params.field_reach,
+                   threads_above=params.query_threads_above)
 
     def signed_distance(self, x: np.ndarray, exact: bool = False) -> np.ndarray:
         """(n,) signed distance (m, positive outside) of points ``x`` (n, 3) to the whole mesh.
@@ -192,7 +194,7 @@ class QueryShape:
         field = self.field
         # threads only for big batches: the pruning's few thousand open points spent most of their time
         # starting and joining threads (the field is this shape's own, so setting its workers is safe)
-        field.workers = _workers(len(x))
+        field.workers = _workers(len(x), self.threads_above)
         return np.asarray(field.signed_distance(x, distance_upper_bound=self.field_reach), np.float64)
 
     @property
@@ -206,7 +208,8 @@ class QueryShape:
         if self.whole_points is None:
             return self.nearest_point(x, upper)
         x = np.asarray(x, np.float64).reshape(-1, 3)
-        return self.field.tree.query(x, k=1, distance_upper_bound=upper, workers=_workers(len(x)))
+        return self.field.tree.query(x, k=1, distance_upper_bound=upper,
+                                     workers=_workers(len(x), self.threads_above))
 
     def nearest_point(self, x: np.ndarray, upper: float = np.inf):
         """Nearest oriented point of the region to each of ``x`` (n, 3).
@@ -215,16 +218,15 @@ class QueryShape:
         ``n_points`` (scipy's convention), which callers must mask.
         """
         x = np.asarray(x, np.float64).reshape(-1, 3)
-        return self.point_tree.query(x, k=1, distance_upper_bound=upper, workers=_workers(len(x)))
+        return self.point_tree.query(x, k=1, distance_upper_bound=upper,
+                                    workers=_workers(len(x), self.threads_above))
 
 
-#: k-d searches of fewer points than this run in the calling thread: starting threads costs more (measured:
-#: the pruning's per-contact searches of a few thousand points spent most of their time in thread start-up)
-THREADS_ABOVE = 50_000
-
-
-def _workers(n: int) -> int:
-    return -1 if n >= THREADS_ABOVE else 1
+def _workers(n: int, above: int = DEFAULT.query_threads_above) -> int:
+    # k-d searches of fewer points than ``above`` (Params.query_threads_above) run in the calling thread:
+    # starting threads costs more (measured: the pruning's per-contact searches of a few thousand points
+    # spent most of their time in thread start-up)
+    return -1 if n >= above else 1
 
 
 def sample_frame(points: np.ndarray) -> np.ndarray:
