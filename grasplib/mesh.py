@@ -16,18 +16,15 @@ import numpy as np
 import trimesh
 
 from .errors import MeshError
+from .params import DEFAULT
 
 log = logging.getLogger(__name__)
 
 __all__ = ["MeshReport", "load_mesh", "mesh_from_arrays", "clean_mesh", "mesh_from_record", "surface_area",
-           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE", "MM_SUSPECT_EXTENT"]
+           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE"]
 
 #: metres per unit
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
-
-#: A largest extent above this many "metres" is taken to mean the file is in millimetres (or centimetres):
-#: no hand-graspable object is 2 m across.
-MM_SUSPECT_EXTENT = 2.0
 
 #: Vertices closer than this (metres, after unit scaling) are merged. 1e-8 m is far below scan resolution
 #: and far above float round-off of coordinates of order 0.1 m.
@@ -68,8 +65,8 @@ class MeshReport:
 _UNIT_WORDS = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
 
 #: Without declared units, another unit that would make the mesh at least this large (m) makes the file
-#: ambiguous (a 1.9-unit mesh is 1.9 m or 1.9 cm): its units must then be given.
-AMBIGUOUS_MIN_SIZE = 0.01
+#: ambiguous: ``Params.mesh_ambiguous_size``.
+AMBIGUOUS_MIN_SIZE = DEFAULT.mesh_ambiguous_size
 
 
 def _check_stl(path: Path) -> None:

@@ -270,6 +270,12 @@ class Params:
     #: a library commit leaving more record segments than this compacts the library (each segment costs every
     #: snapshot read a few ms). The library writer takes no Params: it uses this default
     library_max_segments: int = 16
+    #: m: without declared units, another unit making the mesh at least this large makes the file ambiguous (a
+    #: 1.9-unit mesh is 1.9 m or 1.9 cm) and its units must be given. Mesh loading uses this default
+    mesh_ambiguous_size: float = 1 * CM
+    #: m: object markers farther than this from the mesh at their median frame: the marker set's to_mesh is
+    #: suspect (a warning in the record's notes)
+    marker_object_far: float = 5 * CM
 
     extra: dict = field(default_factory=dict, compare=False, hash=False)  #: free-form, not hashed
 

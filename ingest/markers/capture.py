@@ -28,10 +28,6 @@ __all__ = ["marker_capture_grasps", "MARKER_FORMATS"]
 
 MARKER_FORMATS = ("qualisys", "c3d")
 
-#: object markers farther than this (m) from the mesh surface at their median frame: to_mesh is suspect
-OBJECT_MARKER_FAR = 0.05
-
-
 def _object_track(data, ms, g, manifest, path):
     """(F, 4, 4) the object's mesh frame in the world (NaN rows where its markers are missing)."""
     o = manifest.objects[g.object]
@@ -74,8 +70,8 @@ def marker_capture_grasps(g, manifest, hand, mesh, surface, object_id, params, w
         om = np.stack([data.positions[:, data.index(n)] for n in ms.object_markers], 1)
         f_med = int(np.flatnonzero(tracked)[len(np.flatnonzero(tracked)) // 2])
         loc = om[f_med] @ Ti[f_med, :3, :3].T + Ti[f_med, :3, 3]
-        far = np.abs(surface.signed_distance(loc, clip=2 * OBJECT_MARKER_FAR))
-        if far.max() > OBJECT_MARKER_FAR:
+        far = np.abs(surface.signed_distance(loc, clip=2 * params.marker_object_far))
+        if far.max() > params.marker_object_far:
             msg = (f"the object's markers are {far.max() * 1000:.0f} mm from its mesh at frame {f_med}: check "
                    "the marker set's [object] to_mesh")
             log.warning("%s: %s", path, msg)
