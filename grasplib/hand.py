@@ -34,9 +34,12 @@ from .geometry import segment_distance, skew
 
 log = logging.getLogger(__name__)
 
-__all__ = ["HandModel", "load_hand", "DOF_NAMES", "FINGERS", "available_hands"]
+__all__ = ["HandModel", "load_hand", "DOF_NAMES", "FINGERS", "DIGITS", "available_hands"]
 
+#: the four fingers, radial to ulnar (every module names them from here)
 FINGERS = ("index", "middle", "ring", "little")
+#: the thumb and the four fingers
+DIGITS = ("thumb", *FINGERS)
 
 #: The 21 DOF, in the order every joint-angle vector uses (docs/architecture.md).
 DOF_NAMES = (("thumb_cmc_flex", "thumb_cmc_add", "thumb_mcp_flex", "thumb_mcp_add", "thumb_ip_flex")

@@ -17,14 +17,15 @@ import trimesh
 
 from .errors import MeshError
 from .params import DEFAULT
+from .units import LENGTH_UNITS
 
 log = logging.getLogger(__name__)
 
 __all__ = ["MeshReport", "load_mesh", "mesh_from_arrays", "clean_mesh", "mesh_from_record", "surface_area",
            "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE"]
 
-#: metres per unit
-UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+#: metres per unit (:data:`grasplib.units.LENGTH_UNITS`)
+UNIT_SCALE = LENGTH_UNITS
 
 #: Vertices closer than this (metres, after unit scaling) are merged. 1e-8 m is far below scan resolution
 #: and far above float round-off of coordinates of order 0.1 m.

@@ -13,13 +13,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import numbers
 from dataclasses import dataclass, field
 
-CM = 0.01  # metres per centimetre
-CM2 = 1e-4  # square metres per square centimetre
-DEG = math.pi / 180.0
+from .units import CM, CM2, DEG
 
 #: Fields that an index build depends on. Changing any of them makes a stored index stale.
 INDEX_FIELDS = (

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import GrasplibError
+from .units import MM
 
 log = logging.getLogger(__name__)
 
 __all__ = ["TendonModel", "load_tendons", "read_table", "TendonError"]
 
-MM = 1e-3  # metres per millimetre
 
 _DOF_KIND = {"flex": "flex", "ext": "flex", "add": "add", "abd": "add"}
 _SIGN = {"flex": 1.0, "add": 1.0, "ext": -1.0, "abd": -1.0}  # footnote of Table III

@@ -6,16 +6,11 @@ with the file and the place in it, so a reader reports one clear message.
 from __future__ import annotations
 
 import difflib
-import math
 
 import numpy as np
 
 from grasplib.geometry import pose_matrix, quat_to_matrix
-
-#: metres per unit of each accepted length unit
-LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
-#: radians per unit of each accepted angle unit
-ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+from grasplib.units import ANGLE_UNITS, LENGTH_UNITS  # re-exported: the unit tables live in grasplib.units
 
 
 def check_keys(d: dict, allowed, where: str, path, error, required=()) -> None:

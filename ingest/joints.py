@@ -24,7 +24,7 @@ import numpy as np
 
 from grasplib.errors import CaptureError, GrasplibError
 from grasplib.geometry import invert_rigid, matrix_to_quat
-from grasplib.hand import HandModel
+from grasplib.hand import DIGITS, HandModel
 from grasplib.inputs import load_json
 
 from .checks import LENGTH_UNITS, check_keys, length_scale, parse_pose
@@ -40,7 +40,7 @@ __all__ = ["JointCapture", "OPENPOSE21", "MANO16", "LAYOUTS", "layout_markers", 
 
 FORMAT_NAME = "grasplib-joints"
 FORMAT_VERSION = 1
-_FINGERS = ("thumb", "index", "middle", "ring", "little")
+_FINGERS = DIGITS
 #: OpenPose hand joint names, in order
 OPENPOSE21 = ("wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip") + tuple(
     f"{f}_{j}" for f in _FINGERS[1:] for j in ("mcp", "pip", "dip", "tip"))

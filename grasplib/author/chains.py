@@ -9,7 +9,8 @@ import numpy as np
 
 from grasplib.errors import AuthorError
 
-from .postures import DEG, FINGERS, Posture
+from ..units import DEG
+from .postures import FINGERS, Posture
 
 __all__ = ["HandChains", "SkinSubset", "aim_point", "capsule_clearance", "hand_orientation", "posture_vectors",
            "skin_points"]

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from ..units import CM
 from . import shapes as sh
 from .postures import GRASP_TYPES, wrap_type
 
@@ -32,7 +33,6 @@ __all__ = ["FAMILIES", "GENERATOR", "GENERATOR_VERSION", "Family", "GeneratedObj
 GENERATOR = "grasplib.author.families"
 #: bumped whenever a family's shapes, ranges or plans change (recorded in every grasp's labels)
 GENERATOR_VERSION = "1"
-CM = 0.01
 UP = np.array([0.0, 0.0, 1.0])
 #: m, precision grasps from above aim this far below an object's top (the pads take the rim, not the lid)
 PAD_DEPTH = 1.0 * CM

@@ -15,12 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
+from ..hand import FINGERS
 
 __all__ = ["FINGERS", "GRASP_TYPES", "POSTURES", "GraspType", "Posture", "wrap_type"]
 
-DEG = np.pi / 180.0
-FINGERS = ("index", "middle", "ring", "little")
 
 
 @dataclass(frozen=True)

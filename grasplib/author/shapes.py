@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-CM = 0.01
+from ..units import CM
 
 __all__ = ["ring_mesh", "superellipse", "loft", "lathe", "rounded_profile", "slab", "tube", "arc", "sphere",
            "transform", "combine", "centred", "bottle_profile", "cup_profile", "cup_handle", "write_obj"]

@@ -22,7 +22,7 @@ import numpy as np
 from grasplib.errors import AuthorError, CaptureError
 from grasplib.params import DEFAULT, Params
 
-from .postures import DEG
+from ..units import DEG
 from .report import AuthorReport
 
 log = logging.getLogger(__name__)

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..hand import DIGITS
+
 log = logging.getLogger(__name__)
 
 
@@ -184,7 +186,7 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
 # ----------------------------------------------------------------------------------------------------------
 
 #: finger chains of the hand, in DOF-name prefixes: each closes along its flexion DOFs
-FINGERS = ("thumb", "index", "middle", "ring", "little")
+FINGERS = DIGITS
 
 
 @dataclass

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import QualityLPError
+from ..hand import DIGITS
 
 log = logging.getLogger(__name__)
 
@@ -314,7 +315,7 @@ class QueryResult:
                     continue
                 state = f"rank {c.rank}" if not c.dropped else f"dropped: {c.dropped}"
                 q = f"unbounded (ranked as {c.Q_rank:g})" if c.Q_unbounded else f"{c.Q:.4g}"
-                fingers = ", ".join(f"{f} {s}" for f, s in zip(("thumb", "index", "middle", "ring", "little"),
+                fingers = ", ".join(f"{f} {s}" for f, s in zip(DIGITS,
                                                                c.finger_state))
                 ch = c.check or {}
                 lines.append(

@@ -1,0 +1,19 @@
+"""Units: the one home of unit factors (everything inside grasplib is SI: metres, radians, newtons, kg).
+
+>>> 5 * CM, 30 * DEG, LENGTH_UNITS["mm"]                       # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import math
+
+MM = 1e-3  #: metres per millimetre
+CM = 0.01  #: metres per centimetre
+CM2 = 1e-4  #: square metres per square centimetre
+DEG = math.pi / 180.0  #: radians per degree
+
+#: metres per length unit, for the ``units`` / ``length_units`` of meshes, captures and manifests
+LENGTH_UNITS = {"m": 1.0, "cm": CM, "mm": MM}
+#: radians per angle unit, for the ``angle_units`` of captures
+ANGLE_UNITS = {"rad": 1.0, "deg": DEG}
+
+__all__ = ["MM", "CM", "CM2", "DEG", "LENGTH_UNITS", "ANGLE_UNITS"]
