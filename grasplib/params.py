@@ -36,7 +36,112 @@ INGEST_FIELDS = (
     "contact_threshold",
     "ingest_limit_tolerance",
     "mapping_residual_warning",
+    "marker_object_far",
 )
+
+#: Fields no result depends on (threads, batch sizes, switch-over points): a change only makes work faster or
+#: slower.
+SPEED_FIELDS = (
+    "workers",
+    "prune_bounds_stride",
+    "query_threads_above",
+    "field_sort_above",
+    "field_sort_cell",
+    "library_max_segments",
+)
+
+#: Module-level numbers of grasplib, ingest and index that are deliberately *not* Params fields, and why.
+#: Params holds every number that changes a result or trades speed, memory or accuracy in a way a user may tune;
+#: these are units, mathematics and round-off, formats and conventions (versions, codes, record rules), data
+#: (posture tables, generator shapes, versioned), presentation, and internal block sizes and switch-over points
+#: that change no result. tests/test_constants.py scans the packages and fails on a module-level number that
+#: is neither here nor in :data:`PENDING`; docs/architecture.md lists both (docs/make_params_table.py).
+CONSTANTS = {
+    # units and mathematics
+    "grasplib.units.MM": "unit: metres per millimetre",
+    "grasplib.units.CM": "unit: metres per centimetre",
+    "grasplib.units.CM2": "unit: square metres per square centimetre",
+    "grasplib.units.DEG": "unit: radians per degree",
+    "grasplib.units.LENGTH_UNITS": "unit table: metres per length unit",
+    "grasplib.units.ANGLE_UNITS": "unit table: radians per angle unit",
+    "grasplib.tasks._FORCE_UNITS": "unit table of task files (newtons; weight = mass x gravity)",
+    "grasplib.tasks._TORQUE_UNITS": "unit table of task files (newton metres)",
+    "grasplib.query.align._PERMS": "mathematics: the 6 permutations of a triangle's corners",
+    "grasplib.query.align._COS_SLACK": "round-off: slack on cosines of unit normals (1e-6, far below eps_angle)",
+    "grasplib.mesh.MERGE_TOLERANCE": "round-off: 1e-8 m, far below scan resolution and far above float error at "
+                                     "0.1 m; merges coincident vertices (texture seams), changes no geometry",
+    "ingest.markers.calibration.EPS": "mathematics: step of auxiliary points of a function linear in it (any "
+                                      "non-zero step gives the same result to round-off)",
+    "ingest.markers.fit.N_POSE": "mathematics: the 6 DOF of a rigid wrist pose",
+    "grasplib.hands.mjcf_export.DENSITY": "nature: soft tissue, ~water (kg/m^3), for exported bodies' masses; "
+                                          "grasplib itself uses no masses of the hand",
+    "ingest.contacts.MIN_CONTACTS": "algorithm: the alignment triangle needs 3 contacts (the validity rule "
+                                    "is Params.valid_min_contacts)",
+    # formats and conventions
+    "grasplib.errors.EXIT_OK": "format: exit code", "grasplib.errors.EXIT_CHECK_FAILED": "format: exit code",
+    "grasplib.errors.EXIT_USAGE": "format: exit code", "grasplib.errors.EXIT_LOCKED": "format: exit code",
+    "grasplib.errors.EXIT_STALE": "format: exit code", "grasplib.errors.EXIT_DATA": "format: exit code",
+    "grasplib.errors.EXIT_SYSTEM": "format: exit code", "grasplib.errors.EXIT_INTERNAL": "format: exit code",
+    "grasplib.library.schema.SCHEMA_VERSION": "format: library schema version",
+    "grasplib.library.schema.TABLES": "format: the library's column table (shapes, dtypes)",
+    "grasplib.indexdata.INDEX_FORMAT": "format: stored index version",
+    "grasplib.evaluate.physics.DECOMP_VERSION": "format: version of the cached convex decompositions",
+    "grasplib.export.acronym.VERSION": "format: export version", "grasplib.export.query_table.VERSION":
+    "format: export version", "grasplib.export.table.VERSION": "format: export version",
+    "grasplib.hand.VERSION": "format: hand definition version",
+    "ingest.capture.FORMAT_VERSION": "format: capture JSON version",
+    "ingest.joints.FORMAT_VERSION": "format: joint-position capture version",
+    "ingest.bvh._AXIS": "format: BVH channel axis letters",
+    "ingest.contacts._DEGENERATE_RATIO": "format: the record rule of grasplib.records.triangle_is_degenerate "
+                                         "(stored records were validated against it)",
+    "grasplib.proximity.FACE": "format: closest-feature code", "grasplib.proximity.VERTEX":
+    "format: closest-feature codes", "grasplib.proximity.EDGE": "format: closest-feature codes",
+    "grasplib.tendons._SIGN": "convention: moment-arm signs of the paper's Table III footnote",
+    "grasplib.matching.WORKERS": "convention: scipy's -1 (every core) when a caller passes no Params.workers",
+    "grasplib.cli.VERBOSE_FLAGS": "format: -v levels of the command line",
+    "grasplib.cli._args.MAX_SEED": "format: seeds are stored as int64",
+    "grasplib.cli._args.MAX_DIGITS": "format: a command-line number longer than this is a mistake, not a value",
+    # data (versioned definitions)
+    "grasplib.author.postures._THUMB_OPPOSE": "data: posture definition (degrees / rates)",
+    "grasplib.author.postures._CURLED": "data: posture definition (degrees)",
+    "grasplib.author.postures._OPPOSED": "data: posture definition (degrees)",
+    "grasplib.author.postures._OPPOSED_WIDE": "data: posture definition (degrees)",
+    "grasplib.author.thumb.THUMB_CURL": "data: the thumb's curl synergy (relative MCP / IP rates)",
+    "grasplib.author.postures.POSTURES": "data: the authoring postures (degrees, closing rates)",
+    "grasplib.author.postures.GRASP_TYPES": "data: the GRASP-taxonomy types (postures and approaches)",
+    "grasplib.author.families.FAMILIES": "data: the generated object families' shapes and ranges, versioned by "
+                                         "GENERATOR_VERSION",
+    "ingest.joints.OPENPOSE21": "format: the OpenPose-21 joint layout",
+    "grasplib.library.schema.MIGRATIONS": "format: schema migrations by version",
+    "grasplib.author.families.UP": "data: the generated objects' up (+z, as datasets/)",
+    "grasplib.author.families.PAD_DEPTH": "data: generator shape, versioned by GENERATOR_VERSION",
+    "grasplib.author.families.EDGE_DROP": "data: generator shape, versioned by GENERATOR_VERSION",
+    # presentation
+    "grasplib.render.VIEWS": "presentation: camera elevation / azimuth of the named views",
+    "grasplib.render.HAND_RGBA": "presentation: colour", "grasplib.render.OBJECT_RGBA": "presentation: colour",
+    "grasplib.render.SITE_RGB": "presentation: colour", "grasplib.render.CONTACT_RGB": "presentation: colour",
+    # internal block sizes and switch-over points (no result depends on them)
+    "grasplib.counting.LEAFSIZE": "internal: counting-tree leaf size (counts are exact whatever it is)",
+    "grasplib.counting._STACK": "internal: traversal stack, bounded by the tree's depth",
+    "grasplib.counting._SORT_MIN": "internal: switch-over to Morton-ordered queries",
+    "grasplib.counting._CHUNK": "internal: queries per parallel work item",
+    "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
+    "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
+    "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
+    "grasplib.raster._CHUNK_SAMPLES": "internal: rasteriser work block (bounds its memory to ~150 MB)",
+    "index.weights.DEN_BLOCK": "internal: rows counted per block (progress and memory; counts are exact)",
+    "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",
+}
+
+#: Module-level tunables still to be folded into Params, by the engineer who owns the module (issue 15).
+PENDING = {
+    "grasplib.indexdata.PREFILTER_MIN_POSES": "index: duplicates Params.prefilter_min_poses",
+    "grasplib.indexdata.PREFILTER_CANDIDATES": "index: pre-filter's first candidates",
+    "index.descriptors.N_BINS": "index: descriptor bins (dimension of the FAISS vectors)",
+    "index.descriptors.CELL_SIZE": "index: feature cell of the pre-filter bound (measured trade-off)",
+    "index.descriptors._TRAIN_PER_BIN": "index: k-means training features per bin",
+    "index.descriptors._MIN_PER_BIN": "index: fewest training features per bin",
+}
 
 
 @dataclass(frozen=True)
@@ -394,12 +499,24 @@ def describe() -> list[dict]:
             inv = "the index (rebuild)"
         elif f.name in INGEST_FIELDS:
             inv = "records (re-ingest)"
+        elif f.name in SPEED_FIELDS:
+            inv = "nothing (speed only)"
         else:
             inv = "query / evaluate results only"
         default = getattr(DEFAULT, f.name)
         rows.append({"name": f.name, "default": repr(list(default) if isinstance(default, tuple) else default),
                      "doc": docs.get(f.name, ""), "invalidates": inv})
     return rows
+
+
+def constants_table() -> str:
+    """:data:`CONSTANTS` and :data:`PENDING` as a markdown table (the second block of docs/architecture.md)."""
+    out = ["| module constant | why it is not a Params field |", "|---|---|"]
+    for name, why in sorted(CONSTANTS.items()):
+        out.append(f"| `{name}` | {why.replace('|', chr(92) + '|')} |")
+    for name, why in sorted(PENDING.items()):
+        out.append(f"| `{name}` | **still to fold** ({why.replace('|', chr(92) + '|')}) |")
+    return "\n".join(out) + "\n"
 
 
 def markdown_table() -> str:
