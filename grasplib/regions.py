@@ -19,6 +19,7 @@ from .errors import RecordError
 
 __all__ = ["select_region", "parse_selector_string", "SELECTOR_KINDS"]
 
+#: the region selectors (``--region``, manifests' [[regions]] and inline regions): the one list of them
 SELECTOR_KINDS = ("sphere", "box", "halfspace", "faces", "near_contacts")
 
 

@@ -25,6 +25,8 @@ import logging
 import numpy as np
 from scipy.spatial import cKDTree
 
+from grasplib.kmeans import kmeans
+
 log = logging.getLogger(__name__)
 
 #: number of descriptor bins (dimension of the FAISS vectors)
@@ -42,7 +44,8 @@ _MIN_PER_BIN = 39  #: fewer training features per bin than this and the bins are
 def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS, n_iter: int = 15) -> np.ndarray:
     """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N // 39), >= 1), seeded from ``rng``.
 
-    Lloyd iterations on a subsample of at most 256 features per bin, assignments by k-d tree. (FAISS's own
+    Lloyd iterations (:func:`grasplib.kmeans.kmeans`, random seeding) on a subsample of at most 256 features
+    per bin. (FAISS's own
     k-means was measured at 2.5 s here for 4k features on a loaded 2-core machine, from OpenMP thread
     contention; this takes milliseconds.) The bins only order candidates, so any reasonable centres do.
     """
@@ -54,14 +57,7 @@ def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS, 
         return feats.mean(axis=0, keepdims=True)
     n_train = min(len(feats), k * _TRAIN_PER_BIN)
     train = feats[rng.choice(len(feats), n_train, replace=False)] if n_train < len(feats) else feats
-    centres = train[rng.choice(len(train), k, replace=False)].copy()
-    for _ in range(n_iter):
-        _, a = cKDTree(centres).query(train)
-        counts = np.bincount(a, minlength=k)
-        sums = np.stack([np.bincount(a, weights=train[:, c], minlength=k) for c in range(3)], axis=1)
-        full = counts > 0
-        centres[full] = sums[full] / counts[full, None]
-    return centres
+    return kmeans(train, k, 1, rng, max_iter=n_iter, init="random")[1]
 
 
 def assign_bins(feats: np.ndarray, centres: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ import numpy as np
 from grasplib.errors import ManifestError
 from grasplib.inputs import clean_text, load_toml
 from grasplib.records import WHOLE
+from grasplib.regions import SELECTOR_KINDS
 
 from .checks import ANGLE_UNITS, LENGTH_UNITS, check_keys, parse_pose, suggest
 
@@ -25,7 +26,7 @@ _EXT_FORMAT = {".json": "json", ".csv": "csv", ".bvh": "bvh",
                ".tsv": "qualisys", ".c3d": "c3d"}
 #: formats fitted from 3-D points (ingest.markers, ingest.joints); qualisys and c3d need a marker set
 POINT_FORMATS = ("qualisys", "c3d", "joints")
-SELECTORS = ("sphere", "box", "halfspace", "faces", "near_contacts")
+SELECTORS = SELECTOR_KINDS  # the selector kinds grasplib.regions applies (one list)
 
 _TOP = ("dataset", "objects", "regions", "grasps")
 _DATASET = ("name", "mesh_root", "hand", "description")

@@ -7,7 +7,7 @@ alignments are not clustered: every alignment goes on as its own candidate. A cl
 the member nearest (Euclidean, 9-D) the cluster's mean (algorithm.md A13).
 
 k-means is k-means++ seeding plus Lloyd iterations with ``params.kmeans_n_init`` restarts, the best
-inertia kept, all restarts run at once in numpy (:func:`kmeans_numpy`): ~1 ms a fit where sklearn's
+inertia kept, all restarts run at once in numpy (:func:`grasplib.kmeans.kmeans`): ~1 ms a fit where sklearn's
 ``KMeans`` took ~10 ms plus ~10 ms of thread-pool set-up per call; ``backend="sklearn"`` keeps the latter
 as the reference (tests check the two reach the same inertia).
 """
@@ -18,6 +18,8 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..kmeans import kmeans as kmeans_numpy  # the one k-means (batched restarts)
 
 log = logging.getLogger(__name__)
 
@@ -64,66 +66,6 @@ def _kmeans(X: np.ndarray, k: int, n_init: int, seed: int, backend: str = "numpy
     if backend != "numpy":
         raise ValueError(f"unknown k-means backend {backend!r} (expected one of {KMEANS_BACKENDS})")
     return kmeans_numpy(X, k, n_init, np.random.default_rng(seed), max_iter)
-
-
-def kmeans_numpy(X: np.ndarray, k: int, n_init: int, rng: np.random.Generator, max_iter: int = 100):
-    """k-means++ seeding and Lloyd iterations, all ``n_init`` restarts at once (batched numpy).
-
-    Parameters
-    ----------
-    X : (n, p) points ; k : clusters (<= n) ; n_init : restarts ; rng : generator ; max_iter : Lloyd steps
-
-    Returns
-    -------
-    labels (n,) int64, centres (k, p), inertia (float) of the restart with the smallest inertia
-    """
-    X = np.asarray(X, np.float64)
-    n, p = X.shape
-    R = max(1, int(n_init))
-    if not 1 <= k <= n:
-        raise ValueError(f"k-means needs 1 <= k <= n, got k={k}, n={n}")
-    x2 = np.einsum("ij,ij->i", X, X)
-
-    def sqdist(C):  # (R, k, p) -> (R, n, k) squared distances
-        c2 = np.einsum("rkj,rkj->rk", C, C)
-        return np.maximum(x2[None, :, None] - 2.0 * (X @ np.swapaxes(C, 1, 2)) + c2[:, None, :], 0.0)
-
-    # k-means++: each next centre drawn with probability proportional to the squared distance to the
-    # nearest centre so far (every restart at once)
-    C = np.empty((R, k, p))
-    first = rng.integers(n, size=R)
-    C[:, 0] = X[first]
-    d2 = np.maximum(x2[None] - 2.0 * (C[:, 0] @ X.T) + x2[first][:, None], 0.0)  # (R, n)
-    for j in range(1, k):
-        tot = d2.sum(axis=1)
-        u = rng.random(R) * tot
-        pick = np.minimum((np.cumsum(d2, axis=1) <= u[:, None]).sum(axis=1), n - 1)
-        C[:, j] = X[pick]
-        d2 = np.minimum(d2, np.maximum(x2[None] - 2.0 * (C[:, j] @ X.T) + x2[pick][:, None], 0.0))
-    rows = np.arange(R)[:, None]
-    labels = np.full((R, n), -1, np.int64)
-    for _ in range(int(max_iter)):
-        D = sqdist(C)
-        new = np.argmin(D, axis=2)
-        if np.array_equal(new, labels):
-            break
-        labels = new
-        # centres = means of members (an emptied cluster takes the point farthest from its centre)
-        onehot = np.zeros((R, n, k))
-        onehot[rows, np.arange(n)[None], labels] = 1.0
-        counts = onehot.sum(axis=1)  # (R, k)
-        sums = np.swapaxes(onehot, 1, 2) @ X  # (R, k, p)
-        empty = counts == 0
-        C = np.where(empty[..., None], C, sums / np.maximum(counts, 1.0)[..., None])
-        if empty.any():
-            far = np.argmax(np.take_along_axis(D, labels[..., None], 2)[..., 0], axis=1)
-            for r, j in zip(*np.nonzero(empty)):
-                C[r, j] = X[far[r]]
-    D = sqdist(C)
-    labels = np.argmin(D, axis=2)
-    inertia = np.take_along_axis(D, labels[..., None], 2)[..., 0].sum(axis=1)
-    best = int(np.argmin(inertia))
-    return labels[best], C[best], float(inertia[best])
 
 
 def _kmeans_sklearn(X: np.ndarray, k: int, n_init: int, seed: int):

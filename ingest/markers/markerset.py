@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from grasplib.errors import CaptureError
-from grasplib.inputs import load_toml
+from grasplib.inputs import limits, load_toml
 
 from ..checks import as_vector, check_keys, parse_pose, suggest
 
@@ -123,9 +123,10 @@ def markerset_from_dict(doc: dict, hand, path: str = "<markerset>") -> MarkerSet
             raise E(f"{where}: hand {hand.name!r} has no segment {seg!r}{suggest(seg, hand.segment_names)}",
                     path=path)
         off = as_vector(m["offset"], 3, f"{where} offset", path, E)
-        if np.linalg.norm(off) > 0.3:
-            raise E(f"{where}: offset {off.tolist()} is more than 0.3 m from its segment: offsets are in metres",
-                    path=path)
+        reach = limits().hand_reach  # no marker sits farther from its segment than a hand reaches
+        if np.linalg.norm(off) > reach:
+            raise E(f"{where}: offset {off.tolist()} is more than {reach:g} m from its segment (Params.hand_reach): "
+                    "offsets are in metres", path=path)
         w = m.get("weight", 1.0)
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not w > 0:
             raise E(f"{where}: weight must be a positive number, got {w!r}", path=path)
