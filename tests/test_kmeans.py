@@ -18,7 +18,8 @@ def test_fixed_point_of_lloyd_and_deterministic(init):
         np.testing.assert_allclose(C[j], X[labels == j].mean(axis=0), atol=1e-12)
     assert inertia == pytest.approx(d2.min(axis=1).sum())
     again = kmeans(X, 6, 4, np.random.default_rng(11), init=init)
-    np.testing.assert_array_equal(again[0], labels) and np.testing.assert_array_equal(again[1], C)
+    np.testing.assert_array_equal(again[0], labels)
+    np.testing.assert_array_equal(again[1], C)
 
 
 def test_separated_blobs_are_found():
