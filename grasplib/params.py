@@ -89,7 +89,7 @@ CONSTANTS = {
     "grasplib.export.acronym.VERSION": "format: export version", "grasplib.export.query_table.VERSION":
     "format: export version", "grasplib.export.table.VERSION": "format: export version",
     "grasplib.hand.VERSION": "format: hand definition version",
-    "ingest.capture.FORMAT_VERSION": "format: capture JSON version",
+    "grasplib.capture_json.FORMAT_VERSION": "format: capture JSON version",
     "ingest.joints.FORMAT_VERSION": "format: joint-position capture version",
     "ingest.bvh._AXIS": "format: BVH channel axis letters",
     "ingest.contacts._DEGENERATE_RATIO": "format: the record rule of grasplib.records.triangle_is_degenerate "

@@ -16,4 +16,22 @@ LENGTH_UNITS = {"m": 1.0, "cm": CM, "mm": MM}
 #: radians per angle unit, for the ``angle_units`` of captures
 ANGLE_UNITS = {"rad": 1.0, "deg": DEG}
 
-__all__ = ["MM", "CM", "CM2", "DEG", "LENGTH_UNITS", "ANGLE_UNITS"]
+__all__ = ["MM", "CM", "CM2", "DEG", "LENGTH_UNITS", "ANGLE_UNITS", "length_scale", "angle_scale"]
+
+
+def length_scale(units, where: str, path, error) -> float:
+    """Metres per unit of an explicitly given length unit (no default: a missing unit is an error)."""
+    if units is None or units == "":
+        raise error(f"{where}: length units are required (one of {', '.join(LENGTH_UNITS)})", path=path)
+    if units not in LENGTH_UNITS:
+        raise error(f"{where}: unknown length unit {units!r} (one of {', '.join(LENGTH_UNITS)})", path=path)
+    return LENGTH_UNITS[units]
+
+
+def angle_scale(units, where: str, path, error) -> float:
+    """Radians per unit of an explicitly given angle unit (no default: a missing unit is an error)."""
+    if units is None or units == "":
+        raise error(f"{where}: angle units are required (one of {', '.join(ANGLE_UNITS)})", path=path)
+    if units not in ANGLE_UNITS:
+        raise error(f"{where}: unknown angle unit {units!r} (one of {', '.join(ANGLE_UNITS)})", path=path)
+    return ANGLE_UNITS[units]

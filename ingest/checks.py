@@ -10,7 +10,12 @@ import difflib
 import numpy as np
 
 from grasplib.geometry import pose_matrix, quat_to_matrix
-from grasplib.units import ANGLE_UNITS, LENGTH_UNITS  # re-exported: the unit tables live in grasplib.units
+from grasplib.units import (  # noqa: F401 - re-exported: units and their checks live in grasplib.units
+    ANGLE_UNITS,
+    LENGTH_UNITS,
+    angle_scale,
+    length_scale,
+)
 
 
 def check_keys(d: dict, allowed, where: str, path, error, required=()) -> None:
@@ -41,24 +46,6 @@ def suggest(name: str, valid) -> str:
     """'; did you mean X?' for the closest valid name, or ''."""
     close = difflib.get_close_matches(str(name), list(valid), n=1, cutoff=0.5)
     return f"; did you mean {close[0]!r}?" if close else ""
-
-
-def length_scale(units, where: str, path, error) -> float:
-    """Metres per unit of an explicitly given length unit (no default: a missing unit is an error)."""
-    if units is None or units == "":
-        raise error(f"{where}: length units are required (one of {', '.join(LENGTH_UNITS)})", path=path)
-    if units not in LENGTH_UNITS:
-        raise error(f"{where}: unknown length unit {units!r} (one of {', '.join(LENGTH_UNITS)})", path=path)
-    return LENGTH_UNITS[units]
-
-
-def angle_scale(units, where: str, path, error) -> float:
-    """Radians per unit of an explicitly given angle unit (no default: a missing unit is an error)."""
-    if units is None or units == "":
-        raise error(f"{where}: angle units are required (one of {', '.join(ANGLE_UNITS)})", path=path)
-    if units not in ANGLE_UNITS:
-        raise error(f"{where}: unknown angle unit {units!r} (one of {', '.join(ANGLE_UNITS)})", path=path)
-    return ANGLE_UNITS[units]
 
 
 def as_vector(value, n: int, where: str, path, error) -> np.ndarray:

@@ -59,3 +59,22 @@ def test_the_scan_sees_a_new_constant(tmp_path, monkeypatch):
         (tmp_path / pkg).mkdir()
     monkeypatch.setattr(__import__(__name__), "REPO", tmp_path)
     assert module_numbers() == {"grasplib.newmod.THRESHOLD": 2, "grasplib.newmod.LIMIT": 4}
+
+
+def test_grasplib_never_imports_ingest_or_index():
+    """The dependency direction of docs/architecture.md: ``ingest -> grasplib``, ``index -> grasplib``; only
+    the CLI (which composes the stages) and the package facade's lazy ``build_index`` name them."""
+    allowed = {REPO / "grasplib" / "__init__.py"}
+    bad = []
+    for path in sorted((REPO / "grasplib").rglob("*.py")):
+        if path in allowed or (REPO / "grasplib" / "cli") in path.parents:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            bad += [f"{path.relative_to(REPO)}:{node.lineno} {n}" for n in names
+                    if n.split(".")[0] in ("ingest", "index")]
+    assert bad == []

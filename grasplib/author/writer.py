@@ -6,8 +6,8 @@ the ones that pass :func:`grasplib.evaluate.check_grasp` (the same validity chec
 applies: contacts, whole-skin penetration, force closure), counts the rejected ones by reason, and writes
 ``captures/<grasp>.json`` and ``manifest.toml`` (TOML through ``tomli-w``, so any name is written validly).
 
-The capture format belongs to :mod:`ingest.capture`; this module calls its writer (the one place
-``grasplib`` reaches into ``ingest``, as the authoring tool's output is an ingest input).
+Captures are written with :func:`grasplib.capture_json.write_capture_json`, the capture format's writer that
+ingest re-exports (the authoring tool's output is an ingest input).
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ import numpy as np
 from grasplib.errors import AuthorError, CaptureError
 from grasplib.params import DEFAULT, Params
 
+from ..capture_json import write_capture_json
 from ..units import DEG
 from .report import AuthorReport
 
@@ -48,8 +49,6 @@ def write_authored_capture(path, hand, q, wrist, date: str = "", subject: str = 
     q : (21,) rad ; wrist : (4, 4), hand frame in the object frame (= capture frame)
     date : ISO date; pass a fixed one for reproducible datasets
     """
-    from ingest.capture import write_capture_json
-
     q = np.asarray(q, np.float64)
     wrist = np.asarray(wrist, np.float64)
     if q.shape != (hand.n_dof,) or wrist.shape != (4, 4):
