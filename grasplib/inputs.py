@@ -32,20 +32,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import InputError
+from .params import DEFAULT
 
 
 @dataclass(frozen=True)
 class Limits:
     """The bounds applied to inputs (see the ``input_*`` fields of :class:`grasplib.params.Params`)."""
 
-    max_bytes: int = 1 << 30
-    max_text_bytes: int = 256 << 20
-    max_depth: int = 64
-    max_digits: int = 18
-    max_text: int = 4096
-    mesh_min_size: float = 0.005
-    mesh_max_size: float = 2.0
-    hand_reach: float = 0.30
+    max_bytes: int = DEFAULT.input_max_bytes
+    max_text_bytes: int = DEFAULT.input_max_text_bytes
+    max_depth: int = DEFAULT.input_max_depth
+    max_digits: int = DEFAULT.input_max_digits
+    max_text: int = DEFAULT.input_max_text
+    mesh_min_size: float = DEFAULT.mesh_min_size
+    mesh_max_size: float = DEFAULT.mesh_max_size
+    hand_reach: float = DEFAULT.hand_reach
 
     @classmethod
     def from_params(cls, params) -> "Limits":
@@ -62,8 +63,6 @@ def limits() -> Limits:
     """The limits in force (those of :func:`use_limits`, else the defaults of ``Params``)."""
     lim = _limits.get()
     if lim is None:
-        from .params import DEFAULT
-
         lim = Limits.from_params(DEFAULT)
     return lim
 

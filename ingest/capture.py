@@ -21,7 +21,17 @@ from grasplib.errors import CaptureError
 from grasplib.geometry import quat_to_matrix
 from grasplib.inputs import load_json, read_text
 
-from .checks import ANGLE_UNITS, LENGTH_UNITS, angle_scale, check_keys, length_scale, parse_pose, rigid, suggest
+from .checks import (
+    ANGLE_UNITS,
+    LENGTH_UNITS,
+    angle_scale,
+    check_keys,
+    frame_series,
+    length_scale,
+    parse_pose,
+    rigid,
+    suggest,
+)
 
 log = logging.getLogger(__name__)
 
@@ -150,14 +160,10 @@ def capture_from_dict(doc: dict, path: str = "<capture>") -> Capture:
         wrists.append(parse_pose(fr["wrist"], f"{where}.wrist", path, CaptureError, scale=lng))
         if "object" in fr:
             objects.append(parse_pose(fr["object"], f"{where}.object", path, CaptureError, scale=lng))
-    if objects and len(objects) != len(frames):
-        raise CaptureError("'object' must be given in every frame or in none", path=path)
-    times = np.array(times)
-    if np.any(np.diff(times) <= 0):
-        raise CaptureError("frame times must increase", path=path)
+    times, obj = frame_series(times, objects, len(frames), path, CaptureError)
     vals = np.array(values) * ang
     return Capture(path=path, times=times, joints={k: vals[:, j] for j, k in enumerate(names)},
-                   wrist=np.stack(wrists), object=np.stack(objects) if objects else None,
+                   wrist=np.stack(wrists), object=obj,
                    hand=str(doc.get("hand", "default")), capture_system=str(doc.get("capture_system", "")),
                    subject=str(doc.get("subject", "")), date=str(doc.get("date", "")))
 

@@ -48,6 +48,17 @@ def suggest(name: str, valid) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+def frame_series(times: list, objects: list, n_frames: int, path, error):
+    """``(times (F,), objects (F, 4, 4) or None)`` of a capture's frames: times must increase, and the object's
+    pose is given in every frame or in none."""
+    if objects and len(objects) != n_frames:
+        raise error("'object' must be given in every frame or in none", path=path)
+    t = np.array(times, np.float64)
+    if np.any(np.diff(t) <= 0):
+        raise error("frame times must increase", path=path)
+    return t, (np.stack(objects) if objects else None)
+
+
 def as_vector(value, n: int, where: str, path, error) -> np.ndarray:
     """A finite float vector of length ``n``."""
     try:

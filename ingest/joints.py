@@ -27,7 +27,7 @@ from grasplib.geometry import invert_rigid, matrix_to_quat
 from grasplib.hand import DIGITS, HandModel
 from grasplib.inputs import load_json
 
-from .checks import LENGTH_UNITS, check_keys, length_scale, parse_pose
+from .checks import LENGTH_UNITS, check_keys, frame_series, length_scale, parse_pose
 from .markers.fit import PointFitter
 from .markers.grasps import first_error, fit_grasp_frame, grasp_from_fit, scaled_hand
 from .markers.markerset import HandMarker, marker_hand_definition
@@ -175,12 +175,7 @@ def read_joints_json(path) -> JointCapture:
             J[i, k] = v * lng
         if "object" in fr:
             objects.append(parse_pose(fr["object"], f"{where}.object", path, E, scale=lng))
-    if objects and len(objects) != len(frames):
-        raise E("'object' must be given in every frame or in none", path=path)
-    times = np.array(times)
-    if np.any(np.diff(times) <= 0):
-        raise E("frame times must increase", path=path)
-    obj = np.stack(objects) if objects else None
+    times, obj = frame_series(times, objects, len(frames), path, E)
     if jframe == "world":
         if obj is None:
             raise E("joints_frame = \"world\" needs the object's pose in every frame", path=path)

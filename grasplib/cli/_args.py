@@ -22,13 +22,17 @@ def _text(s: str) -> str:
     return s
 
 
-def positive_int(s: str) -> int:
-    """An integer >= 1 (``--top 0`` or ``-1`` are refused)."""
+def _int(s: str) -> int:
     s = _text(s)
     try:
-        v = int(s)
+        return int(s)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+
+
+def positive_int(s: str) -> int:
+    """An integer >= 1 (``--top 0`` or ``-1`` are refused)."""
+    v = _int(s)
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
     return v
@@ -36,11 +40,7 @@ def positive_int(s: str) -> int:
 
 def non_negative_int(s: str) -> int:
     """An integer >= 0."""
-    s = _text(s)
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    v = _int(s)
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
     return v
