@@ -137,13 +137,19 @@ def _check_str(rid, what, v):
         raise RecordError(f"{what} must be a str, got {type(v).__name__}", record=rid)
 
 
-def _check_hand(rec) -> str:
-    if not isinstance(rec, HandRecord):
-        raise RecordError(f"expected a HandRecord, got {type(rec).__name__}")
+def _record_id(rec, cls, problem: str) -> str:
+    """``rec.id`` of a record of type ``cls``; RecordError (``problem``: why the id cannot be computed)."""
+    if not isinstance(rec, cls):
+        article = "an" if cls.__name__[0] in "AEIOU" else "a"
+        raise RecordError(f"expected {article} {cls.__name__}, got {type(rec).__name__}")
     try:
-        rid = rec.id
+        return rec.id
     except (TypeError, ValueError) as e:
-        raise RecordError(f"hand definition is not JSON-serialisable: {e}") from None
+        raise RecordError(f"{problem}: {e}") from None
+
+
+def _check_hand(rec) -> str:
+    rid = _record_id(rec, HandRecord, "hand definition is not JSON-serialisable")
     _check_str(rid, "hand name", rec.name)
     rec.validate()
     try:
@@ -154,12 +160,7 @@ def _check_hand(rec) -> str:
 
 
 def _check_object(rec) -> str:
-    if not isinstance(rec, ObjectRecord):
-        raise RecordError(f"expected an ObjectRecord, got {type(rec).__name__}")
-    try:
-        rid = rec.id
-    except (TypeError, ValueError) as e:
-        raise RecordError(f"object arrays are not numeric: {e}") from None
+    rid = _record_id(rec, ObjectRecord, "object arrays are not numeric")
     for what in ("name", "source", "units"):
         _check_str(rid, f"object {what}", getattr(rec, what))
     if not isinstance(rec.mass, (int, float, np.floating, np.integer)) or isinstance(rec.mass, bool):
@@ -173,12 +174,7 @@ def _check_object(rec) -> str:
 
 
 def _check_grasp_types(rec) -> str:
-    if not isinstance(rec, GraspRecord):
-        raise RecordError(f"expected a GraspRecord, got {type(rec).__name__}")
-    try:
-        rid = rec.id
-    except (TypeError, ValueError) as e:
-        raise RecordError(f"grasp arrays are not numeric: {e}") from None
+    rid = _record_id(rec, GraspRecord, "grasp arrays are not numeric")
     _check_str(rid, "hand_id", rec.hand_id)
     _check_str(rid, "object_id", rec.object_id)
     _check_str(rid, "region", rec.region)
