@@ -28,10 +28,33 @@ def capture_to_dict(joint_angles, dof_names, wrist, *, times=None, object=None, 
 
     Parameters
     ----------
-    joint_angles : (F, n_dof) or (n_dof,) radians, in ``dof_names`` order
-    wrist : (F, 4, 4) or (4, 4), hand frame in the world frame, metres
-    times : (F,) seconds; default 0, 1/30, 2/30, ...
-    object : optional (F, 4, 4) or (4, 4), the object's frame in the world frame, metres
+    joint_angles : (F, n_dof) or (n_dof,) array_like
+        Joint angles, radians, in ``dof_names`` order.
+    dof_names : sequence of str
+        The hand's DOF names.
+    wrist : (F, 4, 4) or (4, 4) array_like
+        Hand frame in the world frame, metres.
+    times : (F,) array_like, optional
+        Seconds; default 0, 1/30, 2/30, ...
+    object : (F, 4, 4) or (4, 4) array_like, optional
+        The object's frame in the world frame, metres.
+    angle_units : str
+        Angle units of the file ("deg" or "rad").
+    length_units : str
+        Length units of the file ("m", "cm" or "mm").
+    hand : str
+        The hand's name (``load_hand`` name or file).
+    capture_system : str
+        What recorded or authored the grasp.
+    subject : str
+        Whose hand it was.
+    date : str
+        ISO date of the capture.
+
+    Returns
+    -------
+    dict
+        The ``grasplib-capture`` document (docs/ingest.md).
     """
     q = np.atleast_2d(np.asarray(joint_angles, np.float64))
     dof_names = list(dof_names)
@@ -61,7 +84,26 @@ def capture_to_dict(joint_angles, dof_names, wrist, *, times=None, object=None, 
 
 
 def write_capture_json(path, joint_angles, dof_names, wrist, **kwargs) -> Path:
-    """Write a capture JSON file (arguments as :func:`capture_to_dict`); returns the path."""
+    """Write a capture JSON file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file (its folder is created).
+    joint_angles : (F, n_dof) or (n_dof,) array_like
+        Joint angles, radians, in ``dof_names`` order.
+    dof_names : sequence of str
+        The hand's DOF names.
+    wrist : (F, 4, 4) or (4, 4) array_like
+        Hand frame in the world frame, metres.
+    **kwargs
+        The other arguments of :func:`capture_to_dict`.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path = Path(path)
     doc = capture_to_dict(joint_angles, dof_names, wrist, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -25,7 +25,23 @@ def _as_float(a) -> np.ndarray:
 
 
 def quat_normalize(q) -> np.ndarray:
-    """Unit quaternion(s) ``(..., 4)`` [w, x, y, z] with ``w >= 0`` (a canonical sign)."""
+    """Unit quaternions with a canonical sign (``w >= 0``).
+
+    Parameters
+    ----------
+    q : (..., 4) array_like
+        Quaternions [w, x, y, z], any non-zero norm.
+
+    Returns
+    -------
+    (..., 4) float64
+        Unit quaternions with ``w >= 0``.
+
+    Raises
+    ------
+    ValueError
+        A last dimension other than 4, or a zero or non-finite norm.
+    """
     q = _as_float(q)
     if q.shape[-1] != 4:
         raise ValueError(f"quaternion must have 4 components [w, x, y, z], got shape {q.shape}")
@@ -37,7 +53,18 @@ def quat_normalize(q) -> np.ndarray:
 
 
 def quat_to_matrix(q) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` [w, x, y, z] (normalised first)."""
+    """Rotation matrices of quaternions (normalised first).
+
+    Parameters
+    ----------
+    q : (..., 4) array_like
+        Quaternions [w, x, y, z].
+
+    Returns
+    -------
+    (..., 3, 3) float64
+        Rotation matrices.
+    """
     q = quat_normalize(q)
     shape = q.shape[:-1]
     xyzw = np.concatenate([q[..., 1:], q[..., :1]], axis=-1).reshape(-1, 4)
@@ -45,7 +72,18 @@ def quat_to_matrix(q) -> np.ndarray:
 
 
 def matrix_to_quat(R) -> np.ndarray:
-    """Quaternions ``(..., 4)`` [w, x, y, z], ``w >= 0``, of rotation matrices ``(..., 3, 3)``."""
+    """Quaternions of rotation matrices.
+
+    Parameters
+    ----------
+    R : (..., 3, 3) array_like
+        Rotation matrices.
+
+    Returns
+    -------
+    (..., 4) float64
+        Unit quaternions [w, x, y, z] with ``w >= 0``.
+    """
     R = _as_float(R)
     if R.shape[-2:] != (3, 3):
         raise ValueError(f"rotation matrix must be (..., 3, 3), got {R.shape}")
@@ -56,12 +94,19 @@ def matrix_to_quat(R) -> np.ndarray:
 
 
 def pose_matrix(position, rotation=None) -> np.ndarray:
-    """A rigid transform ``(..., 4, 4)`` from a position ``(..., 3)`` and a rotation.
+    """A rigid transform from a position and a rotation.
 
     Parameters
     ----------
-    position : (..., 3) metres
-    rotation : (..., 4) quaternion [w, x, y, z], or (..., 3, 3) rotation matrix, or None for identity
+    position : (..., 3) array_like
+        Translation, metres.
+    rotation : (..., 4) or (..., 3, 3) array_like, optional
+        Quaternion [w, x, y, z] or rotation matrix; None for the identity.
+
+    Returns
+    -------
+    (..., 4, 4) float64
+        Homogeneous transforms (batch shapes of the two arguments broadcast).
     """
     p = _as_float(position)
     if p.shape[-1] != 3:
@@ -85,13 +130,37 @@ def pose_matrix(position, rotation=None) -> np.ndarray:
 
 
 def pose_parts(T) -> tuple[np.ndarray, np.ndarray]:
-    """(position (..., 3), quaternion (..., 4) [w, x, y, z]) of rigid transforms ``(..., 4, 4)``."""
+    """Position and quaternion of rigid transforms.
+
+    Parameters
+    ----------
+    T : (..., 4, 4) array_like
+        Rigid transforms.
+
+    Returns
+    -------
+    position : (..., 3) float64
+        Translation, metres.
+    quaternion : (..., 4) float64
+        Rotation [w, x, y, z], ``w >= 0``.
+    """
     T = _as_float(T)
     return T[..., :3, 3].copy(), matrix_to_quat(T[..., :3, :3])
 
 
 def invert_rigid(T) -> np.ndarray:
-    """Inverse of rigid transforms ``(..., 4, 4)`` (uses R^T, exact for rigid input)."""
+    """Inverse of rigid transforms (with R^T: exact for rigid input).
+
+    Parameters
+    ----------
+    T : (..., 4, 4) array_like
+        Rigid transforms.
+
+    Returns
+    -------
+    (..., 4, 4) float64
+        ``T^-1``.
+    """
     T = _as_float(T)
     R = T[..., :3, :3]
     t = T[..., :3, 3]
@@ -104,9 +173,19 @@ def invert_rigid(T) -> np.ndarray:
 
 
 def transform_points(T, x) -> np.ndarray:
-    """Apply transforms ``T (..., 4, 4)`` to points ``x (..., n, 3)``; batch dimensions broadcast.
+    """Apply rigid transforms to points (batch dimensions broadcast).
 
-    Returns ``(..., n, 3)`` = ``x @ R.T + t``. A single point ``(3,)`` with a single ``T`` gives ``(3,)``.
+    Parameters
+    ----------
+    T : (..., 4, 4) array_like
+        Rigid transforms.
+    x : (..., n, 3) or (3,) array_like
+        Points, metres.
+
+    Returns
+    -------
+    (..., n, 3) float64
+        ``x @ R.T + t``; a single point with a single ``T`` gives ``(3,)``.
     """
     T = _as_float(T)
     x = _as_float(x)
@@ -118,7 +197,20 @@ def transform_points(T, x) -> np.ndarray:
 
 
 def transform_vectors(T, v) -> np.ndarray:
-    """Rotate direction vectors ``v (..., n, 3)`` by the rotation part of ``T (..., 4, 4)`` (no translation)."""
+    """Rotate direction vectors by the rotation part of transforms (no translation).
+
+    Parameters
+    ----------
+    T : (..., 4, 4) array_like
+        Rigid transforms.
+    v : (..., n, 3) or (3,) array_like
+        Directions.
+
+    Returns
+    -------
+    (..., n, 3) float64
+        ``v @ R.T``.
+    """
     T = _as_float(T)
     v = _as_float(v)
     R = T[..., :3, :3]
@@ -128,9 +220,19 @@ def transform_vectors(T, v) -> np.ndarray:
 
 
 def is_rigid(T, atol: float = 1e-6) -> bool | np.ndarray:
-    """Whether ``T (..., 4, 4)`` is a proper rigid transform (orthonormal R, det +1, last row 0 0 0 1).
+    """Whether transforms are proper rigid transforms (orthonormal R, det +1, last row 0 0 0 1, finite).
 
-    Returns a bool for a single matrix, a ``(...)`` bool array for a batch.
+    Parameters
+    ----------
+    T : (..., 4, 4) array_like
+        Candidate transforms.
+    atol : float
+        Absolute tolerance of every test.
+
+    Returns
+    -------
+    bool or (...) bool ndarray
+        One bool for a single matrix, an array for a batch (False for a wrong shape).
     """
     T = _as_float(T)
     if T.shape[-2:] != (4, 4):
@@ -145,9 +247,21 @@ def is_rigid(T, atol: float = 1e-6) -> bool | np.ndarray:
 
 
 def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.ndarray:
-    """Uniformly random rotation matrix ``(3, 3)``, or ``(size, 3, 3)`` when ``size`` is given.
+    """Uniformly random rotation matrices.
 
-    Uses the uniform unit quaternion (normalised 4-D Gaussian), which is Haar-distributed on SO(3).
+    The uniform unit quaternion (a normalised 4-D Gaussian) is Haar-distributed on SO(3).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The source of randomness.
+    size : int, optional
+        Number of rotations; None for a single one.
+
+    Returns
+    -------
+    (3, 3) or (size, 3, 3) float64
+        Rotation matrices.
     """
     n = 1 if size is None else int(size)
     q = rng.standard_normal((n, 4))
@@ -156,7 +270,22 @@ def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.nda
 
 
 def random_rigid(rng: np.random.Generator, size: int | None = None, scale: float = 1.0) -> np.ndarray:
-    """Random rigid transform(s): uniform rotation, Gaussian translation of std ``scale`` metres."""
+    """Random rigid transforms: uniform rotation, Gaussian translation.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The source of randomness.
+    size : int, optional
+        Number of transforms; None for a single one.
+    scale : float
+        Standard deviation of each translation component, metres.
+
+    Returns
+    -------
+    (4, 4) or (size, 4, 4) float64
+        Rigid transforms.
+    """
     R = random_rotation(rng, size)
     t = rng.standard_normal(R.shape[:-2] + (3,)) * scale
     return pose_matrix(t, R)
@@ -167,13 +296,19 @@ def kabsch(A, B, weights=None) -> tuple[np.ndarray, np.ndarray]:
 
     Parameters
     ----------
-    A, B : (..., n, 3) corresponding points (n >= 3 for a unique answer), metres
-    weights : optional (..., n) non-negative weights
+    A : (..., n, 3) array_like
+        Source points, metres (n >= 3 for a unique answer).
+    B : (..., n, 3) array_like
+        Corresponding target points, metres.
+    weights : (..., n) array_like, optional
+        Non-negative weights of the correspondences (default: all equal).
 
     Returns
     -------
-    R : (..., 3, 3) proper rotation, det(R) = +1 (never a reflection)
-    t : (..., 3) such that ``B ≈ A @ R.T + t``
+    R : (..., 3, 3) float64
+        Proper rotation, det(R) = +1 (never a reflection).
+    t : (..., 3) float64
+        Translation, metres, such that ``B ≈ A @ R.T + t``.
 
     Notes
     -----
@@ -207,10 +342,19 @@ def kabsch(A, B, weights=None) -> tuple[np.ndarray, np.ndarray]:
 
 
 def angle_between(u, v) -> np.ndarray:
-    """Angle in [0, π] between vectors ``u`` and ``v`` (broadcast over ``(..., 3)``).
+    """Angle between vectors, by ``arctan2(|u × v|, u · v)`` (accurate near 0 and π).
 
-    Uses ``arctan2(|u × v|, u · v)``, accurate near 0 and π. A zero vector gives π/2 (``arctan2(0, 0)`` is 0,
-    so zero vectors are special-cased; see :func:`grasplib.features.pair_features`).
+    Parameters
+    ----------
+    u : (..., 3) array_like
+        First vectors.
+    v : (..., 3) array_like
+        Second vectors (broadcast against ``u``).
+
+    Returns
+    -------
+    (...) float64
+        Angles in [0, π], radians; a zero vector gives π/2 (see :func:`grasplib.features.pair_features`).
     """
     u = _as_float(u)
     v = _as_float(v)
@@ -222,7 +366,18 @@ def angle_between(u, v) -> np.ndarray:
 
 
 def rotation_angle(R) -> np.ndarray:
-    """Rotation angle in [0, π] of rotation matrices ``(..., 3, 3)`` (geodesic distance from identity)."""
+    """Rotation angle of rotation matrices (the geodesic distance from the identity).
+
+    Parameters
+    ----------
+    R : (..., 3, 3) array_like
+        Rotation matrices.
+
+    Returns
+    -------
+    (...) float64
+        Angles in [0, π], radians (by arctan2: accurate near 0 and π).
+    """
     R = _as_float(R)
     tr = np.trace(R, axis1=-2, axis2=-1)
     skew_part = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
@@ -231,7 +386,18 @@ def rotation_angle(R) -> np.ndarray:
 
 
 def skew(v) -> np.ndarray:
-    """Cross-product matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``skew(a) @ b == a × b``."""
+    """Cross-product matrices: ``skew(a) @ b == a × b``.
+
+    Parameters
+    ----------
+    v : (..., 3) array_like
+        Vectors.
+
+    Returns
+    -------
+    (..., 3, 3) float64
+        Skew-symmetric matrices.
+    """
     v = _as_float(v)
     z = np.zeros(v.shape[:-1])
     return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
@@ -240,7 +406,22 @@ def skew(v) -> np.ndarray:
 
 
 def segment_distance(x, a, b) -> np.ndarray:
-    """Distance (m) from points ``x`` to line segments ``[a, b]``; all ``(..., 3)``, broadcast together."""
+    """Distance from points to line segments (all arguments broadcast together).
+
+    Parameters
+    ----------
+    x : (..., 3) ndarray
+        Points, metres.
+    a : (..., 3) ndarray
+        Segment starts, metres.
+    b : (..., 3) ndarray
+        Segment ends, metres.
+
+    Returns
+    -------
+    (...) float64
+        Distances, metres.
+    """
     ab = b - a
     denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
     s = np.clip(np.sum((x - a) * ab, axis=-1) / denom, 0.0, 1.0)
@@ -248,8 +429,20 @@ def segment_distance(x, a, b) -> np.ndarray:
 
 
 def axis_angle_matrix(axis, angle) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of ``angle`` radians about ``axis`` (``(..., 3)``, normalised here;
-    right-hand rule)."""
+    """Rotation matrices of an angle about an axis (right-hand rule).
+
+    Parameters
+    ----------
+    axis : (..., 3) array_like
+        Rotation axes (normalised here; non-zero).
+    angle : (...) array_like
+        Angles, radians.
+
+    Returns
+    -------
+    (..., 3, 3) float64
+        Rotation matrices.
+    """
     axis = _as_float(axis)
     angle = _as_float(angle)
     n = np.linalg.norm(axis, axis=-1, keepdims=True)
@@ -261,8 +454,22 @@ def axis_angle_matrix(axis, angle) -> np.ndarray:
 
 
 def quat_multiply(q1, q2) -> np.ndarray:
-    """Hamilton product ``q1 ⊗ q2`` of [w, x, y, z] quaternions (``(..., 4)``, broadcast): the rotation
-    ``q2`` followed by ``q1``, i.e. ``quat_to_matrix(q1 ⊗ q2) == quat_to_matrix(q1) @ quat_to_matrix(q2)``."""
+    """Hamilton product ``q1 ⊗ q2``: the rotation ``q2`` followed by ``q1``.
+
+    ``quat_to_matrix(q1 ⊗ q2) == quat_to_matrix(q1) @ quat_to_matrix(q2)``.
+
+    Parameters
+    ----------
+    q1 : (..., 4) array_like
+        Quaternions [w, x, y, z] applied second.
+    q2 : (..., 4) array_like
+        Quaternions [w, x, y, z] applied first (broadcast against ``q1``).
+
+    Returns
+    -------
+    (..., 4) float64
+        The products (not normalised).
+    """
     a = _as_float(q1)
     b = _as_float(q2)
     w1, x1, y1, z1 = np.moveaxis(a, -1, 0)

@@ -50,13 +50,36 @@ VERSION = 1
 
 
 def available_hands() -> list[str]:
-    """Names of the hand definitions shipped in ``grasplib/data`` (``hand_<name>.json``)."""
+    """Names of the hand definitions shipped in ``grasplib/data`` (``hand_<name>.json``).
+
+    Returns
+    -------
+    list of str
+        Sorted names, each accepted by :func:`load_hand`.
+    """
     files = resources.files("grasplib") / "data"
     return sorted(p.name[5:-5] for p in files.iterdir() if p.name.startswith("hand_") and p.name.endswith(".json"))
 
 
 def load_hand(name: str = "default") -> "HandModel":
-    """Load a hand by package name (``"default"``) or from a path to a ``grasplib-hand`` JSON file."""
+    """Load a hand by package name or from a ``grasplib-hand`` JSON file.
+
+    Parameters
+    ----------
+    name : str
+        A name of :func:`available_hands` (``"default"``: the paper's 21-DOF tendon hand) or a path ending in
+        ``.json``.
+
+    Returns
+    -------
+    HandModel
+        The hand (lengths in metres, angles in radians).
+
+    Raises
+    ------
+    HandError
+        An unknown name, or a file that cannot be read or is not a valid hand definition.
+    """
     if name.endswith(".json"):
         path = name
         from .inputs import load_json

@@ -173,6 +173,26 @@ def clean_mesh(vertices, faces, source: str = "<arrays>", units: str = "m",
     zero area, drop duplicate faces (same vertex set; a pair wound both ways is dropped entirely), drop
     unreferenced vertices; a closed mesh wound inside-out is flipped.
 
+    Parameters
+    ----------
+    vertices : (n, 3) array_like
+        Vertex positions, metres.
+    faces : (f, 3) integer array_like
+        Vertex indices of each triangle.
+    source : str
+        Where the arrays came from, named in errors and the report.
+    units : str
+        Units the source file was in ("m", "cm", "mm"), recorded in the report.
+    report : MeshReport, optional
+        A report to fill in (default: a new one).
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+        The cleaned mesh, vertices (n', 3) float64 metres, faces (f', 3) int64.
+    report : MeshReport
+        What was merged, dropped and flipped.
+
     Raises
     ------
     MeshError
@@ -339,7 +359,25 @@ def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshRepo
 
 
 def mesh_from_arrays(vertices, faces) -> trimesh.Trimesh:
-    """A Trimesh from arrays as they are (no cleaning, ``process=False``), validated for shape and range."""
+    """A Trimesh from arrays as they are (no cleaning, ``process=False``), validated for shape and range.
+
+    Parameters
+    ----------
+    vertices : (n, 3) array_like
+        Vertex positions, metres.
+    faces : (f, 3) integer array_like
+        Vertex indices of each triangle.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        The mesh (vertices float64).
+
+    Raises
+    ------
+    MeshError
+        Wrong shapes or dtypes, or indices out of range.
+    """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
@@ -357,6 +395,16 @@ def mesh_from_record(record) -> trimesh.Trimesh:
     """The Trimesh of an :class:`~grasplib.records.ObjectRecord` (``process=False``, cached by record id).
 
     The returned mesh is shared between callers: do not modify it in place (copy it first).
+
+    Parameters
+    ----------
+    record : grasplib.records.ObjectRecord
+        A stored object (vertices in metres).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        The object's mesh.
     """
     rid = record.id
     mesh = _record_cache.get(rid)
@@ -369,12 +417,36 @@ def mesh_from_record(record) -> trimesh.Trimesh:
 
 
 def face_areas(mesh: trimesh.Trimesh) -> np.ndarray:
-    """(f,) face areas in m²."""
+    """Areas of the faces.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh, metres.
+
+    Returns
+    -------
+    (f,) float64
+        Face areas, m².
+    """
     return np.asarray(mesh.area_faces, dtype=np.float64)
 
 
 def surface_area(mesh: trimesh.Trimesh, face_mask=None) -> float:
-    """Surface area in m² of the whole mesh or of the faces selected by a (f,) bool mask."""
+    """Surface area of the whole mesh or of a region of it.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh, metres.
+    face_mask : (f,) bool array_like, optional
+        The region's faces (default: every face).
+
+    Returns
+    -------
+    float
+        Area, m².
+    """
     a = face_areas(mesh)
     return float(a.sum() if face_mask is None else a[np.asarray(face_mask, bool)].sum())
 
@@ -383,10 +455,20 @@ region_area = surface_area
 
 
 def centre_of_mass(mesh: trimesh.Trimesh) -> np.ndarray:
-    """(3,) centre of mass in metres, assuming uniform density.
+    """Centre of mass, assuming uniform density.
 
     Volume centroid when the mesh (after merging coincident vertices) is watertight with non-zero volume;
     otherwise the area-weighted centroid of the surface, which is what an open scan allows.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The object, metres.
+
+    Returns
+    -------
+    (3,) float64
+        The centre of mass, metres, in the mesh's frame.
     """
     m = mesh
     if not m.is_watertight:

@@ -402,10 +402,28 @@ class Params:
                 raise TypeError(f"parameter {f.name} must be a string, got {value!r}")
 
     def replace(self, **changes) -> "Params":
-        """A copy with some fields changed (unknown names raise ``TypeError``)."""
+        """A copy with some fields changed (validated like the original).
+
+        Parameters
+        ----------
+        **changes
+            Field names and their new values, SI units.
+
+        Returns
+        -------
+        Params
+            The new parameters (unknown names raise ``TypeError``).
+        """
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
+        """Every field except ``extra`` as a JSON-ready dict (tuples as lists).
+
+        Returns
+        -------
+        dict
+            Field name -> value, SI units (what ``--params`` files and stored indexes hold).
+        """
         d = dataclasses.asdict(self)
         d.pop("extra")
         d["cluster_k"] = list(d["cluster_k"])
@@ -414,6 +432,18 @@ class Params:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Params":
+        """Parameters from a dict of fields (the inverse of :meth:`to_dict`).
+
+        Parameters
+        ----------
+        d : dict
+            Field name -> value; missing fields keep their defaults.
+
+        Returns
+        -------
+        Params
+            The parameters (an unknown name raises ``TypeError``, a bad value ``TypeError`` / ``ValueError``).
+        """
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
@@ -425,11 +455,23 @@ class Params:
         return cls(**d)
 
     def hash(self) -> str:
-        """Hash of every field (stored with query results)."""
+        """Hash of every field (stored with query results).
+
+        Returns
+        -------
+        str
+            16 hexadecimal digits of a SHA-256.
+        """
         return _digest(self.to_dict())
 
     def index_hash(self) -> str:
-        """Hash of the fields an index build depends on (:data:`INDEX_FIELDS`)."""
+        """Hash of the fields an index build depends on (:data:`INDEX_FIELDS`).
+
+        Returns
+        -------
+        str
+            16 hexadecimal digits of a SHA-256; a stored index whose hash differs is stale.
+        """
         d = self.to_dict()
         return _digest({k: d[k] for k in INDEX_FIELDS})
 

@@ -74,13 +74,23 @@ def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray, np.n
 
     Parameters
     ----------
-    p, a, b, c : (n, 3)
+    p : (n, 3) ndarray
+        Query points, metres.
+    a : (n, 3) ndarray
+        First corner of each point's triangle.
+    b : (n, 3) ndarray
+        Second corner.
+    c : (n, 3) ndarray
+        Third corner.
 
     Returns
     -------
-    q : (n, 3) closest points
-    bary : (n, 3) barycentric coordinates of q w.r.t. (a, b, c)
-    feature : (n,) int8: 0 face interior, 1/2/3 vertex a/b/c, 4/5/6 edge ab/bc/ca
+    q : (n, 3) float64
+        Closest points, metres.
+    bary : (n, 3) float64
+        Barycentric coordinates of q with respect to (a, b, c).
+    feature : (n,) int8
+        Where q lies: 0 face interior, 1/2/3 vertex a/b/c, 4/5/6 edge ab/bc/ca.
     """
     ab = b - a
     ac = c - a
@@ -549,7 +559,18 @@ class PointField:
 
 
 def closed_parts(mesh) -> list:
-    """The mesh's connected parts when it is several closed pieces (a compound object); else ``[mesh]``."""
+    """The mesh's connected parts when it is several closed pieces (a compound object), else ``[mesh]``.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The object, metres.
+
+    Returns
+    -------
+    list of trimesh.Trimesh
+        Every part when all are watertight and there are several; otherwise the mesh alone.
+    """
     try:
         parts = mesh.split(only_watertight=False)
     except (ValueError, ImportError):  # split needs a graph backend; a single part is always valid

@@ -141,6 +141,18 @@ def horizontal_axes(up) -> tuple[np.ndarray, np.ndarray]:
 
     ``h1`` is the object axis (x, then y) least aligned with ``up``, made orthogonal to it, so for
     ``up = +z`` the axes are ``+x`` and ``+y``.
+
+    Parameters
+    ----------
+    up : (3,) array_like
+        The task's up direction in the object frame (non-zero; normalised here).
+
+    Returns
+    -------
+    h1 : (3,) float64
+        First horizontal unit axis.
+    h2 : (3,) float64
+        ``up × h1``.
     """
     up = np.asarray(up, dtype=np.float64)
     n = np.linalg.norm(up)
@@ -223,10 +235,16 @@ def load_task(path, mass: float | None = None, params: Params = DEFAULT) -> Task
     Parameters
     ----------
     path : str or Path
+        The task file.
     mass : float or None
         kg; needed when the file uses ``"weight"`` units (else 1 N per unit, logged).
     params : Params
         ``gravity`` converts weights.
+
+    Returns
+    -------
+    Task
+        The task's wrench directions and magnitudes (N, N·m).
 
     Raises
     ------

@@ -20,7 +20,24 @@ __all__ = ["MM", "CM", "CM2", "DEG", "LENGTH_UNITS", "ANGLE_UNITS", "length_scal
 
 
 def length_scale(units, where: str, path, error) -> float:
-    """Metres per unit of an explicitly given length unit (no default: a missing unit is an error)."""
+    """Metres per unit of an explicitly given length unit (no default: a missing unit is an error).
+
+    Parameters
+    ----------
+    units : str or None
+        "m", "cm" or "mm".
+    where : str
+        What names the units (for the error message).
+    path : str or Path or None
+        The file the units come from (for the error message).
+    error : type
+        The :class:`~grasplib.errors.GrasplibError` subclass to raise.
+
+    Returns
+    -------
+    float
+        Metres per unit.
+    """
     if units is None or units == "":
         raise error(f"{where}: length units are required (one of {', '.join(LENGTH_UNITS)})", path=path)
     if units not in LENGTH_UNITS:
@@ -29,7 +46,24 @@ def length_scale(units, where: str, path, error) -> float:
 
 
 def angle_scale(units, where: str, path, error) -> float:
-    """Radians per unit of an explicitly given angle unit (no default: a missing unit is an error)."""
+    """Radians per unit of an explicitly given angle unit (no default: a missing unit is an error).
+
+    Parameters
+    ----------
+    units : str or None
+        "rad" or "deg".
+    where : str
+        What names the units (for the error message).
+    path : str or Path or None
+        The file the units come from (for the error message).
+    error : type
+        The :class:`~grasplib.errors.GrasplibError` subclass to raise.
+
+    Returns
+    -------
+    float
+        Radians per unit.
+    """
     if units is None or units == "":
         raise error(f"{where}: angle units are required (one of {', '.join(ANGLE_UNITS)})", path=path)
     if units not in ANGLE_UNITS:

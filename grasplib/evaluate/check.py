@@ -188,12 +188,23 @@ def check_grasp(hand, q, wrist, surface, params: Params = DEFAULT, *, mesh=None)
     Parameters
     ----------
     hand : HandModel
-    q : (21,) joint angles, rad
-    wrist : (4, 4) hand frame in the object frame
-    surface : SurfaceQuery of the object mesh (metres); a trimesh is accepted; None with ``mesh=``
-    params : thresholds (``valid_penetration``, ``valid_min_contacts``, ``valid_min_patches``,
-        ``eval_thumb_opposition``, ``eval_friction``, ``eval_cone_edges``, ``contact_threshold``, ...)
-    mesh : trimesh, used when ``surface`` is None
+        The hand the grasp is for.
+    q : (21,) array_like
+        Joint angles, rad (``hand.n_dof`` of them).
+    wrist : (4, 4) array_like
+        Hand frame in the object frame (metres).
+    surface : SurfaceQuery or trimesh.Trimesh or None
+        The object (metres); None when ``mesh`` is given.
+    params : Params
+        Thresholds (``valid_penetration``, ``valid_min_contacts``, ``valid_min_patches``,
+        ``eval_thumb_opposition``, ``eval_friction``, ``eval_cone_edges``, ``contact_threshold``, ...).
+    mesh : trimesh.Trimesh, optional
+        The object, used when ``surface`` is None.
+
+    Returns
+    -------
+    GraspCheck
+        ``.valid``, the first failed check in ``.failed``, and every measured value.
     """
     if surface is None:
         if mesh is None:

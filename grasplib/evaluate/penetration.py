@@ -95,13 +95,31 @@ def axis_depth(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, spacing: float) 
 
 
 def solid_intersection_volume(hand, q, wrist, surface, pitch: float) -> float:
-    """Volume (m³) of the intersection of the hand's solid capsules with the solid object, on a voxel grid.
+    """Volume of the intersection of the hand's solid capsules with the solid object, on a voxel grid.
 
     Voxel centres at ``pitch`` spacing over the box where the hand's capsules and the object overlap; a voxel
     counts when its centre is inside a capsule (``hand.skin_distance < 0``) and inside the object (exact
     signed distance ``< 0``, pseudo-normal sign: solid for a closed mesh, and for an open scan the side of the
     nearest surface piece). Volume = count × pitch³. Deterministic: the grid is anchored at multiples of
     ``pitch`` in the object frame.
+
+    Parameters
+    ----------
+    hand : HandModel
+        The hand.
+    q : (21,) array_like
+        Joint angles, rad.
+    wrist : (4, 4) array_like
+        Hand frame in the object frame.
+    surface : SurfaceQuery or EvalSurface or trimesh.Trimesh
+        The object, metres.
+    pitch : float
+        Voxel edge, metres (``Params.eval_voxel_pitch``).
+
+    Returns
+    -------
+    float
+        Volume, m³.
     """
     from ..proximity import SurfaceQuery
 

@@ -85,8 +85,21 @@ class EvalSurface:
 
 
 def eval_surface(surface, spacing: float) -> EvalSurface:
-    """The cached :class:`EvalSurface` of a SurfaceQuery (or a trimesh, wrapped in a new SurfaceQuery:
-    pass the SurfaceQuery to reuse the cache across calls)."""
+    """The cached :class:`EvalSurface` of an object: grid points, bounds and centre of mass.
+
+    Parameters
+    ----------
+    surface : SurfaceQuery or trimesh.Trimesh or EvalSurface
+        The object, metres (pass the SurfaceQuery to reuse the cache across calls; a trimesh is wrapped in a
+        new one; an EvalSurface is returned as it is).
+    spacing : float
+        Covering radius of the surface grid points, metres (``Params.eval_surface_spacing``).
+
+    Returns
+    -------
+    EvalSurface
+        Shared between callers (cached per surface and spacing): do not modify it.
+    """
     from ..mesh import centre_of_mass
 
     if isinstance(surface, EvalSurface):

@@ -56,7 +56,28 @@ def contact_wrenches(points, normals, com, mu: float, edges: int, torque_scale: 
 
 
 def ferrari_canny(points, normals, com, mu: float = 1.0, edges: int = 8, torque_scale: float = 1.0) -> float:
-    """ε of the L1 grasp wrench space (dimensionless, >= 0; 0 = not in force closure)."""
+    """Ferrari-Canny ε: the radius of the largest ball about the origin inside the L1 grasp wrench space.
+
+    Parameters
+    ----------
+    points : (m, 3) array_like
+        Contact points on the surface, metres.
+    normals : (m, 3) array_like
+        Outward unit object normals at the contacts.
+    com : (3,) array_like
+        Centre of mass (the torque origin), metres.
+    mu : float
+        Coulomb friction coefficient.
+    edges : int
+        Edges of the pyramid inscribed in each friction cone.
+    torque_scale : float
+        Length L, metres, dividing torques so that they are commensurate with forces.
+
+    Returns
+    -------
+    float
+        ε (dimensionless, >= 0; 0 when the grasp is not in force closure or has fewer than 2 contacts).
+    """
     p = np.asarray(points, np.float64).reshape(-1, 3)
     if len(p) < 2:
         return 0.0

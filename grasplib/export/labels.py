@@ -14,10 +14,20 @@ LABEL_KEYS = {"type": "grasp_type", "family": "object_family", "size": "object_s
 
 
 def parse_labels(labels) -> dict:
-    """``{"grasp_type": str, "object_family": str, "object_size": float}`` from a grasp's labels.
+    """The catalogue fields of a grasp's labels (``type:...``, ``family:...``, ``size:...``).
 
     Missing keys give ``""`` (and NaN for the size); a size that is not a number is kept as NaN; the first
     label of each key wins.
+
+    Parameters
+    ----------
+    labels : iterable of str
+        The grasp's labels, ``key:value`` each.
+
+    Returns
+    -------
+    dict
+        ``{"grasp_type": str, "object_family": str, "object_size": float}`` (size in metres).
     """
     out = {"grasp_type": "", "object_family": "", "object_size": float("nan")}
     seen = set()

@@ -101,6 +101,13 @@ class Library:
     """A grasp library directory. Cheap to construct; every snapshot or writer re-reads the manifest.
 
     Use :meth:`create` or :meth:`open`, not the constructor.
+
+    Parameters
+    ----------
+    path : str or Path
+        The library directory.
+    _checked : bool
+        Internal: the manifest was already read (skip reading it again).
     """
 
     def __init__(self, path, _checked: bool = False):
@@ -110,11 +117,19 @@ class Library:
 
     @classmethod
     def create(cls, path, exist_ok: bool = False) -> "Library":
-        """Create an empty library at ``path`` (a new or empty directory).
+        """Create an empty library at ``path`` (a new or empty directory), crash-safely.
 
         Parameters
         ----------
-        exist_ok : when ``path`` already holds a library, open it instead of raising
+        path : str or Path
+            The directory to create (its parents are created too).
+        exist_ok : bool
+            When ``path`` already holds a library, open it instead of raising.
+
+        Returns
+        -------
+        Library
+            The new (or, with ``exist_ok``, the existing) library.
 
         Raises
         ------
@@ -172,8 +187,17 @@ class Library:
 
         Parameters
         ----------
-        create : create an empty library when ``path`` holds none
-        migrate : upgrade a library of an older schema in place (else SchemaError)
+        path : str or Path
+            The library directory.
+        create : bool
+            Create an empty library when ``path`` holds none.
+        migrate : bool
+            Upgrade a library of an older schema in place (else SchemaError).
+
+        Returns
+        -------
+        Library
+            The opened library.
 
         Raises
         ------
@@ -197,7 +221,20 @@ class Library:
     @classmethod
     def migrate(cls, path, timeout: float = 0.0) -> "Library":
         """Upgrade the library at ``path`` to :data:`SCHEMA_VERSION` through :data:`MIGRATIONS`, under the
-        writer lock; a no-op on a current library. Returns the opened library."""
+        writer lock; a no-op on a current library.
+
+        Parameters
+        ----------
+        path : str or Path
+            The library directory.
+        timeout : float
+            Seconds to wait for another writer's lock (0: fail at once).
+
+        Returns
+        -------
+        Library
+            The opened, current library.
+        """
         root = Path(path)
         lock = WriterLock(root / LOCK_NAME, root)
         lock.acquire(timeout)
@@ -223,12 +260,29 @@ class Library:
         return cls(root, _checked=True)
 
     def snapshot(self) -> Snapshot:
-        """An immutable view of the last commit (see :class:`Snapshot`)."""
+        """An immutable view of the last commit.
+
+        Returns
+        -------
+        Snapshot
+            Records, tables and index artefacts as of the last commit (see :class:`Snapshot`).
+        """
         return _open_snapshot(self.path)
 
     def writer(self, timeout: float = 0.0) -> Writer:
-        """The library's writer (a context manager). Waits up to ``timeout`` s for another writer's lock,
-        then raises :class:`~grasplib.errors.LibraryLockedError` naming its pid (0 = fail at once)."""
+        """The library's writer (a context manager that commits on a clean exit).
+
+        Parameters
+        ----------
+        timeout : float
+            Seconds to wait for another writer's lock, then :class:`~grasplib.errors.LibraryLockedError` naming
+            its pid (0: fail at once).
+
+        Returns
+        -------
+        Writer
+            Use as ``with lib.writer() as w: w.add_grasp(...)``.
+        """
         return Writer(self, timeout)
 
     def compact(self, timeout: float = 0.0, drop_stale_indices: bool = True) -> dict:
@@ -237,24 +291,40 @@ class Library:
 
         Parameters
         ----------
-        drop_stale_indices : also delete index artefacts whose ``meta["snapshot_id"]`` differs from the
-            current ``Snapshot.id`` (they may hold data of deleted grasps, and are stale anyway)
+        timeout : float
+            Seconds to wait for another writer's lock (0: fail at once).
+        drop_stale_indices : bool
+            Also delete index artefacts whose ``meta["snapshot_id"]`` differs from the current ``Snapshot.id``
+            (they may hold data of deleted grasps, and are stale anyway).
 
         Returns
         -------
-        dict of segments_before/after, grasps_dropped, indices_dropped, bytes_before/after.
+        dict
+            ``segments_before/after``, ``grasps_dropped``, ``indices_dropped``, ``bytes_before/after``.
         """
         with self.writer(timeout) as w:
             return w._compact(drop_stale_indices)
 
     def validate(self) -> list:
-        """Every problem found by :func:`grasplib.library.validate.validate_library`."""
+        """Every problem found by :func:`grasplib.library.validate.validate_library`.
+
+        Returns
+        -------
+        list of Problem
+            Empty when the library is sound.
+        """
         from .validate import validate_library
 
         return validate_library(self.path)
 
     def disk_size(self) -> int:
-        """Bytes of every file under the library directory."""
+        """Bytes of every file under the library directory.
+
+        Returns
+        -------
+        int
+            Size, bytes.
+        """
         return sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
 
     def __repr__(self) -> str:

@@ -71,8 +71,16 @@ def validate_library(path, deep: bool = False) -> list[Problem]:
 
     Parameters
     ----------
-    deep : also read every array of every index artefact, and check derived data: an index artefact
-        claiming to be built from the current records indexes exactly the live grasps
+    path : str or Path
+        The library directory.
+    deep : bool
+        Also read every array of every index artefact, and check derived data: an index artefact
+        claiming to be built from the current records indexes exactly the live grasps.
+
+    Returns
+    -------
+    list of Problem
+        Each with the file (``path``), the record id (or None) and the ``message``.
     """
     root = Path(path)
     problems: list[Problem] = []

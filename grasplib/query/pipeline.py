@@ -172,7 +172,18 @@ class GraspQuery:
         self._names = {oid: o.name for oid, o in self.snapshot.objects.items()}
 
     def hand(self, hand_id: str):
-        """The HandModel of a library hand record (cached)."""
+        """The HandModel of a library hand record (cached).
+
+        Parameters
+        ----------
+        hand_id : str
+            The hand record's id in the library snapshot.
+
+        Returns
+        -------
+        HandModel
+            The hand of that record.
+        """
         if hand_id not in self._hands:
             from ..hand import HandModel
 
@@ -187,17 +198,28 @@ class GraspQuery:
 
         Parameters
         ----------
-        mesh : trimesh.Trimesh or path
-        region : None (whole), a selector dict or string (grasplib.regions), or an (f,) bool face mask
-        rng, seed : the randomness (rng wins; default seed ``params.seed``); with the default
-            ``params.query_sampling = "geometry"`` the samples do not depend on it (module docstring)
-        units : units of a mesh file (None: detect)
-        name : label of the query in the metadata
-        task, mass : override the query's task / mass for this run
+        mesh : trimesh.Trimesh or str or Path
+            The query object (metres), or a mesh file.
+        region : None or dict or str or (f,) bool array_like
+            The part to grasp: None (whole), a selector dict or string (:mod:`grasplib.regions`), or a face mask.
+        rng : numpy.random.Generator, optional
+            The randomness (wins over ``seed``); with the default ``params.query_sampling = "geometry"`` the
+            samples do not depend on it (module docstring).
+        seed : int, optional
+            Seed of the randomness when ``rng`` is None (default ``params.seed``).
+        units : str, optional
+            Units of a mesh file ("m", "cm", "mm"; None: detect).
+        name : str, optional
+            Label of the query in the metadata (default the file name).
+        task : str or Task, optional
+            Overrides the query's task for this run.
+        mass : float, optional
+            Overrides the query object's mass for this run, kg.
 
         Returns
         -------
-        QueryResult (no candidates, with ``reason``, when nothing plausible was found)
+        QueryResult
+            Ranked candidates; none, with ``reason``, when nothing plausible was found.
         """
         P = self.params
         timings = {}

@@ -259,6 +259,13 @@ class QueryResult:
         return pd.DataFrame(rows)
 
     def to_dict(self) -> dict:
+        """The result as the JSON document ``candidates.json`` holds (format ``grasplib-query``).
+
+        Returns
+        -------
+        dict
+            ``format``, ``version``, ``meta``, ``reason``, ``candidates``, ``dropped``, ``poses`` (arrays as lists).
+        """
         return {"format": "grasplib-query", "version": 1, "meta": self.meta, "reason": self.reason,
                 "candidates": [c.to_dict() for c in self.candidates],
                 "dropped": [c.to_dict() for c in self.dropped],
@@ -266,7 +273,18 @@ class QueryResult:
 
     # ------------------------------------------------------------------ explain
     def find_pose(self, key: str) -> PoseReport:
-        """The report of a pose by grasp id prefix or source object name (``QueryError`` if ambiguous)."""
+        """The report of a pose by grasp id prefix or source object name.
+
+        Parameters
+        ----------
+        key : str
+            A grasp id prefix, or an object name (exact, then as a substring; case-insensitive).
+
+        Returns
+        -------
+        PoseReport
+            The one matching pose (``QueryError`` when none or several match).
+        """
         from ..errors import QueryError
 
         key = str(key)
@@ -283,7 +301,18 @@ class QueryResult:
 
     def explain(self, key: str) -> str:
         """Where and why a pose fell out (or how it fared): retrieval, alignment, pruning, clusters,
-        refinement, Q."""
+        refinement, Q.
+
+        Parameters
+        ----------
+        key : str
+            A grasp id prefix or an object name (see :meth:`find_pose`).
+
+        Returns
+        -------
+        str
+            Several lines of text, one per stage.
+        """
         p = self.find_pose(key)
         n_poses = len(self.poses)
         top = self.meta.get("params", {}).get("top_poses", "?")
@@ -335,7 +364,19 @@ class QueryResult:
     def save(self, out_dir, render: bool = True, n_render: int | None = None) -> dict:
         """Write candidates.json, candidates.csv, poses.csv and (``render``) a PNG per candidate and a GLB.
 
-        Returns a dict of kind -> path (``"png"`` -> list of paths).
+        Parameters
+        ----------
+        out_dir : str or Path
+            The output folder (created).
+        render : bool
+            Also draw the pictures and the GLB scene.
+        n_render : int, optional
+            Candidates drawn at most (default every candidate).
+
+        Returns
+        -------
+        dict
+            Kind -> path of every file written (``"png"`` -> list of paths).
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
