@@ -190,10 +190,11 @@ def test_query_json_end_to_end(lib17, tmp_path, capsys):
 
 
 #: Commands that report and so take --json (a new reporting command must be added here, with --json).
-REPORTING = {"ingest", "index", "query", "evaluate", "author", "analytics", "info", "validate", "hand info"}
-#: Commands that only write files or change a library and print where: no report to put in JSON.
-NOT_REPORTING = {"demo", "init", "repair", "migrate", "compact", "export", "hand", "hand render", "hand import",
-                 "hand export", "hand retarget"}
+REPORTING = {"ingest", "index", "query", "evaluate", "author", "analytics", "info", "validate", "hand info",
+             "repair", "compact", "export", "hand retarget"}
+#: Commands that print one status line (init, migrate), write a picture or a file where they are told
+#: (hand render / import / export), or only group sub-commands (hand); demo prints a tour of its outputs.
+NOT_REPORTING = {"demo", "init", "migrate", "hand", "hand render", "hand import", "hand export"}
 
 
 def _subcommands():
@@ -244,3 +245,18 @@ def test_usage_errors_are_one_line_exit_2(tmp_path, monkeypatch, capsys, args, w
     line = _one_error_line(capsys)
     assert words in line, line
     assert list(tmp_path.iterdir()) == []  # refused before anything was written
+
+
+def test_housekeeping_and_export_json(tmp_path, capsys):
+    lib = tmp_path / "lib"
+    assert main(_quick_add(lib)) == 0
+    capsys.readouterr()
+    assert main(["compact", "--library", str(lib), "--json"]) == 0
+    doc = _json_out(capsys)
+    assert doc["segments_after"] == 1 and doc["grasps_dropped"] == 0 and doc["library"] == str(lib)
+    assert main(["repair", "--library", str(lib), "--json"]) == 0
+    assert _json_out(capsys) == {"library": str(lib), "repaired": []}
+    assert main(["export", "--library", str(lib), "--parquet", str(tmp_path / "pq"), "--quality-task", "none",
+                 "--json"]) == 0
+    doc = _json_out(capsys)
+    assert doc["grasps"] == 1 and doc["hands"] == 1 and all(Path(f).is_file() for f in doc["files"])

@@ -8,6 +8,8 @@ Read back with ``grasplib ingest --parquet OUT_DIR`` / ``--acronym FILE.h5 ...``
 """
 from __future__ import annotations
 
+from ._json import add_json_argument, print_json
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -24,6 +26,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--query", metavar="JSON", help="a query's candidates.json to convert (with --out)")
     p.add_argument("--out", metavar="FILE", help="output Parquet file of --query")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_json_argument(p, "the files written and the counts")
     p.set_defaults(run=run, _parser=p)
 
 
@@ -41,7 +44,11 @@ def run(args) -> int:
                 d = json.load(fh)
         except (OSError, json.JSONDecodeError) as e:
             raise GrasplibError(f"cannot read query result: {e}", path=args.query) from None
-        print(f"wrote {write_query_parquet(d, args.out)}")
+        out = write_query_parquet(d, args.out)
+        if args.json:
+            print_json({"files": [out]})
+        else:
+            print(f"wrote {out}")
         return 0
     if not args.library or not (args.parquet or args.acronym):
         args._parser.error("give --library DIR with --parquet OUT_DIR and/or --acronym OUT_DIR (or --query)")
@@ -52,13 +59,22 @@ def run(args) -> int:
 
     snap = Library.open(args.library).snapshot()
     task = args.quality_task
-    q = None if task == "none" else grasp_qualities(snap, task=task, progress=not args.no_progress)
+    q = None if task == "none" else grasp_qualities(snap, task=task, progress=not (args.no_progress or args.json))
     task = "hold" if task == "none" else task
+    files = []
     if args.parquet:
         for path in write_library_parquet(snap, args.parquet, q, task):
-            print(f"wrote {path}")
+            files.append(path)
+            if not args.json:
+                print(f"wrote {path}")
     if args.acronym:
         paths = write_acronym_library(snap, args.acronym, q, task)
-        print(f"wrote {len(paths)} ACRONYM-layout file(s) to {args.acronym}")
-    print(f"{len(snap.grasp_ids)} grasps, {len(snap.objects)} objects, {len(snap.hands)} hands")
+        files.extend(paths)
+        if not args.json:
+            print(f"wrote {len(paths)} ACRONYM-layout file(s) to {args.acronym}")
+    counts = {"grasps": len(snap.grasp_ids), "objects": len(snap.objects), "hands": len(snap.hands)}
+    if args.json:
+        print_json({"files": files, **counts})
+        return 0
+    print(f"{counts['grasps']} grasps, {counts['objects']} objects, {counts['hands']} hands")
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from . import _args
+from ._json import add_json_argument, print_json
 
 
 def _views(text: str) -> list[str]:
@@ -83,6 +84,7 @@ def add_parser(subparsers) -> None:
     rt.add_argument("--seed", type=_args.seed, default=None,
                     help="seed of the IK's starting postures (default: per grasp)")
     rt.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_json_argument(rt, "the residual report (one row per grasp) and the count added")
     rt.set_defaults(run=run_retarget, _parser=rt)
 
 
@@ -272,7 +274,7 @@ def run_retarget(args) -> int:
             raise GrasplibError(f"no grasp matches {args.grasps!r}")
     ids = [g for g in ids if snap.grasps[g].hand_id != rec.id]
     models, rows, records = {}, [], []
-    for gid in tqdm(ids, desc=f"retarget -> {target.name}", disable=args.no_progress):
+    for gid in tqdm(ids, desc=f"retarget -> {target.name}", disable=args.no_progress or args.json):
         g = snap.grasps[gid]
         if g.hand_id not in models:
             models[g.hand_id] = HandModel.from_definition(snap.hands[g.hand_id].definition)
@@ -297,9 +299,14 @@ def run_retarget(args) -> int:
         added = sum(int(w.add_grasp(x)[1]) for x in records)
     df = pd.DataFrame(rows, columns=["source", "target", "object", "contacts", "rms_mm", "max_mm", "depth_mm",
                                      "dropped"])
-    print(df.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
     if args.csv:
         df.to_csv(args.csv, index=False)
+    if args.json:
+        print_json({"hand": target.name, "hand_id": rec.id, "library": str(args.library), "added": added,
+                    "grasps": df.to_dict(orient="records"), "csv": args.csv})
+        return 0
+    print(df.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    if args.csv:
         print(f"wrote {args.csv}")
     print(f"{added} retargeted grasp(s) of hand {target.name!r} added to {args.library}")
     return 0

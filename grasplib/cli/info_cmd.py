@@ -5,6 +5,7 @@ import json
 import sys
 
 from . import _args
+from ._json import add_json_argument, print_json
 
 
 def add_parser(subparsers) -> None:
@@ -41,6 +42,7 @@ def add_parser(subparsers) -> None:
                                           "data, drop damaged or missing index artefacts (rebuild them with "
                                           "`grasplib index build`). A damaged segment is named, not touched.")
     p.add_argument("--library", required=True, metavar="DIR", help="library directory")
+    add_json_argument(p, "what was repaired")
     p.set_defaults(run=run_repair)
 
     p = subparsers.add_parser("migrate", help="upgrade a library written by an older schema",
@@ -57,6 +59,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--timeout", type=_args.non_negative_float, default=0.0,
                    help="seconds to wait for another writer")
     p.add_argument("--keep-stale-indices", action="store_true", help="keep index artefacts of older records")
+    add_json_argument(p, "the segments, grasps and bytes before and after")
     p.set_defaults(run=run_compact)
 
 
@@ -177,6 +180,9 @@ def run_repair(args) -> int:
     from grasplib.library.repair import repair_library
 
     done = repair_library(args.library)
+    if args.json:
+        print_json({"library": str(args.library), "repaired": list(done)})
+        return 0
     for line in done:
         print(line)
     print(f"{args.library}: " + ("repaired" if done else "nothing to repair"))
@@ -196,6 +202,9 @@ def run_compact(args) -> int:
 
     stats = Library.open(args.library).compact(timeout=args.timeout,
                                                drop_stale_indices=not args.keep_stale_indices)
+    if args.json:
+        print_json({"library": str(args.library), **stats})
+        return 0
     print(f"compacted: {stats['segments_before']} -> {stats['segments_after']} segments, "
           f"{stats['grasps_dropped']} deleted grasps purged, {_size(stats['bytes_before'])} -> "
           f"{_size(stats['bytes_after'])}" + (f", dropped stale indices {', '.join(stats['indices_dropped'])}"
