@@ -598,7 +598,8 @@ class CompoundDistance:
         instead of a k-d tree: several times faster per point, a little less exact
     """
 
-    def __init__(self, mesh, sample_density: float = 1.0e6, bound: float = 0.015, cell: float = 0.0):
+    def __init__(self, mesh, sample_density: float = DEFAULT.author_sample_density,
+                 bound: float = DEFAULT.author_field_bound, cell: float = 0.0):
         from grasplib.sampling import sample_oriented_points
 
         self.mesh = mesh
@@ -704,7 +705,8 @@ class VoxelField:
     max_cells : refuse grids larger than this (memory: 4 bytes a cell)
     """
 
-    def __init__(self, points, normals, cell: float = 0.0015, band: float = 0.015, max_cells: int = 1 << 26):
+    def __init__(self, points, normals, cell: float = DEFAULT.author_field_cell,
+                 band: float = DEFAULT.author_field_bound, max_cells: int = 1 << 26):
         from scipy import ndimage
 
         p = np.asarray(points, np.float64)

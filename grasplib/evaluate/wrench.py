@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from ..params import DEFAULT
 from ..quality import _tangent_frames
 
 __all__ = ["contact_wrenches", "ferrari_canny", "force_closure_margin"]
@@ -55,7 +56,8 @@ def contact_wrenches(points, normals, com, mu: float, edges: int, torque_scale: 
     return np.concatenate([f, tau], axis=2).reshape(-1, 6)
 
 
-def ferrari_canny(points, normals, com, mu: float = 1.0, edges: int = 8, torque_scale: float = 1.0) -> float:
+def ferrari_canny(points, normals, com, mu: float = DEFAULT.eval_friction, edges: int = DEFAULT.eval_cone_edges,
+                  torque_scale: float = 1.0) -> float:
     """Ferrari-Canny ε: the radius of the largest ball about the origin inside the L1 grasp wrench space.
 
     Parameters
