@@ -260,3 +260,15 @@ def test_housekeeping_and_export_json(tmp_path, capsys):
                  "--json"]) == 0
     doc = _json_out(capsys)
     assert doc["grasps"] == 1 and doc["hands"] == 1 and all(Path(f).is_file() for f in doc["files"])
+
+
+def test_info_validate_hand_json_are_strict_objects(tmp_path, capsys):
+    lib = tmp_path / "lib"
+    assert main(_quick_add(lib)) == 0
+    capsys.readouterr()
+    assert main(["validate", "--library", str(lib), "--json"]) == 0
+    assert _json_out(capsys) == {"library": str(lib), "ok": True, "problems": []}
+    assert main(["info", "--library", str(lib), "--json"]) == 0
+    assert _json_out(capsys)["grasps"] == 1
+    assert main(["hand", "info", "--json"]) == 0
+    assert _json_out(capsys)["n_dof"] == 21

@@ -121,8 +121,6 @@ def _pose(hand, text):
 
 
 def run_info(args) -> int:
-    import json
-
     import numpy as np
 
     from ..hand import load_hand
@@ -130,14 +128,14 @@ def run_info(args) -> int:
     hand = load_hand(args.hand)
     t = hand.tendons
     if args.json:
-        print(json.dumps({
+        print_json({
             "name": hand.name, "n_dof": hand.n_dof,
             "dofs": [{"name": n, "limits_deg": np.rad2deg(hand.limits[i]).round(3).tolist()}
                      for i, n in enumerate(hand.dof_names)],
             "sites": [{"name": n, "segment": hand.segment_names[hand.site_segment[i]],
                        "palm": bool(hand.site_is_palm[i])} for i, n in enumerate(hand.site_names)],
             "tendons": [{"name": n, "max_force_N": round(float(t.P[i]), 3)} for i, n in enumerate(t.names)],
-            "skipped_rows": len(t.skipped)}, indent=1))
+            "skipped_rows": len(t.skipped)})
         return 0
     print(f"hand {hand.name!r}: {hand.n_dof} DOF, {hand.n_segments} segments, {hand.n_sites} sites, "
           f"{hand.n_capsules} capsules, {hand.n_skin} skin points")

@@ -1,9 +1,8 @@
 """``grasplib index build|status --library DIR [--force] [--compact] [--scheduler ADDR | --workers N] [--json]``."""
 from __future__ import annotations
 
-import json
-
 from . import _args
+from ._json import print_json
 from ._params import add_params_argument, params_from_args
 
 
@@ -40,7 +39,7 @@ def run(args) -> int:
     if args.action == "status":
         state, reason = index.status(lib, params)
         if args.json:
-            print(json.dumps({"state": state, "reason": reason}))
+            print_json({"state": state, "reason": reason})
         else:
             print(f"index: {state}: {reason}")
         return 0 if state == "fresh" else 1
@@ -54,7 +53,7 @@ def run(args) -> int:
         report = index.build(lib, params, progress=not (args.no_progress or args.json), force=args.force,
                              executor=executor, compact=args.compact)
     if args.json:
-        print(json.dumps(report.to_dict(), sort_keys=True))
+        print_json(report.to_dict())
     elif report.mode == "up-to-date":
         print(f"index is up to date ({report.n_poses} poses)")
     else:

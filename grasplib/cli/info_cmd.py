@@ -1,7 +1,6 @@
 """Library housekeeping commands: ``grasplib init | info | validate | migrate | compact --library DIR``."""
 from __future__ import annotations
 
-import json
 import sys
 
 from . import _args
@@ -107,7 +106,7 @@ def run_info(args) -> int:
         return run_info_grasps(args)
     info = library_info(Library.open(args.library))
     if args.json:
-        print(json.dumps(info, sort_keys=True))
+        print_json(info)
         return 0
     print(f"library   {info['library']}")
     print(f"schema    {info['schema_version']}   commit {info['commit']}   snapshot {info['snapshot_id']}")
@@ -140,7 +139,7 @@ def run_info_grasps(args) -> int:
 
         _write_parquet_atomic(grasp_catalogue(snap, q), Path(args.parquet))
     if args.json:
-        print(json.dumps({"grasps": len(df), "coverage": cov.to_dict(orient="records")}, default=float))
+        print_json({"grasps": len(df), "coverage": cov.to_dict(orient="records")})
         return 0
     print(f"{len(df)} grasps on {df['object_id'].nunique() if len(df) else 0} objects, "
           f"{df['hand_id'].nunique() if len(df) else 0} hand(s)")
@@ -165,7 +164,8 @@ def run_validate(args) -> int:
             path=str(root))
     problems = validate_library(args.library, deep=args.deep)
     if args.json:
-        print(json.dumps([{"path": p.path, "record": p.record, "message": p.message} for p in problems]))
+        print_json({"library": str(args.library), "ok": not problems,
+                    "problems": [{"path": p.path, "record": p.record, "message": p.message} for p in problems]})
     else:
         for p in problems:
             print(str(p))
