@@ -27,6 +27,7 @@ from grasplib.errors import CaptureError, GrasplibError, LibraryError, ManifestE
 from grasplib.geometry import invert_rigid
 from grasplib.inputs import use_limits
 from grasplib.params import DEFAULT, Params
+from grasplib.progress import bar_disabled
 from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance
 
 from .bvh import read_bvh
@@ -348,7 +349,7 @@ def _build(manifest: Manifest, hand, params: Params, keep_going: bool, progress:
         built.rows[object_rows[name]]["id"] = object_ids[name]
 
     axes = hand_joint_axes(hand)
-    for g in tqdm(manifest.grasps, desc="ingest", unit="grasp", disable=not progress):
+    for g in tqdm(manifest.grasps, desc="ingest", unit="grasp", disable=bar_disabled(progress)):
         where = f"[[grasps]] entry {g.index} ({g.name!r})"
         if g.object not in meshes:
             refuse("grasp", g.index, g.name,

@@ -272,3 +272,18 @@ def test_info_validate_hand_json_are_strict_objects(tmp_path, capsys):
     assert _json_out(capsys)["grasps"] == 1
     assert main(["hand", "info", "--json"]) == 0
     assert _json_out(capsys)["n_dof"] == 21
+
+
+def test_progress_bars_only_on_a_terminal(monkeypatch):
+    import io
+
+    from grasplib.progress import bar_disabled
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # redirected to a file or pipe: no bar, no \r noise
+    assert bar_disabled(True) and bar_disabled(False)
+    monkeypatch.setattr("sys.stderr", Tty())
+    assert not bar_disabled(True) and bar_disabled(False)

@@ -273,6 +273,8 @@ def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: d
     """
     from tqdm import tqdm
 
+    from ..progress import bar_disabled
+
     out_dir = Path(out_dir)
     mesh_root = Path(mesh_root)
     params = params or DEFAULT
@@ -282,7 +284,7 @@ def author_dataset(out_dir, *, name: str, mesh_root, mesh_files: dict, masses: d
         by_object.setdefault(g.object, []).append(g)
     tasks = [(hand_ref, o, (meshes or {}).get(o) or mesh_root / mesh_files[o], gs, params, cache)
              for o, gs in by_object.items()]
-    bar = dict(desc=f"authoring {name}", unit="object", total=len(tasks), disable=not progress)
+    bar = dict(desc=f"authoring {name}", unit="object", total=len(tasks), disable=bar_disabled(progress))
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor
 

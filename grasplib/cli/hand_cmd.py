@@ -260,6 +260,7 @@ def run_retarget(args) -> int:
     from ..hand import HandModel
     from ..hands.retarget import retarget_grasp
     from ..library import Library
+    from ..progress import bar_disabled
 
     lib = Library.open(args.library)
     snap = lib.snapshot()
@@ -272,7 +273,8 @@ def run_retarget(args) -> int:
             raise GrasplibError(f"no grasp matches {args.grasps!r}")
     ids = [g for g in ids if snap.grasps[g].hand_id != rec.id]
     models, rows, records = {}, [], []
-    for gid in tqdm(ids, desc=f"retarget -> {target.name}", disable=args.no_progress or args.json):
+    bar = dict(desc=f"retarget -> {target.name}", disable=bar_disabled(not (args.no_progress or args.json)))
+    for gid in tqdm(ids, **bar):
         g = snap.grasps[gid]
         if g.hand_id not in models:
             models[g.hand_id] = HandModel.from_definition(snap.hands[g.hand_id].definition)

@@ -269,12 +269,13 @@ def evaluate_grasps(grasps, objects: dict, params: Params = DEFAULT, task: str =
     import pandas as pd
     from tqdm import tqdm
 
+    from ..progress import bar_disabled
     from ..tasks import builtin_task
     from .physics import hold_test
 
     grasps = list(grasps)
     rows, checks, holds = [], [], []
-    for g in tqdm(grasps, desc="evaluate", unit="grasp", disable=not progress):
+    for g in tqdm(grasps, desc="evaluate", unit="grasp", disable=bar_disabled(progress)):
         obj = objects[g.object_key]
         q = np.asarray(g.q, np.float64)
         W = np.asarray(g.wrist, np.float64)

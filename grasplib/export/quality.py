@@ -31,12 +31,13 @@ def grasp_qualities(snapshot, grasp_ids=None, task: str = "hold", params: Params
     from ..errors import QualityLPError
     from ..hand import HandModel
     from ..mesh import centre_of_mass, mesh_from_record
+    from ..progress import bar_disabled
     from ..quality import grasp_quality
     from ..tasks import builtin_task
 
     ids = list(snapshot.grasp_ids if grasp_ids is None else grasp_ids)
     hands, coms, tasks, out = {}, {}, {}, {}
-    for gid in tqdm(ids, desc=f"quality ({task})", disable=not progress):
+    for gid in tqdm(ids, desc=f"quality ({task})", disable=bar_disabled(progress)):
         g = snapshot.grasps[gid]
         if g.hand_id not in hands:
             rec = snapshot.hands[g.hand_id]
