@@ -94,8 +94,6 @@ CONSTANTS = {
     "ingest.bvh._AXIS": "format: BVH channel axis letters",
     "ingest.contacts._DEGENERATE_RATIO": "format: the record rule of grasplib.records.triangle_is_degenerate "
                                          "(stored records were validated against it)",
-    "grasplib.proximity.FACE": "format: closest-feature code", "grasplib.proximity.VERTEX":
-    "format: closest-feature codes", "grasplib.proximity.EDGE": "format: closest-feature codes",
     "grasplib.tendons._SIGN": "convention: moment-arm signs of the paper's Table III footnote",
     "grasplib.matching.WORKERS": "convention: scipy's -1 (every core) when a caller passes no Params.workers",
     "grasplib.cli.VERBOSE_FLAGS": "format: -v levels of the command line",

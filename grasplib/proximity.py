@@ -41,12 +41,6 @@ log = logging.getLogger(__name__)
 __all__ = ["SurfaceQuery", "PointField", "CompoundDistance", "closed_parts", "VoxelField", "DistanceBounds",
            "NearestSampleGrid", "closest_point_on_triangles"]
 
-# feature codes returned by closest_point_on_triangles
-FACE = 0
-VERTEX = (1, 2, 3)  # corners a, b, c
-EDGE = (4, 5, 6)  # edges ab, bc, ca
-
-
 def _row_ids(a: np.ndarray) -> np.ndarray:
     """(n,) int64 id of each row of ``a`` (n, k) among its distinct rows, numbered in lexicographic order.
 

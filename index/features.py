@@ -51,8 +51,3 @@ def pose_feature_sets(points: list, normals: list, alpha: float) -> tuple[np.nda
         feats[rows] = f
         pairs_out[rows] = np.tile(pairs, (len(poses), 1))
     return feats, pairs_out, offsets
-
-
-def grasp_pose_features(grasps, alpha: float):
-    """:func:`pose_feature_sets` of a list of :class:`~grasplib.records.GraspRecord`."""
-    return pose_feature_sets([g.contact_points for g in grasps], [g.contact_normals for g in grasps], alpha)

@@ -64,12 +64,6 @@ def _quat_to_matrix(q) -> np.ndarray:
     return quat_to_matrix(np.asarray(q, np.float64))
 
 
-def _matrix_to_quat(R) -> list:
-    from ..geometry import matrix_to_quat
-
-    return [float(x) for x in matrix_to_quat(np.asarray(R, np.float64))]
-
-
 def _default_root(m, jointed: np.ndarray) -> int:
     """Lowest common ancestor of the distal-most jointed bodies (jointed bodies with no jointed descendant)."""
     parent = m.body_parentid

@@ -181,43 +181,6 @@ def grasps_from_table(t: dict) -> dict[str, GraspRecord]:
 
 # --- row operations ------------------------------------------------------------------------------------
 
-def concat_tables(kind: str, parts: list[dict]) -> dict:
-    """Rows of several tables of one kind, in order (offsets shifted)."""
-    if not parts:
-        return empty_table(kind)
-    if len(parts) == 1:
-        return parts[0]
-    out = {}
-    for col in TABLES[kind]:
-        arrs = [p[col.name] for p in parts]
-        if col.rows == "offsets":
-            bases = np.cumsum([0] + [a[-1] for a in arrs[:-1]])
-            out[col.name] = np.concatenate([a[:-1] + b for a, b in zip(arrs, bases)] + [[arrs[-1][-1] + bases[-1]]])
-        else:
-            out[col.name] = np.concatenate(arrs)
-    return out
-
-
-def take_rows(kind: str, table: dict, keep: np.ndarray) -> dict:
-    """The rows where ``keep`` ((n,) bool) is true, ragged columns included (vectorised)."""
-    if keep.all():
-        return table
-    cols = TABLES[kind]
-    element_keep = {}
-    out = {}
-    for col in cols:
-        if col.rows == "offsets":
-            counts = np.diff(table[col.name])
-            element_keep[col.name] = np.repeat(keep, counts)
-            out[col.name] = _offsets(counts[keep])
-    for col in cols:
-        if col.rows == "record":
-            out[col.name] = table[col.name][keep]
-        elif col.rows != "offsets":
-            out[col.name] = table[col.name][element_keep[col.rows]]
-    return out
-
-
 def first_occurrence(keys: np.ndarray) -> np.ndarray:
     """(n,) bool: True at the first occurrence of each key."""
     keep = np.zeros(len(keys), bool)
