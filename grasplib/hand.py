@@ -116,6 +116,13 @@ class HandModel:
     Build with :func:`load_hand` or :meth:`from_definition`. Every pose method takes joint angles ``q`` of
     shape ``(..., 21)`` (radians, :data:`DOF_NAMES` order) and an optional ``wrist`` ``(..., 4, 4)`` (the hand
     frame in the output frame, e.g. the object frame; ``None`` = identity); the leading shapes broadcast.
+
+    Parameters
+    ----------
+    definition : dict
+        A ``grasplib-hand`` definition (copied).
+    source : str
+        Where it came from, named in errors.
     """
 
     def __init__(self, definition: dict, source: str = "<definition>"):
@@ -126,7 +133,20 @@ class HandModel:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_definition(cls, d: dict, source: str = "<definition>") -> "HandModel":
-        """A model from a definition dict (as in the JSON file, or :attr:`definition`)."""
+        """A model from a definition dict (as in the JSON file, or :attr:`definition`).
+
+        Parameters
+        ----------
+        d : dict
+            A ``grasplib-hand`` definition (docs/architecture.md).
+        source : str
+            Where it came from, named in errors.
+
+        Returns
+        -------
+        HandModel
+            The hand.
+        """
         if not isinstance(d, dict):
             raise HandError(f"hand definition must be a dict, got {type(d).__name__}", path=source)
         return cls(d, source=source)
@@ -315,7 +335,18 @@ class HandModel:
         return self._site_nrm
 
     def site_index(self, name: str) -> int:
-        """Index of a contact site by name (``RecordError`` listing close names when unknown)."""
+        """Index of a contact site by name.
+
+        Parameters
+        ----------
+        name : str
+            A site name of :attr:`site_names`.
+
+        Returns
+        -------
+        int
+            The index (``RecordError`` listing close names when unknown).
+        """
         try:
             return self._site_index[name]
         except KeyError:
@@ -323,10 +354,33 @@ class HandModel:
                 from None
 
     def site_indices(self, names) -> np.ndarray:
-        """(n,) int indices of several site names."""
+        """Indices of several site names.
+
+        Parameters
+        ----------
+        names : iterable of str
+            Site names of :attr:`site_names`.
+
+        Returns
+        -------
+        (n,) int64
+            Their indices, in order.
+        """
         return np.array([self.site_index(n) for n in names], np.int64)
 
     def dof_index(self, name: str) -> int:
+        """Index of a DOF by name.
+
+        Parameters
+        ----------
+        name : str
+            A DOF name of :attr:`dof_names` (e.g. ``"index_mcp_flex"``).
+
+        Returns
+        -------
+        int
+            Its index in every joint-angle vector.
+        """
         try:
             return self.dof_names.index(name)
         except ValueError:
@@ -334,6 +388,18 @@ class HandModel:
                 from None
 
     def segment_index(self, name: str) -> int:
+        """Index of a segment by name.
+
+        Parameters
+        ----------
+        name : str
+            A segment name of :attr:`segment_names` (``"palm"`` is 0).
+
+        Returns
+        -------
+        int
+            Its index.
+        """
         try:
             return self.segment_names.index(name)
         except ValueError:
@@ -345,17 +411,54 @@ class HandModel:
         return self._dof_segment
 
     def clip(self, q) -> np.ndarray:
-        """Joint angles (..., 21) clipped into :attr:`limits`."""
+        """Joint angles clipped into :attr:`limits`.
+
+        Parameters
+        ----------
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+
+        Returns
+        -------
+        (..., n_dof) float64
+            The clipped angles, rad.
+        """
         q = np.asarray(q, np.float64)
         return np.clip(q, self._limits[:, 0], self._limits[:, 1])
 
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
-        """(...,) bool: every angle inside the limits."""
+        """Whether every angle is inside the limits.
+
+        Parameters
+        ----------
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+        tol : float
+            Slack, rad.
+
+        Returns
+        -------
+        (...) bool ndarray
+            One flag per posture.
+        """
         q = np.asarray(q, np.float64)
         return np.all((q >= self._limits[:, 0] - tol) & (q <= self._limits[:, 1] + tol), axis=-1)
 
     def pose_from_dict(self, angles: dict, degrees: bool = False) -> np.ndarray:
-        """(21,) joint angles from ``{dof_name: angle}`` (missing DOF = 0)."""
+        """Joint angles from ``{dof_name: angle}`` (missing DOF = 0).
+
+        Parameters
+        ----------
+        angles : dict
+            DOF name -> angle (an unknown name raises ``RecordError``).
+        degrees : bool
+            The angles are in degrees (else radians).
+
+        Returns
+        -------
+        (n_dof,) float64
+            Joint angles, rad.
+        """
         q = np.zeros(self.n_dof)
         for k, v in angles.items():
             q[self.dof_index(k)] = float(v)
@@ -374,10 +477,20 @@ class HandModel:
         return load_tendons(spec, self.dof_names)
 
     def tendons_at(self, q):
-        """The :class:`~grasplib.tendons.TendonModel` at posture ``q`` (n_dof,) rad.
+        """The tendon model at a posture.
 
         Table III moment arms are constant, so for such a hand this is :attr:`tendons`; an imported hand's
         (``tendons.kind = "mujoco"``) are computed by MuJoCo at ``q`` (:mod:`grasplib.hands.mujoco_tendons`).
+
+        Parameters
+        ----------
+        q : (n_dof,) array_like
+            Joint angles, rad.
+
+        Returns
+        -------
+        TendonModel
+            Moment arms (m) and maximum forces (N) of every tendon.
         """
         spec = self._def.get("tendons") or {}
         if spec.get("kind") != "mujoco":
@@ -451,7 +564,20 @@ class HandModel:
 
     # ------------------------------------------------------------------ public kinematics
     def segment_frames(self, q, wrist=None) -> np.ndarray:
-        """(..., S, 4, 4) every segment's frame (palm first, definition order) in the output frame."""
+        """Every segment's frame (palm first, definition order) posed.
+
+        Parameters
+        ----------
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+        wrist : (..., 4, 4) array_like, optional
+            Hand frame in the output frame (e.g. the object frame); None: the output is the hand frame.
+
+        Returns
+        -------
+        (..., S, 4, 4) float64
+            Segment frames in the output frame, metres.
+        """
         qf, wf, batch = self._prepare(q, wrist)
         R, t = self._fk_flat(qf, wf)[:2]
         T = np.zeros(R.shape[:2] + (4, 4))
@@ -484,10 +610,19 @@ class HandModel:
     def sites(self, q, wrist=None):
         """Contact sites posed.
 
+        Parameters
+        ----------
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+        wrist : (..., 4, 4) array_like, optional
+            Hand frame in the output frame (e.g. the object frame); None: the output is the hand frame.
+
         Returns
         -------
-        pos : (..., 38, 3) metres
-        normals : (..., 38, 3) unit, pointing out of the skin
+        pos : (..., n_sites, 3) float64
+            Site positions, metres (38 sites on the default hand).
+        normals : (..., n_sites, 3) float64
+            Unit normals pointing out of the skin.
         """
         qf, wf, batch = self._prepare(q, wrist)
         R, t = self._fk_flat(qf, wf)[:2]
@@ -497,10 +632,19 @@ class HandModel:
     def skin(self, q, wrist=None):
         """Dense skin samples posed (for collision tests).
 
+        Parameters
+        ----------
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+        wrist : (..., 4, 4) array_like, optional
+            Hand frame in the output frame (e.g. the object frame); None: the output is the hand frame.
+
         Returns
         -------
-        points : (..., K, 3) metres, K = :attr:`n_skin`
-        normals : (..., K, 3) unit, outward
+        points : (..., K, 3) float64
+            Skin points, metres, K = :attr:`n_skin`.
+        normals : (..., K, 3) float64
+            Unit outward normals.
         """
         qf, wf, batch = self._prepare(q, wrist)
         R, t = self._fk_flat(qf, wf)[:2]
@@ -510,10 +654,21 @@ class HandModel:
     def capsules(self, q, wrist=None):
         """Collision capsules posed.
 
+        Parameters
+        ----------
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+        wrist : (..., 4, 4) array_like, optional
+            Hand frame in the output frame (e.g. the object frame); None: the output is the hand frame.
+
         Returns
         -------
-        a, b : (..., C, 3) metres, the ends of each capsule's axis
-        radius : (C,) metres
+        a : (..., C, 3) float64
+            One end of each capsule's axis, metres.
+        b : (..., C, 3) float64
+            The other end, metres.
+        radius : (C,) float64
+            Radii, metres.
         """
         qf, wf, batch = self._prepare(q, wrist)
         R, t = self._fk_flat(qf, wf)[:2]
@@ -523,7 +678,22 @@ class HandModel:
         return a.reshape(batch + (C, 3)), b.reshape(batch + (C, 3)), self.capsule_radius.copy()
 
     def skin_distance(self, x, q, wrist=None) -> np.ndarray:
-        """Signed distance (m) of points ``x`` (..., P, 3) to the capsule skin of pose(s) ``q``: < 0 inside."""
+        """Signed distance of points to the capsule skin of postures: < 0 inside.
+
+        Parameters
+        ----------
+        x : (..., P, 3) array_like
+            Points in the output frame, metres.
+        q : (..., n_dof) array_like
+            Joint angles, rad (batch dimensions allowed).
+        wrist : (..., 4, 4) array_like, optional
+            Hand frame in the output frame (e.g. the object frame); None: the output is the hand frame.
+
+        Returns
+        -------
+        (..., P) float64
+            Signed distances, metres.
+        """
         a, b, r = self.capsules(q, wrist)
         x = np.asarray(x, np.float64)
         d = segment_distance(x[..., :, None, :], a[..., None, :, :], b[..., None, :, :]) - r

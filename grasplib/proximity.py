@@ -348,8 +348,26 @@ class SurfaceQuery:
         return q, dist, face, self.face_normals[face]
 
     def closest_full(self, x):
-        """Like :meth:`closest` plus barycentrics (n, 3) and feature codes (n,) int8 (see
-        :func:`closest_point_on_triangles`)."""
+        """Like :meth:`closest`, plus where on its triangle each closest point lies.
+
+        Parameters
+        ----------
+        x : (n, 3) array_like
+            Query points, metres.
+
+        Returns
+        -------
+        points : (n, 3) float64
+            Closest points on the surface, metres.
+        distance : (n,) float64
+            Unsigned distances, metres.
+        face : (n,) int64
+            Index of the face holding each closest point.
+        bary : (n, 3) float64
+            Barycentric coordinates on that face.
+        feature : (n,) int8
+            Codes of :func:`closest_point_on_triangles` (0 interior, 1-3 vertex, 4-6 edge).
+        """
         x = self._check(x)
         return self._query(x)
 
@@ -417,13 +435,23 @@ class SurfaceQuery:
         return sd
 
     def side(self, x) -> np.ndarray:
-        """(n,) int8 side of points away from the surface: +1 outside, -1 inside, 0 unknown (too close).
+        """Side of points away from the surface: +1 outside, -1 inside, 0 unknown (too close).
 
         A voxel grid (cell ≈ the site covering radius, at most ~2M cells) marks every voxel within reach of
         a site, which covers every voxel the surface passes through; the unmarked voxels connected to the
         grid's border are outside, the enclosed ones inside. So the answer is exact for a closed mesh; an open
         mesh encloses nothing and every far point is outside. Points in marked voxels get 0; points off the
         grid are outside.
+
+        Parameters
+        ----------
+        x : (n, 3) array_like
+            Points, metres.
+
+        Returns
+        -------
+        (n,) int8
+            +1, -1 or 0 per point.
         """
         if getattr(self, "_side_grid", None) is None:
             self._build_side_grid()
@@ -465,8 +493,22 @@ class SurfaceQuery:
         self._side_strides = np.array([dims[1] * dims[2], dims[2], 1], np.int64)
 
     def smooth_normals(self, face, bary, corner_normals) -> np.ndarray:
-        """(n, 3) unit normals interpolated from ``corner_normals (F, 3, 3)`` (e.g.
-        :func:`grasplib.sampling.corner_normals`) at barycentrics ``bary (n, 3)`` on ``face (n,)``."""
+        """Unit normals interpolated from corner normals at barycentric coordinates.
+
+        Parameters
+        ----------
+        face : (n,) int ndarray
+            Face of each point.
+        bary : (n, 3) ndarray
+            Barycentric coordinates on that face.
+        corner_normals : (F, 3, 3) ndarray
+            Per-face corner normals (e.g. :func:`grasplib.sampling.corner_normals`).
+
+        Returns
+        -------
+        (n, 3) float64
+            Unit normals (the face normal where the interpolation cancels out).
+        """
         nrm = np.einsum("nk,nkj->nj", bary, corner_normals[face])
         length = np.linalg.norm(nrm, axis=1, keepdims=True)
         weak = length[:, 0] < 1e-6

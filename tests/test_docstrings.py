@@ -18,6 +18,9 @@ import pytest
 TOPIC_MODULES = ("grasplib.geometry", "grasplib.proximity", "grasplib.mesh", "grasplib.hand", "grasplib.quality",
                  "grasplib.evaluate", "grasplib.export", "grasplib.library", "grasplib.tasks", "grasplib.kmeans",
                  "grasplib.units", "grasplib.capture_json")
+#: Classes of the topic modules that users hold (returned by the API above): their public methods too.
+TOPIC_CLASSES = ("grasplib.hand.HandModel", "grasplib.library.Snapshot", "grasplib.library.Writer",
+                 "grasplib.proximity.SurfaceQuery", "grasplib.evaluate.Evaluation")
 
 
 def sections(doc: str) -> dict[str, list[str]]:
@@ -77,6 +80,25 @@ def _documented_by_class(cls) -> bool:
     return cls.__name__ == "Params" or bool({"Attributes", "Parameters"} & set(sections(cls.__doc__ or "")))
 
 
+def _methods(qualname: str, cls) -> list[tuple[str, object]]:
+    out = []
+    for attr, meth in vars(cls).items():
+        if isinstance(meth, (staticmethod, classmethod)):
+            meth = meth.__func__
+        if not inspect.isfunction(meth) or (attr.startswith("_") and attr != "__init__"):
+            continue
+        if attr == "__init__" and _documented_by_class(cls):
+            continue
+        if attr == "__init__" and "Parameters" in sections(cls.__doc__ or ""):
+            # numpydoc: the class docstring documents the constructor
+            out.append((qualname, _with_doc(cls.__init__, cls.__doc__)))
+            continue
+        if attr == "__init__" and qualname.startswith("grasplib.library."):
+            continue  # Snapshot / Writer come from Library.snapshot() / .writer(), never constructed by users
+        out.append((f"{qualname}.{attr}", meth))
+    return out
+
+
 def public_api() -> list[tuple[str, object]]:
     out = []
     top = importlib.import_module("grasplib")
@@ -85,18 +107,10 @@ def public_api() -> list[tuple[str, object]]:
         if inspect.isfunction(obj):
             out.append((f"grasplib.{name}", obj))
         elif inspect.isclass(obj):
-            for attr, meth in vars(obj).items():
-                if isinstance(meth, (staticmethod, classmethod)):
-                    meth = meth.__func__
-                if not inspect.isfunction(meth) or (attr.startswith("_") and attr != "__init__"):
-                    continue
-                if attr == "__init__" and _documented_by_class(obj):
-                    continue
-                if attr == "__init__" and "Parameters" in sections(obj.__doc__ or ""):
-                    # numpydoc: the class docstring documents the constructor
-                    out.append((f"grasplib.{name}", _with_doc(obj.__init__, obj.__doc__)))
-                    continue
-                out.append((f"grasplib.{name}.{attr}", meth))
+            out += _methods(f"grasplib.{name}", obj)
+    for qualname in TOPIC_CLASSES:
+        modname, _, cls = qualname.rpartition(".")
+        out += _methods(qualname, getattr(importlib.import_module(modname), cls))
     for modname in TOPIC_MODULES:
         mod = importlib.import_module(modname)
         names = getattr(mod, "__all__", None) or [n for n in vars(mod) if not n.startswith("_")]

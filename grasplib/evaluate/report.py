@@ -149,7 +149,21 @@ def tendon_quality(hand, q, wrist, obj: EvalObject, task, params: Params) -> flo
 
 @dataclass
 class Evaluation:
-    """The evaluation of a set of grasps: ``frame`` (one row per grasp), ``protocol``, ``summary``."""
+    """The evaluation of a set of grasps (:func:`evaluate_grasps`).
+
+    Attributes
+    ----------
+    frame : pandas.DataFrame
+        One row per grasp: every metric (mm, cm³, dimensionless ε and Q) and the validity verdict.
+    protocol : dict
+        How each metric was measured (thresholds, spacings, simulator settings).
+    summary : dict
+        Counts and medians over the grasps.
+    checks : list of GraspCheck
+        The validity check of each row.
+    holds : list of HoldResult or None
+        The MuJoCo hold test of each row (None when not run).
+    """
 
     frame: object
     protocol: dict
@@ -159,7 +173,22 @@ class Evaluation:
 
     def save(self, out_dir, png: bool = True, stem: str = "evaluation") -> dict:
         """Write ``<stem>.csv``, ``<stem>.parquet``, ``<stem>.json`` (protocol + summary + per-grasp hold
-        details) and ``<stem>.png``; returns kind -> path."""
+        details) and ``<stem>.png``.
+
+        Parameters
+        ----------
+        out_dir : str or Path
+            The output folder (created).
+        png : bool
+            Also draw the summary picture.
+        stem : str
+            File name stem.
+
+        Returns
+        -------
+        dict
+            Kind -> path of every file written.
+        """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = {}
@@ -187,7 +216,18 @@ class Evaluation:
 
     def plot(self, path) -> Path:
         """One row per grasp, four panels: penetration (mm, limit marked), contact patches (limit marked),
-        Ferrari–Canny ε and the hold test's largest displacement (mm, limit marked); red = fails."""
+        Ferrari–Canny ε and the hold test's largest displacement (mm, limit marked); red = fails.
+
+        Parameters
+        ----------
+        path : str or Path
+            The PNG to write.
+
+        Returns
+        -------
+        Path
+            ``path``.
+        """
         import matplotlib
 
         matplotlib.use("Agg", force=False)

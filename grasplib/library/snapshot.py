@@ -206,10 +206,13 @@ class Snapshot:
     def grasp_columns(self) -> dict[str, np.ndarray]:
         """Every live grasp as columns, for bulk use (``self.table("grasps")``).
 
-        Keys: ids, hand_ids, object_ids, regions (n,); joint_offsets (n+1,) and joint_angles (sum d,) rad;
-        wrist_poses (n, 4, 4); contact_offsets (n+1,), contact_sites (sum m,) int32, contact_points and
-        contact_normals (sum m, 3); triangles (n, 3) int32; provenance columns source_files,
-        capture_systems, subjects, dates, frames (n,), label_offsets (n+1,), labels.
+        Returns
+        -------
+        dict of str to ndarray
+            ids, hand_ids, object_ids, regions (n,); joint_offsets (n+1,) and joint_angles (sum d,) rad;
+            wrist_poses (n, 4, 4); contact_offsets (n+1,), contact_sites (sum m,) int32, contact_points and
+            contact_normals (sum m, 3); triangles (n, 3) int32; provenance columns source_files,
+            capture_systems, subjects, dates, frames (n,), label_offsets (n+1,), labels.
         """
         return self.table("grasps")
 
@@ -255,7 +258,13 @@ class Snapshot:
         return self._cached("grasps", lambda: C.grasps_from_table(self.table("grasps")))
 
     def object_faces(self) -> dict[str, int]:
-        """Face count per object id, without reading the meshes."""
+        """Face count per object id, without reading the meshes.
+
+        Returns
+        -------
+        dict of str to int
+            Object id -> number of faces.
+        """
         return self._cached("object_faces", lambda: dict(zip(
             self.object_ids, np.diff(self._live("objects", "face_offsets")).tolist())))
 
@@ -306,7 +315,18 @@ class Snapshot:
         return sorted(self._m.indices)
 
     def index(self, name: str) -> IndexArtifact | None:
-        """The index artefact ``name`` of this commit, or None when there is none."""
+        """The index artefact ``name`` of this commit, or None when there is none.
+
+        Parameters
+        ----------
+        name : str
+            The artefact's name (the query index is ``grasplib.indexdata.INDEX_NAME``).
+
+        Returns
+        -------
+        IndexArtifact or None
+            Its metadata and arrays (read lazily, checksum verified).
+        """
         entry = self._m.indices.get(name)
         if entry is None:
             return None

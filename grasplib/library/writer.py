@@ -298,7 +298,20 @@ class Writer:
 
     # -- changes
     def add_hand(self, rec: HandRecord) -> tuple[str, bool]:
-        """Add a hand model. Returns ``(id, added)``; ``added`` is False when the hand is already stored."""
+        """Add a hand model.
+
+        Parameters
+        ----------
+        rec : HandRecord
+            The hand's definition.
+
+        Returns
+        -------
+        id : str
+            The hand's content id.
+        added : bool
+            False when the hand is already stored.
+        """
         self._require_open()
         hid = _check_hand(rec)
         if hid in self._hands or hid in self._base.hands:
@@ -312,6 +325,18 @@ class Writer:
 
         The id is a hash of the geometry: adding the same geometry again merges in regions it did not
         have and returns ``added=False`` (``added`` is True only for a new object).
+
+        Parameters
+        ----------
+        rec : ObjectRecord
+            The mesh (metres), its regions' face masks, mass (kg) and provenance.
+
+        Returns
+        -------
+        id : str
+            The object's content id.
+        added : bool
+            True only for a new object.
 
         Raises
         ------
@@ -351,7 +376,17 @@ class Writer:
         """Add a grasp. Its hand and object must be stored (or added earlier by this writer) and its region
         must exist on the object; the record is validated against the hand's DOF and site counts.
 
-        Returns ``(id, added)``; re-adding a grasp deleted earlier restores it (``added=True``).
+        Parameters
+        ----------
+        rec : GraspRecord
+            The grasp.
+
+        Returns
+        -------
+        id : str
+            The grasp's content id.
+        added : bool
+            False when the grasp is already stored; re-adding a grasp deleted earlier restores it (True).
         """
         self._require_open()
         gid = _check_grasp_types(rec)
@@ -393,6 +428,11 @@ class Writer:
 
     def delete_grasp(self, grasp_id: str) -> None:
         """Delete a grasp: it is absent from every later snapshot (its bytes go at the next compact()).
+
+        Parameters
+        ----------
+        grasp_id : str
+            A live grasp's id.
 
         Raises
         ------
@@ -449,7 +489,13 @@ class Writer:
         self._indices[name] = (tmp, json.loads(meta_json), digest, size, expect_snapshot)
 
     def delete_index(self, name: str) -> None:
-        """Remove index artefact ``name`` at commit (no error when there is none)."""
+        """Remove index artefact ``name`` at commit (no error when there is none).
+
+        Parameters
+        ----------
+        name : str
+            The artefact's name.
+        """
         self._require_open()
         old = self._indices.get(name)
         if old is not None and old[0].exists():
