@@ -144,8 +144,6 @@ class GraspQuery:
     mass : kg of the query object for the task's magnitudes (NaN/None: unit forces, fine for ranking)
     top : keep at most this many candidates (None: all)
     index : an already loaded LibraryIndex (otherwise loaded, and checked fresh, from the snapshot)
-    max_pairs : first feature pairs examined per pose in alignment (default ``params.align_max_pairs``;
-        see :mod:`grasplib.query.align`)
     fast : the fast paths (default; docs/query.md "Speed"). False runs the reference implementation: third
         points by k-d tree in alignment, every transform's distances measured in pruning, sklearn k-means,
         refinement to ``ik_tol`` or ``ik_max_iter`` without the stall test (benchmarks, tests)
@@ -157,7 +155,7 @@ class GraspQuery:
     """
 
     def __init__(self, library, params: Params = DEFAULT, task="hold", mass=None, top: int | None = None,
-                 index=None, max_pairs: int | None = None, fast: bool = True):
+                 index=None, fast: bool = True):
         from ..indexdata import load_index
 
         self.params = params
@@ -166,7 +164,7 @@ class GraspQuery:
                       load_index(self.snapshot, params, workers=resolve_workers(params.workers)))
         self.task_spec, self.mass = task, mass
         self.top = top
-        self.max_pairs = int(params.align_max_pairs if max_pairs is None else max_pairs)
+        self.max_pairs = int(params.align_max_pairs)  # one source: Params (no keyword repeating a field)
         self.fast = bool(fast)
         self._hands: dict = {}
         self._names = {oid: o.name for oid, o in self.snapshot.objects.items()}
