@@ -171,6 +171,10 @@ class Evaluation:
     checks: list = field(default_factory=list, repr=False)  #: GraspCheck per row
     holds: list = field(default_factory=list, repr=False)  #: HoldResult (or None) per row
 
+    def __repr__(self) -> str:  # the dataclass repr prints the whole frame
+        s = self.summary
+        return f"Evaluation({s.get('n_grasps', len(self.frame))} grasps, {s.get('n_valid', '?')} valid)"
+
     def save(self, out_dir, png: bool = True, stem: str = "evaluation") -> dict:
         """Write ``<stem>.csv``, ``<stem>.parquet``, ``<stem>.json`` (protocol + summary + per-grasp hold
         details) and ``<stem>.png``.

@@ -72,6 +72,12 @@ class Candidate:
     #: binding direction's contact forces, largest first: dicts site, normal_N, tangential_N, force_N, share
     contact_forces: list = field(default_factory=list)
 
+    def __repr__(self) -> str:  # the dataclass repr prints every array (kilobytes)
+        q = "unbounded" if self.Q_unbounded else f"{self.Q:.3g}"
+        state = f"#{self.rank}" if not self.dropped else f"dropped at {self.dropped_at or '?'}: {self.dropped}"
+        return (f"Candidate({state} {self.object_name} {self.grasp_id[:8]}, Q {q}, penetration "
+                f"{self.max_penetration * 1e3:.1f} mm, {len(self.contact_sites)} contacts)")
+
     def breakdown(self):
         """What limits this grasp in its binding task direction (issue 8): two DataFrames.
 
@@ -166,6 +172,10 @@ class PoseReport:
     best_Q: float = float("nan")
     note: str = ""
 
+    def __repr__(self) -> str:
+        return (f"PoseReport(#{self.retrieval_rank} {self.object_name} {self.grasp_id[:8]}, E^w "
+                f"{self.Ew * 100:.3g} cm, {self.survivors} alignments kept, {self.candidates} candidates)")
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["E"], d["Ew"], d["best_Q"] = (_finite_or_none(d["E"]), _finite_or_none(d["Ew"]),
@@ -217,6 +227,15 @@ class QueryResult:
 
     def __len__(self) -> int:
         return len(self.candidates)
+
+    def __repr__(self) -> str:  # e.g. QueryResult(spray.obj: 5 candidates, best Q 1.76 softball, 8 dropped)
+        mesh = Path(str(self.meta.get("mesh", "<mesh>"))).name
+        if not self.candidates:
+            return f"QueryResult({mesh}: no candidates, {len(self.dropped)} dropped: {self.reason or '?'})"
+        best = self.candidates[0]
+        q = "unbounded" if best.Q_unbounded else f"{best.Q:.3g}"
+        return (f"QueryResult({mesh}: {len(self.candidates)} candidate{'s' if len(self.candidates) != 1 else ''}, "
+                f"best Q {q} {best.object_name}, {len(self.dropped)} dropped)")
 
     # ------------------------------------------------------------------ tables
     def to_frame(self):
