@@ -22,10 +22,14 @@ from .units import LENGTH_UNITS
 log = logging.getLogger(__name__)
 
 __all__ = ["MeshReport", "load_mesh", "mesh_from_arrays", "clean_mesh", "mesh_from_record", "surface_area",
-           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE"]
+           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE", "MM_SUSPECT_EXTENT"]
 
 #: metres per unit (:data:`grasplib.units.LENGTH_UNITS`)
 UNIT_SCALE = LENGTH_UNITS
+
+#: A largest extent above this many "metres" is taken to mean the file is in millimetres (or centimetres):
+#: no hand-graspable object is 2 m across.
+MM_SUSPECT_EXTENT = DEFAULT.mesh_max_size  # Params.mesh_max_size (check_size reads the limits in force)
 
 #: Vertices closer than this (metres, after unit scaling) are merged. 1e-8 m is far below scan resolution
 #: and far above float round-off of coordinates of order 0.1 m.
