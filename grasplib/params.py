@@ -129,6 +129,10 @@ CONSTANTS = {
     "grasplib.raster._CHUNK_SAMPLES": "internal: rasteriser work block (bounds its memory to ~150 MB)",
     "index.weights.DEN_BLOCK": "internal: rows counted per block (progress and memory; counts are exact)",
     "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",
+    "grasplib.proximity.FIELD_LEAFSIZE": "internal: k-d tree leaf size of the fields (the same nearest sample)",
+    "grasplib.proximity._LOOKUP_CHUNK": "internal: points per block of grid lookups (cache-sized)",
+    "grasplib.counting._THREADS": "internal: the thread count set_threads() chose (state, not a setting)",
+    "grasplib.author.fingers.PATH_CHUNK": "internal: closing-path poses evaluated per batch (same results)",
 }
 
 #: Module-level tunables still to be folded into Params, by the engineer who owns the module (issue 15).
