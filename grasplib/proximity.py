@@ -517,6 +517,11 @@ class SurfaceQuery:
         return nrm / length
 
 
+#: PointField sorts query batches at least this large into grid cells of SORT_CELL metres before searching
+SORT_QUERIES_ABOVE = DEFAULT.field_sort_above  # Params.field_sort_above (PointField(sort_above=))
+SORT_CELL = DEFAULT.field_sort_cell  # Params.field_sort_cell (PointField(sort_cell=))
+
+
 def _grid_order(x: np.ndarray, cell: float) -> np.ndarray:
     """Permutation putting points ``(n, 3)`` of the same ``cell``-sized grid cell next to each other."""
     q = np.floor((x - x.min(axis=0)) / cell).astype(np.int64)
@@ -539,6 +544,7 @@ class PointField:
 
     def __init__(self, points, normals, workers: int = 1, sort_above: int = DEFAULT.field_sort_above,
                  sort_cell: float = DEFAULT.field_sort_cell):
+        self.sort_above, self.sort_cell = int(sort_above), float(sort_cell)
         p = np.asarray(points, np.float64)
         nn = np.asarray(normals, np.float64)
         if p.ndim != 2 or p.shape[1] != 3 or nn.shape != p.shape or len(p) == 0:
@@ -546,7 +552,6 @@ class PointField:
         self.points = p
         self.normals = nn
         self.workers = workers
-        self.sort_above, self.sort_cell = int(sort_above), float(sort_cell)
         self.tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
 
     def __len__(self) -> int:

@@ -395,7 +395,9 @@ class QueryResult:
         Returns
         -------
         dict
-            Kind -> path of every file written (``"png"`` -> list of paths).
+            Kind -> path of every file written.
+
+        Returns a dict of kind -> path (``"png"`` -> list of paths).
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
