@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -32,7 +33,6 @@ from grasplib.errors import GrasplibError, RecordError
 from grasplib.indexdata import INDEX_FORMAT, QueryFeatures, grasp_key, read_state, sample_region, staleness, utc_now
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import DEFAULT, Params
-from grasplib.progress import bar_disabled
 
 from . import descriptors, segments, weights
 from .features import pose_feature_sets
@@ -82,7 +82,7 @@ class _Timer:
 def progress_bar(total: int, desc: str, progress: bool):
     """A tqdm bar with a true total, shown only when asked and stderr is a terminal."""
     return tqdm(total=total, desc=desc, unit="step", leave=False,
-                disable=bar_disabled(progress))
+                disable=not (progress and sys.stderr.isatty()))
 
 
 class _Counting:

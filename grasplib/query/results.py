@@ -381,7 +381,8 @@ class QueryResult:
 
     # ------------------------------------------------------------------ files
     def save(self, out_dir, render: bool = True, n_render: int | None = None) -> dict:
-        """Write candidates.json, candidates.csv, poses.csv and (``render``) a PNG per candidate and a GLB.
+        """Write candidates.json, candidates.csv, poses.csv and (``render``) a PNG per candidate and a GLB
+        into ``out_dir``.
 
         Parameters
         ----------
