@@ -55,13 +55,23 @@ def pair_features(p1, n1, p2, n2, alpha: float, dtype=np.float64) -> np.ndarray:
 
     Parameters
     ----------
-    p1, n1, p2, n2 : (n, 3) positions (metres) and unit normals
-    alpha : m/rad, weight of the angles
-    dtype : float64 (default) or float32 (faster, ~1e-7 relative precision)
+    p1 : (n, 3) array_like
+        First points, metres.
+    n1 : (n, 3) array_like
+        Unit normals at the first points.
+    p2 : (n, 3) array_like
+        Second points, metres.
+    n2 : (n, 3) array_like
+        Unit normals at the second points.
+    alpha : float
+        m/rad, the weight of the angles (``Params.alpha``).
+    dtype : numpy dtype
+        float64 (default) or float32 (faster, ~1e-7 relative precision).
 
     Returns
     -------
-    (n, 3) array ``(d, α·θ1, α·θ2)``; coincident points get θ1 = θ2 = π/2.
+    (n, 3) ndarray
+        ``(d, α·θ1, α·θ2)``, metres; coincident points get θ1 = θ2 = π/2.
     """
     dtype = np.dtype(dtype)
     arrs = [np.asarray(a, dtype) for a in (p1, n1, p2, n2)]
@@ -72,7 +82,26 @@ def pair_features(p1, n1, p2, n2, alpha: float, dtype=np.float64) -> np.ndarray:
 
 
 def features_of_pairs(points, normals, pairs, alpha: float, dtype=np.float64) -> np.ndarray:
-    """(k, 3) features of index pairs ``pairs (k, 2)`` into ``points (n, 3)`` / ``normals (n, 3)``."""
+    """Features of index pairs into a set of oriented points.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Positions, metres.
+    normals : (n, 3) array_like
+        Unit normals.
+    pairs : (k, 2) integer array_like
+        Indices (i, j) of each pair.
+    alpha : float
+        m/rad, the weight of the angles (``Params.alpha``).
+    dtype : numpy dtype
+        float64 (default) or float32 (faster, ~1e-7 relative precision).
+
+    Returns
+    -------
+    (k, 3) ndarray
+        ``(d, α·θ1, α·θ2)`` of each pair, metres.
+    """
     pt = np.ascontiguousarray(np.asarray(points, dtype).T)
     nt = np.ascontiguousarray(np.asarray(normals, dtype).T)
     pairs = np.asarray(pairs, np.int64)
@@ -84,7 +113,18 @@ def features_of_pairs(points, normals, pairs, alpha: float, dtype=np.float64) ->
 
 
 def all_ordered_pairs(m: int) -> np.ndarray:
-    """(m(m−1), 2) int64 every ordered pair (i, j), i ≠ j, sorted by i then j."""
+    """Every ordered pair (i, j), i ≠ j, sorted by i then j.
+
+    Parameters
+    ----------
+    m : int
+        Number of points.
+
+    Returns
+    -------
+    (m(m−1), 2) int64
+        The pairs.
+    """
     i, j = np.nonzero(~np.eye(m, dtype=bool))
     return np.stack([i, j], axis=1).astype(np.int64)
 
@@ -94,13 +134,21 @@ def pose_features(points, normals, alpha: float, dtype=np.float64) -> tuple[np.n
 
     Parameters
     ----------
-    points, normals : (m, 3) contact positions (metres) and the object's outward unit normals there
-    alpha : m/rad
+    points : (m, 3) array_like
+        Contact positions, metres.
+    normals : (m, 3) array_like
+        The object's outward unit normals there.
+    alpha : float
+        m/rad, the weight of the angles (``Params.alpha``).
+    dtype : numpy dtype
+        float64 (default) or float32 (faster, ~1e-7 relative precision).
 
     Returns
     -------
-    feats : (m(m−1), 3) ``(d, α·θ1, α·θ2)``; the feature of (j, i) is that of (i, j) with θ1, θ2 swapped
-    pairs : (m(m−1), 2) int64 contact indices (i, j) of each feature
+    feats : (m(m−1), 3) ndarray
+        ``(d, α·θ1, α·θ2)``; the feature of (j, i) is that of (i, j) with θ1, θ2 swapped.
+    pairs : (m(m−1), 2) int64
+        Contact indices (i, j) of each feature.
     """
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
@@ -111,7 +159,22 @@ def pose_features(points, normals, alpha: float, dtype=np.float64) -> tuple[np.n
 
 
 def random_pairs(n_points: int, n_pairs: int, rng: np.random.Generator) -> np.ndarray:
-    """(n_pairs, 2) int64 uniform random ordered pairs of distinct indices in [0, n_points), with replacement."""
+    """Uniform random ordered pairs of distinct indices, drawn with replacement.
+
+    Parameters
+    ----------
+    n_points : int
+        Indices are in ``[0, n_points)`` (at least 2).
+    n_pairs : int
+        Number of pairs.
+    rng : numpy.random.Generator
+        The source of randomness.
+
+    Returns
+    -------
+    (n_pairs, 2) int64
+        The pairs (i ≠ j in each).
+    """
     if n_points < 2:
         raise ValueError(f"need at least 2 points to form pairs, got {n_points}")
     i = rng.integers(0, n_points, n_pairs)
@@ -126,14 +189,25 @@ def object_features(points, normals, n_features: int, rng: np.random.Generator, 
 
     Parameters
     ----------
-    points, normals : (n, 3) oriented samples of an object (or of a region of it), n >= 2
-    n_features : number of features, e.g. :func:`n_object_features`
-    rng : numpy Generator
-    alpha : m/rad
+    points : (n, 3) array_like
+        Oriented samples of an object (or of a region of it), metres, n >= 2.
+    normals : (n, 3) array_like
+        Their unit outward normals.
+    n_features : int
+        Number of features, e.g. :func:`n_object_features`.
+    rng : numpy.random.Generator
+        The source of randomness.
+    alpha : float
+        m/rad, the weight of the angles (``Params.alpha``).
+    dtype : numpy dtype
+        float64 (default) or float32 (faster, ~1e-7 relative precision).
 
     Returns
     -------
-    feats : (n_features, 3), pairs : (n_features, 2) int64 indices into ``points``
+    feats : (n_features, 3) ndarray
+        ``(d, α·θ1, α·θ2)``, metres.
+    pairs : (n_features, 2) int64
+        Indices into ``points``.
     """
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
@@ -145,5 +219,18 @@ def object_features(points, normals, n_features: int, rng: np.random.Generator, 
 
 
 def n_object_features(area: float, params) -> int:
-    """Number of object features for ``area`` m²: ``round(params.feature_density * area)``."""
+    """Number of object features for an area: ``round(params.feature_density * area)``.
+
+    Parameters
+    ----------
+    area : float
+        Surface area, m².
+    params : Params
+        ``feature_density`` (features per m²).
+
+    Returns
+    -------
+    int
+        The feature count.
+    """
     return int(round(params.feature_density * float(area)))

@@ -65,13 +65,21 @@ def _keys(selector, d, allowed: set) -> dict:
 
 
 def select_region(mesh, selector: dict, contacts=None) -> np.ndarray:
-    """(f,) bool face mask of the faces whose centroid satisfies ``selector``.
+    """The faces whose centroid satisfies ``selector``.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh (metres)
-    selector : one-key dict, see the module docstring
-    contacts : (m, 3) contact points in metres, required by ``near_contacts``
+    mesh : trimesh.Trimesh
+        The object, metres.
+    selector : dict
+        One-key dict, see the module docstring (:data:`SELECTOR_KINDS`).
+    contacts : (m, 3) array_like, optional
+        Contact points in metres, required by ``near_contacts``.
+
+    Returns
+    -------
+    (f,) bool ndarray
+        The region's face mask (never empty).
 
     Raises
     ------
@@ -143,6 +151,16 @@ def parse_selector_string(text: str) -> dict:
 
     Forms: ``"sphere:x,y,z,r"``, ``"box:x0,y0,z0,x1,y1,z1"``, ``"halfspace:px,py,pz,nx,ny,nz"``,
     ``"faces:1,2,3"``, ``"near_contacts:r"``. Numbers in metres.
+
+    Parameters
+    ----------
+    text : str
+        The selector string (``--region``).
+
+    Returns
+    -------
+    dict
+        The selector, as :func:`select_region` takes it.
 
     Raises
     ------

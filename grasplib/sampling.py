@@ -51,14 +51,37 @@ class OrientedPoints:
 
 
 def n_points(area: float, density: float) -> int:
-    """Number of samples for ``area`` m² at ``density`` points per m²: ``round(density * area)``."""
+    """Number of samples for an area at a density: ``round(density * area)``.
+
+    Parameters
+    ----------
+    area : float
+        Surface area, m².
+    density : float
+        Samples per m².
+
+    Returns
+    -------
+    int
+        The sample count.
+    """
     return int(round(float(density) * float(area)))
 
 
 def corner_normals(mesh) -> np.ndarray:
-    """(f, 3, 3) unit vertex normal at each corner of each face, from the ``smooth_shaded`` mesh.
+    """Unit vertex normal at each corner of each face, from the ``smooth_shaded`` mesh.
 
     Cached in the mesh's own cache, so it is recomputed only when the mesh changes.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh.
+
+    Returns
+    -------
+    (f, 3, 3) float64
+        Corner normals, ``[face, corner, xyz]``.
     """
     cache = getattr(mesh, "_cache", None)
     if cache is not None:

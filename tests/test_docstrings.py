@@ -17,7 +17,8 @@ import pytest
 #: checked, besides the package-level exports.
 TOPIC_MODULES = ("grasplib.geometry", "grasplib.proximity", "grasplib.mesh", "grasplib.hand", "grasplib.quality",
                  "grasplib.evaluate", "grasplib.export", "grasplib.library", "grasplib.tasks", "grasplib.kmeans",
-                 "grasplib.units", "grasplib.capture_json")
+                 "grasplib.units", "grasplib.capture_json", "grasplib.regions", "grasplib.sampling",
+                 "grasplib.features")
 #: Classes of the topic modules that users hold (returned by the API above): their public methods too.
 TOPIC_CLASSES = ("grasplib.hand.HandModel", "grasplib.library.Snapshot", "grasplib.library.Writer",
                  "grasplib.proximity.SurfaceQuery", "grasplib.evaluate.Evaluation")
