@@ -31,9 +31,11 @@ DIRECTIONS = ("up", "tilt+a", "tilt-a", "tilt+b", "tilt-b")
 
 def _opposition_deg(names, normals) -> float:
     """Angle (deg) between the thumb's and the fingers' mean push directions (−outward normal); NaN if absent."""
+    from grasplib.hand import FINGERS
+
     names = np.asarray(names)
     thumb = np.char.startswith(names, "thumb")
-    fingers = np.array([n.split("_")[0] in ("index", "middle", "ring", "little") for n in names])
+    fingers = np.array([n.split("_")[0] in FINGERS for n in names])
     if not thumb.any() or not fingers.any():
         return float("nan")
     a = -normals[thumb].mean(axis=0)

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from grasplib.hand import FINGERS
 from grasplib.params import DEFAULT
 from grasplib.quality import QualityLP
 from grasplib.tasks import builtin_task
@@ -22,7 +23,7 @@ def make_candidates(n, rng):
     from grasplib.hand import load_hand
 
     hand = load_hand()
-    names = [f"{f}_{p}_2" for f in ("index", "middle", "ring", "little") for p in ("proximal", "middle", "distal")]
+    names = [f"{f}_{p}_2" for f in FINGERS for p in ("proximal", "middle", "distal")]
     names += ["thumb_distal_2", "thumb_proximal_2", "palm_central_distal"]
     idx = hand.site_indices(names)
     lim = hand.limits

@@ -23,13 +23,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from grasplib.author import contact_summary  # noqa: E402
-from grasplib.hand import load_hand  # noqa: E402
+from grasplib.hand import DIGITS, load_hand  # noqa: E402
 from grasplib.mesh import load_mesh  # noqa: E402
 from grasplib.proximity import CompoundDistance  # noqa: E402
 from ingest.capture import read_capture_json  # noqa: E402
 from ingest.manifest import read_manifest  # noqa: E402
 
-FINGERS = ("thumb", "index", "middle", "ring", "little")
+FINGERS = DIGITS
 #: the table's plausibility rule (descriptive; datasets keep a grasp when grasplib.evaluate.check_grasp passes it)
 MIN_CONTACTS, MAX_PENETRATION = 4, 0.003
 COLUMNS = ("grasp", "object", "posture", "n_contacts", "max_penetration_mm", "palm_distance_mm",

@@ -11,11 +11,11 @@ import pytest
 from scipy.optimize import linprog
 
 from grasplib import hand as hand_mod
+from grasplib.hand import FINGERS
 from grasplib.params import DEFAULT
 from grasplib.quality import QualityLP, grasp_quality
 from grasplib.tasks import builtin_task
 
-FINGERS = ("index", "middle", "ring", "little")
 PADS = [f"{f}_{p}_2" for f in FINGERS for p in ("middle", "distal")]
 
 
