@@ -287,3 +287,18 @@ def test_progress_bars_only_on_a_terminal(monkeypatch):
     assert bar_disabled(True) and bar_disabled(False)
     monkeypatch.setattr("sys.stderr", Tty())
     assert not bar_disabled(True) and bar_disabled(False)
+
+
+def test_hand_retarget_json(tmp_path, capsys, hand):
+    lib = tmp_path / "lib"
+    assert main(_quick_add(lib)) == 0
+    capsys.readouterr()
+    d = dict(hand.definition, name="copy")  # the same kinematics under another name: another hand record
+    (tmp_path / "copy.json").write_text(json.dumps(d))
+    assert main(["hand", "retarget", "--library", str(lib), "--to", str(tmp_path / "copy.json"), "--seed", "0",
+                 "--json"]) == 0
+    doc = _json_out(capsys)
+    assert doc["hand"] == "copy" and doc["added"] == 1 and len(doc["grasps"]) == 1
+    (g,) = [x for x in _grasps(lib) if x.hand_id != doc["hand_id"]]
+    row = doc["grasps"][0]
+    assert row["contacts"] == len(g.contact_sites) and row["dropped"] == "" and 0 <= row["rms_mm"] < 20
