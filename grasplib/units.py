@@ -38,11 +38,7 @@ def length_scale(units, where: str, path, error) -> float:
     float
         Metres per unit.
     """
-    if units is None or units == "":
-        raise error(f"{where}: length units are required (one of {', '.join(LENGTH_UNITS)})", path=path)
-    if units not in LENGTH_UNITS:
-        raise error(f"{where}: unknown length unit {units!r} (one of {', '.join(LENGTH_UNITS)})", path=path)
-    return LENGTH_UNITS[units]
+    return _scale(LENGTH_UNITS, "length", units, where, path, error)
 
 
 def angle_scale(units, where: str, path, error) -> float:
@@ -64,8 +60,12 @@ def angle_scale(units, where: str, path, error) -> float:
     float
         Radians per unit.
     """
+    return _scale(ANGLE_UNITS, "angle", units, where, path, error)
+
+
+def _scale(table: dict, kind: str, units, where: str, path, error) -> float:
     if units is None or units == "":
-        raise error(f"{where}: angle units are required (one of {', '.join(ANGLE_UNITS)})", path=path)
-    if units not in ANGLE_UNITS:
-        raise error(f"{where}: unknown angle unit {units!r} (one of {', '.join(ANGLE_UNITS)})", path=path)
-    return ANGLE_UNITS[units]
+        raise error(f"{where}: {kind} units are required (one of {', '.join(table)})", path=path)
+    if units not in table:
+        raise error(f"{where}: unknown {kind} unit {units!r} (one of {', '.join(table)})", path=path)
+    return table[units]
