@@ -25,7 +25,8 @@ import numpy as np
 import pandas as pd
 
 from .errors import QueryError
-from .indexdata import LibraryIndex, QueryFeatures, load_index
+from .indexdata import QueryFeatures, load_index
+from .query.retrieval import LibraryIndex
 from .params import DEFAULT, Params
 
 log = logging.getLogger(__name__)

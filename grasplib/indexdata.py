@@ -1,10 +1,11 @@
-"""Reading a stored index build: freshness, E/E^w scoring of every pose, the pose pre-filter.
+"""Reading a stored index build: its segments, freshness, merging them for retrieval.
 
-An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot. Object
-region samples are not stored: they are re-created from their seed (:func:`region_rng`) when needed.
-:func:`load_index` checks that the build matches the snapshot's grasps and the parameters (else
-:class:`~grasplib.errors.StaleIndexError` says why) and returns a :class:`LibraryIndex`, whose
-:meth:`LibraryIndex.score` ranks every pose by E^w (Eq. 3) against a query's features.
+An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot and the
+segments it lists. Object region samples are not stored: they are re-created from their seed
+(:func:`region_rng`) when needed. :func:`load_index` checks that the build matches the snapshot's grasps and
+the parameters (else :class:`~grasplib.errors.StaleIndexError` says why) and returns a
+:class:`grasplib.query.retrieval.LibraryIndex`, whose ``score`` ranks every pose by E^w (Eq. 3) against a
+query's features (the scoring is the query stage's: :mod:`grasplib.query.retrieval`).
 
 :class:`QueryFeatures` samples a query mesh (or a region of it) exactly as the index samples its objects.
 """
@@ -14,19 +15,21 @@ import functools
 import logging
 import shlex
 import zlib
-from collections.abc import Mapping
 from datetime import datetime, timezone
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 from scipy.spatial import cKDTree
 
 from .errors import QueryError, RecordError, StaleIndexError
 from .features import n_object_features, object_features
-from .matching import feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets
+from .matching import feature_tree, rows_of, subset_offsets
 from .mesh import surface_area
 from .params import DEFAULT, INDEX_FIELDS, Params
 from .sampling import sample_oriented_points
+
+if TYPE_CHECKING:
+    from .query.retrieval import LibraryIndex
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +39,6 @@ INDEX_NAME = "main"
 INDEX_FORMAT = 2
 #: segment artefacts are named ``main.000001``, ``main.000002``, ... (listed by the root artefact ``main``)
 SEGMENT_PREFIX = INDEX_NAME + "."
-#: exhaustive scoring below this many poses; the pre-filter's bookkeeping is not worth it under it
-PREFILTER_MIN_POSES = 2000
-#: poses ranked by the FAISS descriptors and scored exactly before the bound is applied: max(this, 4·top)
-PREFILTER_CANDIDATES = 64
 
 
 def region_rng(params: Params, object_id: str, region: str) -> np.random.Generator:
@@ -122,215 +121,6 @@ class QueryFeatures:
         return len(self.feats)
 
 
-def _as_tree(query) -> cKDTree:
-    if isinstance(query, QueryFeatures):
-        return query.tree
-    if isinstance(query, cKDTree):
-        return query
-    feats = np.asarray(query, np.float64)
-    return feature_tree(feats)
-
-
-class LibraryIndex:
-    """A loaded index build: every pose's features and weights, and the pre-filter.
-
-    Parameters
-    ----------
-    arrays : mapping name -> array (see docs/index.md for every array)
-    meta : the build's metadata
-    region_loader : optional callable ``(object_id, region) -> QueryFeatures`` for the stored region samples
-
-    Attributes
-    ----------
-    grasp_ids, object_ids, regions : lists of length D (pose order)
-    offsets : (D + 1,) int64 ; feats : (N, 3) float64 ; pairs : (N, 2) int32 contact indices
-    weights : (N,) float64 w_ik ; W : (D,) float64 ; eps : (D,) float64 (metres)
-    numerator, denominator : (N,) int64 match counts
-    """
-
-    def __init__(self, arrays: Mapping, meta: dict, region_loader=None, workers: int | None = None):
-        #: threads of the scoring tree queries (None: grasplib.matching.WORKERS; -1: every core)
-        self.workers = workers
-        self.meta = dict(meta)
-        self.grasp_ids = list(meta["grasp_ids"])
-        self.object_ids = list(meta["object_ids"])
-        self.regions = list(meta["regions"])
-        self.offsets = np.asarray(arrays["pose_offsets"], np.int64)
-        self.feats = np.asarray(arrays["pose_feats"], np.float64)
-        self.pairs = np.asarray(arrays["pose_pairs"])
-        self.weights = np.asarray(arrays["weights"], np.float64)
-        self.W = np.asarray(arrays["W"], np.float64)
-        self.eps = np.asarray(arrays["eps"], np.float64)
-        self.numerator = np.asarray(arrays["numerator"], np.int64)
-        self.denominator = np.asarray(arrays["denominator"], np.int64)
-        self._arrays = arrays
-        self._region_loader = region_loader
-        self._prefilter = None
-        if len(self.offsets) != len(self.grasp_ids) + 1:
-            raise StaleIndexError(f"index has {len(self.offsets) - 1} poses but names {len(self.grasp_ids)}")
-
-    # --- shape of the library -------------------------------------------------------------------------
-    @property
-    def n_poses(self) -> int:
-        return len(self.grasp_ids)
-
-    def __len__(self) -> int:
-        return self.n_poses
-
-    def pose(self, key) -> int:
-        """Row of a pose given its row number, its grasp id or a unique prefix of it."""
-        if isinstance(key, (int, np.integer)):
-            return int(key)
-        hits = [i for i, g in enumerate(self.grasp_ids) if g.startswith(str(key))]
-        if len(hits) != 1:
-            raise QueryError(f"grasp id {key!r} matches {len(hits)} poses of the index")
-        return hits[0]
-
-    def pose_features(self, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(feats (k, 3), pairs (k, 2), weights (k,)) of one pose."""
-        i = self.pose(key)
-        s = slice(self.offsets[i], self.offsets[i + 1])
-        return self.feats[s], self.pairs[s], self.weights[s]
-
-    def region_features(self, object_id: str, region: str) -> QueryFeatures:
-        """The stored samples of an object region (the index's own, the ones the numerators used)."""
-        if self._region_loader is None:
-            raise QueryError("this index was loaded without access to its region samples")
-        return self._region_loader(object_id, region)
-
-    # --- scoring ------------------------------------------------------------------------------------
-    def score(self, query, top: int | None = None, *, prefilter: bool | None = None,
-              poses=None) -> pd.DataFrame:
-        """E (Eq. 1) and E^w (Eq. 3) of the library's poses against a query's features.
-
-        Parameters
-        ----------
-        query : QueryFeatures, a cKDTree over the query's features, or their (q, 3) array
-        top : keep the ``top`` best poses by E^w (None: all poses)
-        prefilter : use the pre-filter (exact, see :mod:`index.descriptors`); default: when ``top`` is
-            given and the library has at least :data:`PREFILTER_MIN_POSES` poses
-        poses : optional row numbers to score (exhaustively) instead of the whole library
-
-        Returns
-        -------
-        DataFrame sorted by ``Ew`` (ascending: best first) with columns ``pose`` (row), ``grasp_id``,
-        ``object_id``, ``region``, ``E``, ``Ew`` (metres). ``df.attrs`` holds ``n_scored`` (poses scored
-        exactly) and ``prefilter`` (bool).
-        """
-        tree = _as_tree(query)
-        if poses is not None:
-            idx = np.asarray(poses, np.int64)
-            E, Ew = self._exact(tree, idx)
-            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=False)
-        if prefilter is None:
-            prefilter = top is not None and self.n_poses >= DEFAULT.prefilter_min_poses and self.has_prefilter
-        if prefilter and top is not None and top < self.n_poses:
-            idx, E, Ew = self._prefiltered(tree, int(top))
-            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
-        E, Ew = scores_from_distances(nn_distances(tree, self.feats, self.workers), self.weights, self.offsets,
-                                      self.W)
-        return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
-
-    def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rows = rows_of(self.offsets, idx)
-        return scores_from_distances(nn_distances(tree, self.feats[rows], self.workers), self.weights[rows],
-                                     subset_offsets(self.offsets, idx), self.W[idx])
-
-    def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
-        df = pd.DataFrame({
-            "pose": idx.astype(np.int64),
-            "grasp_id": [self.grasp_ids[i] for i in idx],
-            "object_id": [self.object_ids[i] for i in idx],
-            "region": [self.regions[i] for i in idx],
-            "E": E, "Ew": Ew})
-        df = df.sort_values(["Ew", "pose"], kind="mergesort").reset_index(drop=True)
-        if top is not None:
-            df = df.head(int(top)).reset_index(drop=True)
-        df.attrs["n_scored"] = int(n_scored)
-        df.attrs["prefilter"] = bool(used)
-        return df
-
-    # --- pre-filter ---------------------------------------------------------------------------------
-    @property
-    def has_prefilter(self) -> bool:
-        return "cell_centres" in self._arrays and "faiss_index" in self._arrays
-
-    def _load_prefilter(self):
-        if self._prefilter is None:
-            import faiss
-
-            a = self._arrays
-            self._prefilter = {
-                "cell_centres": np.asarray(a["cell_centres"], np.float64),
-                "feat_cell": np.asarray(a["feat_cell"], np.int64),
-                "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
-                "bin_centres": np.asarray(a["bin_centres"], np.float64),
-                "faiss": faiss.deserialize_index(np.asarray(a["faiss_index"], np.uint8)),
-            }
-        return self._prefilter
-
-    def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
-        """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
-        pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
-        return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
-
-    def lower_bounds(self, tree) -> np.ndarray:
-        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
-        return scores_from_distances(self._cell_distances(tree)[0], self.weights, self.offsets, self.W)[1]
-
-    def approximate_ranking(self, tree, k: int) -> np.ndarray:
-        """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
-        pf = self._load_prefilter()
-        db = nn_distances(tree, pf["bin_centres"], self.workers)
-        _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
-        ids = ids[0]
-        return ids[ids >= 0].astype(np.int64)
-
-    def _prefiltered(self, tree, top: int):
-        """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
-
-        Candidates first: the best ``max(PREFILTER_CANDIDATES, 4·top)`` by the FAISS descriptors and as many
-        by the cell approximation. Then the remaining poses in increasing order of their lower bound, in
-        batches, until the next bound reaches the current ``top``-th best exact score τ (every pose not
-        scored then has a bound >= τ, so it cannot enter the top).
-        """
-        n_first = min(self.n_poses, max(PREFILTER_CANDIDATES, 4 * top))
-        lbf, approx_f = self._cell_distances(tree)
-        lb = scores_from_distances(lbf, self.weights, self.offsets, self.W)[1]
-        approx = scores_from_distances(approx_f, self.weights, self.offsets, self.W)[1]
-        first = np.union1d(self.approximate_ranking(tree, n_first),
-                           np.argpartition(approx, n_first - 1)[:n_first])
-        idx, E, Ew = [first], [], []
-        e, ew = self._exact(tree, first)
-        E.append(e)
-        Ew.append(ew)
-        best = np.sort(ew)[:top]
-        scored = np.zeros(self.n_poses, bool)
-        scored[first] = True
-        rest = np.flatnonzero(~scored)
-        rest = rest[np.argsort(lb[rest], kind="stable")]
-        pos, batch = 0, max(PREFILTER_CANDIDATES, 2 * top)
-
-        def threshold() -> float:
-            # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
-            return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
-
-        while pos < len(rest) and lb[rest[pos]] < threshold():
-            chunk = rest[pos:pos + batch]
-            chunk = chunk[lb[chunk] < threshold()]
-            e, ew = self._exact(tree, chunk)
-            idx.append(chunk)
-            E.append(e)
-            Ew.append(ew)
-            best = np.sort(np.concatenate([best, ew]))[:top]
-            pos += batch
-            batch *= 2
-        idx = np.concatenate(idx)
-        log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
-        return idx, np.concatenate(E), np.concatenate(Ew)
-
-
 # --- staleness and loading -------------------------------------------------------------------------------
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}{'' if n == 1 else 's'}"
@@ -388,7 +178,7 @@ def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
     return "fresh", f"{_plural(state.n_poses, 'pose')} indexed" + (f" at {built}" if built else "") + extra
 
 
-def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -> LibraryIndex:
+def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -> "LibraryIndex":
     """The snapshot's index build (its segments merged), checked fresh for ``params``.
 
     ``workers``: threads its scoring uses (``LibraryIndex.workers``; None: grasplib.matching.WORKERS).
@@ -406,8 +196,20 @@ def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -
     if why is not None:
         raise StaleIndexError(f"index is stale: {why}; run: {_build_hint(snapshot)}",
                               path=getattr(snapshot, "path", None))
+    from .query.retrieval import LibraryIndex
+
     arrays, meta = state.merged(params)
-    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params), workers=workers)
+    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params), workers=workers,
+                        params=params)
+
+
+def __getattr__(name: str):
+    # LibraryIndex moved to the query stage (grasplib.query.retrieval); the old name still works
+    if name == "LibraryIndex":
+        from .query.retrieval import LibraryIndex
+
+        return LibraryIndex
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --- segments: reading ----------------------------------------------------------------------------------

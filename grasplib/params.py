@@ -164,6 +164,9 @@ class Params:
     prefilter_hnsw_m: int = 32  #: beyond it FAISS HNSW: graph degree ...
     prefilter_hnsw_ef: int = 128  #: ... and search breadth (efSearch; efConstruction is twice it)
     prefilter_recall_queries: int = 200  #: poses whose own features measure the HNSW recall@5 at build time
+    #: poses ranked by the descriptors (and as many by the feature cells) and scored exactly before the
+    #: pre-filter's bound is applied, at least (4 x top otherwise; query-only, docs/index.md "The pre-filter")
+    prefilter_candidates: int = 64
     #: fraction (0, 1] of pose features the denominators are counted against: 1 exact (default); below 1 an
     #: opt-in unbiased estimate (seeded Bernoulli sample, scaled by 1/fraction) whose error `index status` shows
     index_den_sample: float = 1.0

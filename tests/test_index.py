@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grasplib.indexdata import LibraryIndex, QueryFeatures
+from grasplib.indexdata import QueryFeatures
+from grasplib.query.retrieval import LibraryIndex
 from grasplib.params import Params
 from index import descriptors, synthetic
 from index.build import compute_index

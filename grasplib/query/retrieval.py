@@ -1,0 +1,267 @@
+"""Retrieval: E (Eq. 1) and E^w (Eq. 3) of every library pose against a query, with the exact pre-filter.
+
+The query stage's first step (docs/query.md, docs/index.md "The pre-filter"). A :class:`LibraryIndex` is
+what :func:`grasplib.indexdata.load_index` returns for a library snapshot (the stored index build, its
+segments merged); :meth:`LibraryIndex.score` ranks the poses by E^w against a query's features
+(:class:`grasplib.indexdata.QueryFeatures`, sampled exactly as the index samples its objects).
+
+In a large library (``params.prefilter_min_poses``) only the poses an exact lower bound cannot rule out are
+scored: the best ``max(params.prefilter_candidates, 4·top)`` by the FAISS descriptors and by the feature
+cells first, then the others in increasing order of their bound until the bound reaches the ``top``-th best
+exact score. The result equals exhaustive scoring.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Mapping
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+from ..errors import QueryError, StaleIndexError
+from ..matching import feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets
+from ..params import DEFAULT, Params
+
+log = logging.getLogger(__name__)
+
+
+def _as_tree(query) -> cKDTree:
+    if isinstance(query, cKDTree):
+        return query
+    if hasattr(query, "tree") and hasattr(query, "feats"):  # a QueryFeatures
+        return query.tree
+    feats = np.asarray(query, np.float64)
+    return feature_tree(feats)
+
+
+class LibraryIndex:
+    """A loaded index build: every pose's features and weights, and the pre-filter.
+
+    Parameters
+    ----------
+    arrays : mapping name -> array (see docs/index.md for every array)
+    meta : the build's metadata
+    region_loader : optional callable ``(object_id, region) -> QueryFeatures`` for the stored region samples
+
+    Attributes
+    ----------
+    grasp_ids, object_ids, regions : lists of length D (pose order)
+    offsets : (D + 1,) int64 ; feats : (N, 3) float64 ; pairs : (N, 2) int32 contact indices
+    weights : (N,) float64 w_ik ; W : (D,) float64 ; eps : (D,) float64 (metres)
+    numerator, denominator : (N,) int64 match counts
+    """
+
+    def __init__(self, arrays: Mapping, meta: dict, region_loader=None, workers: int | None = None,
+                 params: Params = DEFAULT):
+        #: threads of the scoring tree queries (None: grasplib.matching.WORKERS; -1: every core)
+        self.workers = workers
+        #: the parameters it was loaded with (the pre-filter's thresholds are read from them)
+        self.params = params
+        self.meta = dict(meta)
+        self.grasp_ids = list(meta["grasp_ids"])
+        self.object_ids = list(meta["object_ids"])
+        self.regions = list(meta["regions"])
+        self.offsets = np.asarray(arrays["pose_offsets"], np.int64)
+        self.weights = np.asarray(arrays["weights"], np.float64)
+        self.W = np.asarray(arrays["W"], np.float64)
+        self.eps = np.asarray(arrays["eps"], np.float64)
+        self._arrays = arrays
+        self._region_loader = region_loader
+        self._prefilter = None
+        if len(self.offsets) != len(self.grasp_ids) + 1:
+            raise StaleIndexError(f"index has {len(self.offsets) - 1} poses but names {len(self.grasp_ids)}")
+
+    # the arrays a pre-filtered query reads only in part are read on first use (``arrays`` may be lazy)
+    @functools.cached_property
+    def feats(self) -> np.ndarray:
+        """(N, 3) float64 pose features, metres."""
+        return np.asarray(self._arrays["pose_feats"], np.float64).reshape(-1, 3)
+
+    @functools.cached_property
+    def pairs(self) -> np.ndarray:
+        """(N, 2) int32 contact indices of each pose feature."""
+        return np.asarray(self._arrays["pose_pairs"]).reshape(-1, 2)
+
+    @functools.cached_property
+    def numerator(self) -> np.ndarray:
+        """(N,) int64 numerator match counts."""
+        return np.asarray(self._arrays["numerator"], np.int64)
+
+    @functools.cached_property
+    def denominator(self) -> np.ndarray:
+        """(N,) denominator match counts: int64, or float64 estimates (``params.index_den_sample`` < 1)."""
+        return np.asarray(self._arrays["denominator"])
+
+    def _feature_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Pose features of the given rows (without reading the others when the arrays are lazy)."""
+        if "feats" in self.__dict__:
+            return self.feats[rows]
+        rows_fn = getattr(self._arrays, "rows", None)
+        if rows_fn is not None:
+            return np.asarray(rows_fn("pose_feats", rows), np.float64).reshape(-1, 3)
+        return self.feats[rows]
+
+    # --- shape of the library -------------------------------------------------------------------------
+    @property
+    def n_poses(self) -> int:
+        return len(self.grasp_ids)
+
+    def __len__(self) -> int:
+        return self.n_poses
+
+    def pose(self, key) -> int:
+        """Row of a pose given its row number, its grasp id or a unique prefix of it."""
+        if isinstance(key, (int, np.integer)):
+            return int(key)
+        hits = [i for i, g in enumerate(self.grasp_ids) if g.startswith(str(key))]
+        if len(hits) != 1:
+            raise QueryError(f"grasp id {key!r} matches {len(hits)} poses of the index")
+        return hits[0]
+
+    def pose_features(self, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(feats (k, 3), pairs (k, 2), weights (k,)) of one pose."""
+        i = self.pose(key)
+        s = slice(self.offsets[i], self.offsets[i + 1])
+        return self.feats[s], self.pairs[s], self.weights[s]
+
+    def region_features(self, object_id: str, region: str):
+        """The samples of an object region (a :class:`grasplib.indexdata.QueryFeatures`: the index's own, re-created
+        from their seed, the ones the numerators used)."""
+        if self._region_loader is None:
+            raise QueryError("this index was loaded without access to its region samples")
+        return self._region_loader(object_id, region)
+
+    # --- scoring ------------------------------------------------------------------------------------
+    def score(self, query, top: int | None = None, *, prefilter: bool | None = None,
+              poses=None) -> pd.DataFrame:
+        """E (Eq. 1) and E^w (Eq. 3) of the library's poses against a query's features.
+
+        Parameters
+        ----------
+        query : QueryFeatures, a cKDTree over the query's features, or their (q, 3) array
+        top : keep the ``top`` best poses by E^w (None: all poses)
+        prefilter : use the pre-filter (exact, see :mod:`index.descriptors`); default: when ``top`` is
+            given and the library has at least ``params.prefilter_min_poses`` poses
+        poses : optional row numbers to score (exhaustively) instead of the whole library
+
+        Returns
+        -------
+        DataFrame sorted by ``Ew`` (ascending: best first) with columns ``pose`` (row), ``grasp_id``,
+        ``object_id``, ``region``, ``E``, ``Ew`` (metres). ``df.attrs`` holds ``n_scored`` (poses scored
+        exactly) and ``prefilter`` (bool).
+        """
+        tree = _as_tree(query)
+        if poses is not None:
+            idx = np.asarray(poses, np.int64)
+            E, Ew = self._exact(tree, idx)
+            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=False)
+        if prefilter is None:
+            prefilter = top is not None and self.n_poses >= int(self.params.prefilter_min_poses) and self.has_prefilter
+        if prefilter and top is not None and top < self.n_poses:
+            idx, E, Ew = self._prefiltered(tree, int(top))
+            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
+        E, Ew = scores_from_distances(nn_distances(tree, self.feats, self.workers), self.weights, self.offsets,
+                                      self.W)
+        return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
+
+    def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows = rows_of(self.offsets, idx)
+        return scores_from_distances(nn_distances(tree, self._feature_rows(rows), self.workers), self.weights[rows],
+                                     subset_offsets(self.offsets, idx), self.W[idx])
+
+    def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
+        df = pd.DataFrame({
+            "pose": idx.astype(np.int64),
+            "grasp_id": [self.grasp_ids[i] for i in idx],
+            "object_id": [self.object_ids[i] for i in idx],
+            "region": [self.regions[i] for i in idx],
+            "E": E, "Ew": Ew})
+        df = df.sort_values(["Ew", "pose"], kind="mergesort").reset_index(drop=True)
+        if top is not None:
+            df = df.head(int(top)).reset_index(drop=True)
+        df.attrs["n_scored"] = int(n_scored)
+        df.attrs["prefilter"] = bool(used)
+        return df
+
+    # --- pre-filter ---------------------------------------------------------------------------------
+    @property
+    def has_prefilter(self) -> bool:
+        return "cell_centres" in self._arrays and "faiss_index" in self._arrays
+
+    def _load_prefilter(self):
+        if self._prefilter is None:
+            import faiss
+
+            a = self._arrays
+            self._prefilter = {
+                "cell_centres": np.asarray(a["cell_centres"], np.float64),
+                "feat_cell": np.asarray(a["feat_cell"], np.int64),
+                "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
+                "bin_centres": np.asarray(a["bin_centres"], np.float64),
+                "faiss": faiss.deserialize_index(np.asarray(a["faiss_index"], np.uint8)),
+            }
+        return self._prefilter
+
+    def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
+        """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
+        pf = self._load_prefilter()
+        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
+        return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
+
+    def lower_bounds(self, tree) -> np.ndarray:
+        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
+        return scores_from_distances(self._cell_distances(tree)[0], self.weights, self.offsets, self.W)[1]
+
+    def approximate_ranking(self, tree, k: int) -> np.ndarray:
+        """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
+        pf = self._load_prefilter()
+        db = nn_distances(tree, pf["bin_centres"], self.workers)
+        _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
+        ids = ids[0]
+        return ids[ids >= 0].astype(np.int64)
+
+    def _prefiltered(self, tree, top: int):
+        """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
+
+        Candidates first: the best ``max(params.prefilter_candidates, 4·top)`` by the FAISS descriptors and as many
+        by the cell approximation. Then the remaining poses in increasing order of their lower bound, in
+        batches, until the next bound reaches the current ``top``-th best exact score τ (every pose not
+        scored then has a bound >= τ, so it cannot enter the top).
+        """
+        n_cand = int(self.params.prefilter_candidates)
+        n_first = min(self.n_poses, max(n_cand, 4 * top))
+        lbf, approx_f = self._cell_distances(tree)
+        lb = scores_from_distances(lbf, self.weights, self.offsets, self.W)[1]
+        approx = scores_from_distances(approx_f, self.weights, self.offsets, self.W)[1]
+        first = np.union1d(self.approximate_ranking(tree, n_first),
+                           np.argpartition(approx, n_first - 1)[:n_first])
+        idx, E, Ew = [first], [], []
+        e, ew = self._exact(tree, first)
+        E.append(e)
+        Ew.append(ew)
+        best = np.sort(ew)[:top]
+        scored = np.zeros(self.n_poses, bool)
+        scored[first] = True
+        rest = np.flatnonzero(~scored)
+        rest = rest[np.argsort(lb[rest], kind="stable")]
+        pos, batch = 0, max(n_cand, 2 * top)
+
+        def threshold() -> float:
+            # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
+            return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
+
+        while pos < len(rest) and lb[rest[pos]] < threshold():
+            chunk = rest[pos:pos + batch]
+            chunk = chunk[lb[chunk] < threshold()]
+            e, ew = self._exact(tree, chunk)
+            idx.append(chunk)
+            E.append(e)
+            Ew.append(ew)
+            best = np.sort(np.concatenate([best, ew]))[:top]
+            pos += batch
+            batch *= 2
+        idx = np.concatenate(idx)
+        log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
+        return idx, np.concatenate(E), np.concatenate(Ew)
