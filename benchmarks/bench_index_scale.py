@@ -86,7 +86,7 @@ def add_one(lib, workdir: Path, seed: int) -> str:
     before = set(lib.snapshot().grasp_ids)
     d = workdir / f"add-{seed}"
     manifest = write_replica_manifest(d, 1, seed=seed)
-    ingest_manifest(manifest, lib.path, progress=False)
+    ingest_manifest(manifest, lib.path, progress=False, allow_outside=True)
     new = [g for g in lib.snapshot().grasp_ids if g not in before]
     if len(new) != 1:
         raise RuntimeError(f"adding one replica added {len(new)} grasps")

@@ -55,14 +55,12 @@ def perturbed_capture(doc: dict, rng: np.random.Generator, shift: float = SHIFT,
 
 def write_replica_manifest(out_dir, n_poses: int, seed: int = 0, source=SOURCE) -> Path:
     """Write ``n_poses`` perturbed captures and a manifest naming them (objects/regions as in ``source``)."""
-    from ingest.author import toml_tables
+    import tomli_w
 
     out_dir = Path(out_dir)
     (out_dir / "captures").mkdir(parents=True, exist_ok=True)
     source = Path(source)
-    text = source.read_text()
-    doc = _toml.loads(text)
-    head = text[:text.index("[[grasps]]")]
+    doc = _toml.loads(source.read_text())
     grasps = doc["grasps"]
     rng = np.random.default_rng(seed)
     rows = []
@@ -76,10 +74,10 @@ def write_replica_manifest(out_dir, n_poses: int, seed: int = 0, source=SOURCE) 
         row = dict(g, name=name, capture=str(path))
         row["labels"] = list(g.get("labels", [])) + ["replica"]
         rows.append(row)
+    doc["dataset"]["mesh_root"] = str((source.parent / doc["dataset"].get("mesh_root", ".")).resolve())
+    doc["grasps"] = rows
     manifest = out_dir / "manifest.toml"
-    mesh_root = (source.parent / doc["dataset"].get("mesh_root", ".")).resolve()
-    head = head.replace(f'mesh_root = "{doc["dataset"]["mesh_root"]}"', f'mesh_root = "{mesh_root}"')
-    manifest.write_text(head + toml_tables("grasps", rows))
+    manifest.write_text(tomli_w.dumps(doc))  # floats written exactly (repr): the objects and regions are unchanged
     return manifest
 
 
@@ -90,7 +88,8 @@ def make_replica_library(out_dir, n_poses: int, seed: int = 0, progress: bool = 
 
     t = time.perf_counter()
     manifest = write_replica_manifest(out_dir, n_poses, seed)
-    report = ingest_manifest(manifest, Path(out_dir) / "library", params, keep_going=True, progress=progress)
+    report = ingest_manifest(manifest, Path(out_dir) / "library", params, keep_going=True, progress=progress,
+                             allow_outside=True)  # the meshes stay in datasets/paper17
     refused = len(getattr(report, "errors", []) or [])
     return Library.open(Path(out_dir) / "library"), time.perf_counter() - t, refused
 

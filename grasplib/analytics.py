@@ -20,14 +20,17 @@ import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from .errors import QueryError
 from .indexdata import QueryFeatures, load_index
-from .query.retrieval import LibraryIndex
 from .params import DEFAULT, Params
+
+if TYPE_CHECKING:
+    from .query.retrieval import LibraryIndex
 
 log = logging.getLogger(__name__)
 

@@ -38,20 +38,23 @@ _CHUNK = 256
 
 
 @numba.njit(cache=True, nogil=True)
-def _select(idx, pts, dim, lo, hi, k):
-    """Reorder ``idx[lo:hi+1]`` so that position k holds the k-th smallest ``pts[idx, dim]``, smaller
-    (or equal) keys before it and larger (or equal) after it (quickselect, median-of-three pivots: O(n))."""
+def _select(P, idx, dim, lo, hi, k):
+    """Reorder rows ``lo..hi`` of ``P`` (and ``idx`` with them) so that row k holds the k-th smallest
+    ``P[:, dim]``, smaller (or equal) keys before it and larger (or equal) after it (quickselect,
+    median-of-three pivots: O(n)). The points move, not only their indices, so every pass reads memory in order."""
     while hi > lo:
         mid = (lo + hi) // 2
-        a, b, c = pts[idx[lo], dim], pts[idx[mid], dim], pts[idx[hi], dim]
+        a, b, c = P[lo, dim], P[mid, dim], P[hi, dim]
         pivot = max(min(a, b), min(max(a, b), c))
         i, j = lo, hi
         while i <= j:
-            while pts[idx[i], dim] < pivot:
+            while P[i, dim] < pivot:
                 i += 1
-            while pts[idx[j], dim] > pivot:
+            while P[j, dim] > pivot:
                 j -= 1
             if i <= j:
+                for d in range(P.shape[1]):
+                    P[i, d], P[j, d] = P[j, d], P[i, d]
                 idx[i], idx[j] = idx[j], idx[i]
                 i += 1
                 j -= 1
@@ -65,11 +68,19 @@ def _select(idx, pts, dim, lo, hi, k):
 
 @numba.njit(cache=True, nogil=True)
 def _build(pts, leafsize):
-    n = pts.shape[0]
+    """Median-split k-d tree over (n, 3) points: (permutation, the permuted points, node boxes lo/hi, point
+    ranges start/end, children left/right), split on the coordinate of largest span.
+
+    Works on a copy of the points that is permuted with the index (leaf-contiguous at the end), so the box
+    and selection passes stream through memory instead of gathering."""
+    n, k_dims = pts.shape
+    P = pts.copy()
     idx = np.arange(n)
     max_nodes = 2 * (n // max(leafsize // 2, 1) + 1) + 1
     lo = np.empty((max_nodes, 3))
     hi = np.empty((max_nodes, 3))
+    blo = np.empty(k_dims)
+    bhi = np.empty(k_dims)
     start = np.empty(max_nodes, np.int64)
     end = np.empty(max_nodes, np.int64)
     left = np.full(max_nodes, -1, np.int64)
@@ -84,29 +95,31 @@ def _build(pts, leafsize):
         top -= 1
         node = stack[top]
         s, e = start[node], end[node]
-        for d in range(3):
-            lo[node, d] = np.inf
-            hi[node, d] = -np.inf
+        for d in range(k_dims):
+            blo[d] = np.inf
+            bhi[d] = -np.inf
         for k in range(s, e):
-            p = idx[k]
-            for d in range(3):
-                v = pts[p, d]
-                if v < lo[node, d]:
-                    lo[node, d] = v
-                if v > hi[node, d]:
-                    hi[node, d] = v
+            for d in range(k_dims):
+                v = P[k, d]
+                if v < blo[d]:
+                    blo[d] = v
+                if v > bhi[d]:
+                    bhi[d] = v
+        for d in range(3):
+            lo[node, d] = blo[d]
+            hi[node, d] = bhi[d]
         if e - s <= leafsize:
             continue
         dim = 0
-        span = hi[node, 0] - lo[node, 0]
-        for d in range(1, 3):
-            if hi[node, d] - lo[node, d] > span:
-                span = hi[node, d] - lo[node, d]
+        span = bhi[0] - blo[0]
+        for d in range(1, k_dims):
+            if bhi[d] - blo[d] > span:
+                span = bhi[d] - blo[d]
                 dim = d
         if span <= 0.0:  # every point identical: a leaf, however many
             continue
         mid = (s + e) // 2
-        _select(idx, pts, dim, s, e - 1, mid)
+        _select(P, idx, dim, s, e - 1, mid)
         a, b = count, count + 1
         count += 2
         start[a], end[a] = s, mid
@@ -115,7 +128,7 @@ def _build(pts, leafsize):
         stack[top] = a
         stack[top + 1] = b
         top += 2
-    return idx, lo[:count].copy(), hi[:count].copy(), start[:count].copy(), end[:count].copy(), \
+    return idx, P, lo[:count].copy(), hi[:count].copy(), start[:count].copy(), end[:count].copy(), \
         left[:count].copy(), right[:count].copy()
 
 
@@ -234,9 +247,8 @@ class RangeCounter:
         self.n = len(pts)
         if self.n == 0:
             return
-        idx, self.lo, self.hi, self.start, self.end, self.left, self.right = _build(pts, int(leafsize))
+        _, p, self.lo, self.hi, self.start, self.end, self.left, self.right = _build(pts, int(leafsize))
         # leaf-contiguous coordinate columns: the leaf scans read memory in order (and vectorise)
-        p = pts[idx]
         self.X, self.Y, self.Z = (np.ascontiguousarray(p[:, d]) for d in range(3))
         self.nbytes = sum(a.nbytes for a in (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end,
                                              self.left, self.right))

@@ -325,19 +325,21 @@ class IndexState:
         from .counting import counts  # compiled kernels: loaded only for a segmented index
 
         den = self.denominator.copy()
-        pose_of_row = np.repeat(np.arange(len(self.grasp_ids)), np.diff(self.offsets))
-        eps_rows = self.eps[pose_of_row]
-        seg_row = self.segment_of[pose_of_row]
-        alive_row = self.alive[pose_of_row]
-        removed_row = self.removed_in[pose_of_row]
+        # segment s holds the contiguous rows seg_rows[s]:seg_rows[s + 1] (poses are stored in segment order)
+        seg_poses = np.searchsorted(self.segment_of, np.arange(self.n_segments + 1))
+        seg_rows = self.offsets[seg_poses]
+        eps_rows = np.repeat(self.eps, np.diff(self.offsets))
         for s in range(self.n_segments - 1):
-            rows = np.flatnonzero((seg_row == s) & alive_row)
-            if len(rows) == 0:
+            r0, r1 = int(seg_rows[s]), int(seg_rows[s + 1])
+            if r1 == r0:
                 continue
-            later = np.flatnonzero((seg_row > s) & alive_row)
-            gone = np.flatnonzero((seg_row <= s) & (removed_row > s) & ~alive_row)
-            q, e = self.feats[rows], eps_rows[rows]
-            den[rows] += counts(self.feats[later], q, e) - counts(self.feats[gone], q, e)
+            # gained: the live poses of later segments; lost: poses up to s that a later segment removed
+            later = np.flatnonzero((self.segment_of > s) & self.alive)
+            gone = np.flatnonzero((self.segment_of <= s) & (self.removed_in > s) & ~self.alive)
+            q, e = self.feats[r0:r1], eps_rows[r0:r1]  # views; rows of dead poses are counted and never used
+            for poses, sign in ((later, 1), (gone, -1)):
+                if len(poses):
+                    den[r0:r1] += sign * counts(self.feats[rows_of(self.offsets, poses)], q, e)
         self.__dict__["denominator"], self._den_done = den, True
         return den
 

@@ -33,6 +33,7 @@ from grasplib.errors import GrasplibError, RecordError
 from grasplib.indexdata import INDEX_FORMAT, QueryFeatures, grasp_key, read_state, sample_region, staleness, utc_now
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import DEFAULT, Params
+from grasplib.records import WHOLE
 
 from . import descriptors, segments, weights
 from .features import pose_feature_sets
@@ -200,7 +201,7 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
                                               feats[rows_a], removed_feats)
             den[rows_k] = np.asarray(o_arrays["denominator"])[rows_k_old]
             den[rows_k[delta_rows]] += delta
-            den[rows_a] = added_denominators(feats[rows_k], feats[rows_a], eps_a,
+            den[rows_a] = _added_denominators(feats[rows_k], feats[rows_a], eps_a,
                                              subset_offsets(offsets, added), own_a)
             den = weights.non_negative(den)
         bar.update(1)
@@ -275,7 +276,7 @@ def weights_delta(kept_feats: np.ndarray, kept_eps_rows: np.ndarray, added_feats
     return cand[nz], delta[nz]
 
 
-def added_denominators(kept_feats: np.ndarray, added_feats: np.ndarray, eps_added: np.ndarray,
+def _added_denominators(kept_feats: np.ndarray, added_feats: np.ndarray, eps_added: np.ndarray,
                        added_offsets: np.ndarray, own_added: np.ndarray) -> np.ndarray:
     """Denominators of added poses' rows: kept and added pose features within their ε, minus their own pose's."""
     if len(added_feats) == 0:
@@ -315,6 +316,33 @@ def _check_finite(grasps) -> None:
         owner = int(np.searchsorted(np.cumsum(sizes), int(np.argmax(bad)), side="right"))
         raise RecordError("contact points or normals are NaN or infinite: the library is damaged "
                           "(run: grasplib validate)", record=grasps[owner].id)
+
+
+@dataclass(frozen=True)
+class GraspContacts:
+    """What an index build reads of a grasp record: its ids, region and contacts (object frame, metres)."""
+
+    id: str
+    object_id: str
+    region: str
+    contact_points: np.ndarray
+    contact_normals: np.ndarray
+
+
+def grasp_contacts(snap, ids: list) -> list:
+    """:class:`GraspContacts` of the given live grasp ids, read from the snapshot's columns (only the five
+    columns the index needs; no record is built for the grasps not asked for)."""
+    t = snap.table("grasps", ["ids", "object_ids", "regions", "contact_offsets", "contact_points",
+                              "contact_normals"])
+    row = {g: i for i, g in enumerate(t["ids"].tolist())}
+    co = t["contact_offsets"]
+    out = []
+    for g in ids:
+        i = row[g]
+        s = slice(int(co[i]), int(co[i + 1]))
+        out.append(GraspContacts(g, str(t["object_ids"][i]), str(t["regions"][i]) or WHOLE,
+                                 t["contact_points"][s], t["contact_normals"][s]))
+    return out
 
 
 class RecordRegions:
@@ -372,8 +400,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
         added_ids = [g for g in snap.grasp_ids if g not in have]
         removed = [g for g in state.live_grasp_ids if g not in live]
         if len(added_ids) + len(removed) <= state.n_poses - len(removed):
-            grasps = snap.grasps_by_id(added_ids) if hasattr(snap, "grasps_by_id") else \
-                [snap.grasps[g] for g in added_ids]
+            grasps = grasp_contacts(snap, added_ids)
             _check_finite(grasps)
             t_grasps = time.perf_counter() - t0 - t_read
             seg, report = segments.delta_segment(state, grasps, removed, RecordRegions(snap.objects, params),

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from grasplib.counting import counts
 from grasplib.indexdata import INDEX_FORMAT, INDEX_NAME, SEGMENT_PREFIX, IndexState, utc_now
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import Params
@@ -134,7 +135,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     -------
     (segment arrays, BuildReport)
     """
-    from .build import BuildReport, _Counting, _Timer, _warn_zero, added_denominators, progress_bar
+    from .build import BuildReport, _Counting, _Timer, _warn_zero, progress_bar
 
     timer = _Timer()
     with timer("pose_features"):
@@ -143,8 +144,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     live = state.live
     gid_index = {state.grasp_ids[i]: i for i in live}
     removed_poses = np.array(sorted(gid_index[g] for g in removed), dtype=np.int64)
-    kept = np.setdiff1d(live, removed_poses)
-    rows_k = rows_of(state.offsets, kept)
+    n_kept = len(live) - len(removed_poses)
     keys = list(dict.fromkeys((g.object_id, g.region) for g in grasps))
     key_index = {k: i for i, k in enumerate(keys)}
     pose_region = np.array([key_index[(g.object_id, g.region)] for g in grasps], dtype=np.int64)
@@ -155,7 +155,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     num_a = counting.numerators(fa, oa, eps_a, pose_region) if len(grasps) else np.zeros(0, np.int64)
     with timer("denominators"):
         # the kept rows' changes are not written: readers count them (IndexState.current_denominators)
-        den_a = weights.non_negative(added_denominators(state.feats[rows_k], fa, eps_a, oa, own_a))
+        den_a = weights.non_negative(added_denominators(state, removed_poses, fa, eps_a, oa, own_a))
     bar.update(1)
     bar.close()
     with timer("weights"):
@@ -165,11 +165,27 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
         seg = _segment_arrays([g.id for g in grasps], [g.object_id for g in grasps], [g.region for g in grasps],
                               oa, fa, pa, eps_a, num_a, den_a, state.bin_centres,
                               removed=removed_poses)
-    report = BuildReport(mode="incremental", n_poses=len(kept) + len(grasps), kept=len(kept), added=len(grasps),
-                         removed=len(removed), regions_sampled=counting.sampled,
-                         n_features=int(len(rows_k) + len(fa)),
+    n_features = state.n_features - int(np.diff(state.offsets)[removed_poses].sum()) + len(fa)
+    report = BuildReport(mode="incremental", n_poses=n_kept + len(grasps), kept=n_kept, added=len(grasps),
+                         removed=len(removed), regions_sampled=counting.sampled, n_features=int(n_features),
                          timings={k: round(v, 4) for k, v in timer.t.items()})
     return seg, report
+
+
+def added_denominators(state: IndexState, removed_poses: np.ndarray, feats: np.ndarray, eps: np.ndarray,
+                       offsets: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """Denominators of the added poses' rows: the kept poses' and the added poses' features within their ε,
+    minus their own pose's (exact counts).
+
+    Counted against every stored row at once (a scan: no gather of the kept rows, no tree over the library),
+    minus the rows of dead poses and of the poses this update removes (few).
+    """
+    if len(feats) == 0:
+        return np.zeros(0, np.int64)
+    eps_rows = weights.row_eps(eps, offsets)
+    gone = np.union1d(np.flatnonzero(~state.alive), removed_poses)
+    return (counts(state.feats, feats, eps_rows) - counts(state.feats[rows_of(state.offsets, gone)], feats, eps_rows)
+            + counts(feats, feats, eps_rows) - own)
 
 
 def appended(state: IndexState, seg: dict, params: Params, report) -> Plan:

@@ -136,8 +136,9 @@ def numerators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, pose_reg
 
 
 def region_counts(region: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
-    """(n,) int64 region features strictly within each row's ε (one counting tree over the region)."""
-    return RangeCounter(region).count(feats, eps_rows)
+    """(n,) int64 region features strictly within each row's ε: one counting tree over the region, or a scan
+    for an update's few rows (:func:`grasplib.counting.counts` chooses)."""
+    return counts(region, feats, eps_rows)
 
 
 def denominator_points(feats: np.ndarray, sample: float = 1.0, seed: int = 0) -> tuple[np.ndarray, float]:
