@@ -19,10 +19,14 @@ distance, and rounded subtraction, squaring, and addition are monotone, so the c
 distance lies between the computed box bounds. A box declared inside (outside) therefore holds only points
 that the point test would accept (reject): counts equal brute force bit for bit.
 
-The kernels are compiled with numba; the query loop runs on every core numba is allowed (:func:`set_threads`),
-or on the calling thread only (``parallel=False``, for Dask worker threads).
+The kernels are serial numba functions (``cache=True``, ``nogil``) run on Python threads over chunks of the
+queries (:func:`run_chunks`; every core, or :func:`set_threads`), or on the calling thread only
+(``parallel=False``, for Dask worker threads). No kernel uses numba's ``parallel=True``: its compilation
+took seconds per kernel on the first use after an install.
 """
 from __future__ import annotations
+
+import os
 
 import numba
 import numpy as np
@@ -37,99 +41,56 @@ _SORT_MIN = 8192
 _CHUNK = 256
 
 
-@numba.njit(cache=True, nogil=True)
-def _select(P, idx, dim, lo, hi, k):
-    """Reorder rows ``lo..hi`` of ``P`` (and ``idx`` with them) so that row k holds the k-th smallest
-    ``P[:, dim]``, smaller (or equal) keys before it and larger (or equal) after it (quickselect,
-    median-of-three pivots: O(n)). The points move, not only their indices, so every pass reads memory in order."""
-    while hi > lo:
-        mid = (lo + hi) // 2
-        a, b, c = P[lo, dim], P[mid, dim], P[hi, dim]
-        pivot = max(min(a, b), min(max(a, b), c))
-        i, j = lo, hi
-        while i <= j:
-            while P[i, dim] < pivot:
-                i += 1
-            while P[j, dim] > pivot:
-                j -= 1
-            if i <= j:
-                for d in range(P.shape[1]):
-                    P[i, d], P[j, d] = P[j, d], P[i, d]
-                idx[i], idx[j] = idx[j], idx[i]
-                i += 1
-                j -= 1
-        if k <= j:
-            hi = j
-        elif k >= i:
-            lo = i
-        else:
-            return
+def _build(pts: np.ndarray, leafsize: int):
+    """Median-split k-d tree over (n, 3) points, split on the coordinate of largest span.
 
+    Returns (permutation, the permuted points, node boxes lo/hi (m, 3), point ranges start/end (m,),
+    children left/right (m,), -1 at leaves); nodes are numbered level by level, children after their parent,
+    and every node's points are the contiguous rows ``start:end`` of the permuted points.
 
-@numba.njit(cache=True, nogil=True)
-def _build(pts, leafsize):
-    """Median-split k-d tree over (n, 3) points: (permutation, the permuted points, node boxes lo/hi, point
-    ranges start/end, children left/right), split on the coordinate of largest span.
-
-    Works on a copy of the points that is permuted with the index (leaf-contiguous at the end), so the box
-    and selection passes stream through memory instead of gathering."""
-    n, k_dims = pts.shape
+    Plain numpy, level by level (boxes by ``reduceat`` over each level's ranges, medians by ``argpartition``
+    per node): no compiled code, so nothing to compile on first use after an install (a numba version took
+    2.5-5 s to compile under load, for a build ~2x faster than this one).
+    """
+    n = len(pts)
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
     P = pts.copy()
     idx = np.arange(n)
-    max_nodes = 2 * (n // max(leafsize // 2, 1) + 1) + 1
-    lo = np.empty((max_nodes, 3))
-    hi = np.empty((max_nodes, 3))
-    blo = np.empty(k_dims)
-    bhi = np.empty(k_dims)
-    start = np.empty(max_nodes, np.int64)
-    end = np.empty(max_nodes, np.int64)
-    left = np.full(max_nodes, -1, np.int64)
-    right = np.full(max_nodes, -1, np.int64)
-    stack = np.empty(256, np.int64)
-    start[0], end[0] = 0, n
-    count = 1
-    top = 0
-    stack[0] = 0
-    top = 1
-    while top > 0:
-        top -= 1
-        node = stack[top]
-        s, e = start[node], end[node]
-        for d in range(k_dims):
-            blo[d] = np.inf
-            bhi[d] = -np.inf
-        for k in range(s, e):
-            for d in range(k_dims):
-                v = P[k, d]
-                if v < blo[d]:
-                    blo[d] = v
-                if v > bhi[d]:
-                    bhi[d] = v
-        for d in range(3):
-            lo[node, d] = blo[d]
-            hi[node, d] = bhi[d]
-        if e - s <= leafsize:
-            continue
-        dim = 0
-        span = bhi[0] - blo[0]
-        for d in range(1, k_dims):
-            if bhi[d] - blo[d] > span:
-                span = bhi[d] - blo[d]
-                dim = d
-        if span <= 0.0:  # every point identical: a leaf, however many
-            continue
-        mid = (s + e) // 2
-        _select(P, idx, dim, s, e - 1, mid)
-        a, b = count, count + 1
-        count += 2
-        start[a], end[a] = s, mid
-        start[b], end[b] = mid, e
-        left[node], right[node] = a, b
-        stack[top] = a
-        stack[top + 1] = b
-        top += 2
-    return idx, P, lo[:count].copy(), hi[:count].copy(), start[:count].copy(), end[:count].copy(), \
-        left[:count].copy(), right[:count].copy()
+    starts, ends, los, his, lefts, rights = [], [], [], [], [], []
+    level_s, level_e = np.array([0], np.int64), np.array([n], np.int64)
+    n_nodes = 1
+    while len(level_s):
+        # boxes of this level's nodes: reduceat over [s0, e0, s1, e1, ...], the even results are the nodes
+        bounds = np.stack([level_s, level_e], axis=1).ravel()
+        cut = bounds[bounds < n]
+        lo = np.minimum.reduceat(P, cut, axis=0)
+        hi = np.maximum.reduceat(P, cut, axis=0)
+        pos = np.searchsorted(cut, level_s, side="right") - 1  # a start equal to the previous end: its last copy
+        lo, hi = lo[pos], hi[pos]
+        span = hi - lo
+        split = ((level_e - level_s) > leafsize) & (span.max(axis=1) > 0.0)  # identical points: a leaf
+        left = np.full(len(level_s), -1, np.int64)
+        right = np.full(len(level_s), -1, np.int64)
+        k = np.flatnonzero(split)
+        left[k] = n_nodes + 2 * np.arange(len(k))
+        right[k] = left[k] + 1
+        n_nodes += 2 * len(k)
+        starts.append(level_s)
+        ends.append(level_e)
+        los.append(lo)
+        his.append(hi)
+        lefts.append(left)
+        rights.append(right)
+        dims = span[k].argmax(axis=1)
+        mids = (level_s[k] + level_e[k]) // 2
+        for s_, e_, m_, d_ in zip(level_s[k].tolist(), level_e[k].tolist(), mids.tolist(), dims.tolist()):
+            part = np.argpartition(P[s_:e_, d_], m_ - s_)
+            P[s_:e_] = P[s_:e_][part]  # the points move with their indices: every pass reads memory in order
+            idx[s_:e_] = idx[s_:e_][part]
+        level_s = np.stack([level_s[k], mids], axis=1).ravel()
+        level_e = np.stack([mids, level_e[k]], axis=1).ravel()
+    cat = np.concatenate
+    return idx, P, cat(los), cat(his), cat(starts), cat(ends), cat(lefts), cat(rights)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -186,13 +147,27 @@ def _count_range(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, j0,
         out[i] = c
 
 
-@numba.njit(cache=True, parallel=True)
-def _count_parallel(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, chunk):
-    nq = q.shape[0]
-    n_chunks = (nq + chunk - 1) // chunk
-    for c in numba.prange(n_chunks):
-        _count_range(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, c * chunk,
-                     min(nq, (c + 1) * chunk))
+def run_chunks(kernel, n: int, chunk: int, parallel: bool = True) -> None:
+    """Call ``kernel(start, stop)`` over ``range(n)`` in chunks, on :func:`n_threads` threads when ``parallel``.
+
+    The kernels are serial numba functions compiled ``nogil``, so Python threads run them on every core.
+    (numba's ``parallel=True`` would do the same but costs seconds of compilation per kernel on first use
+    after an install, and its threading layer must not be entered from several threads at once, as Dask
+    worker threads would.)
+    """
+    if n == 0:
+        return
+    threads = n_threads() if parallel else 1
+    if threads <= 1 or n <= chunk:
+        kernel(0, n)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    # a few chunks per thread: the work per query varies, and consecutive queries share cached nodes
+    size = max(chunk, -(-n // (4 * threads)))
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="grasplib-count") as pool:
+        for f in [pool.submit(kernel, a, min(n, a + size)) for a in range(0, n, size)]:
+            f.result()
 
 
 def strict_thresholds(eps: np.ndarray) -> np.ndarray:
@@ -253,31 +228,29 @@ class RangeCounter:
         self.nbytes = sum(a.nbytes for a in (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end,
                                              self.left, self.right))
 
-    def count(self, queries: np.ndarray, eps, parallel: bool = True) -> np.ndarray:
+    def count(self, queries: np.ndarray, eps=None, parallel: bool = True, *, t=None) -> np.ndarray:
         """(q,) int64: points at distance strictly below ``eps`` (a float or one per query) of each query.
 
-        ``parallel=False`` runs on the calling thread only (Dask tasks: numba's default threading layer must
-        not be entered from several threads at once).
+        ``t``: instead of ``eps``, its :func:`strict_thresholds` (q,), when the caller has them (computing them
+        costs ~16 passes over the queries). ``parallel=False`` runs on the calling thread only (Dask tasks:
+        numba's default threading layer must not be entered from several threads at once).
         """
         q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(len(q), dtype=np.int64)
         if self.n == 0 or len(q) == 0:
             return out
-        t = strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),)))
+        t = _thresholds(eps, t, len(q))
         # a small tree stays in cache whatever the order; a large one is read in Morton order of the queries
         order = spatial_order(q) if self.n > _SORT_MIN else np.arange(len(q))
         args = (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end, self.left, self.right, q,
                 np.ascontiguousarray(t), order, out)
-        if parallel and len(q) > _CHUNK:
-            _count_parallel(*args, _CHUNK)
-        else:
-            _count_range(*args, 0, len(q))
+        run_chunks(lambda a, b: _count_range(*args, a, b), len(q), _CHUNK, parallel)
         return out
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _brute(X, Y, Z, q, t, out):
-    for i in numba.prange(q.shape[0]):
+@numba.njit(cache=True, nogil=True)
+def _brute(X, Y, Z, q, t, out, i0, i1):
+    for i in range(i0, i1):
         q0, q1, q2, ti = q[i, 0], q[i, 1], q[i, 2], t[i]
         c = 0
         for k in range(len(X)):
@@ -288,7 +261,19 @@ def _brute(X, Y, Z, q, t, out):
         out[i] = c
 
 
-def brute_counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
+def _thresholds(eps, t, n: int) -> np.ndarray:
+    if t is not None:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)))
+    return strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (n,)))
+
+
+def row_thresholds(eps: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(N,) :func:`strict_thresholds` of per-pose radii ``eps`` (D,) repeated over each pose's rows
+    ``offsets`` (D + 1,): computed once per pose, not once per row."""
+    return np.repeat(strict_thresholds(eps), np.diff(np.asarray(offsets, np.int64)))
+
+
+def brute_counts(points: np.ndarray, queries: np.ndarray, eps=None, *, t=None) -> np.ndarray:
     """(q,) int64 exact counts by scanning every point for every query (no tree to build).
 
     For a few queries against many points (an incremental build's added pose against the library), where
@@ -299,8 +284,9 @@ def brute_counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0 or len(q) == 0:
         return out
-    t = np.ascontiguousarray(strict_thresholds(np.broadcast_to(np.asarray(eps, dtype=np.float64), (len(q),))))
-    _brute(*(np.ascontiguousarray(pts[:, d]) for d in range(3)), q, t, out)
+    t = _thresholds(eps, t, len(q))
+    cols = tuple(np.ascontiguousarray(pts[:, d]) for d in range(3))
+    run_chunks(lambda a, b: _brute(*cols, q, t, out, a, b), len(q), 1)
     return out
 
 
@@ -308,14 +294,15 @@ def brute_counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
 _SCAN_PAIRS = 5e8
 
 
-def counts(points: np.ndarray, queries: np.ndarray, eps) -> np.ndarray:
+def counts(points: np.ndarray, queries: np.ndarray, eps=None, *, t=None) -> np.ndarray:
     """(q,) int64 exact counts of ``points`` strictly within ``eps`` of each query, by a scan for a few
-    queries (:func:`brute_counts`) and by a counting tree otherwise (0 everywhere when there are no points)."""
+    queries (:func:`brute_counts`) and by a counting tree otherwise (0 everywhere when there are no points).
+    ``t``: the thresholds of ``eps`` instead (:func:`row_thresholds`)."""
     if len(points) == 0 or len(queries) == 0:
         return np.zeros(len(queries), dtype=np.int64)
     if len(queries) <= 4096 and len(queries) * len(points) < _SCAN_PAIRS:
-        return brute_counts(points, queries, eps)
-    return RangeCounter(points).count(queries, eps)
+        return brute_counts(points, queries, eps, t=t)
+    return RangeCounter(points).count(queries, eps, t=t)
 
 
 def range_counts(points: np.ndarray, queries: np.ndarray, eps, parallel: bool = True) -> np.ndarray:
@@ -325,7 +312,14 @@ def range_counts(points: np.ndarray, queries: np.ndarray, eps, parallel: bool = 
     return RangeCounter(points).count(queries, eps, parallel=parallel)
 
 
+_THREADS = [0]
+
+
+def n_threads() -> int:
+    """Threads the counting kernels use (:func:`set_threads`; default: every core of the machine)."""
+    return _THREADS[0] if _THREADS[0] > 0 else (os.cpu_count() or 1)
+
+
 def set_threads(n: int | None) -> None:
-    """Threads the counting kernels use (None: every core numba sees)."""
-    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS if n is None else max(1, min(int(n),
-                                                                                       numba.config.NUMBA_NUM_THREADS)))
+    """Threads the counting kernels use (None or 0: every core of the machine)."""
+    _THREADS[0] = 0 if not n else max(1, int(n))

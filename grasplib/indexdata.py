@@ -322,13 +322,13 @@ class IndexState:
         """
         if self._den_done:
             return self.denominator
-        from .counting import counts  # compiled kernels: loaded only for a segmented index
+        from .counting import counts, row_thresholds  # compiled kernels: loaded only for a segmented index
 
         den = self.denominator.copy()
         # segment s holds the contiguous rows seg_rows[s]:seg_rows[s + 1] (poses are stored in segment order)
         seg_poses = np.searchsorted(self.segment_of, np.arange(self.n_segments + 1))
         seg_rows = self.offsets[seg_poses]
-        eps_rows = np.repeat(self.eps, np.diff(self.offsets))
+        t_rows = row_thresholds(self.eps, self.offsets)
         for s in range(self.n_segments - 1):
             r0, r1 = int(seg_rows[s]), int(seg_rows[s + 1])
             if r1 == r0:
@@ -336,10 +336,10 @@ class IndexState:
             # gained: the live poses of later segments; lost: poses up to s that a later segment removed
             later = np.flatnonzero((self.segment_of > s) & self.alive)
             gone = np.flatnonzero((self.segment_of <= s) & (self.removed_in > s) & ~self.alive)
-            q, e = self.feats[r0:r1], eps_rows[r0:r1]  # views; rows of dead poses are counted and never used
+            q, t = self.feats[r0:r1], t_rows[r0:r1]  # views; rows of dead poses are counted and never used
             for poses, sign in ((later, 1), (gone, -1)):
                 if len(poses):
-                    den[r0:r1] += sign * counts(self.feats[rows_of(self.offsets, poses)], q, e)
+                    den[r0:r1] += sign * counts(self.feats[rows_of(self.offsets, poses)], q, t=t)
         self.__dict__["denominator"], self._den_done = den, True
         return den
 
@@ -430,13 +430,10 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
         index = faiss.IndexFlatIP(B)
         if D:
             index.add(np.ascontiguousarray(desc))
-    if state.n_segments == 1 and isinstance(rows, slice):  # one segment, nothing removed: cells as stored
-        centres, feat_cell = state.cell_centres, state.feat_cell
-    else:  # drop the cells only removed poses used (duplicates across segments are harmless)
-        used = np.unique(state.feat_cell[rows])
-        remap = np.full(len(state.cell_centres), -1, np.int64)
-        remap[used] = np.arange(len(used))
-        centres, feat_cell = state.cell_centres[used], remap[state.feat_cell[rows]]
+    # every segment's cells, duplicates included: a cell only removed poses used costs one tree point of the
+    # query's cell search and bounds nothing (no unique over the rows: ~1 s at 2M rows)
+    centres = state.cell_centres
+    feat_cell = state.feat_cell if isinstance(rows, slice) else state.feat_cell[rows]
     return {"bin_centres": state.bin_centres, "descriptors": desc,
             "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
             "cell_centres": centres, "feat_cell": feat_cell, "feat_cell_dist": state.feat_cell_dist[rows]}

@@ -27,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-from grasplib.counting import RangeCounter, counts
+from grasplib.counting import RangeCounter, counts, run_chunks
 from grasplib.matching import rows_of, segment_sums
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
             eps[i] = fraction * dist.max()  # the same operations, in the same order, as _eps_and_own
             own[offsets[i]:offsets[i + 1]] = np.count_nonzero(dist < eps[i], axis=1)
     elif len(feats):
-        _eps_and_own(feats, offsets, float(fraction), eps, own)
+        run_chunks(lambda a, b: _eps_and_own(feats, offsets, float(fraction), eps, own, a, b), len(offsets) - 1, 64)
     return eps, own
 
 
@@ -74,9 +74,9 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
 _FEW_POSES = 32
 
 
-@numba.njit(cache=True, parallel=True)
-def _eps_and_own(feats, offsets, fraction, eps, own):
-    for i in numba.prange(len(offsets) - 1):
+@numba.njit(cache=True, nogil=True)
+def _eps_and_own(feats, offsets, fraction, eps, own, p0, p1):
+    for i in range(p0, p1):
         s, e = offsets[i], offsets[i + 1]
         m2 = 0.0
         for a in range(s, e):
