@@ -15,6 +15,7 @@ import functools
 import logging
 import shlex
 import zlib
+from collections.abc import Mapping
 from datetime import datetime, timezone
 from typing import TYPE_CHECKING
 
@@ -238,16 +239,13 @@ class IndexState:
         self.meta, self.names = meta, list(names)
         self._parts = parts
         self._graph = None
-        cat = lambda k, **kw: np.concatenate([np.asarray(p[k], **kw) for p in parts]) if parts else None  # noqa
-        self.grasp_ids = cat("grasp_ids").astype(str) if parts else np.zeros(0, str)
-        self.object_ids = cat("object_ids").astype(str) if parts else np.zeros(0, str)
-        self.regions = cat("regions").astype(str) if parts else np.zeros(0, str)
-        self.eps = cat("eps", dtype=np.float64) if parts else np.zeros(0)
+        self.grasp_ids = self._cat("grasp_ids", str)
+        self.object_ids = self._cat("object_ids", str)
+        self.regions = self._cat("regions", str)
+        self.eps = self._cat("eps", np.float64)
         counts = [np.diff(np.asarray(p["pose_offsets"], np.int64)) for p in parts]
         self.offsets = np.concatenate([[0], np.cumsum(np.concatenate(counts))]).astype(np.int64) if parts \
             else np.zeros(1, np.int64)
-        R = int(self.offsets[-1])
-        self.feats = cat("pose_feats", dtype=np.float64).reshape(-1, 3) if parts else np.zeros((0, 3))
         #: segment number of every stored pose; segment that removed it (a large number while alive)
         self.segment_of = np.concatenate([np.full(len(p["eps"]), k, np.int64) for k, p in enumerate(parts)]) \
             if parts else np.zeros(0, np.int64)
@@ -257,12 +255,20 @@ class IndexState:
         self.alive = self.removed_in == np.iinfo(np.int64).max
         self._den_done = len(parts) <= 1
         self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
-        assert len(self.feats) == R
+
+    @functools.cached_property
+    def feats(self) -> np.ndarray:
+        """(R, 3) float64 pose features of every stored row."""
+        feats = self._cat("pose_feats", np.float64, (-1, 3))
+        assert len(feats) == int(self.offsets[-1])
+        return feats
 
     # the arrays an update does not need are read on first use
     def _cat(self, key, dtype, shape=(-1,)) -> np.ndarray:
         if not self._parts:
             return np.zeros((0,) + tuple(shape[1:]), dtype)
+        if len(self._parts) == 1:  # one segment: its array as read (no copy)
+            return np.asarray(self._parts[0][key]).astype(dtype, copy=False).reshape(shape)
         return np.concatenate([np.asarray(p[key], dtype) for p in self._parts]).reshape(shape)
 
     @functools.cached_property
@@ -389,17 +395,43 @@ class IndexState:
         if bad.any():  # the same cap as index.weights.weights_from_counts
             w[bad] = num[bad].astype(np.float64)
         W = segment_sums(w, offsets)
-        arrays = {
-            "grasp_keys": np.array([grasp_key(g) for g in self.grasp_ids[live]], dtype=np.int64),
-            "pose_offsets": offsets, "pose_feats": self.feats[rows], "pose_pairs": self.pairs[rows],
+        # what a pre-filtered query does not need (all features, the contact pairs, the keys) is made on use
+        arrays = LazyMapping({
+            "grasp_keys": lambda: np.array([grasp_key(g) for g in self.grasp_ids[live]], dtype=np.int64),
+            "pose_offsets": offsets, "pose_feats": lambda: self.feats[rows], "pose_pairs": lambda: self.pairs[rows],
             "eps": self.eps[live], "numerator": num, "denominator": den, "weights": w, "W": W,
-        }
+        })
         if len(self.bin_centres):
             arrays.update(_prefilter(self, rows, offsets, w, W))
         meta = dict(self.meta)
         meta.update(grasp_ids=self.grasp_ids[live].tolist(), object_ids=self.object_ids[live].tolist(),
                     regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(num))
         return arrays, meta
+
+
+class LazyMapping(Mapping):
+    """``name -> array`` where a value given as a zero-argument callable is computed on first access (cached)."""
+
+    def __init__(self, values: dict):
+        self._values = dict(values)
+
+    def __getitem__(self, key):
+        v = self._values[key]
+        if callable(v):
+            v = self._values[key] = v()
+        return v
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __contains__(self, key) -> bool:  # without computing the value
+        return key in self._values
+
+    def update(self, other: dict) -> None:
+        self._values.update(other)
 
 
 def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
