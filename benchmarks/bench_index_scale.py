@@ -160,54 +160,73 @@ def section_dask(n: int, workdir: Path) -> None:
 
 
 def section_count(n: int, sample: int, workdir: Path) -> None:
-    """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row."""
-    from grasplib.counting import RangeCounter
+    """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row.
+
+    Uses the n-pose replica library under ``workdir`` when it exists; otherwise the replicas' contacts are
+    derived as ingest derives them without storing records (``replica_library.replica_contacts``: ingesting
+    100k replicas takes longer than the counting), from the bundled captures ingested once.
+    """
+    from replica_library import replica_contacts, source_library
+
+    from grasplib.counting import RangeCounter, row_thresholds
+    from grasplib.indexdata import sample_region
     from grasplib.params import DEFAULT
     from index import weights
     from index.features import pose_feature_sets
 
-    lib = library(workdir, n)
-    snap = lib.snapshot()
-    grasps = [snap.grasps[g] for g in snap.grasp_ids]
-    feats, _, offsets = pose_feature_sets([g.contact_points for g in grasps], [g.contact_normals for g in grasps],
-                                          DEFAULT.alpha)
-    N = len(feats)
-    print(f"== counting stage at {n} poses ({N} pose features), {sample} sampled rows ==")
     ld = load()
     t = time.perf_counter()
+    if (workdir / f"rep{n}" / "library").is_dir():
+        snap = library(workdir, n).snapshot()
+        grasps = [snap.grasps[g] for g in snap.grasp_ids]
+        keys_of = [(g.object_id, g.region) for g in grasps]
+        points, normals = [g.contact_points for g in grasps], [g.contact_normals for g in grasps]
+        how = "replica library"
+    else:
+        snap = source_library(workdir / "paper17").snapshot()
+        oids, regions, points, normals = replica_contacts(snap, n, seed=n)
+        keys_of = list(zip(oids, regions))
+        how = "replica contacts derived as ingest does, not stored"
+    t_make = time.perf_counter() - t
+    feats, _, offsets = pose_feature_sets(points, normals, DEFAULT.alpha)
+    del points, normals
+    N = len(feats)
+    print(f"== counting stage at {n} poses ({N} pose features; {how}, {t_make:.0f} s), {sample} sampled rows ==")
+    c0, t = time.process_time(), time.perf_counter()
     eps, _ = weights.pose_eps_and_own(feats, offsets, DEFAULT.eps_fraction)
-    t_eps = time.perf_counter() - t
-    rows = np.random.default_rng(0).choice(N, min(sample, N), replace=False)
-    eps_rows = weights.row_eps(eps, offsets)
-    t = time.perf_counter()
+    t_eps, c_eps = time.perf_counter() - t, time.process_time() - c0
+    rows = np.sort(np.random.default_rng(0).choice(N, min(sample, N), replace=False))
+    thr = row_thresholds(eps, offsets)
+    c0, t = time.process_time(), time.perf_counter()
     tree = RangeCounter(feats)
-    t_tree = time.perf_counter() - t
-    t = time.perf_counter()
-    c = tree.count(feats[rows], eps_rows[rows])
-    t_rows = time.perf_counter() - t
-    den_all = t_rows * N / len(rows)
+    t_tree, c_tree = time.perf_counter() - t, time.process_time() - c0
+    c0, t = time.process_time(), time.perf_counter()
+    c = tree.count(feats[rows], t=thr[rows])
+    t_rows, c_rows = time.perf_counter() - t, time.process_time() - c0
+    scale = N / len(rows)
+    del tree
     # numerators: every region's tree, the sampled rows of its poses, extrapolated the same way
-    pose_of = np.repeat(np.arange(len(grasps)), np.diff(offsets))
-    keys = {}
+    pose_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    keys: dict = {}
     for r in rows:
-        g = grasps[pose_of[r]]
-        keys.setdefault((g.object_id, g.region), []).append(r)
-    t_num, t_samp = 0.0, 0.0
-    from grasplib.indexdata import sample_region
-
+        keys.setdefault(keys_of[pose_of[r]], []).append(r)
+    t_num = c_num = t_samp = c_samp = 0.0
     for (oid, reg), rr in keys.items():
-        t = time.perf_counter()
-        q = sample_region(snap.objects[oid], reg, DEFAULT).feats
+        c0, t = time.process_time(), time.perf_counter()
+        region_tree = RangeCounter(sample_region(snap.objects[oid], reg, DEFAULT).feats)  # once per region
         t_samp += time.perf_counter() - t
-        t = time.perf_counter()
-        RangeCounter(q).count(feats[rr], eps_rows[rr])
+        c_samp += time.process_time() - c0
+        c0, t = time.process_time(), time.perf_counter()
+        region_tree.count(feats[rr], t=thr[rr])
         t_num += time.perf_counter() - t
-    num_all = t_num * N / len(rows)
-    print(f"  eps {t_eps:.1f} s (all rows); denominator tree {t_tree:.1f} s; denominators: {len(rows)} rows in "
-          f"{t_rows:.1f} s (mean count {c.mean():.0f}) -> all {N} rows ~{den_all:.0f} s (extrapolated); "
-          f"numerators: {len(rows)} rows in {t_num:.1f} s + region sampling {t_samp:.1f} s -> all rows "
-          f"~{num_all:.0f} s (extrapolated); counting stage total ~{(t_eps + t_tree + den_all + num_all + t_samp) / 60:.0f} "
-          f"min; {ld}")
+        c_num += time.process_time() - c0
+    total_cpu = c_eps + c_tree + c_samp + (c_rows + c_num) * scale
+    print(f"  eps {t_eps:.1f} s (CPU {c_eps:.1f} s, all rows); denominator tree {t_tree:.1f} s (CPU {c_tree:.1f} s); "
+          f"denominators: {len(rows)} rows in {t_rows:.1f} s (CPU {c_rows:.1f} s; mean count {c.mean():.0f}) -> all "
+          f"{N} rows ~{c_rows * scale:.0f} CPU-s (extrapolated); numerators: {len(rows)} rows in {t_num:.1f} s "
+          f"(CPU {c_num:.1f} s) + region samples and trees {t_samp:.1f} s (CPU {c_samp:.1f} s, once) -> all rows ~{c_num * scale:.0f} CPU-s "
+          f"(extrapolated); counting stage ~{total_cpu:.0f} CPU-s = {total_cpu / 3600:.2f} CPU-h, ~{total_cpu / 7200:.2f} h "
+          f"on 2 idle cores (extrapolated); {ld}")
 
 
 def main() -> int:

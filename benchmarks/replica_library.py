@@ -94,6 +94,58 @@ def make_replica_library(out_dir, n_poses: int, seed: int = 0, progress: bool = 
     return Library.open(Path(out_dir) / "library"), time.perf_counter() - t, refused
 
 
+def source_library(out_dir, params=DEFAULT):
+    """The bundled captures themselves (``datasets/paper17``) ingested once into ``out_dir/library``."""
+    from grasplib.library import Library
+    from ingest.pipeline import ingest_manifest
+
+    path = Path(out_dir) / "library"
+    if not path.is_dir():
+        ingest_manifest(SOURCE, path, params, progress=False)
+    return Library.open(path)
+
+
+def replica_contacts(snapshot, n_poses: int, seed: int = 0, shift: float = SHIFT, turn: float = TURN):
+    """Contacts of ``n_poses`` replicas of a snapshot's grasps, derived as ingest derives them, not stored.
+
+    Replica k of grasp ``k % G`` has its wrist moved by ``shift`` in a random direction and turned by
+    ``turn`` about a random axis (object frame, as :func:`perturbed_capture`); its contacts are the closest
+    object surface points (and outward normals) of the grasp's own contact sites posed with the grasp's
+    joint angles: ingest's manual-contact rule (``ingest.contacts.manual_contacts``). For libraries too
+    large to ingest in a session (100k poses: ~12 CPU-ms a replica through ingest, mostly storage and
+    validation); the features are real ones.
+
+    Returns
+    -------
+    object_ids, regions : lists (n_poses,) ; points, normals : lists of (m_i, 3) arrays (metres, object frame)
+    """
+    from grasplib.hand import load_hand
+    from grasplib.mesh import mesh_from_record
+    from grasplib.proximity import SurfaceQuery
+    from ingest.contacts import manual_contacts
+
+    grasps = [snapshot.grasps[g] for g in snapshot.grasp_ids]
+    hands = {h: load_hand(snapshot.hands[h].name) for h in {g.hand_id for g in grasps}}
+    surfaces = {o: SurfaceQuery(mesh_from_record(snapshot.objects[o])) for o in {g.object_id for g in grasps}}
+    rng = np.random.default_rng(seed)
+    oids, regions, points, normals = [], [], [], []
+    for k in range(n_poses):
+        g = grasps[k % len(grasps)]
+        hand = hands[g.hand_id]
+        wrist = np.array(g.wrist_pose, np.float64)
+        dt = shift * _random_unit(rng)
+        dR = Rotation.from_rotvec(turn * _random_unit(rng)).as_matrix()
+        wrist[:3, :3] = dR @ wrist[:3, :3]
+        wrist[:3, 3] += dt
+        c = manual_contacts(hand, g.joint_angles, wrist, surfaces[g.object_id],
+                            [hand.site_names[i] for i in g.contact_sites])
+        oids.append(g.object_id)
+        regions.append(g.region)
+        points.append(c.points)
+        normals.append(c.normals)
+    return oids, regions, points, normals
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--poses", type=int, default=1000)

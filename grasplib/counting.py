@@ -49,8 +49,9 @@ def _build(pts: np.ndarray, leafsize: int):
     and every node's points are the contiguous rows ``start:end`` of the permuted points.
 
     Plain numpy, level by level (boxes by ``reduceat`` over each level's ranges, medians by ``argpartition``
-    per node): no compiled code, so nothing to compile on first use after an install (a numba version took
-    2.5-5 s to compile under load, for a build ~2x faster than this one).
+    per node): no compiled code, so nothing to compile on first use after an install. A numba version took
+    2.5-5 s to compile under load and built 2x faster (0.07 against 0.14 CPU-s for a 294k-feature region;
+    one sort per level of small nodes instead of the per-node loop was slower, 0.26 s).
     """
     n = len(pts)
     pts = np.ascontiguousarray(pts, dtype=np.float64)
