@@ -162,7 +162,7 @@ def _big_index_worker(lib_path: str, n: int, conn) -> None:
 
 def big_library(lib, n: int, timeout: float):
     """(snapshot, LibraryIndex) of ``n`` poses, or (None, reason) when the build fails or times out."""
-    from grasplib.indexdata import LibraryIndex
+    from grasplib.query.retrieval import LibraryIndex
 
     parent, child = mp.Pipe(duplex=False)
     proc = mp.get_context("fork").Process(target=_big_index_worker, args=(str(lib.path), n, child), daemon=True)

@@ -1,7 +1,7 @@
 """Library-level pose pre-filter: per-pose descriptors in FAISS and feature cells for exact lower bounds.
 
 A query against a large library should not compute the nearest query feature of every pose feature. Two
-structures, both built here and used by :meth:`grasplib.indexdata.LibraryIndex.score`:
+structures, both built here and used by :meth:`grasplib.query.retrieval.LibraryIndex.score`:
 
 **Descriptor bins (FAISS).** ``B`` bin centres ``c_b`` in feature space (k-means over the pose features).
 Pose ``i``'s descriptor is its weight histogram ``h_ib = Σ_k w_ik [P_ik nearest to c_b] / W_i``. For a query
