@@ -133,6 +133,36 @@ def section_size(n: int, args, workdir: Path) -> dict:
     return row
 
 
+def section_recall(n: int, workdir: Path, meshes: list, k: int = 5) -> None:
+    """Pre-filtered retrieval against exhaustive scoring of every pose, in this process: recall@k of the
+    pre-filter (it claims exactness: 1.0 expected), poses it scored, and both times (the ratio is the
+    pre-filter's speed-up)."""
+    from grasplib.indexdata import QueryFeatures, load_index
+    from grasplib.mesh import load_mesh
+    from grasplib.params import DEFAULT
+
+    lib = library(workdir, n)
+    t = time.perf_counter()
+    index = load_index(lib.snapshot(), DEFAULT)
+    print(f"== pre-filter recall@{k} at {n} poses (index loaded in {time.perf_counter() - t:.1f} s; {load()}) ==")
+    for path in meshes:
+        loaded = load_mesh(path)
+        mesh = getattr(loaded, "mesh", loaded[0] if isinstance(loaded, tuple) else loaded)
+        qf = QueryFeatures(mesh, None, DEFAULT, np.random.default_rng(0))
+        _ = qf.tree  # built before the timing: the query pipeline builds it once for both
+        t = time.perf_counter()
+        fast = index.score(qf, top=k, prefilter=True)
+        t_fast = time.perf_counter() - t
+        t = time.perf_counter()
+        full = index.score(qf, top=k, prefilter=False)
+        t_full = time.perf_counter() - t
+        recall = len(set(fast["pose"]) & set(full["pose"])) / k
+        same = np.array_equal(fast["pose"].to_numpy(), full["pose"].to_numpy()) and np.allclose(fast["Ew"], full["Ew"])
+        print(f"  {Path(path).stem}: recall@{k} {recall:.2f} (same ranking and scores: {same}), pre-filter "
+              f"{t_fast:.2f} s scoring {fast.attrs['n_scored']} poses, exhaustive {t_full:.2f} s "
+              f"({t_full / t_fast:.1f}x); {load()}")
+
+
 def section_dask(n: int, workdir: Path) -> None:
     from grasplib.params import DEFAULT
     from index.build import RecordRegions, compute_index
@@ -237,6 +267,8 @@ def main() -> int:
     ap.add_argument("--count-at", type=int, default=0, help="counting stage at this many poses (sampled rows)")
     ap.add_argument("--count-sample", type=int, default=20000)
     ap.add_argument("--no-query", action="store_true")
+    ap.add_argument("--recall", default="", help="comma-separated paper17 mesh names: pre-filter recall@5 against "
+                    "exhaustive scoring at the largest size")
     ap.add_argument("--skip-full", action="store_true", help="measure +1 grasp and query on the stored index only")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -251,6 +283,9 @@ def main() -> int:
             kc = math.log(b["full_cpu"] / a["full_cpu"]) / math.log(b["poses"] / a["poses"])
             print(f"growth exponent of the full build {a['poses']}-{b['poses']}: {k:.2f} (build), {kw:.2f} "
                   f"(process wall), {kc:.2f} (process CPU time)")
+        if args.recall and sizes:
+            section_recall(max(sizes), workdir, [REPO / "datasets" / "paper17" / "meshes" / f"{m}.obj"
+                                                 for m in args.recall.split(",")])
         if args.dask and sizes:
             section_dask(min(sizes), workdir)
         if args.count_at:
