@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from grasplib.indexdata import QueryFeatures
-from grasplib.query.retrieval import LibraryIndex
 from grasplib.params import Params
+from grasplib.query.retrieval import LibraryIndex
 from index import descriptors, synthetic
 from index.build import compute_index
 from index.features import pose_feature_sets
@@ -133,6 +133,11 @@ def test_prefilter_returns_exhaustive_top_k():
             assert pre.attrs["prefilter"]
             np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:top])
             np.testing.assert_allclose(pre["Ew"], full["Ew"].to_numpy()[:top], rtol=1e-12)
+        # the number of candidates scored first changes how many poses are scored, never the result
+        for n_cand in (1, 500):
+            few = LibraryIndex(arrays, meta, params=FAST.replace(prefilter_candidates=n_cand))
+            pre = few.score(q, top=5, prefilter=True)
+            np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:5])
         # the bound is a true lower bound of every pose's exact score
         lb = index.lower_bounds(q.tree)
         ew = full.sort_values("pose")["Ew"].to_numpy()

@@ -61,3 +61,48 @@ def test_scan_equals_tree():
     eps = rng.uniform(0, 0.5, 40)
     np.testing.assert_array_equal(brute_counts(a, b, eps), _brute(a, b, eps))
     np.testing.assert_array_equal(brute_counts(a, b, eps), RangeCounter(a).count(b, eps))
+
+
+def test_tree_invariants():
+    """The numpy build: a permutation, leaf-contiguous points, tight boxes, children splitting their parent's
+    rows at the median along its widest coordinate, leaves small or made of identical points."""
+    from grasplib.counting import _build
+
+    rng = np.random.default_rng(4)
+    pts = rng.normal(size=(5000, 3)) * [1.0, 0.1, 0.01]
+    pts[:700] = pts[0]
+    idx, P, lo, hi, start, end, left, right = _build(pts, 16)
+    assert np.array_equal(np.sort(idx), np.arange(len(pts))) and np.array_equal(P, pts[idx])
+    for node in range(len(start)):
+        seg = P[start[node]:end[node]]
+        assert np.array_equal(seg.min(0), lo[node]) and np.array_equal(seg.max(0), hi[node])
+        if left[node] < 0:
+            assert len(seg) <= 16 or np.ptp(seg, axis=0).max() == 0
+            continue
+        a, b = left[node], right[node]
+        assert a > node and b > node and start[a] == start[node] and end[a] == start[b] and end[b] == end[node]
+        assert end[a] - start[a] == len(seg) // 2
+        d = int(np.argmax(hi[node] - lo[node]))
+        assert P[start[a]:end[a], d].max() <= P[start[b]:end[b], d].min()
+
+
+def test_threads_equal_serial_and_thresholds_per_pose():
+    from grasplib.counting import row_thresholds, set_threads, strict_thresholds
+
+    rng = np.random.default_rng(5)
+    a = rng.random((20000, 3))
+    b = rng.random((3000, 3))
+    eps_pose = rng.uniform(0.01, 0.2, 30)
+    offsets = np.linspace(0, len(b), 31).astype(np.int64)
+    t = row_thresholds(eps_pose, offsets)
+    eps = np.repeat(eps_pose, np.diff(offsets))
+    assert np.array_equal(t, strict_thresholds(eps))
+    tree = RangeCounter(a)
+    want = tree.count(b, eps, parallel=False)
+    np.testing.assert_array_equal(tree.count(b, t=t), want)
+    try:
+        set_threads(3)  # more threads than chunks of work or cores: the same counts
+        np.testing.assert_array_equal(tree.count(b, eps), want)
+    finally:
+        set_threads(None)
+    np.testing.assert_array_equal(want, _brute(a, b, eps))

@@ -132,3 +132,25 @@ def test_status_reports_the_estimator(tmp_path):
     build(lib, params, progress=False)
     assert "ESTIMATED" in index_status(lib.snapshot(), params)[1]
     assert load_index(lib.snapshot(), params).n_poses == 10
+
+
+def test_lazy_mapping_computes_on_first_use_only():
+    from grasplib.indexdata import LazyMapping
+
+    calls = []
+    m = LazyMapping({"a": np.zeros(2), "b": lambda: calls.append(1) or np.ones(3)})
+    assert "b" in m and len(m) == 2 and not calls  # membership and size do not compute
+    assert m["b"].tolist() == [1, 1, 1] and m["b"].tolist() == [1, 1, 1] and calls == [1]
+
+
+def test_update_reads_only_the_added_grasps_contacts(tmp_path):
+    from index.build import grasp_contacts
+
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=5)
+    snap = lib.snapshot()
+    ids = snap.grasp_ids[3:0:-1]
+    for got, gid in zip(grasp_contacts(snap, ids), ids):
+        rec = snap.grasps[gid]
+        assert got.id == gid and got.object_id == rec.object_id and got.region == rec.region
+        np.testing.assert_array_equal(got.contact_points, rec.contact_points)
+        np.testing.assert_array_equal(got.contact_normals, rec.contact_normals)
