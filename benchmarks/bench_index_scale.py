@@ -86,7 +86,7 @@ def add_one(lib, workdir: Path, seed: int) -> str:
     before = set(lib.snapshot().grasp_ids)
     d = workdir / f"add-{seed}"
     manifest = write_replica_manifest(d, 1, seed=seed)
-    ingest_manifest(manifest, lib.path, progress=False)
+    ingest_manifest(manifest, lib.path, progress=False, allow_outside=True)
     new = [g for g in lib.snapshot().grasp_ids if g not in before]
     if len(new) != 1:
         raise RuntimeError(f"adding one replica added {len(new)} grasps")
@@ -133,6 +133,36 @@ def section_size(n: int, args, workdir: Path) -> dict:
     return row
 
 
+def section_recall(n: int, workdir: Path, meshes: list, k: int = 5) -> None:
+    """Pre-filtered retrieval against exhaustive scoring of every pose, in this process: recall@k of the
+    pre-filter (it claims exactness: 1.0 expected), poses it scored, and both times (the ratio is the
+    pre-filter's speed-up)."""
+    from grasplib.indexdata import QueryFeatures, load_index
+    from grasplib.mesh import load_mesh
+    from grasplib.params import DEFAULT
+
+    lib = library(workdir, n)
+    t = time.perf_counter()
+    index = load_index(lib.snapshot(), DEFAULT)
+    print(f"== pre-filter recall@{k} at {n} poses (index loaded in {time.perf_counter() - t:.1f} s; {load()}) ==")
+    for path in meshes:
+        loaded = load_mesh(path)
+        mesh = getattr(loaded, "mesh", loaded[0] if isinstance(loaded, tuple) else loaded)
+        qf = QueryFeatures(mesh, None, DEFAULT, np.random.default_rng(0))
+        _ = qf.tree  # built before the timing: the query pipeline builds it once for both
+        t = time.perf_counter()
+        fast = index.score(qf, top=k, prefilter=True)
+        t_fast = time.perf_counter() - t
+        t = time.perf_counter()
+        full = index.score(qf, top=k, prefilter=False)
+        t_full = time.perf_counter() - t
+        recall = len(set(fast["pose"]) & set(full["pose"])) / k
+        same = np.array_equal(fast["pose"].to_numpy(), full["pose"].to_numpy()) and np.allclose(fast["Ew"], full["Ew"])
+        print(f"  {Path(path).stem}: recall@{k} {recall:.2f} (same ranking and scores: {same}), pre-filter "
+              f"{t_fast:.2f} s scoring {fast.attrs['n_scored']} poses, exhaustive {t_full:.2f} s "
+              f"({t_full / t_fast:.1f}x); {load()}")
+
+
 def section_dask(n: int, workdir: Path) -> None:
     from grasplib.params import DEFAULT
     from index.build import RecordRegions, compute_index
@@ -160,54 +190,73 @@ def section_dask(n: int, workdir: Path) -> None:
 
 
 def section_count(n: int, sample: int, workdir: Path) -> None:
-    """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row."""
-    from grasplib.counting import RangeCounter
+    """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row.
+
+    Uses the n-pose replica library under ``workdir`` when it exists; otherwise the replicas' contacts are
+    derived as ingest derives them without storing records (``replica_library.replica_contacts``: ingesting
+    100k replicas takes longer than the counting), from the bundled captures ingested once.
+    """
+    from replica_library import replica_contacts, source_library
+
+    from grasplib.counting import RangeCounter, row_thresholds
+    from grasplib.indexdata import sample_region
     from grasplib.params import DEFAULT
     from index import weights
     from index.features import pose_feature_sets
 
-    lib = library(workdir, n)
-    snap = lib.snapshot()
-    grasps = [snap.grasps[g] for g in snap.grasp_ids]
-    feats, _, offsets = pose_feature_sets([g.contact_points for g in grasps], [g.contact_normals for g in grasps],
-                                          DEFAULT.alpha)
-    N = len(feats)
-    print(f"== counting stage at {n} poses ({N} pose features), {sample} sampled rows ==")
     ld = load()
     t = time.perf_counter()
+    if (workdir / f"rep{n}" / "library").is_dir():
+        snap = library(workdir, n).snapshot()
+        grasps = [snap.grasps[g] for g in snap.grasp_ids]
+        keys_of = [(g.object_id, g.region) for g in grasps]
+        points, normals = [g.contact_points for g in grasps], [g.contact_normals for g in grasps]
+        how = "replica library"
+    else:
+        snap = source_library(workdir / "paper17").snapshot()
+        oids, regions, points, normals = replica_contacts(snap, n, seed=n)
+        keys_of = list(zip(oids, regions))
+        how = "replica contacts derived as ingest does, not stored"
+    t_make = time.perf_counter() - t
+    feats, _, offsets = pose_feature_sets(points, normals, DEFAULT.alpha)
+    del points, normals
+    N = len(feats)
+    print(f"== counting stage at {n} poses ({N} pose features; {how}, {t_make:.0f} s), {sample} sampled rows ==")
+    c0, t = time.process_time(), time.perf_counter()
     eps, _ = weights.pose_eps_and_own(feats, offsets, DEFAULT.eps_fraction)
-    t_eps = time.perf_counter() - t
-    rows = np.random.default_rng(0).choice(N, min(sample, N), replace=False)
-    eps_rows = weights.row_eps(eps, offsets)
-    t = time.perf_counter()
+    t_eps, c_eps = time.perf_counter() - t, time.process_time() - c0
+    rows = np.sort(np.random.default_rng(0).choice(N, min(sample, N), replace=False))
+    thr = row_thresholds(eps, offsets)
+    c0, t = time.process_time(), time.perf_counter()
     tree = RangeCounter(feats)
-    t_tree = time.perf_counter() - t
-    t = time.perf_counter()
-    c = tree.count(feats[rows], eps_rows[rows])
-    t_rows = time.perf_counter() - t
-    den_all = t_rows * N / len(rows)
+    t_tree, c_tree = time.perf_counter() - t, time.process_time() - c0
+    c0, t = time.process_time(), time.perf_counter()
+    c = tree.count(feats[rows], t=thr[rows])
+    t_rows, c_rows = time.perf_counter() - t, time.process_time() - c0
+    scale = N / len(rows)
+    del tree
     # numerators: every region's tree, the sampled rows of its poses, extrapolated the same way
-    pose_of = np.repeat(np.arange(len(grasps)), np.diff(offsets))
-    keys = {}
+    pose_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    keys: dict = {}
     for r in rows:
-        g = grasps[pose_of[r]]
-        keys.setdefault((g.object_id, g.region), []).append(r)
-    t_num, t_samp = 0.0, 0.0
-    from grasplib.indexdata import sample_region
-
+        keys.setdefault(keys_of[pose_of[r]], []).append(r)
+    t_num = c_num = t_samp = c_samp = 0.0
     for (oid, reg), rr in keys.items():
-        t = time.perf_counter()
-        q = sample_region(snap.objects[oid], reg, DEFAULT).feats
+        c0, t = time.process_time(), time.perf_counter()
+        region_tree = RangeCounter(sample_region(snap.objects[oid], reg, DEFAULT).feats)  # once per region
         t_samp += time.perf_counter() - t
-        t = time.perf_counter()
-        RangeCounter(q).count(feats[rr], eps_rows[rr])
+        c_samp += time.process_time() - c0
+        c0, t = time.process_time(), time.perf_counter()
+        region_tree.count(feats[rr], t=thr[rr])
         t_num += time.perf_counter() - t
-    num_all = t_num * N / len(rows)
-    print(f"  eps {t_eps:.1f} s (all rows); denominator tree {t_tree:.1f} s; denominators: {len(rows)} rows in "
-          f"{t_rows:.1f} s (mean count {c.mean():.0f}) -> all {N} rows ~{den_all:.0f} s (extrapolated); "
-          f"numerators: {len(rows)} rows in {t_num:.1f} s + region sampling {t_samp:.1f} s -> all rows "
-          f"~{num_all:.0f} s (extrapolated); counting stage total ~{(t_eps + t_tree + den_all + num_all + t_samp) / 60:.0f} "
-          f"min; {ld}")
+        c_num += time.process_time() - c0
+    total_cpu = c_eps + c_tree + c_samp + (c_rows + c_num) * scale
+    print(f"  eps {t_eps:.1f} s (CPU {c_eps:.1f} s, all rows); denominator tree {t_tree:.1f} s (CPU {c_tree:.1f} s); "
+          f"denominators: {len(rows)} rows in {t_rows:.1f} s (CPU {c_rows:.1f} s; mean count {c.mean():.0f}) -> all "
+          f"{N} rows ~{c_rows * scale:.0f} CPU-s (extrapolated); numerators: {len(rows)} rows in {t_num:.1f} s "
+          f"(CPU {c_num:.1f} s) + region samples and trees {t_samp:.1f} s (CPU {c_samp:.1f} s, once) -> all rows ~{c_num * scale:.0f} CPU-s "
+          f"(extrapolated); counting stage ~{total_cpu:.0f} CPU-s = {total_cpu / 3600:.2f} CPU-h, ~{total_cpu / 7200:.2f} h "
+          f"on 2 idle cores (extrapolated); {ld}")
 
 
 def main() -> int:
@@ -218,6 +267,8 @@ def main() -> int:
     ap.add_argument("--count-at", type=int, default=0, help="counting stage at this many poses (sampled rows)")
     ap.add_argument("--count-sample", type=int, default=20000)
     ap.add_argument("--no-query", action="store_true")
+    ap.add_argument("--recall", default="", help="comma-separated paper17 mesh names: pre-filter recall@5 against "
+                    "exhaustive scoring at the largest size")
     ap.add_argument("--skip-full", action="store_true", help="measure +1 grasp and query on the stored index only")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -232,6 +283,9 @@ def main() -> int:
             kc = math.log(b["full_cpu"] / a["full_cpu"]) / math.log(b["poses"] / a["poses"])
             print(f"growth exponent of the full build {a['poses']}-{b['poses']}: {k:.2f} (build), {kw:.2f} "
                   f"(process wall), {kc:.2f} (process CPU time)")
+        if args.recall and sizes:
+            section_recall(max(sizes), workdir, [REPO / "datasets" / "paper17" / "meshes" / f"{m}.obj"
+                                                 for m in args.recall.split(",")])
         if args.dask and sizes:
             section_dask(min(sizes), workdir)
         if args.count_at:

@@ -55,14 +55,12 @@ def perturbed_capture(doc: dict, rng: np.random.Generator, shift: float = SHIFT,
 
 def write_replica_manifest(out_dir, n_poses: int, seed: int = 0, source=SOURCE) -> Path:
     """Write ``n_poses`` perturbed captures and a manifest naming them (objects/regions as in ``source``)."""
-    from ingest.author import toml_tables
+    import tomli_w
 
     out_dir = Path(out_dir)
     (out_dir / "captures").mkdir(parents=True, exist_ok=True)
     source = Path(source)
-    text = source.read_text()
-    doc = _toml.loads(text)
-    head = text[:text.index("[[grasps]]")]
+    doc = _toml.loads(source.read_text())
     grasps = doc["grasps"]
     rng = np.random.default_rng(seed)
     rows = []
@@ -76,10 +74,10 @@ def write_replica_manifest(out_dir, n_poses: int, seed: int = 0, source=SOURCE) 
         row = dict(g, name=name, capture=str(path))
         row["labels"] = list(g.get("labels", [])) + ["replica"]
         rows.append(row)
+    doc["dataset"]["mesh_root"] = str((source.parent / doc["dataset"].get("mesh_root", ".")).resolve())
+    doc["grasps"] = rows
     manifest = out_dir / "manifest.toml"
-    mesh_root = (source.parent / doc["dataset"].get("mesh_root", ".")).resolve()
-    head = head.replace(f'mesh_root = "{doc["dataset"]["mesh_root"]}"', f'mesh_root = "{mesh_root}"')
-    manifest.write_text(head + toml_tables("grasps", rows))
+    manifest.write_text(tomli_w.dumps(doc))  # floats written exactly (repr): the objects and regions are unchanged
     return manifest
 
 
@@ -90,9 +88,62 @@ def make_replica_library(out_dir, n_poses: int, seed: int = 0, progress: bool = 
 
     t = time.perf_counter()
     manifest = write_replica_manifest(out_dir, n_poses, seed)
-    report = ingest_manifest(manifest, Path(out_dir) / "library", params, keep_going=True, progress=progress)
+    report = ingest_manifest(manifest, Path(out_dir) / "library", params, keep_going=True, progress=progress,
+                             allow_outside=True)  # the meshes stay in datasets/paper17
     refused = len(getattr(report, "errors", []) or [])
     return Library.open(Path(out_dir) / "library"), time.perf_counter() - t, refused
+
+
+def source_library(out_dir, params=DEFAULT):
+    """The bundled captures themselves (``datasets/paper17``) ingested once into ``out_dir/library``."""
+    from grasplib.library import Library
+    from ingest.pipeline import ingest_manifest
+
+    path = Path(out_dir) / "library"
+    if not path.is_dir():
+        ingest_manifest(SOURCE, path, params, progress=False)
+    return Library.open(path)
+
+
+def replica_contacts(snapshot, n_poses: int, seed: int = 0, shift: float = SHIFT, turn: float = TURN):
+    """Contacts of ``n_poses`` replicas of a snapshot's grasps, derived as ingest derives them, not stored.
+
+    Replica k of grasp ``k % G`` has its wrist moved by ``shift`` in a random direction and turned by
+    ``turn`` about a random axis (object frame, as :func:`perturbed_capture`); its contacts are the closest
+    object surface points (and outward normals) of the grasp's own contact sites posed with the grasp's
+    joint angles: ingest's manual-contact rule (``ingest.contacts.manual_contacts``). For libraries too
+    large to ingest in a session (100k poses: ~12 CPU-ms a replica through ingest, mostly storage and
+    validation); the features are real ones.
+
+    Returns
+    -------
+    object_ids, regions : lists (n_poses,) ; points, normals : lists of (m_i, 3) arrays (metres, object frame)
+    """
+    from grasplib.hand import load_hand
+    from grasplib.mesh import mesh_from_record
+    from grasplib.proximity import SurfaceQuery
+    from ingest.contacts import manual_contacts
+
+    grasps = [snapshot.grasps[g] for g in snapshot.grasp_ids]
+    hands = {h: load_hand(snapshot.hands[h].name) for h in {g.hand_id for g in grasps}}
+    surfaces = {o: SurfaceQuery(mesh_from_record(snapshot.objects[o])) for o in {g.object_id for g in grasps}}
+    rng = np.random.default_rng(seed)
+    oids, regions, points, normals = [], [], [], []
+    for k in range(n_poses):
+        g = grasps[k % len(grasps)]
+        hand = hands[g.hand_id]
+        wrist = np.array(g.wrist_pose, np.float64)
+        dt = shift * _random_unit(rng)
+        dR = Rotation.from_rotvec(turn * _random_unit(rng)).as_matrix()
+        wrist[:3, :3] = dR @ wrist[:3, :3]
+        wrist[:3, 3] += dt
+        c = manual_contacts(hand, g.joint_angles, wrist, surfaces[g.object_id],
+                            [hand.site_names[i] for i in g.contact_sites])
+        oids.append(g.object_id)
+        regions.append(g.region)
+        points.append(c.points)
+        normals.append(c.normals)
+    return oids, regions, points, normals
 
 
 def main() -> int:

@@ -1,10 +1,11 @@
-"""Reading a stored index build: freshness, E/E^w scoring of every pose, the pose pre-filter.
+"""Reading a stored index build: its segments, freshness, merging them for retrieval.
 
-An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot. Object
-region samples are not stored: they are re-created from their seed (:func:`region_rng`) when needed.
-:func:`load_index` checks that the build matches the snapshot's grasps and the parameters (else
-:class:`~grasplib.errors.StaleIndexError` says why) and returns a :class:`LibraryIndex`, whose
-:meth:`LibraryIndex.score` ranks every pose by E^w (Eq. 3) against a query's features.
+An index build (written by ``index.build``) is the artefact :data:`INDEX_NAME` of a library snapshot and the
+segments it lists. Object region samples are not stored: they are re-created from their seed
+(:func:`region_rng`) when needed. :func:`load_index` checks that the build matches the snapshot's grasps and
+the parameters (else :class:`~grasplib.errors.StaleIndexError` says why) and returns a
+:class:`grasplib.query.retrieval.LibraryIndex`, whose ``score`` ranks every pose by E^w (Eq. 3) against a
+query's features (the scoring is the query stage's: :mod:`grasplib.query.retrieval`).
 
 :class:`QueryFeatures` samples a query mesh (or a region of it) exactly as the index samples its objects.
 """
@@ -16,17 +17,20 @@ import shlex
 import zlib
 from collections.abc import Mapping
 from datetime import datetime, timezone
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 from scipy.spatial import cKDTree
 
 from .errors import QueryError, RecordError, StaleIndexError
 from .features import n_object_features, object_features
-from .matching import feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets
+from .matching import feature_tree, rows_of, subset_offsets
 from .mesh import surface_area
 from .params import DEFAULT, INDEX_FIELDS, Params
 from .sampling import sample_oriented_points
+
+if TYPE_CHECKING:
+    from .query.retrieval import LibraryIndex
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +40,6 @@ INDEX_NAME = "main"
 INDEX_FORMAT = 2
 #: segment artefacts are named ``main.000001``, ``main.000002``, ... (listed by the root artefact ``main``)
 SEGMENT_PREFIX = INDEX_NAME + "."
-#: exhaustive scoring below this many poses; the pre-filter's bookkeeping is not worth it under it
-PREFILTER_MIN_POSES = 2000
-#: poses ranked by the FAISS descriptors and scored exactly before the bound is applied: max(this, 4·top)
-PREFILTER_CANDIDATES = 64
 
 
 def region_rng(params: Params, object_id: str, region: str) -> np.random.Generator:
@@ -122,215 +122,6 @@ class QueryFeatures:
         return len(self.feats)
 
 
-def _as_tree(query) -> cKDTree:
-    if isinstance(query, QueryFeatures):
-        return query.tree
-    if isinstance(query, cKDTree):
-        return query
-    feats = np.asarray(query, np.float64)
-    return feature_tree(feats)
-
-
-class LibraryIndex:
-    """A loaded index build: every pose's features and weights, and the pre-filter.
-
-    Parameters
-    ----------
-    arrays : mapping name -> array (see docs/index.md for every array)
-    meta : the build's metadata
-    region_loader : optional callable ``(object_id, region) -> QueryFeatures`` for the stored region samples
-
-    Attributes
-    ----------
-    grasp_ids, object_ids, regions : lists of length D (pose order)
-    offsets : (D + 1,) int64 ; feats : (N, 3) float64 ; pairs : (N, 2) int32 contact indices
-    weights : (N,) float64 w_ik ; W : (D,) float64 ; eps : (D,) float64 (metres)
-    numerator, denominator : (N,) int64 match counts
-    """
-
-    def __init__(self, arrays: Mapping, meta: dict, region_loader=None, workers: int | None = None):
-        #: threads of the scoring tree queries (None: grasplib.matching.WORKERS; -1: every core)
-        self.workers = workers
-        self.meta = dict(meta)
-        self.grasp_ids = list(meta["grasp_ids"])
-        self.object_ids = list(meta["object_ids"])
-        self.regions = list(meta["regions"])
-        self.offsets = np.asarray(arrays["pose_offsets"], np.int64)
-        self.feats = np.asarray(arrays["pose_feats"], np.float64)
-        self.pairs = np.asarray(arrays["pose_pairs"])
-        self.weights = np.asarray(arrays["weights"], np.float64)
-        self.W = np.asarray(arrays["W"], np.float64)
-        self.eps = np.asarray(arrays["eps"], np.float64)
-        self.numerator = np.asarray(arrays["numerator"], np.int64)
-        self.denominator = np.asarray(arrays["denominator"], np.int64)
-        self._arrays = arrays
-        self._region_loader = region_loader
-        self._prefilter = None
-        if len(self.offsets) != len(self.grasp_ids) + 1:
-            raise StaleIndexError(f"index has {len(self.offsets) - 1} poses but names {len(self.grasp_ids)}")
-
-    # --- shape of the library -------------------------------------------------------------------------
-    @property
-    def n_poses(self) -> int:
-        return len(self.grasp_ids)
-
-    def __len__(self) -> int:
-        return self.n_poses
-
-    def pose(self, key) -> int:
-        """Row of a pose given its row number, its grasp id or a unique prefix of it."""
-        if isinstance(key, (int, np.integer)):
-            return int(key)
-        hits = [i for i, g in enumerate(self.grasp_ids) if g.startswith(str(key))]
-        if len(hits) != 1:
-            raise QueryError(f"grasp id {key!r} matches {len(hits)} poses of the index")
-        return hits[0]
-
-    def pose_features(self, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(feats (k, 3), pairs (k, 2), weights (k,)) of one pose."""
-        i = self.pose(key)
-        s = slice(self.offsets[i], self.offsets[i + 1])
-        return self.feats[s], self.pairs[s], self.weights[s]
-
-    def region_features(self, object_id: str, region: str) -> QueryFeatures:
-        """The stored samples of an object region (the index's own, the ones the numerators used)."""
-        if self._region_loader is None:
-            raise QueryError("this index was loaded without access to its region samples")
-        return self._region_loader(object_id, region)
-
-    # --- scoring ------------------------------------------------------------------------------------
-    def score(self, query, top: int | None = None, *, prefilter: bool | None = None,
-              poses=None) -> pd.DataFrame:
-        """E (Eq. 1) and E^w (Eq. 3) of the library's poses against a query's features.
-
-        Parameters
-        ----------
-        query : QueryFeatures, a cKDTree over the query's features, or their (q, 3) array
-        top : keep the ``top`` best poses by E^w (None: all poses)
-        prefilter : use the pre-filter (exact, see :mod:`index.descriptors`); default: when ``top`` is
-            given and the library has at least :data:`PREFILTER_MIN_POSES` poses
-        poses : optional row numbers to score (exhaustively) instead of the whole library
-
-        Returns
-        -------
-        DataFrame sorted by ``Ew`` (ascending: best first) with columns ``pose`` (row), ``grasp_id``,
-        ``object_id``, ``region``, ``E``, ``Ew`` (metres). ``df.attrs`` holds ``n_scored`` (poses scored
-        exactly) and ``prefilter`` (bool).
-        """
-        tree = _as_tree(query)
-        if poses is not None:
-            idx = np.asarray(poses, np.int64)
-            E, Ew = self._exact(tree, idx)
-            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=False)
-        if prefilter is None:
-            prefilter = top is not None and self.n_poses >= DEFAULT.prefilter_min_poses and self.has_prefilter
-        if prefilter and top is not None and top < self.n_poses:
-            idx, E, Ew = self._prefiltered(tree, int(top))
-            return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
-        E, Ew = scores_from_distances(nn_distances(tree, self.feats, self.workers), self.weights, self.offsets,
-                                      self.W)
-        return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
-
-    def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rows = rows_of(self.offsets, idx)
-        return scores_from_distances(nn_distances(tree, self.feats[rows], self.workers), self.weights[rows],
-                                     subset_offsets(self.offsets, idx), self.W[idx])
-
-    def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
-        df = pd.DataFrame({
-            "pose": idx.astype(np.int64),
-            "grasp_id": [self.grasp_ids[i] for i in idx],
-            "object_id": [self.object_ids[i] for i in idx],
-            "region": [self.regions[i] for i in idx],
-            "E": E, "Ew": Ew})
-        df = df.sort_values(["Ew", "pose"], kind="mergesort").reset_index(drop=True)
-        if top is not None:
-            df = df.head(int(top)).reset_index(drop=True)
-        df.attrs["n_scored"] = int(n_scored)
-        df.attrs["prefilter"] = bool(used)
-        return df
-
-    # --- pre-filter ---------------------------------------------------------------------------------
-    @property
-    def has_prefilter(self) -> bool:
-        return "cell_centres" in self._arrays and "faiss_index" in self._arrays
-
-    def _load_prefilter(self):
-        if self._prefilter is None:
-            import faiss
-
-            a = self._arrays
-            self._prefilter = {
-                "cell_centres": np.asarray(a["cell_centres"], np.float64),
-                "feat_cell": np.asarray(a["feat_cell"], np.int64),
-                "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
-                "bin_centres": np.asarray(a["bin_centres"], np.float64),
-                "faiss": faiss.deserialize_index(np.asarray(a["faiss_index"], np.uint8)),
-            }
-        return self._prefilter
-
-    def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
-        """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
-        pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
-        return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
-
-    def lower_bounds(self, tree) -> np.ndarray:
-        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
-        return scores_from_distances(self._cell_distances(tree)[0], self.weights, self.offsets, self.W)[1]
-
-    def approximate_ranking(self, tree, k: int) -> np.ndarray:
-        """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
-        pf = self._load_prefilter()
-        db = nn_distances(tree, pf["bin_centres"], self.workers)
-        _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
-        ids = ids[0]
-        return ids[ids >= 0].astype(np.int64)
-
-    def _prefiltered(self, tree, top: int):
-        """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
-
-        Candidates first: the best ``max(PREFILTER_CANDIDATES, 4·top)`` by the FAISS descriptors and as many
-        by the cell approximation. Then the remaining poses in increasing order of their lower bound, in
-        batches, until the next bound reaches the current ``top``-th best exact score τ (every pose not
-        scored then has a bound >= τ, so it cannot enter the top).
-        """
-        n_first = min(self.n_poses, max(PREFILTER_CANDIDATES, 4 * top))
-        lbf, approx_f = self._cell_distances(tree)
-        lb = scores_from_distances(lbf, self.weights, self.offsets, self.W)[1]
-        approx = scores_from_distances(approx_f, self.weights, self.offsets, self.W)[1]
-        first = np.union1d(self.approximate_ranking(tree, n_first),
-                           np.argpartition(approx, n_first - 1)[:n_first])
-        idx, E, Ew = [first], [], []
-        e, ew = self._exact(tree, first)
-        E.append(e)
-        Ew.append(ew)
-        best = np.sort(ew)[:top]
-        scored = np.zeros(self.n_poses, bool)
-        scored[first] = True
-        rest = np.flatnonzero(~scored)
-        rest = rest[np.argsort(lb[rest], kind="stable")]
-        pos, batch = 0, max(PREFILTER_CANDIDATES, 2 * top)
-
-        def threshold() -> float:
-            # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
-            return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
-
-        while pos < len(rest) and lb[rest[pos]] < threshold():
-            chunk = rest[pos:pos + batch]
-            chunk = chunk[lb[chunk] < threshold()]
-            e, ew = self._exact(tree, chunk)
-            idx.append(chunk)
-            E.append(e)
-            Ew.append(ew)
-            best = np.sort(np.concatenate([best, ew]))[:top]
-            pos += batch
-            batch *= 2
-        idx = np.concatenate(idx)
-        log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
-        return idx, np.concatenate(E), np.concatenate(Ew)
-
-
 # --- staleness and loading -------------------------------------------------------------------------------
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}{'' if n == 1 else 's'}"
@@ -388,7 +179,7 @@ def index_status(snapshot, params: Params = DEFAULT) -> tuple[str, str]:
     return "fresh", f"{_plural(state.n_poses, 'pose')} indexed" + (f" at {built}" if built else "") + extra
 
 
-def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -> LibraryIndex:
+def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -> "LibraryIndex":
     """The snapshot's index build (its segments merged), checked fresh for ``params``.
 
     ``workers``: threads its scoring uses (``LibraryIndex.workers``; None: grasplib.matching.WORKERS).
@@ -406,8 +197,20 @@ def load_index(snapshot, params: Params = DEFAULT, workers: int | None = None) -
     if why is not None:
         raise StaleIndexError(f"index is stale: {why}; run: {_build_hint(snapshot)}",
                               path=getattr(snapshot, "path", None))
+    from .query.retrieval import LibraryIndex
+
     arrays, meta = state.merged(params)
-    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params), workers=workers)
+    return LibraryIndex(arrays, meta, region_loader=_RegionLoader(snapshot, params), workers=workers,
+                        params=params)
+
+
+def __getattr__(name: str):
+    # LibraryIndex moved to the query stage (grasplib.query.retrieval); the old name still works
+    if name == "LibraryIndex":
+        from .query.retrieval import LibraryIndex
+
+        return LibraryIndex
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --- segments: reading ----------------------------------------------------------------------------------
@@ -436,16 +239,13 @@ class IndexState:
         self.meta, self.names = meta, list(names)
         self._parts = parts
         self._graph = None
-        cat = lambda k, **kw: np.concatenate([np.asarray(p[k], **kw) for p in parts]) if parts else None  # noqa
-        self.grasp_ids = cat("grasp_ids").astype(str) if parts else np.zeros(0, str)
-        self.object_ids = cat("object_ids").astype(str) if parts else np.zeros(0, str)
-        self.regions = cat("regions").astype(str) if parts else np.zeros(0, str)
-        self.eps = cat("eps", dtype=np.float64) if parts else np.zeros(0)
+        self.grasp_ids = self._cat("grasp_ids", str)
+        self.object_ids = self._cat("object_ids", str)
+        self.regions = self._cat("regions", str)
+        self.eps = self._cat("eps", np.float64)
         counts = [np.diff(np.asarray(p["pose_offsets"], np.int64)) for p in parts]
         self.offsets = np.concatenate([[0], np.cumsum(np.concatenate(counts))]).astype(np.int64) if parts \
             else np.zeros(1, np.int64)
-        R = int(self.offsets[-1])
-        self.feats = cat("pose_feats", dtype=np.float64).reshape(-1, 3) if parts else np.zeros((0, 3))
         #: segment number of every stored pose; segment that removed it (a large number while alive)
         self.segment_of = np.concatenate([np.full(len(p["eps"]), k, np.int64) for k, p in enumerate(parts)]) \
             if parts else np.zeros(0, np.int64)
@@ -455,12 +255,20 @@ class IndexState:
         self.alive = self.removed_in == np.iinfo(np.int64).max
         self._den_done = len(parts) <= 1
         self.bin_centres = np.asarray(root_arrays["bin_centres"], np.float64).reshape(-1, 3)
-        assert len(self.feats) == R
+
+    @functools.cached_property
+    def feats(self) -> np.ndarray:
+        """(R, 3) float64 pose features of every stored row."""
+        feats = self._cat("pose_feats", np.float64, (-1, 3))
+        assert len(feats) == int(self.offsets[-1])
+        return feats
 
     # the arrays an update does not need are read on first use
     def _cat(self, key, dtype, shape=(-1,)) -> np.ndarray:
         if not self._parts:
             return np.zeros((0,) + tuple(shape[1:]), dtype)
+        if len(self._parts) == 1:  # one segment: its array as read (no copy)
+            return np.asarray(self._parts[0][key]).astype(dtype, copy=False).reshape(shape)
         return np.concatenate([np.asarray(p[key], dtype) for p in self._parts]).reshape(shape)
 
     @functools.cached_property
@@ -520,22 +328,24 @@ class IndexState:
         """
         if self._den_done:
             return self.denominator
-        from .counting import counts  # compiled kernels: loaded only for a segmented index
+        from .counting import counts, row_thresholds  # compiled kernels: loaded only for a segmented index
 
         den = self.denominator.copy()
-        pose_of_row = np.repeat(np.arange(len(self.grasp_ids)), np.diff(self.offsets))
-        eps_rows = self.eps[pose_of_row]
-        seg_row = self.segment_of[pose_of_row]
-        alive_row = self.alive[pose_of_row]
-        removed_row = self.removed_in[pose_of_row]
+        # segment s holds the contiguous rows seg_rows[s]:seg_rows[s + 1] (poses are stored in segment order)
+        seg_poses = np.searchsorted(self.segment_of, np.arange(self.n_segments + 1))
+        seg_rows = self.offsets[seg_poses]
+        t_rows = row_thresholds(self.eps, self.offsets)
         for s in range(self.n_segments - 1):
-            rows = np.flatnonzero((seg_row == s) & alive_row)
-            if len(rows) == 0:
+            r0, r1 = int(seg_rows[s]), int(seg_rows[s + 1])
+            if r1 == r0:
                 continue
-            later = np.flatnonzero((seg_row > s) & alive_row)
-            gone = np.flatnonzero((seg_row <= s) & (removed_row > s) & ~alive_row)
-            q, e = self.feats[rows], eps_rows[rows]
-            den[rows] += counts(self.feats[later], q, e) - counts(self.feats[gone], q, e)
+            # gained: the live poses of later segments; lost: poses up to s that a later segment removed
+            later = np.flatnonzero((self.segment_of > s) & self.alive)
+            gone = np.flatnonzero((self.segment_of <= s) & (self.removed_in > s) & ~self.alive)
+            q, t = self.feats[r0:r1], t_rows[r0:r1]  # views; rows of dead poses are counted and never used
+            for poses, sign in ((later, 1), (gone, -1)):
+                if len(poses):
+                    den[r0:r1] += sign * counts(self.feats[rows_of(self.offsets, poses)], q, t=t)
         self.__dict__["denominator"], self._den_done = den, True
         return den
 
@@ -585,17 +395,43 @@ class IndexState:
         if bad.any():  # the same cap as index.weights.weights_from_counts
             w[bad] = num[bad].astype(np.float64)
         W = segment_sums(w, offsets)
-        arrays = {
-            "grasp_keys": np.array([grasp_key(g) for g in self.grasp_ids[live]], dtype=np.int64),
-            "pose_offsets": offsets, "pose_feats": self.feats[rows], "pose_pairs": self.pairs[rows],
+        # what a pre-filtered query does not need (all features, the contact pairs, the keys) is made on use
+        arrays = LazyMapping({
+            "grasp_keys": lambda: np.array([grasp_key(g) for g in self.grasp_ids[live]], dtype=np.int64),
+            "pose_offsets": offsets, "pose_feats": lambda: self.feats[rows], "pose_pairs": lambda: self.pairs[rows],
             "eps": self.eps[live], "numerator": num, "denominator": den, "weights": w, "W": W,
-        }
+        })
         if len(self.bin_centres):
             arrays.update(_prefilter(self, rows, offsets, w, W))
         meta = dict(self.meta)
         meta.update(grasp_ids=self.grasp_ids[live].tolist(), object_ids=self.object_ids[live].tolist(),
                     regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(num))
         return arrays, meta
+
+
+class LazyMapping(Mapping):
+    """``name -> array`` where a value given as a zero-argument callable is computed on first access (cached)."""
+
+    def __init__(self, values: dict):
+        self._values = dict(values)
+
+    def __getitem__(self, key):
+        v = self._values[key]
+        if callable(v):
+            v = self._values[key] = v()
+        return v
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __contains__(self, key) -> bool:  # without computing the value
+        return key in self._values
+
+    def update(self, other: dict) -> None:
+        self._values.update(other)
 
 
 def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
@@ -626,13 +462,10 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
         index = faiss.IndexFlatIP(B)
         if D:
             index.add(np.ascontiguousarray(desc))
-    if state.n_segments == 1 and isinstance(rows, slice):  # one segment, nothing removed: cells as stored
-        centres, feat_cell = state.cell_centres, state.feat_cell
-    else:  # drop the cells only removed poses used (duplicates across segments are harmless)
-        used = np.unique(state.feat_cell[rows])
-        remap = np.full(len(state.cell_centres), -1, np.int64)
-        remap[used] = np.arange(len(used))
-        centres, feat_cell = state.cell_centres[used], remap[state.feat_cell[rows]]
+    # every segment's cells, duplicates included: a cell only removed poses used costs one tree point of the
+    # query's cell search and bounds nothing (no unique over the rows: ~1 s at 2M rows)
+    centres = state.cell_centres
+    feat_cell = state.feat_cell if isinstance(rows, slice) else state.feat_cell[rows]
     return {"bin_centres": state.bin_centres, "descriptors": desc,
             "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
             "cell_centres": centres, "feat_cell": feat_cell, "feat_cell_dist": state.feat_cell_dist[rows]}

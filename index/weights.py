@@ -27,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-from grasplib.counting import RangeCounter, counts
+from grasplib.counting import RangeCounter, counts, run_chunks
 from grasplib.matching import rows_of, segment_sums
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
             eps[i] = fraction * dist.max()  # the same operations, in the same order, as _eps_and_own
             own[offsets[i]:offsets[i + 1]] = np.count_nonzero(dist < eps[i], axis=1)
     elif len(feats):
-        _eps_and_own(feats, offsets, float(fraction), eps, own)
+        run_chunks(lambda a, b: _eps_and_own(feats, offsets, float(fraction), eps, own, a, b), len(offsets) - 1, 64)
     return eps, own
 
 
@@ -74,9 +74,9 @@ def pose_eps_and_own(feats: np.ndarray, offsets: np.ndarray, fraction: float) ->
 _FEW_POSES = 32
 
 
-@numba.njit(cache=True, parallel=True)
-def _eps_and_own(feats, offsets, fraction, eps, own):
-    for i in numba.prange(len(offsets) - 1):
+@numba.njit(cache=True, nogil=True)
+def _eps_and_own(feats, offsets, fraction, eps, own, p0, p1):
+    for i in range(p0, p1):
         s, e = offsets[i], offsets[i + 1]
         m2 = 0.0
         for a in range(s, e):
@@ -136,8 +136,9 @@ def numerators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, pose_reg
 
 
 def region_counts(region: np.ndarray, feats: np.ndarray, eps_rows: np.ndarray) -> np.ndarray:
-    """(n,) int64 region features strictly within each row's ε (one counting tree over the region)."""
-    return RangeCounter(region).count(feats, eps_rows)
+    """(n,) int64 region features strictly within each row's ε: one counting tree over the region, or a scan
+    for an update's few rows (:func:`grasplib.counting.counts` chooses)."""
+    return counts(region, feats, eps_rows)
 
 
 def denominator_points(feats: np.ndarray, sample: float = 1.0, seed: int = 0) -> tuple[np.ndarray, float]:
