@@ -28,6 +28,10 @@ INDEX_FIELDS = (
     "smooth_normals",
     "index_seed",
     "index_den_sample",
+    "prefilter_bins",
+    "prefilter_cell",
+    "prefilter_train_per_bin",
+    "prefilter_min_per_bin",
 )
 
 #: Fields that decide what ingest stores in a record (contacts, limits). Changing one does not touch stored
@@ -137,12 +141,6 @@ CONSTANTS = {
 
 #: Module-level tunables still to be folded into Params, by the engineer who owns the module (issue 15).
 PENDING = {
-    "grasplib.indexdata.PREFILTER_MIN_POSES": "index: duplicates Params.prefilter_min_poses",
-    "grasplib.indexdata.PREFILTER_CANDIDATES": "index: pre-filter's first candidates",
-    "index.descriptors.N_BINS": "index: descriptor bins (dimension of the FAISS vectors)",
-    "index.descriptors.CELL_SIZE": "index: feature cell of the pre-filter bound (measured trade-off)",
-    "index.descriptors._TRAIN_PER_BIN": "index: k-means training features per bin",
-    "index.descriptors._MIN_PER_BIN": "index: fewest training features per bin",
 }
 
 
@@ -274,6 +272,15 @@ class Params:
     #: fraction (0, 1] of pose features the denominators are counted against: 1 exact (default); below 1 an
     #: opt-in unbiased estimate (seeded Bernoulli sample, scaled by 1/fraction) whose error `index status` shows
     index_den_sample: float = 1.0
+    #: pre-filter descriptor bins: k-means centres of the pose features, the dimension of the FAISS vectors
+    #: (fewer when the library has fewer than prefilter_min_per_bin features a bin)
+    prefilter_bins: int = 64
+    #: m of feature space: side of a pre-filter feature cell (the bound's slack is at most side x sqrt(3)/2).
+    #: Measured on a 10k-pose replica library (bleach query, K = 5): sides of 0.7 / 0.35 / 0.2 / 0.1 mm left
+    #: 7333 / 3744 / 779 / 163 poses to score exactly in 1.67 / 1.25 / 0.46 / 0.62 s (docs/index.md)
+    prefilter_cell: float = 0.0002
+    prefilter_train_per_bin: int = 256  #: the bins' k-means is trained on at most this many features a bin
+    prefilter_min_per_bin: int = 39  #: fewer training features a bin than this and fewer bins are fitted
 
     # --- other hands (MJCF import, retargeting: grasplib/hands) ---
     hand_import_skin_spacing: float = 0.9 * CM  #: m: skin sample spacing on an imported hand's capsules

@@ -227,7 +227,7 @@ def compute_index(grasp_ids: list, object_ids: list, regions: list, points: list
         **pre,
     }
     meta = _meta(grasp_ids, object_ids, regions, region_keys, N, pre, mode, timer)
-    meta.update(params_hash=params.index_hash(), params=params.to_dict())
+    meta.update(params_hash=params.index_hash(), params=params.to_dict(), cell_size=params.prefilter_cell)
     if estimator:
         meta["estimator"] = estimator
     report = BuildReport(mode=mode, n_poses=D, kept=kept_n, added=added_n, removed=removed_n,
@@ -244,7 +244,7 @@ def _meta(grasp_ids, object_ids, regions, region_keys, N, pre, mode, timer) -> d
         "regions": list(regions),
         "region_keys": [list(k) for k in region_keys],
         "n_poses": len(grasp_ids), "n_features": int(N),
-        "n_bins": int(len(pre["bin_centres"])), "cell_size": descriptors.CELL_SIZE,
+        "n_bins": int(len(pre["bin_centres"])),
         "n_cells": int(len(pre["cell_centres"])),
         "built_at": utc_now(),
         "mode": mode,

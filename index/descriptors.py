@@ -26,45 +26,50 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from grasplib.kmeans import kmeans
+from grasplib.params import DEFAULT, resolve_workers
 
 log = logging.getLogger(__name__)
 
-#: number of descriptor bins (dimension of the FAISS vectors)
-N_BINS = 64
-#: side of a feature cell in metres of feature space (0.02 cm: the bound's slack is at most 0.017 cm). On the
-#: benchmark's 10k-pose library (jittered copies, bleach query, K = 5) cells of 0.07 / 0.035 / 0.02 / 0.01 cm
-#: left 7333 / 3744 / 779 / 163 poses to score exactly, in 1.67 / 1.25 / 0.46 / 0.62 s (51k / 227k / 612k /
-#: 1.3M occupied cells: below 0.02 cm the tree query over the cell centres costs more than the poses saved)
-CELL_SIZE = 0.0002
-#: k-means is trained on at most this many features per bin
-_TRAIN_PER_BIN = 256
-_MIN_PER_BIN = 39  #: fewer training features per bin than this and the bins are not worth fitting
+def fit_bins(feats: np.ndarray, rng: np.random.Generator, params=DEFAULT, n_iter: int = 15) -> np.ndarray:
+    """(B, 3) float64 k-means centres of pose features, seeded from ``rng``.
 
-
-def fit_bins(feats: np.ndarray, rng: np.random.Generator, n_bins: int = N_BINS, n_iter: int = 15) -> np.ndarray:
-    """(B, 3) float64 k-means centres of pose features (B = min(n_bins, N // 39), >= 1), seeded from ``rng``.
-
-    Lloyd iterations (:func:`grasplib.kmeans.kmeans`, random seeding) on a subsample of at most 256 features
-    per bin. (FAISS's own
+    B = min(``params.prefilter_bins``, N // ``params.prefilter_min_per_bin``), at least 1. Lloyd iterations
+    (:func:`grasplib.kmeans.kmeans`, random seeding) on a subsample of at most ``params.prefilter_train_per_bin``
+    features per bin. (FAISS's own
     k-means was measured at 2.5 s here for 4k features on a loaded 2-core machine, from OpenMP thread
     contention; this takes milliseconds.) The bins only order candidates, so any reasonable centres do.
     """
     feats = np.ascontiguousarray(feats, dtype=np.float64)
     if len(feats) == 0:
         return np.zeros((1, 3))  # one bin keeps the descriptor dimension >= 1 for an empty library
-    k = int(min(n_bins, len(feats) // _MIN_PER_BIN))
+    k = int(min(params.prefilter_bins, len(feats) // params.prefilter_min_per_bin))
     if k <= 1:
         return feats.mean(axis=0, keepdims=True)
-    n_train = min(len(feats), k * _TRAIN_PER_BIN)
+    n_train = min(len(feats), k * params.prefilter_train_per_bin)
     train = feats[rng.choice(len(feats), n_train, replace=False)] if n_train < len(feats) else feats
     return kmeans(train, k, 1, rng, max_iter=n_iter, init="random")[1]
 
 
-def assign_bins(feats: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """(N,) int64 index of the nearest bin centre of every feature (exact, k-d tree)."""
+def assign_bins(feats: np.ndarray, centres: np.ndarray, workers: int = 1) -> np.ndarray:
+    """(N,) int64 index of the nearest bin centre of every feature (exact, k-d tree).
+
+    Parameters
+    ----------
+    feats : (N, 3) float64
+        Pose features.
+    centres : (B, 3) float64
+        Bin centres (:func:`fit_bins`).
+    workers : int
+        Threads of the k-d tree query (:func:`grasplib.params.resolve_workers` of ``Params.workers``).
+
+    Returns
+    -------
+    (N,) int64
+        The nearest centre of every feature.
+    """
     if len(feats) == 0:
         return np.zeros(0, dtype=np.int64)
-    _, idx = cKDTree(centres).query(feats, workers=2)
+    _, idx = cKDTree(centres).query(feats, workers=workers)
     return idx.astype(np.int64)
 
 
@@ -95,7 +100,8 @@ def faiss_ip_bytes(desc: np.ndarray) -> np.ndarray:
     return np.asarray(faiss.serialize_index(index), dtype=np.uint8)
 
 
-def feature_cells(feats: np.ndarray, cell_size: float = CELL_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def feature_cells(feats: np.ndarray,
+                  cell_size: float = DEFAULT.prefilter_cell) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Grid cells of the pose features.
 
     Returns
@@ -121,17 +127,17 @@ def feature_cells(feats: np.ndarray, cell_size: float = CELL_SIZE) -> tuple[np.n
 
 
 def prefilter_arrays(feats: np.ndarray, offsets: np.ndarray, weights: np.ndarray, W: np.ndarray, params,
-                     bins: np.ndarray | None = None, cell_size: float = CELL_SIZE) -> dict:
+                     bins: np.ndarray | None = None) -> dict:
     """Every pre-filter array of an index build (docs/index.md, "What is stored").
 
     ``bins``: reuse these descriptor bin centres (an incremental build); fitted from the features otherwise,
     with a generator seeded from ``params.index_seed``.
     """
     if bins is None:
-        bins = fit_bins(feats, np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0xB1]))
-    feat_bin = assign_bins(feats, bins)
+        bins = fit_bins(feats, np.random.default_rng([int(params.index_seed) & 0xFFFFFFFF, 0xB1]), params)
+    feat_bin = assign_bins(feats, bins, resolve_workers(params.workers))
     desc = pose_descriptors(feat_bin, weights, offsets, W, len(bins))
-    cells, feat_cell, feat_cell_dist = feature_cells(feats, cell_size)
+    cells, feat_cell, feat_cell_dist = feature_cells(feats, params.prefilter_cell)
     return {"bin_centres": bins, "descriptors": desc, "faiss_index": faiss_ip_bytes(desc),
             "cell_centres": cells, "feat_cell": feat_cell, "feat_cell_dist": feat_cell_dist}
 

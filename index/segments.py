@@ -28,7 +28,7 @@ import numpy as np
 from grasplib.counting import counts
 from grasplib.indexdata import INDEX_FORMAT, INDEX_NAME, SEGMENT_PREFIX, IndexState, utc_now
 from grasplib.matching import rows_of, subset_offsets
-from grasplib.params import Params
+from grasplib.params import Params, resolve_workers
 
 from . import descriptors, weights
 from .features import pose_feature_sets
@@ -80,20 +80,21 @@ def _root(params: Params, names: list, bins: np.ndarray, n_poses: int, n_feature
     arrays = {"bin_centres": np.asarray(bins, np.float64), "segments": np.array(names, dtype=str)}
     meta = {"format": INDEX_FORMAT, "params_hash": params.index_hash(), "params": params.to_dict(),
             "segments": list(names), "next_segment": int(next_segment), "n_poses": int(n_poses),
-            "n_features": int(n_features), "n_bins": int(len(bins)), "cell_size": descriptors.CELL_SIZE,
+            "n_features": int(n_features), "n_bins": int(len(bins)), "cell_size": params.prefilter_cell,
             "built_at": utc_now(), "mode": mode, "timings": {k: round(v, 4) for k, v in timings.items()},
             "prefilter": prefilter or {"kind": "flat"}}
     return arrays, meta
 
 
-def _cells_and_bins(feats: np.ndarray, bins: np.ndarray) -> dict:
-    centres, feat_cell, feat_cell_dist = descriptors.feature_cells(feats)
-    nb = descriptors.assign_bins(feats, bins) if len(feats) else np.zeros(0, np.int64)
+def _cells_and_bins(feats: np.ndarray, bins: np.ndarray, params: Params) -> dict:
+    centres, feat_cell, feat_cell_dist = descriptors.feature_cells(feats, params.prefilter_cell)
+    nb = (descriptors.assign_bins(feats, bins, resolve_workers(params.workers)) if len(feats)
+          else np.zeros(0, np.int64))
     return {"feat_bin": nb.astype(np.int16), "cell_centres": centres, "feat_cell": feat_cell,
             "feat_cell_dist": feat_cell_dist}
 
 
-def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, num, den, bins,
+def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, num, den, bins, params: Params,
                     removed=()) -> dict:
     return {
         "grasp_ids": np.array(list(grasp_ids), dtype=str), "object_ids": np.array(list(object_ids), dtype=str),
@@ -104,7 +105,7 @@ def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, 
         # int64 counts; float64 estimates when the denominators were sampled (params.index_den_sample < 1)
         "denominator": np.asarray(den, np.float64 if np.asarray(den).dtype.kind == "f" else np.int64),
         "removed": np.asarray(removed, dtype=np.int64),
-        **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins),
+        **_cells_and_bins(np.asarray(feats, np.float64).reshape(-1, 3), bins, params),
     }
 
 
@@ -113,7 +114,7 @@ def full(arrays: dict, meta: dict, params: Params, report, old: IndexState | Non
     bins = arrays["bin_centres"]
     seg = _segment_arrays(meta["grasp_ids"], meta["object_ids"], meta["regions"], arrays["pose_offsets"],
                           arrays["pose_feats"], arrays["pose_pairs"], arrays["eps"], arrays["numerator"],
-                          arrays["denominator"], bins)
+                          arrays["denominator"], bins, params)
     start = int(old.meta.get("next_segment", 1)) if old is not None and hasattr(old, "names") else 1
     name = segment_name(start)
     root_arrays, root_meta = _root(params, [name], bins, meta["n_poses"], meta["n_features"], "full",
@@ -163,7 +164,7 @@ def delta_segment(state: IndexState, grasps: list, removed: list, region_source,
     _warn_zero(W, [g.id for g in grasps])
     with timer("segment"):
         seg = _segment_arrays([g.id for g in grasps], [g.object_id for g in grasps], [g.region for g in grasps],
-                              oa, fa, pa, eps_a, num_a, den_a, state.bin_centres,
+                              oa, fa, pa, eps_a, num_a, den_a, state.bin_centres, params,
                               removed=removed_poses)
     n_features = state.n_features - int(np.diff(state.offsets)[removed_poses].sum()) + len(fa)
     report = BuildReport(mode="incremental", n_poses=n_kept + len(grasps), kept=n_kept, added=len(grasps),
@@ -209,7 +210,7 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     offsets = subset_offsets(state.offsets, live)
     seg = _segment_arrays(state.grasp_ids[live], state.object_ids[live], state.regions[live], offsets,
                           state.feats[rows], state.pairs[rows], state.eps[live], state.numerator[rows],
-                          state.current_denominators()[rows], state.bin_centres)
+                          state.current_denominators()[rows], state.bin_centres, params)
     k = int(state.meta.get("next_segment", len(state.names) + 1))
     name = segment_name(k)
     if report is None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from grasplib.indexdata import QueryFeatures
-from grasplib.params import Params
+from grasplib.params import DEFAULT, Params
 from grasplib.query.retrieval import LibraryIndex
 from index import descriptors, synthetic
 from index.build import compute_index
@@ -150,7 +150,7 @@ def test_descriptors_rows_sum_to_one():
     np.testing.assert_allclose(arrays["descriptors"].sum(1), 1, rtol=1e-5)
     assert arrays["faiss_index"].dtype == np.uint8
     c, fc, fd = descriptors.feature_cells(arrays["pose_feats"])
-    assert np.all(fd <= descriptors.CELL_SIZE * np.sqrt(3) / 2 + 1e-15)
+    assert np.all(fd <= DEFAULT.prefilter_cell * np.sqrt(3) / 2 + 1e-15)
 
 
 def test_eps_numpy_path_equals_compiled(monkeypatch):

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from grasplib.kmeans import kmeans
+from grasplib.params import Params
 
 
 @pytest.mark.parametrize("init", ["k-means++", "random"])
@@ -46,7 +47,7 @@ def test_index_bins_are_this_kmeans():
     from index.descriptors import fit_bins
 
     feats = np.random.default_rng(2).uniform(0, 0.1, (8000, 3))
-    bins = fit_bins(feats, np.random.default_rng(7), n_bins=16, n_iter=15)
+    bins = fit_bins(feats, np.random.default_rng(7), Params(prefilter_bins=16), n_iter=15)
     rng = np.random.default_rng(7)
     train = feats[rng.choice(len(feats), 16 * 256, replace=False)]
     np.testing.assert_array_equal(bins, kmeans(train, 16, 1, rng, max_iter=15, init="random")[1])
