@@ -93,8 +93,10 @@ def summary(res, paths: dict | None = None, label: str | None = None) -> str:
     if len(res.candidates) > 5:
         lines.append(f"  ... {len(res.candidates) - 5} more")
     t = m.get("timings", {})
-    stages = ", ".join(f"{k} {v:.2f}" for k, v in t.items() if k != "total")
-    lines.append(f"  time {t.get('total', 0):.2f} s ({stages})")
+    after = ("write", "pictures")  # QueryResult.save's, not part of the query's total
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in t.items() if k != "total" and k not in after)
+    saved = "".join(f"; {k} {t[k]:.2f} s" for k in after if k in t)
+    lines.append(f"  time {t.get('total', 0):.2f} s ({stages}){saved}")
     if paths:
         for kind, p in paths.items():
             if isinstance(p, list):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -334,8 +335,12 @@ class QueryResult:
     def save(self, out_dir, render: bool = True, n_render: int | None = None) -> dict:
         """Write candidates.json, candidates.csv, poses.csv and (``render``) a PNG per candidate and a GLB.
 
-        Returns a dict of kind -> path (``"png"`` -> list of paths).
+        Returns a dict of kind -> path (``"png"`` -> list of paths). The seconds spent are added to
+        ``meta["timings"]`` as ``write`` (the tables) and ``pictures`` (PNGs and GLB), after ``total`` (the
+        query's own time, which they are not part of).
         """
+        t0 = time.perf_counter()
+        timings = self.meta.setdefault("timings", {})
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = {}
@@ -358,8 +363,11 @@ class QueryResult:
             (pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["rank"])).to_csv(
                 p, index=False)
             paths[kind] = p
+        timings["write"] = time.perf_counter() - t0
         if render and self.candidates and self.shape is not None and self.shape.mesh is not None:
+            t0 = time.perf_counter()
             paths.update(self._render(out, n_render))
+            timings["pictures"] = time.perf_counter() - t0
         return paths
 
     def _render(self, out: Path, n_render: int | None) -> dict:
