@@ -30,11 +30,15 @@ point; see its docstring.
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
+
+#: guards :meth:`DistanceBounds.of` (the query builds bounds in a helper thread)
+_bounds_lock = threading.Lock()
 
 __all__ = ["SurfaceQuery", "PointField", "CompoundDistance", "closed_parts", "VoxelField", "DistanceBounds",
            "NearestSampleGrid", "closest_point_on_triangles"]
@@ -779,6 +783,16 @@ class DistanceBounds:
         self._side = grid.ravel()
         self._lo = surface.vertices.min(axis=0)
         self._hi = surface.vertices.max(axis=0)
+
+    @classmethod
+    def of(cls, surface: "SurfaceQuery") -> "DistanceBounds":
+        """The bounds of ``surface``, built once and kept on it (the query's pruning and the validity check
+        of the same surface share them)."""
+        with _bounds_lock:
+            found = getattr(surface, "_distance_bounds", None)
+            if found is None:
+                found = surface._distance_bounds = cls(surface)
+            return found
 
     def bounds(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Side and distance bound of points ``x`` (..., 3).

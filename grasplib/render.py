@@ -240,7 +240,7 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
         draw.text((8, max(2, (band - label_h) // 2)), str(title), fill=(20, 20, 20), font=_font(int(0.13 * dpi)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(path, optimize=False)
+    canvas.save(path, optimize=False, compress_level=1)  # zlib level 1: half the encoding time, +15 % bytes
     log.info("wrote %s", path)
     return path
 
@@ -248,44 +248,74 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
 class _ViewImage(np.ndarray):
     """An (S, S, 3) uint8 image that carries the nearest depth of what it shows (for site visibility)."""
 
-    zbuf: np.ndarray
+    zbuf: "_NearestDepth"
+
+
+class _NearestDepth:
+    """The nearer of two depth images, taken only where indexed (the sites' pixels): ``d[rows, cols]``.
+
+    The full ``np.minimum`` of two S×S images cost more than the 38 look-ups it serves."""
+
+    def __init__(self, *images):
+        self.images = images
+
+    def __getitem__(self, key):
+        out = self.images[0][key]
+        for im in self.images[1:]:
+            out = np.minimum(out, im[key])
+        return out
 
 
 def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S):
-    """One view: the hand and the object rasterised separately, then composited (object 40 % transparent)."""
+    """One view: the hand and the object rasterised separately, then composited (object 40 % transparent).
+
+    Colours are computed only at the pixels something covers (the rest stays white): full-image float
+    temporaries cost more than the rasterising on this kind of machine (fresh memory is slow to fault in).
+    """
     from .raster import orthographic, rasterize
 
-    bg = np.ones(3)
     xy, z = orthographic(hand_tris, eye, centre, half, S)
     zh, th = rasterize(xy, z, S, S)
     hand_col = _shade(np.concatenate([hand_rgb, np.ones((len(hand_rgb), 1))], axis=1), hand_nrm, eye)[:, :3]
-    out = np.broadcast_to(bg, (S, S, 3)).copy()
     has_h = th >= 0
-    out[has_h] = hand_col[th[has_h]]
-    zbuf = zh
+    depth = _NearestDepth(zh)
     if tri is not None:
         xy, z = orthographic(tri, eye, centre, half, S)
         zo, to = rasterize(xy, z, S, S)
-        obj_col = _shade((*OBJECT_RGBA[:3], 1.0), tri_nrm, eye)[:, :3]
         has_o = to >= 0
-        over = has_o & ~(has_h & (zh <= zo))  # the object is in front (or alone) at these pixels
+        covered = np.flatnonzero(has_h | has_o)
+        depth = _NearestDepth(zh, zo)
+    else:
+        covered = np.flatnonzero(has_h)
+    # the covered pixels' colours (float, background 1), composited as a full image would be
+    col = np.ones((len(covered), 3))
+    h = th.ravel()[covered]
+    on_h = h >= 0
+    col[on_h] = hand_col[h[on_h]]
+    if tri is not None:
+        obj_col = _shade((*OBJECT_RGBA[:3], 1.0), tri_nrm, eye)[:, :3]
+        o = to.ravel()[covered]
+        # the object is in front (or alone) at these pixels
+        over = (o >= 0) & ~(on_h & (zh.ravel()[covered] <= zo.ravel()[covered]))
         alpha = 0.6
-        out[over] = alpha * obj_col[to[over]] + (1 - alpha) * out[over]
-        zbuf = np.minimum(zh, zo)
-        _outline(out, has_o, (0.25, 0.3, 0.4))
-    _outline(out, has_h, (0.35, 0.22, 0.15))
-    img = (np.clip(out, 0, 1) * 255).astype(np.uint8).view(_ViewImage)
-    img.zbuf = zbuf
+        col[over] = alpha * obj_col[o[over]] + (1 - alpha) * col[over]
+        _outline(col, covered, has_o, (0.25, 0.3, 0.4))
+    _outline(col, covered, has_h, (0.35, 0.22, 0.15))
+    img = np.full((S, S, 3), 255, np.uint8)
+    img.reshape(-1, 3)[covered] = (np.clip(col, 0, 1) * 255).astype(np.uint8)
+    img = img.view(_ViewImage)
+    img.zbuf = depth
     return img
 
 
-def _outline(out, mask, rgb):
-    """Darken the pixels of ``mask`` that border pixels outside it (a silhouette line)."""
+def _outline(col, covered, mask, rgb):
+    """Darken the pixels of ``mask`` that border pixels outside it (a silhouette line); ``col`` holds the
+    colours of the pixels ``covered`` (sorted flat indices, a superset of ``mask``'s)."""
     edge = np.zeros_like(mask)
     edge[1:] |= mask[1:] != mask[:-1]
     edge[:, 1:] |= mask[:, 1:] != mask[:, :-1]
     edge &= mask
-    out[edge] = rgb
+    col[np.searchsorted(covered, np.flatnonzero(edge))] = rgb
 
 
 def _draw_sites(view, pos, nrm, contact_idx, eye, centre, half, S, ss, orthographic, rasterize_depth):

@@ -43,31 +43,54 @@ def surface_grid_points(vertices: np.ndarray, faces: np.ndarray, spacing: float)
     small = radius <= spacing * (1 + tol)
     pts, owner = [centroids[small], vertices], [np.flatnonzero(small), np.full(len(vertices), -1)]
     step = spacing * np.sqrt(2.0)
-    for f in np.flatnonzero(~small):
-        t = tris[f]
-        edge = np.linalg.norm(t[[1, 2, 0]] - t, axis=1)
-        i = int(np.flatnonzero(edge >= edge.max() * (1 - tol))[0])  # first longest: ties stay ties
-        A, B, C = t[i], t[(i + 1) % 3], t[(i + 2) % 3]
-        L = edge[i]
-        u = (B - A) / L
-        cx = float((C - A) @ u)
-        w = C - A - cx * u
-        H = float(np.linalg.norm(w))
-        if H <= 0:
-            continue
-        v = w / H
-        K = max(1, int(np.ceil(H / step - tol)))
-        y = H * np.arange(K + 1) / K
-        x0 = y / H * cx
-        x1 = L + y / H * (cx - L)
-        n = np.ceil((x1 - x0) / step - tol).astype(np.int64) + 1
-        row = np.repeat(np.arange(K + 1), n)
-        k = np.concatenate([np.arange(m) for m in n])
-        frac = np.where(n[row] > 1, k / np.maximum(n[row] - 1, 1), 0.5)
-        x = x0[row] + frac * (x1 - x0)[row]
-        pts.append(A + x[:, None] * u + y[row][:, None] * v)
-        owner.append(np.full(len(x), f))
+    big = np.flatnonzero(~small)
+    if len(big):
+        p, f = _face_lattices(tris[big], step, tol)
+        pts.append(p)
+        owner.append(big[f])
     return np.concatenate(pts), np.concatenate(owner).astype(np.int64)
+
+
+def _face_lattices(tris: np.ndarray, step: float, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The lattice points of :func:`surface_grid_points`'s large faces, all faces at once.
+
+    ``tris`` (B, 3, 3); returns (points (n, 3), index (n,) into ``tris``), face by face, row by row, in the
+    order a loop over the faces makes them and with the same floating-point operations (the two dot products
+    per face are taken one face at a time, as the 1-D products the loop took, so that the points are the
+    same to the bit).
+    """
+    B = len(tris)
+    edge = np.linalg.norm(tris[:, [1, 2, 0]] - tris, axis=2)  # (B, 3)
+    i = np.argmax(edge >= edge.max(axis=1, keepdims=True) * (1 - tol), axis=1)  # first longest: ties stay ties
+    r = np.arange(B)
+    A, Bv, C = tris[r, i], tris[r, (i + 1) % 3], tris[r, (i + 2) % 3]
+    L = edge[r, i]
+    u = (Bv - A) / L[:, None]
+    CA = C - A
+    cx = np.array([float(CA[j] @ u[j]) for j in range(B)])
+    w = CA - cx[:, None] * u
+    H = np.array([float(np.linalg.norm(w[j])) for j in range(B)])
+    ok = H > 0
+    if not ok.all():
+        A, u, w, L, cx, H, r = A[ok], u[ok], w[ok], L[ok], cx[ok], H[ok], r[ok]
+    v = w / H[:, None]
+    K = np.maximum(1, np.ceil(H / step - tol).astype(np.int64))
+    # rows j = 0..K of each face: y = H j / K, from x0 to x1 along u
+    face_of_row = np.repeat(np.arange(len(K)), K + 1)
+    j = np.arange(len(face_of_row)) - np.repeat(np.cumsum(K + 1) - (K + 1), K + 1)
+    Hr, Kr, cxr, Lr = H[face_of_row], K[face_of_row], cx[face_of_row], L[face_of_row]
+    y = Hr * j / Kr
+    x0 = y / Hr * cxr
+    x1 = Lr + y / Hr * (cxr - Lr)
+    n = np.ceil((x1 - x0) / step - tol).astype(np.int64) + 1
+    row = np.repeat(np.arange(len(n)), n)
+    k = np.arange(len(row)) - np.repeat(np.cumsum(n) - n, n)
+    nr = n[row]
+    frac = np.where(nr > 1, k / np.maximum(nr - 1, 1), 0.5)
+    x = x0[row] + frac * (x1 - x0)[row]
+    fr = face_of_row[row]
+    points = A[fr] + x[:, None] * u[fr] + y[row][:, None] * v[fr]
+    return points, r[fr]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,7 +121,7 @@ def eval_surface(surface, spacing: float) -> EvalSurface:
         per = _surfaces.get(surface)
         if per is not None and key in per:
             return per[key]
-    bounds = DistanceBounds(surface)
+    bounds = DistanceBounds.of(surface)  # the query's pruning built them already for its surface
     grid, face = surface_grid_points(surface.vertices, surface.faces, key)
     normal = np.full(grid.shape, np.nan)
     normal[face >= 0] = surface.face_normals[face[face >= 0]]

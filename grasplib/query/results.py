@@ -378,28 +378,34 @@ class QueryResult:
             return {}
         from ..hand import HandModel
 
+        from concurrent.futures import ThreadPoolExecutor
+
+        from ..params import resolve_workers
+
         hands = self.hands
         cands = self.candidates[: n_render or len(self.candidates)]
-        pngs = []
         mesh = self.shape.mesh
-        for c in cands:
-            hand = hands.get(c.grasp_id)
-            if not isinstance(hand, HandModel):
-                continue
-            p = out / f"candidate_{c.rank:02d}_{_slug(c.object_name)}.png"
-            render.render_grasp_png(p, hand, c.joint_angles, c.wrist_pose, mesh=mesh,
-                                    contacts=c.contact_sites,
-                                    title=f"#{c.rank}: {c.object_name} grasp, Q = {c.Q:.3g}")
-            pngs.append(p)
-        paths = {"png": pngs}
-        if cands and isinstance(hands.get(cands[0].grasp_id), HandModel):
-            best = cands[0]
-            others = [(c.joint_angles, c.wrist_pose, (0.55, 0.65, 0.9, 0.35)) for c in cands[1:]
-                      if hands.get(c.grasp_id) is hands.get(best.grasp_id)]
-            p = out / "candidates.glb"
-            render.export_grasp_glb(p, hands[best.grasp_id], best.joint_angles, best.wrist_pose, mesh=mesh,
-                                    contacts=best.contact_sites, candidates=others)
-            paths["glb"] = p
+        jobs = [(c, hands.get(c.grasp_id)) for c in cands]
+        jobs = [(c, h) for c, h in jobs if isinstance(h, HandModel)]
+        # the pictures in threads (the z-buffer's numpy passes and Pillow's resize and PNG encoding release the
+        # GIL): each picture depends on its candidate alone, so the files are those of a loop
+        workers = resolve_workers(int(self.meta.get("params", {}).get("workers", 0)))
+        with ThreadPoolExecutor(max_workers=max(1, min(workers, len(jobs) + 1)),
+                                thread_name_prefix="grasplib-render") as ex:
+            futures = [ex.submit(render.render_grasp_png, out / f"candidate_{c.rank:02d}_{_slug(c.object_name)}.png",
+                                 h, c.joint_angles, c.wrist_pose, mesh=mesh, contacts=c.contact_sites,
+                                 title=f"#{c.rank}: {c.object_name} grasp, Q = {c.Q:.3g}") for c, h in jobs]
+            glb = None
+            if cands and isinstance(hands.get(cands[0].grasp_id), HandModel):
+                best = cands[0]
+                others = [(c.joint_angles, c.wrist_pose, (0.55, 0.65, 0.9, 0.35)) for c in cands[1:]
+                          if hands.get(c.grasp_id) is hands.get(best.grasp_id)]
+                glb = ex.submit(render.export_grasp_glb, out / "candidates.glb", hands[best.grasp_id],
+                                best.joint_angles, best.wrist_pose, mesh=mesh, contacts=best.contact_sites,
+                                candidates=others)
+            paths = {"png": [f.result() for f in futures]}
+            if glb is not None:
+                paths["glb"] = glb.result()
         return paths
 
 

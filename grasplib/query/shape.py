@@ -132,7 +132,7 @@ class QueryShape:
         if self._bounds is None and self.mesh is not None:
             from ..proximity import DistanceBounds
 
-            self._bounds = DistanceBounds(self.surface)
+            self._bounds = DistanceBounds.of(self.surface)  # shared with the final check's
         return self._bounds
 
     @property
