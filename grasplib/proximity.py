@@ -478,6 +478,12 @@ SORT_QUERIES_ABOVE = 20_000
 SORT_CELL = 0.01
 
 
+#: leaf size of the field's k-d tree: the query's millions of bounded nearest-sample searches (skin points,
+#: contacts) ran ~20 % faster with 32 than with scipy's 16 on the YCB scans (benchmarks/bench_cli_query.py);
+#: the nearest sample found is the same (a tree's shape changes only the order it searches in)
+FIELD_LEAFSIZE = 32
+
+
 def _grid_order(x: np.ndarray, cell: float) -> np.ndarray:
     """Permutation putting points ``(n, 3)`` of the same ``cell``-sized grid cell next to each other."""
     q = np.floor((x - x.min(axis=0)) / cell).astype(np.int64)
@@ -503,7 +509,7 @@ class PointField:
         self.points = p
         self.normals = nn
         self.workers = workers
-        self.tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+        self.tree = cKDTree(p, leafsize=FIELD_LEAFSIZE, balanced_tree=False, compact_nodes=False)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -826,6 +832,10 @@ class DistanceBounds:
         return lo, hi
 
 
+#: points per block of :meth:`NearestSampleGrid.lookup` (a block's temporaries fit in the cache)
+_LOOKUP_CHUNK = 1 << 15
+
+
 class NearestSampleGrid:
     """A sample near any point in O(1): a voxel grid holding, for every voxel within ``reach`` of the samples,
     the sample nearest the centre of its nearest occupied voxel.
@@ -888,14 +898,26 @@ class NearestSampleGrid:
         """(...,) int64 index of a sample near each point of ``x`` (..., 3), −1 where none within reach."""
         x = np.asarray(x, np.float64)
         shape = x.shape[:-1]
-        u = x.reshape(-1, 3) @ self._M
+        x = x.reshape(-1, 3)
+        if len(x) > _LOOKUP_CHUNK:
+            # in chunks: the temporaries stay in the cache and are reused instead of faulted in afresh
+            return np.concatenate([self.lookup(x[i:i + _LOOKUP_CHUNK])
+                                   for i in range(0, len(x), _LOOKUP_CHUNK)]).reshape(shape)
+        u = x @ self._M
         u -= self._b
-        ijk = np.floor(u, out=u).astype(np.int64)
-        ingrid = np.all((ijk >= 0) & (ijk < self.dims), axis=1)
-        flat = ijk[:, 0] * self._strides[0] + ijk[:, 1] * self._strides[1] + ijk[:, 2]
-        out = self._flat[np.where(ingrid, flat, 0)].astype(np.int64)
-        out[~ingrid] = -1
-        return out.reshape(shape)
+        np.floor(u, out=u)
+        # the cell tests and the flat index on the floored floats, column by column (an (n, 3) integer copy
+        # and an all() over its rows cost most of a lookup): floor(u) >= 0 iff u >= 0, and the flat index
+        # of a cell in the grid is an integer below 2^53, exact in float64; NaN fails every test
+        d = self.dims
+        c0, c1, c2 = u[:, 0], u[:, 1], u[:, 2]
+        ingrid = (c0 >= 0) & (c0 < d[0]) & (c1 >= 0) & (c1 < d[1]) & (c2 >= 0) & (c2 < d[2])
+        flat = c0 * float(self._strides[0])
+        flat += c1 * float(self._strides[1])
+        flat += c2
+        flat[~ingrid] = 0.0
+        out = np.where(ingrid, self._flat[flat.astype(np.int64)], -1)
+        return out.astype(np.int64, copy=False).reshape(shape)
 
     def near(self, x, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """The looked-up sample of each point of ``x`` (n, 3) and its exact distance.
@@ -904,6 +926,9 @@ class NearestSampleGrid:
         found is farther than ``radius``, ``dist`` is ``inf`` and ``index`` is ``len(points)``.
         """
         x = np.asarray(x, np.float64).reshape(-1, 3)
+        if len(x) > _LOOKUP_CHUNK:  # blocks, as in lookup (row by row the same arithmetic)
+            parts = [self.near(x[i:i + _LOOKUP_CHUNK], radius) for i in range(0, len(x), _LOOKUP_CHUNK)]
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         idx = self.lookup(x)
         found = idx >= 0
         d = x - self.points[np.where(found, idx, 0)]

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..params import DEFAULT
+from ..proximity import FIELD_LEAFSIZE
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +72,8 @@ class QueryShape:
     def point_tree(self) -> cKDTree:
         """k-d tree over the region's oriented points (built on first use)."""
         if self._point_tree is None:
-            self._point_tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
+            self._point_tree = cKDTree(self.points, leafsize=FIELD_LEAFSIZE, balanced_tree=False,
+                                       compact_nodes=False)
         return self._point_tree
 
     def sample_grid(self, cell: float, reach: float):
