@@ -191,13 +191,16 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
     pos, nrm = hand.sites(q, wrist)
     contact_idx = _contact_indices(hand, contacts)
 
-    tri = tri_nrm = None
+    tri = tri_nrm = f = None
     arrays = _mesh_arrays(mesh)
     if arrays is not None:
         v, f = simplify_mesh(*arrays, max_faces=max_faces)
         tri = v[f]
         tri_nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         tri_nrm /= np.maximum(np.linalg.norm(tri_nrm, axis=1, keepdims=True), 1e-300)
+    # a closed, consistently outward-wound mesh (trimesh's is_volume), drawn as given: its faces turned away
+    # from the camera are behind its front everywhere and can be skipped
+    closed = (arrays is not None and len(f) == len(arrays[1]) and getattr(mesh, "is_volume", False) is True)
 
     allp = np.concatenate([hand_tris.reshape(-1, 3)] + ([tri.reshape(-1, 3)] if tri is not None else []))
     # bound the view by the finite points only, and say which input was not finite
@@ -227,7 +230,7 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
     font = _font(int(round(0.1 * dpi)))
     for i, (elev, azim) in enumerate(views):
         eye = _view_vector(elev, azim)
-        img = _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S)
+        img = _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S, cull_object=closed)
         view = Image.fromarray(img)
         if show_sites:
             _draw_sites(view, pos, nrm, contact_idx, eye, centre, half, S, ss,
@@ -266,7 +269,7 @@ class _NearestDepth:
         return out
 
 
-def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S):
+def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S, cull_object=False):
     """One view: the hand and the object rasterised separately, then composited (object 40 % transparent).
 
     Colours are computed only at the pixels something covers (the rest stays white): full-image float
@@ -274,14 +277,21 @@ def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half,
     """
     from .raster import orthographic, rasterize
 
-    xy, z = orthographic(hand_tris, eye, centre, half, S)
+    # the capsules are closed convex tubes: a face turned clearly away from the camera is always behind the
+    # front of its own tube, so it can never be the nearest surface (half the hand's pixels to rasterise)
+    front = np.flatnonzero(hand_nrm @ eye > -0.2)
+    xy, z = orthographic(hand_tris[front], eye, centre, half, S)
     zh, th = rasterize(xy, z, S, S)
+    th = np.where(th >= 0, front[th], -1)
     hand_col = _shade(np.concatenate([hand_rgb, np.ones((len(hand_rgb), 1))], axis=1), hand_nrm, eye)[:, :3]
     has_h = th >= 0
     depth = _NearestDepth(zh)
     if tri is not None:
-        xy, z = orthographic(tri, eye, centre, half, S)
+        keep = np.flatnonzero(tri_nrm @ eye > -0.05) if cull_object else slice(None)
+        xy, z = orthographic(tri[keep], eye, centre, half, S)
         zo, to = rasterize(xy, z, S, S)
+        if cull_object:
+            to = np.where(to >= 0, keep[to], -1)
         has_o = to >= 0
         covered = np.flatnonzero(has_h | has_o)
         depth = _NearestDepth(zh, zo)
