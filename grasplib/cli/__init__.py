@@ -75,7 +75,26 @@ def _split_verbose(argv: list[str]) -> tuple[list[str], int]:
     return out, n
 
 
+#: Commands whose process ends without the interpreter's teardown when they are the process's entry point
+#: (``main()`` without ``argv``: the console script, ``python -m grasplib``): they only read the library, and
+#: every file they write is closed when they return, so freeing every module and array one by one (~0.2-0.4 s
+#: of CPU after a query) does nothing but delay the shell prompt.
+FAST_EXIT_COMMANDS = frozenset({"query"})
+
+
+def _fast_exit(code: int) -> None:
+    """Flush what the process wrote and end it now (``os._exit``: no atexit handlers, no module teardown)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say to it
+            pass
+    logging.shutdown()
+    os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
+    entry = argv is None  # the process's entry point (console script, python -m grasplib)
     argv, verbose = _split_verbose(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:
@@ -90,7 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args.command is None else EXIT_USAGE
     name = f"grasplib {args.command}"
     try:
-        return int(args.run(args) or 0)
+        code = int(args.run(args) or 0)
+        if entry and args.command in FAST_EXIT_COMMANDS:
+            _fast_exit(code)
+        return code
     except SystemExit as e:  # a command's own parser.error(): already one line
         return e.code if isinstance(e.code, int) else EXIT_USAGE
     except GrasplibError as e:
