@@ -78,9 +78,24 @@ def features_of_pairs(points, normals, pairs, alpha: float, dtype=np.float64) ->
     pairs = np.asarray(pairs, np.int64)
     i = np.ascontiguousarray(pairs[:, 0])
     j = np.ascontiguousarray(pairs[:, 1])
-    # np.take along axis 1 of (3, n) gathers three times faster than fancy-indexing (n, 3) rows
-    return _features_soa(np.take(pt, i, axis=1), np.take(nt, i, axis=1),
-                         np.take(pt, j, axis=1), np.take(nt, j, axis=1), alpha)
+    k = len(pairs)
+    if k <= _PAIR_BLOCK:
+        # np.take along axis 1 of (3, n) gathers three times faster than fancy-indexing (n, 3) rows
+        return _features_soa(np.take(pt, i, axis=1), np.take(nt, i, axis=1),
+                             np.take(pt, j, axis=1), np.take(nt, j, axis=1), alpha)
+    # blocks of pairs: every temporary stays in the cache (whole-array passes over a query's ~10^6 pairs
+    # spent most of their time waiting for memory); elementwise, so the features are the same
+    out = np.empty((k, 3), pt.dtype)
+    for s in range(0, k, _PAIR_BLOCK):
+        e = min(s + _PAIR_BLOCK, k)
+        bi, bj = i[s:e], j[s:e]
+        out[s:e] = _features_soa(np.take(pt, bi, axis=1), np.take(nt, bi, axis=1),
+                                 np.take(pt, bj, axis=1), np.take(nt, bj, axis=1), alpha)
+    return out
+
+
+#: pairs per block of :func:`features_of_pairs` (a multiple of every SIMD width)
+_PAIR_BLOCK = 1 << 15
 
 
 def all_ordered_pairs(m: int) -> np.ndarray:

@@ -811,17 +811,27 @@ class DistanceBounds:
         x = np.asarray(x, np.float64)
         shape = x.shape[:-1]
         x = x.reshape(-1, 3)
-        ijk = np.floor((x - self.origin) / self.cell).astype(np.int64)
-        ingrid = np.all((ijk >= 0) & (ijk < self.dims), axis=1)
         side = np.ones(len(x), np.int8)
         lower = np.empty(len(x))
-        flat = ijk[ingrid] @ self._strides
-        side[ingrid] = self._side[flat]
-        lower[ingrid] = self._lower[flat]
-        off = ~ingrid
-        if off.any():
-            gap = np.maximum(np.maximum(self._lo - x[off], x[off] - self._hi), 0.0)
-            lower[off] = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+        # in cache-sized blocks, the cell tests and flat indices on the floored floats (exact integers), as
+        # in NearestSampleGrid.lookup: the same cells as an integer copy, without its memory traffic
+        d = self.dims
+        sx, sy = float(self._strides[0]), float(self._strides[1])
+        for s in range(0, len(x), _LOOKUP_CHUNK):
+            xb = x[s:s + _LOOKUP_CHUNK]
+            u = xb - self.origin
+            u /= self.cell
+            np.floor(u, out=u)
+            c0, c1, c2 = u[:, 0], u[:, 1], u[:, 2]
+            ingrid = (c0 >= 0) & (c0 < d[0]) & (c1 >= 0) & (c1 < d[1]) & (c2 >= 0) & (c2 < d[2])
+            flat = (c0[ingrid] * sx + c1[ingrid] * sy + c2[ingrid]).astype(np.int64)
+            sb, lb = side[s:s + _LOOKUP_CHUNK], lower[s:s + _LOOKUP_CHUNK]
+            sb[ingrid] = self._side[flat]
+            lb[ingrid] = self._lower[flat]
+            off = ~ingrid
+            if off.any():
+                gap = np.maximum(np.maximum(self._lo - xb[off], xb[off] - self._hi), 0.0)
+                lb[off] = np.sqrt(np.einsum("ij,ij->i", gap, gap))
         return side.reshape(shape), lower.reshape(shape)
 
     def sd_interval(self, x) -> tuple[np.ndarray, np.ndarray]:
