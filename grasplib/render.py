@@ -7,6 +7,7 @@ importing this module is cheap.
 """
 from __future__ import annotations
 
+import functools
 import logging
 from pathlib import Path
 
@@ -374,19 +375,38 @@ def hand_mesh(hand, q, wrist=None, rgba=HAND_RGBA, sections: int = 12):
     import trimesh
 
     a, b, r = hand.capsules(np.asarray(q, np.float64), wrist)
-    parts = []
+    verts, faces, base = [], [], 0
     for ai, bi, ri in zip(a, b, r):
         axis = bi - ai
         L = float(np.linalg.norm(axis))
-        cap = trimesh.creation.capsule(height=max(L, 1e-9), radius=float(ri), count=[sections, sections])
+        tv, tf = _capsule_template(max(L, 1e-9), float(ri), int(sections))
         # trimesh's capsule is centred on the origin along +z; turn +z onto the axis and move to its middle
         T = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / L if L > 1e-12 else [0.0, 0.0, 1.0])
         T[:3, 3] = 0.5 * (ai + bi)
-        cap.apply_transform(T)
-        parts.append(cap)
-    m = trimesh.util.concatenate(parts)
+        verts.append(tv @ T[:3, :3].T + T[:3, 3])
+        faces.append(tf + base)
+        base += len(tv)
+    m = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
     m.visual.vertex_colors = np.tile((np.asarray(rgba) * 255).astype(np.uint8), (len(m.vertices), 1))
     return m
+
+
+def _capsule_template(height: float, radius: float, sections: int):
+    """(vertices, faces) of ``trimesh.creation.capsule``, kept for the capsule's size: a hand's capsules are
+    rigid, so the several hands of one scene (and every picture of a query) share them. The height is keyed
+    to the nanometre (the same capsule's posed length differs by rounding from posture to posture)."""
+    return _capsule_cached(int(round(height * 1e9)), radius, sections)
+
+
+@functools.lru_cache(maxsize=512)
+def _capsule_cached(height_nm: int, radius: float, sections: int):
+    import trimesh
+
+    cap = trimesh.creation.capsule(height=max(height_nm * 1e-9, 1e-9), radius=radius, count=[sections, sections])
+    v, f = np.asarray(cap.vertices, np.float64), np.asarray(cap.faces, np.int64)
+    v.flags.writeable = False
+    f.flags.writeable = False
+    return v, f
 
 
 def export_glb(path, parts):
