@@ -59,10 +59,11 @@ def _env(tree: Path) -> dict:
     return env
 
 
-def timed(cmd: list[str], env: dict, check: bool = True) -> tuple[float, float, str, str]:
-    """(wall s, CPU s of the child: user + system, stdout, stderr) of one subprocess run."""
+def timed(cmd: list[str], env: dict, check: bool = True, cwd: Path = REPO) -> tuple[float, float, str, str]:
+    """(wall s, CPU s of the child: user + system, stdout, stderr) of one subprocess run in ``cwd`` (``python -m``
+    puts the working directory first on sys.path: it decides which tree's grasplib runs)."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     out, err = proc.communicate()
     wall = time.perf_counter() - t
     # the child's own rusage: communicate() has reaped it, so read it from the children's totals
@@ -121,7 +122,7 @@ def build_library(tmp: Path, env: dict) -> Path:
     for cmd in ([py, "-m", "grasplib", "ingest", str(REPO / "datasets" / "paper17" / "manifest.toml"),
                  "--library", str(lib)],
                 [py, "-m", "grasplib", "index", "build", "--library", str(lib)]):
-        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(cmd, env=env, cwd=REPO, check=True, stdout=subprocess.DEVNULL)
     return lib
 
 
@@ -164,9 +165,11 @@ def main(argv=None) -> int:
     env = _env(REPO)
     py = sys.executable
     # compiled bytecode, as an installed package has (quiet; a read-only tree just pays the compile)
-    subprocess.run([py, "-m", "compileall", "-q", "-j", "0", str(REPO / "grasplib"), str(REPO / "index"),
-                    str(REPO / "ingest")], env={**env, "PYTHONDONTWRITEBYTECODE": ""}, check=False,
-                   stdout=subprocess.DEVNULL)
+    trees = [REPO] + ([Path(args.reference_tree).resolve()] if args.reference_tree else [])
+    for tree in trees:
+        subprocess.run([py, "-m", "compileall", "-q", "-j", "0", str(tree / "grasplib"), str(tree / "index"),
+                        str(tree / "ingest")], env={**env, "PYTHONDONTWRITEBYTECODE": ""}, check=False,
+                       stdout=subprocess.DEVNULL)
     mass = masses()
     scans = [s for s in args.scans.split(",") if s and (YCB / s / "textured.obj").is_file()]
     load0 = os.getloadavg()
@@ -215,7 +218,8 @@ def main(argv=None) -> int:
                     ref_out = out.with_name(out.name + "-reference")
                     rcmd = list(cmd)
                     rcmd[rcmd.index("--out") + 1] = str(ref_out)
-                    timed(rcmd, _env(Path(args.reference_tree)))
+                    tree = Path(args.reference_tree).resolve()
+                    timed(rcmd, _env(tree), cwd=tree)
                     ref = same_candidates(top_candidates(out), top_candidates(ref_out)) or "identical"
                 rows.append((sid, variant, wall, cpu, imports, st, other, ref, len(top_candidates(out))))
     load1 = os.getloadavg()
