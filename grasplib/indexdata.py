@@ -265,7 +265,7 @@ class LibraryIndex:
                 "feat_cell": np.asarray(a["feat_cell"], np.int64),
                 "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
                 "bin_centres": np.asarray(a["bin_centres"], np.float64),
-                "faiss": faiss.deserialize_index(np.asarray(a["faiss_index"], np.uint8)),
+                "faiss": _faiss_index(faiss, a),
             }
         return self._prefilter
 
@@ -598,10 +598,26 @@ class IndexState:
         return arrays, meta
 
 
-def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
-    """Pre-filter arrays of the merged index: descriptors from the stored bins, cells of every segment."""
-    import faiss
+def _faiss_index(faiss, arrays):
+    """The FAISS index of an index's arrays: the stored one, or (``faiss_index`` empty: see :func:`_prefilter`)
+    the flat inner-product index of the descriptors."""
+    stored = np.asarray(arrays["faiss_index"], np.uint8)
+    if len(stored):
+        return faiss.deserialize_index(stored)
+    desc = np.ascontiguousarray(arrays["descriptors"], dtype=np.float32)
+    index = faiss.IndexFlatIP(desc.shape[1])
+    if len(desc):
+        index.add(desc)
+    return index
 
+
+def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
+    """Pre-filter arrays of the merged index: descriptors from the stored bins, cells of every segment.
+
+    Without a stored HNSW graph the FAISS index is the flat inner-product index of the descriptors; it is
+    left empty here (``faiss_index`` of length 0) and built from them on first use
+    (:meth:`LibraryIndex._load_prefilter`): a library too small for the pre-filter never imports faiss.
+    """
     B = len(state.bin_centres)
     counts = np.diff(offsets)
     D = len(counts)
@@ -613,6 +629,8 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
     desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
     graph = state.graph()
     if graph is not None:
+        import faiss
+
         # the HNSW graph of the last full build or compaction: ids are global pose numbers then; now rows
         # of the merged index (-1: removed since). Poses appended since are not in it: the cell ranking and
         # the exact bound reach them (docs/index.md, "The pre-filter")
@@ -623,9 +641,7 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
         faiss.copy_array_to_vector(merged_row[ids], index.id_map)
         index.construct_rev_map()
     else:
-        index = faiss.IndexFlatIP(B)
-        if D:
-            index.add(np.ascontiguousarray(desc))
+        index = None  # the flat index of desc, built on first use
     if state.n_segments == 1 and isinstance(rows, slice):  # one segment, nothing removed: cells as stored
         centres, feat_cell = state.cell_centres, state.feat_cell
     else:  # drop the cells only removed poses used (duplicates across segments are harmless)
@@ -634,7 +650,8 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
         remap[used] = np.arange(len(used))
         centres, feat_cell = state.cell_centres[used], remap[state.feat_cell[rows]]
     return {"bin_centres": state.bin_centres, "descriptors": desc,
-            "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
+            "faiss_index": (np.zeros(0, np.uint8) if index is None
+                            else np.asarray(faiss.serialize_index(index), dtype=np.uint8)),
             "cell_centres": centres, "feat_cell": feat_cell, "feat_cell_dist": state.feat_cell_dist[rows]}
 
 
