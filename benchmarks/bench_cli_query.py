@@ -201,7 +201,7 @@ def main(argv=None) -> int:
                                          str(out), *extra])
             res = {v: [] for v in cmd_of}
             for _ in range(args.runs):
-                for variant, (out, cmd) in cmd_of.items():
+                for variant, (_out, cmd) in cmd_of.items():
                     wall, cpu, stdout, _ = timed(cmd, env)
                     res[variant].append((wall, cpu, parse_times(stdout)))
             for variant, (out, cmd) in cmd_of.items():
@@ -227,13 +227,13 @@ def main(argv=None) -> int:
     head = (f"  {'scan':<20} {'variant':<12} {'wall':>6} {'CPU':>6} {'start':>6} {'import':>6} {'query':>6} "
             f"{'write':>6} {'pics':>6} {'other':>6}  {'wall/target':>11} {'/numpy':>7} {'/pass':>6}")
     print(head)
-    for sid, variant, wall, cpu, imports, st, other, ref, n in rows:
+    for sid, variant, wall, cpu, imports, st, other, _ref, _n in rows:
         print(f"  {sid:<20} {variant:<12} {wall:6.2f} {cpu:6.2f} {start:6.2f} {imports:6.2f} {st['query']:6.2f} "
               f"{st['write']:6.2f} {st['pictures']:6.2f} {other:6.2f}  {wall / TARGETS[variant]:11.2f} "
               f"{wall / numpy_wall:7.1f} {wall / start:6.1f}")
     print("\nthe query's stages (in-process, median s):")
     print("  " + f"{'scan':<20} {'variant':<12} " + " ".join(f"{k[:7]:>7}" for k in STAGES))
-    for sid, variant, wall, cpu, imports, st, other, ref, n in rows:
+    for sid, variant, *_, st, _other, _ref, _n in rows:
         print("  " + f"{sid:<20} {variant:<12} " + " ".join(f"{st[k]:7.2f}" for k in STAGES))
     if args.reference_tree:
         print(f"\ntop candidates against {args.reference_tree}:")

@@ -376,10 +376,9 @@ class QueryResult:
         except ImportError as e:  # render is optional at run time: the tables are the result
             log.warning("no pictures: grasplib.render unavailable (%s)", e)
             return {}
-        from ..hand import HandModel
-
         from concurrent.futures import ThreadPoolExecutor
 
+        from ..hand import HandModel
         from ..params import resolve_workers
 
         hands = self.hands
