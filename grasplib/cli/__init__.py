@@ -78,7 +78,8 @@ def _split_verbose(argv: list[str]) -> tuple[list[str], int]:
 #: Commands whose process ends without the interpreter's teardown when they are the process's entry point
 #: (``main()`` without ``argv``: the console script, ``python -m grasplib``): they only read the library, and
 #: every file they write is closed when they return, so freeing every module and array one by one (~0.2-0.4 s
-#: of CPU after a query) does nothing but delay the shell prompt.
+#: of CPU after a query) does nothing but delay the shell prompt. Not after ``query --rebuild-index``, which
+#: wrote the library: that process ends the ordinary way.
 FAST_EXIT_COMMANDS = frozenset({"query"})
 
 
@@ -110,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     name = f"grasplib {args.command}"
     try:
         code = int(args.run(args) or 0)
-        if entry and args.command in FAST_EXIT_COMMANDS:
+        if entry and args.command in FAST_EXIT_COMMANDS and not getattr(args, "rebuild_index", False):
             _fast_exit(code)
         return code
     except SystemExit as e:  # a command's own parser.error(): already one line
