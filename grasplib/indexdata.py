@@ -435,9 +435,13 @@ class LazyMapping(Mapping):
 
 
 def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
-    """Pre-filter arrays of the merged index: descriptors from the stored bins, cells of every segment."""
-    import faiss
+    """Pre-filter arrays of the merged index: descriptors from the stored bins, cells of every segment.
 
+    Without a stored HNSW graph the FAISS index is the flat inner-product index of the descriptors; it is
+    left empty here (``faiss_index`` of length 0) and built from them on first use
+    (:meth:`grasplib.query.retrieval.LibraryIndex._load_prefilter`): a library too small for the pre-filter
+    never imports faiss.
+    """
     B = len(state.bin_centres)
     counts = np.diff(offsets)
     D = len(counts)
@@ -449,6 +453,8 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
     desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
     graph = state.graph()
     if graph is not None:
+        import faiss
+
         # the HNSW graph of the last full build or compaction: ids are global pose numbers then; now rows
         # of the merged index (-1: removed since). Poses appended since are not in it: the cell ranking and
         # the exact bound reach them (docs/index.md, "The pre-filter")
@@ -459,15 +465,14 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
         faiss.copy_array_to_vector(merged_row[ids], index.id_map)
         index.construct_rev_map()
     else:
-        index = faiss.IndexFlatIP(B)
-        if D:
-            index.add(np.ascontiguousarray(desc))
+        index = None  # the flat index of desc, built on first use
     # every segment's cells, duplicates included: a cell only removed poses used costs one tree point of the
     # query's cell search and bounds nothing (no unique over the rows: ~1 s at 2M rows)
     centres = state.cell_centres
     feat_cell = state.feat_cell if isinstance(rows, slice) else state.feat_cell[rows]
     return {"bin_centres": state.bin_centres, "descriptors": desc,
-            "faiss_index": np.asarray(faiss.serialize_index(index), dtype=np.uint8),
+            "faiss_index": (np.zeros(0, np.uint8) if index is None
+                            else np.asarray(faiss.serialize_index(index), dtype=np.uint8)),
             "cell_centres": centres, "feat_cell": feat_cell, "feat_cell_dist": state.feat_cell_dist[rows]}
 
 

@@ -7,6 +7,7 @@ importing this module is cheap.
 """
 from __future__ import annotations
 
+import functools
 import logging
 from pathlib import Path
 
@@ -191,13 +192,16 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
     pos, nrm = hand.sites(q, wrist)
     contact_idx = _contact_indices(hand, contacts)
 
-    tri = tri_nrm = None
+    tri = tri_nrm = f = None
     arrays = _mesh_arrays(mesh)
     if arrays is not None:
         v, f = simplify_mesh(*arrays, max_faces=max_faces)
         tri = v[f]
         tri_nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         tri_nrm /= np.maximum(np.linalg.norm(tri_nrm, axis=1, keepdims=True), 1e-300)
+    # a closed, consistently outward-wound mesh (trimesh's is_volume), drawn as given: its faces turned away
+    # from the camera are behind its front everywhere and can be skipped
+    closed = (arrays is not None and len(f) == len(arrays[1]) and getattr(mesh, "is_volume", False) is True)
 
     allp = np.concatenate([hand_tris.reshape(-1, 3)] + ([tri.reshape(-1, 3)] if tri is not None else []))
     # bound the view by the finite points only, and say which input was not finite
@@ -227,7 +231,7 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
     font = _font(int(round(0.1 * dpi)))
     for i, (elev, azim) in enumerate(views):
         eye = _view_vector(elev, azim)
-        img = _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S)
+        img = _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S, cull_object=closed)
         view = Image.fromarray(img)
         if show_sites:
             _draw_sites(view, pos, nrm, contact_idx, eye, centre, half, S, ss,
@@ -240,7 +244,7 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
         draw.text((8, max(2, (band - label_h) // 2)), str(title), fill=(20, 20, 20), font=_font(int(0.13 * dpi)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(path, optimize=False)
+    canvas.save(path, optimize=False, compress_level=1)  # zlib level 1: half the encoding time, +15 % bytes
     log.info("wrote %s", path)
     return path
 
@@ -248,44 +252,81 @@ def render_grasp_png(path, hand, q, wrist=None, mesh=None, contacts=None, views=
 class _ViewImage(np.ndarray):
     """An (S, S, 3) uint8 image that carries the nearest depth of what it shows (for site visibility)."""
 
-    zbuf: np.ndarray
+    zbuf: "_NearestDepth"
 
 
-def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S):
-    """One view: the hand and the object rasterised separately, then composited (object 40 % transparent)."""
+class _NearestDepth:
+    """The nearer of two depth images, taken only where indexed (the sites' pixels): ``d[rows, cols]``.
+
+    The full ``np.minimum`` of two S×S images cost more than the 38 look-ups it serves."""
+
+    def __init__(self, *images):
+        self.images = images
+
+    def __getitem__(self, key):
+        out = self.images[0][key]
+        for im in self.images[1:]:
+            out = np.minimum(out, im[key])
+        return out
+
+
+def _render_view(hand_tris, hand_nrm, hand_rgb, tri, tri_nrm, eye, centre, half, S, cull_object=False):
+    """One view: the hand and the object rasterised separately, then composited (object 40 % transparent).
+
+    Colours are computed only at the pixels something covers (the rest stays white): full-image float
+    temporaries cost more than the rasterising on this kind of machine (fresh memory is slow to fault in).
+    """
     from .raster import orthographic, rasterize
 
-    bg = np.ones(3)
-    xy, z = orthographic(hand_tris, eye, centre, half, S)
+    # the capsules are closed convex tubes: a face turned clearly away from the camera is always behind the
+    # front of its own tube, so it can never be the nearest surface (half the hand's pixels to rasterise)
+    front = np.flatnonzero(hand_nrm @ eye > -0.2)
+    xy, z = orthographic(hand_tris[front], eye, centre, half, S)
     zh, th = rasterize(xy, z, S, S)
+    th = np.where(th >= 0, front[th], -1)
     hand_col = _shade(np.concatenate([hand_rgb, np.ones((len(hand_rgb), 1))], axis=1), hand_nrm, eye)[:, :3]
-    out = np.broadcast_to(bg, (S, S, 3)).copy()
     has_h = th >= 0
-    out[has_h] = hand_col[th[has_h]]
-    zbuf = zh
+    depth = _NearestDepth(zh)
     if tri is not None:
-        xy, z = orthographic(tri, eye, centre, half, S)
+        keep = np.flatnonzero(tri_nrm @ eye > -0.05) if cull_object else slice(None)
+        xy, z = orthographic(tri[keep], eye, centre, half, S)
         zo, to = rasterize(xy, z, S, S)
-        obj_col = _shade((*OBJECT_RGBA[:3], 1.0), tri_nrm, eye)[:, :3]
+        if cull_object:
+            to = np.where(to >= 0, keep[to], -1)
         has_o = to >= 0
-        over = has_o & ~(has_h & (zh <= zo))  # the object is in front (or alone) at these pixels
+        covered = np.flatnonzero(has_h | has_o)
+        depth = _NearestDepth(zh, zo)
+    else:
+        covered = np.flatnonzero(has_h)
+    # the covered pixels' colours (float, background 1), composited as a full image would be
+    col = np.ones((len(covered), 3))
+    h = th.ravel()[covered]
+    on_h = h >= 0
+    col[on_h] = hand_col[h[on_h]]
+    if tri is not None:
+        obj_col = _shade((*OBJECT_RGBA[:3], 1.0), tri_nrm, eye)[:, :3]
+        o = to.ravel()[covered]
+        # the object is in front (or alone) at these pixels
+        over = (o >= 0) & ~(on_h & (zh.ravel()[covered] <= zo.ravel()[covered]))
         alpha = 0.6
-        out[over] = alpha * obj_col[to[over]] + (1 - alpha) * out[over]
-        zbuf = np.minimum(zh, zo)
-        _outline(out, has_o, (0.25, 0.3, 0.4))
-    _outline(out, has_h, (0.35, 0.22, 0.15))
-    img = (np.clip(out, 0, 1) * 255).astype(np.uint8).view(_ViewImage)
-    img.zbuf = zbuf
+        col[over] = alpha * obj_col[o[over]] + (1 - alpha) * col[over]
+        _outline(col, covered, has_o, (0.25, 0.3, 0.4))
+    _outline(col, covered, has_h, (0.35, 0.22, 0.15))
+    img = np.full((S, S, 3), 255, np.uint8)
+    img.reshape(-1, 3)[covered] = (np.clip(col, 0, 1) * 255).astype(np.uint8)
+    img = img.view(_ViewImage)
+    img.zbuf = depth
     return img
 
 
-def _outline(out, mask, rgb):
-    """Darken the pixels of ``mask`` that border pixels outside it (a silhouette line)."""
+def _outline(col, covered, mask, rgb):
+    """Darken the pixels of ``mask`` that border pixels outside it (a silhouette line); ``col`` holds the
+    colours of the pixels ``covered`` (sorted flat indices, a superset of ``mask``'s)."""
     edge = np.zeros_like(mask)
     edge[1:] |= mask[1:] != mask[:-1]
     edge[:, 1:] |= mask[:, 1:] != mask[:, :-1]
     edge &= mask
-    out[edge] = rgb
+    col[np.searchsorted(covered, np.flatnonzero(edge))] = rgb
 
 
 def _draw_sites(view, pos, nrm, contact_idx, eye, centre, half, S, ss, orthographic, rasterize_depth):
@@ -334,19 +375,38 @@ def hand_mesh(hand, q, wrist=None, rgba=HAND_RGBA, sections: int = 12):
     import trimesh
 
     a, b, r = hand.capsules(np.asarray(q, np.float64), wrist)
-    parts = []
+    verts, faces, base = [], [], 0
     for ai, bi, ri in zip(a, b, r):
         axis = bi - ai
         L = float(np.linalg.norm(axis))
-        cap = trimesh.creation.capsule(height=max(L, 1e-9), radius=float(ri), count=[sections, sections])
+        tv, tf = _capsule_template(max(L, 1e-9), float(ri), int(sections))
         # trimesh's capsule is centred on the origin along +z; turn +z onto the axis and move to its middle
         T = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / L if L > 1e-12 else [0.0, 0.0, 1.0])
         T[:3, 3] = 0.5 * (ai + bi)
-        cap.apply_transform(T)
-        parts.append(cap)
-    m = trimesh.util.concatenate(parts)
+        verts.append(tv @ T[:3, :3].T + T[:3, 3])
+        faces.append(tf + base)
+        base += len(tv)
+    m = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
     m.visual.vertex_colors = np.tile((np.asarray(rgba) * 255).astype(np.uint8), (len(m.vertices), 1))
     return m
+
+
+def _capsule_template(height: float, radius: float, sections: int):
+    """(vertices, faces) of ``trimesh.creation.capsule``, kept for the capsule's size: a hand's capsules are
+    rigid, so the several hands of one scene (and every picture of a query) share them. The height is keyed
+    to the nanometre (the same capsule's posed length differs by rounding from posture to posture)."""
+    return _capsule_cached(int(round(height * 1e9)), radius, sections)
+
+
+@functools.lru_cache(maxsize=512)
+def _capsule_cached(height_nm: int, radius: float, sections: int):
+    import trimesh
+
+    cap = trimesh.creation.capsule(height=max(height_nm * 1e-9, 1e-9), radius=radius, count=[sections, sections])
+    v, f = np.asarray(cap.vertices, np.float64), np.asarray(cap.faces, np.int64)
+    v.flags.writeable = False
+    f.flags.writeable = False
+    return v, f
 
 
 def export_glb(path, parts):

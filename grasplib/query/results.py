@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -398,8 +399,12 @@ class QueryResult:
         dict
             Kind -> path of every file written.
 
-        Returns a dict of kind -> path (``"png"`` -> list of paths).
+        Returns a dict of kind -> path (``"png"`` -> list of paths). The seconds spent are added to
+        ``meta["timings"]`` as ``write`` (the tables) and ``pictures`` (PNGs and GLB), after ``total`` (the
+        query's own time, which they are not part of).
         """
+        t0 = time.perf_counter()
+        timings = self.meta.setdefault("timings", {})
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = {}
@@ -422,8 +427,11 @@ class QueryResult:
             (pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["rank"])).to_csv(
                 p, index=False)
             paths[kind] = p
+        timings["write"] = time.perf_counter() - t0
         if render and self.candidates and self.shape is not None and self.shape.mesh is not None:
+            t0 = time.perf_counter()
             paths.update(self._render(out, n_render))
+            timings["pictures"] = time.perf_counter() - t0
         return paths
 
     def _render(self, out: Path, n_render: int | None) -> dict:
@@ -432,30 +440,35 @@ class QueryResult:
         except ImportError as e:  # render is optional at run time: the tables are the result
             log.warning("no pictures: grasplib.render unavailable (%s)", e)
             return {}
+        from concurrent.futures import ThreadPoolExecutor
+
         from ..hand import HandModel
+        from ..params import resolve_workers
 
         hands = self.hands
         cands = self.candidates[: n_render or len(self.candidates)]
-        pngs = []
         mesh = self.shape.mesh
-        for c in cands:
-            hand = hands.get(c.grasp_id)
-            if not isinstance(hand, HandModel):
-                continue
-            p = out / f"candidate_{c.rank:02d}_{_slug(c.object_name)}.png"
-            render.render_grasp_png(p, hand, c.joint_angles, c.wrist_pose, mesh=mesh,
-                                    contacts=c.contact_sites,
-                                    title=f"#{c.rank}: {c.object_name} grasp, Q = {c.Q:.3g}")
-            pngs.append(p)
-        paths = {"png": pngs}
-        if cands and isinstance(hands.get(cands[0].grasp_id), HandModel):
-            best = cands[0]
-            others = [(c.joint_angles, c.wrist_pose, (0.55, 0.65, 0.9, 0.35)) for c in cands[1:]
-                      if hands.get(c.grasp_id) is hands.get(best.grasp_id)]
-            p = out / "candidates.glb"
-            render.export_grasp_glb(p, hands[best.grasp_id], best.joint_angles, best.wrist_pose, mesh=mesh,
-                                    contacts=best.contact_sites, candidates=others)
-            paths["glb"] = p
+        jobs = [(c, hands.get(c.grasp_id)) for c in cands]
+        jobs = [(c, h) for c, h in jobs if isinstance(h, HandModel)]
+        # the pictures in threads (the z-buffer's numpy passes and Pillow's resize and PNG encoding release the
+        # GIL): each picture depends on its candidate alone, so the files are those of a loop
+        workers = resolve_workers(int(self.meta.get("params", {}).get("workers", 0)))
+        with ThreadPoolExecutor(max_workers=max(1, min(workers, len(jobs) + 1)),
+                                thread_name_prefix="grasplib-render") as ex:
+            futures = [ex.submit(render.render_grasp_png, out / f"candidate_{c.rank:02d}_{_slug(c.object_name)}.png",
+                                 h, c.joint_angles, c.wrist_pose, mesh=mesh, contacts=c.contact_sites,
+                                 title=f"#{c.rank}: {c.object_name} grasp, Q = {c.Q:.3g}") for c, h in jobs]
+            glb = None
+            if cands and isinstance(hands.get(cands[0].grasp_id), HandModel):
+                best = cands[0]
+                others = [(c.joint_angles, c.wrist_pose, (0.55, 0.65, 0.9, 0.35)) for c in cands[1:]
+                          if hands.get(c.grasp_id) is hands.get(best.grasp_id)]
+                glb = ex.submit(render.export_grasp_glb, out / "candidates.glb", hands[best.grasp_id],
+                                best.joint_angles, best.wrist_pose, mesh=mesh, contacts=best.contact_sites,
+                                candidates=others)
+            paths = {"png": [f.result() for f in futures]}
+            if glb is not None:
+                paths["glb"] = glb.result()
         return paths
 
 

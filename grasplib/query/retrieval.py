@@ -36,6 +36,19 @@ def _as_tree(query) -> cKDTree:
     return feature_tree(feats)
 
 
+def _faiss_index(faiss, arrays):
+    """The FAISS index of an index's arrays: the stored one, or (``faiss_index`` empty: see
+    :func:`grasplib.indexdata._prefilter`) the flat inner-product index of the descriptors."""
+    stored = np.asarray(arrays["faiss_index"], np.uint8)
+    if len(stored):
+        return faiss.deserialize_index(stored)
+    desc = np.ascontiguousarray(arrays["descriptors"], dtype=np.float32)
+    index = faiss.IndexFlatIP(desc.shape[1])
+    if len(desc):
+        index.add(desc)
+    return index
+
+
 class LibraryIndex:
     """A loaded index build: every pose's features and weights, and the pre-filter.
 
@@ -200,7 +213,7 @@ class LibraryIndex:
                 "feat_cell": np.asarray(a["feat_cell"], np.int64),
                 "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
                 "bin_centres": np.asarray(a["bin_centres"], np.float64),
-                "faiss": faiss.deserialize_index(np.asarray(a["faiss_index"], np.uint8)),
+                "faiss": _faiss_index(faiss, a),
             }
         return self._prefilter
 

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..params import DEFAULT
+from ..proximity import FIELD_LEAFSIZE
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +73,8 @@ class QueryShape:
     def point_tree(self) -> cKDTree:
         """k-d tree over the region's oriented points (built on first use)."""
         if self._point_tree is None:
-            self._point_tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
+            self._point_tree = cKDTree(self.points, leafsize=FIELD_LEAFSIZE, balanced_tree=False,
+                                       compact_nodes=False)
         return self._point_tree
 
     def sample_grid(self, cell: float, reach: float):
@@ -133,7 +135,7 @@ class QueryShape:
         if self._bounds is None and self.mesh is not None:
             from ..proximity import DistanceBounds
 
-            self._bounds = DistanceBounds(self.surface)
+            self._bounds = DistanceBounds.of(self.surface)  # shared with the final check's
         return self._bounds
 
     @property
