@@ -135,6 +135,7 @@ CONSTANTS = {
     "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",
     "grasplib.proximity.FIELD_LEAFSIZE": "internal: k-d tree leaf size of the fields (the same nearest sample)",
     "grasplib.proximity._LOOKUP_CHUNK": "internal: points per block of grid lookups (cache-sized)",
+    "grasplib.features._PAIR_BLOCK": "internal: point pairs per block of the pair features (cache-sized)",
     "grasplib.counting._THREADS": "internal: the thread count set_threads() chose (state, not a setting)",
     "grasplib.author.fingers.PATH_CHUNK": "internal: closing-path poses evaluated per batch (same results)",
 }
