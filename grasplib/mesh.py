@@ -1,8 +1,13 @@
 """Loading and cleaning object meshes: any common format in, a clean ``trimesh.Trimesh`` in metres out.
 
 :func:`load_mesh` reads OBJ, STL, PLY, OFF and GLB/GLTF (a scene is flattened with its node transforms),
-converts to metres, merges vertices split at texture seams (UVs and normals are ignored when merging), drops
-degenerate and duplicate faces and unreferenced vertices, and reports what it did in a :class:`MeshReport`.
+rounds the coordinates to float32 (:data:`CANONICAL_DTYPE`), converts to metres, merges vertices split at
+texture seams (UVs and normals are ignored when merging; the merged vertices come out sorted by position),
+drops degenerate and duplicate faces and unreferenced vertices, and reports what it did in a
+:class:`MeshReport`. The result is a canonical form of the surface: the same geometry written as OBJ, PLY,
+STL or GLB loads to bit-identical vertices and the same faces (tested), so a query cannot tell the formats
+apart. (Face order can still differ between files; the query puts faces in an order of the geometry's own,
+:func:`grasplib.query.shape.canonical_mesh`.)
 A mesh that is not watertight is accepted with a warning (scans often are not); everything downstream
 (:mod:`grasplib.proximity`, :mod:`grasplib.sampling`) works on open meshes.
 """
@@ -20,7 +25,8 @@ from .errors import MeshError
 log = logging.getLogger(__name__)
 
 __all__ = ["MeshReport", "load_mesh", "mesh_from_arrays", "clean_mesh", "mesh_from_record", "surface_area",
-           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE", "MM_SUSPECT_EXTENT"]
+           "face_areas", "region_area", "centre_of_mass", "UNIT_SCALE", "MM_SUSPECT_EXTENT",
+           "CANONICAL_DTYPE"]
 
 #: metres per unit
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -32,6 +38,14 @@ MM_SUSPECT_EXTENT = 2.0
 #: Vertices closer than this (metres, after unit scaling) are merged. 1e-8 m is far below scan resolution
 #: and far above float round-off of coordinates of order 0.1 m.
 MERGE_TOLERANCE = 1e-8
+
+#: Vertex coordinates are rounded to this precision, in the file's own units, as they are read (issue 11:
+#: the same surface from any format gives the same arrays). STL, GLB/GLTF and the PLY trimesh writes store
+#: float32; an OBJ holds decimal text that parses to float64 ~1e-8 m away. Rounding every file to float32
+#: (idempotent for a float32 file, and the nearest float32 of an OBJ's value is the float32 a binary export of
+#: it holds) makes the loads bit-identical, so nothing downstream sees a difference to flip a threshold on.
+#: float32 keeps ~1e-8 m at 0.1 m, far below scan resolution.
+CANONICAL_DTYPE = np.float32
 
 _FORMATS = {".obj": "obj", ".stl": "stl", ".ply": "ply", ".off": "off", ".glb": "glb", ".gltf": "gltf"}
 
@@ -332,7 +346,9 @@ def load_mesh(path, units: str | None = None) -> tuple[trimesh.Trimesh, MeshRepo
     if declared is None:
         report.warnings.append(f"units not given: assumed metres (largest extent {largest:.4g} m)")
     report.units = units
-    v = v * UNIT_SCALE[units]
+    # the canonical precision (CANONICAL_DTYPE), in the file's units so that a float32 file is unchanged (a
+    # plausible size, checked above, is far inside float32's range)
+    v = v.astype(CANONICAL_DTYPE).astype(np.float64) * UNIT_SCALE[units]
     mesh, report = clean_mesh(v, raw.faces, source=str(path), units=units, report=report)
     log.info("loaded %s: %d vertices, %d faces, merged %d, dropped %d degenerate, %d duplicate, watertight=%s",
              path, report.n_vertices, report.n_faces, report.n_merged, report.n_degenerate,

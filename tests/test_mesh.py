@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from grasplib.errors import MeshError, RecordError
 from grasplib.mesh import centre_of_mass, clean_mesh, load_mesh, mesh_from_arrays, mesh_from_record, surface_area
@@ -106,6 +107,54 @@ def test_missing_mtl_ycb(ycb_dir):
     assert len(m.faces) > 1000
     com = centre_of_mass(m)
     assert np.all((com > m.bounds[0]) & (com < m.bounds[1]))
+
+
+FORMATS = ("obj", "ply", "stl", "glb")
+
+
+def _write_formats(mesh, tmp_path, stem):
+    """The same vertices and faces written by trimesh as OBJ, PLY, STL and GLB (paths by format)."""
+    out = {}
+    for ext in FORMATS:
+        out[ext] = tmp_path / f"{stem}.{ext}"
+        mesh.export(out[ext])
+    return out
+
+
+def test_scan_loads_to_the_same_arrays_from_every_format(ycb_dir, tmp_path):
+    """A scan as OBJ (decimal text), PLY, STL and GLB (float32; STL also splits every vertex per face) loads
+    to bit-identical vertices and the same faces: the canonical form the query sees does not know the file."""
+    from grasplib.query.shape import canonical_mesh
+
+    src = ycb_dir / "024_bowl" / "textured.obj"  # seams, degenerate and duplicate faces
+    raw = trimesh.load(src, process=False, skip_materials=True)
+    ref, rep = load_mesh(src, "m")
+    assert rep.n_merged > 0 and rep.n_degenerate > 0
+    ref_c = canonical_mesh(ref)[0]
+    for ext, path in _write_formats(raw, tmp_path, "bowl").items():
+        m, r = load_mesh(path, "m")
+        np.testing.assert_array_equal(m.vertices, ref.vertices, err_msg=ext)
+        assert sorted(map(tuple, np.sort(m.faces, axis=1))) == sorted(map(tuple, np.sort(ref.faces, axis=1))), ext
+        c = canonical_mesh(m)[0]
+        np.testing.assert_array_equal(c.faces, ref_c.faces, err_msg=ext)
+    # the rounding is float32 in the file's units: a float32 file is unchanged, a float64 value moves < 1e-8 m
+    d, _ = cKDTree(np.asarray(raw.vertices, np.float64)).query(ref.vertices)
+    assert d.max() < 1e-8
+    assert np.array_equal(ref.vertices, ref.vertices.astype(np.float32).astype(np.float64))
+
+
+def test_float32_canonical_form_on_a_box_in_mm(tmp_path):
+    """Off-grid float64 coordinates in millimetres: every format (OBJ with enough digits) loads to the same
+    metres, rounded in the file's units."""
+    box = _box((91.23456789, 57.6543219, 33.3333333))
+    box.apply_transform(trimesh.transformations.translation_matrix([1.23456789, -2.3456789, 0.987654321]))
+    loads = {}
+    for ext, path in _write_formats(box, tmp_path, "mmbox").items():
+        m, _ = load_mesh(path, "mm")
+        loads[ext] = m
+    for ext, m in loads.items():
+        np.testing.assert_array_equal(m.vertices, loads["ply"].vertices, err_msg=ext)
+    np.testing.assert_allclose(loads["obj"].vertices, np.unique(box.vertices, axis=0) * 1e-3, atol=1e-8)
 
 
 def test_centre_of_mass():

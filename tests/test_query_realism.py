@@ -4,9 +4,10 @@
   the hand, the ranking key of an unbounded Q;
 - the settling refinement on an analytic case (a hand pressed into a box);
 - on a YCB scan (../shared, skipped when absent): every returned candidate passes
-  ``grasplib.evaluate.check_grasp``, every dropped one names its stage and check; the same mesh as OBJ and as
-  PLY gives the same candidates; a rigid motion with the task's up moved with it moves the candidates by that
-  motion (1 mm, 1°), for another seed too (the default sampling is a function of the geometry alone).
+  ``grasplib.evaluate.check_grasp``, every dropped one names its stage and check; the same scan as OBJ, PLY,
+  STL and GLB gives the same candidates; a rigid motion (general, or about gravity) with the task's up moved
+  with it moves the candidates by that motion (1 mm, 1°), for another seed too (the default sampling is a
+  function of the geometry alone).
 """
 from __future__ import annotations
 
@@ -263,34 +264,45 @@ def test_scan_candidates_pass_the_check_and_drops_name_their_stage(library, scan
 
 
 @pytest.mark.slow
-def test_scan_answer_is_the_same_from_obj_and_ply(library, scan, tmp_path):
-    from grasplib.mesh import load_mesh
+def test_scan_answer_is_the_same_from_every_format(library, scan, tmp_path):
+    """The scan written by trimesh as OBJ, PLY, STL and GLB: the same candidates, in the same order, with the
+    same wrists (load_mesh's canonical form makes the arrays bit-identical, so nothing can differ)."""
     from grasplib.query import GraspQuery
 
-    path, mesh = scan
+    path, _ = scan
     raw = trimesh.load(path, process=False, skip_materials=True)
-    ply = tmp_path / "scan.ply"
-    raw.export(ply)  # binary PLY of the same vertices and faces
-    mesh2 = load_mesh(ply, "m")[0]
     gq = GraspQuery(library, top=5)
-    a = gq.run(mesh, seed=0, mass=0.411)
-    b = gq.run(mesh2, seed=0, mass=0.411)
-    assert a.candidates and b.candidates
-    # the top-1 (the issue's measure); lower ranks can differ: the PLY's vertices differ from the OBJ's by
-    # ~1e-8 m, and threshold decisions downstream (the IK's stall test, the LP's contact set) can flip
-    assert _same(a.candidates[0], b.candidates[0])
+    a = gq.run(path, seed=0, mass=0.411, units="m")
+    assert a.candidates, a.reason
+    for ext in ("obj", "ply", "stl", "glb"):
+        f = tmp_path / f"scan.{ext}"
+        raw.export(f)
+        b = gq.run(f, seed=0, mass=0.411, units="m")
+        assert [c.grasp_id for c in b.candidates] == [c.grasp_id for c in a.candidates], ext
+        for c1, c2 in zip(a.candidates, b.candidates):
+            np.testing.assert_allclose(c2.wrist_pose, c1.wrist_pose, atol=1e-12, err_msg=ext)
+            np.testing.assert_allclose(c2.joint_angles, c1.joint_angles, atol=1e-12, err_msg=ext)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sampling, seed_a, seed_b", [("geometry", 0, 1), ("random", 1, 1)])
-def test_scan_answer_moves_with_the_scan(library, scan, sampling, seed_a, seed_b):
-    """A rigid motion of the query with the task's up moved with it: the same candidates, moved. With the
-    default geometric sampling also for another seed (the seed picks nothing); with seeded random sampling
-    for the same seed."""
+@pytest.mark.parametrize("motion, sampling, seed_a, seed_b", [("general", "geometry", 0, 1),
+                                                              ("general", "random", 1, 1),
+                                                              ("about_up", "geometry", 0, 2)])
+def test_scan_answer_moves_with_the_scan(library, scan, motion, sampling, seed_a, seed_b):
+    """A rigid motion of the query with the task's up moved with it: the same candidates, moved. "general": a
+    random rigid motion, ``task_up`` turned with it; "about_up": a turn of 40 deg about gravity and a shift,
+    gravity unchanged (the built-in task's side forces turn with each candidate's hand,
+    :func:`candidate_tasks`). With the default geometric sampling also for another seed (the seed picks
+    nothing); with seeded random sampling for the same seed."""
     from grasplib.query import GraspQuery
 
     _, mesh = scan
-    M = random_rigid(np.random.default_rng(11 + seed_b), scale=0.3)
+    if motion == "general":
+        M = random_rigid(np.random.default_rng(11 + seed_b), scale=0.3)
+    else:
+        M = np.eye(4)
+        M[:3, :3] = axis_angle_matrix(np.asarray(Params().task_up, np.float64), np.radians(40.0))
+        M[:3, 3] = [0.1, -0.05, 0.02]
     moved = mesh.copy()
     moved.apply_transform(M)
     P = Params(query_sampling=sampling)

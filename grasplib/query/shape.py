@@ -257,8 +257,9 @@ def canonical_mesh(mesh, face_mask=None):
     their centroid from the area-weighted centroid of the surface (invariant under rigid motion, and every
     face's own: a tiny perturbation of the vertices swaps only faces at nearly equal distances, which moves
     only the draws landing in those faces), ties by face area; each face's corners are rotated (winding kept)
-    to start at the corner farthest from that centroid. Exact ties (faces of a perfectly symmetric mesh) keep
-    the file's order: such faces are symmetric copies of each other.
+    to start at the corner farthest from that centroid. Exact ties (faces of a perfectly symmetric mesh) go by
+    the faces' sorted vertex indices, which :func:`grasplib.mesh.load_mesh` makes an order of the positions
+    (so another file of the same surface ties the same way); such faces are symmetric copies of each other.
 
     Parameters
     ----------
@@ -280,7 +281,10 @@ def canonical_mesh(mesh, face_mask=None):
     cen = tri.mean(axis=1)
     c = (area[:, None] * cen).sum(axis=0) / max(float(area.sum()), 1e-300)
     r = np.linalg.norm(cen - c, axis=1)
-    order = np.lexsort((area, r))
+    # last keys, for exact ties of (r, area) only: the face's vertex indices, sorted. grasplib.mesh.load_mesh
+    # puts vertices in an order of their positions, so the same surface from another file ties the same way
+    fs = np.sort(f, axis=1)
+    order = np.lexsort((fs[:, 2], fs[:, 1], fs[:, 0], area, r))
     f = f[order]
     far = np.argmax(np.linalg.norm(v[f] - c, axis=2), axis=1)  # (f,) corner farthest from the centroid
     f = f[np.arange(len(f))[:, None], (far[:, None] + np.arange(3)[None]) % 3]
