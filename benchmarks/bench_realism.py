@@ -16,9 +16,9 @@ the shared scans). Then, per library and scan (``hold``, the scan's mass from ob
   batches as large as the library) gives the set V of poses that yield a check-valid candidate; E^w's top-k
   found |top-k ∩ V| of them, k random poses find k·|V|/N on average (exact expectation, no sampling):
   precision@k and recall@k of both, and E^w / random.
-- **invariance**: the scan turned 40° about the vertical and moved (the task's up is unchanged), and the
-  same mesh saved as PLY: is the top-1 wrist the same (moved by the motion) within 1 mm / 1° and within
-  1 cm / 10°?
+- **invariance**: the scan turned 40° about the vertical and moved (the task's up is unchanged), moved by a
+  general rigid motion (``task_up`` moved with it), and the same mesh written by trimesh as PLY (``--formats``:
+  also STL, GLB): is the top-1 wrist the same (moved by the motion) within 1 mm / 1° and within 1 cm / 10°?
 - **wall**: process wall time of one ``grasplib query`` CLI run (import included), with and without its
   pictures, beside the in-process total.
 
@@ -124,7 +124,7 @@ def evaluate_top1(c, hand, mesh, sq, mass, params, physics: bool) -> dict:
     row = {"top1_checks_valid": chk.valid, "top1_failed": chk.failed or "", "top1_pen_mm": chk.max_penetration * 1e3,
            "top1_query_pen_mm": float(c.max_penetration) * 1e3, "top1_patches": chk.n_patches,
            "top1_fc_mu1": chk.force_closure, "top1_fc_mu05": chk05.force_closure, "top1_Q": float(c.Q),
-           "top1_source": c.object_name}
+           "top1_source": c.object_name, "top1_underhand": bool(getattr(c, "underhand", False))}
     if physics:
         from grasplib.evaluate.physics import hold_test
 
@@ -138,7 +138,8 @@ def evaluate_top1(c, hand, mesh, sq, mass, params, physics: bool) -> dict:
     return row
 
 
-def run_table(libs, items, seen, params, k, physics) -> tuple[list, list]:
+def run_table(libs, items, seen, params, k, physics, results=None) -> tuple[list, list]:
+    """The table's rows and the queries' timings; ``results`` (a dict) collects {(library, scan): QueryResult}."""
     from grasplib.library import Library
     from grasplib.mesh import load_mesh
     from grasplib.proximity import SurfaceQuery
@@ -152,6 +153,8 @@ def run_table(libs, items, seen, params, k, physics) -> tuple[list, list]:
             t = time.perf_counter()
             res = gq.run(mesh, mass=s["mass"], name=s["id"])
             wall = time.perf_counter() - t
+            if results is not None:
+                results[(lname, s["id"])] = res
             timings.append(res.meta.get("timings", {}))
             row = {"library": lname, "scan": s["id"], "seen": s["id"] in seen, "n_candidates": len(res.candidates),
                    "reason": res.reason, "query_s": wall}
@@ -207,7 +210,15 @@ def run_precision(libs, items, params, k) -> list:
     return rows
 
 
-def run_invariance(libs, items, params, k, tmp: Path) -> list:
+def run_invariance(libs, items, params, k, tmp: Path, formats=("ply",), bases=None) -> list:
+    """The same scan turned about gravity (up unchanged), moved by a general rigid motion (``task_up`` moved
+    with it), and written by trimesh in ``formats``: is the top-1 wrist the same, moved by the motion?
+    ``bases``: {(library, scan): QueryResult} of the unmoved scan already run (the table's), reused.
+
+    The default is PLY only: load_mesh's canonical form makes OBJ, PLY, STL and GLB of the same surface load
+    to bit-identical arrays (tests/test_mesh.py), so the other formats repeat the PLY trial exactly
+    (``--formats ply,stl,glb`` runs them all)."""
+    from grasplib.geometry import random_rigid
     from grasplib.library import Library
     from grasplib.mesh import load_mesh
     from grasplib.query import GraspQuery
@@ -216,21 +227,30 @@ def run_invariance(libs, items, params, k, tmp: Path) -> list:
     T = np.eye(4)
     T[:3, :3] = [[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]]
     T[:3, 3] = [0.1, -0.05, 0.02]
+    M = random_rigid(np.random.default_rng(2026), scale=0.3)  # one fixed general motion, stated by its seed
+    up_M = tuple(float(x) for x in M[:3, :3] @ np.asarray(params.task_up, np.float64))
     rows = []
     for lname, ldir in libs.items():
-        gq = GraspQuery(Library.open(ldir), params, task="hold", top=k)
+        lib = Library.open(ldir)
+        gq = GraspQuery(lib, params, task="hold", top=k)
+        gq_up = GraspQuery(lib, _replace(params, task_up=up_M), task="hold", top=k, index=gq.index)
         for s in items:
             mesh, _ = load_mesh(s["path"], units="m")
-            base = gq.run(mesh, mass=s["mass"], name=s["id"])
+            base = (bases or {}).get((lname, s["id"])) or gq.run(mesh, mass=s["mass"], name=s["id"])
             if not base.candidates:
                 continue
             W0 = np.asarray(base.candidates[0].wrist_pose)
+            turned = mesh.copy()
+            turned.apply_transform(T)
             moved = mesh.copy()
-            moved.apply_transform(T)
-            ply = tmp / f"{s['id']}.ply"
-            mesh.export(ply)
-            for kind, m, expect in (("rotate_40deg_about_up", moved, T @ W0), ("ply_file", ply, W0)):
-                r = gq.run(m, mass=s["mass"], name=f"{s['id']} {kind}", units="m")
+            moved.apply_transform(M)
+            trials = [("rotate_40deg_about_up", gq, turned, T @ W0), ("rigid_motion_up_moved", gq_up, moved, M @ W0)]
+            for ext in formats:
+                f = tmp / f"{s['id']}.{ext}"
+                mesh.export(f)
+                trials.append((f"{ext}_file", gq, f, W0))
+            for kind, q, m, expect in trials:
+                r = q.run(m, mass=s["mass"], name=f"{s['id']} {kind}", units="m")
                 if r.candidates:
                     dp, dr = same_wrist(expect, np.asarray(r.candidates[0].wrist_pose))
                 else:
@@ -303,6 +323,8 @@ def markdown(table, timings, prec, inv, wall, k, physics) -> str:
 
         line("median top-1 whole-skin penetration", med("top1_pen_mm"))
         line("median top-1 penetration, the query's own figure", med("top1_query_pen_mm"))
+        line("top-1 held from below (underhand)", lambda rs: _frac(r.get("top1_underhand", False)
+                                                                    for r in rs if r["n_candidates"]))
         line("top-1 force closure mu = 1", lambda rs: _frac(r.get("top1_fc_mu1", False) for r in rs if r["n_candidates"]))
         line("top-1 force closure mu = 0.5", lambda rs: _frac(r.get("top1_fc_mu05", False) for r in rs if r["n_candidates"]))
         line("all 37: >= 1 candidate or a reason", lambda rs: "-")
@@ -377,6 +399,8 @@ def main(argv=None) -> int:
     ap.add_argument("--precision-scans", type=int, default=None, metavar="N",
                     help="exhaustive alignment on the first N unseen scans only (it costs a query per pose)")
     ap.add_argument("--out", default=None, help="folder for the CSVs and realism.md")
+    ap.add_argument("--formats", default="ply", help="invariance: file formats written and queried (default ply; "
+                                                        "ply,stl,glb for all)")
     args = ap.parse_args(argv)
     if not (YCB / "objects.csv").is_file():
         print(f"the YCB scans are not at {YCB} (set GRASPLIB_SHARED): nothing to measure")
@@ -395,19 +419,20 @@ def main(argv=None) -> int:
     physics = not args.no_physics
     t0 = time.perf_counter()
     table = timings = prec = inv = wall = []
+    results: dict = {}
     with tempfile.TemporaryDirectory(prefix="bench_realism_") as tmpd:
         tmp = Path(tmpd)
         libs = build_libraries(tmp)
         if "table" in parts:
             print(f"table: {len(items)} scans x {len(libs)} libraries", flush=True)
-            table, timings = run_table(libs, items, seen, DEFAULT, args.k, physics)
+            table, timings = run_table(libs, items, seen, DEFAULT, args.k, physics, results)
         if "precision" in parts:
             print(f"precision: {len(unseen[: args.precision_scans])} unseen scans x {len(libs)} libraries, exhaustive "
                   f"alignment", flush=True)
             prec = run_precision(libs, unseen[: args.precision_scans], DEFAULT, args.k)
         if "invariance" in parts:
             print(f"invariance: {len(unseen)} unseen scans x {len(libs)} libraries", flush=True)
-            inv = run_invariance(libs, unseen, DEFAULT, args.k, tmp)
+            inv = run_invariance(libs, unseen, DEFAULT, args.k, tmp, tuple(args.formats.split(",")), results)
         if "wall" in parts:
             print("wall: CLI process time", flush=True)
             wall = run_wall(libs, items, tmp)

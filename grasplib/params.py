@@ -233,6 +233,12 @@ class Params:
     quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
     dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...
     dedup_angle: float = 10 * DEG  #: rad, ... this close in rotation) to a better one's is a duplicate
+    #: tasks (comma-separated names) under which an underhand candidate ranks after the others ("": none):
+    #: a person holds an object from the side or above, not cupped from below (docs/query.md "Ranking")
+    rank_side_tasks: str = "hold"
+    #: rad, underhand: the palm normal points up by more than this above horizontal and the wrist is below
+    #: the centre of mass (along task_up)
+    rank_underhand_angle: float = 45 * DEG
 
     # --- evaluation (validity) --- (grasplib.evaluate; query-only, none in INDEX_FIELDS; docs/evaluate.md)
     valid_penetration: float = 0.2 * CM  #: m, a valid grasp's whole-skin penetration is at most this

@@ -121,6 +121,38 @@ def test_candidate_tasks_turn_with_the_hand(rng):
 
 
 # ---------------------------------------------------------------- Q = inf
+def _wrist(palm_normal, position):
+    """A wrist pose whose +z (the palm normal, toward the object) is ``palm_normal``."""
+    z = np.asarray(palm_normal, np.float64)
+    z /= np.linalg.norm(z)
+    x = np.cross([0.3, 0.5, 0.8], z)
+    x /= np.linalg.norm(x)
+    W = np.eye(4)
+    W[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    W[:3, 3] = position
+    return W
+
+
+def test_underhand_is_palm_up_below_the_centre_of_mass(rng):
+    from grasplib.query.pipeline import underhand
+
+    P = Params()
+    com = np.array([0.0, 0.0, 0.05])
+    assert underhand(_wrist((0, 0, 1), (0, 0, -0.02)), com, P)  # cupped from below
+    assert not underhand(_wrist((0, 0, 1), (0, 0, 0.08)), com, P)  # palm up but above the centre of mass
+    assert not underhand(_wrist((1, 0, 0), (-0.06, 0, 0.0)), com, P)  # from the side, below the centre
+    assert not underhand(_wrist((0, 0, -1), (0, 0, 0.15)), com, P)  # from above
+    s = np.sin(P.rank_underhand_angle)
+    assert underhand(_wrist((np.sqrt(1 - (s + 0.01) ** 2), 0, s + 0.01), (0, 0, 0)), com, P)
+    assert not underhand(_wrist((np.sqrt(1 - (s - 0.01) ** 2), 0, s - 0.01), (0, 0, 0)), com, P)
+    # a rigid motion with up moved with it changes nothing
+    M = random_rigid(rng, scale=0.3)
+    up = tuple(float(x) for x in M[:3, :3] @ np.asarray(P.task_up))
+    for n, x in (((0, 0, 1), (0, 0, -0.02)), ((1, 0, 0.2), (-0.06, 0, 0.0)), ((0, 0.2, 1), (0, 0, 0.08))):
+        W = _wrist(n, x)
+        assert underhand(W, com, P) == underhand(M @ W, M[:3, :3] @ com + M[:3, 3], P.replace(task_up=up))
+
+
 def test_unbounded_quality_has_a_flag_and_a_finite_rank():
     P = Params()
     assert quality_rank(math.inf, [math.inf] * 5, P) == (True, P.quality_cap)

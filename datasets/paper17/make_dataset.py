@@ -65,10 +65,12 @@ GRASPS: dict[str, dict] = {
     "milk_jar": dict(_SIDE, point=(0.066, 0, 0.02), approach=(-1, 0, 0),
                      region=("handle", {"box": {"min": [0.035, -0.03, -0.04], "max": [0.08, 0.03, 0.08]}})),
     # flat objects are held at an edge: the palm against the edge, the fingers hooked under the bottom face and
-    # the thumb pressing on the top face
-    "large_book": dict(posture="flat", point=(0, -0.14, -0.02), approach=(0, 1, 0), finger=(0, 0, -1),
-                       aim="knuckles"),
-    "cd_case": dict(posture="flat", point=(0, -0.062, -0.01), approach=(0, 1, 0), finger=(0, 0, -1),
+    # the thumb pressing on the top face. The CD case off the edge's centre: at its centre the thumb lands on
+    # the 1 cm edge face, pushing at 89 deg to the fingers (no opposition). The 1.3 kg book, 28 cm long,
+    # pinched at one end turns out of the hand (56 deg in the hold test): it is carried on the palm at its long
+    # edge, the fingers along the edge under it and the thumb over the top face
+    "large_book": dict(posture="flat", point=(-0.115, 0, 0), approach=(0, 0, 1), finger=(0, -1, 0)),
+    "cd_case": dict(posture="flat", point=(0.03, -0.062, -0.01), approach=(0, 1, 0), finger=(0, 0, -1),
                     aim="knuckles"),
     "coke_bottle": dict(_SIDE, point=(0, 0, -0.03),
                         region=("body", {"box": {"min": [-0.04, -0.04, -0.11], "max": [0.04, 0.04, 0.03]}})),

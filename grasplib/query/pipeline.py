@@ -502,6 +502,7 @@ class GraspQuery:
                 ik_residual_start=float(r_start[i]), ik_residual_end=float(r_end[i]), pruned=dict(p.pruned),
                 wrist_shift=float(wrist_shift[i]), finger_state=[str(x) for x in finger_state[i]],
                 check=_check_dict(ch), failed_check=ch.failed or "", **kw)
+            c.underhand = bool(underhand(wrists[i], com, P))
             c._grasp_check = ch  # its epsilon (~40 ms, a 6-D hull) is computed in _rank where it is needed
             c.Q_unbounded, c.Q_rank = quality_rank(c.Q, c.alphas, P)
             if c.Q_unbounded:
@@ -526,7 +527,17 @@ class GraspQuery:
         valid = [c for c in cands if not c.dropped]
         low = [c for c in valid if not c.Q_rank > P.min_quality]
         high = [c for c in valid if c.Q_rank > P.min_quality]
-        high.sort(key=lambda c: (-c.Q_rank, c.retrieval_rank))
+        side = task_obj.name in {t.strip() for t in P.rank_side_tasks.split(",") if t.strip()}
+
+        def tier(c) -> int:  # underhand candidates after the others under a side-grasp task
+            return int(side and c.underhand)
+
+        for c in valid:
+            if tier(c):
+                c.notes.append(f"held from below (palm up by more than {np.degrees(P.rank_underhand_angle):g} "
+                               f"deg, wrist below the centre of mass): ranked after the side and top grasps "
+                               f"for task {task_obj.name!r} (params.rank_side_tasks)")
+        high.sort(key=lambda c: (tier(c), -c.Q_rank, c.retrieval_rank))
         dropped = [c for c in cands if c.dropped]
         if P.quality_policy == "drop":
             for c in low:
@@ -561,9 +572,9 @@ class GraspQuery:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                                f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
                                f"above it, by Ferrari-Canny epsilon {_epsilon(c):.4g}")
-            low.sort(key=lambda c: (-_epsilon(c), c.retrieval_rank))
+            low.sort(key=lambda c: (tier(c), -_epsilon(c), c.retrieval_rank))
         else:
-            low.sort(key=lambda c: c.retrieval_rank)
+            low.sort(key=lambda c: (tier(c), c.retrieval_rank))
         for c in low:
             keep_distinct(c)
         if self.top is not None and len(kept_c) > self.top:
@@ -587,7 +598,10 @@ class GraspQuery:
             by_stage.setdefault(c.dropped_at, {}).setdefault(c.failed_check or c.dropped_at, 0)
             by_stage[c.dropped_at][c.failed_check or c.dropped_at] += 1
         meta["stages"]["dropped"] = by_stage
-        meta["ranking"] = ("passed every check; Q_rank > min_quality by Q_rank (Q, capped at quality_cap when "
+        meta["ranking"] = ("passed every check; " + ("within each group below, grasps from the side or above "
+                                                       "before those holding the object from below (underhand); "
+                                                       if side else "")
+                           + "Q_rank > min_quality by Q_rank (Q, capped at quality_cap when "
                            "unbounded); then " + ("Q_rank <= min_quality by Ferrari-Canny epsilon"
                                                   if P.quality_policy == "rank" else "none (Q <= min_quality "
                                                                                       "dropped)")
@@ -605,6 +619,18 @@ class GraspQuery:
         res = QueryResult(kept_c, dropped, poses, meta, reason, shape)
         res.hands = {c.grasp_id: self.hand(self.snapshot.grasps[c.grasp_id].hand_id) for c in cands}
         return res
+
+
+def underhand(wrist: np.ndarray, com: np.ndarray, params) -> bool:
+    """Whether a grasp holds the object from below: the palm normal (the hand's +z, toward the object) points
+    up (``params.task_up``) by more than ``params.rank_underhand_angle`` above horizontal, and the wrist is
+    below the centre of mass ``com`` (3,) along up. ``wrist`` (4, 4) in the object frame. Invariant under a
+    rigid motion that moves up with the object."""
+    up = np.asarray(params.task_up, np.float64)
+    up = up / np.linalg.norm(up)
+    W = np.asarray(wrist, np.float64)
+    return bool(W[:3, 2] @ up > math.sin(float(params.rank_underhand_angle))
+                and (W[:3, 3] - np.asarray(com, np.float64)) @ up < 0.0)
 
 
 def _next_batch(pending: list, n: int, per_object: int) -> list:

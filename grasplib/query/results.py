@@ -65,6 +65,9 @@ class Candidate:
     finger_state: list = field(default_factory=list)  #: per finger (thumb..little): touch/free/opened/stuck
     Q_unbounded: bool = False  #: True when the LP was unbounded along every task direction (see Q_rank)
     Q_rank: float = float("nan")  #: the finite ranking key of Q (Q capped at params.quality_cap)
+    #: held from below: the palm faces up by more than params.rank_underhand_angle and the wrist is below the
+    #: centre of mass; ranked after the others under params.rank_side_tasks (docs/query.md "Ranking")
+    underhand: bool = False
     notes: list = field(default_factory=list)
     #: binding direction's tendons, most active first: dicts tendon, activation, force_N, max_force_N, saturated
     tendons: list = field(default_factory=list)
