@@ -10,8 +10,9 @@ import pytest
 import trimesh
 
 from grasplib.geometry import random_rigid, rotation_angle
-from grasplib.mesh import mesh_from_record
+from grasplib.mesh import centre_of_mass, mesh_from_record
 from grasplib.params import Params
+from grasplib.query.pipeline import underhand
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER17 = REPO / "datasets" / "paper17"
@@ -86,12 +87,17 @@ def test_candidates_are_consistent(mug_result):
     _, _, _, res = mug_result
     assert res.candidates, res.reason
     P = Params()
-    # the ranking key (issue 11): Q_rank > min_quality first, by Q_rank; then the rest by epsilon
+    # the ranking key (issue 11): Q_rank > min_quality first, by Q_rank; then the rest by epsilon; within each,
+    # under "hold" (params.rank_side_tasks) grasps from below after the others
     high = [c for c in res.candidates if c.Q_rank > P.min_quality]
     assert res.candidates[: len(high)] == high
-    assert [c.Q_rank for c in high] == sorted((c.Q_rank for c in high), reverse=True)
+    assert [(c.underhand, -c.Q_rank) for c in high] == sorted((c.underhand, -c.Q_rank) for c in high)
     low = res.candidates[len(high):]
-    assert [c.check["epsilon"] for c in low] == sorted((c.check["epsilon"] for c in low), reverse=True)
+    assert ([(c.underhand, -c.check["epsilon"]) for c in low]
+            == sorted((c.underhand, -c.check["epsilon"]) for c in low))
+    com = centre_of_mass(res.shape.mesh)
+    for c in res.candidates:
+        assert c.underhand == underhand(c.wrist_pose, com, P)
     assert [c.rank for c in res.candidates] == list(range(1, len(res.candidates) + 1))
     for c in res.candidates:
         assert c.check["valid"] and not c.failed_check
@@ -118,7 +124,13 @@ def test_rigid_motion_moves_the_candidates(query, mug_result):
     assert [p.grasp_id for p in res2.poses if p.retrieved] == [p.grasp_id for p in res.poses if p.retrieved]
     for p1, p2 in zip(res.poses, res2.poses):
         assert p1.alignment == p2.alignment
-        assert p1.pruned == p2.pruned
+        # the same counts, except that a pose whose alignments reach the cap (max_alignments_per_pose) keeps
+        # the best-fitting ones, and a near-tie at the cut (errors equal to ~1e-9, which the motion's rounding
+        # orders either way) can swap one transform in or out (the paper17 large_book grasp on the mug: one
+        # of 2000, pruned either way)
+        capped = p1.alignment.get("kept", 0) >= Params().max_alignments_per_pose
+        for t in p1.pruned:
+            assert abs(p1.pruned[t] - p2.pruned[t]) <= (1 if capped else 0), (p1.object_name, p1.pruned, p2.pruned)
     a = {(c.grasp_id, c.cluster): c for c in res.candidates + res.dropped}
     b = {(c.grasp_id, c.cluster): c for c in res2.candidates + res2.dropped}
     assert a and set(a) == set(b)
