@@ -158,6 +158,7 @@ def run_table(libs, items, seen, params, k, physics, results=None) -> tuple[list
             timings.append(res.meta.get("timings", {}))
             row = {"library": lname, "scan": s["id"], "seen": s["id"] in seen, "n_candidates": len(res.candidates),
                    "reason": res.reason, "query_s": wall}
+            row.update({f"t_{kk}": float(v) for kk, v in res.meta.get("timings", {}).items()})
             if res.candidates:
                 c = res.candidates[0]
                 row.update(evaluate_top1(c, res.hands[c.grasp_id], mesh, SurfaceQuery(mesh), s["mass"], params,
@@ -378,6 +379,35 @@ def markdown(table, timings, prec, inv, wall, k, physics) -> str:
     return "\n".join(out)
 
 
+def _read_csv(path: Path) -> list:
+    """Rows of a CSV this script wrote, values typed back (bool, int, float, str)."""
+    def typed(v: str):
+        if v in ("True", "False"):
+            return v == "True"
+        for kind in (int, float):
+            try:
+                return kind(v)
+            except ValueError:
+                pass
+        return v
+
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        # an empty cell is a column the row did not have (no candidate: no top-1 figures), except text ones
+        return [{kk: typed(v) for kk, v in r.items() if v != "" or kk in ("reason", "top1_failed")}
+                for r in csv.DictReader(f)]
+
+
+def merge(dirs: list, k: int, physics: bool) -> str:
+    """The markdown of several runs' CSVs (``--out`` folders of runs on parts or subsets of the scans)."""
+    parts = {name: [r for d in dirs for r in _read_csv(Path(d) / f"realism_{name}.csv")]
+             for name in ("scans", "precision", "invariance", "wall")}
+    timings = [{c[2:]: r[c] for c in r if c.startswith("t_")} for r in parts["scans"]]
+    return markdown(parts["scans"], [t for t in timings if t], parts["precision"], parts["invariance"],
+                    parts["wall"], k, physics)
+
+
 def _write_csv(path: Path, rows: list) -> None:
     if not rows:
         return
@@ -401,7 +431,16 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="folder for the CSVs and realism.md")
     ap.add_argument("--formats", default="ply", help="invariance: file formats written and queried (default ply; "
                                                         "ply,stl,glb for all)")
+    ap.add_argument("--merge", default=None, metavar="DIR,DIR,...",
+                    help="print the tables of earlier runs' --out folders together (runs on subsets in parallel)")
     args = ap.parse_args(argv)
+    if args.merge:
+        md = merge(args.merge.split(","), args.k, not args.no_physics)
+        print(md)
+        if args.out:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            (Path(args.out) / "realism.md").write_text(md)
+        return 0
     if not (YCB / "objects.csv").is_file():
         print(f"the YCB scans are not at {YCB} (set GRASPLIB_SHARED): nothing to measure")
         return 1
