@@ -348,16 +348,20 @@ def markdown(table, timings, prec, inv, wall, k, physics) -> str:
         out.append("\nRetrieval against exhaustive alignment (valid = passes check_grasp after the query's refine; "
                    "random-k is the exact expectation k·|V|/N):\n")
         out.append(f"| library | scans | valid poses (mean) | E^w top-{k} finds (mean) | random-{k} finds | "
-                   f"E^w / random | precision@{k} E^w / random | recall@{k} E^w / random |")
-        out.append("|---|---|---|---|---|---|---|---|")
+                   f"E^w / random | best possible top-{k} (/ random) | precision@{k} E^w / random | "
+                   f"recall@{k} E^w / random |")
+        out.append("|---|---|---|---|---|---|---|---|---|")
         for lib in dict.fromkeys(r["library"] for r in prec):
             rs = [r for r in prec if r["library"] == lib]
             ew = np.mean([r["ew_found"] for r in rs])
             rnd = np.mean([r["random_found"] for r in rs])
             rec_e = np.nanmean([r["ew_recall"] for r in rs]) if any(r["n_valid_poses"] for r in rs) else math.nan
             rec_r = np.nanmean([r["random_recall"] for r in rs]) if any(r["n_valid_poses"] for r in rs) else math.nan
+            # an oracle ranking puts every valid pose first: min(k, |V|) a scan, the ceiling of any ranking
+            best = np.mean([min(k, r["n_valid_poses"]) for r in rs])
             out.append(f"| {lib} | {len(rs)} | {np.mean([r['n_valid_poses'] for r in rs]):.2f} | {ew:.2f} | "
                        f"{rnd:.2f} | {ew / rnd if rnd else math.nan:.2f} | "
+                       f"{best:.2f} ({best / rnd if rnd else math.nan:.2f}×) | "
                        f"{np.mean([r['ew_precision'] for r in rs]):.2f} / "
                        f"{np.mean([r['random_precision'] for r in rs]):.2f} | {rec_e:.2f} / {rec_r:.2f} |")
     if inv:
