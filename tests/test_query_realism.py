@@ -59,6 +59,28 @@ def test_canonical_order_makes_samples_independent_of_the_file_order(rng):
     np.testing.assert_allclose(d.points, a.points @ M[:3, :3].T + M[:3, 3], atol=1e-9)
 
 
+def test_check_surface_grid_does_not_depend_on_the_face_order(rng):
+    """The check's surface grid (grasplib.evaluate.eval_surface) comes in the canonical face order: the query
+    checks its canonically ordered copy and `grasplib evaluate` the file as loaded, and the checks pick contact
+    representatives by order among ties, so both must see the same grid (a force-closure verdict differed)."""
+    from grasplib.evaluate import eval_surface
+    from grasplib.proximity import SurfaceQuery
+    from grasplib.query.shape import canonical_order
+
+    mesh = trimesh.creation.capsule(height=0.08, radius=0.03, count=[24, 24])
+    mesh.vertices += rng.normal(scale=5e-4, size=mesh.vertices.shape)
+    other = _shuffled(mesh, rng)
+    a = eval_surface(SurfaceQuery(mesh), 0.002)
+    b = eval_surface(SurfaceQuery(other), 0.002)
+    c = eval_surface(SurfaceQuery(canonical_mesh(mesh)[0]), 0.002)
+    for es in (b, c):
+        np.testing.assert_allclose(es.grid, a.grid, atol=1e-15)
+        np.testing.assert_allclose(es.grid_normal, a.grid_normal, atol=1e-12)
+    # the order is idempotent: a canonical mesh is in its own canonical order
+    cm = canonical_mesh(other)[0]
+    np.testing.assert_array_equal(canonical_order(cm.vertices, cm.faces), np.arange(len(cm.faces)))
+
+
 def test_canonical_mesh_keeps_the_surface_and_maps_the_region(rng):
     mesh = trimesh.creation.box(extents=(0.1, 0.05, 0.03))
     mask = mesh.triangles_center[:, 0] > 0

@@ -99,7 +99,14 @@ def eval_surface(surface, spacing: float) -> EvalSurface:
         if per is not None and key in per:
             return per[key]
     bounds = DistanceBounds(surface)
-    grid, face = surface_grid_points(surface.vertices, surface.faces, key)
+    # the grid in the canonical face order (grasplib.query.shape.canonical_order): the checks pick contact
+    # representatives by order among ties, so the same surface listed in another face order (the query checks
+    # its canonically ordered copy, `grasplib evaluate` the file as loaded) must give the same grid
+    from ..query.shape import canonical_order
+
+    order = canonical_order(surface.vertices, surface.faces)
+    grid, face = surface_grid_points(surface.vertices, surface.faces[order], key)
+    face = np.where(face >= 0, order[np.maximum(face, 0)], -1)
     normal = np.full(grid.shape, np.nan)
     normal[face >= 0] = surface.face_normals[face[face >= 0]]
     com = np.asarray(centre_of_mass(surface.mesh), np.float64)

@@ -248,6 +248,30 @@ def sample_frame(points: np.ndarray) -> np.ndarray:
     return axes
 
 
+def _canonical_order(v: np.ndarray, f: np.ndarray):
+    """(order (f,) int64, area centroid (3,)) of :func:`canonical_mesh`."""
+    # every figure from the face's corners in index order and the centroid summed in an order of the faces'
+    # indices: the same mesh listed in any face order, or with its corners rotated (canonical_mesh's own
+    # output), gets bit-identical keys, so the order is idempotent and the same for any listing
+    fs = np.sort(f, axis=1)
+    tri = v[fs]
+    e = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.sqrt(np.einsum("ij,ij->i", e, e))
+    cen = tri.mean(axis=1)
+    by_index = np.lexsort((fs[:, 2], fs[:, 1], fs[:, 0]))
+    c = (area[by_index, None] * cen[by_index]).sum(axis=0) / max(float(area[by_index].sum()), 1e-300)
+    r = np.linalg.norm(cen - c, axis=1)
+    # last keys, for exact ties of (r, area) only: the face's vertex indices, sorted. grasplib.mesh.load_mesh
+    # puts vertices in an order of their positions, so the same surface from another file ties the same way
+    return np.lexsort((fs[:, 2], fs[:, 1], fs[:, 0], area, r)), c
+
+
+def canonical_order(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f,) int64, the canonical order of a mesh's faces (:func:`canonical_mesh`'s ``order``), without building
+    the re-ordered mesh. Idempotent: a mesh already in this order gets the identity (up to exact ties)."""
+    return _canonical_order(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))[0]
+
+
 def canonical_mesh(mesh, face_mask=None):
     """The same surface with its faces in an order made from the geometry alone (issue 11, item 3).
 
@@ -276,15 +300,7 @@ def canonical_mesh(mesh, face_mask=None):
 
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64)
-    tri = v[f]
-    area = np.asarray(mesh.area_faces, np.float64)
-    cen = tri.mean(axis=1)
-    c = (area[:, None] * cen).sum(axis=0) / max(float(area.sum()), 1e-300)
-    r = np.linalg.norm(cen - c, axis=1)
-    # last keys, for exact ties of (r, area) only: the face's vertex indices, sorted. grasplib.mesh.load_mesh
-    # puts vertices in an order of their positions, so the same surface from another file ties the same way
-    fs = np.sort(f, axis=1)
-    order = np.lexsort((fs[:, 2], fs[:, 1], fs[:, 0], area, r))
+    order, c = _canonical_order(v, f)
     f = f[order]
     far = np.argmax(np.linalg.norm(v[f] - c, axis=2), axis=1)  # (f,) corner farthest from the centroid
     f = f[np.arange(len(f))[:, None], (far[:, None] + np.arange(3)[None]) % 3]
