@@ -55,8 +55,8 @@ GRASPS = {
     # a ball wider than the hand (12.8 cm): the knuckles aimed at its centre, so that the fingers reach past
     # its equator and the thumb opposes them (with the palm centre aimed there the hand sits on top as a claw,
     # the thumb at 88 deg from every other patch, and the ball drops)
-    "053_mini_soccer_ball": [("top", (0.5, 0.5, 0.5), TOP_SMALL), ("side", (0.5, 0.5, 0.5),
-                                                                 dict(TOP_SMALL, approach=(-1, 0, 0), finger=(0, 0, 1)))],
+    "053_mini_soccer_ball": [("top", (0.5, 0.5, 0.5), TOP_SMALL),
+                             ("side", (0.5, 0.5, 0.5), dict(TOP_SMALL, approach=(-1, 0, 0), finger=(0, 0, 1)))],
     "054_softball": [("top", (0.5, 0.5, 0.5), TOP), ("side", (0.5, 0.5, 0.5),
                                                    dict(TOP, approach=(0, 1, 0), finger=(0, 0, 1)))],
     "055_baseball": [("top", (0.5, 0.5, 0.5), TOP)],
