@@ -567,7 +567,8 @@ class PointField:
     def __len__(self) -> int:
         return len(self.points)
 
-    def nearest(self, x, distance_upper_bound: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def nearest(self, x, distance_upper_bound: float | None = None,
+                workers: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest sample of each query point.
 
         Parameters
@@ -575,6 +576,8 @@ class PointField:
         x : (..., 3) query points, metres
         distance_upper_bound : optional: beyond it, dist is ``inf`` and idx is ``len(self)`` (cKDTree's rule);
             a bound makes the search much faster
+        workers : threads of this search (None: :attr:`workers`); a per-call setting, so that threads sharing
+            the field need not change it
 
         Returns
         -------
@@ -582,6 +585,7 @@ class PointField:
         """
         x = np.asarray(x, np.float64)
         ub = np.inf if distance_upper_bound is None else float(distance_upper_bound)
+        workers = self.workers if workers is None else int(workers)
         shape = x.shape[:-1]
         flat = x.reshape(-1, 3)
         if len(flat) >= self.sort_above:
@@ -589,20 +593,21 @@ class PointField:
             order = _grid_order(flat, self.sort_cell)
             d = np.empty(len(flat))
             i = np.empty(len(flat), np.int64)
-            d[order], i[order] = self.tree.query(flat[order], k=1, distance_upper_bound=ub,
-                                                 workers=self.workers)
+            d[order], i[order] = self.tree.query(flat[order], k=1, distance_upper_bound=ub, workers=workers)
         else:
-            d, i = self.tree.query(flat, k=1, distance_upper_bound=ub, workers=self.workers)
+            d, i = self.tree.query(flat, k=1, distance_upper_bound=ub, workers=workers)
         return d.reshape(shape), np.asarray(i, np.int64).reshape(shape)
 
-    def signed_distance(self, x, distance_upper_bound: float | None = None) -> np.ndarray:
+    def signed_distance(self, x, distance_upper_bound: float | None = None,
+                        workers: int | None = None) -> np.ndarray:
         """Approximate signed distance ``(x − q)·n_q`` to the nearest sample q, (...,) metres.
 
         Positive outside. With a bound, points with no sample within it get ``+inf`` (far, and assumed
         outside: callers looking for penetration should use a bound larger than the depths they care about).
+        ``workers``: threads of this search (None: :attr:`workers`).
         """
         x = np.asarray(x, np.float64)
-        d, i = self.nearest(x, distance_upper_bound)
+        d, i = self.nearest(x, distance_upper_bound, workers)
         found = i < len(self.points)
         ic = np.where(found, i, 0)
         sd = np.einsum("...j,...j->...", x - self.points[ic], self.normals[ic])

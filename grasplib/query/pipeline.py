@@ -283,7 +283,7 @@ class GraspQuery:
         # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
         exhaustive = self.index.n_poses < P.prefilter_min_poses
         try:
-            ranking = self.index.score(shape.query_features,
+            ranking = self.index.rank(shape.query_features,
                                        top=None if exhaustive else max(n_top, int(P.retrieve_max_poses)),
                                        prefilter=not exhaustive and self.index.has_prefilter)
         finally:
@@ -300,9 +300,9 @@ class GraspQuery:
         ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
         ev_pool.shutdown(wait=False)
         poses = []
-        for r, row in enumerate(ranking.itertuples(index=False)):
-            poses.append(PoseReport(row.grasp_id, row.object_id, self._names.get(row.object_id, row.object_id),
-                                    row.region, r + 1, float(row.E), float(row.Ew), False))
+        for r, (gid, oid, region, e, ew) in enumerate(zip(ranking.grasp_id, ranking.object_id, ranking.region,
+                                                           ranking.E, ranking.Ew)):
+            poses.append(PoseReport(gid, oid, self._names.get(oid, oid), region, r + 1, float(e), float(ew), False))
         if not poses:
             return empty("the library has no pose to retrieve", poses, shape)
         meta["stages"] = stages = {}  # what each stage passed on and dropped (reasons name the stage)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import QualityLPError
 from ..hand import DIGITS
+from .tables import write_csv
 
 log = logging.getLogger(__name__)
 
@@ -246,6 +247,9 @@ class QueryResult:
         """One row per kept candidate: rank, source, Q, contacts, penetration, wrist position."""
         import pandas as pd
 
+        return pd.DataFrame(self._candidate_rows(), columns=_CANDIDATE_COLUMNS)
+
+    def _candidate_rows(self) -> list[dict]:
         rows = []
         for c in self.candidates:
             rows.append({
@@ -260,17 +264,15 @@ class QueryResult:
                 "wrist_x": c.wrist_pose[0, 3], "wrist_y": c.wrist_pose[1, 3], "wrist_z": c.wrist_pose[2, 3],
                 "saturated_tendons": " ".join(t["tendon"] for t in c.tendons if t.get("saturated")),
             })
-        cols = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "Q_unbounded", "Q_rank",
-                "epsilon", "n_patches", "wrist_shift", "binding", "cluster",
-                "cluster_size", "n_alignments", "n_contacts", "pose_contacts_reached", "pose_contacts_missed",
-                "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z",
-                "saturated_tendons"]
-        return pd.DataFrame(rows, columns=cols)
+        return rows
 
     def poses_frame(self):
         """One row per scored pose (the retrieval ranking with what each later stage did)."""
         import pandas as pd
 
+        return pd.DataFrame(self._pose_rows())
+
+    def _pose_rows(self) -> list[dict]:
         rows = []
         for p in self.poses:
             rows.append({"retrieval_rank": p.retrieval_rank, "grasp_id": p.grasp_id, "object": p.object_name,
@@ -279,7 +281,7 @@ class QueryResult:
                          "survivors": p.survivors, "k": p.k, "candidates": p.candidates, "dropped": p.dropped,
                          "valid": p.valid,
                          "best_Q": p.best_Q})
-        return pd.DataFrame(rows)
+        return rows
 
     def to_dict(self) -> dict:
         """The result as the JSON document ``candidates.json`` holds (format ``grasplib-query``).
@@ -415,21 +417,14 @@ class QueryResult:
         p.write_text(json.dumps(self.to_dict(), indent=1, default=_json_default))
         paths["json"] = p
         p = out / "candidates.csv"
-        self.to_frame().to_csv(p, index=False)
-        paths["csv"] = p
-        p = out / "poses.csv"
-        self.poses_frame().to_csv(p, index=False)
-        paths["poses_csv"] = p
+        # the tables with the csv module, spelled as pandas' to_csv spells them (pandas is not imported here)
+        paths["csv"] = write_csv(p, self._candidate_rows(), _CANDIDATE_COLUMNS)
+        paths["poses_csv"] = write_csv(out / "poses.csv", self._pose_rows())
         # the quality breakdown of every kept candidate, in its binding direction (long format)
-        import pandas as pd
-
         for kind, attr in (("tendons_csv", "tendons"), ("contact_forces_csv", "contact_forces")):
-            frames = [pd.DataFrame(getattr(c, attr)).assign(rank=c.rank) for c in self.candidates
-                      if getattr(c, attr)]
-            p = out / f"{attr}.csv"
-            (pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["rank"])).to_csv(
-                p, index=False)
-            paths[kind] = p
+            rows = [{**row, "rank": c.rank} for c in self.candidates for row in getattr(c, attr)]
+            cols = [*dict.fromkeys(k for r in rows for k in r if k != "rank"), "rank"]
+            paths[kind] = write_csv(out / f"{attr}.csv", rows, cols)
         timings["write"] = time.perf_counter() - t0
         if render and self.candidates and self.shape is not None and self.shape.mesh is not None:
             t0 = time.perf_counter()
@@ -474,6 +469,13 @@ class QueryResult:
                 paths["glb"] = glb.result()
         return paths
 
+
+#: the columns of candidates.csv (QueryResult.to_frame), in order
+_CANDIDATE_COLUMNS = ["rank", "grasp_id", "object", "region", "retrieval_rank", "Ew", "Q", "Q_unbounded", "Q_rank",
+                      "epsilon", "n_patches", "wrist_shift", "binding", "cluster",
+                      "cluster_size", "n_alignments", "n_contacts", "pose_contacts_reached", "pose_contacts_missed",
+                      "max_penetration", "ik_iterations", "ik_residual_end", "wrist_x", "wrist_y", "wrist_z",
+                      "saturated_tendons"]
 
 def _cm(x) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x * 100:.2g}"

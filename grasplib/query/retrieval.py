@@ -15,9 +15,9 @@ from __future__ import annotations
 import functools
 import logging
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 from scipy.spatial import cKDTree
 
 from ..errors import QueryError, StaleIndexError
@@ -47,6 +47,40 @@ def _faiss_index(faiss, arrays):
     if len(desc):
         index.add(desc)
     return index
+
+
+@dataclass
+class Ranking:
+    """The poses scored against a query, best first (what :meth:`LibraryIndex.rank` returns).
+
+    Plain arrays, so that a query does not import pandas (:meth:`to_frame` does, for the DataFrame API).
+
+    Attributes
+    ----------
+    pose : (k,) int64 rows ; E, Ew : (k,) float64 (metres), sorted by ``Ew`` then ``pose``
+    grasp_id, object_id, region : lists of length k
+    attrs : ``n_scored`` (poses scored exactly) and ``prefilter`` (bool)
+    """
+
+    pose: np.ndarray
+    grasp_id: list
+    object_id: list
+    region: list
+    E: np.ndarray
+    Ew: np.ndarray
+    attrs: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.pose)
+
+    def to_frame(self):
+        """The ranking as a DataFrame (columns ``pose``, ``grasp_id``, ``object_id``, ``region``, ``E``, ``Ew``)."""
+        import pandas as pd
+
+        df = pd.DataFrame({"pose": self.pose, "grasp_id": self.grasp_id, "object_id": self.object_id,
+                           "region": self.region, "E": self.E, "Ew": self.Ew})
+        df.attrs.update(self.attrs)
+        return df
 
 
 class LibraryIndex:
@@ -147,8 +181,7 @@ class LibraryIndex:
         return self._region_loader(object_id, region)
 
     # --- scoring ------------------------------------------------------------------------------------
-    def score(self, query, top: int | None = None, *, prefilter: bool | None = None,
-              poses=None) -> pd.DataFrame:
+    def score(self, query, top: int | None = None, *, prefilter: bool | None = None, poses=None):
         """E (Eq. 1) and E^w (Eq. 3) of the library's poses against a query's features.
 
         Parameters
@@ -163,8 +196,12 @@ class LibraryIndex:
         -------
         DataFrame sorted by ``Ew`` (ascending: best first) with columns ``pose`` (row), ``grasp_id``,
         ``object_id``, ``region``, ``E``, ``Ew`` (metres). ``df.attrs`` holds ``n_scored`` (poses scored
-        exactly) and ``prefilter`` (bool).
+        exactly) and ``prefilter`` (bool). (:meth:`rank` gives the same without pandas.)
         """
+        return self.rank(query, top, prefilter=prefilter, poses=poses).to_frame()
+
+    def rank(self, query, top: int | None = None, *, prefilter: bool | None = None, poses=None) -> Ranking:
+        """:meth:`score` as a :class:`Ranking` of plain arrays (the query's path: no pandas import)."""
         tree = _as_tree(query)
         if poses is not None:
             idx = np.asarray(poses, np.int64)
@@ -184,19 +221,17 @@ class LibraryIndex:
         return scores_from_distances(nn_distances(tree, self._feature_rows(rows), self.workers), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
 
-    def _frame(self, idx, E, Ew, top, n_scored, used) -> pd.DataFrame:
-        df = pd.DataFrame({
-            "pose": idx.astype(np.int64),
-            "grasp_id": [self.grasp_ids[i] for i in idx],
-            "object_id": [self.object_ids[i] for i in idx],
-            "region": [self.regions[i] for i in idx],
-            "E": E, "Ew": Ew})
-        df = df.sort_values(["Ew", "pose"], kind="mergesort").reset_index(drop=True)
+    def _frame(self, idx, E, Ew, top, n_scored, used) -> Ranking:
+        idx = np.asarray(idx).astype(np.int64)
+        E = np.asarray(E, np.float64)
+        Ew = np.asarray(Ew, np.float64)
+        # stable by (Ew, pose): NaN scores last, as pandas' sort_values(["Ew", "pose"]) put them
+        order = np.lexsort((idx, Ew))
         if top is not None:
-            df = df.head(int(top)).reset_index(drop=True)
-        df.attrs["n_scored"] = int(n_scored)
-        df.attrs["prefilter"] = bool(used)
-        return df
+            order = order[: max(int(top), 0)]
+        idx, E, Ew = idx[order], E[order], Ew[order]
+        return Ranking(idx, [self.grasp_ids[i] for i in idx], [self.object_ids[i] for i in idx],
+                       [self.regions[i] for i in idx], E, Ew, {"n_scored": int(n_scored), "prefilter": bool(used)})
 
     # --- pre-filter ---------------------------------------------------------------------------------
     @property

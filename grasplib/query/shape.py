@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..params import DEFAULT
+from ..params import DEFAULT, resolve_workers
 from ..proximity import FIELD_LEAFSIZE
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,7 @@ class QueryShape:
     whole_points: tuple | None = None  #: (points, normals) of the whole mesh when the region is a part
     field_reach: float = DEFAULT.field_reach  #: metres the approximate signed distance searches (Params)
     threads_above: int = DEFAULT.query_threads_above  #: k-d batches this large use threads (Params)
+    workers: int = -1  #: threads of those batches (``resolve_workers(Params.workers)``; -1: every core)
     _point_tree: cKDTree | None = field(default=None, repr=False)
     _feature_tree: cKDTree | None = field(default=None, repr=False)
     _surface: object = field(default=None, repr=False)
@@ -125,7 +126,7 @@ class QueryShape:
             from ..proximity import PointField
 
             pts, nrm = (self.points, self.normals) if self.whole_points is None else self.whole_points
-            self._field = PointField(pts, nrm, workers=-1)
+            self._field = PointField(pts, nrm, workers=self.workers)
         return self._field
 
     @property
@@ -180,7 +181,7 @@ class QueryShape:
             whole = (op.points, op.normals)
         return cls(qf.points, qf.normals, qf.feats, qf.pairs, mesh=mesh, face_mask=face_mask,
                    query_features=qf, whole_points=whole, field_reach=params.field_reach,
-                   threads_above=params.query_threads_above)
+                   threads_above=params.query_threads_above, workers=resolve_workers(int(params.workers)))
 
     def signed_distance(self, x: np.ndarray, exact: bool = False) -> np.ndarray:
         """(n,) signed distance (m, positive outside) of points ``x`` (n, 3) to the whole mesh.
@@ -193,11 +194,11 @@ class QueryShape:
         x = np.asarray(x, np.float64).reshape(-1, 3)
         if exact:
             return np.asarray(self.surface.signed_distance(x), np.float64)
-        field = self.field
         # threads only for big batches: the pruning's few thousand open points spent most of their time
-        # starting and joining threads (the field is this shape's own, so setting its workers is safe)
-        field.workers = _workers(len(x), self.threads_above)
-        return np.asarray(field.signed_distance(x, distance_upper_bound=self.field_reach), np.float64)
+        # starting and joining threads (a per-call setting: the field is shared by the query's threads)
+        return np.asarray(self.field.signed_distance(x, distance_upper_bound=self.field_reach,
+                                                     workers=_workers(len(x), self.threads_above, self.workers)),
+                          np.float64)
 
     @property
     def whole_normals(self) -> np.ndarray:
@@ -211,7 +212,7 @@ class QueryShape:
             return self.nearest_point(x, upper)
         x = np.asarray(x, np.float64).reshape(-1, 3)
         return self.field.tree.query(x, k=1, distance_upper_bound=upper,
-                                     workers=_workers(len(x), self.threads_above))
+                                     workers=_workers(len(x), self.threads_above, self.workers))
 
     def nearest_point(self, x: np.ndarray, upper: float = np.inf):
         """Nearest oriented point of the region to each of ``x`` (n, 3).
@@ -221,14 +222,14 @@ class QueryShape:
         """
         x = np.asarray(x, np.float64).reshape(-1, 3)
         return self.point_tree.query(x, k=1, distance_upper_bound=upper,
-                                    workers=_workers(len(x), self.threads_above))
+                                    workers=_workers(len(x), self.threads_above, self.workers))
 
 
-def _workers(n: int, above: int = DEFAULT.query_threads_above) -> int:
+def _workers(n: int, above: int = DEFAULT.query_threads_above, workers: int = -1) -> int:
     # k-d searches of fewer points than ``above`` (Params.query_threads_above) run in the calling thread:
     # starting threads costs more (measured: the pruning's per-contact searches of a few thousand points
-    # spent most of their time in thread start-up)
-    return -1 if n >= above else 1
+    # spent most of their time in thread start-up); bigger ones use ``workers`` (Params.workers, resolved)
+    return int(workers) if n >= above else 1
 
 
 def sample_frame(points: np.ndarray) -> np.ndarray:
