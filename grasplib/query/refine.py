@@ -295,7 +295,9 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
     if rest.any():
         field = shape.field
         xr = flat[rest]
-        d, i = field.nearest(xr, min(float(shape.field_reach), 1.5 * float(reach[rest].max())))
+        # the thread count per search (the field is shared by the poses' threads)
+        d, i = field.nearest(xr, min(float(shape.field_reach), 1.5 * float(reach[rest].max())),
+                             shape.threads(len(xr)))
         found = i < len(field.points)
         ic = np.where(found, i, 0)
         nr = field.normals[ic]

@@ -197,8 +197,15 @@ class QueryShape:
         # threads only for big batches: the pruning's few thousand open points spent most of their time
         # starting and joining threads (a per-call setting: the field is shared by the query's threads)
         return np.asarray(self.field.signed_distance(x, distance_upper_bound=self.field_reach,
-                                                     workers=_workers(len(x), self.threads_above, self.workers)),
+                                                     workers=self.threads(len(x))),
                           np.float64)
+
+    def threads(self, n: int) -> int:
+        """Threads of a k-d search of ``n`` points: 1 below :attr:`threads_above`, else :attr:`workers`.
+
+        Callers pass it per search (e.g. ``field.nearest(x, ub, shape.threads(len(x)))``) rather than setting
+        the shared field's ``workers``: the query's poses run in threads that share this shape."""
+        return _workers(n, self.threads_above, self.workers)
 
     @property
     def whole_normals(self) -> np.ndarray:
@@ -212,7 +219,7 @@ class QueryShape:
             return self.nearest_point(x, upper)
         x = np.asarray(x, np.float64).reshape(-1, 3)
         return self.field.tree.query(x, k=1, distance_upper_bound=upper,
-                                     workers=_workers(len(x), self.threads_above, self.workers))
+                                     workers=self.threads(len(x)))
 
     def nearest_point(self, x: np.ndarray, upper: float = np.inf):
         """Nearest oriented point of the region to each of ``x`` (n, 3).
@@ -222,7 +229,7 @@ class QueryShape:
         """
         x = np.asarray(x, np.float64).reshape(-1, 3)
         return self.point_tree.query(x, k=1, distance_upper_bound=upper,
-                                    workers=_workers(len(x), self.threads_above, self.workers))
+                                    workers=self.threads(len(x)))
 
 
 def _workers(n: int, above: int = DEFAULT.query_threads_above, workers: int = -1) -> int:
