@@ -5,6 +5,7 @@ capsules belong to each finger, and keeps a copy of the hand with a denser skin 
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from grasplib.errors import AuthorError
@@ -18,6 +19,10 @@ __all__ = ["HandChains", "SkinSubset", "aim_point", "capsule_clearance", "hand_o
 # ---------------------------------------------------------------------------------------------------------
 # hand structure, derived from the model's public arrays
 # ---------------------------------------------------------------------------------------------------------
+
+#: {(id(hand), skin spacing): (hand, HandChains)}: the hand is kept, so its id cannot be reused meanwhile
+_CHAINS: dict = {}
+
 
 class HandChains:
     """Fingers as subtrees of the palm: which DOF, segments, skin points and capsules belong to each."""
@@ -55,6 +60,18 @@ class HandChains:
         self.skin_seg = np.asarray(self.dense.skin_segment)
         self.cap_seg = np.asarray(hand.capsule_segment)
         self._subsets: dict = {}
+
+    @classmethod
+    def of(cls, hand, skin_spacing: float) -> "HandChains":
+        """The chains of ``hand`` at this skin spacing, built once per hand object and reused (building the
+        dense skin takes ~50 ms, a sizeable part of authoring one grasp)."""
+        key = (id(hand), float(skin_spacing))
+        hit = _CHAINS.get(key)
+        if hit is None or hit[0] is not hand:
+            if len(_CHAINS) >= 8:
+                _CHAINS.clear()
+            hit = _CHAINS[key] = (hand, cls(hand, skin_spacing))
+        return hit[1]
 
     def subset(self, idx) -> "SkinSubset":
         """The (cached) :class:`SkinSubset` of dense-skin points ``idx``."""
@@ -141,19 +158,36 @@ def capsule_clearance(x, a, b, r) -> np.ndarray:
     """(...,) distance of points x (..., 3) to the nearest of C capsules (axis a -> b (C, 3), radius r (C,)),
     negative inside one.
 
-    The same distance as ``grasplib.hand``'s point-segment one, written as matrix products (points × capsules
-    at once, no (..., C, 3) temporaries): it runs on every step of every closing path.
+    The point-segment distance of ``grasplib.hand``, as a compiled loop over points × capsules (no (n, C)
+    temporaries): it runs on every step of every closing path. Each point's value depends only on that point
+    (not on how many are asked at once), so batching a path differently gives the same answer.
     """
     x = np.asarray(x, np.float64)
     shape = x.shape[:-1]
-    p = x.reshape(-1, 3)
-    ab = b - a
-    ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-    pa = p @ ab.T - np.einsum("ij,ij->i", a, ab)  # (n, C) (x − a)·ab
-    t = np.clip(pa / ll, 0.0, 1.0)
-    xx = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * (p @ a.T) + np.einsum("ij,ij->i", a, a)  # |x − a|^2
-    d2 = np.maximum(xx - 2.0 * t * pa + t * t * ll, 0.0)
-    return (np.sqrt(d2) - r).min(axis=1).reshape(shape)
+    p = np.ascontiguousarray(x.reshape(-1, 3))
+    a = np.ascontiguousarray(a, np.float64)
+    ab = np.ascontiguousarray(np.asarray(b, np.float64) - a)
+    r = np.ascontiguousarray(r, np.float64)
+    if len(a) == 0:
+        return np.full(shape, np.inf)
+    out = np.empty(len(p))
+    _capsule_clearance(p, a, ab, np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), r, out)
+    return out.reshape(shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _capsule_clearance(p, a, ab, ll, r, out):  # pragma: no cover - compiled
+    for i in range(p.shape[0]):
+        best = np.inf
+        for j in range(a.shape[0]):
+            d0, d1, d2 = p[i, 0] - a[j, 0], p[i, 1] - a[j, 1], p[i, 2] - a[j, 2]
+            t = (d0 * ab[j, 0] + d1 * ab[j, 1] + d2 * ab[j, 2]) / ll[j]
+            t = min(max(t, 0.0), 1.0)
+            e0, e1, e2 = d0 - t * ab[j, 0], d1 - t * ab[j, 1], d2 - t * ab[j, 2]
+            d = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - r[j]
+            if d < best:
+                best = d
+        out[i] = best
 
 
 def skin_points(ch, Q, wrist, idx=None):

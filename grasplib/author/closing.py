@@ -32,9 +32,9 @@ from grasplib.params import DEFAULT, Params
 from grasplib.proximity import CompoundDistance
 
 from .chains import HandChains, aim_point, hand_orientation, posture_vectors, skin_points
-from .fingers import Obstacles, close_finger, open_clear
+from .fingers import PATH_CHUNK, Obstacles, close_finger, open_clear
 from .postures import FINGERS, POSTURES, Posture
-from .report import AuthorReport, measure
+from .report import AuthorReport, measure, skin_distance
 from .thumb import THUMB_CURL, THUMB_DOFS, close_thumb
 
 log = logging.getLogger(__name__)
@@ -64,9 +64,13 @@ def place_hand(ch: HandChains, dist: CompoundDistance, q0, R, point, params: Par
     travel = np.arange(0.0, 2 * start, params.author_approach_step)
     if reach:
         travel = np.append(travel[travel < start], start)
-    pts = base + skin_o[None] + travel[:, None, None] * z  # (n, K, 3)
-    md = dist.fast(pts).min(axis=1)
-    hit = np.flatnonzero(md <= params.author_palm_gap)
+    hit = []
+    for lo in range(0, len(travel), PATH_CHUNK):  # the first travel step within the gap (a batch at a time)
+        pts = base + skin_o[None] + travel[lo:lo + PATH_CHUNK, None, None] * z  # (n, K, 3)
+        near = dist.fast(pts).min(axis=1) <= params.author_palm_gap
+        if near.any():
+            hit = [lo + int(np.argmax(near))]
+            break
     if len(hit) == 0:
         if reach:
             lo = start
@@ -129,7 +133,7 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
     R = hand_orientation(approach, finger)
     dist = distance or CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
                                            params.author_field_cell)
-    ch = HandChains(hand, params.author_skin_spacing)
+    ch = HandChains.of(hand, params.author_skin_spacing)
     lim = np.asarray(hand.limits, np.float64)
     q, rate = posture_vectors(hand, posture)
     moving = tuple(fg for fg in FINGERS if any(rate[hand.dof_index(f"{fg}_{j}")] for j in
@@ -185,21 +189,28 @@ def author_grasp(hand, mesh, palm_position, approach, finger, posture: str | Pos
         report.fingers[fname] = status
         closed.extend(int(g) for g in ch.segments(fname) if parent[g] != 0)
 
-    q, wrist = resolve_penetration(ch, dist, q, rate, wrist, R[:, 2], params, lim, report)
-    measure(hand, ch, dist, q, wrist, params, report)
+    q, wrist, sd_skin = resolve_penetration(ch, dist, q, rate, wrist, R[:, 2], params, lim, report)
+    measure(hand, ch, dist, q, wrist, params, report, sd_skin)
     log.info("authored %s: %d contacts, max penetration %.2f mm, fingers %s", posture.name, report.n_contacts,
              1e3 * report.max_penetration, report.fingers)
     return q, wrist, report
 
 
 def resolve_penetration(ch, dist, q, rate, wrist, z, params: Params, lim, report):
-    """Back fingers off along their closing path, and the wrist along the approach, until clear."""
+    """Back fingers off along their closing path, and the wrist along the approach, until clear.
+
+    Returns (q, wrist, sd): ``sd`` is the dense skin's :func:`~grasplib.author.report.skin_distance` at the
+    returned pose (clip ``author_field_bound``), or None when the last round still moved the hand."""
     seg_of_pt = ch.skin_seg
+    clip = params.author_field_bound
     for _ in range(4):
-        sd = dist.exact(skin_points(ch, q[None], wrist)[0])
+        X = skin_points(ch, q[None], wrist)[0]
+        sd = skin_distance(dist, X, clip)  # depths beyond the clip are measured exactly below
+        if sd.min() <= -clip:
+            sd = dist.exact(X)
         depth = np.maximum(0.0, -sd)
         if depth.max() <= params.author_penetration_tol:
-            break
+            return q, wrist, sd
         palm_pts = seg_of_pt == 0
         if depth[palm_pts].max(initial=0.0) > params.author_penetration_tol:
             back = float(depth[palm_pts].max()) - 0.5 * params.author_penetration_tol
@@ -224,5 +235,5 @@ def resolve_penetration(ch, dist, q, rate, wrist, z, params: Params, lim, report
             k = int(ok[0]) if len(ok) else len(fr) - 1
             report.backoff[fname] = report.backoff.get(fname, 0.0) + float(fr[k] * params.author_step)
             q = Q[k]
-    return q, wrist
+    return q, wrist, None
 

@@ -1,10 +1,11 @@
 """Closing one finger GraspIt-style, and moving a finger out of the object.
 
-:func:`close_finger` closes a finger along its closing rates; every phase evaluates the whole path (all steps,
-all of the finger's skin points) in one batched forward-kinematics call and one distance query, and locates
-the first contact by bisection. A contact on a segment stops the joints that move it (its own and the
-proximal ones) while the distal joints keep closing; a joint also stops at its limit. Obstacles
-(:class:`Obstacles`) are the object and the capsules of other segments.
+:func:`close_finger` closes a finger along its closing rates; every phase evaluates its path in batches of
+:data:`PATH_CHUNK` poses (batched forward kinematics and one distance query each, on the skin points of the
+segments that can still make a contact) up to the first contact, which it locates by bisection. A contact on
+a segment stops the joints that move it (its own and the proximal ones) while the distal joints keep closing;
+a joint also stops at its limit. Obstacles (:class:`Obstacles`) are the object and the capsules of other
+segments.
 """
 from __future__ import annotations
 
@@ -70,17 +71,26 @@ class Obstacles:
     def _self_distance(self, pts):
         return capsule_clearance(pts, self.cap_a, self.cap_b, self.cap_r)
 
-    def eval_points(self, pts):
-        """Object distance (n, P) of skin points (n, P, 3) and the minimum obstacle distance per segment (n, S_f)."""
-        sd = self.dist.fast(pts)
-        obst = sd
-        if len(self.caps) and self.self_ok.any():
-            obst = sd.copy()
-            k = self.self_ok
-            obst[:, k] = np.minimum(sd[:, k], self._self_distance(pts[:, k]))
-        seg_min = np.stack([obst[:, self.pt_seg == g].min(axis=1) for g in self.segs], axis=1)
-        return sd, seg_min
+    def watched(self, watch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P_w,) positions in :attr:`pt_idx` of the skin points on the segments ``self.segs[watch]``, and
+        their segments."""
+        w = np.flatnonzero(np.isin(self.pt_seg, self.segs[watch]))
+        return w, self.pt_seg[w]
 
+    def clearance(self, Q, w: np.ndarray) -> np.ndarray:
+        """(n, P_w) obstacle distance (object, or another segment's capsule) of the skin points ``pt_idx[w]``
+        at poses Q (n, 21). Each point's value depends only on its pose, so any batching of a path agrees."""
+        pts = skin_points(self.ch, Q, self.wrist, self.pt_idx[w])
+        d = self.dist.fast(pts)
+        k = self.self_ok[w] if len(self.caps) else np.zeros(len(w), bool)
+        if k.any():
+            d[:, k] = np.minimum(d[:, k], self._self_distance(pts[:, k]))
+        return d
+
+
+#: poses of a closing path evaluated per batch: the path stops at its first contact, usually well before the
+#: joints' limits, so the later poses are never posed or measured
+PATH_CHUNK = 16
 
 
 def close_finger(ch: HandChains, obst: Obstacles, q, rate, p: Params, lim):
@@ -103,35 +113,36 @@ def close_finger(ch: HandChains, obst: Obstacles, q, rate, p: Params, lim):
             break
         steps = np.arange(1, n + 1, dtype=np.float64)
         Q = np.clip(q + steps[:, None] * r, lim[:, 0], lim[:, 1])
-        pts = skin_points(ch, Q, obst.wrist, obst.pt_idx)
-        _, seg_min = obst.eval_points(pts)
         # only segments that still move and are not yet touching can make a new contact
         watch = np.array([(ch.seg_dof[g] & active).any() and int(g) not in touched for g in obst.segs])
-        seg_min = seg_min[:, watch]
         if not watch.any():
             q = Q[-1]
             break
-        hit = np.flatnonzero((seg_min <= p.author_contact_gap).any(axis=1))
-        if len(hit) == 0:
+        w, w_seg = obst.watched(watch)
+        k = -1
+        for lo in range(0, n, PATH_CHUNK):  # the first pose with a watched segment within the gap
+            near = (obst.clearance(Q[lo:lo + PATH_CHUNK], w) <= p.author_contact_gap).any(axis=1)
+            if near.any():
+                k = lo + int(np.argmax(near))
+                break
+        if k < 0:
             q = Q[-1]
             if not touched:
                 status = "limit"
             break
-        k = int(hit[0])
         prev = q if k == 0 else Q[k - 1]
         nxt = Q[k]
         lo, hi = 0.0, 1.0
         for _ in range(p.author_bisections):
             mid = 0.5 * (lo + hi)
             qm = prev + mid * (nxt - prev)
-            _, sm = obst.eval_points(skin_points(ch, qm[None], obst.wrist, obst.pt_idx))
-            if (sm[:, watch] <= p.author_contact_gap).any():
+            if (obst.clearance(qm[None], w) <= p.author_contact_gap).any():
                 hi = mid
             else:
                 lo = mid
         q = prev + hi * (nxt - prev)
-        _, sm = obst.eval_points(skin_points(ch, q[None], obst.wrist, obst.pt_idx))
-        new = {int(g) for g in obst.segs[watch][sm[0, watch] <= p.author_contact_gap]}
+        near = obst.clearance(q[None], w)[0] <= p.author_contact_gap
+        new = {int(g) for g in np.unique(w_seg[near])}
         touched |= new
         for g in new:
             active &= ~ch.seg_dof[g]

@@ -62,9 +62,10 @@ class ThumbSearch:
         P = np.einsum("...kij,kj->...ki", F[..., :3, :3], self.local[sel]) + F[..., :3, 3]
         d = self.dist.fast(P)
         dc = np.full(d.shape, np.inf)
-        if self.cap is not None:
+        ph = self.phalanx[sel]
+        if self.cap is not None and ph.any():  # only the phalanges meet the fingers
             a, b, r = self.cap
-            dc = np.where(self.phalanx[sel], capsule_clearance(P, a, b, r), np.inf)
+            dc[..., ph] = capsule_clearance(P[..., ph, :], a, b, r)
         return (d, dc) if split else np.minimum(d, dc)
 
 
