@@ -173,10 +173,50 @@ def _result_to_json(res) -> dict:
 
 
 def _result_from_json(d: dict):
+    """(q, wrist, report, failed) of a cache entry; ``failed`` is the authoring failure (the check's outcome,
+    kept beside it under ``"check"``, is read by :func:`_author_object`)."""
     if "q" not in d:
         return None, None, None, d["failed"]
     return (np.asarray(d["q"], np.float64), np.asarray(d["wrist"], np.float64), AuthorReport(**d["report"]),
             d["failed"])
+
+
+def check_version() -> str:
+    """A key naming the validity check as this installation runs it: a SHA-256 over grasplib's sources outside
+    ``grasplib/author`` (the check and everything it uses: hand, proximity, evaluate, quality...), this module's
+    rounding and record rules, and the numpy, scipy and trimesh versions. Cached check outcomes are reused only
+    under the same key, so any change to the check's code (or a library under it) checks every grasp again."""
+    global _CHECK_VERSION
+    if _CHECK_VERSION is None:
+        import hashlib
+        import inspect
+
+        import scipy
+        import trimesh
+
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            rel = f.relative_to(root).as_posix()
+            if rel.startswith("author/"):
+                continue
+            h.update(rel.encode() + b"\0" + f.read_bytes() + b"\0")
+        for fn in (_rounded, record_problem, check_authored):
+            h.update(inspect.getsource(fn).encode())
+        h.update(f"numpy {np.__version__} scipy {scipy.__version__} trimesh {trimesh.__version__}".encode())
+        _CHECK_VERSION = h.hexdigest()[:20]
+    return _CHECK_VERSION
+
+
+_CHECK_VERSION: str | None = None
+
+
+def _check_key(params: Params) -> str:
+    import hashlib
+    import json
+
+    blob = json.dumps([check_version(), params.to_dict()], sort_keys=True, default=float)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
 def _author_object(task):
@@ -184,7 +224,10 @@ def _author_object(task):
 
     With a cache folder, poses already authored for the same mesh, grasp (inputs and posture definition) and
     authoring Params are read back from ``<cache>/<object>.json`` (JSON floats round-trip exactly) and new
-    ones are added there, so an interrupted or re-planned build resumes. The validity check always runs.
+    ones are added there, so an interrupted or re-planned build resumes. Each entry also keeps the outcome of
+    its validity check under :func:`check_version` and the whole Params: the check runs again whenever its code,
+    a library under it or any Params field changed, and is read back otherwise (a resumed or smaller build of
+    cached objects then costs no authoring and no checking).
     """
     import json
 
@@ -207,9 +250,13 @@ def _author_object(task):
             done = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             done = {}
+    ck = _check_key(params)
     todo = [i for i, k in enumerate(keys) if k not in done]
-    hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
-    mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
+    unchecked = [k for k in keys if k in done and "q" in done[k] and done[k].get("check", {}).get("key") != ck]
+    hand = mesh = None
+    if todo or unchecked:  # else everything is read back: no hand, mesh or surface to build
+        hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
+        mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
     if todo:
         dist = CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
                                 params.author_field_cell)
@@ -222,20 +269,27 @@ def _author_object(task):
         except AuthorError as e:
             res = (None, None, None, f"authoring: {e.message}")
         done[keys[i]] = _result_to_json(res)
-    if path is not None and todo:
+    surface = SurfaceQuery(mesh) if mesh is not None else None
+    out = []
+    checked = False
+    for k in keys:
+        q, wrist, report, failed = _result_from_json(done[k])
+        if q is not None:
+            entry = done[k].get("check", {})
+            if entry.get("key") == ck:
+                failed = entry["failed"]
+            else:
+                chk = check_authored(hand, q, wrist, surface, params)
+                failed = str(chk.failed) if not chk.valid else record_problem(hand, *_rounded(hand, q, wrist),
+                                                                              report)
+                done[k]["check"] = {"key": ck, "failed": failed}
+                checked = True
+        out.append((q, wrist, report, failed))
+    if path is not None and (todo or checked):
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps({k: done[k] for k in keys}), encoding="utf-8")
         os.replace(tmp, path)
-    # the validity check runs every time (its thresholds are not part of the cache key)
-    surface = SurfaceQuery(mesh)
-    out = []
-    for k in keys:
-        q, wrist, report, failed = _result_from_json(done[k])
-        if q is not None:
-            chk = check_authored(hand, q, wrist, surface, params)
-            failed = str(chk.failed) if not chk.valid else record_problem(hand, *_rounded(hand, q, wrist), report)
-        out.append((q, wrist, report, failed))
     return out
 
 
