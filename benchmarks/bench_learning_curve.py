@@ -69,7 +69,8 @@ def build_library(tmp: Path, label: str, families_manifest: Path | None) -> Path
     br._cli("ingest", br.REPO / "datasets" / "paper17" / "manifest.toml", "--library", d)
     br._cli("ingest", br.REPO / "datasets" / "ycb" / "manifest.toml", "--library", d, "--mesh-root", br.YCB)
     if families_manifest is not None:
-        br._cli("ingest", families_manifest, "--library", d)
+        # the subset manifest names the families' meshes and captures by absolute paths, outside its folder
+        br._cli("ingest", families_manifest, "--library", d, "--allow-outside-paths")
     br._cli("index", "build", "--library", d)
     print(f"library {label}: built in {time.perf_counter() - t:.0f} s", flush=True)
     return d

@@ -117,3 +117,23 @@ def test_cli_author(tmp_path, sphere):
     rc = main(["author", "--mesh", str(mesh), "--units", "m", "--approach", "0,0,-1", "--finger", "0,1,0",
                "--posture", "power_sphere", "--out", str(out), "--date", "2026-01-01"])
     assert rc == 0 and out.is_file()
+
+
+def test_ingest_problem_is_ingests_own_rule(hand, sphere, sphere_grasp):
+    import dataclasses
+
+    from grasplib.author.writer import _rounded, ingest_problem
+
+    q, wrist, report = sphere_grasp
+    surface = SurfaceQuery(sphere)
+    assert ingest_problem(hand, *_rounded(hand, q, wrist), report, surface) == ""
+    two = dataclasses.replace(report, contact_sites=list(report.contact_sites[:2]))
+    assert ingest_problem(hand, q, wrist, two, surface) == "sites"
+    # three sites of one straight finger touch a plane along a line: ingest finds no alignment triangle
+    plane = trimesh.creation.box((0.3, 0.3, 0.02))
+    R = hand_orientation((0, 0, -1), (0, 1, 0))
+    W = np.eye(4)
+    W[:3, :3] = R
+    W[:3, 3] = (0, -0.05, 0.03)
+    line = dataclasses.replace(report, contact_sites=["index_proximal_1", "index_middle_1", "index_distal_1"])
+    assert ingest_problem(hand, np.zeros(hand.n_dof), W, line, SurfaceQuery(plane)) == "triangle"

@@ -32,6 +32,7 @@ __all__ = [
     "DatasetReport",
     "author_dataset",
     "check_authored",
+    "ingest_problem",
     "toml_text",
     "write_authored_capture",
     "write_manifest",
@@ -85,6 +86,32 @@ def record_problem(hand, q, wrist, report) -> str:
                                np.linalg.norm(a - c, axis=1)]), axis=0)
     ratio = twice_area / np.maximum(longest, 1e-12) ** 2
     return "" if np.any(ratio >= 0.05) else "triangle"  # triangle_is_degenerate's threshold, vectorised
+
+
+def ingest_problem(hand, q, wrist, report, surface) -> str:
+    """Why ingest would refuse the grasp ("" when it takes it): ingest's own contact and triangle rules
+    (:func:`ingest.contacts.manual_contacts`, :func:`ingest.contacts.choose_triangle`) on the grasp's contact
+    sites, whose alignment triangle is measured on their closest *surface* points (three sites off a line can
+    project onto one). ``q``, ``wrist`` as the capture reads back (:func:`_rounded`)."""
+    from ingest.contacts import choose_triangle, manual_contacts
+
+    try:
+        choose_triangle(manual_contacts(hand, q, wrist, surface, list(report.contact_sites)))
+    except CaptureError as e:
+        return "triangle" if "degenerate" in e.message else "sites"
+    return ""
+
+
+def _ingest_key() -> str:
+    """Names :func:`ingest_problem`'s rules: its source and ingest/contacts.py's."""
+    import hashlib
+    import inspect
+
+    from ingest import contacts
+
+    h = hashlib.sha256(inspect.getsource(ingest_problem).encode())
+    h.update(Path(contacts.__file__).read_bytes())
+    return h.hexdigest()[:20]
 
 
 def check_authored(hand, q, wrist, surface, params: Params = DEFAULT):
@@ -250,9 +277,15 @@ def _author_object(task):
             done = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             done = {}
-    ck = _check_key(params)
+    ck, ik = _check_key(params), _ingest_key()
+
+    def needs_check(d):
+        if d.get("check", {}).get("key") != ck:
+            return True
+        return d["check"]["failed"] == "" and d.get("ingest", {}).get("key") != ik
+
     todo = [i for i, k in enumerate(keys) if k not in done]
-    unchecked = [k for k in keys if k in done and "q" in done[k] and done[k].get("check", {}).get("key") != ck]
+    unchecked = [k for k in keys if k in done and "q" in done[k] and needs_check(done[k])]
     hand = mesh = None
     if todo or unchecked:  # else everything is read back: no hand, mesh or surface to build
         hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
@@ -284,6 +317,13 @@ def _author_object(task):
                                                                               report)
                 done[k]["check"] = {"key": ck, "failed": failed}
                 checked = True
+            if not failed:  # and ingest must take it
+                entry = done[k].get("ingest", {})
+                if entry.get("key") != ik:
+                    entry = done[k]["ingest"] = {"key": ik, "failed": ingest_problem(
+                        hand, *_rounded(hand, q, wrist), report, surface)}
+                    checked = True
+                failed = entry["failed"]
         out.append((q, wrist, report, failed))
     if path is not None and (todo or checked):
         path.parent.mkdir(parents=True, exist_ok=True)
