@@ -101,3 +101,30 @@ def test_dataset_report_counts_match_the_library(tmp_path, hand):
     for a, b in zip(kept, again):
         assert np.array_equal(a.q, b.q) and np.array_equal(a.wrist, b.wrist)
     assert (tmp_path / "ds" / "manifest.toml").read_bytes() == (tmp_path / "ds2" / "manifest.toml").read_bytes()
+    # the check's outcome is cached beside each pose under the check's own key: read back when the key matches,
+    # recomputed when it does not
+    import json
+
+    from grasplib.author.writer import _check_key
+    from grasplib.params import DEFAULT
+
+    cache_file = tmp_path / "cache" / "bottle.json"
+    doc = json.loads(cache_file.read_text())
+    entries = [e for e in doc.values() if "q" in e]
+    assert entries and all(e["check"]["key"] == _check_key(DEFAULT) for e in entries)
+    kept_entry = next(e for e in entries if e["check"]["failed"] == "")
+
+    def rerun(out):
+        gs = [AuthoredGrasp(**{k: getattr(g, k) for k in ("name", "object", "posture", "point", "approach", "finger",
+                                                         "aim", "labels")}) for g in specs]
+        return author_dataset(tmp_path / out, name="t", mesh_root=tmp_path, mesh_files={"bottle": "bottle.obj"},
+                              masses={"bottle": obj.mass}, grasps=gs, cache=tmp_path / "cache")[1]
+
+    kept_entry["check"] = {"key": "stale", "failed": "thumb"}
+    cache_file.write_text(json.dumps(doc))
+    assert rerun("ds3").kept == report.kept  # a stale key: checked again
+    doc = json.loads(cache_file.read_text())
+    kept_entry = next(e for e in doc.values() if "q" in e and e["check"]["failed"] == "")
+    kept_entry["check"]["failed"] = "thumb"  # the current key: its outcome is believed
+    cache_file.write_text(json.dumps(doc))
+    assert rerun("ds4").kept == report.kept - 1
