@@ -33,6 +33,7 @@ __all__ = [
     "DatasetReport",
     "author_dataset",
     "check_authored",
+    "ingest_problem",
     "toml_text",
     "write_authored_capture",
     "write_manifest",
@@ -84,6 +85,32 @@ def record_problem(hand, q, wrist, report) -> str:
                                np.linalg.norm(a - c, axis=1)]), axis=0)
     ratio = twice_area / np.maximum(longest, 1e-12) ** 2
     return "" if np.any(ratio >= 0.05) else "triangle"  # triangle_is_degenerate's threshold, vectorised
+
+
+def ingest_problem(hand, q, wrist, report, surface) -> str:
+    """Why ingest would refuse the grasp ("" when it takes it): ingest's own contact and triangle rules
+    (:func:`ingest.contacts.manual_contacts`, :func:`ingest.contacts.choose_triangle`) on the grasp's contact
+    sites, whose alignment triangle is measured on their closest *surface* points (three sites off a line can
+    project onto one). ``q``, ``wrist`` as the capture reads back (:func:`_rounded`)."""
+    from ingest.contacts import choose_triangle, manual_contacts
+
+    try:
+        choose_triangle(manual_contacts(hand, q, wrist, surface, list(report.contact_sites)))
+    except CaptureError as e:
+        return "triangle" if "degenerate" in e.message else "sites"
+    return ""
+
+
+def _ingest_key() -> str:
+    """Names :func:`ingest_problem`'s rules: its source and ingest/contacts.py's."""
+    import hashlib
+    import inspect
+
+    from ingest import contacts
+
+    h = hashlib.sha256(inspect.getsource(ingest_problem).encode())
+    h.update(Path(contacts.__file__).read_bytes())
+    return h.hexdigest()[:20]
 
 
 def check_authored(hand, q, wrist, surface, params: Params = DEFAULT):
@@ -172,10 +199,50 @@ def _result_to_json(res) -> dict:
 
 
 def _result_from_json(d: dict):
+    """(q, wrist, report, failed) of a cache entry; ``failed`` is the authoring failure (the check's outcome,
+    kept beside it under ``"check"``, is read by :func:`_author_object`)."""
     if "q" not in d:
         return None, None, None, d["failed"]
     return (np.asarray(d["q"], np.float64), np.asarray(d["wrist"], np.float64), AuthorReport(**d["report"]),
             d["failed"])
+
+
+def check_version() -> str:
+    """A key naming the validity check as this installation runs it: a SHA-256 over grasplib's sources outside
+    ``grasplib/author`` (the check and everything it uses: hand, proximity, evaluate, quality...), this module's
+    rounding and record rules, and the numpy, scipy and trimesh versions. Cached check outcomes are reused only
+    under the same key, so any change to the check's code (or a library under it) checks every grasp again."""
+    global _CHECK_VERSION
+    if _CHECK_VERSION is None:
+        import hashlib
+        import inspect
+
+        import scipy
+        import trimesh
+
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            rel = f.relative_to(root).as_posix()
+            if rel.startswith("author/"):
+                continue
+            h.update(rel.encode() + b"\0" + f.read_bytes() + b"\0")
+        for fn in (_rounded, record_problem, check_authored):
+            h.update(inspect.getsource(fn).encode())
+        h.update(f"numpy {np.__version__} scipy {scipy.__version__} trimesh {trimesh.__version__}".encode())
+        _CHECK_VERSION = h.hexdigest()[:20]
+    return _CHECK_VERSION
+
+
+_CHECK_VERSION: str | None = None
+
+
+def _check_key(params: Params) -> str:
+    import hashlib
+    import json
+
+    blob = json.dumps([check_version(), params.to_dict()], sort_keys=True, default=float)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
 def _author_object(task):
@@ -183,7 +250,10 @@ def _author_object(task):
 
     With a cache folder, poses already authored for the same mesh, grasp (inputs and posture definition) and
     authoring Params are read back from ``<cache>/<object>.json`` (JSON floats round-trip exactly) and new
-    ones are added there, so an interrupted or re-planned build resumes. The validity check always runs.
+    ones are added there, so an interrupted or re-planned build resumes. Each entry also keeps the outcome of
+    its validity check under :func:`check_version` and the whole Params: the check runs again whenever its code,
+    a library under it or any Params field changed, and is read back otherwise (a resumed or smaller build of
+    cached objects then costs no authoring and no checking).
     """
     import json
 
@@ -206,9 +276,19 @@ def _author_object(task):
             done = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             done = {}
+    ck, ik = _check_key(params), _ingest_key()
+
+    def needs_check(d):
+        if d.get("check", {}).get("key") != ck:
+            return True
+        return d["check"]["failed"] == "" and d.get("ingest", {}).get("key") != ik
+
     todo = [i for i, k in enumerate(keys) if k not in done]
-    hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
-    mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
+    unchecked = [k for k in keys if k in done and "q" in done[k] and needs_check(done[k])]
+    hand = mesh = None
+    if todo or unchecked:  # else everything is read back: no hand, mesh or surface to build
+        hand = load_hand(hand_name) if isinstance(hand_name, str) else hand_name
+        mesh = mesh_source() if callable(mesh_source) else _load(mesh_source)
     if todo:
         dist = CompoundDistance(mesh, params.author_sample_density, params.author_field_bound,
                                 params.author_field_cell)
@@ -221,20 +301,34 @@ def _author_object(task):
         except AuthorError as e:
             res = (None, None, None, f"authoring: {e.message}")
         done[keys[i]] = _result_to_json(res)
-    if path is not None and todo:
+    surface = SurfaceQuery(mesh) if mesh is not None else None
+    out = []
+    checked = False
+    for k in keys:
+        q, wrist, report, failed = _result_from_json(done[k])
+        if q is not None:
+            entry = done[k].get("check", {})
+            if entry.get("key") == ck:
+                failed = entry["failed"]
+            else:
+                chk = check_authored(hand, q, wrist, surface, params)
+                failed = str(chk.failed) if not chk.valid else record_problem(hand, *_rounded(hand, q, wrist),
+                                                                              report)
+                done[k]["check"] = {"key": ck, "failed": failed}
+                checked = True
+            if not failed:  # and ingest must take it
+                entry = done[k].get("ingest", {})
+                if entry.get("key") != ik:
+                    entry = done[k]["ingest"] = {"key": ik, "failed": ingest_problem(
+                        hand, *_rounded(hand, q, wrist), report, surface)}
+                    checked = True
+                failed = entry["failed"]
+        out.append((q, wrist, report, failed))
+    if path is not None and (todo or checked):
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps({k: done[k] for k in keys}), encoding="utf-8")
         os.replace(tmp, path)
-    # the validity check runs every time (its thresholds are not part of the cache key)
-    surface = SurfaceQuery(mesh)
-    out = []
-    for k in keys:
-        q, wrist, report, failed = _result_from_json(done[k])
-        if q is not None:
-            chk = check_authored(hand, q, wrist, surface, params)
-            failed = str(chk.failed) if not chk.valid else record_problem(hand, *_rounded(hand, q, wrist), report)
-        out.append((q, wrist, report, failed))
     return out
 
 
