@@ -62,7 +62,7 @@ def write_query_parquet(result, path) -> str:
              "ik_residual_start": f64, "ik_residual_end": f64, "Q": f64, "alphas": pa.list_(f64),
              "binding": pa.int64(), "pruned": s, "dropped": s, "notes": s, "tendons": s, "contact_forces": s,
              "dropped_at": s, "failed_check": s, "check": s, "wrist_shift": f64, "finger_state": pa.list_(s),
-             "Q_unbounded": pa.bool_(), "Q_rank": f64}
+             "Q_unbounded": pa.bool_(), "Q_rank": f64, "underhand": pa.bool_()}
     from dataclasses import fields
 
     from ..query.results import Candidate
