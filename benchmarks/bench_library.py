@@ -6,11 +6,9 @@ measured in the same run. Prints times and ratios (baseline / library).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
-from importlib import resources
 from pathlib import Path
 
 import h5py
@@ -19,47 +17,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from grasplib.library import Library  # noqa: E402
-from grasplib.records import GraspRecord, HandRecord, ObjectRecord, Provenance  # noqa: E402
-
-N_DOF, N_SITES = 21, 38
-
-
-# --- benchmark inputs (records of the right shapes; the benchmark needs no test helpers) -----------------
-def make_hand() -> HandRecord:
-    """The packaged default hand as a record."""
-    text = (resources.files("grasplib") / "data" / "hand_default.json").read_text(encoding="utf-8")
-    return HandRecord(name="default", definition=json.loads(text))
-
-
-def make_object(rng: np.random.Generator, n_faces: int) -> ObjectRecord:
-    """A random triangle strip of ``n_faces`` faces with one region (every other face)."""
-    verts = rng.normal(size=(n_faces + 2, 3)) * 0.05
-    faces = np.stack([np.arange(n_faces), np.arange(n_faces) + 1, np.arange(n_faces) + 2], axis=1)
-    mask = np.zeros(n_faces, bool)
-    mask[::2] = True
-    return ObjectRecord(name="thing", vertices=verts, faces=faces.astype(np.int64), mass=0.25, source="thing.obj",
-                        units="cm", regions={"top": mask}, warnings=("not watertight",))
-
-
-def make_grasp(rng: np.random.Generator, hand_id: str, object_id: str, m: int) -> GraspRecord:
-    """A grasp record with ``m`` random contacts and a random wrist pose."""
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = q, rng.normal(size=3) * 0.1
-    pts = rng.normal(size=(m, 3)) * 0.03
-    pts[:3] = [[0, 0, 0], [0.03, 0, 0], [0, 0.03, 0]]
-    n = rng.normal(size=(m, 3))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return GraspRecord(hand_id=hand_id, object_id=object_id, joint_angles=rng.uniform(-0.5, 1.5, N_DOF),
-                       wrist_pose=pose, contact_sites=rng.choice(N_SITES, m, replace=False).astype(np.int32),
-                       contact_points=pts, contact_normals=n, triangle=np.array([0, 1, 2], np.int32),
-                       region="whole",
-                       provenance=Provenance(source_file="cap/é.json", capture_system="grasplib-author",
-                                             subject="s1", date="2026-12-13", frame=int(rng.integers(100)),
-                                             labels=("power", "authored")))
+from grasplib.library.synthetic import make_grasp, make_hand, make_object  # noqa: E402
+from grasplib.records import GraspRecord, Provenance  # noqa: E402
 
 
 def naive_write(path, grasps):

@@ -119,3 +119,24 @@ class QualityLPError(GrasplibError):
 
 class AuthorError(GrasplibError):
     """An authoring request cannot be carried out (bad approach, unknown posture, the hand misses the object)."""
+
+
+def suggest(name: str, valid) -> str:
+    """'; did you mean X?' for the closest of ``valid`` names to ``name``, or '' (for one-line errors).
+
+    Parameters
+    ----------
+    name : str
+        The name the user gave.
+    valid : iterable of str
+        The names that would have been accepted.
+
+    Returns
+    -------
+    str
+        The hint to append to the error message, or ''.
+    """
+    import difflib
+
+    close = difflib.get_close_matches(str(name), list(valid), n=1, cutoff=0.5)
+    return f"; did you mean {close[0]!r}?" if close else ""

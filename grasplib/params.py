@@ -79,7 +79,7 @@ CONSTANTS = {
     "ingest.markers.fit.N_POSE": "mathematics: the 6 DOF of a rigid wrist pose",
     "grasplib.hands.mjcf_export.DENSITY": "nature: soft tissue, ~water (kg/m^3), for exported bodies' masses; "
                                           "grasplib itself uses no masses of the hand",
-    "ingest.contacts.MIN_CONTACTS": "algorithm: the alignment triangle needs 3 contacts (the validity rule "
+    "grasplib.record_contacts.MIN_CONTACTS": "algorithm: the alignment triangle needs 3 contacts (the validity rule "
                                     "is Params.valid_min_contacts)",
     # formats and conventions
     "grasplib.errors.EXIT_OK": "format: exit code", "grasplib.errors.EXIT_CHECK_FAILED": "format: exit code",
@@ -96,7 +96,7 @@ CONSTANTS = {
     "grasplib.capture_json.FORMAT_VERSION": "format: capture JSON version",
     "ingest.joints.FORMAT_VERSION": "format: joint-position capture version",
     "ingest.bvh._AXIS": "format: BVH channel axis letters",
-    "ingest.contacts._DEGENERATE_RATIO": "format: the record rule of grasplib.records.triangle_is_degenerate "
+    "grasplib.record_contacts._DEGENERATE_RATIO": "format: the record rule of grasplib.records.triangle_is_degenerate "
                                          "(stored records were validated against it)",
     "grasplib.tendons._SIGN": "convention: moment-arm signs of the paper's Table III footnote",
     "grasplib.matching.WORKERS": "convention: scipy's -1 (every core) when a caller passes no Params.workers",

@@ -9,6 +9,7 @@ import difflib
 
 import numpy as np
 
+from grasplib.errors import suggest  # noqa: F401 - re-exported: one home in grasplib.errors
 from grasplib.geometry import pose_matrix, quat_to_matrix
 from grasplib.units import (  # noqa: F401 - re-exported: units and their checks live in grasplib.units
     ANGLE_UNITS,
@@ -40,12 +41,6 @@ def check_keys(d: dict, allowed, where: str, path, error, required=()) -> None:
     missing = [k for k in required if k not in d]
     if missing:
         raise error(f"{where} lacks required key(s): {', '.join(missing)}", path=path)
-
-
-def suggest(name: str, valid) -> str:
-    """'; did you mean X?' for the closest valid name, or ''."""
-    close = difflib.get_close_matches(str(name), list(valid), n=1, cutoff=0.5)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def frame_series(times: list, objects: list, n_frames: int, path, error):

@@ -89,10 +89,10 @@ def record_problem(hand, q, wrist, report) -> str:
 
 def ingest_problem(hand, q, wrist, report, surface) -> str:
     """Why ingest would refuse the grasp ("" when it takes it): ingest's own contact and triangle rules
-    (:func:`ingest.contacts.manual_contacts`, :func:`ingest.contacts.choose_triangle`) on the grasp's contact
-    sites, whose alignment triangle is measured on their closest *surface* points (three sites off a line can
-    project onto one). ``q``, ``wrist`` as the capture reads back (:func:`_rounded`)."""
-    from ingest.contacts import choose_triangle, manual_contacts
+    (:func:`grasplib.record_contacts.manual_contacts`, :func:`~grasplib.record_contacts.choose_triangle`) on
+    the grasp's contact sites, whose alignment triangle is measured on their closest *surface* points (three
+    sites off a line can project onto one). ``q``, ``wrist`` as the capture reads back (:func:`_rounded`)."""
+    from ..record_contacts import choose_triangle, manual_contacts
 
     try:
         choose_triangle(manual_contacts(hand, q, wrist, surface, list(report.contact_sites)))
@@ -102,11 +102,11 @@ def ingest_problem(hand, q, wrist, report, surface) -> str:
 
 
 def _ingest_key() -> str:
-    """Names :func:`ingest_problem`'s rules: its source and ingest/contacts.py's."""
+    """Names :func:`ingest_problem`'s rules: its source and grasplib/record_contacts.py's."""
     import hashlib
     import inspect
 
-    from ingest import contacts
+    from .. import record_contacts as contacts
 
     h = hashlib.sha256(inspect.getsource(ingest_problem).encode())
     h.update(Path(contacts.__file__).read_bytes())
