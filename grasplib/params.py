@@ -184,6 +184,8 @@ class Params:
     ik_max_iter: int = 100  #: IK iterations at most
     ik_tol: float = 0.1 * CM  #: stop when all residuals are under 1 mm
     ik_too_far: float = 0.5 * CM  #: contacts farther than this at the start are left alone
+    #: m: skin depths under this (the fast distance field's error) count as none in the alignment's fit
+    fit_depth_floor: float = 0.1e-3
     ik_limit_window: float = 20 * DEG  #: joint limits = anatomical ROM  ∩  captured ± this
 
     # --- quality (§10, A15-A19) ---
@@ -302,6 +304,8 @@ class Params:
     author_contact_gap: float = 0.0008  #: m, a segment touches when a skin point is this close to an obstacle
     author_palm_gap: float = 0.0015  #: m, the approach stops when the skin is this far from the object
     author_approach_step: float = 0.004  #: m, coarse step of the approach search
+    #: m: the approach starts this far beyond the object's extent plus the hand's span (clear of the object)
+    author_approach_clearance: float = 0.02
     author_penetration_tol: float = 0.001  #: m, skin deeper than this inside the object is backed off
     author_self_clearance: float = 0.002  #: m, skin this close to another segment's capsule at the start is ignored
     author_skin_spacing: float = 0.004  #: m, spacing of the dense hand skin used for collision
@@ -378,6 +382,8 @@ class Params:
     eval_sim_impratio: float = 1.0  #: MuJoCo impratio (ratio of frictional to normal constraint impedance)
     eval_sim_noslip: int = 10  #: MuJoCo noslip iterations: no soft-friction creep where friction suffices
     eval_sim_max_translation: float = 2 * CM  #: m, the object moved less than this: held
+    #: an object this many times eval_sim_max_translation from its start has dropped: the run stops there
+    eval_sim_drop_factor: float = 5.0
     eval_sim_max_rotation: float = 20 * DEG  #: rad, ... and turned less than this
     eval_sim_hulls: int = 16  #: convex pieces of the object's V-HACD decomposition at most (first try)
     eval_sim_max_hulls: int = 128  #: ... doubled (with the resolution) up to this while the pieces swallow the hand

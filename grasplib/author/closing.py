@@ -59,7 +59,7 @@ def place_hand(ch: HandChains, dist: CompoundDistance, q0, R, point, params: Par
     skin_o = skin_h @ R.T  # rotated, not yet translated
     # start far enough back that no skin point can be near the object
     span = float(np.max(np.linalg.norm(skin_h - centre_h, axis=1)))
-    start = float(np.max(dist.mesh.extents)) + span + 0.02
+    start = float(np.max(dist.mesh.extents)) + span + params.author_approach_clearance
     base = np.asarray(point, np.float64) - R @ centre_h - start * z  # wrist position at travel 0
     travel = np.arange(0.0, 2 * start, params.author_approach_step)
     if reach:

@@ -347,10 +347,10 @@ def hold_test_capsules(a, b, r, mesh, mass: float, directions, params: Params = 
         model.opt.gravity[:] = -float(params.gravity) * d
         mujoco.mj_forward(model, data)
         x0 = data.xipos[1].copy()  # the body's COM in the world (= object) frame
-        gone = 5.0 * float(params.eval_sim_max_translation)
+        gone = float(params.eval_sim_drop_factor) * float(params.eval_sim_max_translation)
         for k in range(int(params.eval_sim_steps)):
             mujoco.mj_step(model, data)
-            # an object 5x the limit away has dropped: stop there (the rest is free fall)
+            # an object that far away has dropped: stop there (the rest is free fall)
             if k % 50 == 49 and np.linalg.norm(data.xipos[1] - x0) > gone:
                 break
         trans[i] = float(np.linalg.norm(data.xipos[1] - x0)) * 1e3

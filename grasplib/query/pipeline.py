@@ -387,11 +387,11 @@ class GraspQuery:
                 # on a symmetric handle as well as the right one (the paper17 mug)
                 x = apply(T_keep, axis)
                 # points certainly farther than their radius have no depth (the bounds skip them); the rest
-                # by the field, depths under 0.1 mm (its error) counted as none, so that whether the bounds
+                # by the field, depths under P.fit_depth_floor (its error) counted as none, so that whether the bounds
                 # certified a point (their grid is the object frame's) changes no fit
                 sd = skin_signed_distance(shape, x, radius, exact=False)
                 depth = np.maximum(0.0, radius - sd)
-                depth[depth < 1e-4] = 0.0
+                depth[depth < P.fit_depth_floor] = 0.0
                 fit = fit + depth.max(axis=1)
             return g, al, pr, t_al, time.perf_counter() - t, fit
 
