@@ -140,9 +140,9 @@ CONSTANTS = {
     "grasplib.author.fingers.PATH_CHUNK": "internal: closing-path poses evaluated per batch (same results)",
 }
 
-#: Module-level tunables still to be folded into Params, by the engineer who owns the module (issue 15).
-PENDING = {
-}
+#: Module-level tunables still to be folded into Params (none left; a new one is listed here with its owner
+#: until it is folded, and docs/architecture.md shows it as "still to fold").
+PENDING: dict[str, str] = {}
 
 
 @dataclass(frozen=True)
