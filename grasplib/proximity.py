@@ -385,7 +385,52 @@ class SurfaceQuery:
             pn[ise] = self._edge_pn[self._face_eid[face[ise], feat[ise] - 4]]
         return pn
 
-    def signed_distance(self, x, return_closest: bool = False, clip: float | None = None):
+    def contact_normals(self, x, q, face, feat, sd) -> np.ndarray:
+        """Outward unit normals (n, 3) at closest points that do not depend on how ties were broken.
+
+        Inside a face: the face normal. On an edge or at a vertex the face normal is ill-defined: the two or
+        more faces meeting there are equally close, and which one :meth:`closest` reports depends on the
+        rounding of the coordinates, so a rigid motion of the mesh can swap it (by the dihedral angle, e.g.
+        78 deg on a sharp edge). There the normal is instead the direction from the closest point to ``x``
+        (away from the surface: ``sign(sd) (x − q) / |x − q|``), which is the gradient of the distance field,
+        lies in the feature's cone of face normals and is continuous across the feature's Voronoi region;
+        when ``x`` is (within ``1e-6 h`` of) the feature itself, the normalised pseudo-normal.
+
+        Parameters
+        ----------
+        x : (n, 3) float
+            Query points, metres.
+        q : (n, 3) float
+            Closest points, as :meth:`closest_full` returns them.
+        face : (n,) int
+            Faces holding them.
+        feat : (n,) int
+            Feature codes of :func:`closest_point_on_triangles` (0 interior, 1-3 vertex, 4-6 edge).
+        sd : (n,) float
+            Signed distances of ``x``.
+
+        Returns
+        -------
+        (n, 3) float64
+            Unit outward normals, equivariant under any rigid motion of mesh and points together.
+        """
+        face = np.asarray(face, np.int64)
+        feat = np.asarray(feat)
+        out = self.face_normals[face].copy()
+        on = feat > 0
+        if on.any():
+            d = (np.asarray(x, np.float64)[on] - np.asarray(q, np.float64)[on])
+            d *= np.where(np.asarray(sd)[on] < 0, -1.0, 1.0)[:, None]
+            nd = np.linalg.norm(d, axis=1)
+            pn = self._feature_normals(face[on], feat[on])
+            npn = np.linalg.norm(pn, axis=1)
+            pn = np.where(npn[:, None] > 0, pn / np.where(npn > 0, npn, 1.0)[:, None], out[on])
+            far = nd > 1e-6 * self._h
+            out[on] = np.where(far[:, None], d / np.where(far, nd, 1.0)[:, None], pn)
+        return out
+
+    def signed_distance(self, x, return_closest: bool = False, clip: float | None = None,
+                        normals: str = "face"):
         """Signed distance (n,) in metres: positive outside, negative inside (pseudo-normal rule).
 
         Parameters
@@ -396,11 +441,18 @@ class SurfaceQuery:
             always exact. Points certified farther than ``clip`` skip the costly exact search (their sign
             comes from a flood-filled voxel grid, see :meth:`side`; their closest point is NaN, face -1).
             Use it when only distances up to ``clip`` matter, e.g. penetration depths.
+        normals : {"face", "contact"}
+            With ``return_closest``: ``"face"`` returns the normal of the reported face (ambiguous on edges
+            and vertices, see :meth:`contact_normals`); ``"contact"`` returns :meth:`contact_normals`, which
+            move with the mesh under any rigid motion (use it where the normal is a contact normal, e.g. the
+            quality LP's friction cones).
 
         Returns
         -------
         sd : (n,) or, with ``return_closest``, ``(sd, points (n, 3), face (n,), normal (n, 3))``
         """
+        if normals not in ("face", "contact"):
+            raise ValueError(f"normals must be 'face' or 'contact', got {normals!r}")
         x = self._check(x)
         n = len(x)
         if n == 0:
@@ -422,6 +474,7 @@ class SurfaceQuery:
                 near[idx[known]] = False
         q = np.full((n, 3), np.nan)
         face = np.full(n, -1, np.int64)
+        cn = np.zeros((0, 3))
         if near.any():
             xn = x[near]
             qn, dist, fn, _, feat = self._query(xn)
@@ -430,11 +483,13 @@ class SurfaceQuery:
             sd[near] = np.where(s < 0, -dist, dist)
             q[near] = qn
             face[near] = fn
+            if return_closest and normals == "contact":
+                cn = self.contact_normals(xn, qn, fn, feat, sd[near])
         if clip is not None:
             np.clip(sd, -float(clip), float(clip), out=sd)
         if return_closest:
             normal = np.full((n, 3), np.nan)
-            normal[near] = self.face_normals[face[near]]
+            normal[near] = cn if normals == "contact" else self.face_normals[face[near]]
             return sd, q, face, normal
         return sd
 

@@ -20,8 +20,9 @@ Formulation choices (docs/quality.md):
   and variable bounds. ``ν_j`` = −(outward object normal) is the direction the hand pushes, and ``ν·e = 1``
   so ``Σ_k λ_jk`` is contact j's normal force.
 - **Tangents that rotate with the grasp.** ``t1`` is the tangential part of the contact's offset from the
-  centre of mass (falling back to its offset from the contacts' centroid, then to the next contact), so
-  rotating the whole grasp and task rotates the pyramids with it and leaves Q unchanged.
+  centre of mass (falling back to its offset from the contacts' centroid, to the next contact, then to the
+  contact's velocity ``J_j · 1``), each tested against a threshold relative to its own size, so rotating
+  and translating the whole grasp and task together moves the pyramids with it and leaves Q unchanged.
 - **All joints kept.** Every modelled joint with a non-zero row in ``Jᵀ E`` or ``M P`` is an equation.
   Joints distal to every contact have ``Jᵀ f = 0`` there, so their rows say the tendons crossing them must
   balance: a tendon that crosses several joints (FDP: MCP, PIP, DIP) cannot be used to push with a proximal
@@ -112,27 +113,36 @@ def _quietly(fn):
 
 # ------------------------------------------------------------------------------------------------ geometry
 
-def _tangent_frames(nu: np.ndarray, r: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _tangent_frames(nu: np.ndarray, r: np.ndarray, points: np.ndarray,
+                    jacobians: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Unit tangents ``(t1, t2)`` (m, 3) per contact, defined by the grasp's own geometry.
 
-    Candidates for t1, first usable wins per contact: offset from the centre of mass, offset from the
-    contacts' centroid, offset to the next contact, then the object axis least aligned with ν (the only
-    choice that is not rotation-equivariant, used for isolated symmetric cases).
+    Candidates for t1, first usable wins per contact: the offset from the centre of mass, the offset from
+    the contacts' centroid, the offset to the next contact, the contact's velocity when every joint moves at
+    unit speed (``J_j · 1``: the finger's closing direction), and only then the object axis least aligned
+    with ν. All but the last move with the grasp under any rigid motion (and are independent of the length
+    unit), so Q is invariant whenever one of them is usable. A candidate is usable at a contact when its
+    tangential part is longer than ``1e-6`` times the longest of that candidate over all contacts (a
+    relative, rotation-invariant test: per-axis extents or an absolute floor in metres would not be).
     """
     m = nu.shape[0]
-    scale = max(float(np.ptp(points, axis=0).max()) if m > 1 else 0.0, float(np.abs(r).max()), 1e-3)
     cands = [r, points - points.mean(axis=0), np.roll(points, -1, axis=0) - points]
-    axis = np.eye(3)[np.argmin(np.abs(nu), axis=1)]
-    cands.append(axis)
+    if jacobians is not None and jacobians.shape[-1] > 0:
+        cands.append(jacobians.sum(axis=2))
     t1 = np.zeros((m, 3))
     done = np.zeros(m, dtype=bool)
-    for i, c in enumerate(cands):
+    for c in cands:
         tang = c - np.sum(c * nu, axis=1, keepdims=True) * nu
         norm = np.linalg.norm(tang, axis=1)
-        thresh = 1e-6 * scale if i < len(cands) - 1 else 0.0
-        ok = ~done & (norm > thresh)
+        scale = float(np.linalg.norm(c, axis=1).max(initial=0.0))
+        ok = ~done & (norm > 1e-6 * scale) & (norm > 0)
         t1[ok] = tang[ok] / norm[ok, None]
         done |= ok
+    if not done.all():  # isolated symmetric cases only: not rotation-equivariant
+        axis = np.eye(3)[np.argmin(np.abs(nu), axis=1)]
+        tang = axis - np.sum(axis * nu, axis=1, keepdims=True) * nu
+        rest = ~done
+        t1[rest] = tang[rest] / np.linalg.norm(tang[rest], axis=1, keepdims=True)
     t2 = np.cross(nu, t1)
     return t1, t2
 
@@ -354,7 +364,7 @@ class QualityLP:
         self._r = r
         self._nu = nu_u
         if mu_:
-            t1, t2 = _tangent_frames(nu_u, r, p_u)
+            t1, t2 = _tangent_frames(nu_u, r, p_u, J_u)
         else:
             t1 = t2 = np.zeros((0, 3))
         phi = 2 * np.pi * np.arange(h) / h + np.pi / h

@@ -81,13 +81,17 @@ def check_solution(res, points, normals, J, tendons, task, mu, com=np.zeros(3), 
 
 @pytest.mark.parametrize("mu", [1.0, 0.5])
 def test_opposing_pair_analytic(mu):
-    """Two contacts squeezing along x, task +z: α = 2·(μ/√2)·F (the pyramid face binds, normal at F)."""
+    """Two contacts squeezing along x, task +z: α = 2·(μ/√2)·F (the pyramid face binds, normal at F).
+
+    The centre of mass sits 1 cm above the contacts' line so that the pyramids' first tangent (the
+    tangential part of the offset from it) is ∓z and their faces, not their edges, face up."""
     pts = np.array([[0.04, 0, 0], [-0.04, 0, 0.0]])
+    com = np.array([0.0, 0.0, 0.01])
     J, ten = box_hand(2)
-    res = grasp_quality(pts, pts / 0.04, J, ten, UP, DEFAULT.replace(friction=mu))
+    res = grasp_quality(pts, pts / 0.04, J, ten, UP, DEFAULT.replace(friction=mu), com=com)
     assert res.Q == pytest.approx(2 * mu / math.sqrt(2) * F, rel=1e-9)
     assert res.status == ["optimal"]
-    check_solution(res, pts, pts / 0.04, J, ten, UP, mu)
+    check_solution(res, pts, pts / 0.04, J, ten, UP, mu, com=com)
     np.testing.assert_allclose(res.forces[0, :, 2], res.Q / 2, rtol=1e-9)  # shared equally
 
 

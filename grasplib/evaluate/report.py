@@ -132,7 +132,7 @@ def tendon_quality(hand, q, wrist, obj: EvalObject, task, params: Params) -> flo
     from ..quality import grasp_quality
 
     pos, _ = hand.sites(q, wrist)
-    sd, closest, _, nrm = obj.surface.signed_distance(pos, return_closest=True)
+    sd, closest, _, nrm = obj.surface.signed_distance(pos, return_closest=True, normals="contact")
     sites = np.flatnonzero(sd <= params.contact_threshold)
     if len(sites) == 0:
         return 0.0

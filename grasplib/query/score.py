@@ -3,7 +3,8 @@
 A candidate's contacts, after refinement, are the hand's sites within ``params.contact_threshold`` of the
 whole query mesh (or inside it), every one of the 38 sites and not only the pose's recorded contacts: a
 refined finger that came to rest on the object pushes on it. Each contact's point is the nearest surface
-point, its normal the outward face normal there, its Jacobian ``hand.site_jacobian`` in the object frame
+point, its normal the outward face normal there (on an edge or vertex, the direction from that point to the
+site: :meth:`grasplib.proximity.SurfaceQuery.contact_normals`), its Jacobian ``hand.site_jacobian`` in the object frame
 (the candidate's wrist pose maps into it). :func:`grasplib.quality.grasp_quality` does the rest.
 """
 from __future__ import annotations
@@ -91,7 +92,10 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
         raise ValueError(f"{len(tasks)} tasks for {C} candidates")
     pos, _ = hand.sites(q, wrists)
     S = pos.shape[1]
-    sd, closest, _, fnorm = shape.surface.signed_distance(pos.reshape(-1, 3), return_closest=True)
+    # contact normals, not the reported face's: on an edge or vertex that face is a rounding tie, and a rigid
+    # motion of the query could swap it for its neighbour (the friction cones with it)
+    sd, closest, _, fnorm = shape.surface.signed_distance(pos.reshape(-1, 3), return_closest=True,
+                                                          normals="contact")
     sd = sd.reshape(C, S)
     closest = closest.reshape(C, S, 3)
     fnorm = fnorm.reshape(C, S, 3)
