@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 import pytest
-from test_library_helpers import make_grasp, make_hand, make_object
+from test_library_helpers import crash_child, make_grasp, make_hand, make_object
 
 from grasplib.library import Library, validate_library
 from grasplib.library import writer as store
@@ -84,19 +84,6 @@ def scenario(tmp_path_factory):
 _started = CTX.Event()
 
 
-def _child(fn, path, kill_at):
-    if kill_at is not None:
-        seen = [0]
-
-        def hook(name):
-            seen[0] += 1
-            if seen[0] == kill_at:
-                os.kill(os.getpid(), signal.SIGKILL)
-        store._fault_hook = hook
-    fn(path)
-    os._exit(0)
-
-
 def _reference(base, fn, tmp):
     """Run fn uninterrupted on a copy: (state before, state after, checkpoint names)."""
     path = tmp / "ref"
@@ -118,7 +105,7 @@ def _reference(base, fn, tmp):
 def _trial(base, fn, path, kill_at=None, delay=None):
     shutil.copytree(base, path)
     _started.clear()
-    p = CTX.Process(target=_child, args=(fn, path, kill_at))
+    p = CTX.Process(target=crash_child, args=(fn, (path,), kill_at))
     p.start()
     if delay is not None:
         _started.wait(10)
@@ -164,3 +151,20 @@ def test_kill_anywhere_leaves_old_or_new_commit(scenario, tmp_path, which):
         if kill_at is not None and before != after:
             assert new == (kill_at >= replaced), (kill_at, names[kill_at - 1])
     assert len(points) >= 10
+
+
+def _steps(path):
+    for i in range(5):
+        store._checkpoint(f"step{i}")
+        (path / f"s{i}").write_text("")
+
+
+@pytest.mark.parametrize("kill_at, exitcode, done", [(3, -signal.SIGKILL, 2), (None, 0, 5)])
+def test_crash_child_dies_at_the_named_step(tmp_path, kill_at, exitcode, done):
+    """The shared child (test_library_helpers.crash_child) really is killed at the N-th writer step: else every
+    trial above would only see finished commits."""
+    p = CTX.Process(target=crash_child, args=(_steps, (tmp_path,), kill_at))
+    p.start()
+    p.join(20)
+    assert p.exitcode == exitcode
+    assert sorted(f.name for f in tmp_path.iterdir()) == [f"s{i}" for i in range(done)]

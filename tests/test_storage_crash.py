@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_ingest_bad import BAD, _generate
+from test_library_helpers import crash_child
 
 from grasplib.cli import main
 from grasplib.errors import LibraryError
@@ -31,30 +32,13 @@ from grasplib.library.manifest import read_manifest
 # fork of it dies with SIGTERM ("fork() called from a process already using GNU OpenMP"). The fork server
 # is a fresh process with the heavy modules preloaded, so each trial still starts in milliseconds.
 CTX = mp.get_context("forkserver")
-CTX.set_forkserver_preload(["grasplib.cli", "grasplib.library", "index", "ingest", "test_storage_crash"])
-
-
-def _child(argv, kill_at):
-    if kill_at is not None:
-        seen = [0]
-
-        def hook(name):
-            seen[0] += 1
-            if seen[0] == kill_at:
-                os.kill(os.getpid(), signal.SIGKILL)
-        store._fault_hook = hook
-    import logging
-
-    logging.disable(logging.CRITICAL)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.dup2(devnull, 2)
-    os._exit(main(argv))
+CTX.set_forkserver_preload(["grasplib.cli", "grasplib.library", "index", "ingest", "test_storage_crash",
+                           "test_library_helpers"])
 
 
 def _run(argv, kill_at=None, delay=None) -> tuple[int | None, float]:
     t0 = time.monotonic()
-    p = CTX.Process(target=_child, args=(argv, kill_at))
+    p = CTX.Process(target=crash_child, args=(main, (argv,), kill_at, True))
     p.start()
     if delay is not None:
         p.join(delay)
