@@ -84,7 +84,7 @@ def capture_to_dict(joint_angles, dof_names, wrist, *, times=None, object=None, 
 
 
 def write_capture_json(path, joint_angles, dof_names, wrist, **kwargs) -> Path:
-    """Write a capture JSON file.
+    """Write a capture JSON file, atomically (an interrupted write leaves the old file, if any, intact).
 
     Parameters
     ----------
@@ -104,8 +104,10 @@ def write_capture_json(path, joint_angles, dof_names, wrist, **kwargs) -> Path:
     Path
         ``path``.
     """
+    from .library.manifest import atomic_write
+
     path = Path(path)
     doc = capture_to_dict(joint_angles, dof_names, wrist, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    atomic_write(path, (json.dumps(doc, indent=1) + "\n").encode("utf-8"), error=CaptureError)
     return path

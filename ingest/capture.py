@@ -20,6 +20,7 @@ from grasplib.capture_json import FORMAT_NAME, FORMAT_VERSION, capture_to_dict, 
 from grasplib.errors import CaptureError
 from grasplib.geometry import quat_to_matrix
 from grasplib.inputs import load_json, read_text
+from grasplib.library.manifest import atomic_write
 
 from .checks import (
     ANGLE_UNITS,
@@ -262,7 +263,8 @@ def read_capture_csv(path, angle_units: str | None = None, length_units: str | N
 def write_capture_csv(path, joint_angles, dof_names, wrist, *, times=None, object=None,
                       angle_units: str = "deg", length_units: str = "m", hand: str = "default",
                       capture_system: str = "", subject: str = "", date: str = "") -> Path:
-    """Write a capture CSV (the same arguments as :func:`capture_to_dict`)."""
+    """Write a capture CSV (the same arguments as :func:`capture_to_dict`), atomically: a temporary file in the
+    same folder, fsynced, then renamed over ``path``, so an interrupted write leaves the old file intact."""
     doc = capture_to_dict(joint_angles, dof_names, wrist, times=times, object=object, angle_units=angle_units,
                           length_units=length_units, hand=hand, capture_system=capture_system,
                           subject=subject, date=date)
@@ -284,7 +286,7 @@ def write_capture_csv(path, joint_angles, dof_names, wrist, *, times=None, objec
         w.writerow([repr(float(v)) for v in row])
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(out.getvalue(), encoding="utf-8")
+    atomic_write(path, out.getvalue().encode("utf-8"), error=CaptureError)
     return path
 
 

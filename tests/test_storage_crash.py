@@ -197,3 +197,72 @@ def test_sigkill_in_every_writing_command_100(scenarios, command, tmp_path):
     n, outcomes = _trials(scenarios, command, tmp_path, 100, seed=100 + COMMANDS.index(command))
     assert n == 100
     print(command, outcomes)
+
+
+# ------------------------------------------------------------------------------------------- captures
+
+def _write_capture(kind, path, value):
+    from ingest.capture import write_capture_csv, write_capture_json
+
+    dofs = [f"j{i}" for i in range(21)]
+    q = np.full((50, 21), float(value))  # 50 frames: a file of several kB
+    wrist = np.broadcast_to(np.eye(4), (50, 4, 4))
+    if kind == "csv":
+        return write_capture_csv(path, np.degrees(q), dofs, wrist)
+    return write_capture_json(path, q, dofs, wrist, angle_units="rad")
+
+
+def _killed_capture_write(kind, path):
+    """Child: write a capture over ``path`` and SIGKILL itself while the new bytes are half on disk (at the
+    fsync, after a partial write), as a crash or a power cut would."""
+    orig = os.fsync
+
+    def die(fd):
+        os.kill(os.getpid(), signal.SIGKILL)
+        orig(fd)
+    os.fsync = die
+    _write_capture(kind, path, 2.0)
+    os._exit(0)
+
+
+@pytest.mark.parametrize("kind", ["csv", "json"])
+def test_killed_capture_write_leaves_the_old_file(tmp_path, kind):
+    """ingest.capture's writers (CSV, and the JSON one it re-exports) write a temporary file in the same folder,
+    fsync it and rename it over the old one (grasplib.library.manifest.atomic_write): SIGKILLed mid-write, the
+    old capture is intact, byte for byte, and still reads back."""
+    from ingest.capture import read_capture_csv, read_capture_json
+
+    path = tmp_path / f"grasp.{kind}"
+    _write_capture(kind, path, 1.0)
+    old = path.read_bytes()
+    p = CTX.Process(target=_killed_capture_write, args=(kind, path))
+    p.start()
+    p.join(60)
+    assert p.exitcode == -signal.SIGKILL
+    assert path.read_bytes() == old
+    cap = (read_capture_csv if kind == "csv" else read_capture_json)(path)
+    assert cap.n_frames == 50
+    assert [f.name for f in tmp_path.iterdir() if f.name.startswith(".tmp-")]  # the dead write's temporary file
+    _write_capture(kind, path, 2.0)  # the next write replaces the file whole
+    assert path.read_bytes() != old
+
+
+@pytest.mark.parametrize("kind", ["csv", "json"])
+@pytest.mark.parametrize("fault", [OSError(28, "No space left on device"), KeyboardInterrupt()])
+def test_failed_capture_write_keeps_the_old_file_and_no_temporary(tmp_path, monkeypatch, kind, fault):
+    from grasplib.errors import CaptureError
+
+    path = tmp_path / f"grasp.{kind}"
+    _write_capture(kind, path, 1.0)
+    old = path.read_bytes()
+
+    def fail(fd):
+        raise fault
+    monkeypatch.setattr(os, "fsync", fail)
+    with pytest.raises(CaptureError if isinstance(fault, OSError) else KeyboardInterrupt) as e:
+        _write_capture(kind, path, 2.0)
+    if isinstance(fault, OSError):
+        assert e.value.path == str(path) and "No space left" in str(e.value)
+    monkeypatch.undo()
+    assert path.read_bytes() == old
+    assert sorted(f.name for f in tmp_path.iterdir()) == [path.name]

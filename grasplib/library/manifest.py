@@ -187,8 +187,15 @@ def fsync_path(path) -> None:
         os.close(fd)
 
 
-def atomic_write(path, data: bytes, checkpoint=None) -> None:
-    """Replace ``path`` by ``data``: temp file in the same directory, fsync, rename, fsync the directory."""
+def atomic_write(path, data: bytes, checkpoint=None, error=None) -> None:
+    """Replace ``path`` by ``data``: temp file in the same directory, fsync, rename, fsync the directory.
+
+    A reader (or a crash at any point) sees the old file or the new one, never a part. The one atomic-write
+    helper of the package: the manifest and the capture writers (``grasplib.capture_json``,
+    ``ingest.capture``) use it. ``error``: the GrasplibError subclass raised when the write fails with an
+    OSError (default LibraryError, "nothing was committed"); the old file is then unchanged and the temporary
+    file removed.
+    """
     path = Path(path)
     tmp = path.with_name(f".tmp-{path.name}-{os.getpid()}")
     try:
@@ -203,6 +210,9 @@ def atomic_write(path, data: bytes, checkpoint=None) -> None:
     except OSError as e:
         # disk full, quota, I/O error: leave nothing behind and say which file could not be written
         tmp.unlink(missing_ok=True)
+        if error is not None:
+            raise error(f"cannot write {path.name}: {e.strerror or e}; the previous file is unchanged",
+                        path=str(path)) from None
         raise LibraryError(f"cannot write {path.name}: {e.strerror or e}; nothing was committed",
                            path=str(path)) from None
     except BaseException:
