@@ -11,7 +11,7 @@ from .params import DEFAULT, Params
 
 
 def query(mesh, library, region=None, *, task="hold", mass=None, top: int | None = 5,
-          params: Params | None = None, units: str | None = None, seed: int | None = None):
+          params: Params | None = None, units: str | None = None, seed=None):
     """Grasps from ``library`` for a new object: retrieve, align, prune, cluster, refine, score, rank.
 
     Parameters
@@ -32,8 +32,9 @@ def query(mesh, library, region=None, *, task="hold", mass=None, top: int | None
         Tunables; default: the parameters stored with the library's index.
     units : str, optional
         Units of a mesh file (``"m"``, ``"mm"``, ...; None: detect).
-    seed : int, optional
-        Seed of every random draw (default ``params.seed``).
+    seed : int or numpy.random.Generator, optional
+        Seed of every random draw, or a Generator to draw from (default ``params.seed``); see
+        :meth:`grasplib.query.GraspQuery.run`.
 
     Returns
     -------

@@ -7,8 +7,8 @@
 Randomness and stability (issue 11): the query mesh's faces are put in an order of the geometry's own
 (:func:`grasplib.query.shape.canonical_mesh`) and, with ``params.query_sampling = "geometry"`` (default),
 sampled from a fixed stream (``params.index_seed``): the samples are a function of the geometry, whatever the
-file, the pose of the mesh or the seed. The seed (``seed``/``rng``, default ``params.seed``) is split into
-streams for the sampling (``query_sampling = "random"``), the alignment (one per retrieved pose, keyed by its
+file, the pose of the mesh or the seed. The seed (``seed``: an int or a Generator, default ``params.seed``) is split
+into streams for the sampling (``query_sampling = "random"``), the alignment (one per retrieved pose, keyed by its
 grasp id: tie-breaks among exactly equal features) and the clustering (k-means only). Nothing after the
 sampling picks by chance: alignment keeps its best fits, clustering orders by contact fit, ties go to the
 earlier (E^w rank, alignment order, sample index). So a rigid motion of the query, with ``params.task_up``
@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import warnings
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -190,8 +191,9 @@ class GraspQuery:
         return self._hands[hand_id]
 
     # ------------------------------------------------------------------ run
-    def run(self, mesh, region=None, *, rng: np.random.Generator | None = None, seed: int | None = None,
-            units: str | None = None, name: str | None = None, task=None, mass=None) -> QueryResult:
+    def run(self, mesh, region=None, *, seed: int | np.random.Generator | None = None,
+            units: str | None = None, name: str | None = None, task=None, mass=None,
+            rng: np.random.Generator | None = None) -> QueryResult:
         """Run the query on ``mesh`` (a trimesh in metres or a mesh file) or a region of it.
 
         Parameters
@@ -200,11 +202,9 @@ class GraspQuery:
             The query object (metres), or a mesh file.
         region : None or dict or str or (f,) bool array_like
             The part to grasp: None (whole), a selector dict or string (:mod:`grasplib.regions`), or a face mask.
-        rng : numpy.random.Generator, optional
-            The randomness (wins over ``seed``); with the default ``params.query_sampling = "geometry"`` the
-            samples do not depend on it (module docstring).
-        seed : int, optional
-            Seed of the randomness when ``rng`` is None (default ``params.seed``).
+        seed : int or numpy.random.Generator, optional
+            The randomness: a seed, or a Generator to draw from (default ``params.seed``). With the default
+            ``params.query_sampling = "geometry"`` the samples do not depend on it (module docstring).
         units : str, optional
             Units of a mesh file ("m", "cm", "mm"; None: detect).
         name : str, optional
@@ -213,12 +213,15 @@ class GraspQuery:
             Overrides the query's task for this run.
         mass : float, optional
             Overrides the query object's mass for this run, kg.
+        rng : numpy.random.Generator, optional
+            Deprecated alias of ``seed`` (a DeprecationWarning; as before, it wins when both are given).
 
         Returns
         -------
         QueryResult
             Ranked candidates; none, with ``reason``, when nothing plausible was found.
         """
+        seed = _seed_argument(seed, rng, "GraspQuery.run")
         P = self.params
         timings = {}
         t0 = time.perf_counter()
@@ -228,7 +231,9 @@ class GraspQuery:
 
             mesh_label = name or str(mesh)
             mesh, _report = load_mesh(mesh, units)
-        if rng is None:
+        if isinstance(seed, np.random.Generator):
+            rng, seed = seed, None  # meta["seed"]: None, the draws came from the caller's Generator
+        else:
             seed = P.seed if seed is None else int(seed)
             rng = np.random.default_rng(seed)
         r_sample, r_align, r_cluster = rng.spawn(3)
@@ -758,7 +763,20 @@ def _max_targeted(r: np.ndarray, is_target: np.ndarray) -> np.ndarray:
     return np.where(is_target.any(axis=1), m, np.nan)
 
 
+def _seed_argument(seed, rng, where: str):
+    """The one randomness argument: ``seed`` (int, Generator or None), or the deprecated ``rng`` alias."""
+    if rng is None:
+        return seed
+    warnings.warn(f"{where}(rng=...) is deprecated: pass the Generator as seed=..."
+                  + (" (seed= was ignored, rng= won)" if seed is not None else ""), DeprecationWarning,
+                  stacklevel=3)
+    return rng
+
+
 def run_query(library, mesh, region=None, params: Params = DEFAULT, task="hold", mass=None, top=None,
-              rng: np.random.Generator | None = None, seed: int | None = None, **kw) -> QueryResult:
-    """One-shot :class:`GraspQuery` (``GraspQuery(library, params, task, mass, top).run(mesh, region)``)."""
-    return GraspQuery(library, params, task=task, mass=mass, top=top).run(mesh, region, rng=rng, seed=seed, **kw)
+              seed: int | np.random.Generator | None = None, rng: np.random.Generator | None = None,
+              **kw) -> QueryResult:
+    """One-shot :class:`GraspQuery` (``GraspQuery(library, params, task, mass, top).run(mesh, region)``);
+    ``seed`` as in :meth:`GraspQuery.run`, ``rng`` its deprecated alias."""
+    seed = _seed_argument(seed, rng, "run_query")
+    return GraspQuery(library, params, task=task, mass=mass, top=top).run(mesh, region, seed=seed, **kw)
