@@ -189,6 +189,18 @@ def section_dask(n: int, workdir: Path) -> None:
           f"(max weight difference {err:.1e}); {ld}")
 
 
+#: rows per run of a sampled counting stage (16 of the kernels' batches of 64 queries)
+RUN = 1024
+
+
+def sample_runs(order: np.ndarray, sample: int, rng) -> np.ndarray:
+    """About ``sample`` rows: runs of :data:`RUN` consecutive entries of ``order`` starting at random
+    multiples of RUN (without repeats), sorted."""
+    n_runs = max(1, -(-len(order) // RUN))
+    pick = rng.choice(n_runs, min(n_runs, max(1, sample // RUN)), replace=False)
+    return np.sort(np.concatenate([order[p * RUN:(p + 1) * RUN] for p in pick]))
+
+
 def section_count(n: int, sample: int, workdir: Path) -> None:
     """The counting stage of an n-pose library, on a random sample of rows, extrapolated to every row.
 
@@ -198,7 +210,7 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
     """
     from replica_library import replica_contacts, source_library
 
-    from grasplib.counting import RangeCounter, row_thresholds
+    from grasplib.counting import RangeCounter, row_thresholds, spatial_order
     from grasplib.indexdata import sample_region
     from grasplib.params import DEFAULT
     from index import weights
@@ -214,9 +226,18 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
         how = "replica library"
     else:
         snap = source_library(workdir / "paper17").snapshot()
-        oids, regions, points, normals = replica_contacts(snap, n, seed=n)
+        cache = workdir / f"contacts{n}.npz"  # derived once per size and reused (they are seeded)
+        if cache.is_file():
+            z = np.load(cache)
+            oids, regions = z["oids"].tolist(), z["regions"].tolist()
+            points, normals = np.split(z["points"], z["offsets"][1:-1]), np.split(z["normals"], z["offsets"][1:-1])
+            how = f"replica contacts derived as ingest does, not stored (cached in {cache.name})"
+        else:
+            oids, regions, points, normals = replica_contacts(snap, n, seed=n)
+            np.savez(cache, oids=np.array(oids), regions=np.array(regions), points=np.concatenate(points),
+                     normals=np.concatenate(normals), offsets=np.cumsum([0] + [len(p) for p in points]))
+            how = "replica contacts derived as ingest does, not stored"
         keys_of = list(zip(oids, regions))
-        how = "replica contacts derived as ingest does, not stored"
     t_make = time.perf_counter() - t
     feats, _, offsets = pose_feature_sets(points, normals, DEFAULT.alpha)
     del points, normals
@@ -225,7 +246,9 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
     c0, t = time.process_time(), time.perf_counter()
     eps, _ = weights.pose_eps_and_own(feats, offsets, DEFAULT.eps_fraction)
     t_eps, c_eps = time.perf_counter() - t, time.process_time() - c0
-    rows = np.sort(np.random.default_rng(0).choice(N, min(sample, N), replace=False))
+    # the build counts its rows in Morton order, 64 neighbouring rows sharing a traversal: the sample is runs
+    # of RUN consecutive rows of that order at random places (a random scatter of rows would share nothing)
+    rows = sample_runs(spatial_order(feats), sample, np.random.default_rng(0))
     thr = row_thresholds(eps, offsets)
     c0, t = time.process_time(), time.perf_counter()
     tree = RangeCounter(feats)
@@ -236,10 +259,15 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
     scale = N / len(rows)
     del tree
     # numerators: every region's tree, the sampled rows of its poses, extrapolated the same way
+    # (the build counts all rows of one region together, in their Morton order: runs of that order per region)
     pose_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    key_id = {k: i for i, k in enumerate(dict.fromkeys(keys_of))}
+    row_key = np.array([key_id[k] for k in keys_of])[pose_of]
     keys: dict = {}
-    for r in rows:
-        keys.setdefault(keys_of[pose_of[r]], []).append(r)
+    rng = np.random.default_rng(1)
+    for k, i in key_id.items():
+        rk = np.flatnonzero(row_key == i)
+        keys[k] = rk[sample_runs(spatial_order(feats[rk]), max(RUN, int(round(sample * len(rk) / N))), rng)]
     t_num = c_num = t_samp = c_samp = 0.0
     for (oid, reg), rr in keys.items():
         c0, t = time.process_time(), time.perf_counter()
@@ -250,11 +278,12 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
         region_tree.count(feats[rr], t=thr[rr])
         t_num += time.perf_counter() - t
         c_num += time.process_time() - c0
-    total_cpu = c_eps + c_tree + c_samp + (c_rows + c_num) * scale
+    c_num_all = c_num * N / sum(len(r) for r in keys.values())
+    total_cpu = c_eps + c_tree + c_samp + c_rows * scale + c_num_all
     print(f"  eps {t_eps:.1f} s (CPU {c_eps:.1f} s, all rows); denominator tree {t_tree:.1f} s (CPU {c_tree:.1f} s); "
           f"denominators: {len(rows)} rows in {t_rows:.1f} s (CPU {c_rows:.1f} s; mean count {c.mean():.0f}) -> all "
           f"{N} rows ~{c_rows * scale:.0f} CPU-s (extrapolated); numerators: {len(rows)} rows in {t_num:.1f} s "
-          f"(CPU {c_num:.1f} s) + region samples and trees {t_samp:.1f} s (CPU {c_samp:.1f} s, once) -> all rows ~{c_num * scale:.0f} CPU-s "
+          f"(CPU {c_num:.1f} s) + region samples and trees {t_samp:.1f} s (CPU {c_samp:.1f} s, once) -> all rows ~{c_num_all:.0f} CPU-s "
           f"(extrapolated); counting stage ~{total_cpu:.0f} CPU-s = {total_cpu / 3600:.2f} CPU-h, ~{total_cpu / 7200:.2f} h "
           f"on 2 idle cores (extrapolated); {ld}")
 

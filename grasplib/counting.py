@@ -32,120 +32,235 @@ import numba
 import numpy as np
 
 #: points per leaf of a counting tree (leaves straddling a sphere are checked point by point)
-LEAFSIZE = 64
-#: DFS stack of a query; a median-split tree over n points is ~log2(n / LEAFSIZE) + 1 deep
+LEAFSIZE = 128
+#: DFS stack of a traversal; an implicit median-split tree over n points is ~log2(n / LEAFSIZE) + 1 deep
 _STACK = 128
-#: trees of more points than this are queried in Morton order of the queries
-_SORT_MIN = 8192
-#: queries per parallel work item (consecutive in Morton order, so they share cache lines)
-_CHUNK = 256
+#: queries per shared traversal (consecutive in Morton order: a small box of queries)
+_BATCH = 64
+#: batches per parallel work item
+_CHUNK = 4
+#: bits per coordinate of the Morton codes ordering the queries (3 × 16 of a uint64)
+_MORTON_BITS = 16
 
 
 def _build(pts: np.ndarray, leafsize: int):
-    """Median-split k-d tree over (n, 3) points, split on the coordinate of largest span.
+    """Implicit median-split k-d tree over (n, 3) points, split on the coordinate of largest span.
 
-    Returns (permutation, the permuted points, node boxes lo/hi (m, 3), point ranges start/end (m,),
-    children left/right (m,), -1 at leaves); nodes are numbered level by level, children after their parent,
-    and every node's points are the contiguous rows ``start:end`` of the permuted points.
+    Nodes are numbered as a heap from 1: node ``i`` has children ``2i`` and ``2i + 1`` (siblings share a
+    cache line), the root covers the rows ``0:n`` of the permuted points and a node covering ``s:e`` with
+    more than ``leafsize`` rows splits them at ``(s + e) // 2`` (its left child takes ``s:mid``, the right
+    ``mid:e``, the left's points lying at or below the right's on the split coordinate). So a node's rows,
+    count and children follow from its number and its parent's rows: the tree stores only boxes.
+
+    Returns (permutation, the permuted points, boxes (m, 8) float32: ``lo`` in columns 0-2, ``hi`` in 4-6).
+    The boxes are the float64 bounding boxes of each node's points rounded outwards to float32 (lo down, hi
+    up): they contain every point of the node exactly, which is all the exactness argument needs (module
+    docstring), at a third of the memory of float64 boxes with row ranges and child links. Nodes that are
+    never visited (below leaves) hold empty boxes.
 
     Plain numpy, level by level (boxes by ``reduceat`` over each level's ranges, medians by ``argpartition``
-    per node): no compiled code, so nothing to compile on first use after an install. A numba version took
-    2.5-5 s to compile under load and built 2x faster (0.07 against 0.14 CPU-s for a 294k-feature region;
-    one sort per level of small nodes instead of the per-node loop was slower, 0.26 s).
+    per node): no compiled code, so nothing to compile on first use after an install.
     """
     n = len(pts)
-    pts = np.ascontiguousarray(pts, dtype=np.float64)
-    P = pts.copy()
+    P = np.ascontiguousarray(pts, dtype=np.float64).copy()
     idx = np.arange(n)
-    starts, ends, los, his, lefts, rights = [], [], [], [], [], []
     level_s, level_e = np.array([0], np.int64), np.array([n], np.int64)
-    n_nodes = 1
-    while len(level_s):
-        # boxes of this level's nodes: reduceat over [s0, e0, s1, e1, ...], the even results are the nodes
-        bounds = np.stack([level_s, level_e], axis=1).ravel()
-        cut = bounds[bounds < n]
-        lo = np.minimum.reduceat(P, cut, axis=0)
-        hi = np.maximum.reduceat(P, cut, axis=0)
-        pos = np.searchsorted(cut, level_s, side="right") - 1  # a start equal to the previous end: its last copy
-        lo, hi = lo[pos], hi[pos]
-        span = hi - lo
-        split = ((level_e - level_s) > leafsize) & (span.max(axis=1) > 0.0)  # identical points: a leaf
-        left = np.full(len(level_s), -1, np.int64)
-        right = np.full(len(level_s), -1, np.int64)
-        k = np.flatnonzero(split)
-        left[k] = n_nodes + 2 * np.arange(len(k))
-        right[k] = left[k] + 1
-        n_nodes += 2 * len(k)
-        starts.append(level_s)
-        ends.append(level_e)
-        los.append(lo)
-        his.append(hi)
-        lefts.append(left)
-        rights.append(right)
-        dims = span[k].argmax(axis=1)
-        mids = (level_s[k] + level_e[k]) // 2
-        for s_, e_, m_, d_ in zip(level_s[k].tolist(), level_e[k].tolist(), mids.tolist(), dims.tolist()):
+    levels = []
+    while True:
+        size = level_e - level_s
+        filled = size > 0
+        lo = np.full((len(level_s), 3), np.inf)
+        hi = np.full((len(level_s), 3), -np.inf)
+        if filled.any():
+            # reduceat over [s0, e0, s1, e1, ...] of the non-empty ranges: the segments starting at an s are
+            # the nodes (a start equal to the previous end: its last copy)
+            bounds = np.stack([level_s[filled], level_e[filled]], axis=1).ravel()
+            cut = bounds[bounds < n]
+            pos = np.searchsorted(cut, level_s[filled], side="right") - 1
+            lo_f = np.minimum.reduceat(P, cut, axis=0)[pos]
+            hi_f = np.maximum.reduceat(P, cut, axis=0)[pos]
+            lo[filled], hi[filled] = lo_f, hi_f
+        levels.append((lo, hi))
+        split = size > leafsize
+        if not split.any():
+            break
+        dims = (hi - lo).argmax(axis=1)
+        mids = (level_s + level_e) // 2
+        for s_, e_, m_, d_ in zip(level_s[split].tolist(), level_e[split].tolist(), mids[split].tolist(),
+                                  dims[split].tolist()):
             part = np.argpartition(P[s_:e_, d_], m_ - s_)
             P[s_:e_] = P[s_:e_][part]  # the points move with their indices: every pass reads memory in order
             idx[s_:e_] = idx[s_:e_][part]
-        level_s = np.stack([level_s[k], mids], axis=1).ravel()
-        level_e = np.stack([mids, level_e[k]], axis=1).ravel()
-    cat = np.concatenate
-    return idx, P, cat(los), cat(his), cat(starts), cat(ends), cat(lefts), cat(rights)
+        # children of every node of the level; a leaf's children are empty (never visited)
+        mid_or_end = np.where(split, mids, level_e)
+        level_s = np.stack([np.where(split, level_s, level_e), mid_or_end], axis=1).ravel()
+        level_e = np.stack([np.where(split, mids, level_e), np.where(split, level_e, level_e)], axis=1).ravel()
+    box = np.zeros((2 ** len(levels), 8), np.float32)
+    box[0, :3], box[0, 4:7] = np.inf, -np.inf  # heap slot 0 is unused
+    first = 1
+    for lo, hi in levels:
+        box[first:first + len(lo), 0:3] = _round_out(lo, -np.inf)
+        box[first:first + len(lo), 4:7] = _round_out(hi, np.inf)
+        first += len(lo)
+    return idx, P, box
+
+
+def _round_out(x: np.ndarray, toward: float) -> np.ndarray:
+    """float32 values at or beyond ``x`` in the direction ``toward`` (-inf: at most x, +inf: at least x)."""
+    with np.errstate(over="ignore"):
+        y = x.astype(np.float32)
+    wrong = (y.astype(np.float64) > x) if toward < 0 else (y.astype(np.float64) < x)
+    return np.where(wrong, np.nextafter(y, np.float32(toward)), y)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _box_bounds(q0, q1, q2, lo, hi, node):
-    """(nearest, farthest) squared distance from a query to a node's box, summed like a point's."""
+def _box_box(l0, l1, l2, h0, h1, h2, box, node):
+    """(nearest, farthest) squared distance between the query box [l, h] and a node's box, summed like a
+    point's; with l == h the bounds of a single query."""
     near2 = 0.0
     far2 = 0.0
     for d in range(3):
-        q = q0 if d == 0 else (q1 if d == 1 else q2)
-        a = lo[node, d]
-        b = hi[node, d]
-        if q < a:
-            dn = a - q
-        elif q > b:
-            dn = q - b
-        else:
-            dn = 0.0
-        df = max(q - a, b - q)
+        ql = l0 if d == 0 else (l1 if d == 1 else l2)
+        qh = h0 if d == 0 else (h1 if d == 1 else h2)
+        a = np.float64(box[node, d])
+        b = np.float64(box[node, 4 + d])
+        dn = max(a - qh, ql - b, 0.0)
+        df = max(qh - a, b - ql)
         near2 += dn * dn
         far2 += df * df
     return near2, far2
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scan(Xs, Ys, Zs, q0, q1, q2, ti):
+    """Points of the (sliced) columns strictly within the query's sphere: ``d² <= t``."""
+    c = 0
+    for k in range(Xs.shape[0]):  # over a slice: no negative-index checks, so the loop vectorises
+        dx = Xs[k] - q0
+        dy = Ys[k] - q1
+        dz = Zs[k] - q2
+        c += (dx * dx + dy * dy + dz * dz) <= ti
+    return c
+
+
 @numba.njit(cache=True, nogil=True)
-def _count_range(X, Y, Z, lo, hi, start, end, left, right, q, t, order, out, j0, j1):
-    """Count the queries ``order[j0:j1]`` (one thread's share)."""
-    stack = np.empty(_STACK, np.int64)
-    for j in range(j0, j1):
-        i = order[j]
-        q0, q1, q2 = q[i, 0], q[i, 1], q[i, 2]
-        ti = t[i]
-        c = 0
-        top = 1
-        stack[0] = 0
+def _count_batches(X, Y, Z, box, leafsize, q, t, bstart, out, b0, b1, stats):
+    """Count the query batches ``b0:b1`` (rows ``bstart[b]:bstart[b + 1]`` of ``q``, ``t``), one shared
+    traversal per batch.
+
+    A node whose box lies beyond every query's sphere (nearest box-to-box distance above the batch's largest
+    threshold) is skipped for all of them, one inside every sphere (farthest distance within the smallest
+    threshold) counts for all of them; below that, a leaf is tested against each query on its own (inside,
+    outside, or scanned point by point). ``stats`` (3,) int64 accumulates the node tests, per-query leaf
+    tests and point checks.
+    """
+    n = X.shape[0]
+    st_node = np.empty(_STACK, np.int64)
+    st_s = np.empty(_STACK, np.int64)
+    st_e = np.empty(_STACK, np.int64)
+    m = 0
+    for b in range(b0, b1):
+        m = max(m, bstart[b + 1] - bstart[b])
+    QX = np.empty(m)
+    QY = np.empty(m)
+    QZ = np.empty(m)
+    QT = np.empty(m)
+    CN = np.zeros(m, np.int64)
+    ST = np.zeros(m, np.bool_)
+    n_nodes = 0
+    n_leaf_tests = 0
+    n_points = 0
+    for b in range(b0, b1):
+        i0 = bstart[b]
+        nb = bstart[b + 1] - i0
+        if nb == 0:
+            continue
+        l0, l1, l2 = q[i0, 0], q[i0, 1], q[i0, 2]
+        h0, h1, h2 = l0, l1, l2
+        tmin = t[i0]
+        tmax = t[i0]
+        for ii in range(nb):
+            i = i0 + ii
+            QX[ii] = q[i, 0]
+            QY[ii] = q[i, 1]
+            QZ[ii] = q[i, 2]
+            QT[ii] = t[i]
+            CN[ii] = 0
+            l0, l1, l2 = min(l0, q[i, 0]), min(l1, q[i, 1]), min(l2, q[i, 2])
+            h0, h1, h2 = max(h0, q[i, 0]), max(h1, q[i, 1]), max(h2, q[i, 2])
+            tmin = min(tmin, t[i])
+            tmax = max(tmax, t[i])
+        acc = 0  # counted for every query of the batch
+        top = 0
+        near2, far2 = _box_box(l0, l1, l2, h0, h1, h2, box, 1)
+        if near2 > tmax:
+            pass
+        elif far2 <= tmin:
+            acc = n
+        elif n <= leafsize:  # the root is a leaf
+            for ii in range(nb):
+                CN[ii] = _scan(X, Y, Z, QX[ii], QY[ii], QZ[ii], QT[ii])
+            n_points += n * nb
+        else:
+            st_node[0] = 1
+            st_s[0] = 0
+            st_e[0] = n
+            top = 1
         while top > 0:
             top -= 1
-            node = stack[top]
-            near2, far2 = _box_bounds(q0, q1, q2, lo, hi, node)
-            if near2 > ti:
-                continue
-            if far2 <= ti:
-                c += end[node] - start[node]
-                continue
-            if left[node] < 0:
-                for k in range(start[node], end[node]):
-                    dx = X[k] - q0
-                    dy = Y[k] - q1
-                    dz = Z[k] - q2
-                    c += (dx * dx + dy * dy + dz * dz) <= ti
-                continue
-            stack[top] = left[node]
-            stack[top + 1] = right[node]
-            top += 2
-        out[i] = c
+            node = st_node[top]
+            s = st_s[top]
+            e = st_e[top]
+            mid = (s + e) // 2
+            for side in range(2):
+                ch = 2 * node + side
+                cs = s if side == 0 else mid
+                ce = mid if side == 0 else e
+                n_nodes += 1
+                near2, far2 = _box_box(l0, l1, l2, h0, h1, h2, box, ch)
+                if near2 > tmax:
+                    continue
+                if far2 <= tmin:
+                    acc += ce - cs
+                    continue
+                if ce - cs > leafsize:
+                    st_node[top] = ch
+                    st_s[top] = cs
+                    st_e[top] = ce
+                    top += 1
+                    continue
+                # a leaf the batch does not decide: each query's own bounds, branch-free over the batch
+                a0, a1, a2 = np.float64(box[ch, 0]), np.float64(box[ch, 1]), np.float64(box[ch, 2])
+                c0, c1, c2 = np.float64(box[ch, 4]), np.float64(box[ch, 5]), np.float64(box[ch, 6])
+                cnt = ce - cs
+                n_strad = 0
+                for ii in range(nb):
+                    x, y, z, tt = QX[ii], QY[ii], QZ[ii], QT[ii]
+                    dn0 = max(a0 - x, x - c0, 0.0)
+                    dn1 = max(a1 - y, y - c1, 0.0)
+                    dn2 = max(a2 - z, z - c2, 0.0)
+                    df0 = max(x - a0, c0 - x)
+                    df1 = max(y - a1, c1 - y)
+                    df2 = max(z - a2, c2 - z)
+                    n2 = dn0 * dn0 + dn1 * dn1 + dn2 * dn2
+                    f2 = df0 * df0 + df1 * df1 + df2 * df2
+                    CN[ii] += cnt if f2 <= tt else 0
+                    strad = (n2 <= tt) & (f2 > tt)
+                    ST[ii] = strad
+                    n_strad += strad
+                n_leaf_tests += nb
+                if n_strad == 0:
+                    continue
+                Xs, Ys, Zs = X[cs:ce], Y[cs:ce], Z[cs:ce]
+                for ii in range(nb):
+                    if ST[ii]:
+                        CN[ii] += _scan(Xs, Ys, Zs, QX[ii], QY[ii], QZ[ii], QT[ii])
+                n_points += cnt * n_strad
+        for ii in range(nb):
+            out[i0 + ii] = CN[ii] + acc
+    stats[0] += n_nodes
+    stats[1] += n_leaf_tests
+    stats[2] += n_points
 
 
 def run_chunks(kernel, n: int, chunk: int, parallel: bool = True) -> None:
@@ -199,9 +314,9 @@ def spatial_order(q: np.ndarray) -> np.ndarray:
     if len(q) < 2:
         return np.arange(len(q))
     lo, hi = q.min(axis=0), q.max(axis=0)
-    cell = np.floor((q - lo) / np.maximum(hi - lo, 1e-300) * 1023.0).astype(np.uint64)
+    cell = np.floor((q - lo) / np.maximum(hi - lo, 1e-300) * float(2 ** _MORTON_BITS - 1)).astype(np.uint64)
     code = np.zeros(len(q), np.uint64)
-    for bit in range(10):
+    for bit in range(_MORTON_BITS):
         for d in range(3):
             code |= ((cell[:, d] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + d)
     return np.argsort(code, kind="stable")
@@ -221,13 +336,15 @@ class RangeCounter:
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points must be (n, 3), got {pts.shape}")
         self.n = len(pts)
+        self.leafsize = max(1, int(leafsize))
+        #: node tests, per-query leaf tests and point checks of every count() so far (measurements)
+        self.stats = np.zeros(3, np.int64)
         if self.n == 0:
             return
-        _, p, self.lo, self.hi, self.start, self.end, self.left, self.right = _build(pts, int(leafsize))
+        _, p, self.box = _build(pts, self.leafsize)
         # leaf-contiguous coordinate columns: the leaf scans read memory in order (and vectorise)
         self.X, self.Y, self.Z = (np.ascontiguousarray(p[:, d]) for d in range(3))
-        self.nbytes = sum(a.nbytes for a in (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end,
-                                             self.left, self.right))
+        self.nbytes = sum(a.nbytes for a in (self.X, self.Y, self.Z, self.box))
 
     def count(self, queries: np.ndarray, eps=None, parallel: bool = True, *, t=None) -> np.ndarray:
         """(q,) int64: points at distance strictly below ``eps`` (a float or one per query) of each query.
@@ -235,31 +352,36 @@ class RangeCounter:
         ``t``: instead of ``eps``, its :func:`strict_thresholds` (q,), when the caller has them (computing them
         costs ~16 passes over the queries). ``parallel=False`` runs on the calling thread only (Dask tasks:
         numba's default threading layer must not be entered from several threads at once).
+
+        The queries are counted in Morton order, :data:`_BATCH` at a time sharing one traversal of the tree.
         """
         q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(len(q), dtype=np.int64)
         if self.n == 0 or len(q) == 0:
             return out
         t = _thresholds(eps, t, len(q))
-        # a small tree stays in cache whatever the order; a large one is read in Morton order of the queries
-        order = spatial_order(q) if self.n > _SORT_MIN else np.arange(len(q))
-        args = (self.X, self.Y, self.Z, self.lo, self.hi, self.start, self.end, self.left, self.right, q,
-                np.ascontiguousarray(t), order, out)
-        run_chunks(lambda a, b: _count_range(*args, a, b), len(q), _CHUNK, parallel)
+        order = spatial_order(q)
+        qs = np.ascontiguousarray(q[order])
+        ts = np.ascontiguousarray(t[order])
+        bstart = np.r_[np.arange(0, len(q), _BATCH), len(q)].astype(np.int64)
+        res = np.zeros(len(q), dtype=np.int64)
+        stats = []
+
+        def kernel(b0: int, b1: int) -> None:
+            st = np.zeros(3, np.int64)
+            _count_batches(self.X, self.Y, self.Z, self.box, self.leafsize, qs, ts, bstart, res, b0, b1, st)
+            stats.append(st)
+
+        run_chunks(kernel, len(bstart) - 1, _CHUNK, parallel)
+        self.stats += np.sum(stats, axis=0)
+        out[order] = res
         return out
 
 
 @numba.njit(cache=True, nogil=True)
 def _brute(X, Y, Z, q, t, out, i0, i1):
     for i in range(i0, i1):
-        q0, q1, q2, ti = q[i, 0], q[i, 1], q[i, 2], t[i]
-        c = 0
-        for k in range(len(X)):
-            dx = X[k] - q0
-            dy = Y[k] - q1
-            dz = Z[k] - q2
-            c += (dx * dx + dy * dy + dz * dz) <= ti
-        out[i] = c
+        out[i] = _scan(X, Y, Z, q[i, 0], q[i, 1], q[i, 2], t[i])
 
 
 def _thresholds(eps, t, n: int) -> np.ndarray:

@@ -125,8 +125,9 @@ CONSTANTS = {
     # internal block sizes and switch-over points (no result depends on them)
     "grasplib.counting.LEAFSIZE": "internal: counting-tree leaf size (counts are exact whatever it is)",
     "grasplib.counting._STACK": "internal: traversal stack, bounded by the tree's depth",
-    "grasplib.counting._SORT_MIN": "internal: switch-over to Morton-ordered queries",
-    "grasplib.counting._CHUNK": "internal: queries per parallel work item",
+    "grasplib.counting._BATCH": "internal: queries sharing one tree traversal (counts are exact whatever it is)",
+    "grasplib.counting._MORTON_BITS": "internal: resolution of the Morton order of the queries (any order is exact)",
+    "grasplib.counting._CHUNK": "internal: query batches per parallel work item",
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",

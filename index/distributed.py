@@ -24,7 +24,7 @@ import uuid
 
 import numpy as np
 
-from grasplib.counting import RangeCounter
+from grasplib.counting import RangeCounter, spatial_order
 from grasplib.matching import rows_of
 
 from . import weights
@@ -92,10 +92,11 @@ class DaskExecutor:
 
         if len(feats) == 0:
             return np.zeros(0, dtype=np.int64)
-        eps_rows = weights.row_eps(eps, offsets)
+        order = spatial_order(feats)  # blocks of nearby rows, as the local build (index.weights.denominators)
+        eps_rows = weights.row_eps(eps, offsets)[order]
         token = uuid.uuid4().hex
         pts, scale = weights.denominator_points(feats, sample, seed)
-        f_pts, f_feats, f_eps = self.client.scatter([np.ascontiguousarray(pts), np.ascontiguousarray(feats),
+        f_pts, f_feats, f_eps = self.client.scatter([np.ascontiguousarray(pts), np.ascontiguousarray(feats[order]),
                                                      eps_rows], broadcast=True)
         total = np.zeros(len(feats), dtype=np.int64)
         futures = {}
@@ -104,7 +105,7 @@ class DaskExecutor:
             futures[self.client.submit(_denominator_task, token, f_pts, f_feats, f_eps, s, e, pure=False)] = (s, e)
         for fut in as_completed(list(futures)):
             s, e = futures[fut]
-            total[s:e] = fut.result()
+            total[order[s:e]] = fut.result()
             if on_block is not None:
                 on_block(e - s)
         self.client.run(_forget, token)

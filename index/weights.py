@@ -27,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-from grasplib.counting import RangeCounter, counts, run_chunks
+from grasplib.counting import RangeCounter, counts, run_chunks, spatial_order
 from grasplib.matching import rows_of, segment_sums
 
 log = logging.getLogger(__name__)
@@ -160,7 +160,8 @@ def denominator_points(feats: np.ndarray, sample: float = 1.0, seed: int = 0) ->
 def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: np.ndarray,
                  on_block=None, sample: float = 1.0, seed: int = 0) -> np.ndarray:
     """Σ_{j≠i} matchCount(P_j, P_ik) for every row: one counting tree over all pose features, minus own-pose
-    counts; rows counted in blocks of :data:`DEN_BLOCK` (``on_block(n_rows)`` after each).
+    counts; rows counted in blocks of :data:`DEN_BLOCK` consecutive rows of their Morton order
+    (``on_block(n_rows)`` after each).
 
     Returns int64 exact counts, or (``sample < 1``, :func:`denominator_points`) float64 unbiased estimates
     ``max(count_sample / sample − own, 0)``.
@@ -169,11 +170,13 @@ def denominators(feats: np.ndarray, offsets: np.ndarray, eps: np.ndarray, own: n
         return np.zeros(0, dtype=np.int64)
     pts, scale = denominator_points(feats, sample, seed)
     counter = RangeCounter(pts)
-    eps_rows = row_eps(eps, offsets)
+    order = spatial_order(feats)  # blocks of nearby rows: a block's batches of queries are tight
+    q = feats[order]
+    eps_rows = row_eps(eps, offsets)[order]
     total = np.empty(len(feats), dtype=np.int64)
     for s in range(0, len(feats), DEN_BLOCK):
         e = min(len(feats), s + DEN_BLOCK)
-        total[s:e] = counter.count(feats[s:e], eps_rows[s:e])
+        total[order[s:e]] = counter.count(q[s:e], eps_rows[s:e])
         if on_block is not None:
             on_block(e - s)
     return finish_denominators(total, own, scale)

@@ -64,26 +64,45 @@ def test_scan_equals_tree():
 
 
 def test_tree_invariants():
-    """The numpy build: a permutation, leaf-contiguous points, tight boxes, children splitting their parent's
-    rows at the median along its widest coordinate, leaves small or made of identical points."""
+    """The numpy build: a permutation, leaf-contiguous points, boxes holding every point of their node (float32
+    rounded outwards, within one float32 step of tight), children splitting their parent's rows at the
+    median along its widest coordinate, leaves of at most leafsize points (identical points too)."""
     from grasplib.counting import _build
 
     rng = np.random.default_rng(4)
-    pts = rng.normal(size=(5000, 3)) * [1.0, 0.1, 0.01]
+    pts = rng.normal(size=(5000, 3)) * [1.0, 0.1, 0.01] + [0.3, 0, 0]
     pts[:700] = pts[0]
-    idx, P, lo, hi, start, end, left, right = _build(pts, 16)
+    idx, P, box = _build(pts, 16)
     assert np.array_equal(np.sort(idx), np.arange(len(pts))) and np.array_equal(P, pts[idx])
-    for node in range(len(start)):
-        seg = P[start[node]:end[node]]
-        assert np.array_equal(seg.min(0), lo[node]) and np.array_equal(seg.max(0), hi[node])
-        if left[node] < 0:
-            assert len(seg) <= 16 or np.ptp(seg, axis=0).max() == 0
+    lo, hi = box[:, 0:3].astype(np.float64), box[:, 4:7].astype(np.float64)
+    stack, leaves = [(1, 0, len(pts))], 0
+    while stack:
+        node, s, e = stack.pop()
+        seg = P[s:e]
+        assert (lo[node] <= seg.min(0)).all() and (hi[node] >= seg.max(0)).all()
+        assert (np.nextafter(box[node, 0:3], np.float32(np.inf)) > seg.min(0)).all()
+        assert (np.nextafter(box[node, 4:7], np.float32(-np.inf)) < seg.max(0)).all()
+        if e - s <= 16:
+            leaves += e - s
             continue
-        a, b = left[node], right[node]
-        assert a > node and b > node and start[a] == start[node] and end[a] == start[b] and end[b] == end[node]
-        assert end[a] - start[a] == len(seg) // 2
-        d = int(np.argmax(hi[node] - lo[node]))
-        assert P[start[a]:end[a], d].max() <= P[start[b]:end[b], d].min()
+        mid = (s + e) // 2
+        d = int(np.argmax(seg.max(0) - seg.min(0)))
+        assert P[s:mid, d].max() <= P[mid:e, d].min()
+        stack += [(2 * node, s, mid), (2 * node + 1, mid, e)]
+    assert leaves == len(pts)
+
+
+def test_stats_count_the_work():
+    """The kernels' counters: every query's points checked are at most the tree's size, and whole nodes
+    inside the sphere are not opened (far fewer checks than matches on a dense ball)."""
+    rng = np.random.default_rng(8)
+    a = rng.random((200000, 3))
+    b = 0.3 + 0.4 * rng.random((200, 3))
+    tree = RangeCounter(a)
+    c = tree.count(b, 0.3)
+    nodes, leaf_tests, points = tree.stats.tolist()
+    assert nodes > 0 and leaf_tests > 0 and 0 < points / len(b) < len(a) / 4
+    np.testing.assert_array_equal(c, _brute(a, b, np.full(len(b), 0.3)))
 
 
 def test_threads_equal_serial_and_thresholds_per_pose():
