@@ -114,9 +114,10 @@ def section_size(n: int, args, workdir: Path) -> dict:
     ld = load()
     wall_a, _, out = run_process(["index", "build", "--library", lp, "--json"])
     rep_a = json.loads(out)
-    print(f"  +1 grasp: build {rep_a['timings']['total']:.2f} s (process wall {wall_a:.1f} s, CPU {LAST_CPU[0]:.1f} s), "
+    print(f"  +1 grasp: build {rep_a['timings']['total']:.2f} s (its CPU {rep_a['timings'].get('total_cpu', 0):.2f} s; "
+          f"process wall {wall_a:.1f} s, CPU {LAST_CPU[0]:.1f} s), "
           f"{rep_a['bytes_written'] / 1e3:.1f} kB written, {rep_a['mode']}, {rep_a['n_segments']} segments; {ld}")
-    row.update(add_build=rep_a["timings"]["total"], add_wall=wall_a, add_kb=rep_a["bytes_written"] / 1e3,
+    row.update(add_build=rep_a["timings"]["total"], add_cpu=rep_a["timings"].get("total_cpu"), add_wall=wall_a, add_kb=rep_a["bytes_written"] / 1e3,
                load_add=ld)
     if QUERY_MESH.is_file() and not args.no_query:
         with tempfile.TemporaryDirectory() as out_dir:

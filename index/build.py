@@ -378,6 +378,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     BuildReport; mode "up-to-date" when the stored index already serves the snapshot (nothing written).
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     snap = lib.snapshot()
     try:
         stored = read_state(snap)
@@ -393,7 +394,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
         return BuildReport(mode="up-to-date", n_poses=state.n_poses, n_features=state.n_features,
                            n_segments=state.n_segments)
     if stored_ok and why is None:  # compaction only
-        return _store(lib, snap, segments.compacted(state, params), t0)
+        return _store(lib, snap, segments.compacted(state, params), t0, c0)
     if stored_ok:
         live = set(snap.grasp_ids)
         have = set(state.live_grasp_ids)
@@ -409,7 +410,7 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
             result = segments.appended(state, seg, params, report)
             if compact or result.n_segments > params.index_max_segments:
                 result = segments.compacted(result.apply(), params, report=report)
-            return _store(lib, snap, result, t0)
+            return _store(lib, snap, result, t0, c0)
     grasp_ids = list(snap.grasp_ids)
     grasps = [snap.grasps[g] for g in grasp_ids]
     _check_finite(grasps)
@@ -417,10 +418,10 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
         grasp_ids, [g.object_id for g in grasps], [g.region for g in grasps],
         [g.contact_points for g in grasps], [g.contact_normals for g in grasps],
         RecordRegions(snap.objects, params), params, progress=progress, executor=executor)
-    return _store(lib, snap, segments.full(arrays, meta, params, report, old=stored), t0)
+    return _store(lib, snap, segments.full(arrays, meta, params, report, old=stored), t0, c0)
 
 
-def _store(lib, snap, result, t0) -> BuildReport:
+def _store(lib, snap, result, t0, c0) -> BuildReport:
     """Write a :class:`index.segments.Plan` (new segments, root, artefacts to drop) in one commit."""
     t_write = time.perf_counter()
     report = result.report
@@ -429,7 +430,8 @@ def _store(lib, snap, result, t0) -> BuildReport:
     after = lib.snapshot()  # the files this commit published (the manifest's few hundred bytes not counted)
     report.bytes_written = sum(os.path.getsize(after.index(n).path) for n in names if after.index(n) is not None)
     report.timings = dict(report.timings, write=round(time.perf_counter() - t_write, 4),
-                          total=round(time.perf_counter() - t0, 4))
+                          total=round(time.perf_counter() - t0, 4),
+                          total_cpu=round(time.process_time() - c0, 4))  # every thread of the process
     report.n_segments = result.n_segments
     log.info("index %s: %d poses (%d kept, %d added, %d removed), %d features, %d segment(s), %d bytes "
              "written, %.2f s", report.mode, report.n_poses, report.kept, report.added, report.removed,
