@@ -17,12 +17,19 @@ number of points inside it. The node tests are exact, not approximate: for a poi
 per-coordinate distance to the query is at most the box's farthest and at least its nearest per-coordinate
 distance, and rounded subtraction, squaring, and addition are monotone, so the computed point
 distance lies between the computed box bounds. A box declared inside (outside) therefore holds only points
-that the point test would accept (reject): counts equal brute force bit for bit.
+that the point test would accept (reject): counts equal brute force bit for bit. The boxes are stored in
+float32 rounded outwards (a box containing the tight float64 one), which keeps that argument intact.
 
-The kernels are serial numba functions (``cache=True``, ``nogil``) run on Python threads over chunks of the
-queries (:func:`run_chunks`; every core, or :func:`set_threads`), or on the calling thread only
-(``parallel=False``, for Dask worker threads). No kernel uses numba's ``parallel=True``: its compilation
-took seconds per kernel on the first use after an install.
+Queries are counted in batches of :data:`_BATCH` neighbours in Morton order sharing one traversal: a node
+is skipped for the whole batch when its box-to-box nearest distance to the batch's query box exceeds the
+largest threshold, counted for the whole batch when the farthest distance is within the smallest
+threshold (the same monotonicity: every query of the batch lies in its box), and opened otherwise; a leaf
+the batch does not decide is tested against each query with that query's own bounds (branch-free over the
+batch) and scanned for the queries whose sphere it straddles. Each query's point checks are exactly those
+of a traversal of its own; the node tests above the leaves are shared by the batch. Measured on the
+1k-pose replica library's 177,660 pose features (every row, one thread): 25.7 µs a row before (one
+traversal per query, 827 node visits and 8,093 point checks), 7.2 µs now; at 10k poses (1.78M features,
+a 200k-row block): 191 µs against 46.5 µs.
 """
 from __future__ import annotations
 
