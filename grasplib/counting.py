@@ -4,7 +4,8 @@ The match counts of the weights (Eqs. 7-8) are range counts with large answers: 
 pose feature matches 6k-96k region features, and in a library of near-repeated grasps one pose feature
 matches tens of thousands of other poses' features. Enumerating every match (``cKDTree.query_ball_point``,
 even with ``return_length=True``, walks down to every leaf inside the ball) costs time proportional to the
-answer. Here a k-d tree stores, for every node, its tight bounding box and its point count:
+answer. Here a k-d tree stores, for every node, its bounding box (its rows, and so its point count, follow
+from the implicit heap layout, :func:`_build`):
 
 - a node whose box lies entirely inside the ball adds its count without being opened;
 - a node whose box lies entirely outside is skipped;
