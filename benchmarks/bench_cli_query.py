@@ -1,7 +1,7 @@
 """The process wall of one CLI query, as a user waits for it: a fresh interpreter, imports included.
 
     python benchmarks/bench_cli_query.py [--scans 022_windex_bottle,035_power_drill,011_banana] [--runs 3]
-                                         [--library DIR] [--top 5] [--reference-tree DIR]
+                                         [--library DIR] [--top 5] [--reference-tree DIR] [--no-pictures]
 
 For each YCB scan (``../shared/datasets/ycb``; default: three scans that have no grasp in ``datasets/ycb``
 and that no speed work was tuned on) it runs ``python -m grasplib query SCAN --units m --library L --top 5
@@ -16,7 +16,13 @@ with them, alternating, and prints per query
   the pictures, and the rest (argument parsing, opening the library and its index, exit);
 - ratios against baselines run in the same process: ``python -c pass``, ``python -c "import numpy"`` and
   ``python -m grasplib --version`` (the CLI's start-up), and against the targets (3 s without pictures, 4 s
-  with them, issue 11).
+  with them, issue 11; without pictures 2 s up to 10,000 library poses and 3 s up to 100,000, issue 12: the
+  target applied is the one of the library's size, printed with it);
+- the load average beside every query (the 2 cores are shared: above 2, other jobs inflate the wall).
+
+``--library DIR`` queries another indexed library, e.g. a 10,000-pose replica library
+(``benchmarks/replica_library.py``; read only: nothing is written to it); ``--no-pictures`` skips the variant
+with pictures (half the runs).
 
 The library is the bundled paper17 (``datasets/paper17``), ingested and indexed into a temporary folder
 unless ``--library`` names one. The package's bytecode is compiled first (``compileall``, as ``pip install``
@@ -48,6 +54,28 @@ DEFAULT_SCANS = "022_windex_bottle,035_power_drill,011_banana"
 
 #: issue 11: process wall of one query, without / with its pictures (seconds)
 TARGETS = {"no pictures": 3.0, "pictures": 4.0}
+#: issue 12: process wall of one query without pictures by library size: (at most this many poses, seconds)
+SIZE_TARGETS = ((10_000, 2.0), (100_000, 3.0))
+
+
+def target(variant: str, n_poses: int | None) -> float:
+    """The wall target (s) of a variant for a library of ``n_poses`` (issue 12 without pictures when the
+    size is known, else issue 11)."""
+    if variant == "no pictures" and n_poses is not None:
+        for limit, secs in SIZE_TARGETS:
+            if n_poses <= limit:
+                return min(secs, TARGETS[variant])
+    return TARGETS[variant]
+
+
+def library_poses(lib: Path) -> int | None:
+    """Grasps (poses) of a library (None when it cannot be read)."""
+    try:
+        manifest = json.loads((lib / "manifest.json").read_text())
+        dead = len(manifest.get("tombstones", []))
+        return sum(int(s.get("grasps", 0)) for s in manifest.get("segments", [])) - dead
+    except (OSError, ValueError, TypeError):
+        return None
 
 #: the query's stages as the CLI's time line names them (grasplib/cli/query_cmd.py)
 STAGES = ("sample", "retrieve", "align", "prune", "cluster", "refine", "check", "score", "rank")
@@ -156,6 +184,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3, help="runs of each query per variant (median reported)")
     ap.add_argument("--library", default=None, help="an indexed library (default: paper17, built here)")
     ap.add_argument("--top", type=int, default=5)
+    ap.add_argument("--no-pictures", action="store_true", help="only the variant without pictures")
     ap.add_argument("--reference-tree", default=None, metavar="DIR",
                     help="another checkout to compare the top candidates with (e.g. an export of main)")
     args = ap.parse_args(argv)
@@ -177,6 +206,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         lib = Path(args.library) if args.library else build_library(tmp, env)
+        n_poses = library_poses(lib)
+        print(f"library: {lib} ({n_poses if n_poses is not None else '?'} poses)")
         _child_cpu_delta()
         base = {}
         for label, cmd in (("python -c pass", [py, "-c", "pass"]),
@@ -193,7 +224,8 @@ def main(argv=None) -> int:
         for sid in scans:
             path = YCB / sid / "textured.obj"
             cmd_of = {}
-            for variant, extra in (("no pictures", ["--no-render"]), ("pictures", [])):
+            variants = (("no pictures", ["--no-render"]),) + (() if args.no_pictures else (("pictures", []),))
+            for variant, extra in variants:
                 out = tmp / f"{sid}-{variant.replace(' ', '_')}"
                 cmd_of[variant] = (out, [py, "-m", "grasplib", "query", str(path), "--units", "m", "--library",
                                          str(lib), "--top", str(args.top), "--task", "hold",
@@ -202,8 +234,9 @@ def main(argv=None) -> int:
             res = {v: [] for v in cmd_of}
             for _ in range(args.runs):
                 for variant, (_out, cmd) in cmd_of.items():
+                    la = os.getloadavg()[0]
                     wall, cpu, stdout, _ = timed(cmd, env)
-                    res[variant].append((wall, cpu, parse_times(stdout)))
+                    res[variant].append((wall, cpu, parse_times(stdout), la))
             for variant, (out, cmd) in cmd_of.items():
                 _, _, _, err = timed([py, "-X", "importtime", *cmd[1:]], env)
                 runs = res[variant]
@@ -221,30 +254,34 @@ def main(argv=None) -> int:
                     tree = Path(args.reference_tree).resolve()
                     timed(rcmd, _env(tree), cwd=tree)
                     ref = same_candidates(top_candidates(out), top_candidates(ref_out)) or "identical"
-                rows.append((sid, variant, wall, cpu, imports, st, other, ref, len(top_candidates(out))))
+                la = statistics.median(r[3] for r in runs)
+                rows.append((sid, variant, wall, cpu, imports, st, other, ref, len(top_candidates(out)), la))
     load1 = os.getloadavg()
     print(f"\nper query (median of {args.runs} runs; imports from one -X importtime run; seconds)")
     head = (f"  {'scan':<20} {'variant':<12} {'wall':>6} {'CPU':>6} {'start':>6} {'import':>6} {'query':>6} "
-            f"{'write':>6} {'pics':>6} {'other':>6}  {'wall/target':>11} {'/numpy':>7} {'/pass':>6}")
+            f"{'write':>6} {'pics':>6} {'other':>6}  {'wall/target':>11} {'/numpy':>7} {'/pass':>6} {'load':>5}")
     print(head)
-    for sid, variant, wall, cpu, imports, st, other, _ref, _n in rows:
+    for sid, variant, wall, cpu, imports, st, other, _ref, _n, la in rows:
         print(f"  {sid:<20} {variant:<12} {wall:6.2f} {cpu:6.2f} {start:6.2f} {imports:6.2f} {st['query']:6.2f} "
-              f"{st['write']:6.2f} {st['pictures']:6.2f} {other:6.2f}  {wall / TARGETS[variant]:11.2f} "
-              f"{wall / numpy_wall:7.1f} {wall / start:6.1f}")
+              f"{st['write']:6.2f} {st['pictures']:6.2f} {other:6.2f}  {wall / target(variant, n_poses):11.2f} "
+              f"{wall / numpy_wall:7.1f} {wall / start:6.1f} {la:5.1f}")
     print("\nthe query's stages (in-process, median s):")
     print("  " + f"{'scan':<20} {'variant':<12} " + " ".join(f"{k[:7]:>7}" for k in STAGES))
-    for sid, variant, *_, st, _other, _ref, _n in rows:
+    for sid, variant, *_, st, _other, _ref, _n, _la in rows:
         print("  " + f"{sid:<20} {variant:<12} " + " ".join(f"{st[k]:7.2f}" for k in STAGES))
     if args.reference_tree:
         print(f"\ntop candidates against {args.reference_tree}:")
-        for sid, variant, *_, ref, n in rows:
+        for sid, variant, *_, ref, n, _la in rows:
             if variant == "no pictures":
                 print(f"  {sid:<20} {n} candidates: {ref}")
     for variant in TARGETS:
         walls = [r[2] for r in rows if r[1] == variant]
+        cpus = [r[3] for r in rows if r[1] == variant]
         if walls:
-            print(f"{variant}: wall {min(walls):.2f}-{max(walls):.2f} s against the target {TARGETS[variant]:g} s "
-                  f"(worst / target {max(walls) / TARGETS[variant]:.2f}); in-process query "
+            tg = target(variant, n_poses)
+            print(f"{variant}, {n_poses if n_poses is not None else '?'} library poses: wall {min(walls):.2f}-"
+                  f"{max(walls):.2f} s (CPU {min(cpus):.2f}-{max(cpus):.2f} s) against the target {tg:g} s "
+                  f"(worst / target {max(walls) / tg:.2f}); in-process query "
                   f"{min(r[5]['query'] for r in rows if r[1] == variant):.2f}-"
                   f"{max(r[5]['query'] for r in rows if r[1] == variant):.2f} s")
     print(f"load average {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} at the end (2 cores: above 2, other jobs "

@@ -245,11 +245,13 @@ class CapsuleAxes:
         self.radius = np.asarray(r, np.float64)[self.capsule]
         self.hand = hand
 
-    def points(self, q, wrists) -> np.ndarray:
-        """(n, k, 3) axis points of poses ``q`` (n, 21) with wrists (n, 4, 4)."""
+    def points(self, q, wrists, sub=None) -> np.ndarray:
+        """(n, k, 3) axis points of poses ``q`` (n, 21) with wrists (n, 4, 4); of the points ``sub`` (indices)
+        only when given (the same values as ``points(q, wrists)[:, sub]``)."""
         a, b, _ = self.hand.capsules(q, wrists)
-        a, b = a[:, self.capsule], b[:, self.capsule]
-        return a + self.t[None, :, None] * (b - a)
+        cap, t = (self.capsule, self.t) if sub is None else (self.capsule[sub], self.t[sub])
+        a, b = a[:, cap], b[:, cap]
+        return a + t[None, :, None] * (b - a)
 
     def of(self, capsules) -> np.ndarray:
         """Indices of the axis points of the given capsules."""
@@ -379,10 +381,8 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
     def clearance(qq, ww, normals=False, sub=None):
         """(n, k) signed clearance of the capsule surface at each axis point (m; < 0: inside the object),
         of the points ``sub`` only when given."""
-        x = axes.points(qq, ww)
+        x = axes.points(qq, ww, sub)
         r, rc = (rad, reach) if sub is None else (rad[sub], reach[sub])
-        if sub is not None:
-            x = x[:, sub]
         if normals:
             sd, nrm = skin_signed_distance(shape, x, rc, return_normal=True, exact=False)
             return sd - r, nrm
