@@ -180,7 +180,8 @@ def pose_distance(wrists: np.ndarray, other: np.ndarray, distance: float, angle:
     return np.maximum(dt / distance, ang / angle)
 
 
-def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray, params) -> Clustering:
+def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray | None, params, lower: np.ndarray | None = None,
+                   exact=None) -> Clustering:
     """Stable clustering of one pose's surviving alignments: the best-fitting ones, greedily.
 
     The alignment whose pose contacts fit the query surface best (smallest ``fit``: the pipeline's RMS
@@ -198,11 +199,19 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray, params) -> Clustering:
     the pose's own contacts keeps its exact match (fit ≈ 0) as the first representative; on the paper17 mug
     the densest clusters were flipped placements on the symmetric handle, the exact match's was the seventh.
 
+    Only the leaders' fits decide anything, so the fits can be given lazily: ``fit=None``, ``lower`` (n,)
+    lower bounds of the fits and ``exact(idx)`` returning the fits of the alignments ``idx``. An alignment
+    is then measured only while its bound could still beat the best measured fit among those left: the
+    leaders, and so the clusters, are those of the fits given in full (the bounds must be bounds in floating
+    point too: the query's drop the exact distance term of the same sum).
+
     Parameters
     ----------
     wrists : (n, 4, 4) wrist poses in the query frame of one pose's alignments
-    fit : (n,) float, smaller is better (ties: the earlier alignment)
+    fit : (n,) float, smaller is better (ties: the earlier alignment); None with ``lower`` and ``exact``
     params : Params (cluster_distance, cluster_angle, cluster_max_per_pose)
+    lower : (n,) float, optional: lower bounds of the fits (with ``exact``)
+    exact : callable, optional: ``exact(idx)`` -> (len(idx),) fits of the alignments ``idx`` (int array)
 
     Returns
     -------
@@ -212,6 +221,8 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray, params) -> Clustering:
     if n == 0:
         z = np.zeros(0, np.int64)
         return Clustering(z, z, z, 0, {}, False)
+    if fit is None:
+        return _cluster_by_lazy_fit(wrists, np.asarray(lower, np.float64), exact, params)
     # fit rounded to 1 nm: mirror-image placements on a symmetric mesh fit equally to rounding, and the tie
     # must go to the earlier alignment whatever the rounding of a moved query does
     order = np.argsort(np.round(np.asarray(fit, np.float64), 9), kind="stable")
@@ -223,6 +234,59 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray, params) -> Clustering:
         if not len(cand):
             break
         lead = int(cand[0])
+        d = pose_distance(wrists[lead], wrists, params.cluster_distance, params.cluster_angle)[0]
+        members = np.flatnonzero((d <= 1.0) & left)
+        labels[members] = j
+        reps.append(lead)
+        sizes.append(len(members))
+        left[members] = False
+    return Clustering(labels, np.array(reps, np.int64), np.array(sizes, np.int64), len(reps), {}, True)
+
+
+#: alignments measured at first per leader search of the lazy :func:`cluster_by_fit` (doubling after)
+LAZY_FIT_BATCH = 16
+
+
+def _cluster_by_lazy_fit(wrists: np.ndarray, lower: np.ndarray, exact, params) -> Clustering:
+    """:func:`cluster_by_fit` with fits measured only where a leader may be (see its docstring).
+
+    The leader is the alignment left with the smallest ``(round(fit, 9), index)``; since ``fit >= lower``,
+    ``round(fit, 9) >= round(lower, 9)``, so an unmeasured alignment whose ``(round(lower, 9), index)`` is
+    above the best measured key cannot lead: alignments are measured in the order of their bound's key
+    until the next one's is above the best.
+    """
+    n = len(wrists)
+    key_lo = np.round(lower, 9)
+    order = np.lexsort((np.arange(n), key_lo))  # by (bound key, index)
+    fit = np.full(n, np.nan)
+    known = np.zeros(n, bool)
+    labels = np.full(n, -1, np.int64)
+    reps, sizes = [], []
+    left = np.ones(n, bool)
+    for j in range(int(params.cluster_max_per_pose)):
+        if not left.any():
+            break
+        batch = LAZY_FIT_BATCH
+        while True:
+            done = np.flatnonzero(known & left)
+            if len(done):
+                kf = np.round(fit[done], 9)
+                b = int(np.lexsort((done, kf))[0])
+                best = (float(kf[b]), int(done[b]))
+            else:
+                best = None
+            todo = order[left[order] & ~known[order]]
+            if best is not None and len(todo):
+                # unmeasured alignments that could still lead: bound key below the best key
+                below = (key_lo[todo] < best[0]) | ((key_lo[todo] == best[0]) & (todo < best[1]))
+                todo = todo[below]
+            if not len(todo):
+                break
+            take = todo[:batch]
+            fit[take] = exact(take)
+            known[take] = True
+            batch *= 2
+        lead = best[1]
         d = pose_distance(wrists[lead], wrists, params.cluster_distance, params.cluster_angle)[0]
         members = np.flatnonzero((d <= 1.0) & left)
         labels[members] = j

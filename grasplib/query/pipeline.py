@@ -382,7 +382,10 @@ class GraspQuery:
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
             T_keep = al.transforms[pr.keep]
-            fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
+            if self.fast:  # the fit's exact distances measured later, only where a cluster leader may be
+                parts = _fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P)
+            else:
+                fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
             if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
                 # on a symmetric handle as well as the right one (the paper17 mug)
                 x = apply(T_keep, axis)
@@ -392,7 +395,13 @@ class GraspQuery:
                 sd = skin_signed_distance(shape, x, radius, exact=False)
                 depth = np.maximum(0.0, radius - sd)
                 depth[depth < P.fit_depth_floor] = 0.0
-                fit = fit + depth.max(axis=1)
+                deepest = depth.max(axis=1)
+            else:
+                deepest = None
+            if self.fast:
+                fit = _LazyFit(shape, *parts, deepest)
+            elif deepest is not None:
+                fit = fit + deepest
             return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
@@ -423,7 +432,10 @@ class GraspQuery:
                 continue
             t = time.perf_counter()
             if P.cluster_method == "fit":
-                cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
+                if isinstance(fit, _LazyFit):
+                    cl = cluster_by_fit(T @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact)
+                else:
+                    cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
             elif P.cluster_method == "kmeans":
                 cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
             else:
@@ -737,10 +749,18 @@ def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, contact_norm
     n = len(transforms)
     if n == 0:
         return np.zeros(0)
+    X, ang2, clip = _fit_parts(transforms, contact_points, contact_normals, shape, params)
+    sd = shape.surface.signed_distance(X, clip=clip)
+    e2 = np.minimum(np.abs(sd), clip) ** 2 + ang2
+    return np.sqrt(e2.reshape(n, -1).mean(axis=1))
+
+
+def _fit_parts(transforms, contact_points, contact_normals, shape, params):
+    """The moved contacts ``X`` (n·m, 3), the angle terms ``(α·θ)²`` (n·m,) of :func:`contact_fit` and its
+    distance clip (m): everything of the fit but the exact distances."""
     X = apply(transforms, np.asarray(contact_points, np.float64)).reshape(-1, 3)
     N = rotate(transforms, np.asarray(contact_normals, np.float64)).reshape(-1, 3)
     clip = 2.0 * float(params.contact_dist)
-    sd = shape.surface.signed_distance(X, clip=clip)
     # the normal of the nearest surface sample (smoothly interpolated), not of the nearest face: at an edge
     # the nearest face flips with rounding and its normal jumps (a rigid motion changed a fit by 0.4 mm)
     _, idx = shape.nearest_whole_point(X, upper=clip)
@@ -748,8 +768,29 @@ def contact_fit(transforms: np.ndarray, contact_points: np.ndarray, contact_norm
     found = idx < len(normals)
     cos = np.einsum("ij,ij->i", N, normals[np.where(found, idx, 0)])
     theta = np.where(found, np.arccos(np.clip(cos, -1.0, 1.0)), np.pi)
-    e2 = np.minimum(np.abs(sd), clip) ** 2 + (float(params.alpha) * theta) ** 2
-    return np.sqrt(e2.reshape(n, -1).mean(axis=1))
+    return X, (float(params.alpha) * theta) ** 2, clip
+
+
+class _LazyFit:
+    """The clustering fits of one pose's alignments (:func:`contact_fit` + the deepest axis point), their
+    exact distances measured on demand: ``lower`` (n,) bounds them (the same sum without its distance terms,
+    so a bound in floating point too: every operation is monotone), ``exact(idx)`` measures some, with the
+    very operations of the full computation row by row (the same values)."""
+
+    def __init__(self, shape, X, ang2, clip, deepest):
+        n = len(deepest) if deepest is not None else 0
+        self.shape, self.clip = shape, clip
+        m = len(X) // n if n else 0
+        self.X = X.reshape(n, m, 3)
+        self.ang2 = ang2.reshape(n, m)
+        self.deepest = deepest
+        self.lower = (np.sqrt(self.ang2.mean(axis=1)) + deepest) if n else np.zeros(0)
+
+    def exact(self, idx) -> np.ndarray:
+        idx = np.asarray(idx, np.int64)
+        sd = self.shape.surface.signed_distance(self.X[idx].reshape(-1, 3), clip=self.clip)
+        e2 = np.minimum(np.abs(sd), self.clip) ** 2 + self.ang2[idx].reshape(-1)
+        return np.sqrt(e2.reshape(len(idx), -1).mean(axis=1)) + self.deepest[idx]
 
 
 def _max_targeted(r: np.ndarray, is_target: np.ndarray) -> np.ndarray:
