@@ -30,7 +30,8 @@ does), so that no run pays for compiling grasplib's modules (this machine sets P
 
 ``--reference-tree DIR``: also run each query with ``PYTHONPATH=DIR`` (another checkout, e.g. an export of
 ``main``) and compare the top candidates (source grasp, wrist pose within 1e-9 m, joint angles, Q) with
-this tree's: the speed work must not change them.
+this tree's: the speed work must not change them; the reference run's wall and CPU are printed beside
+(one run: the CPU ratio is the load-independent comparison).
 """
 from __future__ import annotations
 
@@ -252,8 +253,10 @@ def main(argv=None) -> int:
                     rcmd = list(cmd)
                     rcmd[rcmd.index("--out") + 1] = str(ref_out)
                     tree = Path(args.reference_tree).resolve()
-                    timed(rcmd, _env(tree), cwd=tree)
+                    r_wall, r_cpu, _, _ = timed(rcmd, _env(tree), cwd=tree)
                     ref = same_candidates(top_candidates(out), top_candidates(ref_out)) or "identical"
+                    ref = (f"{ref}; reference tree (one run) wall {r_wall:.2f} s, CPU {r_cpu:.2f} s: this tree's "
+                           f"CPU / reference {cpu / r_cpu:.2f}" if r_cpu > 0 else ref)
                 la = statistics.median(r[3] for r in runs)
                 rows.append((sid, variant, wall, cpu, imports, st, other, ref, len(top_candidates(out)), la))
     load1 = os.getloadavg()
