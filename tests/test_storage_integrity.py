@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
+import os
 import shutil
 
 import numpy as np
@@ -125,6 +126,53 @@ def test_cache_is_per_file_version(base, tmp_path):
     seg.write_bytes(bytes(data))  # a new file version: new inode
     with pytest.raises(ChecksumError):
         Library.open(path).snapshot()
+
+
+def _stamps(folder):
+    return sorted(folder.glob("*.json")) if folder.is_dir() else []
+
+
+def test_verified_stamps_skip_the_hash_once_per_file_version(base, tmp_path, monkeypatch):
+    """Across processes (the in-process cache cleared), a verified file version is not hashed again; a
+    changed file (even with its size and mtime restored) is hashed again and refused; validate hashes
+    everything regardless of stamps."""
+    monkeypatch.setenv("GRASPLIB_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "cache" / "verified"
+    path = _copy(base, tmp_path)
+    Library.open(path).snapshot().close()
+    n_files = len(read_manifest(path).files())
+    assert len(_stamps(folder)) == n_files  # every file verified at open, each left a stamp
+    hashed = []
+    real = checksum.file_digest
+    monkeypatch.setattr(checksum, "file_digest", lambda p: hashed.append(str(p)) or real(p))
+    checksum.clear_cache()  # a new process
+    with Library.open(path).snapshot() as snap:
+        snap.index("main")
+    assert hashed == []
+    # corrupt a segment in place, keeping its size and mtime: its ctime changes, the stamp no longer applies
+    seg = path / read_manifest(path).segments[0]["file"]
+    st = seg.stat()
+    data = bytearray(seg.read_bytes())
+    data[len(data) // 3] ^= 0x04
+    with open(seg, "r+b") as f:
+        f.write(bytes(data))
+    os.utime(seg, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert seg.stat().st_mtime_ns == st.st_mtime_ns and seg.stat().st_size == st.st_size
+    checksum.clear_cache()
+    with pytest.raises(ChecksumError, match="checksum"):
+        Library.open(path).snapshot()
+    assert any(str(seg) == h for h in hashed)
+    hashed.clear()
+    assert validate_library(path)  # validate ignores stamps: hashes every file
+    assert len(hashed) >= n_files
+
+
+def test_verified_stamps_can_be_disabled(base, tmp_path, monkeypatch):
+    monkeypatch.setenv("GRASPLIB_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("GRASPLIB_VERIFY_STAMPS", "0")
+    path = _copy(base, tmp_path)
+    Library.open(path).snapshot().close()
+    assert _stamps(tmp_path / "cache" / "verified") == []
 
 
 # --- manifest invariants --------------------------------------------------------------------------------

@@ -7,7 +7,15 @@ whole file's bytes) and ``"bytes"`` (its size). :func:`verify_file` checks a fil
 - a snapshot (``info``, ``query``, a writer's base) verifies each file it opens once per *file version*:
   digests are cached in-process by ``(device, inode, size, mtime_ns)``, so a second snapshot of an
   unchanged library costs one ``stat`` per file, and any rewrite of a file (which changes its mtime or
-  inode) is hashed again.
+  inode) is hashed again;
+- across processes, a file that matched its manifest digest leaves a *verified stamp* (a small file under
+  ``$GRASPLIB_CACHE/verified``, else ``$XDG_CACHE_HOME/grasplib/verified``, else
+  ``~/.cache/grasplib/verified``; never inside the library) keyed by its real path, device, inode, size,
+  ``mtime_ns``, ``ctime_ns`` and the manifest's digest. A later process that finds a stamp for exactly this
+  file version and digest skips the hash (each ``grasplib query`` otherwise re-reads a ~100 MB index, ~0.2 s).
+  Any write to the file changes its ctime (which no user call can set back), so a changed or corrupted file
+  has no stamp and is hashed (and refused) again. ``GRASPLIB_VERIFY_STAMPS=0`` disables the stamps;
+  ``grasplib validate`` and ``repair`` never use them (``use_cache=False``).
 
 A whole-file digest covers every byte HDF5 stores (data, metadata, attributes, free space), so it needs no
 knowledge of what the file holds: new artefact kinds are covered as soon as a writer publishes them.
@@ -15,9 +23,12 @@ knowledge of what the file holds: new artefact kinds are covered as soon as a wr
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
+import tempfile
 import threading
+from pathlib import Path
 
 from ..errors import ChecksumError
 
@@ -72,6 +83,74 @@ def cached_digest(path) -> tuple[str, int]:
     return d, n
 
 
+def _stamp_dir() -> Path | None:
+    """The folder of verified stamps, or None when they are disabled (``GRASPLIB_VERIFY_STAMPS=0``)."""
+    if os.environ.get("GRASPLIB_VERIFY_STAMPS", "1").strip().lower() in ("0", "no", "false", "off"):
+        return None
+    root = os.environ.get("GRASPLIB_CACHE")
+    if not root:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        root = os.path.join(xdg, "grasplib") if xdg else os.path.join(os.path.expanduser("~"), ".cache",
+                                                                       "grasplib")
+    return Path(root) / "verified"
+
+
+def _stamp_fields(path, st: os.stat_result, digest: str) -> dict:
+    return {"path": os.path.realpath(path), "dev": st.st_dev, "ino": st.st_ino, "size": st.st_size,
+            "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns, "sha256": digest}
+
+
+def _stamp_path(folder: Path, fields: dict) -> Path:
+    blob = json.dumps(fields, sort_keys=True).encode()
+    return folder / (hashlib.sha256(blob).hexdigest()[:40] + ".json")
+
+
+def stamped(path, digest: str) -> bool:
+    """Whether a verified stamp says that this version of ``path`` (same device, inode, size, mtime and
+    ctime) was hashed by some process and matched ``digest``."""
+    folder = _stamp_dir()
+    if folder is None:
+        return False
+    try:
+        fields = _stamp_fields(path, os.stat(path), digest)
+        with open(_stamp_path(folder, fields)) as f:
+            return json.load(f) == fields
+    except (OSError, ValueError):
+        return False
+
+
+def write_stamp(path, digest: str, st: os.stat_result) -> None:
+    """Leave a verified stamp for ``path`` as it was at ``st`` (best effort: a read-only cache is ignored)."""
+    folder = _stamp_dir()
+    if folder is None:
+        return
+    fields = _stamp_fields(path, st, digest)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(fields, f, sort_keys=True)
+            os.replace(tmp, _stamp_path(folder, fields))
+        except OSError:
+            os.unlink(tmp)
+            raise
+    except OSError:
+        pass
+
+
+def _verified_digest(path, want: str) -> str:
+    """Digest of ``path`` for :func:`verify_file`: ``want`` when a verified stamp vouches for this file
+    version, else hashed (in-process cache first); a match leaves a stamp for the next process."""
+    if stamped(path, want):
+        return want
+    st = os.stat(path)
+    got, _ = cached_digest(path)
+    if got == want and _key(os.stat(path)) == _key(st):
+        write_stamp(path, got, st)
+    return got
+
+
 def clear_cache() -> None:
     """Forget every cached digest (tests; or after editing files in place)."""
     with _cache_lock:
@@ -102,7 +181,7 @@ def verify_file(path, entry: dict, use_cache: bool = True) -> None:
         if actual != size:
             raise ChecksumError(f"file has {actual} bytes, the manifest says {size}: damaged or truncated "
                                 f"since it was written (run `grasplib validate`)", path=str(path))
-    got, _ = cached_digest(path) if use_cache else file_digest(path)
+    got = _verified_digest(path, want) if use_cache else file_digest(path)[0]
     if got != want:
         raise ChecksumError(f"checksum mismatch (sha256 {got[:12]}..., manifest {want[:12]}...): the file is "
                             f"damaged (changed since it was written); run `grasplib validate`", path=str(path))
