@@ -131,6 +131,12 @@ CONSTANTS = {
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
+    "grasplib.query.pipeline._EPS_DIRECTIONS": "internal: fixed directions bounding epsilon from above "
+                                               "(lazy ranking; the order is exact whatever the bound)",
+    "grasplib.query.pipeline._EPS_FACETS": "internal: facet normals per computed hull reused as epsilon bounds "
+                                           "(lazy ranking; exact order)",
+    "grasplib.query.pipeline._EPS_SLACK": "numerical: margin keeping a rounded epsilon bound above the exact "
+                                          "value",
     "grasplib.raster._CHUNK_SAMPLES": "internal: rasteriser work block (bounds its memory to ~150 MB)",
     "index.weights.DEN_BLOCK": "internal: rows counted per block (progress and memory; counts are exact)",
     "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",

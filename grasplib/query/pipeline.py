@@ -604,12 +604,20 @@ class GraspQuery:
         for c in high:
             keep_distinct(c)
         if self.top is None or len(kept_c) < self.top:
-            # the rest ranks by epsilon (a 6-D hull each, computed only when they can still be returned)
-            for c in low:
+            # the rest ranks by epsilon (a 6-D hull each): taken best first from upper bounds, so that only
+            # the candidates that are returned, or whose bound could put them before one, are computed
+            order, rest = _by_epsilon(low, tier, lambda: self.top is not None and len(kept_c) >= self.top,
+                                      keep_distinct)
+            for c in order:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                                f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
                                f"above it, by Ferrari-Canny epsilon {_epsilon(c):.4g}")
-            low.sort(key=lambda c: (tier(c), -_epsilon(c), c.retrieval_rank))
+            for c in rest:
+                c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r}: ranked "
+                               f"by Ferrari-Canny epsilon after the top {self.top} (its epsilon was not needed: "
+                               f"at most the last returned one's, or a duplicate of a returned candidate)")
+                keep_distinct(c)
+            low = []
         else:
             low.sort(key=lambda c: (tier(c), c.retrieval_rank))
         for c in low:
@@ -710,6 +718,103 @@ def _epsilon(c) -> float:
         ch = getattr(c, "_grasp_check", None)
         c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
     return float(c.check["epsilon"])
+
+
+#: upper bounds on epsilon: unit directions u of the 6-D wrench space (ε <= max_i u·w_i for every unit u)
+_EPS_DIRECTIONS = 64
+#: facet normals of each computed hull (closest to the origin first) reused as directions for the others
+_EPS_FACETS = 300
+#: added to every upper bound, so that rounding can never make a bound fall below the exact ε
+_EPS_SLACK = 1e-9
+
+
+def _wrenches(c):
+    """The contact wrenches (k, 6) whose hull gives a candidate's ε, or None when ε is 0 by definition (no
+    check, no force closure, no wrench frame, fewer than 2 contacts), as :meth:`GraspCheck.epsilon`."""
+    ch = getattr(c, "_grasp_check", None)
+    if ch is None or not ch.force_closure or ch.wrench_frame is None:
+        return None
+    pts = np.asarray(ch.contact_points, np.float64).reshape(-1, 3)
+    if len(pts) < 2:
+        return None
+    from ..evaluate.wrench import contact_wrenches
+
+    com, scale, mu, edges = ch.wrench_frame
+    return contact_wrenches(pts, ch.contact_normals, com, mu, edges, scale)
+
+
+def _hull_epsilon(c, w) -> np.ndarray:
+    """Compute and store ``c.check["epsilon"]`` exactly as :func:`grasplib.evaluate.wrench.ferrari_canny`
+    does (the same wrenches and hull); returns the normals (n, 6) of its facets closest to the origin."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    eps, normals = 0.0, np.zeros((0, 6))
+    if w is not None:
+        try:
+            hull = ConvexHull(w)
+        except (QhullError, ValueError):  # flat: the origin cannot be strictly inside
+            hull = None
+        if hull is not None:
+            eps = max(float(-hull.equations[:, -1].max()), 0.0)
+            normals = hull.equations[np.argsort(-hull.equations[:, -1], kind="stable")[:_EPS_FACETS], :6]
+    c.check["epsilon"] = eps
+    return normals
+
+
+def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
+    """Take ``low`` in the order of ``sorted(low, key=(tier, -ε, retrieval_rank))`` (stable), calling ``keep``
+    on each, until ``full()``; ε is computed lazily. Returns (the candidates taken, in order; the rest).
+
+    Each candidate without ε has an upper bound ``b >= ε``: ``min_u max_i u·w_i`` over fixed unit directions
+    and the facet normals of the hulls computed so far (a facet's normal u gives ``max_i u·w_i`` = that
+    facet's distance; the ball of radius ε lies inside every supporting half-space). The next candidate is the
+    one with the smallest key ``(tier, -(ε or b), retrieval_rank, position)``: when its ε is known, no other
+    can come before it (their exact keys are no smaller than their bounded ones); otherwise its ε is computed
+    and the choice repeats. The order taken is therefore exactly the full sort's."""
+    n = len(low)
+    if n == 0:
+        return [], []
+    W = [None] * n
+    eps = [None] * n
+    bound = np.full(n, np.inf)
+    for i, c in enumerate(low):
+        e = (c.check or {}).get("epsilon")
+        if e is not None:
+            eps[i] = float(e)
+        else:
+            W[i] = _wrenches(c)
+            if W[i] is None:
+                _hull_epsilon(c, None)
+                eps[i] = float(c.check["epsilon"])
+    rng = np.random.default_rng(0)
+    U = rng.normal(size=(_EPS_DIRECTIONS, 6))
+    U /= np.linalg.norm(U, axis=1, keepdims=True)
+
+    def tighten(dirs):
+        if len(dirs) == 0:
+            return
+        for j in range(n):
+            if eps[j] is None:
+                b = max(float((W[j] @ dirs.T).max(axis=0).min()), 0.0) + _EPS_SLACK
+                bound[j] = min(bound[j], b)
+
+    tighten(U)
+    remaining = list(range(n))
+    taken = []
+    while remaining and not full():
+        def key(i):
+            v = eps[i] if eps[i] is not None else bound[i]
+            return (tier(low[i]), -v, low[i].retrieval_rank, i)
+
+        i = min(remaining, key=key)
+        if eps[i] is None:
+            tighten(_hull_epsilon(low[i], W[i]))
+            eps[i] = float(low[i].check["epsilon"])
+            continue
+        remaining.remove(i)
+        keep(low[i])
+        taken.append(low[i])
+    return taken, [low[i] for i in sorted(remaining, key=lambda i: (tier(low[i]), low[i].retrieval_rank, i))]
 
 
 def _check_dict(ch) -> dict:

@@ -1,0 +1,61 @@
+"""The rank stage computes Ferrari-Canny epsilon lazily (upper bounds, best first): the order it takes and
+the epsilon of every candidate it takes are exactly those of the full sort."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from grasplib.evaluate.wrench import ferrari_canny
+from grasplib.query import pipeline as PL
+
+
+def _cands(rng, n):
+    out = []
+    for i in range(n):
+        m = int(rng.integers(3, 9))
+        nrm = rng.normal(size=(m, 3))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        pts = 0.04 * nrm + rng.normal(scale=0.003, size=(m, 3))
+        fc = bool(rng.random() > 0.15)
+        ch = SimpleNamespace(force_closure=fc, wrench_frame=(np.zeros(3), 0.05, 0.5, 8), contact_points=pts,
+                             contact_normals=nrm)
+        out.append(SimpleNamespace(check={"epsilon": None if fc else 0.0}, _grasp_check=ch,
+                                   retrieval_rank=int(rng.integers(0, n // 2)), underhand=bool(rng.random() < 0.3),
+                                   name=i))
+    # a few exact copies (the same grasp retrieved twice): ties broken by position, as a stable sort does
+    for j in range(0, n, 7):
+        c = out[j]
+        out.append(SimpleNamespace(check=dict(c.check), _grasp_check=c._grasp_check,
+                                   retrieval_rank=c.retrieval_rank, underhand=c.underhand, name=len(out)))
+    return out
+
+
+def _exact(c):
+    ch = c._grasp_check
+    if not ch.force_closure:
+        return 0.0
+    com, scale, mu, edges = ch.wrench_frame
+    return ferrari_canny(ch.contact_points, ch.contact_normals, com, mu, edges, scale)
+
+
+@pytest.mark.parametrize("seed,top", [(0, 3), (1, 5), (2, 1), (3, 100)])
+def test_lazy_epsilon_order_is_the_full_sort(seed, top):
+    rng = np.random.default_rng(seed)
+    low = _cands(rng, 40)
+    side = seed % 2 == 0
+
+    def tier(c):
+        return int(side and c.underhand)
+
+    want = sorted(low, key=lambda c: (tier(c), -_exact(c), c.retrieval_rank))[:top]
+    kept = []
+    taken, rest = PL._by_epsilon(list(low), tier, lambda: len(kept) >= top, kept.append)
+    assert [c.name for c in taken] == [c.name for c in want]
+    assert len(taken) + len(rest) == len(low)
+    for c in taken:
+        assert c.check["epsilon"] == _exact(c)  # bitwise: the same wrenches and hull
+    if top < len(low):
+        computed = sum(c.check["epsilon"] is not None for c in low if c._grasp_check.force_closure)
+        assert computed < sum(c._grasp_check.force_closure for c in low)  # some hulls were skipped
