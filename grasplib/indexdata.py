@@ -328,13 +328,11 @@ class IndexState:
         """
         if self._den_done:
             return self.denominator
-        from .counting import counts, row_thresholds  # compiled kernels: loaded only for a segmented index
-
         den = self.denominator.copy()
         # segment s holds the contiguous rows seg_rows[s]:seg_rows[s + 1] (poses are stored in segment order)
         seg_poses = np.searchsorted(self.segment_of, np.arange(self.n_segments + 1))
         seg_rows = self.offsets[seg_poses]
-        t_rows = row_thresholds(self.eps, self.offsets)
+        t_rows = None
         for s in range(self.n_segments - 1):
             r0, r1 = int(seg_rows[s]), int(seg_rows[s + 1])
             if r1 == r0:
@@ -342,6 +340,12 @@ class IndexState:
             # gained: the live poses of later segments; lost: poses up to s that a later segment removed
             later = np.flatnonzero((self.segment_of > s) & self.alive)
             gone = np.flatnonzero((self.segment_of <= s) & (self.removed_in > s) & ~self.alive)
+            if not len(later) and not len(gone):
+                continue
+            if t_rows is None:  # compiled kernels (numba, ~0.3 s to import): only when a count changes
+                from .counting import counts, row_thresholds
+
+                t_rows = row_thresholds(self.eps, self.offsets)
             q, t = self.feats[r0:r1], t_rows[r0:r1]  # views; rows of dead poses are counted and never used
             for poses, sign in ((later, 1), (gone, -1)):
                 if len(poses):
