@@ -28,6 +28,11 @@ The library is the bundled paper17 (``datasets/paper17``), ingested and indexed 
 unless ``--library`` names one. The package's bytecode is compiled first (``compileall``, as ``pip install``
 does), so that no run pays for compiling grasplib's modules (this machine sets PYTHONDONTWRITEBYTECODE).
 
+Index verification: the first process that opens a library version hashes its files and leaves verified
+stamps (``$GRASPLIB_CACHE/verified``, docs/architecture.md, Integrity); every later run here reuses them, as a
+user's second query does (a reference tree without stamps hashes the index in each run, ~0.2 s at 6k poses).
+Set ``GRASPLIB_VERIFY_STAMPS=0`` to measure the hashing every time.
+
 ``--reference-tree DIR``: also run each query with ``PYTHONPATH=DIR`` (another checkout, e.g. an export of
 ``main``) and compare the top candidates (source grasp, wrist pose within 1e-9 m, joint angles, Q) with
 this tree's: the speed work must not change them; the reference run's wall and CPU are printed beside
