@@ -800,7 +800,7 @@ def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
 
     tighten(U)
     remaining = list(range(n))
-    taken = []
+    taken, seen = [], {}
     while remaining and not full():
         def key(i):
             v = eps[i] if eps[i] is not None else bound[i]
@@ -808,7 +808,12 @@ def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
 
         i = min(remaining, key=key)
         if eps[i] is None:
-            tighten(_hull_epsilon(low[i], W[i]))
+            wkey = W[i].tobytes()
+            if wkey in seen:  # the same contacts as a candidate already computed (a grasp retrieved twice)
+                low[i].check["epsilon"] = seen[wkey]
+            else:
+                tighten(_hull_epsilon(low[i], W[i]))
+                seen[wkey] = low[i].check["epsilon"]
             eps[i] = float(low[i].check["epsilon"])
             continue
         remaining.remove(i)
