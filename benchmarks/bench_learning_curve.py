@@ -1,8 +1,8 @@
 """The learning curve (issue 13, item 4): does more authored data give better grasps on unseen objects?
 
     python benchmarks/bench_learning_curve.py --families DIR [--sizes 42,500,2000,all] [--quick | --scans a,b]
-                                              [--precision-sizes 42,500] [--precision-scans 4] [--no-physics]
-                                              [--k 5] [--out DIR] [--merge]
+                                              [--precision-sizes 42,500] [--precision-scans N]
+                                              [--precision-sample 100] [--no-physics] [--k 5] [--out DIR] [--merge]
 
 ``DIR`` is a built families dataset (``python datasets/families/build.py``: its ``manifest.toml``, captures and
 meshes). Libraries are built as a user would (``grasplib init / ingest / index build``): the bundled 42 grasps
@@ -14,8 +14,13 @@ measures (nothing re-implemented, nothing tuned: default Params):
 
 - **valid top-1** on the shared YCB scans that have no grasp in any bundled library (``check_grasp`` and,
   unless ``--no-physics``, the MuJoCo hold test), ``bench_realism.run_table``;
-- **precision@k** against random-k (``bench_realism.run_precision``: exhaustive alignment of every library
-  pose, so it costs a query per pose: only for ``--precision-sizes`` and the first ``--precision-scans``).
+- **precision@k** against random-k at every size (``bench_realism.run_precision_sampled``): the k poses E^w
+  ranks first (and the query's own first batch, E^w order with at most ``retrieve_per_object`` poses of one
+  source object) run through the query's stages and counted valid (at least one candidate passes the query's
+  check_grasp); random-k's expectation k·f estimated from a seeded uniform sample of ``--precision-sample``
+  library poses (f the fraction valid in it), with its standard error. A pose's outcome does not depend on
+  the library, so the outcomes are cached per (scan, grasp) across sizes (``learning_curve_validity.json``
+  in ``--out``, kept by ``--merge``) and nested libraries share their draws.
 
 Prints the table; ``--out`` writes ``learning_curve.csv``, ``learning_curve.md``, ``learning_curve.png`` and
 ``learning_curve_scans.csv`` (per size and scan: candidates, the top-1's source object, which check or the
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import statistics
 import sys
@@ -62,9 +68,23 @@ def subset_manifest(families: Path, n: int | None, path: Path) -> int:
     return len(grasps)
 
 
-def build_library(tmp: Path, label: str, families_manifest: Path | None) -> Path:
+def build_library(tmp: Path, label: str, families_manifest: Path | None, start: Path | None = None) -> Path:
+    """A library of the bundled grasps plus those of ``families_manifest`` (none: the bundled 42 alone).
+
+    ``start``: an indexed library of exactly that manifest's grasps (e.g. the families build's ``library/``),
+    copied, the bundled grasps ingested into the copy and its index updated (an incremental build: it equals a
+    full rebuild, docs/index.md) instead of ingesting and indexing everything again."""
+    import shutil
+
     d = tmp / f"lib_{label}"
     t = time.perf_counter()
+    if start is not None:
+        shutil.copytree(start, d)
+        br._cli("ingest", br.REPO / "datasets" / "paper17" / "manifest.toml", "--library", d)
+        br._cli("ingest", br.REPO / "datasets" / "ycb" / "manifest.toml", "--library", d, "--mesh-root", br.YCB)
+        br._cli("index", "build", "--library", d)
+        print(f"library {label}: {start} + the bundled grasps, built in {time.perf_counter() - t:.0f} s", flush=True)
+        return d
     br._cli("init", "--library", d)
     br._cli("ingest", br.REPO / "datasets" / "paper17" / "manifest.toml", "--library", d)
     br._cli("ingest", br.REPO / "datasets" / "ycb" / "manifest.toml", "--library", d, "--mesh-root", br.YCB)
@@ -89,11 +109,17 @@ def plot(rows: list, path: Path) -> None:
     axes[0].set(xscale="log", xlabel="library size (grasps)", ylabel="% of unseen scans", ylim=(0, 105),
                 title="valid top-1 on unseen YCB scans")
     axes[0].legend()
-    pr = [r for r in rows if r.get("ew_found") is not None]
+    pr = [r for r in rows if r.get("ew_found") not in (None, "")]
     if pr:
-        axes[1].plot([r["grasps"] for r in pr], [r["ew_found"] for r in pr], "o-", label="E^w top-k")
-        axes[1].plot([r["grasps"] for r in pr], [r["random_found"] for r in pr], "s--", label="random-k")
-        axes[1].set(xscale="log", xlabel="library size (grasps)", ylabel="valid poses found (mean per scan)",
+        x = [r["grasps"] for r in pr]
+        axes[1].plot(x, [r["ew_found"] for r in pr], "o-", label="E^w top-k")
+        if all(r.get("query_found") not in (None, "") for r in pr):
+            axes[1].plot(x, [r["query_found"] for r in pr], "^-", label="query's first k (per-object cap)")
+        axes[1].errorbar(x, [r["random_found"] for r in pr],
+                         yerr=[2 * float(r.get("random_se") or 0.0) for r in pr], fmt="s--", capsize=3,
+                         label="random-k (± 2 s.e.)")
+        axes[1].set(xscale="log", xlabel="library size (grasps)", ylabel="valid poses among k (mean per scan)",
+                    ylim=(0, None),
                     title="retrieval: E^w top-k vs random-k")
         axes[1].legend()
     fig.tight_layout()
@@ -141,13 +167,21 @@ def write_outputs(rows: list, scan_rows: list, args, physics: bool, t0: float, f
         rows = _merged(Path(args.out) / "learning_curve.csv", rows, "grasps")
         scan_rows = _merged(Path(args.out) / "learning_curve_scans.csv", scan_rows, "grasps")
     md = ["| library (grasps) | unseen scans | >= 1 candidate | top-1 passes check_grasp | valid top-1"
-          f"{' (+ hold test)' if physics else ''} | E^w top-{args.k} valid found | random-{args.k} | query s |",
-          "|---|---|---|---|---|---|---|---|"]
+          f"{' (+ hold test)' if physics else ''} | E^w top-{args.k}: valid poses | query's first {args.k} | "
+          f"random-{args.k} (± s.e.) | E^w / random | precision scans | query s |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def num(v, fmt="{:.2f}"):
+        return "-" if v in (None, "") or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
+
     for r in rows:
-        ew = "-" if r["ew_found"] is None else f"{r['ew_found']:.2f}"
-        rd = "-" if r["random_found"] is None else f"{r['random_found']:.2f}"
+        rd = "-" if r.get("random_found") in (None, "") else f"{num(r['random_found'])} ± {num(r.get('random_se'))}"
+        ratio = (r["ew_found"] / r["random_found"] if r.get("ew_found") not in (None, "")
+                 and r.get("random_found") not in (None, "") and r["random_found"] else None)
         md.append(f"| {r['grasps']} | {r['scans']} | {r['with_candidate']:.0%} | {r['checks_top1']:.0%} | "
-                  f"{r['valid_top1']:.0%} | {ew} | {rd} | {r['median_query_s']:.1f} |")
+                  f"{r['valid_top1']:.0%} ({round(r['valid_top1'] * r['scans'])} / {r['scans']}) | "
+                  f"{num(r.get('ew_found'))} | {num(r.get('query_found'))} | {rd} | {num(ratio, '{:.2f}×')} | "
+                  f"{num(r.get('precision_n_scans'), '{:d}')} | {r['median_query_s']:.1f} |")
     text = "\n".join(md) + f"\n\nbench_learning_curve: {time.perf_counter() - t0:.0f} s on this machine.\n"
     if final:
         print(text)
@@ -179,14 +213,22 @@ def main(argv=None) -> int:
     ap.add_argument("--scans", default=None, help="comma-separated scan ids")
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--no-physics", action="store_true", help="valid = check_grasp only (no MuJoCo hold test)")
-    ap.add_argument("--precision-sizes", default="42,500", help="sizes at which to measure precision@k")
-    ap.add_argument("--precision-scans", type=int, default=4, metavar="N")
+    ap.add_argument("--precision-sizes", default=None,
+                    help="sizes at which to measure precision@k (default: every size; '' for none)")
+    ap.add_argument("--precision-scans", type=int, default=None, metavar="N",
+                    help="precision on the first N unseen scans only (default: all)")
+    ap.add_argument("--precision-sample", type=int, default=100, metavar="M",
+                    help="library poses sampled (seeded) per scan to estimate random-k (default 100)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--library-all", default=None, metavar="LIB",
+                    help="for the size 'all': start from a copy of this indexed library of the whole families "
+                         "manifest (e.g. DIR/library) and add the bundled grasps (an incremental index build)")
     ap.add_argument("--merge", action="store_true", help="keep the other sizes' rows already in --out")
     args = ap.parse_args(argv)
     if not (br.YCB / "objects.csv").is_file():
         print(f"the YCB scans are not at {br.YCB} (set GRASPLIB_SHARED): nothing to measure")
         return 1
+    from grasplib.library import Library
     from grasplib.params import DEFAULT
 
     families = Path(args.families).expanduser()
@@ -198,7 +240,12 @@ def main(argv=None) -> int:
     seen = br.seen_scans()
     unseen = [s for s in items if s["id"] not in seen]
     physics = not args.no_physics
-    prec_sizes = set(args.precision_sizes.split(",")) if args.precision_sizes else set()
+    prec_sizes = (None if args.precision_sizes is None else
+                  set(args.precision_sizes.split(",")) if args.precision_sizes else set())
+    cache_path = Path(args.out) / "learning_curve_validity.json" if args.out else None
+    cache = {}
+    if cache_path is not None and args.merge and cache_path.is_file():
+        cache = json.loads(cache_path.read_text(encoding="utf-8"))
     rows, scan_rows = [], []
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="bench_lc_") as tmpd:
@@ -214,22 +261,45 @@ def main(argv=None) -> int:
                 if n in done_n:  # the families dataset is smaller than this size: the same library again
                     continue
             done_n.add(n)
-            lib = build_library(tmp, label, man)
-            table, _ = br.run_table({label: lib}, unseen, seen, DEFAULT, args.k, physics)
+            start = None
+            if label == "all" and args.library_all:
+                start = Path(args.library_all).expanduser()
+                n_lib = len(Library.open(start).snapshot().grasp_ids)
+                if n_lib != n - 42:
+                    raise SystemExit(f"--library-all {start} holds {n_lib} grasps, the manifest {n - 42}")
+            lib = build_library(tmp, label, man, start)
+            results: dict = {}
+            table, _ = br.run_table({label: lib}, unseen, seen, DEFAULT, args.k, physics, results)
             scan_rows += [dict(_scan_row(r), grasps=n) for r in table]
             row = {"size": label, "grasps": n, "scans": len(unseen),
                    "with_candidate": sum(r["n_candidates"] > 0 for r in table) / max(len(table), 1),
                    "valid_top1": sum(bool(r.get("top1_valid")) for r in table) / max(len(table), 1),
                    "checks_top1": sum(bool(r.get("top1_checks_valid")) for r in table) / max(len(table), 1),
                    "median_query_s": statistics.median(r["query_s"] for r in table) if table else math.nan,
-                   "ew_found": None, "random_found": None, "precision_scans": ""}
+                   "ew_found": None, "query_found": None, "random_found": None, "random_se": None,
+                   "precision_n_scans": None, "precision_sample": None, "precision_scans": ""}
             rows.append(row)
             write_outputs(rows, scan_rows, args, physics, t0)  # the table row first: precision takes long
-            if label in prec_sizes or str(n) in prec_sizes:
-                prec = br.run_precision({label: lib}, unseen[: args.precision_scans], DEFAULT, args.k)
-                row["ew_found"] = statistics.mean(r["ew_found"] for r in prec) if prec else math.nan
-                row["random_found"] = statistics.mean(r["random_found"] for r in prec) if prec else math.nan
-                row["precision_scans"] = ",".join(r["scan"] for r in prec)
+            if prec_sizes is None or label in prec_sizes or str(n) in prec_sizes:
+                print(f"precision@{args.k}: {len(unseen[: args.precision_scans])} scans, {args.precision_sample} "
+                      f"sampled poses each", flush=True)
+                prec = br.run_precision_sampled(label, lib, unseen[: args.precision_scans], DEFAULT, args.k,
+                                                args.precision_sample, seed=0, results=results, cache=cache)
+                summ = br.precision_summary(prec)
+                row.update(ew_found=summ["ew_found"], query_found=summ["query_found"],
+                           random_found=summ["random_found"], random_se=summ["random_se"],
+                           precision_n_scans=summ["scans"], precision_sample=args.precision_sample,
+                           precision_scans=",".join(r["scan"] for r in prec))
+                by_scan = {r["scan"]: r for r in prec}
+                for sr in scan_rows:
+                    p = by_scan.get(sr["scan"]) if sr["grasps"] == n else None
+                    if p:
+                        sr.update(ew_valid=p["ew_found"], query_valid=p["query_found"],
+                                  random_valid=p["random_found"], sample_valid=p["sample_valid"],
+                                  sample=p["sample"])
+                if cache_path is not None:
+                    cache_path.parent.mkdir(parents=True, exist_ok=True)
+                    cache_path.write_text(json.dumps(cache, sort_keys=True), encoding="utf-8")
                 write_outputs(rows, scan_rows, args, physics, t0)
             print(f"size {n}: valid top-1 {row['valid_top1']:.0%} of {len(unseen)} unseen scans "
                   f"(check only {row['checks_top1']:.0%}); E^w {row['ew_found']} vs random {row['random_found']}",

@@ -211,6 +211,159 @@ def run_precision(libs, items, params, k) -> list:
     return rows
 
 
+# --------------------------------------------------------------------------------------------- sampled precision
+
+class PoseSubsetIndex:
+    """A loaded :class:`grasplib.query.retrieval.LibraryIndex` that retrieves exactly the poses ``rows``
+    (scored exhaustively, every one passed on): run by :class:`grasplib.query.GraspQuery` with
+    :func:`all_poses_params`, the query's own stages (align, prune, cluster, refine, check, score) on chosen
+    library poses. Everything else is the wrapped index's."""
+
+    has_prefilter = False
+
+    def __init__(self, base, rows):
+        self._base = base
+        self.rows = np.asarray(rows, np.int64)
+
+    @property
+    def n_poses(self) -> int:
+        return len(self.rows)
+
+    def rank(self, query, top=None, *, prefilter=None, poses=None):
+        return self._base.rank(query, None, poses=self.rows)
+
+    def __getattr__(self, name):
+        return getattr(self._base, name)
+
+
+def all_poses_params(params, n: int):
+    """``params`` with retrieval turned into "align every one of the ``n`` retrieved poses": one batch of
+    ``n``, no early stop, no per-object cap. None of these fields changes what happens to a pose once it is
+    aligned (its alignment stream is keyed by its grasp id, its clustering is its own, refinement and the
+    check are per candidate), so a pose's outcome is the one it has in any query."""
+    return _replace(params, top_poses=n, retrieve_max_poses=n, retrieve_min_valid=10 ** 6, retrieve_per_object=n)
+
+
+def pose_validity(snapshot, index, mesh, mass, name, grasp_ids, params, chunk: int = 24) -> dict:
+    """{grasp id: valid} for library poses against one scan: a pose is **valid** when at least one of its
+    candidates (its alignments that survive pruning, one per cluster, refined and settled) passes the query's
+    whole-skin check, :func:`grasplib.evaluate.check_grasps` (>= 3 patches incl. an opposing thumb, whole-skin
+    penetration <= ``valid_penetration``, force closure at ``eval_friction``), i.e. ``PoseReport.valid > 0``.
+    The same pose reports ``valid`` the same in the scan's own query (tests/test_bench_precision.py).
+
+    ``index``: the library's loaded index (its rows name the poses); ``chunk`` poses per query (memory)."""
+    from grasplib.query import GraspQuery
+
+    row = {g: i for i, g in enumerate(index.grasp_ids)}
+    ids = list(dict.fromkeys(grasp_ids))
+    out = {}
+    for s in range(0, len(ids), chunk):
+        part = ids[s:s + chunk]
+        gq = GraspQuery(snapshot, all_poses_params(params, len(part)), task="hold", top=None,
+                        index=PoseSubsetIndex(index, [row[g] for g in part]))
+        res = gq.run(mesh, mass=mass, name=name)
+        for p in res.poses:
+            out[p.grasp_id] = p.valid > 0
+    return out
+
+
+def sample_poses(grasp_ids, m: int, seed: int = 0) -> list:
+    """A seeded uniform sample without replacement of ``m`` grasp ids (all when there are at most ``m``): the
+    ``m`` with the smallest ``sha256(seed:id)``, a random order that depends on the ids alone (the same pose
+    is drawn whatever library it is in, so nested libraries share their draws)."""
+    import hashlib
+
+    key = {g: hashlib.sha256(f"{seed}:{g}".encode()).hexdigest() for g in dict.fromkeys(grasp_ids)}
+    return sorted(key, key=key.get)[:m]
+
+
+def random_k_estimate(n_valid: int, m: int, N: int, k: int) -> tuple[float, float]:
+    """(expected valid poses among k drawn at random from N, its standard error) from a uniform sample of
+    ``m`` of the N poses of which ``n_valid`` are valid: ``k·f`` with ``f = n_valid / m`` (unbiased), standard
+    error ``k·sqrt(f(1 - f)/(m - 1)·(1 - m/N))`` (without replacement; 0 when the sample is the population)."""
+    if m <= 0:
+        return math.nan, math.nan
+    f = n_valid / m
+    if m >= N:
+        return k * f, 0.0
+    se = math.sqrt(max(f * (1 - f), 0.0) / max(m - 1, 1) * (1 - m / N))
+    return k * f, k * se
+
+
+def retrieval_orders(res, k: int, params) -> dict:
+    """The first ``k`` poses of a query result by pure E^w rank (``ew``) and as the query aligns them
+    (``query``: E^w order, at most ``retrieve_per_object`` of one source object a batch)."""
+    from grasplib.query.pipeline import _next_batch
+
+    order = sorted(res.poses, key=lambda p: p.retrieval_rank or 10 ** 9)
+    first = _next_batch(list(order), k, int(params.retrieve_per_object))
+    return {"ew": [p.grasp_id for p in order[:k]], "query": [p.grasp_id for p in first]}
+
+
+def run_precision_sampled(lname, ldir, items, params, k, m, seed=0, results=None, cache=None) -> list:
+    """Precision@k of the retrieval against random-k, at the cost of about ``m + k`` alignments a scan.
+
+    Per scan: the k poses E^w ranks first (``ew``; and ``query``: the query's own first batch, with its
+    per-object cap) are run through the query's stages and counted valid (:func:`pose_validity`); random-k's
+    expectation is estimated from a seeded uniform sample of ``m`` library poses (:func:`sample_poses`,
+    :func:`random_k_estimate`, with its standard error). ``results``: {(library, scan): QueryResult} of the
+    default query (the table's; its retrieved poses' outcomes are reused, run when absent). ``cache``: a dict
+    {"scan|grasp id": valid} shared across libraries (a pose's outcome does not depend on the library)."""
+    from grasplib.library import Library
+    from grasplib.mesh import load_mesh
+    from grasplib.query import GraspQuery
+
+    cache = {} if cache is None else cache
+    snap = Library.open(ldir).snapshot()
+    gq = GraspQuery(snap, params, task="hold", top=k)
+    index = gq.index
+    N = index.n_poses
+    rows = []
+    for s in items:
+        t = time.perf_counter()
+        mesh, _ = load_mesh(s["path"], units="m")
+        res = (results or {}).get((lname, s["id"])) or gq.run(mesh, mass=s["mass"], name=s["id"])
+        for p in res.poses:  # the query's own aligned poses
+            if p.retrieved:
+                cache.setdefault(f"{s['id']}|{p.grasp_id}", p.valid > 0)
+        orders = retrieval_orders(res, k, params)
+        sample = sample_poses(index.grasp_ids, m, seed)
+        want = [g for g in dict.fromkeys(sample + orders["ew"] + orders["query"]) if f"{s['id']}|{g}" not in cache]
+        n_new = len(want)
+        for g, v in pose_validity(snap, index, mesh, s["mass"], s["id"], want, params).items():
+            cache[f"{s['id']}|{g}"] = v
+
+        def valid(g):
+            return bool(cache[f"{s['id']}|{g}"])
+
+        n_valid = sum(valid(g) for g in sample)
+        rnd, se = random_k_estimate(n_valid, len(sample), N, k)
+        row = {"library": lname, "scan": s["id"], "n_poses": N, "sample": len(sample), "sample_valid": n_valid,
+               "ew_found": sum(valid(g) for g in orders["ew"]),
+               "query_found": sum(valid(g) for g in orders["query"]),
+               "random_found": rnd, "random_se": se, "aligned_new": n_new, "s": time.perf_counter() - t}
+        rows.append(row)
+        print(f"  {lname:<12} {s['id']:<24} E^w top-{k} {row['ew_found']} (query order {row['query_found']}), "
+              f"random-{k} {rnd:.2f} ± {se:.2f} ({n_valid}/{len(sample)} sampled poses valid, N {N}; "
+              f"{n_new} poses aligned, {row['s']:.0f} s)", flush=True)
+    return rows
+
+
+def precision_summary(rows) -> dict:
+    """Means over scans of a library's :func:`run_precision_sampled` rows: ``ew_found``, ``query_found``,
+    ``random_found`` and its standard error (independent scans), the ratios, the scans counted."""
+    n = len(rows)
+    if not n:
+        return {"scans": 0, "ew_found": math.nan, "query_found": math.nan, "random_found": math.nan,
+                "random_se": math.nan, "ew_ratio": math.nan, "query_ratio": math.nan}
+    ew = statistics.mean(r["ew_found"] for r in rows)
+    qo = statistics.mean(r["query_found"] for r in rows)
+    rnd = statistics.mean(r["random_found"] for r in rows)
+    se = math.sqrt(sum(r["random_se"] ** 2 for r in rows)) / n
+    return {"scans": n, "ew_found": ew, "query_found": qo, "random_found": rnd, "random_se": se,
+            "ew_ratio": ew / rnd if rnd else math.inf, "query_ratio": qo / rnd if rnd else math.inf}
+
+
 def run_invariance(libs, items, params, k, tmp: Path, formats=("ply",), bases=None) -> list:
     """The same scan turned about gravity (up unchanged), moved by a general rigid motion (``task_up`` moved
     with it), and written by trimesh in ``formats``: is the top-1 wrist the same, moved by the motion?
