@@ -30,6 +30,7 @@ measured in separate runs, e.g. the small ones while the large library is still 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -78,12 +79,18 @@ def build_library(tmp: Path, label: str, families_manifest: Path | None, start: 
 
     d = tmp / f"lib_{label}"
     t = time.perf_counter()
+    if d.with_name(d.name + ".built").is_file():  # a kept library of an earlier run (--keep-libraries)
+        print(f"library {label}: reused {d}", flush=True)
+        return d
+    if d.exists():  # an unfinished one
+        shutil.rmtree(d)
     if start is not None:
         shutil.copytree(start, d)
         br._cli("ingest", br.REPO / "datasets" / "paper17" / "manifest.toml", "--library", d)
         br._cli("ingest", br.REPO / "datasets" / "ycb" / "manifest.toml", "--library", d, "--mesh-root", br.YCB)
         br._cli("index", "build", "--library", d)
         print(f"library {label}: {start} + the bundled grasps, built in {time.perf_counter() - t:.0f} s", flush=True)
+        d.with_name(d.name + ".built").write_text(str(start), encoding="utf-8")
         return d
     br._cli("init", "--library", d)
     br._cli("ingest", br.REPO / "datasets" / "paper17" / "manifest.toml", "--library", d)
@@ -93,6 +100,7 @@ def build_library(tmp: Path, label: str, families_manifest: Path | None, start: 
         br._cli("ingest", families_manifest, "--library", d, "--allow-outside-paths")
     br._cli("index", "build", "--library", d)
     print(f"library {label}: built in {time.perf_counter() - t:.0f} s", flush=True)
+    d.with_name(d.name + ".built").write_text(str(families_manifest), encoding="utf-8")
     return d
 
 
@@ -223,6 +231,8 @@ def main(argv=None) -> int:
     ap.add_argument("--library-all", default=None, metavar="LIB",
                     help="for the size 'all': start from a copy of this indexed library of the whole families "
                          "manifest (e.g. DIR/library) and add the bundled grasps (an incremental index build)")
+    ap.add_argument("--keep-libraries", default=None, metavar="DIR",
+                    help="build the libraries in DIR and keep them (default: a temporary folder)")
     ap.add_argument("--merge", action="store_true", help="keep the other sizes' rows already in --out")
     args = ap.parse_args(argv)
     if not (br.YCB / "objects.csv").is_file():
@@ -248,8 +258,12 @@ def main(argv=None) -> int:
         cache = json.loads(cache_path.read_text(encoding="utf-8"))
     rows, scan_rows = [], []
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="bench_lc_") as tmpd:
-        tmp = Path(tmpd)
+    with contextlib.ExitStack() as stack:
+        if args.keep_libraries:
+            tmp = Path(args.keep_libraries).expanduser()
+            tmp.mkdir(parents=True, exist_ok=True)
+        else:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bench_lc_")))
         sizes = [(s, None if s == "all" else max(0, int(s) - 42)) for s in args.sizes.split(",")]
         done_n = set()
         for label, n_fam in sizes:
@@ -261,13 +275,11 @@ def main(argv=None) -> int:
                 if n in done_n:  # the families dataset is smaller than this size: the same library again
                     continue
             done_n.add(n)
-            start = None
-            if label == "all" and args.library_all:
-                start = Path(args.library_all).expanduser()
-                n_lib = len(Library.open(start).snapshot().grasp_ids)
-                if n_lib != n - 42:
-                    raise SystemExit(f"--library-all {start} holds {n_lib} grasps, the manifest {n - 42}")
+            start = Path(args.library_all).expanduser() if label == "all" and args.library_all else None
             lib = build_library(tmp, label, man, start)
+            n_lib = len(Library.open(lib).snapshot().grasp_ids)
+            if n_lib != n:
+                raise SystemExit(f"library {label} holds {n_lib} grasps, not the {n} of its manifests")
             results: dict = {}
             table, _ = br.run_table({label: lib}, unseen, seen, DEFAULT, args.k, physics, results)
             scan_rows += [dict(_scan_row(r), grasps=n) for r in table]
