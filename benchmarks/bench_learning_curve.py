@@ -138,7 +138,7 @@ def plot(rows: list, path: Path) -> None:
 def _scan_row(r: dict) -> dict:
     """One scan's outcome: candidates, the top-1's source object (a families object names its family), its
     checks and hold test."""
-    return {k: r.get(k, "") for k in ("scan", "n_candidates", "reason", "top1_source", "top1_checks_valid",
+    return {k: r.get(k, "") for k in ("scan", "n_candidates", "reason", "top1_source", "top1_type", "top1_checks_valid",
                                      "top1_failed", "top1_held", "top1_hold_mm", "top1_valid", "top1_Q",
                                      "query_s")}
 

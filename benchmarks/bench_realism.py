@@ -163,6 +163,8 @@ def run_table(libs, items, seen, params, k, physics, results=None) -> tuple[list
                 c = res.candidates[0]
                 row.update(evaluate_top1(c, res.hands[c.grasp_id], mesh, SurfaceQuery(mesh), s["mass"], params,
                                          physics))
+                labels = gq.snapshot.grasps[c.grasp_id].provenance.labels
+                row["top1_type"] = next((x[5:] for x in labels if x.startswith("type:")), "")
             rows.append(row)
             print(f"  {lname:<12} {s['id']:<24} {len(res.candidates)} cand  "
                   + (f"top-1 {'VALID' if row.get('top1_valid') else 'invalid':<7} pen {row['top1_pen_mm']:.2f} mm "
