@@ -3,6 +3,7 @@
     python benchmarks/bench_learning_curve.py --families DIR [--sizes 42,500,2000,all] [--quick | --scans a,b]
                                               [--precision-sizes 42,500] [--precision-scans N]
                                               [--precision-sample 100] [--no-physics] [--k 5] [--out DIR] [--merge]
+                                              [--library-all DIR/library] [--keep-libraries DIR]
 
 ``DIR`` is a built families dataset (``python datasets/families/build.py``: its ``manifest.toml``, captures and
 meshes). Libraries are built as a user would (``grasplib init / ingest / index build``): the bundled 42 grasps
