@@ -254,6 +254,7 @@ def section_count(n: int, sample: int, workdir: Path) -> None:
     c0, t = time.process_time(), time.perf_counter()
     tree = RangeCounter(feats)
     t_tree, c_tree = time.perf_counter() - t, time.process_time() - c0
+    tree.count(feats[rows[:64]], t=thr[rows[:64]])  # loads (or compiles) the kernel outside the timing
     c0, t = time.process_time(), time.perf_counter()
     c = tree.count(feats[rows], t=thr[rows])
     t_rows, c_rows = time.perf_counter() - t, time.process_time() - c0
