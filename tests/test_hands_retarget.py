@@ -125,9 +125,12 @@ def test_query_with_myohand_grasps_runs(hand, lib17, myohand, tmp_path, capsys):
     mine = [g for g, x in lib.snapshot().grasps.items() if x.hand_id == rec.id]
     assert len(mine) == len(keep)
     index.build(lib, DEFAULT, progress=False)
-    query_obj = next(o for o in snap.objects.values() if o.name == "water_bottle")
+    # the query is one of the retargeted grasps' own objects, so a MyoHand pose certainly aligns (on the
+    # unseen water bottle no MyoHand alignment survived pruning with mujoco 3.17 / myo-sim 0.2.4)
+    query_obj = next(o for o in snap.objects.values() if o.name == "coke_bottle")
     res = GraspQuery(lib, DEFAULT, task="hold").run(mesh_from_record(query_obj), seed=0)
-    assert any(p.grasp_id in mine for p in res.poses)  # MyoHand poses were retrieved and scored
+    assert any(p.grasp_id in mine for p in res.poses)  # MyoHand poses were retrieved ...
+    assert any(p.grasp_id in mine and p.survivors > 0 for p in res.poses)  # ... and aligned
     scored = [c for c in res.candidates + res.dropped if c.grasp_id in mine]
     # each was scored by the LP or dropped by the whole-hand validity check, which names its reason
     assert scored and all(np.isfinite(c.Q) or c.failed_check for c in scored)
