@@ -43,3 +43,20 @@ def lib17(tmp_path_factory):
     path = tmp_path_factory.mktemp("lib") / "paper17"
     ingest_manifest(REPO / "datasets" / "paper17" / "manifest.toml", path, progress=False)
     return Library.open(path)
+
+
+@pytest.fixture(scope="module")
+def indexed17(tmp_path_factory):
+    """The bundled paper17 grasps ingested into a fresh library and indexed (one per test module)."""
+    manifest = REPO / "datasets" / "paper17" / "manifest.toml"
+    if not manifest.is_file():
+        pytest.skip(f"{manifest} not found")
+    import index
+    from grasplib.library import Library
+    from ingest.pipeline import ingest_manifest
+
+    path = tmp_path_factory.mktemp("p17i") / "lib"
+    ingest_manifest(manifest, path, progress=False)
+    lib = Library.open(path)
+    index.build(lib, progress=False)
+    return lib

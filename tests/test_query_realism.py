@@ -256,18 +256,9 @@ def test_settling_opens_a_finger_that_penetrates(hand):
 
 # ---------------------------------------------------------------- on a YCB scan
 @pytest.fixture(scope="module")
-def library(tmp_path_factory):
-    if not (PAPER17 / "manifest.toml").is_file():
-        pytest.skip("datasets/paper17/manifest.toml not found")
-    import index
-    from grasplib.library import Library
-    from ingest.pipeline import ingest_manifest
-
-    path = tmp_path_factory.mktemp("p17r") / "lib"
-    ingest_manifest(PAPER17 / "manifest.toml", path, progress=False)
-    lib = Library.open(path)
-    index.build(lib, progress=False)
-    return lib
+def library(indexed17):
+    """The bundled paper17 library, indexed (conftest)."""
+    return indexed17
 
 
 SCAN = "003_cracker_box"  # no grasp of it in datasets/ycb

@@ -72,12 +72,9 @@ def _require_sim():
 def cache_dir() -> Path:
     """Where convex decompositions are cached: ``$GRASPLIB_CACHE``, else ``$XDG_CACHE_HOME/grasplib``, else
     ``~/.cache/grasplib`` (a ``decompositions/`` folder inside)."""
-    root = os.environ.get("GRASPLIB_CACHE")
-    if not root:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        root = os.path.join(xdg, "grasplib") if xdg else os.path.join(os.path.expanduser("~"), ".cache",
-                                                                       "grasplib")
-    return Path(root) / "decompositions"
+    from ..cache import cache_root
+
+    return cache_root() / "decompositions"
 
 
 def _mesh_hash(vertices, faces, hulls: int, resolution: int) -> str:

@@ -87,12 +87,9 @@ def _stamp_dir() -> Path | None:
     """The folder of verified stamps, or None when they are disabled (``GRASPLIB_VERIFY_STAMPS=0``)."""
     if os.environ.get("GRASPLIB_VERIFY_STAMPS", "1").strip().lower() in ("0", "no", "false", "off"):
         return None
-    root = os.environ.get("GRASPLIB_CACHE")
-    if not root:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        root = os.path.join(xdg, "grasplib") if xdg else os.path.join(os.path.expanduser("~"), ".cache",
-                                                                       "grasplib")
-    return Path(root) / "verified"
+    from ..cache import cache_root
+
+    return cache_root() / "verified"
 
 
 def _stamp_fields(path, st: os.stat_result, digest: str) -> dict:

@@ -234,13 +234,19 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray | None, params, lower: np
         if not len(cand):
             break
         lead = int(cand[0])
-        d = pose_distance(wrists[lead], wrists, params.cluster_distance, params.cluster_angle)[0]
-        members = np.flatnonzero((d <= 1.0) & left)
-        labels[members] = j
-        reps.append(lead)
-        sizes.append(len(members))
-        left[members] = False
+        _take_cluster(lead, j, wrists, left, labels, reps, sizes, params)
     return Clustering(labels, np.array(reps, np.int64), np.array(sizes, np.int64), len(reps), {}, True)
+
+
+def _take_cluster(lead: int, j: int, wrists: np.ndarray, left: np.ndarray, labels: np.ndarray, reps: list,
+                  sizes: list, params) -> None:
+    """Make the alignments still ``left`` within the cluster radius of ``lead`` cluster ``j`` (in place)."""
+    d = pose_distance(wrists[lead], wrists, params.cluster_distance, params.cluster_angle)[0]
+    members = np.flatnonzero((d <= 1.0) & left)
+    labels[members] = j
+    reps.append(lead)
+    sizes.append(len(members))
+    left[members] = False
 
 
 #: alignments measured at first per leader search of the lazy :func:`cluster_by_fit` (doubling after)
@@ -287,10 +293,5 @@ def _cluster_by_lazy_fit(wrists: np.ndarray, lower: np.ndarray, exact, params) -
             known[take] = True
             batch *= 2
         lead = best[1]
-        d = pose_distance(wrists[lead], wrists, params.cluster_distance, params.cluster_angle)[0]
-        members = np.flatnonzero((d <= 1.0) & left)
-        labels[members] = j
-        reps.append(lead)
-        sizes.append(len(members))
-        left[members] = False
+        _take_cluster(lead, j, wrists, left, labels, reps, sizes, params)
     return Clustering(labels, np.array(reps, np.int64), np.array(sizes, np.int64), len(reps), {}, True)
