@@ -83,14 +83,30 @@ def ferrari_canny(points, normals, com, mu: float = DEFAULT.eval_friction, edges
     p = np.asarray(points, np.float64).reshape(-1, 3)
     if len(p) < 2:
         return 0.0
-    w = contact_wrenches(p, normals, com, mu, edges, torque_scale)
+    return hull_epsilon(contact_wrenches(p, normals, com, mu, edges, torque_scale))[0]
+
+
+def hull_epsilon(wrenches: np.ndarray) -> tuple[float, np.ndarray]:
+    """ε of a set of contact wrenches: the distance from the origin to the nearest facet of their hull.
+
+    Parameters
+    ----------
+    wrenches : (k, 6) ndarray
+        Contact wrenches (:func:`contact_wrenches`).
+
+    Returns
+    -------
+    eps : float
+        ε (>= 0; 0 when the hull is flat or the origin is not strictly inside).
+    equations : (f, 7) ndarray
+        The hull's facets, ``normal · x + offset <= 0`` inside with unit normals (none when flat).
+    """
     try:
-        hull = ConvexHull(w)
+        hull = ConvexHull(wrenches)
     except (QhullError, ValueError):  # flat: the origin cannot be strictly inside
-        return 0.0
-    # facets: normal · x + offset <= 0 inside, unit normals; the origin's distance to facet i is −offset_i
-    eps = float(-hull.equations[:, -1].max())
-    return max(eps, 0.0)
+        return 0.0, np.zeros((0, 7))
+    # the origin's distance to facet i is −offset_i
+    return max(float(-hull.equations[:, -1].max()), 0.0), hull.equations
 
 
 def force_closure_margin(wrenches: np.ndarray) -> float:

@@ -744,19 +744,15 @@ def _wrenches(c):
 
 
 def _hull_epsilon(c, w) -> np.ndarray:
-    """Compute and store ``c.check["epsilon"]`` exactly as :func:`grasplib.evaluate.wrench.ferrari_canny`
-    does (the same wrenches and hull); returns the normals (n, 6) of its facets closest to the origin."""
-    from scipy.spatial import ConvexHull, QhullError
+    """Compute and store ``c.check["epsilon"]`` with :func:`grasplib.evaluate.wrench.hull_epsilon`, as
+    :func:`~grasplib.evaluate.wrench.ferrari_canny` does (the same wrenches and hull); returns the normals
+    (n, 6) of its facets closest to the origin."""
+    from ..evaluate.wrench import hull_epsilon
 
     eps, normals = 0.0, np.zeros((0, 6))
     if w is not None:
-        try:
-            hull = ConvexHull(w)
-        except (QhullError, ValueError):  # flat: the origin cannot be strictly inside
-            hull = None
-        if hull is not None:
-            eps = max(float(-hull.equations[:, -1].max()), 0.0)
-            normals = hull.equations[np.argsort(-hull.equations[:, -1], kind="stable")[:_EPS_FACETS], :6]
+        eps, eq = hull_epsilon(w)
+        normals = eq[np.argsort(-eq[:, -1], kind="stable")[:_EPS_FACETS], :6]
     c.check["epsilon"] = eps
     return normals
 
