@@ -40,14 +40,19 @@ def feature_tree(feats: np.ndarray) -> cKDTree:
     return cKDTree(feats, leafsize=FEATURE_LEAFSIZE, balanced_tree=False, compact_nodes=False)
 
 
-def nn_distances(tree: cKDTree, feats: np.ndarray, workers: int | None = None) -> np.ndarray:
+def nn_distances(tree: cKDTree, feats: np.ndarray, workers: int | None = None,
+                 upper: float = np.inf) -> np.ndarray:
     """Dist(b - NN(A, b)) for every row b of ``feats`` ``(n, 3)`` against the tree of A; ``(n,)`` metres.
 
-    ``workers``: threads of the tree query (default :data:`WORKERS`; -1: every core).
+    ``workers``: threads of the tree query (default :data:`WORKERS`; -1: every core). ``upper``: search only
+    this far; a row with no feature of A within it gets ``inf`` (its distance is at least ``upper``), the
+    others their exact distance (the same value as an unbounded search). A bounded search stops early for
+    far rows: the pre-filter's bounds need no more (:mod:`grasplib.query.retrieval`).
     """
     if len(feats) == 0:
         return np.zeros(0)
-    d, _ = tree.query(feats, k=1, workers=WORKERS if workers is None else int(workers))
+    d, _ = tree.query(feats, k=1, workers=WORKERS if workers is None else int(workers),
+                      distance_upper_bound=float(upper))
     return d
 
 

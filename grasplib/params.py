@@ -130,6 +130,8 @@ CONSTANTS = {
     "grasplib.counting._CHUNK": "internal: query batches per parallel work item",
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
+    "grasplib.query.retrieval.REACH": "internal: how far (x the K-th best score) the pre-filter's bounded "
+                                      "searches look; speed only, results exact whatever it is",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
     "grasplib.query.pipeline._EPS_DIRECTIONS": "internal: fixed directions bounding epsilon from above "
                                                "(lazy ranking; the order is exact whatever the bound)",

@@ -132,7 +132,9 @@ def test_prefilter_returns_exhaustive_top_k():
             pre = index.score(q, top=top, prefilter=True)
             assert pre.attrs["prefilter"]
             np.testing.assert_array_equal(pre["pose"].to_numpy(), full["pose"].to_numpy()[:top])
-            np.testing.assert_allclose(pre["Ew"], full["Ew"].to_numpy()[:top], rtol=1e-12)
+            # the same distances whatever order and bound the searches used: bit for bit the same scores
+            np.testing.assert_array_equal(pre["Ew"].to_numpy(), full["Ew"].to_numpy()[:top])
+            np.testing.assert_array_equal(pre["E"].to_numpy(), full["E"].to_numpy()[:top])
         # the number of candidates scored first changes how many poses are scored, never the result
         for n_cand in (1, 500):
             few = LibraryIndex(arrays, meta, params=FAST.replace(prefilter_candidates=n_cand))
@@ -142,6 +144,76 @@ def test_prefilter_returns_exhaustive_top_k():
         lb = index.lower_bounds(q.tree)
         ew = full.sort_values("pose")["Ew"].to_numpy()
         assert np.all(lb <= ew * (1 + 1e-12))
+
+
+def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
+    """The bounded searches (cells and screening) look REACH·τ far: any reach, down to below τ itself, gives
+    the exhaustive top K, and the truncated cell bound stays a lower bound of every pose's score."""
+    from grasplib.query import retrieval
+
+    lib = _lib(300, 8, seed=5, contacts=(5, 12))
+    (arrays, meta, _), _ = _compute(lib)
+    index = LibraryIndex(arrays, meta)
+    rng = np.random.default_rng(4)
+    (_, mesh), = synthetic.random_objects(1, rng, sizes=(0.03, 0.05))
+    q = QueryFeatures(mesh, None, FAST, rng)
+    full = index.rank(q)
+    ew = full.Ew[np.argsort(full.pose)]
+    scored = []
+    for reach in (0.5, 1.0, 2.0, 4.0, np.inf):
+        monkeypatch.setattr(retrieval, "REACH", reach)
+        for top in (1, 7, 30):
+            pre = index.rank(q, top=top, prefilter=True)
+            np.testing.assert_array_equal(pre.pose, full.pose[:top])
+            np.testing.assert_array_equal(pre.Ew, full.Ew[:top])
+            if top == 7:
+                scored.append(pre.attrs["n_scored"])
+        tau = np.sort(ew)[6]
+        lb = retrieval.scores_from_distances(index._cell_bounds(q.tree, reach * tau), index.weights,
+                                             index.offsets, index.W)[1]
+        assert np.all(lb <= ew * (1 + 1e-12))
+    # below τ nothing can be ruled out (every pose scored); the default reach rules most poses out
+    assert scored[0] == index.n_poses and scored[3] < index.n_poses // 2, scored
+
+
+def test_bounded_nn_distances_exact_within_reach(rng):
+    from grasplib.matching import feature_tree, nn_distances
+
+    a, b = rng.random((2000, 3)) * 0.01, rng.random((3000, 3)) * 0.012
+    tree = feature_tree(a)
+    d = nn_distances(tree, b, 1)
+    upper = float(np.median(d))
+    du = nn_distances(tree, b, 1, upper)
+    near = np.isfinite(du)
+    np.testing.assert_array_equal(du[near], d[near])  # bit for bit: the same point, the same arithmetic
+    assert np.all(d[~near] >= upper) and np.all(d[near] <= upper) and 0 < near.sum() < len(b)
+
+
+def test_descriptor_ranking_without_faiss_matches_the_flat_index():
+    """A merged load stores no flat FAISS index: the ranking is numpy's inner products, the same poses as
+    FAISS's IndexFlatIP (up to float32 ties)."""
+    import faiss
+
+    from grasplib.matching import nn_distances
+
+    lib = _lib(200, 6, seed=3)
+    (arrays, meta, _), _ = _compute(lib)
+    arrays = dict(arrays, faiss_index=np.zeros(0, np.uint8))
+    index = LibraryIndex(arrays, meta)
+    rng = np.random.default_rng(9)
+    (_, mesh), = synthetic.random_objects(1, rng)
+    q = QueryFeatures(mesh, None, FAST, rng)
+    got = index.approximate_ranking(q.tree, 20)
+    assert isinstance(index._prefilter["search"], np.ndarray)
+    flat = faiss.IndexFlatIP(arrays["descriptors"].shape[1])
+    flat.add(np.ascontiguousarray(arrays["descriptors"], np.float32))
+    db = nn_distances(q.tree, arrays["bin_centres"])
+    dist, ids = flat.search(-db[None, :].astype(np.float32), 20)
+    score = arrays["descriptors"].astype(np.float64) @ db
+    assert len(got) == 20 and len(set(got)) == 20
+    # every pose returned scores no worse than the 20th of FAISS's (float32 round-off aside)
+    assert np.all(score[got] <= score[ids[0]].max() + 1e-6)
+    assert len(set(got) & set(ids[0])) >= 18
 
 
 def test_descriptors_rows_sum_to_one():

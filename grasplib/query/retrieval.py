@@ -36,17 +36,10 @@ def _as_tree(query) -> cKDTree:
     return feature_tree(feats)
 
 
-def _faiss_index(faiss, arrays):
-    """The FAISS index of an index's arrays: the stored one, or (``faiss_index`` empty: see
-    :func:`grasplib.indexdata._prefilter`) the flat inner-product index of the descriptors."""
-    stored = np.asarray(arrays["faiss_index"], np.uint8)
-    if len(stored):
-        return faiss.deserialize_index(stored)
-    desc = np.ascontiguousarray(arrays["descriptors"], dtype=np.float32)
-    index = faiss.IndexFlatIP(desc.shape[1])
-    if len(desc):
-        index.add(desc)
-    return index
+#: the pre-filter's bounded searches look this many times the current K-th best score τ far: beyond it a
+#: distance only needs to be known to be large (measured on the families library: 4 saves a third of the
+#: cells' search and scores 1.1x as many poses as an unbounded one). Speed only: the result is exact whatever it is
+REACH = 4.0
 
 
 @dataclass
@@ -216,10 +209,53 @@ class LibraryIndex:
                                       self.W)
         return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
 
+    def _row_distances(self, tree, rows: np.ndarray, upper: float = np.inf) -> np.ndarray:
+        """(len(rows),) NN distances of the given pose feature rows (:func:`grasplib.matching.nn_distances`).
+
+        With the pre-filter loaded the rows are searched in the order of their feature cells (the cells are
+        numbered in lexicographic order of their grid keys): neighbouring searches then share the tree's
+        paths and cache lines, measured ~2x faster than pose order for 270k rows of a 600k-feature query. Each
+        distance is the one a search in any order returns.
+        """
+        feats = self._feature_rows(rows)
+        if self._prefilter is None or len(rows) < 2:
+            return nn_distances(tree, feats, self.workers, upper)
+        order = np.argsort(self._prefilter["feat_cell"][rows], kind="stable")
+        d = np.empty(len(rows))
+        d[order] = nn_distances(tree, feats[order], self.workers, upper)
+        return d
+
     def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows = rows_of(self.offsets, idx)
-        return scores_from_distances(nn_distances(tree, self._feature_rows(rows), self.workers), self.weights[rows],
+        return scores_from_distances(self._row_distances(tree, rows), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
+
+    def _screened(self, tree, idx: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(poses, E, E^w): exact scores of the poses of ``idx`` that can score below the threshold ``tau``.
+
+        One search of their features looks :data:`REACH`·τ far. A feature with nothing within it is at
+        least that far, so the pose's E^w is at least its score with those features at REACH·τ: a pose
+        whose bound reaches ``tau`` cannot enter the top and is dropped (not returned); the far features of
+        the others are searched again without limit, so every score returned is exact.
+        """
+        rows = rows_of(self.offsets, idx)
+        sub = subset_offsets(self.offsets, idx)
+        w, W = self.weights[rows], self.W[idx]
+        reach = REACH * tau
+        d = self._row_distances(tree, rows, reach)
+        far = np.isinf(d)
+        if far.any():
+            lb = scores_from_distances(np.where(far, reach, d), w, sub, W)[1]
+            keep = lb < tau
+            keep_rows = np.repeat(keep, np.diff(sub))
+            redo = far & keep_rows
+            if redo.any():
+                d[redo] = self._row_distances(tree, rows[redo])
+            if not keep.all():
+                idx, d, w, W = idx[keep], d[keep_rows], w[keep_rows], W[keep]
+                sub = np.concatenate([[0], np.cumsum(np.diff(sub)[keep])])
+        E, Ew = scores_from_distances(d, w, sub, W)
+        return idx, E, Ew
 
     def _frame(self, idx, E, Ew, top, n_scored, used) -> Ranking:
         idx = np.asarray(idx).astype(np.int64)
@@ -240,70 +276,111 @@ class LibraryIndex:
 
     def _load_prefilter(self):
         if self._prefilter is None:
-            import faiss
-
             a = self._arrays
+            stored = np.asarray(a["faiss_index"], np.uint8)
+            if len(stored):  # an HNSW graph (or an old build's serialised flat index)
+                import faiss
+
+                search = faiss.deserialize_index(stored)
+            else:  # the exhaustive inner products: a matrix-vector product, no faiss import (~0.07 s)
+                search = np.ascontiguousarray(a["descriptors"], dtype=np.float32)
             self._prefilter = {
                 "cell_centres": np.asarray(a["cell_centres"], np.float64),
                 "feat_cell": np.asarray(a["feat_cell"], np.int64),
                 "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
                 "bin_centres": np.asarray(a["bin_centres"], np.float64),
-                "faiss": _faiss_index(faiss, a),
+                "search": search,
             }
         return self._prefilter
 
-    def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
-        """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
+    def _cell_bounds(self, tree, reach: float = np.inf) -> np.ndarray:
+        """(N,) lower bound of every pose feature's NN distance, ``max(0, min(D_c, reach) − r_k)``.
+
+        ``D_c``: distance from the feature's cell centre to the nearest query feature, searched only
+        ``reach`` far (a centre with nothing within it is at least ``reach`` away, which is all the bound
+        uses of it: the search stops early). Triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``.
+        """
         pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
-        return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
+        dc = np.minimum(nn_distances(tree, pf["cell_centres"], self.workers, reach), reach)
+        return np.maximum(dc[pf["feat_cell"]] - pf["feat_cell_dist"], 0.0)
 
     def lower_bounds(self, tree) -> np.ndarray:
-        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
-        return scores_from_distances(self._cell_distances(tree)[0], self.weights, self.offsets, self.W)[1]
+        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells).
+
+        Parameters
+        ----------
+        tree : cKDTree over the query's (q, 3) features
+
+        Returns
+        -------
+        (D,) float64, metres: ``LB_i <= E^w_i`` for every pose
+        """
+        return scores_from_distances(self._cell_bounds(tree), self.weights, self.offsets, self.W)[1]
 
     def approximate_ranking(self, tree, k: int) -> np.ndarray:
-        """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
+        """Row numbers of (at most) the ``k`` poses with the smallest descriptor score ``h_i · D``.
+
+        Parameters
+        ----------
+        tree : cKDTree over the query's (q, 3) features
+        k : how many poses
+
+        Returns
+        -------
+        (<= k,) int64 pose rows: exhaustive inner products (float32, numpy) for a flat index, the stored
+        FAISS HNSW graph's search otherwise (which may return fewer)
+        """
         pf = self._load_prefilter()
         db = nn_distances(tree, pf["bin_centres"], self.workers)
-        _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
+        search = pf["search"]
+        k = min(int(k), self.n_poses)
+        if isinstance(search, np.ndarray):
+            if k <= 0:
+                return np.zeros(0, np.int64)
+            score = search @ db.astype(np.float32)
+            return np.argpartition(score, k - 1)[:k].astype(np.int64)
+        _, ids = search.search(np.ascontiguousarray(-db[None, :], dtype=np.float32), k)
         ids = ids[0]
         return ids[ids >= 0].astype(np.int64)
 
     def _prefiltered(self, tree, top: int):
         """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
 
-        Candidates first: the best ``max(params.prefilter_candidates, 4·top)`` by the FAISS descriptors and as many
-        by the cell approximation. Then the remaining poses in increasing order of their lower bound, in
-        batches, until the next bound reaches the current ``top``-th best exact score τ (every pose not
-        scored then has a bound >= τ, so it cannot enter the top).
+        1. The best ``max(params.prefilter_candidates, 4·top)`` poses by the descriptors are scored exactly:
+           τ = the ``top``-th best score (with a relative margin of 1e-9 that keeps round-off in a bound
+           from dropping a pose that ties it).
+        2. Every pose's lower bound through the feature cells, the cells searched only :data:`REACH`·τ far.
+        3. The poses whose bound is below τ, in increasing order of it, in doubling batches
+           (:meth:`_screened`: a pose whose bounded search already reaches τ is dropped), τ updated after
+           each, until the next bound reaches τ: every pose not scored then has a bound >= τ, so it cannot
+           enter the top.
         """
         n_cand = int(self.params.prefilter_candidates)
         n_first = min(self.n_poses, max(n_cand, 4 * top))
-        lbf, approx_f = self._cell_distances(tree)
-        lb = scores_from_distances(lbf, self.weights, self.offsets, self.W)[1]
-        approx = scores_from_distances(approx_f, self.weights, self.offsets, self.W)[1]
-        first = np.union1d(self.approximate_ranking(tree, n_first),
-                           np.argpartition(approx, n_first - 1)[:n_first])
-        idx, E, Ew = [first], [], []
+        first = np.unique(self.approximate_ranking(tree, n_first))
         e, ew = self._exact(tree, first)
-        E.append(e)
-        Ew.append(ew)
+        idx, E, Ew = [first], [e], [ew]
         best = np.sort(ew)[:top]
-        scored = np.zeros(self.n_poses, bool)
-        scored[first] = True
-        rest = np.flatnonzero(~scored)
-        rest = rest[np.argsort(lb[rest], kind="stable")]
-        pos, batch = 0, max(n_cand, 2 * top)
 
         def threshold() -> float:
             # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
             return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
 
+        lb = scores_from_distances(self._cell_bounds(tree, REACH * threshold()), self.weights, self.offsets,
+                                   self.W)[1]
+        scored = np.zeros(self.n_poses, bool)
+        scored[first] = True
+        rest = np.flatnonzero(~scored & (lb < threshold()))
+        rest = rest[np.argsort(lb[rest], kind="stable")]
+        pos, batch = 0, max(n_cand, 2 * top)
         while pos < len(rest) and lb[rest[pos]] < threshold():
             chunk = rest[pos:pos + batch]
             chunk = chunk[lb[chunk] < threshold()]
-            e, ew = self._exact(tree, chunk)
+            tau = threshold()
+            if np.isfinite(tau):
+                chunk, e, ew = self._screened(tree, chunk, tau)
+            else:
+                e, ew = self._exact(tree, chunk)
             idx.append(chunk)
             E.append(e)
             Ew.append(ew)
