@@ -130,6 +130,8 @@ CONSTANTS = {
     "grasplib.counting._CHUNK": "internal: query batches per parallel work item",
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
+    "grasplib.query.retrieval.SCREEN_FIRST": "internal: which features of a screened pose the pre-filter "
+                                             "searches first; speed only, results exact whatever it is",
     "grasplib.query.retrieval.REACH": "internal: how far (x the K-th best score) the pre-filter's bounded "
                                       "searches look; speed only, results exact whatever it is",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
@@ -279,8 +281,8 @@ class Params:
     prefilter_hnsw_m: int = 32  #: beyond it FAISS HNSW: graph degree ...
     prefilter_hnsw_ef: int = 128  #: ... and search breadth (efSearch; efConstruction is twice it)
     prefilter_recall_queries: int = 200  #: poses whose own features measure the HNSW recall@5 at build time
-    #: poses ranked by the descriptors (and as many by the feature cells) and scored exactly before the
-    #: pre-filter's bound is applied, at least (4 x top otherwise; query-only, docs/index.md "The pre-filter")
+    #: poses ranked by the descriptors and scored exactly before the pre-filter's bound is applied, at least
+    #: (4 x top otherwise; also its first batch after the bound; query-only, docs/index.md "The pre-filter")
     prefilter_candidates: int = 64
     #: fraction (0, 1] of pose features the denominators are counted against: 1 exact (default); below 1 an
     #: opt-in unbiased estimate (seeded Bernoulli sample, scaled by 1/fraction) whose error `index status` shows

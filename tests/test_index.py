@@ -147,13 +147,15 @@ def test_prefilter_returns_exhaustive_top_k():
 
 
 def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
-    """The bounded searches (cells and screening) look REACH·τ far: any reach, down to below τ itself, gives
-    the exhaustive top K, and the truncated cell bound stays a lower bound of every pose's score."""
+    """The bounded searches (cells and screening) look REACH·τ far: any reach, down to below τ itself, and any
+    choice of the features screened first give the exhaustive top K, and the truncated cell bound stays a
+    lower bound of every pose's score. Coarse cells (2 mm) and one first candidate make the bound loose, so
+    that the batches after it are screened and drop poses."""
     from grasplib.query import retrieval
 
     lib = _lib(300, 8, seed=5, contacts=(5, 12))
-    (arrays, meta, _), _ = _compute(lib)
-    index = LibraryIndex(arrays, meta)
+    (arrays, meta, _), _ = _compute(lib, params=FAST.replace(prefilter_cell=2e-3))
+    index = LibraryIndex(arrays, meta, params=FAST.replace(prefilter_candidates=1))
     rng = np.random.default_rng(4)
     (_, mesh), = synthetic.random_objects(1, rng, sizes=(0.03, 0.05))
     q = QueryFeatures(mesh, None, FAST, rng)
@@ -166,14 +168,24 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
             pre = index.rank(q, top=top, prefilter=True)
             np.testing.assert_array_equal(pre.pose, full.pose[:top])
             np.testing.assert_array_equal(pre.Ew, full.Ew[:top])
-            if top == 7:
+            if top == 1:
                 scored.append(pre.attrs["n_scored"])
         tau = np.sort(ew)[6]
         lb = retrieval.scores_from_distances(index._cell_bounds(q.tree, reach * tau), index.weights,
                                              index.offsets, index.W)[1]
         assert np.all(lb <= ew * (1 + 1e-12))
-    # below τ nothing can be ruled out (every pose scored); the default reach rules most poses out
-    assert scored[0] == index.n_poses and scored[3] < index.n_poses // 2, scored
+    # below τ the bound rules nothing out; at the default reach the screening drops poses the cells' bound
+    # could not: fewer are scored than have a bound below the best score
+    below = int(np.sum(index.lower_bounds(q.tree) < full.Ew[0]))
+    assert scored[0] == index.n_poses and scored[3] < below, (scored, below)
+    # which features a screened pose searches first changes the work, never the result
+    monkeypatch.setattr(retrieval, "REACH", 4.0)
+    for first in (0.0, 0.5, 2.0, 1e9):
+        monkeypatch.setattr(retrieval, "SCREEN_FIRST", first)
+        for top in (1, 7):
+            pre = index.rank(q, top=top, prefilter=True)
+            np.testing.assert_array_equal(pre.pose, full.pose[:top])
+            np.testing.assert_array_equal(pre.E, full.E[:top])
 
 
 def test_bounded_nn_distances_exact_within_reach(rng):

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import QueryError, StaleIndexError
-from ..matching import feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets
+from ..matching import feature_tree, nn_distances, rows_of, scores_from_distances, segment_sums, subset_offsets
 from ..params import DEFAULT, Params
 
 log = logging.getLogger(__name__)
@@ -40,6 +40,10 @@ def _as_tree(query) -> cKDTree:
 #: distance only needs to be known to be large (measured on the families library: 4 saves a third of the
 #: cells' search and scores 1.1x as many poses as an unbounded one). Speed only: the result is exact whatever it is
 REACH = 4.0
+#: a screened pose's features whose weight times bound slack is at least this many times the pose's mean are
+#: searched first (measured on the families library: the heaviest tenth of the candidates' features rules out
+#: 70 % of them). Speed only: the result is exact whatever it is
+SCREEN_FIRST = 2.0
 
 
 @dataclass
@@ -230,32 +234,63 @@ class LibraryIndex:
         return scores_from_distances(self._row_distances(tree, rows), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
 
-    def _screened(self, tree, idx: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _screened(self, tree, idx: np.ndarray, tau: float, bound: np.ndarray,
+                  dc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(poses, E, E^w): exact scores of the poses of ``idx`` that can score below the threshold ``tau``.
 
-        One search of their features looks :data:`REACH`·τ far. A feature with nothing within it is at
-        least that far, so the pose's E^w is at least its score with those features at REACH·τ: a pose
-        whose bound reaches ``tau`` cannot enter the top and is dropped (not returned); the far features of
-        the others are searched again without limit, so every score returned is exact.
+        Parameters
+        ----------
+        tree : cKDTree over the query's features
+        idx : (n,) pose rows
+        tau : the current threshold (the ``top``-th best exact score, with its margin)
+        bound : (N,) lower bound of every pose feature's NN distance (the cells', :meth:`_cell_bounds`)
+        dc : (M,) the cells' distances ``bound`` came from (:meth:`_cell_distances`): ``D_c + r_k`` bounds a
+            distance from above when ``D_c`` was not truncated, so a search can raise the bound by at most the
+            slack ``D_c + r_k − bound_k``
+
+        Returns
+        -------
+        The poses that can enter the top (the others are dropped, not returned) and their exact E, E^w.
+
+        Notes
+        -----
+        A pose's E^w is at least its weighted mean of per-feature lower bounds, each the exact distance where
+        searched, else ``bound``. The features that weigh most in the pose's slack (``w_k · slack_k`` at least
+        :data:`SCREEN_FIRST` times the pose's mean) are searched first; a pose whose bound then reaches
+        ``tau`` is dropped. The rest of the survivors' features follow; every search looks only :data:`REACH`·τ
+        far (a feature with nothing within it is at least that far, which is all a bound needs), and the
+        survivors' unfound features are finally searched without limit, so every score returned is exact.
         """
         rows = rows_of(self.offsets, idx)
-        sub = subset_offsets(self.offsets, idx)
+        cnt = np.diff(self.offsets)[idx]
+        sub = np.concatenate([[0], np.cumsum(cnt)])
         w, W = self.weights[rows], self.W[idx]
         reach = REACH * tau
-        d = self._row_distances(tree, rows, reach)
-        far = np.isinf(d)
+        low = bound[rows]  # a lower bound of each row's distance, exact where ``done``
+        done = np.zeros(len(rows), bool)
+        alive = np.ones(len(idx), bool)
+        pf = self._prefilter
+        gain = w * (dc[pf["feat_cell"][rows]] + pf["feat_cell_dist"][rows] - low)
+        mean_gain = segment_sums(gain, sub) / np.maximum(cnt, 1)
+        first = gain >= SCREEN_FIRST * np.repeat(mean_gain, cnt)
+        for pick in (first, None):
+            todo = np.repeat(alive, cnt) & ~done
+            if pick is not None:
+                todo &= pick
+            if not todo.any():
+                continue
+            d = self._row_distances(tree, rows[todo], reach)
+            found = np.isfinite(d)
+            low[todo] = np.where(found, d, np.maximum(low[todo], reach))
+            done[np.flatnonzero(todo)[found]] = True
+            alive &= scores_from_distances(low, w, sub, W)[1] < tau
+        keep_rows = np.repeat(alive, cnt)
+        far = keep_rows & ~done
         if far.any():
-            lb = scores_from_distances(np.where(far, reach, d), w, sub, W)[1]
-            keep = lb < tau
-            keep_rows = np.repeat(keep, np.diff(sub))
-            redo = far & keep_rows
-            if redo.any():
-                d[redo] = self._row_distances(tree, rows[redo])
-            if not keep.all():
-                idx, d, w, W = idx[keep], d[keep_rows], w[keep_rows], W[keep]
-                sub = np.concatenate([[0], np.cumsum(np.diff(sub)[keep])])
-        E, Ew = scores_from_distances(d, w, sub, W)
-        return idx, E, Ew
+            low[far] = self._row_distances(tree, rows[far])
+        E, Ew = scores_from_distances(low[keep_rows], w[keep_rows], np.concatenate([[0], np.cumsum(cnt[alive])]),
+                                      W[alive])
+        return idx[alive], E, Ew
 
     def _frame(self, idx, E, Ew, top, n_scored, used) -> Ranking:
         idx = np.asarray(idx).astype(np.int64)
@@ -293,15 +328,18 @@ class LibraryIndex:
             }
         return self._prefilter
 
-    def _cell_bounds(self, tree, reach: float = np.inf) -> np.ndarray:
-        """(N,) lower bound of every pose feature's NN distance, ``max(0, min(D_c, reach) − r_k)``.
-
-        ``D_c``: distance from the feature's cell centre to the nearest query feature, searched only
-        ``reach`` far (a centre with nothing within it is at least ``reach`` away, which is all the bound
-        uses of it: the search stops early). Triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``.
-        """
+    def _cell_distances(self, tree, reach: float = np.inf) -> np.ndarray:
+        """(M,) ``min(D_c, reach)``: distance from every cell centre to the nearest query feature, searched
+        only ``reach`` far (a centre with nothing within it is at least ``reach`` away, which is all a lower
+        bound uses of it: the search stops early)."""
         pf = self._load_prefilter()
-        dc = np.minimum(nn_distances(tree, pf["cell_centres"], self.workers, reach), reach)
+        return np.minimum(nn_distances(tree, pf["cell_centres"], self.workers, reach), reach)
+
+    def _cell_bounds(self, tree, reach: float = np.inf, dc: np.ndarray | None = None) -> np.ndarray:
+        """(N,) lower bound of every pose feature's NN distance, ``max(0, min(D_c, reach) − r_k)``
+        (triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``; ``dc``: :meth:`_cell_distances`, if known)."""
+        pf = self._load_prefilter()
+        dc = self._cell_distances(tree, reach) if dc is None else dc
         return np.maximum(dc[pf["feat_cell"]] - pf["feat_cell_dist"], 0.0)
 
     def lower_bounds(self, tree) -> np.ndarray:
@@ -366,8 +404,9 @@ class LibraryIndex:
             # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
             return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
 
-        lb = scores_from_distances(self._cell_bounds(tree, REACH * threshold()), self.weights, self.offsets,
-                                   self.W)[1]
+        dc = self._cell_distances(tree, REACH * threshold())
+        bound = self._cell_bounds(tree, dc=dc)
+        lb = scores_from_distances(bound, self.weights, self.offsets, self.W)[1]
         scored = np.zeros(self.n_poses, bool)
         scored[first] = True
         rest = np.flatnonzero(~scored & (lb < threshold()))
@@ -378,7 +417,7 @@ class LibraryIndex:
             chunk = chunk[lb[chunk] < threshold()]
             tau = threshold()
             if np.isfinite(tau):
-                chunk, e, ew = self._screened(tree, chunk, tau)
+                chunk, e, ew = self._screened(tree, chunk, tau, bound, dc)
             else:
                 e, ew = self._exact(tree, chunk)
             idx.append(chunk)
