@@ -132,6 +132,8 @@ CONSTANTS = {
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
     "grasplib.query.retrieval.SCREEN_FIRST": "internal: which features of a screened pose the pre-filter "
                                              "searches first; speed only, results exact whatever it is",
+    "grasplib.query.retrieval.PRESCREEN": "internal: how much of the library the pre-filter screens by its "
+                                          "descriptors before its cells; speed only, results exact whatever it is",
     "grasplib.query.retrieval.REACH": "internal: how far (x the K-th best score) the pre-filter's bounded "
                                       "searches look; speed only, results exact whatever it is",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",

@@ -178,10 +178,12 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
     # could not: fewer are scored than have a bound below the best score
     below = int(np.sum(index.lower_bounds(q.tree) < full.Ew[0]))
     assert scored[0] == index.n_poses and scored[3] < below, (scored, below)
-    # which features a screened pose searches first changes the work, never the result
+    # which features a screened pose searches first, and how many poses are screened by their descriptors
+    # before the cells, change the work, never the result
     monkeypatch.setattr(retrieval, "REACH", 4.0)
-    for first in (0.0, 0.5, 2.0, 1e9):
+    for first, pre in ((0.0, 0.0), (0.5, 1.0), (2.0, 1 / 16), (1e9, 0.5)):
         monkeypatch.setattr(retrieval, "SCREEN_FIRST", first)
+        monkeypatch.setattr(retrieval, "PRESCREEN", pre)
         for top in (1, 7):
             pre = index.rank(q, top=top, prefilter=True)
             np.testing.assert_array_equal(pre.pose, full.pose[:top])

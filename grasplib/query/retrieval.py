@@ -44,6 +44,9 @@ REACH = 4.0
 #: searched first (measured on the families library: the heaviest tenth of the candidates' features rules out
 #: 70 % of them). Speed only: the result is exact whatever it is
 SCREEN_FIRST = 2.0
+#: the best poses by the descriptors, this fraction of the library, are screened before the cells are searched
+#: (to lower τ, which shortens the cells' search). Speed only: the result is exact whatever it is
+PRESCREEN = 1 / 16
 
 
 @dataclass
@@ -234,8 +237,8 @@ class LibraryIndex:
         return scores_from_distances(self._row_distances(tree, rows), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
 
-    def _screened(self, tree, idx: np.ndarray, tau: float, bound: np.ndarray,
-                  dc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _screened(self, tree, idx: np.ndarray, tau: float, bound: np.ndarray | None = None,
+                  dc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(poses, E, E^w): exact scores of the poses of ``idx`` that can score below the threshold ``tau``.
 
         Parameters
@@ -243,7 +246,8 @@ class LibraryIndex:
         tree : cKDTree over the query's features
         idx : (n,) pose rows
         tau : the current threshold (the ``top``-th best exact score, with its margin)
-        bound : (N,) lower bound of every pose feature's NN distance (the cells', :meth:`_cell_bounds`)
+        bound : (N,) lower bound of every pose feature's NN distance (the cells', :meth:`_cell_bounds`), or
+            None (0: no bound yet)
         dc : (M,) the cells' distances ``bound`` came from (:meth:`_cell_distances`): ``D_c + r_k`` bounds a
             distance from above when ``D_c`` was not truncated, so a search can raise the bound by at most the
             slack ``D_c + r_k − bound_k``
@@ -266,11 +270,14 @@ class LibraryIndex:
         sub = np.concatenate([[0], np.cumsum(cnt)])
         w, W = self.weights[rows], self.W[idx]
         reach = REACH * tau
-        low = bound[rows]  # a lower bound of each row's distance, exact where ``done``
         done = np.zeros(len(rows), bool)
         alive = np.ones(len(idx), bool)
-        pf = self._prefilter
-        gain = w * (dc[pf["feat_cell"][rows]] + pf["feat_cell_dist"][rows] - low)
+        if bound is None:  # no bound yet: 0, and the weights alone say which features to search first
+            low, gain = np.zeros(len(rows)), w.copy()
+        else:
+            low = bound[rows]  # a lower bound of each row's distance, exact where ``done``
+            pf = self._prefilter
+            gain = w * (dc[pf["feat_cell"][rows]] + pf["feat_cell_dist"][rows] - low)
         mean_gain = segment_sums(gain, sub) / np.maximum(cnt, 1)
         first = gain >= SCREEN_FIRST * np.repeat(mean_gain, cnt)
         for pick in (first, None):
@@ -365,8 +372,8 @@ class LibraryIndex:
 
         Returns
         -------
-        (<= k,) int64 pose rows: exhaustive inner products (float32, numpy) for a flat index, the stored
-        FAISS HNSW graph's search otherwise (which may return fewer)
+        (<= k,) int64 pose rows, best first: exhaustive inner products (float32, numpy) for a flat index,
+        the stored FAISS HNSW graph's search otherwise (which may return fewer)
         """
         pf = self._load_prefilter()
         db = nn_distances(tree, pf["bin_centres"], self.workers)
@@ -376,7 +383,8 @@ class LibraryIndex:
             if k <= 0:
                 return np.zeros(0, np.int64)
             score = search @ db.astype(np.float32)
-            return np.argpartition(score, k - 1)[:k].astype(np.int64)
+            best = np.argpartition(score, k - 1)[:k]
+            return best[np.argsort(score[best], kind="stable")].astype(np.int64)
         _, ids = search.search(np.ascontiguousarray(-db[None, :], dtype=np.float32), k)
         ids = ids[0]
         return ids[ids >= 0].astype(np.int64)
@@ -386,46 +394,55 @@ class LibraryIndex:
 
         1. The best ``max(params.prefilter_candidates, 4·top)`` poses by the descriptors are scored exactly:
            τ = the ``top``-th best score (with a relative margin of 1e-9 that keeps round-off in a bound
-           from dropping a pose that ties it).
+           from dropping a pose that ties it). The next best by the descriptors, up to :data:`PRESCREEN` of
+           the library, are screened against it in doubling batches (:meth:`_screened` with no bound yet:
+           each pose's heaviest features first), lowering τ: the descriptors alone rank poorly (the true
+           top 20 of a families query lie at descriptor ranks 24-4304), and a τ close to the final one makes
+           the cells' bounded search of step 2 shorter.
         2. Every pose's lower bound through the feature cells, the cells searched only :data:`REACH`·τ far.
-        3. The poses whose bound is below τ, in increasing order of it, in doubling batches
-           (:meth:`_screened`: a pose whose bounded search already reaches τ is dropped), τ updated after
-           each, until the next bound reaches τ: every pose not scored then has a bound >= τ, so it cannot
-           enter the top.
+        3. The poses whose bound is below τ, in increasing order of it, in doubling batches (screened), τ
+           updated after each, until the next bound reaches τ: every pose not scored then has a bound >= τ,
+           so it cannot enter the top.
         """
         n_cand = int(self.params.prefilter_candidates)
         n_first = min(self.n_poses, max(n_cand, 4 * top))
-        first = np.unique(self.approximate_ranking(tree, n_first))
+        ranked = self.approximate_ranking(tree, max(n_first, int(PRESCREEN * self.n_poses)))
+        first = np.unique(ranked[:n_first])
         e, ew = self._exact(tree, first)
         idx, E, Ew = [first], [e], [ew]
         best = np.sort(ew)[:top]
+        done = np.zeros(self.n_poses, bool)  # scored, or ruled out by a bound that τ can only strengthen
+        done[first] = True
 
         def threshold() -> float:
             # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
             return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
 
+        def batches(order, lb=None, bound=None, dc=None):
+            nonlocal best
+            pos, batch = 0, max(n_cand, 2 * top)
+            while pos < len(order) and (lb is None or lb[order[pos]] < threshold()):
+                chunk = order[pos:pos + batch]
+                chunk = chunk[~done[chunk]] if lb is None else chunk[lb[chunk] < threshold()]
+                done[chunk] = True
+                tau = threshold()
+                if np.isfinite(tau):
+                    chunk, e, ew = self._screened(tree, chunk, tau, bound, dc)
+                else:
+                    e, ew = self._exact(tree, chunk)
+                idx.append(chunk)
+                E.append(e)
+                Ew.append(ew)
+                best = np.sort(np.concatenate([best, ew]))[:top]
+                pos += batch
+                batch *= 2
+
+        batches(ranked[n_first:])
         dc = self._cell_distances(tree, REACH * threshold())
         bound = self._cell_bounds(tree, dc=dc)
         lb = scores_from_distances(bound, self.weights, self.offsets, self.W)[1]
-        scored = np.zeros(self.n_poses, bool)
-        scored[first] = True
-        rest = np.flatnonzero(~scored & (lb < threshold()))
-        rest = rest[np.argsort(lb[rest], kind="stable")]
-        pos, batch = 0, max(n_cand, 2 * top)
-        while pos < len(rest) and lb[rest[pos]] < threshold():
-            chunk = rest[pos:pos + batch]
-            chunk = chunk[lb[chunk] < threshold()]
-            tau = threshold()
-            if np.isfinite(tau):
-                chunk, e, ew = self._screened(tree, chunk, tau, bound, dc)
-            else:
-                e, ew = self._exact(tree, chunk)
-            idx.append(chunk)
-            E.append(e)
-            Ew.append(ew)
-            best = np.sort(np.concatenate([best, ew]))[:top]
-            pos += batch
-            batch *= 2
+        rest = np.flatnonzero(~done & (lb < threshold()))
+        batches(rest[np.argsort(lb[rest], kind="stable")], lb, bound, dc)
         idx = np.concatenate(idx)
         log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
         return idx, np.concatenate(E), np.concatenate(Ew)
