@@ -6,9 +6,10 @@ segments merged); :meth:`LibraryIndex.score` ranks the poses by E^w against a qu
 (:class:`grasplib.indexdata.QueryFeatures`, sampled exactly as the index samples its objects).
 
 In a large library (``params.prefilter_min_poses``) only the poses an exact lower bound cannot rule out are
-scored: the best ``max(params.prefilter_candidates, 4·top)`` by the FAISS descriptors and by the feature
-cells first, then the others in increasing order of their bound until the bound reaches the ``top``-th best
-exact score. The result equals exhaustive scoring.
+scored: the best ``max(params.prefilter_candidates, 4·top)`` by the descriptors first, then the next best by
+them and the others in increasing order of their feature cells' bound, screened (a pose whose partial bound
+reaches the ``top``-th best exact score is dropped), until the bound reaches that score. The result equals
+exhaustive scoring, bit for bit (docs/index.md "The pre-filter").
 """
 from __future__ import annotations
 
@@ -37,12 +38,13 @@ def _as_tree(query) -> cKDTree:
 
 
 #: the pre-filter's bounded searches look this many times the current K-th best score τ far: beyond it a
-#: distance only needs to be known to be large (measured on the families library: 4 saves a third of the
-#: cells' search and scores 1.1x as many poses as an unbounded one). Speed only: the result is exact whatever it is
+#: distance only needs to be known to be large. The cells' bound loses little as long as REACH·τ exceeds
+#: τ plus a cell's half-diagonal (0.17 mm, ~1.6 τ on the families library), and there 4 saves ~30 % of the cell
+#: search. Speed only: the result is exact whatever it is
 REACH = 4.0
 #: a screened pose's features whose weight times bound slack is at least this many times the pose's mean are
-#: searched first (measured on the families library: the heaviest tenth of the candidates' features rules out
-#: 70 % of them). Speed only: the result is exact whatever it is
+#: searched first (families library, windex bottle: of the 1655 poses screened, 334k features, 61k are
+#: searched and 97 % of the poses dropped). Speed only: the result is exact whatever it is
 SCREEN_FIRST = 2.0
 #: the best poses by the descriptors, this fraction of the library, are screened before the cells are searched
 #: (to lower τ, which shortens the cells' search). Speed only: the result is exact whatever it is
