@@ -408,7 +408,9 @@ class LibraryIndex:
         """
         n_cand = int(self.params.prefilter_candidates)
         n_first = min(self.n_poses, max(n_cand, 4 * top))
-        ranked = self.approximate_ranking(tree, max(n_first, int(PRESCREEN * self.n_poses)))
+        # an HNSW graph's search widens with k (FAISS searches max(efSearch, k) nodes): no prescreen there
+        flat = isinstance(self._load_prefilter()["search"], np.ndarray)
+        ranked = self.approximate_ranking(tree, max(n_first, int(PRESCREEN * self.n_poses)) if flat else n_first)
         first = np.unique(ranked[:n_first])
         e, ew = self._exact(tree, first)
         idx, E, Ew = [first], [e], [ew]
