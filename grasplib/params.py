@@ -130,8 +130,8 @@ CONSTANTS = {
     "grasplib.counting._CHUNK": "internal: query batches per parallel work item",
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
-    "grasplib.query.retrieval.SCREEN_FIRST": "internal: which features of a screened pose the pre-filter "
-                                             "searches first; speed only, results exact whatever it is",
+    "grasplib.query.retrieval.SCREEN_ROUNDS": "internal: in which rounds the pre-filter searches a screened "
+                                              "pose's features; speed only, results exact whatever they are",
     "grasplib.query.retrieval.PRESCREEN": "internal: how much of the library the pre-filter screens by its "
                                           "descriptors before its cells; speed only, results exact whatever it is",
     "grasplib.query.retrieval.REACH": "internal: how far (x the K-th best score) the pre-filter's bounded "

@@ -181,8 +181,9 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
     # which features a screened pose searches first, and how many poses are screened by their descriptors
     # before the cells, change the work, never the result
     monkeypatch.setattr(retrieval, "REACH", 4.0)
-    for first, pre in ((0.0, 0.0), (0.5, 1.0), (2.0, 1 / 16), (1e9, 0.5)):
-        monkeypatch.setattr(retrieval, "SCREEN_FIRST", first)
+    for rounds, pre in (((0.0,), 0.0), ((), 1.0), ((2.0,), 1 / 16), ((1e9, 3.0, 0.1), 0.5),
+                        ((4.0, 2.0, 1.0, 0.5), 0.2)):
+        monkeypatch.setattr(retrieval, "SCREEN_ROUNDS", rounds)
         monkeypatch.setattr(retrieval, "PRESCREEN", pre)
         for top in (1, 7):
             pre = index.rank(q, top=top, prefilter=True)

@@ -42,10 +42,12 @@ def _as_tree(query) -> cKDTree:
 #: τ plus a cell's half-diagonal (0.17 mm, ~1.6 τ on the families library), and there 4 saves ~30 % of the cell
 #: search. Speed only: the result is exact whatever it is
 REACH = 4.0
-#: a screened pose's features whose weight times bound slack is at least this many times the pose's mean are
-#: searched first (families library, windex bottle: of the 1655 poses screened, 334k features, 61k are
-#: searched and 97 % of the poses dropped). Speed only: the result is exact whatever it is
-SCREEN_FIRST = 2.0
+#: a screened pose's features are searched in rounds: first those whose weight times bound slack is at least
+#: the first factor times the pose's mean, then the second, ..., then the rest, the poses whose bound reaches τ
+#: dropped after each (families library, windex bottle: 1655 poses screened, 36k of their 334k features
+#: searched, against 61k with the one round (2,) and all 334k unscreened; 10k replicas, power drill: 152k
+#: against 282k). Speed only: the result is exact whatever they are
+SCREEN_ROUNDS = (4.0, 2.0, 1.0, 0.5)
 #: the best poses by the descriptors, this fraction of the library, are screened before the cells are searched
 #: (to lower τ, which shortens the cells' search). Speed only: the result is exact whatever it is
 PRESCREEN = 1 / 16
@@ -262,8 +264,9 @@ class LibraryIndex:
         -----
         A pose's E^w is at least its weighted mean of per-feature lower bounds, each the exact distance where
         searched, else ``bound``. The features that weigh most in the pose's slack (``w_k · slack_k`` at least
-        :data:`SCREEN_FIRST` times the pose's mean) are searched first; a pose whose bound then reaches
-        ``tau`` is dropped. The rest of the survivors' features follow; every search looks only :data:`REACH`·τ
+        :data:`SCREEN_ROUNDS` [0] times the pose's mean) are searched first, a pose whose bound then reaches
+        ``tau`` dropped, then the next round's, ..., then the rest of the survivors'; every search looks only
+        :data:`REACH`·τ
         far (a feature with nothing within it is at least that far, which is all a bound needs), and the
         survivors' unfound features are finally searched without limit, so every score returned is exact.
         """
@@ -281,8 +284,8 @@ class LibraryIndex:
             pf = self._prefilter
             gain = w * (dc[pf["feat_cell"][rows]] + pf["feat_cell_dist"][rows] - low)
         mean_gain = segment_sums(gain, sub) / np.maximum(cnt, 1)
-        first = gain >= SCREEN_FIRST * np.repeat(mean_gain, cnt)
-        for pick in (first, None):
+        rel = gain / np.maximum(np.repeat(mean_gain, cnt), 1e-300)
+        for pick in [rel >= f for f in SCREEN_ROUNDS] + [None]:
             todo = np.repeat(alive, cnt) & ~done
             if pick is not None:
                 todo &= pick
