@@ -229,11 +229,13 @@ class LibraryIndex:
         distance is the one a search in any order returns.
         """
         feats = self._feature_rows(rows)
+        # a small batch runs in this thread (params.query_threads_above): starting threads costs more
+        workers = self.workers if len(rows) >= int(self.params.query_threads_above) else 1
         if self._prefilter is None or len(rows) < 2:
-            return nn_distances(tree, feats, self.workers, upper)
+            return nn_distances(tree, feats, workers, upper)
         order = np.argsort(self._prefilter["feat_cell"][rows], kind="stable")
         d = np.empty(len(rows))
-        d[order] = nn_distances(tree, feats[order], self.workers, upper)
+        d[order] = nn_distances(tree, feats[order], workers, upper)
         return d
 
     def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -352,7 +354,20 @@ class LibraryIndex:
         (triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``; ``dc``: :meth:`_cell_distances`, if known)."""
         pf = self._load_prefilter()
         dc = self._cell_distances(tree, reach) if dc is None else dc
-        return np.maximum(dc[pf["feat_cell"]] - pf["feat_cell_dist"], 0.0)
+        out = dc[pf["feat_cell"]]
+        np.subtract(out, pf["feat_cell_dist"], out=out)  # in place: N is 21 M at 100k poses
+        return np.maximum(out, 0.0, out=out)
+
+    def _pose_bounds(self, bound: np.ndarray) -> np.ndarray:
+        """(D,) E^w of every pose with the (N,) per-feature distances ``bound`` (what
+        :func:`grasplib.matching.scores_from_distances` gives as E^w, without computing E for every pose)."""
+        W = self.W
+        lb = segment_sums(bound * self.weights, self.offsets) / np.where(W > 0, W, 1.0)
+        zero = np.flatnonzero(W <= 0)  # scored with uniform weights (E^w = E)
+        if len(zero):
+            rows = rows_of(self.offsets, zero)
+            lb[zero] = scores_from_distances(bound[rows], np.ones(len(rows)), subset_offsets(self.offsets, zero))[0]
+        return lb
 
     def lower_bounds(self, tree) -> np.ndarray:
         """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells).
@@ -365,7 +380,7 @@ class LibraryIndex:
         -------
         (D,) float64, metres: ``LB_i <= E^w_i`` for every pose
         """
-        return scores_from_distances(self._cell_bounds(tree), self.weights, self.offsets, self.W)[1]
+        return self._pose_bounds(self._cell_bounds(tree))
 
     def approximate_ranking(self, tree, k: int) -> np.ndarray:
         """Row numbers of (at most) the ``k`` poses with the smallest descriptor score ``h_i · D``.
@@ -447,7 +462,7 @@ class LibraryIndex:
         batches(ranked[n_first:])
         dc = self._cell_distances(tree, REACH * threshold())
         bound = self._cell_bounds(tree, dc=dc)
-        lb = scores_from_distances(bound, self.weights, self.offsets, self.W)[1]
+        lb = self._pose_bounds(bound)
         rest = np.flatnonzero(~done & (lb < threshold()))
         batches(rest[np.argsort(lb[rest], kind="stable")], lb, bound, dc)
         idx = np.concatenate(idx)
