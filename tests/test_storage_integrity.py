@@ -175,6 +175,29 @@ def test_verified_stamps_can_be_disabled(base, tmp_path, monkeypatch):
     assert _stamps(tmp_path / "cache" / "verified") == []
 
 
+def test_verified_stamps_stay_one_per_path_and_prune_drops_gone_files(tmp_path, monkeypatch):
+    """Re-verifying a rewritten file replaces its stamp (the folder does not grow with file versions);
+    prune_stamps removes stamps of deleted files and stamps not named for their path (an older layout)."""
+    monkeypatch.setenv("GRASPLIB_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "cache" / "verified"
+    f = tmp_path / "data.bin"
+    for k in range(3):  # three versions of one file, each verified
+        f.write_bytes(bytes([k]) * 100)
+        digest, _ = checksum.file_digest(f)
+        checksum.write_stamp(f, digest, f.stat())
+        assert checksum.stamped(f, digest)
+    assert len(_stamps(folder)) == 1
+    g = tmp_path / "gone.bin"
+    g.write_bytes(b"x")
+    checksum.write_stamp(g, checksum.file_digest(g)[0], g.stat())
+    (folder / ("0" * 40 + ".json")).write_text(open(_stamps(folder)[0]).read())  # misnamed copy
+    (folder / ("1" * 40 + ".json")).write_text("not json")
+    g.unlink()
+    assert len(_stamps(folder)) == 4
+    assert checksum.prune_stamps() == 3
+    assert len(_stamps(folder)) == 1 and checksum.stamped(f, checksum.file_digest(f)[0])
+
+
 # --- manifest invariants --------------------------------------------------------------------------------
 
 def _edit(path, **changes):

@@ -10,12 +10,14 @@ whole file's bytes) and ``"bytes"`` (its size). :func:`verify_file` checks a fil
   inode) is hashed again;
 - across processes, a file that matched its manifest digest leaves a *verified stamp* (a small file under
   ``$GRASPLIB_CACHE/verified``, else ``$XDG_CACHE_HOME/grasplib/verified``, else
-  ``~/.cache/grasplib/verified``; never inside the library) keyed by its real path, device, inode, size,
-  ``mtime_ns``, ``ctime_ns`` and the manifest's digest. A later process that finds a stamp for exactly this
+  ``~/.cache/grasplib/verified``; never inside the library), one per real path, recording its device,
+  inode, size, ``mtime_ns``, ``ctime_ns`` and the manifest's digest. A later process that finds a stamp for exactly this
   file version and digest skips the hash (each ``grasplib query`` otherwise re-reads a ~100 MB index, ~0.2 s).
   Any write to the file changes its ctime (which no user call can set back), so a changed or corrupted file
   has no stamp and is hashed (and refused) again. ``GRASPLIB_VERIFY_STAMPS=0`` disables the stamps;
-  ``grasplib validate`` and ``repair`` never use them (``use_cache=False``).
+  ``grasplib validate`` and ``repair`` never use them (``use_cache=False``). The folder stays bounded: a
+  rewritten file's stamp replaces the old one, and now and then a write prunes the stamps of files that are
+  gone (:func:`prune_stamps`).
 
 A whole-file digest covers every byte HDF5 stores (data, metadata, attributes, free space), so it needs no
 knowledge of what the file holds: new artefact kinds are covered as soon as a writer publishes them.
@@ -35,6 +37,8 @@ from ..errors import ChecksumError
 ALGORITHM = "sha256"
 DIGEST_RE = re.compile(r"^[0-9a-f]{64}$")
 _CHUNK = 1 << 20
+#: one verified-stamp write in this many also prunes the stamp folder (bounded cache, rare cost)
+PRUNE_EVERY = 256
 
 _cache: dict[tuple, str] = {}
 _cache_lock = threading.Lock()
@@ -97,9 +101,10 @@ def _stamp_fields(path, st: os.stat_result, digest: str) -> dict:
             "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns, "sha256": digest}
 
 
-def _stamp_path(folder: Path, fields: dict) -> Path:
-    blob = json.dumps(fields, sort_keys=True).encode()
-    return folder / (hashlib.sha256(blob).hexdigest()[:40] + ".json")
+def _stamp_path(folder: Path, real_path: str) -> Path:
+    # one stamp per file path (its latest verified version): rewriting a file replaces its stamp, so the
+    # folder holds at most one stamp per path ever verified (and :func:`prune_stamps` drops gone paths)
+    return folder / (hashlib.sha256(real_path.encode()).hexdigest()[:40] + ".json")
 
 
 def stamped(path, digest: str) -> bool:
@@ -110,30 +115,76 @@ def stamped(path, digest: str) -> bool:
         return False
     try:
         fields = _stamp_fields(path, os.stat(path), digest)
-        with open(_stamp_path(folder, fields)) as f:
+        with open(_stamp_path(folder, fields["path"])) as f:
             return json.load(f) == fields
     except (OSError, ValueError):
         return False
 
 
 def write_stamp(path, digest: str, st: os.stat_result) -> None:
-    """Leave a verified stamp for ``path`` as it was at ``st`` (best effort: a read-only cache is ignored)."""
+    """Leave a verified stamp for ``path`` as it was at ``st`` (best effort: a read-only cache is ignored).
+
+    Replaces the path's previous stamp. One write in :data:`PRUNE_EVERY` (chosen by the stamp's name, so
+    deterministic) also runs :func:`prune_stamps`, which keeps the folder bounded by the paths that exist.
+    """
     folder = _stamp_dir()
     if folder is None:
         return
     fields = _stamp_fields(path, st, digest)
+    target = _stamp_path(folder, fields["path"])
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
         try:
             with os.fdopen(fd, "w") as f:
                 json.dump(fields, f, sort_keys=True)
-            os.replace(tmp, _stamp_path(folder, fields))
+            os.replace(tmp, target)
         except OSError:
             os.unlink(tmp)
             raise
     except OSError:
-        pass
+        return
+    if int(hashlib.sha256(f"{fields['path']}:{fields['ctime_ns']}".encode()).hexdigest()[:8], 16) % PRUNE_EVERY == 0:
+        prune_stamps(folder)
+
+
+def prune_stamps(folder=None) -> int:
+    """Delete the verified stamps that can no longer vouch for anything.
+
+    A stamp goes when its file no longer exists, when it is not the stamp of its own path (a stamp of an
+    older grasplib, named by the file version), or when it cannot be read. Best effort: errors (another
+    process pruning at the same time, a read-only cache) are ignored.
+
+    Parameters
+    ----------
+    folder : path-like, optional
+        The stamp folder (default: the user's, ``$GRASPLIB_CACHE/verified``).
+
+    Returns
+    -------
+    int
+        Stamps deleted.
+    """
+    folder = _stamp_dir() if folder is None else Path(folder)
+    if folder is None or not folder.is_dir():
+        return 0
+    n = 0
+    for stamp in folder.iterdir():
+        if stamp.suffix != ".json":
+            continue
+        try:
+            with open(stamp) as f:
+                path = json.load(f).get("path", "")
+            keep = isinstance(path, str) and os.path.exists(path) and _stamp_path(folder, path) == stamp
+        except (OSError, ValueError, AttributeError):
+            keep = False
+        if not keep:
+            try:
+                stamp.unlink()
+                n += 1
+            except OSError:
+                pass
+    return n
 
 
 def _verified_digest(path, want: str) -> str:
