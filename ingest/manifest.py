@@ -9,6 +9,7 @@ loaded. Paths are resolved here: captures and mappings relative to the manifest,
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -312,8 +313,7 @@ def manifest_from_dict(doc: dict, path, mesh_root=None, allow_outside: bool = Fa
                                  markerset=markerset))
     if not objects and not grasps:
         raise E("the manifest defines no [[objects]] and no [[grasps]]: nothing to ingest", path=P)
-    names = [g.name for g in grasps]
-    dup = sorted({n for n in names if names.count(n) > 1})
+    dup = sorted(n for n, k in Counter(g.name for g in grasps).items() if k > 1)  # O(n): 100k-grasp manifests
     if dup:
         raise E(f"[[grasps]] name(s) used twice: {', '.join(dup)}", path=P)
     return Manifest(path=path, name=str(ds.get("name", path.stem)), mesh_root=root, hand=hand, objects=objects,
