@@ -131,6 +131,8 @@ CONSTANTS = {
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
+    "grasplib.library.snapshot._BULK_AFTER": "internal: records read one by one before a snapshot reads the "
+                                             "whole table (the same records either way)",
     "grasplib.query.pipeline._EPS_DIRECTIONS": "internal: fixed directions bounding epsilon from above "
                                                "(lazy ranking; the order is exact whatever the bound)",
     "grasplib.query.pipeline._EPS_FACETS": "internal: facet normals per computed hull reused as epsilon bounds "

@@ -75,6 +75,7 @@ class SegmentFile:
 
     def __init__(self, path):
         self.path = str(path)
+        self._datasets: dict = {}
         if not os.path.isfile(self.path):
             raise FileNotFoundError(self.path)
         try:
@@ -112,6 +113,42 @@ class SegmentFile:
         except Exception:  # noqa: BLE001 - closing an already-closed or damaged file is harmless
             pass
 
+    def _dataset(self, kind: str, name: str, rows: int | None):
+        """The dataset of a column, its shape and dtype checked against the schema (and its row count when
+        ``rows`` is given); checked once per segment (the file is immutable), then served from a cache."""
+        key = (kind, name, rows)
+        hit = self._datasets.get(key)
+        if hit is not None:
+            return hit
+        col = _COLUMNS[kind, name]
+        where = f"dataset /{kind}/{name}"
+        try:
+            ds = self._f[f"{kind}/{name}"]
+        except KeyError:
+            raise LibraryError(f"missing {where}", path=self.path) from None
+        shape, dtype = ds.shape, ds.dtype
+        if len(shape) != 1 + len(col.shape) or tuple(shape[1:]) != col.shape:
+            want = f"(n, {', '.join(map(str, col.shape))})" if col.shape else "(n,)"
+            raise LibraryError(f"{where} has shape {shape}, expected {want}", path=self.path)
+        if rows is not None and shape[0] != rows:
+            raise LibraryError(f"{where} has {shape[0]} rows, expected {rows}", path=self.path)
+        if col.dtype == "id":
+            if dtype.kind != "S":
+                raise LibraryError(f"{where} has dtype {dtype}, expected fixed-length bytes", path=self.path)
+        elif col.dtype == "str":
+            if h5py.check_string_dtype(dtype) is None:
+                raise LibraryError(f"{where} has dtype {dtype}, expected UTF-8 strings", path=self.path)
+        elif dtype != _NP_DTYPES[col.dtype]:
+            raise LibraryError(f"{where} has dtype {dtype}, expected {np.dtype(col.dtype)}", path=self.path)
+        self._datasets[key] = col, ds, where
+        return col, ds, where
+
+    def _expected_rows(self, kind: str, name: str, offsets: np.ndarray | None) -> int | None:
+        rows = {"record": self.counts[kind], "offsets": self.counts[kind] + 1}.get(_COLUMNS[kind, name].rows)
+        if rows is None and offsets is not None:
+            rows = int(offsets[-1])
+        return rows
+
     def read_column(self, kind: str, name: str, offsets: np.ndarray | None = None) -> np.ndarray:
         """One column, whole, checked against the schema.
 
@@ -124,38 +161,81 @@ class SegmentFile:
         -------
         ndarray: ids as a unicode array, text as an object array of str, numbers in the schema dtype.
         """
-        col = _COLUMNS[kind, name]
-        n = self.counts[kind]
-        where = f"dataset /{kind}/{name}"
+        col, ds, where = self._dataset(kind, name, self._expected_rows(kind, name, offsets))
         try:
-            ds = self._f[f"{kind}/{name}"]
-        except KeyError:
-            raise LibraryError(f"missing {where}", path=self.path) from None
-        shape, dtype = ds.shape, ds.dtype
-        if len(shape) != 1 + len(col.shape) or tuple(shape[1:]) != col.shape:
-            want = f"(n, {', '.join(map(str, col.shape))})" if col.shape else "(n,)"
-            raise LibraryError(f"{where} has shape {shape}, expected {want}", path=self.path)
-        expect = {"record": n, "offsets": n + 1}.get(col.rows)
-        if expect is None:
-            expect = None if offsets is None else int(offsets[-1])
-        if expect is not None and shape[0] != expect:
-            raise LibraryError(f"{where} has {shape[0]} rows, expected {expect}", path=self.path)
-        try:
-            if col.dtype == "id":
-                if dtype.kind != "S":
-                    raise LibraryError(f"{where} has dtype {dtype}, expected fixed-length bytes", path=self.path)
-                return ds[()].astype("U")
-            if col.dtype == "str":
-                if h5py.check_string_dtype(dtype) is None:
-                    raise LibraryError(f"{where} has dtype {dtype}, expected UTF-8 strings", path=self.path)
-                if shape[0] == 0:
-                    return np.zeros(shape, dtype=object)
-                return np.asarray(ds.asstr()[()], dtype=object).reshape(shape)
-            if dtype != _NP_DTYPES[col.dtype]:
-                raise LibraryError(f"{where} has dtype {dtype}, expected {np.dtype(col.dtype)}", path=self.path)
-            a = ds[()]
+            if col.dtype == "str" and ds.shape[0] == 0:
+                return np.zeros(ds.shape, dtype=object)
+            a = _convert(col, ds[()])
         except (OSError, ValueError) as e:
             raise LibraryError(f"cannot read {where}: {e}", path=self.path) from None
         if col.rows == "offsets" and (a[0] != 0 or np.any(np.diff(a) < 0)):
             raise LibraryError(f"{where} is not a non-decreasing offsets array starting at 0", path=self.path)
         return a
+
+    def read_rows(self, kind: str, name: str, start: int, stop: int, offsets: np.ndarray | None = None) -> np.ndarray:
+        """Rows ``start:stop`` of a column (a record's slice of a ragged column), checked as
+        :meth:`read_column` checks the whole column; reads only those rows from the file.
+
+        Parameters
+        ----------
+        kind, name : table and column (not an offsets column: read those whole)
+        start, stop : int
+            Row range of the column's own rows (for a ragged column: the record's range in its offsets).
+        offsets : for a ragged column, its offsets column (already read), to check the length
+
+        Returns
+        -------
+        ndarray
+            ``stop - start`` rows as :meth:`read_column` returns them.
+        """
+        col, ds, where = self._dataset(kind, name, self._expected_rows(kind, name, offsets))
+        if col.rows == "offsets" or not 0 <= start <= stop <= ds.shape[0]:
+            raise LibraryError(f"cannot read rows {start}:{stop} of {where}", path=self.path)
+        try:
+            if stop == start:
+                return _convert(col, np.zeros((0,) + ds.shape[1:], object if col.dtype == "str" else ds.dtype))
+            return _convert(col, ds[start:stop])
+        except (OSError, ValueError) as e:
+            raise LibraryError(f"cannot read {where}: {e}", path=self.path) from None
+
+
+def _convert(col, a: np.ndarray) -> np.ndarray:
+    """Stored values of a column as they are used: ids as unicode, text as str (one decode), numbers as read."""
+    if col.dtype == "id":
+        return a.astype("U")
+    if col.dtype == "str":
+        return decode_text(a)
+    return a
+
+
+def decode_text(raw: np.ndarray) -> np.ndarray:
+    """An object array of str from h5py's read of variable-length UTF-8 text (an object array of bytes).
+
+    One join and one decode for the whole array (h5py's ``asstr()`` decodes value by value, ~2x slower); a
+    value holding a NUL (never written by grasplib: text inputs refuse it) falls back to decoding one by one.
+
+    Parameters
+    ----------
+    raw : ndarray of bytes (object dtype), any shape
+
+    Returns
+    -------
+    ndarray of str (object dtype), the same shape
+
+    Raises
+    ------
+    UnicodeDecodeError
+        a value that is not UTF-8.
+    """
+    raw = np.asarray(raw, dtype=object)
+    flat = raw.reshape(-1).tolist()
+    out = np.empty(len(flat), dtype=object)
+    if flat:
+        try:
+            parts = b"\x00".join(flat).decode("utf-8").split("\x00")
+        except TypeError:  # already str (an h5py that decodes): nothing to join
+            parts = []
+        if len(parts) != len(flat):
+            parts = [b if isinstance(b, str) else b.decode("utf-8") for b in flat]
+        out[:] = parts
+    return out.reshape(raw.shape)

@@ -15,12 +15,12 @@ import h5py
 import numpy as np
 
 from ..errors import ChecksumError, LibraryError
-from ..records import GraspRecord, HandRecord, ObjectRecord
+from ..records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance
 from . import columns as C
 from .checksum import verify_file
 from .manifest import Manifest, read_manifest
 from .schema import INDEX_DIR, TABLES
-from .segment import SegmentFile
+from .segment import SegmentFile, decode_text
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,8 @@ class LazyArrays(Mapping):
         try:
             info = h5py.check_string_dtype(ds.dtype)
             if info is not None and info.length is None:  # variable-length text: stored from a str array
-                a = np.asarray(ds.asstr()[()], dtype=object).reshape(ds.shape).astype(str)
+                a = decode_text(ds[()]).reshape(ds.shape)
+                a = a.astype(str) if a.size else np.zeros(a.shape, "U1")
             else:
                 a = ds[()]
         except OSError as e:
@@ -94,6 +95,75 @@ class IndexArtifact:
 
     def __repr__(self) -> str:
         return f"IndexArtifact({self.name!r}, {len(self.arrays)} arrays, {self.path})"
+
+
+# --- records ------------------------------------------------------------------------------------------
+
+#: A records mapping builds this many records one by one (a few file reads each, ~1 ms) before it reads the
+#: whole table instead (bulk readers go through the mapping too: ``[snap.grasps[g] for g in snap.grasp_ids]``)
+_BULK_AFTER = 64
+
+
+class Records(Mapping):
+    """``id -> record`` of one table of a snapshot, in insertion order, each record read on first access.
+
+    A query uses a few grasps and objects of a library of many: looking one up reads only its rows (a
+    record's slices of the stored columns), so it costs the same at 100k grasps as at 100. Iterating over
+    the values (``values()``, ``items()``), or looking up more than :data:`_BULK_AFTER` records, reads the
+    whole table once instead. Records are the same whichever way they were read.
+    """
+
+    def __init__(self, ids: list[str], one, every):
+        self._ids = ids
+        self._one, self._every = one, every
+        self._pos: dict[str, int] | None = None
+        self._got: dict = {}
+        self._all: dict | None = None
+
+    def _position(self, key) -> int:
+        if self._pos is None:
+            self._pos = dict(zip(self._ids, range(len(self._ids))))
+        return self._pos[key]  # KeyError for an unknown id
+
+    def _complete(self) -> dict:
+        if self._all is None:
+            every = self._every()
+            every.update(self._got)  # the records already handed out stay the ones returned
+            self._all, self._got = every, {}
+        return self._all
+
+    def __getitem__(self, key):
+        if self._all is not None:
+            return self._all[key]
+        rec = self._got.get(key)
+        if rec is None:
+            k = self._position(key)
+            if len(self._got) >= _BULK_AFTER:
+                return self._complete()[key]
+            rec = self._got[key] = self._one(k)
+        return rec
+
+    def __contains__(self, key) -> bool:
+        try:
+            self._position(key)
+        except (KeyError, TypeError):
+            return False
+        return True
+
+    def __iter__(self):
+        return iter(self._ids)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def values(self):
+        return self._complete().values()
+
+    def items(self):
+        return self._complete().items()
+
+    def __repr__(self) -> str:
+        return f"Records({len(self._ids)} records, {len(self._all or self._got)} read)"
 
 
 # --- snapshots -----------------------------------------------------------------------------------------
@@ -248,14 +318,85 @@ class Snapshot:
         return self._cached("regions", lambda: C.regions_by_object(self.table("regions")))
 
     @property
-    def objects(self) -> dict[str, ObjectRecord]:
-        """dict id -> ObjectRecord, regions merged from every segment (built once per snapshot)."""
-        return self._cached("objects", lambda: C.objects_from_table(self.table("objects"), self.regions))
+    def objects(self) -> Mapping[str, ObjectRecord]:
+        """Mapping id -> ObjectRecord in insertion order, regions merged from every segment (a :class:`Records`:
+        one object's lookup reads only its rows; each record is built once per snapshot)."""
+        return self._cached("objects", lambda: Records(
+            self.object_ids, self._object_at, lambda: C.objects_from_table(self.table("objects"), self.regions)))
 
     @property
-    def grasps(self) -> dict[str, GraspRecord]:
-        """dict id -> GraspRecord of the live grasps, in insertion order (built once per snapshot)."""
-        return self._cached("grasps", lambda: C.grasps_from_table(self.table("grasps")))
+    def grasps(self) -> Mapping[str, GraspRecord]:
+        """Mapping id -> GraspRecord of the live grasps in insertion order (a :class:`Records`: one grasp's
+        lookup reads only its rows; each record is built once per snapshot)."""
+        return self._cached("grasps", lambda: Records(
+            self.grasp_ids, self._grasp_at, lambda: C.grasps_from_table(self.table("grasps"))))
+
+    def object_names(self) -> dict[str, str]:
+        """Name of every live object, without reading the meshes.
+
+        Returns
+        -------
+        dict of str to str
+            Object id -> name, in insertion order.
+        """
+        return self._cached("object_names", lambda: dict(zip(
+            self.object_ids, (str(n) for n in self._live("objects", "names").tolist()))))
+
+    # -- one record's rows
+    def _locate(self, kind: str, k: int) -> tuple[int, int]:
+        """(segment, row in it) of live row ``k`` of a table."""
+        key = ("rows", kind)
+        if key not in self._cache:
+            bounds = np.cumsum([0] + [seg.counts[kind] for seg in self._segments])
+            self._cache[key] = (np.flatnonzero(self._keep(kind)), bounds)
+        live, bounds = self._cache[key]
+        raw = int(live[k])
+        i = int(np.searchsorted(bounds, raw, side="right")) - 1
+        return i, raw - int(bounds[i])
+
+    def _rows(self, kind: str, name: str, seg: int, row: int) -> np.ndarray:
+        """A record's value of one column (a record column's row, or a ragged column's slice), read-only."""
+        col = next(c for c in TABLES[kind] if c.name == name)
+        if col.rows == "record":
+            a = self._segments[seg].read_rows(kind, name, row, row + 1)[0]
+        else:
+            o = self._seg_column(seg, kind, col.rows)
+            a = self._segments[seg].read_rows(kind, name, int(o[row]), int(o[row + 1]), o)
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+        return a
+
+    def _grasp_at(self, k: int) -> GraspRecord:
+        """Live grasp ``k`` from its rows (as :func:`~grasplib.library.columns.grasps_from_table` builds it)."""
+        i, r = self._locate("grasps", k)
+
+        def get(name):
+            return self._rows("grasps", name, i, r)
+
+        labels = get("labels")
+        prov = Provenance(source_file=str(get("source_files")), capture_system=str(get("capture_systems")),
+                          subject=str(get("subjects")), date=str(get("dates")), frame=int(get("frames")),
+                          labels=tuple(str(x) for x in labels.tolist()))
+        # the id columns are read whole (16 bytes a row, one read) rather than one fixed-length string at a time
+        return GraspRecord(hand_id=str(self._live("grasps", "hand_ids")[k]),
+                           object_id=str(self._live("grasps", "object_ids")[k]),
+                           joint_angles=get("joint_angles"), wrist_pose=get("wrist_poses"),
+                           contact_sites=get("contact_sites"), contact_points=get("contact_points"),
+                           contact_normals=get("contact_normals"), triangle=get("triangles"),
+                           region=str(get("regions")) or WHOLE, provenance=prov)
+
+    def _object_at(self, k: int) -> ObjectRecord:
+        """Live object ``k`` from its rows (as :func:`~grasplib.library.columns.objects_from_table` builds it)."""
+        i, r = self._locate("objects", k)
+
+        def get(name):
+            return self._rows("objects", name, i, r)
+
+        oid = self.object_ids[k]
+        return ObjectRecord(name=str(get("names")), vertices=get("vertices"), faces=get("faces"),
+                            mass=float(get("masses")), source=str(get("sources")), units=str(get("units")),
+                            regions=dict(self.regions.get(oid, {})),
+                            warnings=tuple(str(w) for w in get("warnings").tolist()))
 
     def object_faces(self) -> dict[str, int]:
         """Face count per object id, without reading the meshes.

@@ -168,7 +168,9 @@ class GraspQuery:
         self.max_pairs = int(params.align_max_pairs)  # one source: Params (no keyword repeating a field)
         self.fast = bool(fast)
         self._hands: dict = {}
-        self._names = {oid: o.name for oid, o in self.snapshot.objects.items()}
+        # object names without reading every mesh (a snapshot reads a record's rows on demand)
+        names = getattr(self.snapshot, "object_names", None)
+        self._names = names() if names is not None else {oid: o.name for oid, o in self.snapshot.objects.items()}
 
     def hand(self, hand_id: str):
         """The HandModel of a library hand record (cached).
