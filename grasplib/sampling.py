@@ -69,7 +69,13 @@ def n_points(area: float, density: float) -> int:
 
 
 def corner_normals(mesh) -> np.ndarray:
-    """Unit vertex normal at each corner of each face, from the ``smooth_shaded`` mesh.
+    """Unit vertex normal at each corner of each face, as on trimesh's ``smooth_shaded`` mesh.
+
+    ``smooth_shaded`` splits the mesh into patches (faces joined across edges flatter than 20°, large planar
+    facets on their own) and takes angle-weighted vertex normals within each patch. Here the patches come
+    from the same trimesh calls, and the split mesh is built with array operations instead of one submesh per
+    patch (a scan has thousands of patches: ~5x faster); its vertex normals are computed by the same trimesh
+    function on the same arrays, so the normals are bit-identical to ``smooth_shaded``'s (tested).
 
     Cached in the mesh's own cache, so it is recomputed only when the mesh changes.
 
@@ -91,15 +97,11 @@ def corner_normals(mesh) -> np.ndarray:
             hit = None
         if hit is not None:
             return hit
-    smooth = mesh.smooth_shaded
-    comps = smooth.metadata.get("original_components")
-    vn = np.asarray(smooth.vertex_normals, np.float64)[np.asarray(smooth.faces)]
-    out = np.empty_like(vn)
-    if comps is None:  # smooth_shade returned a plain copy: faces in the original order
-        out[:] = vn
+    comps = _smooth_patches(mesh)
+    if comps is None:  # what smooth_shaded does in the corner cases (a plain copy, or nothing to split)
+        out = _smooth_shaded_corners(mesh)
     else:
-        order = np.concatenate([np.asarray(c, np.int64).ravel() for c in comps])
-        out[order] = vn
+        out = _patch_corner_normals(mesh, comps)
     # a corner whose normal vanished (e.g. a needle vertex) falls back to its face's normal
     fn = np.asarray(mesh.face_normals, np.float64)
     bad = np.linalg.norm(out, axis=2) < 0.5
@@ -110,6 +112,70 @@ def corner_normals(mesh) -> np.ndarray:
             cache[_CACHE_KEY] = out
         except TypeError:
             pass
+    return out
+
+
+def _smooth_shaded_corners(mesh) -> np.ndarray:
+    """Corner normals through trimesh's ``smooth_shaded`` mesh itself (the reference of :func:`corner_normals`)."""
+    smooth = mesh.smooth_shaded
+    comps = smooth.metadata.get("original_components")
+    vn = np.asarray(smooth.vertex_normals, np.float64)[np.asarray(smooth.faces)]
+    out = np.empty_like(vn)
+    if comps is None:  # smooth_shade returned a plain copy: faces in the original order
+        out[:] = vn
+    else:
+        order = np.concatenate([np.asarray(c, np.int64).ravel() for c in comps])
+        out[order] = vn
+    return out
+
+
+def _smooth_patches(mesh) -> list | None:
+    """The face patches of ``trimesh.graph.smooth_shade(mesh)`` with its defaults (20°, facets over a tenth
+    of the area), in its order; None where it would return a plain copy of the mesh."""
+    from trimesh import graph
+
+    if len(mesh.face_adjacency) == 0:
+        return None
+    adjacency = mesh.face_adjacency[mesh.face_adjacency_angles < np.radians(20)]
+    areas = mesh.area_faces
+    min_area = mesh.area / 10.0
+    nodes = None
+    facets = [f for f in mesh.facets if areas[f].sum() > min_area]
+    if len(facets) > 0:
+        mask = np.ones(len(mesh.faces), dtype=bool)
+        mask[np.hstack(facets)] = False
+        adjacency = adjacency[mask[adjacency].all(axis=1)]
+        nodes = np.unique(adjacency)
+    components = graph.connected_components(adjacency, min_len=2, nodes=nodes)
+    if len(facets) > 0:
+        components.extend(facets)
+    if len(components) == 0:
+        return None
+    unique = np.unique(np.hstack(components))
+    if len(unique) != len(mesh.faces):
+        broke = np.setdiff1d(np.arange(len(mesh.faces)), unique)
+        components.extend(broke.reshape((-1, 1)))
+    return components
+
+
+def _patch_corner_normals(mesh, components: list) -> np.ndarray:
+    """Corner normals of the mesh split into ``components`` (the appended submesh ``smooth_shade`` builds:
+    patches in order, each with its own copies of its vertices, numbered in sorted order), in the original
+    face order."""
+    from trimesh.geometry import weighted_vertex_normals
+
+    comps = [np.asarray(c, np.int64).ravel() for c in components]
+    order = np.concatenate(comps)
+    patch = np.repeat(np.arange(len(comps), dtype=np.int64), [len(c) for c in comps])
+    faces = np.asarray(mesh.faces, np.int64)[order]
+    key = patch[:, None] * len(mesh.vertices) + faces
+    uniq, inverse = np.unique(key.reshape(-1), return_inverse=True)
+    split_faces = inverse.reshape(-1, 3)
+    vn = weighted_vertex_normals(vertex_count=len(uniq), faces=split_faces,
+                                 face_normals=np.asarray(mesh.face_normals, np.float64)[order],
+                                 face_angles=np.asarray(mesh.face_angles, np.float64)[order])
+    out = np.empty((len(order), 3, 3))
+    out[order] = np.asarray(vn, np.float64)[split_faces]
     return out
 
 

@@ -82,3 +82,37 @@ def test_reproducible_and_empty(rng):
         sample_oriented_points(box, 100, rng, normals="vertex")
     with pytest.raises(TypeError):
         sample_oriented_points(box, 100, 42)
+
+
+def _meshes_with_every_patch_kind():
+    """Curved walls with sharp rims, large planar facets, a lone face, a sliver, two separate parts."""
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=48)
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    box = trimesh.creation.box(extents=(0.1, 0.05, 0.02))
+    two = trimesh.util.concatenate([trimesh.creation.capsule(height=0.05, radius=0.01),
+                                    trimesh.creation.box(extents=(0.02, 0.02, 0.02))])
+    lone = trimesh.Trimesh(np.vstack([sphere.vertices, [[1.0, 1.0, 1.0], [1.01, 1.0, 1.0], [1.0, 1.01, 1.0]]]),
+                           np.vstack([sphere.faces, [[len(sphere.vertices), len(sphere.vertices) + 1,
+                                                      len(sphere.vertices) + 2]]]), process=False)
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.5, 0.5, 0.0], [0, 0, 1.0]]) * 0.05
+    sliver = trimesh.Trimesh(v, [[0, 1, 2], [0, 1, 3], [0, 2, 4], [1, 2, 4], [0, 1, 4]], process=False)
+    rng = np.random.default_rng(3)
+    bumpy = trimesh.Trimesh(sphere.vertices * (1 + 0.2 * rng.random((len(sphere.vertices), 1))), sphere.faces,
+                            process=False)
+    return [cyl, sphere, box, two, lone, sliver, bumpy]
+
+
+@pytest.mark.parametrize("k", range(7))
+def test_corner_normals_equal_trimesh_smooth_shaded(k):
+    # the array-built split mesh gives bit-identical normals to trimesh's own smooth_shaded mesh
+    from grasplib.sampling import _smooth_shaded_corners
+
+    mesh = _meshes_with_every_patch_kind()[k]
+    ref = trimesh.Trimesh(mesh.vertices.copy(), mesh.faces.copy(), process=False)
+    want = _smooth_shaded_corners(ref)
+    fn = np.asarray(ref.face_normals)
+    bad = np.linalg.norm(want, axis=2) < 0.5
+    want[bad] = np.broadcast_to(fn[:, None, :], want.shape)[bad]
+    got = corner_normals(mesh)
+    assert got.shape == (len(mesh.faces), 3, 3)
+    assert np.array_equal(got, want)
