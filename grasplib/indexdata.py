@@ -136,8 +136,11 @@ def staleness(snapshot, params: Params, meta: dict) -> str | None:
         current = params.to_dict()
         changed = [f"{k} {stored.get(k)!r} -> {current[k]!r}" for k in INDEX_FIELDS if stored.get(k) != current[k]]
         return "parameters changed: " + (", ".join(changed) if changed else "index hash differs")
-    built = set(meta.get("grasp_ids", ()))
-    now = set(snapshot.grasp_ids)
+    built_ids, now_ids = meta.get("grasp_ids", ()), snapshot.grasp_ids
+    if isinstance(built_ids, list) and built_ids == now_ids:  # the usual case, in one list comparison
+        return None
+    built = set(built_ids)
+    now = set(now_ids)
     added, removed = len(now - built), len(built - now)
     parts = []
     if added:
@@ -287,7 +290,9 @@ class IndexState:
 
     @functools.cached_property
     def feat_bin(self) -> np.ndarray:
-        return self._cat("feat_bin", np.int64)
+        """(R,) descriptor bin of every row, in its stored integer dtype (int16: no widened copy of R rows)."""
+        kinds = {np.asarray(p["feat_bin"]).dtype for p in self._parts}
+        return self._cat("feat_bin", kinds.pop() if len(kinds) == 1 else np.int64)
 
     @functools.cached_property
     def feat_cell_dist(self) -> np.ndarray:
@@ -295,6 +300,10 @@ class IndexState:
 
     @functools.cached_property
     def _cells(self) -> tuple[np.ndarray, np.ndarray]:
+        if len(self._parts) == 1:  # one segment: its arrays as read (no copies of R rows)
+            p = self._parts[0]
+            return (np.asarray(p["cell_centres"], np.float64).reshape(-1, 3),
+                    np.asarray(p["feat_cell"]).astype(np.int64, copy=False))
         centres, cells, base = [], [], 0
         for p in self._parts:
             c = np.asarray(p["cell_centres"], np.float64).reshape(-1, 3)
@@ -451,7 +460,7 @@ def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
     D = len(counts)
     pose_of_row = np.repeat(np.arange(D), counts)
     zero = W <= 0  # scored with uniform weights (grasplib.matching): describe them that way
-    ww = np.where(zero[pose_of_row], 1.0, w)
+    ww = np.where(zero[pose_of_row], 1.0, w) if zero.any() else w
     norm = np.where(zero, counts, W).astype(np.float64)
     h = np.bincount(pose_of_row * B + state.feat_bin[rows], weights=ww, minlength=D * B).reshape(D, B)
     desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
