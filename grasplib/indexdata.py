@@ -58,6 +58,35 @@ def grasp_key(grasp_id: str) -> int:
     return int(np.array(int(grasp_id[:16], 16), dtype=np.uint64).view(np.int64))
 
 
+def grasp_keys(grasp_ids) -> np.ndarray:
+    """:func:`grasp_key` of many ids at once, vectorised (no Python loop over the poses).
+
+    Parameters
+    ----------
+    grasp_ids : sequence of str
+        Grasp ids (16 hex digits; other forms go through :func:`grasp_key` one by one).
+
+    Returns
+    -------
+    (n,) int64
+        The keys, in the order of the ids.
+    """
+    a = np.asarray(grasp_ids)
+    if a.ndim != 1 or a.dtype.kind != "U" or a.dtype.itemsize != 64 or not len(a) \
+            or (np.char.str_len(a) != 16).any():
+        return np.array([grasp_key(str(g)) for g in a.tolist()], dtype=np.int64).reshape(len(a))
+    c = np.ascontiguousarray(a).view(np.uint32).reshape(len(a), 16)
+    low = c | 32  # ASCII letters to lower case (digits are unchanged by it)
+    digit, letter = (c >= 48) & (c <= 57), (low >= 97) & (low <= 102)
+    if not (digit | letter).all():
+        raise ValueError("grasp ids must be hexadecimal")
+    nib = np.where(digit, c - 48, low - 87).astype(np.uint64)
+    key = np.zeros(len(a), np.uint64)
+    for k in range(16):  # 16 digits, vectorised over the ids
+        key = (key << np.uint64(4)) | nib[:, k]
+    return key.view(np.int64)
+
+
 class QueryFeatures:
     """Oriented points, pair features and their k-d tree for a query mesh or a region of it.
 
@@ -403,14 +432,17 @@ class IndexState:
         offsets = self.offsets if every else subset_offsets(self.offsets, live)
         num, den = self.numerator[rows], self.current_denominators()[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
-            w = num.astype(np.float64) / (den.astype(np.float64) + float(params.denominator_smoothing))
+            # the same float64 values as num.astype(float64) / (den.astype(float64) + smoothing), without two
+            # temporary copies of R rows (int64 counts < 2**53 convert exactly)
+            w = np.true_divide(num, np.add(den, float(params.denominator_smoothing), dtype=np.float64),
+                               dtype=np.float64)
         bad = ~np.isfinite(w)
         if bad.any():  # the same cap as index.weights.weights_from_counts
             w[bad] = num[bad].astype(np.float64)
         W = segment_sums(w, offsets)
         # what a pre-filtered query does not need (all features, the contact pairs, the keys) is made on use
         arrays = LazyMapping({
-            "grasp_keys": lambda: np.array([grasp_key(g) for g in self.grasp_ids[live]], dtype=np.int64),
+            "grasp_keys": lambda: grasp_keys(self.grasp_ids[live]),
             "pose_offsets": offsets, "pose_feats": lambda: self.feats[rows], "pose_pairs": lambda: self.pairs[rows],
             "eps": self.eps[live], "numerator": num, "denominator": den, "weights": w, "W": W,
         })
