@@ -52,12 +52,13 @@ def run(args) -> int:
     from grasplib.query import GraspQuery
 
     lib = Library.open(args.library)
+    snap = lib.snapshot()  # one snapshot for the parameters and the query (its files opened and verified once)
     # --params FILE, else the parameters the index was built with (and --seed, --any-size, --workers)
-    params = _args.size_params(args, params_from_args(args, lib.snapshot()))
+    params = _args.size_params(args, params_from_args(args, snap))
     if args.workers is not None:
         params = params.replace(workers=args.workers)
     try:
-        gq = GraspQuery(lib, params, task=args.task, mass=args.mass, top=args.top)
+        gq = GraspQuery(snap, params, task=args.task, mass=args.mass, top=args.top)
     except StaleIndexError as e:
         if not args.rebuild_index:
             raise StaleIndexError(f"{e.message} (or pass --rebuild-index)", path=args.library) from None
