@@ -131,6 +131,8 @@ CONSTANTS = {
     "grasplib.counting._SCAN_PAIRS": "internal: switch-over from a scan to a tree",
     "grasplib.matching.FEATURE_LEAFSIZE": "internal: k-d tree leaf size (results are exact whatever it is)",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
+    "grasplib.library.snapshot._MAP_MIN_BYTES": "internal: index arrays this large are memory-mapped, smaller "
+                                                "ones copied (the same values)",
     "grasplib.library.snapshot._BULK_AFTER": "internal: records read one by one before a snapshot reads the "
                                              "whole table (the same records either way)",
     "grasplib.query.pipeline._EPS_DIRECTIONS": "internal: fixed directions bounding epsilon from above "

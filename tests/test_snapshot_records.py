@@ -107,3 +107,30 @@ def test_decode_text():
     assert decode_text(raw.reshape(3, 1)).shape == (3, 1)
     with pytest.raises(UnicodeDecodeError):
         decode_text(np.array([b"ok", b"\xff"], dtype=object))
+
+
+def test_large_index_arrays_are_mapped_small_ones_read(tmp_path, monkeypatch):
+    import h5py
+
+    from grasplib.library.snapshot import _MAP_MIN_BYTES, LazyArrays
+
+    big = np.arange(_MAP_MIN_BYTES // 8 + 10, dtype=np.int64)
+    path = tmp_path / "a.h5"
+    with h5py.File(path, "w") as f:
+        f["big"] = big
+        f["small"] = np.arange(5.0)
+        f.create_dataset("packed", data=big, chunks=(4096,), compression="gzip")
+        f["g/feats"] = np.ones((len(big), 3), np.float32)
+    with h5py.File(path, "r") as f:
+        arrays = LazyArrays(f, str(path))
+        a = arrays["big"]
+        assert isinstance(a.base, np.memmap) and type(a) is np.ndarray  # mapped, a plain array
+        assert np.array_equal(a, big) and a.dtype == big.dtype and not a.flags.writeable
+        assert np.array_equal(arrays["g/feats"], np.ones((len(big), 3), np.float32))
+        assert isinstance(arrays["g/feats"].base, np.memmap)
+        for key in ("small", "packed"):  # too small to map, or not stored plainly: read
+            assert not isinstance(arrays[key].base, np.memmap) and not arrays[key].flags.writeable
+        assert np.array_equal(arrays["packed"], big)
+        monkeypatch.setenv("GRASPLIB_MMAP", "0")
+        off = LazyArrays(f, str(path))["big"]
+        assert not isinstance(off.base, np.memmap) and np.array_equal(off, big)

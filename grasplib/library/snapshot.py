@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -58,7 +59,9 @@ class LazyArrays(Mapping):
                 a = decode_text(ds[()]).reshape(ds.shape)
                 a = a.astype(str) if a.size else np.zeros(a.shape, "U1")
             else:
-                a = ds[()]
+                a = _mapped(ds, self._path)
+                if a is None:
+                    a = ds[()]
         except OSError as e:
             raise LibraryError(f"cannot read array {key!r}: {e}", path=self._path) from None
         a = np.asarray(a)
@@ -74,6 +77,38 @@ class LazyArrays(Mapping):
 
     def __contains__(self, key) -> bool:
         return key in self._names()
+
+
+#: Index arrays at least this large (bytes) are memory-mapped instead of copied (below it a copy is cheaper
+#: than a mapping); the same values either way
+_MAP_MIN_BYTES = 1 << 20
+
+
+def _mapped(ds: h5py.Dataset, path: str) -> np.ndarray | None:
+    """A read-only memory map of a dataset's values in the file, or None when it must be read (copied).
+
+    Index artefacts are immutable once published and verified against their SHA-256 and size when the
+    snapshot opened them, so their large arrays (a 100k-pose index holds ~1 GB of per-feature counts, bins
+    and cells) are mapped rather than copied: pages come from the page cache as they are used, the same
+    bytes h5py would copy. Only plain storage is mapped (contiguous, no filters or external files, native
+    numbers, inside the file's verified size), on POSIX systems (Windows cannot delete a mapped file, which
+    a commit replacing the artefact does); ``GRASPLIB_MMAP=0`` turns it off. A file truncated in place by
+    another program while it is mapped ends the reading process (SIGBUS) instead of raising: published
+    files are never written again by grasplib (a commit writes new ones).
+    """
+    if os.name != "posix" or os.environ.get("GRASPLIB_MMAP", "1") == "0":
+        return None
+    dt = ds.dtype
+    if dt.kind not in "biuf" or not dt.isnative or ds.size * dt.itemsize < _MAP_MIN_BYTES:
+        return None
+    plist = ds.id.get_create_plist()
+    if (plist.get_layout() != h5py.h5d.CONTIGUOUS or plist.get_nfilters() or plist.get_external_count()
+            or ds.file.driver != "sec2"):
+        return None
+    offset = ds.id.get_offset()
+    if offset is None or offset + ds.size * dt.itemsize > os.path.getsize(path):
+        return None
+    return np.memmap(path, dtype=dt, mode="r", offset=offset, shape=ds.shape).view(np.ndarray)
 
 
 class IndexArtifact:
