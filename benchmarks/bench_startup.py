@@ -56,17 +56,17 @@ def line(label: str, new: tuple[float, float], old: tuple[float, float] | None =
     print(text)
 
 
-def synthetic_library(root: Path) -> Path:
+def synthetic_library(root: Path, n_grasps: int = 1000) -> Path:
+    """A library of ``n_grasps`` synthetic grasps on 20 objects (no index), written in one commit."""
     from grasplib.library.synthetic import make_grasp, make_hand, make_object
 
     rng = np.random.default_rng(0)
     lib = Library.create(root / "lib")
     with lib.writer() as w:
         hid, _ = w.add_hand(make_hand())
-        for k in range(20):
-            oid, _ = w.add_object(make_object(rng, name=f"o{k}", regions=()))
-            for _ in range(50):
-                w.add_grasp(make_grasp(rng, hid, oid, m=5))
+        oids = [w.add_object(make_object(rng, name=f"o{k}", regions=()))[0] for k in range(20)]
+        for k in range(n_grasps):
+            w.add_grasp(make_grasp(rng, hid, oids[k % len(oids)], m=5))
     return lib.path
 
 
@@ -132,16 +132,23 @@ def bench_corner_normals(scan: str, repeat: int) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--library", action="append", default=None, help="an indexed library (repeatable)")
+    ap.add_argument("--library", action="append", default=None,
+                    help="an indexed library (repeatable; default the families and 10k replica libraries)")
     ap.add_argument("--scan", default="022_windex_bottle")
     ap.add_argument("--lookups", type=int, default=25, help="grasps a query looks up (~5 per retrieval batch)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--synthetic", type=int, default=0, metavar="N",
+                    help="also a synthetic library of N grasps (e.g. 100000: the lookups at that size)")
     args = ap.parse_args(argv)
     la = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores; load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} at start")
-    libs = [Path(p) for p in args.library] if args.library else [p for p in DEFAULT_LIBRARIES if p.is_dir()]
+    libs = [p for p in (map(Path, args.library) if args.library else DEFAULT_LIBRARIES) if p.is_dir()]
     with tempfile.TemporaryDirectory() as tmp:
-        for path in libs or [synthetic_library(Path(tmp))]:
+        if args.synthetic or not libs:
+            t = time.perf_counter()
+            libs.append(synthetic_library(Path(tmp), args.synthetic or 1000))
+            print(f"(synthetic library written in {time.perf_counter() - t:.1f} s)")
+        for path in libs:
             bench_library(path, args.lookups, args.repeat)
     bench_corner_normals(args.scan, args.repeat)
     la = os.getloadavg()
