@@ -6,9 +6,10 @@ segments merged); :meth:`LibraryIndex.score` ranks the poses by E^w against a qu
 (:class:`grasplib.indexdata.QueryFeatures`, sampled exactly as the index samples its objects).
 
 In a large library (``params.prefilter_min_poses``) only the poses an exact lower bound cannot rule out are
-scored: the best ``max(params.prefilter_candidates, 4·top)`` by the FAISS descriptors and by the feature
-cells first, then the others in increasing order of their bound until the bound reaches the ``top``-th best
-exact score. The result equals exhaustive scoring.
+scored: the best ``max(params.prefilter_candidates, 4·top)`` by the descriptors first, then the next best by
+them and the others in increasing order of their feature cells' bound, screened (a pose whose partial bound
+reaches the ``top``-th best exact score is dropped), until the bound reaches that score. The result equals
+exhaustive scoring, bit for bit (docs/index.md "The pre-filter").
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import QueryError, StaleIndexError
-from ..matching import feature_tree, nn_distances, rows_of, scores_from_distances, subset_offsets
+from ..matching import feature_tree, nn_distances, rows_of, scores_from_distances, segment_sums, subset_offsets
 from ..params import DEFAULT, Params
 
 log = logging.getLogger(__name__)
@@ -36,17 +37,18 @@ def _as_tree(query) -> cKDTree:
     return feature_tree(feats)
 
 
-def _faiss_index(faiss, arrays):
-    """The FAISS index of an index's arrays: the stored one, or (``faiss_index`` empty: see
-    :func:`grasplib.indexdata._prefilter`) the flat inner-product index of the descriptors."""
-    stored = np.asarray(arrays["faiss_index"], np.uint8)
-    if len(stored):
-        return faiss.deserialize_index(stored)
-    desc = np.ascontiguousarray(arrays["descriptors"], dtype=np.float32)
-    index = faiss.IndexFlatIP(desc.shape[1])
-    if len(desc):
-        index.add(desc)
-    return index
+#: the pre-filter's bounded searches look this many times the current K-th best score τ far: beyond it a
+#: distance only needs to be known to be large. The cells' bound loses little as long as REACH·τ exceeds
+#: τ plus a cell's half-diagonal (0.17 mm, ~1.6 τ on the families library), and there 4 saves ~30 % of the cell
+#: search. Speed only: the result is exact whatever it is
+REACH = 4.0
+#: a screened pose's features whose weight times bound slack is at least this many times the pose's mean are
+#: searched first (families library, windex bottle: of the 1655 poses screened, 334k features, 61k are
+#: searched and 97 % of the poses dropped). Speed only: the result is exact whatever it is
+SCREEN_FIRST = 2.0
+#: the best poses by the descriptors, this fraction of the library, are screened before the cells are searched
+#: (to lower τ, which shortens the cells' search). Speed only: the result is exact whatever it is
+PRESCREEN = 1 / 16
 
 
 @dataclass
@@ -216,10 +218,88 @@ class LibraryIndex:
                                       self.W)
         return self._frame(np.arange(self.n_poses), E, Ew, top, n_scored=self.n_poses, used=False)
 
+    def _row_distances(self, tree, rows: np.ndarray, upper: float = np.inf) -> np.ndarray:
+        """(len(rows),) NN distances of the given pose feature rows (:func:`grasplib.matching.nn_distances`).
+
+        With the pre-filter loaded the rows are searched in the order of their feature cells (the cells are
+        numbered in lexicographic order of their grid keys): neighbouring searches then share the tree's
+        paths and cache lines, measured ~2x faster than pose order for 270k rows of a 600k-feature query. Each
+        distance is the one a search in any order returns.
+        """
+        feats = self._feature_rows(rows)
+        if self._prefilter is None or len(rows) < 2:
+            return nn_distances(tree, feats, self.workers, upper)
+        order = np.argsort(self._prefilter["feat_cell"][rows], kind="stable")
+        d = np.empty(len(rows))
+        d[order] = nn_distances(tree, feats[order], self.workers, upper)
+        return d
+
     def _exact(self, tree, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows = rows_of(self.offsets, idx)
-        return scores_from_distances(nn_distances(tree, self._feature_rows(rows), self.workers), self.weights[rows],
+        return scores_from_distances(self._row_distances(tree, rows), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
+
+    def _screened(self, tree, idx: np.ndarray, tau: float, bound: np.ndarray | None = None,
+                  dc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(poses, E, E^w): exact scores of the poses of ``idx`` that can score below the threshold ``tau``.
+
+        Parameters
+        ----------
+        tree : cKDTree over the query's features
+        idx : (n,) pose rows
+        tau : the current threshold (the ``top``-th best exact score, with its margin)
+        bound : (N,) lower bound of every pose feature's NN distance (the cells', :meth:`_cell_bounds`), or
+            None (0: no bound yet)
+        dc : (M,) the cells' distances ``bound`` came from (:meth:`_cell_distances`): ``D_c + r_k`` bounds a
+            distance from above when ``D_c`` was not truncated, so a search can raise the bound by at most the
+            slack ``D_c + r_k − bound_k``
+
+        Returns
+        -------
+        The poses that can enter the top (the others are dropped, not returned) and their exact E, E^w.
+
+        Notes
+        -----
+        A pose's E^w is at least its weighted mean of per-feature lower bounds, each the exact distance where
+        searched, else ``bound``. The features that weigh most in the pose's slack (``w_k · slack_k`` at least
+        :data:`SCREEN_FIRST` times the pose's mean) are searched first; a pose whose bound then reaches
+        ``tau`` is dropped. The rest of the survivors' features follow; every search looks only :data:`REACH`·τ
+        far (a feature with nothing within it is at least that far, which is all a bound needs), and the
+        survivors' unfound features are finally searched without limit, so every score returned is exact.
+        """
+        rows = rows_of(self.offsets, idx)
+        cnt = np.diff(self.offsets)[idx]
+        sub = np.concatenate([[0], np.cumsum(cnt)])
+        w, W = self.weights[rows], self.W[idx]
+        reach = REACH * tau
+        done = np.zeros(len(rows), bool)
+        alive = np.ones(len(idx), bool)
+        if bound is None:  # no bound yet: 0, and the weights alone say which features to search first
+            low, gain = np.zeros(len(rows)), w.copy()
+        else:
+            low = bound[rows]  # a lower bound of each row's distance, exact where ``done``
+            pf = self._prefilter
+            gain = w * (dc[pf["feat_cell"][rows]] + pf["feat_cell_dist"][rows] - low)
+        mean_gain = segment_sums(gain, sub) / np.maximum(cnt, 1)
+        first = gain >= SCREEN_FIRST * np.repeat(mean_gain, cnt)
+        for pick in (first, None):
+            todo = np.repeat(alive, cnt) & ~done
+            if pick is not None:
+                todo &= pick
+            if not todo.any():
+                continue
+            d = self._row_distances(tree, rows[todo], reach)
+            found = np.isfinite(d)
+            low[todo] = np.where(found, d, np.maximum(low[todo], reach))
+            done[np.flatnonzero(todo)[found]] = True
+            alive &= scores_from_distances(low, w, sub, W)[1] < tau
+        keep_rows = np.repeat(alive, cnt)
+        far = keep_rows & ~done
+        if far.any():
+            low[far] = self._row_distances(tree, rows[far])
+        E, Ew = scores_from_distances(low[keep_rows], w[keep_rows], np.concatenate([[0], np.cumsum(cnt[alive])]),
+                                      W[alive])
+        return idx[alive], E, Ew
 
     def _frame(self, idx, E, Ew, top, n_scored, used) -> Ranking:
         idx = np.asarray(idx).astype(np.int64)
@@ -240,76 +320,131 @@ class LibraryIndex:
 
     def _load_prefilter(self):
         if self._prefilter is None:
-            import faiss
-
             a = self._arrays
+            stored = np.asarray(a["faiss_index"], np.uint8)
+            if len(stored):  # an HNSW graph (or an old build's serialised flat index)
+                import faiss
+
+                search = faiss.deserialize_index(stored)
+            else:  # the exhaustive inner products: a matrix-vector product, no faiss import (~0.07 s)
+                search = np.ascontiguousarray(a["descriptors"], dtype=np.float32)
             self._prefilter = {
                 "cell_centres": np.asarray(a["cell_centres"], np.float64),
                 "feat_cell": np.asarray(a["feat_cell"], np.int64),
                 "feat_cell_dist": np.asarray(a["feat_cell_dist"], np.float64),
                 "bin_centres": np.asarray(a["bin_centres"], np.float64),
-                "faiss": _faiss_index(faiss, a),
+                "search": search,
             }
         return self._prefilter
 
-    def _cell_distances(self, tree) -> tuple[np.ndarray, np.ndarray]:
-        """(lower bounds, cell approximations) of every feature's NN distance: ``max(0, D_c − r_k)``, ``D_c``."""
+    def _cell_distances(self, tree, reach: float = np.inf) -> np.ndarray:
+        """(M,) ``min(D_c, reach)``: distance from every cell centre to the nearest query feature, searched
+        only ``reach`` far (a centre with nothing within it is at least ``reach`` away, which is all a lower
+        bound uses of it: the search stops early)."""
         pf = self._load_prefilter()
-        dc = nn_distances(tree, pf["cell_centres"], self.workers)[pf["feat_cell"]]
-        return np.maximum(dc - pf["feat_cell_dist"], 0.0), dc
+        return np.minimum(nn_distances(tree, pf["cell_centres"], self.workers, reach), reach)
+
+    def _cell_bounds(self, tree, reach: float = np.inf, dc: np.ndarray | None = None) -> np.ndarray:
+        """(N,) lower bound of every pose feature's NN distance, ``max(0, min(D_c, reach) − r_k)``
+        (triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``; ``dc``: :meth:`_cell_distances`, if known)."""
+        pf = self._load_prefilter()
+        dc = self._cell_distances(tree, reach) if dc is None else dc
+        return np.maximum(dc[pf["feat_cell"]] - pf["feat_cell_dist"], 0.0)
 
     def lower_bounds(self, tree) -> np.ndarray:
-        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells)."""
-        return scores_from_distances(self._cell_distances(tree)[0], self.weights, self.offsets, self.W)[1]
+        """(D,) lower bound of every pose's E^w (the triangle inequality through its features' cells).
+
+        Parameters
+        ----------
+        tree : cKDTree over the query's (q, 3) features
+
+        Returns
+        -------
+        (D,) float64, metres: ``LB_i <= E^w_i`` for every pose
+        """
+        return scores_from_distances(self._cell_bounds(tree), self.weights, self.offsets, self.W)[1]
 
     def approximate_ranking(self, tree, k: int) -> np.ndarray:
-        """Row numbers of the ``k`` poses with the smallest descriptor score ``h_i · D`` (FAISS)."""
+        """Row numbers of (at most) the ``k`` poses with the smallest descriptor score ``h_i · D``.
+
+        Parameters
+        ----------
+        tree : cKDTree over the query's (q, 3) features
+        k : how many poses
+
+        Returns
+        -------
+        (<= k,) int64 pose rows, best first: exhaustive inner products (float32, numpy) for a flat index,
+        the stored FAISS HNSW graph's search otherwise (which may return fewer)
+        """
         pf = self._load_prefilter()
         db = nn_distances(tree, pf["bin_centres"], self.workers)
-        _, ids = pf["faiss"].search(np.ascontiguousarray(-db[None, :], dtype=np.float32), int(k))
+        search = pf["search"]
+        k = min(int(k), self.n_poses)
+        if isinstance(search, np.ndarray):
+            if k <= 0:
+                return np.zeros(0, np.int64)
+            score = search @ db.astype(np.float32)
+            best = np.argpartition(score, k - 1)[:k]
+            return best[np.argsort(score[best], kind="stable")].astype(np.int64)
+        _, ids = search.search(np.ascontiguousarray(-db[None, :], dtype=np.float32), k)
         ids = ids[0]
         return ids[ids >= 0].astype(np.int64)
 
     def _prefiltered(self, tree, top: int):
         """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
 
-        Candidates first: the best ``max(params.prefilter_candidates, 4·top)`` by the FAISS descriptors and as many
-        by the cell approximation. Then the remaining poses in increasing order of their lower bound, in
-        batches, until the next bound reaches the current ``top``-th best exact score τ (every pose not
-        scored then has a bound >= τ, so it cannot enter the top).
+        1. The best ``max(params.prefilter_candidates, 4·top)`` poses by the descriptors are scored exactly:
+           τ = the ``top``-th best score (with a relative margin of 1e-9 that keeps round-off in a bound
+           from dropping a pose that ties it). The next best by the descriptors, up to :data:`PRESCREEN` of
+           the library, are screened against it in doubling batches (:meth:`_screened` with no bound yet:
+           each pose's heaviest features first), lowering τ: the descriptors alone rank poorly (the true
+           top 20 of a families query lie at descriptor ranks 24-4304), and a τ close to the final one makes
+           the cells' bounded search of step 2 shorter.
+        2. Every pose's lower bound through the feature cells, the cells searched only :data:`REACH`·τ far.
+        3. The poses whose bound is below τ, in increasing order of it, in doubling batches (screened), τ
+           updated after each, until the next bound reaches τ: every pose not scored then has a bound >= τ,
+           so it cannot enter the top.
         """
         n_cand = int(self.params.prefilter_candidates)
         n_first = min(self.n_poses, max(n_cand, 4 * top))
-        lbf, approx_f = self._cell_distances(tree)
-        lb = scores_from_distances(lbf, self.weights, self.offsets, self.W)[1]
-        approx = scores_from_distances(approx_f, self.weights, self.offsets, self.W)[1]
-        first = np.union1d(self.approximate_ranking(tree, n_first),
-                           np.argpartition(approx, n_first - 1)[:n_first])
-        idx, E, Ew = [first], [], []
+        ranked = self.approximate_ranking(tree, max(n_first, int(PRESCREEN * self.n_poses)))
+        first = np.unique(ranked[:n_first])
         e, ew = self._exact(tree, first)
-        E.append(e)
-        Ew.append(ew)
+        idx, E, Ew = [first], [e], [ew]
         best = np.sort(ew)[:top]
-        scored = np.zeros(self.n_poses, bool)
-        scored[first] = True
-        rest = np.flatnonzero(~scored)
-        rest = rest[np.argsort(lb[rest], kind="stable")]
-        pos, batch = 0, max(n_cand, 2 * top)
+        done = np.zeros(self.n_poses, bool)  # scored, or ruled out by a bound that τ can only strengthen
+        done[first] = True
 
         def threshold() -> float:
             # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
             return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
 
-        while pos < len(rest) and lb[rest[pos]] < threshold():
-            chunk = rest[pos:pos + batch]
-            chunk = chunk[lb[chunk] < threshold()]
-            e, ew = self._exact(tree, chunk)
-            idx.append(chunk)
-            E.append(e)
-            Ew.append(ew)
-            best = np.sort(np.concatenate([best, ew]))[:top]
-            pos += batch
-            batch *= 2
+        def batches(order, lb=None, bound=None, dc=None):
+            nonlocal best
+            pos, batch = 0, max(n_cand, 2 * top)
+            while pos < len(order) and (lb is None or lb[order[pos]] < threshold()):
+                chunk = order[pos:pos + batch]
+                chunk = chunk[~done[chunk]] if lb is None else chunk[lb[chunk] < threshold()]
+                done[chunk] = True
+                tau = threshold()
+                if np.isfinite(tau):
+                    chunk, e, ew = self._screened(tree, chunk, tau, bound, dc)
+                else:
+                    e, ew = self._exact(tree, chunk)
+                idx.append(chunk)
+                E.append(e)
+                Ew.append(ew)
+                best = np.sort(np.concatenate([best, ew]))[:top]
+                pos += batch
+                batch *= 2
+
+        batches(ranked[n_first:])
+        dc = self._cell_distances(tree, REACH * threshold())
+        bound = self._cell_bounds(tree, dc=dc)
+        lb = scores_from_distances(bound, self.weights, self.offsets, self.W)[1]
+        rest = np.flatnonzero(~done & (lb < threshold()))
+        batches(rest[np.argsort(lb[rest], kind="stable")], lb, bound, dc)
         idx = np.concatenate(idx)
         log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
         return idx, np.concatenate(E), np.concatenate(Ew)
