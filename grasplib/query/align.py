@@ -35,7 +35,6 @@ from itertools import permutations
 
 import numpy as np
 
-from ..features import features_of_pairs
 from ..geometry import angle_between, kabsch
 
 log = logging.getLogger(__name__)
@@ -213,7 +212,7 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
         # the deviation from features recomputed in float64: the stored ones are float32-computed (retrieval's
         # speed), whose rounding (~1e-7 relative) differs after a rigid motion of the query and reordered the
         # pairs at the cut (seven predictions and one triangle of thousands on the paper17 mug)
-        rel = features_of_pairs(shape.points, shape.normals, shape.pairs[feat_of], alpha)
+        rel = shape.features64(alpha)[feat_of]  # (once per query: the poses share the query's pairs)
         rel -= centres[perm_of]
         rel /= half
         dev = np.einsum("ij,ij->i", rel, rel)  # squared: same order

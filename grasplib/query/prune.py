@@ -154,10 +154,24 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
         unsure = np.abs(d_row - limit) <= band
         if unsure.any():  # the field could be wrong about these verdicts: their deep points exactly
             in_unsure = unsure[r_idx]
-            redo = in_unsure & (d_pt > limit - band)
-            d_pt[redo] = np.maximum(0.0, off[c_idx[redo]] - shape.signed_distance(pts[redo], exact=True))
+            redo = np.flatnonzero(in_unsure & (d_pt > limit - band))
+            # one exact point deeper than the limit removes its transform (~40 µs a point): each row's
+            # deepest by the field first, the others only for the rows it leaves in (the same verdicts; a
+            # removed transform's depth is then a lower bound, as where the bounds decide)
+            by_row = redo[np.lexsort((-d_pt[redo], r_idx[redo]))]
+            lead = np.ones(len(by_row), bool)
+            lead[1:] = r_idx[by_row[1:]] != r_idx[by_row[:-1]]
+            first, later = by_row[lead], by_row[~lead]
+            d_pt[first] = np.maximum(0.0, off[c_idx[first]] - shape.signed_distance(pts[first], exact=True))
+            failed = np.zeros(len(rows), bool)
+            failed[r_idx[first[d_pt[first] > limit]]] = True
+            later = later[~failed[r_idx[later]]]
+            d_pt[later] = np.maximum(0.0, off[c_idx[later]] - shape.signed_distance(pts[later], exact=True))
+            done = np.r_[first, later]
+            left = in_unsure & ~failed[r_idx]  # rows measured in full: their field points count too
             d_row[unsure] = -np.inf
-            np.maximum.at(d_row, r_idx[in_unsure], d_pt[in_unsure])
+            np.maximum.at(d_row, r_idx[left], d_pt[left])
+            np.maximum.at(d_row, r_idx[done], d_pt[done])
         # measured points decide; the unmeasured ones are within the limit (report the larger value)
         closed_hi = np.where(sub, 0.0, depth_hi[rows]).max(axis=1)
         depth_rest[rows] = np.where(d_row > limit, d_row, np.maximum(closed_hi, d_row))

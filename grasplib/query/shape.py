@@ -10,6 +10,7 @@ hand may not pass through the part of the object the user left out.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,6 +54,7 @@ class QueryShape:
     _bounds: object = field(default=None, repr=False)
     _closed: bool | None = field(default=None, repr=False)
     _grids: dict = field(default_factory=dict, repr=False)
+    _lock: object = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, np.float64)
@@ -96,6 +98,28 @@ class QueryShape:
         if "frame_axes" not in self._grids:
             self._grids["frame_axes"] = sample_frame(self.points)
         return self._grids["frame_axes"]
+
+    def features64(self, alpha: float) -> np.ndarray:
+        """(F, 3) float64, the region's pair features (d, α·θ1, α·θ2) computed in float64 from the samples
+        (built on first use for each ``alpha`` (m/rad), once per query, under a lock: the poses' threads share
+        it).
+
+        :attr:`features` may hold retrieval's float32-computed values, whose rounding differs after a rigid
+        motion of the query; alignment orders its first pairs by these instead. Row ``f`` is
+        :func:`grasplib.features.features_of_pairs` of pair ``f`` (elementwise: the same values as of any
+        subset of :attr:`pairs`)."""
+        key = ("features64", float(alpha))
+        out = self._grids.get(key)
+        if out is None:
+            with self._lock:
+                out = self._grids.get(key)
+                if out is None:
+                    from ..features import features_of_pairs
+
+                    out = features_of_pairs(self.points, self.normals, self.pairs, float(alpha))
+                    out.setflags(write=False)
+                    self._grids[key] = out
+        return out
 
     @property
     def feature_tree(self) -> cKDTree:
@@ -148,8 +172,8 @@ class QueryShape:
 
     def prepare(self, params) -> None:
         """Build now the structures the fast path's alignment and pruning use (otherwise built on first use):
-        the exact surface query, its certain bounds, the third points' sample grid, the approximate field and
-        the contact tests' point tree.
+        the exact surface query, its certain bounds, the third points' sample grid, the float64 pair features,
+        the approximate field and the contact tests' point tree.
 
         The pipeline calls it in a second thread while the retrieval runs (the builds are numpy, scipy and
         tree code that mostly release the GIL: ~100 ms of a query overlap on the machine's 2 cores). Nothing
@@ -160,6 +184,7 @@ class QueryShape:
         if self.n_points:
             _ = self.frame_axes
             self.sample_grid(params.align_grid_cell, params.eps_edge)
+            self.features64(params.alpha)
             _ = self.field
             if self.whole_points is None:  # the contact tests' tree (the field's otherwise)
                 _ = self.point_tree
