@@ -356,6 +356,13 @@ class Params:
     retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
+    #: skip aligning a retrieved pose that is a near-copy of one already aligned in this query (same object and
+    #: hand, wrist within align_copy_distance and align_copy_angle, every joint within align_copy_joint); it
+    #: still counts toward retrieve_max_poses. Off: a replica library's copies are each aligned
+    align_skip_copies: bool = False
+    align_copy_distance: float = 0.3 * CM  #: m, wrist translation within which a pose is a near-copy ...
+    align_copy_angle: float = 3 * DEG  #: rad, ... wrist rotation within which ...
+    align_copy_joint: float = 1 * DEG  #: rad, ... and largest joint-angle difference within which
     quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"
     quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
     dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...

@@ -295,3 +295,34 @@ def _cluster_by_lazy_fit(wrists: np.ndarray, lower: np.ndarray, exact, params) -
         lead = best[1]
         _take_cluster(lead, j, wrists, left, labels, reps, sizes, params)
     return Clustering(labels, np.array(reps, np.int64), np.array(sizes, np.int64), len(reps), {}, True)
+
+
+def near_copy(wrist: np.ndarray, joints: np.ndarray, seen_wrists: np.ndarray, seen_joints: list, params) -> int:
+    """Index of the first of the poses ``seen`` of which a pose is a near-copy, or -1 (``params.align_skip_copies``).
+
+    A near-copy has its wrist within ``params.align_copy_distance`` and ``params.align_copy_angle`` of the
+    other's (:func:`pose_distance` <= 1) and every joint angle within ``params.align_copy_joint`` (the same
+    number of joints); the caller compares only poses of the same object and hand, so both wrists are in the
+    same object frame.
+
+    Parameters
+    ----------
+    wrist : (4, 4) the pose's wrist in its object's frame (metres)
+    joints : (d,) its joint angles, rad
+    seen_wrists : (s, 4, 4) the wrists of the poses to compare with
+    seen_joints : list of s (d_i,) joint angles, rad
+    params : Params (align_copy_distance, align_copy_angle, align_copy_joint)
+
+    Returns
+    -------
+    int
+    """
+    if not len(seen_joints):
+        return -1
+    close = pose_distance(wrist, seen_wrists, params.align_copy_distance, params.align_copy_angle)[0] <= 1.0
+    q = np.asarray(joints, np.float64)
+    for i in np.flatnonzero(close):
+        other = np.asarray(seen_joints[i], np.float64)
+        if other.shape == q.shape and np.all(np.abs(other - q) <= params.align_copy_joint):
+            return int(i)
+    return -1

@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
-from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, pose_distance
+from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, near_copy, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
 from .refine import refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
@@ -320,6 +320,7 @@ class GraspQuery:
         # every check with Q > min_quality or retrieve_max_poses poses have been aligned
         pending = list(poses)
         n_aligned = 0
+        seen = {}  # (object, hand) -> poses aligned so far (params.align_skip_copies)
         max_poses = min(len(poses), max(n_top, int(P.retrieve_max_poses)))
         while pending and n_aligned < max_poses:
             batch = _next_batch(pending, min(n_top, max_poses - n_aligned), int(P.retrieve_per_object))
@@ -327,7 +328,7 @@ class GraspQuery:
                 p.retrieved = True
             n_aligned += len(batch)
             new, n_tr = self._candidates_of(batch, shape, P, align_key, r_cluster, task_obj, built_in, com,
-                                            timings, ev_surface)
+                                            timings, ev_surface, seen)
             n_transforms += n_tr
             cands.extend(new)
             good = sum(1 for c in cands if not c.dropped and c.Q_rank > P.min_quality)
@@ -363,12 +364,33 @@ class GraspQuery:
         return res
 
     # ------------------------------------------------------------------ stages
+    def _skip_copies(self, batch, seen: dict, P) -> list:
+        """The poses of ``batch`` that are no near-copy of a pose in ``seen`` or earlier in the batch (in
+        order); the others get a note. ``seen`` gains the poses returned."""
+        keep = []
+        for p in batch:
+            g = self.snapshot.grasps[p.grasp_id]
+            wrists, joints, ids = seen.setdefault((g.object_id, g.hand_id), ([], [], []))
+            i = near_copy(g.wrist_pose, g.joint_angles, np.asarray(wrists).reshape(-1, 4, 4), joints, P)
+            if i >= 0:
+                p.note = f"a near-copy of pose {ids[i]}: not aligned (params.align_skip_copies)"
+                continue
+            wrists.append(np.asarray(g.wrist_pose, np.float64))
+            joints.append(np.asarray(g.joint_angles, np.float64))
+            ids.append(p.grasp_id)
+            keep.append(p)
+        return keep
+
     def _candidates_of(self, batch, shape, P, align_key, r_cluster, task_obj, built_in, com, timings,
-                       ev_surface):
+                       ev_surface, seen=None):
         """Align, prune, cluster, refine, settle, check and score the poses of one retrieval batch.
 
+        With ``params.align_skip_copies``, ``seen`` (a dict (object, hand) -> poses aligned, updated) makes a
+        near-copy of an earlier pose of the query skip alignment (:func:`near_copy`).
         Returns the batch's candidates (those failing a check carry ``dropped``) and its transform count.
         """
+        if P.align_skip_copies and seen is not None:
+            batch = self._skip_copies(batch, seen, P)
         hands = {p.grasp_id: self.hand(self.snapshot.grasps[p.grasp_id].hand_id) for p in batch}
 
         def align_and_prune(p):

@@ -1,0 +1,99 @@
+"""Alignment's per-query helpers: near-copy skipping (params.align_skip_copies), the float64 pair features
+shared by the poses, and the pruning's exact re-measure that stops a transform at its first deep point."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import trimesh
+
+from grasplib.features import features_of_pairs
+from grasplib.geometry import pose_matrix, random_rigid
+from grasplib.params import Params
+from grasplib.query.cluster import near_copy
+from grasplib.query.pipeline import GraspQuery
+from grasplib.query.prune import penetration_depth
+from grasplib.query.results import PoseReport
+from tests.query_fakes import sampled_shape
+
+DEG = np.pi / 180
+
+
+def _turned(wrist, angle, shift=(0.0, 0.0, 0.0)):
+    from scipy.spatial.transform import Rotation
+
+    out = wrist.copy()
+    out[:3, :3] = Rotation.from_rotvec([0.0, 0.0, angle]).as_matrix() @ wrist[:3, :3]
+    out[:3, 3] += shift
+    return out
+
+
+def test_near_copy_tolerances(rng):
+    p = Params()
+    w = random_rigid(rng, scale=0.05)
+    q = rng.uniform(-0.5, 1.0, 20)
+    seen_w = np.stack([_turned(w, 10 * DEG), _turned(w, 1.5 * DEG, (0.0015, 0.0, 0.0))])
+    seen_q = [q.copy(), q + 0.5 * DEG]
+    assert near_copy(w, q, seen_w, seen_q, p) == 1  # the first is turned too far
+    assert near_copy(w, q + 2 * DEG, seen_w, seen_q, p) == -1  # a joint beyond align_copy_joint
+    assert near_copy(_turned(w, 0.0, (-0.002, 0, 0)), q, seen_w, seen_q, p) == -1  # 3.5 mm from the second
+    assert near_copy(w, q[:-1], seen_w, seen_q, p) == -1  # another hand's DOF count
+    assert near_copy(w, q, np.zeros((0, 4, 4)), [], p) == -1
+
+
+def test_skip_copies_keeps_the_first_of_each_object_and_hand(rng):
+    p = Params(align_skip_copies=True)
+    w = pose_matrix(np.array([0.0, 0.05, 0.1]), np.eye(3))
+    q = np.zeros(20)
+    grasps = {"a": SimpleNamespace(object_id="mug", hand_id="h", wrist_pose=w, joint_angles=q),
+              "b": SimpleNamespace(object_id="mug", hand_id="h", wrist_pose=_turned(w, DEG, (0.001, 0, 0)),
+                                   joint_angles=q + 0.1 * DEG),
+              "c": SimpleNamespace(object_id="can", hand_id="h", wrist_pose=w, joint_angles=q),  # other object
+              "d": SimpleNamespace(object_id="mug", hand_id="h2", wrist_pose=w, joint_angles=q),  # other hand
+              "e": SimpleNamespace(object_id="mug", hand_id="h", wrist_pose=_turned(w, 20 * DEG), joint_angles=q)}
+    me = SimpleNamespace(snapshot=SimpleNamespace(grasps=grasps))
+    reports = {g: PoseReport(g, grasps[g].object_id, grasps[g].object_id, "whole", i + 1, 0.0, 0.0, True)
+               for i, g in enumerate(grasps)}
+    seen = {}
+    kept = GraspQuery._skip_copies(me, [reports[g] for g in "abcd"], seen, p)
+    assert [r.grasp_id for r in kept] == ["a", "c", "d"]
+    assert "near-copy of pose a" in reports["b"].note
+    # a later batch: copies of the poses aligned before are skipped too
+    kept = GraspQuery._skip_copies(me, [reports["e"], PoseReport("b", "mug", "mug", "whole", 6, 0, 0, True)], seen, p)
+    assert [r.grasp_id for r in kept] == ["e"]
+    assert seen[("mug", "h")][2] == ["a", "e"]
+
+
+def test_features64_are_those_of_any_subset(rng):
+    shape = sampled_shape(trimesh.creation.capsule(height=0.12, radius=0.035, count=[16, 16]), rng, 30e4, 200e4)
+    p = Params()
+    f64 = shape.features64(p.alpha)
+    assert f64.shape == (len(shape.pairs), 3) and f64.dtype == np.float64 and not f64.flags.writeable
+    assert shape.features64(p.alpha) is f64  # built once a query
+    for n in (1, 7, 40_000):
+        idx = np.sort(rng.choice(len(f64), min(n, len(f64)), replace=False))
+        np.testing.assert_array_equal(features_of_pairs(shape.points, shape.normals, shape.pairs[idx], p.alpha),
+                                      f64[idx])
+
+
+def test_penetration_first_deep_point_decides(rng):
+    # axis points scattered across the surface of a sphere, with radii that put many transforms within the
+    # field's tolerance of the limit: the bounds path must give the field path's verdicts, and a removed
+    # transform's depth is a lower bound above the limit
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    shape = sampled_shape(mesh, rng, 100e4, 30e4)
+    p = Params()
+    d = rng.normal(size=(400, 40, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    s_row = rng.uniform(-0.005, 0.001, size=(400, 1, 1))  # each transform's deepest point: sd of -5 to 1 mm
+    s = s_row + rng.uniform(0.0, 0.01, size=(400, 40, 1))
+    s[:, 0] = s_row[:, 0]
+    x = d * (0.05 + s)
+    off = np.full(40, 0.008)
+    fast = penetration_depth(shape, x, p, off, method="bounds")
+    ref = penetration_depth(shape, x, p, off, method="field")
+    np.testing.assert_array_equal(fast > p.penetration, ref > p.penetration)
+    bad = ref > p.penetration
+    assert 0 < bad.sum() < len(bad)
+    assert np.all(fast[bad] <= ref[bad] + 1e-12)
+    assert np.sum(np.abs(ref - p.penetration) <= p.prune_field_tolerance) > 20  # the unsure rows were exercised
