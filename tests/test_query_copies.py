@@ -1,5 +1,5 @@
-"""Alignment's per-query helpers: near-copy skipping (params.align_skip_copies), the float64 pair features
-shared by the poses, and the pruning's exact re-measure that stops a transform at its first deep point."""
+"""Alignment's per-query helpers: near-copy skipping (params.align_skip_copies), the box index of the pair
+features shared by the poses, and the pruning's exact re-measure that stops a transform at its first deep point."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -64,16 +64,50 @@ def test_skip_copies_keeps_the_first_of_each_object_and_hand(rng):
     assert seen[("mug", "h")][2] == ["a", "e"]
 
 
-def test_features64_are_those_of_any_subset(rng):
+def test_feature_boxes_answer_as_the_tree(rng):
+    # the rows and (with tree_order) the order of the k-d tree's Chebyshev ball query cut to the box, and the
+    # float64 features of any subset of the pairs
     shape = sampled_shape(trimesh.creation.capsule(height=0.12, radius=0.035, count=[16, 16]), rng, 30e4, 200e4)
     p = Params()
-    f64 = shape.features64(p.alpha)
-    assert f64.shape == (len(shape.pairs), 3) and f64.dtype == np.float64 and not f64.flags.writeable
-    assert shape.features64(p.alpha) is f64  # built once a query
-    for n in (1, 7, 40_000):
-        idx = np.sort(rng.choice(len(f64), min(n, len(f64)), replace=False))
-        np.testing.assert_array_equal(features_of_pairs(shape.points, shape.normals, shape.pairs[idx], p.alpha),
-                                      f64[idx])
+    boxes = shape.feature_boxes(p.alpha)
+    assert shape.feature_boxes(p.alpha) is boxes  # built once a query
+    tree = shape.feature_tree
+    for half in (np.array([0.005, 0.005, 0.005]), np.array([0.004, 0.006, 0.003])):
+        for c in shape.features[rng.choice(len(shape.features), 12, replace=False)] + rng.normal(0, 0.002, (12, 3)):
+            found = boxes.box(c, half)
+            assert np.all(np.diff(found) > 0)
+            ref = np.asarray(tree.query_ball_point(c, r=half.max(), p=np.inf, return_sorted=False), np.int64)
+            ref = ref[np.all(np.abs(shape.features[ref] - c) <= half, axis=1)]
+            assert len(ref) > 0
+            np.testing.assert_array_equal(boxes.order[boxes.tree_order(found, tree)], ref)
+    idx = np.sort(rng.choice(len(boxes.order), 5000, replace=False))
+    np.testing.assert_array_equal(boxes.f64[idx], features_of_pairs(shape.points, shape.normals,
+                                                                    shape.pairs[boxes.order[idx]], p.alpha))
+
+
+def test_alignment_cut_with_exact_ties_is_deterministic(rng, monkeypatch):
+    # every feature listed twice: the deviations tie in pairs at the cut, where the generator decides in the
+    # k-d tree's order; the same generator seed gives the same transforms
+    from grasplib.query.align import align_pose
+    from grasplib.query.shape import QueryShape
+
+    base = sampled_shape(trimesh.creation.capsule(height=0.12, radius=0.035, count=[16, 16]), rng, 30e4, 200e4)
+    shape = QueryShape(base.points, base.normals, np.vstack([base.features, base.features]),
+                       np.vstack([base.pairs, base.pairs]), mesh=base.mesh)
+    i = rng.choice(base.n_points, 3, replace=False)
+    p = Params()
+    from grasplib.query.shape import FeatureBoxes
+
+    calls = []
+    tree_order = FeatureBoxes.tree_order
+    monkeypatch.setattr(FeatureBoxes, "tree_order", lambda self, *a: calls.append(1) or tree_order(self, *a))
+    # an odd cut: the last pair taken has its twin just after it
+    runs = [align_pose(base.points[i], base.normals[i], shape, p, np.random.default_rng(5), max_pairs=501)
+            for _ in range(2)]
+    assert runs[0].stats["pairs_found"] > 501 and runs[0].stats["pairs_tested"] == 501
+    assert calls  # the tie path ran
+    np.testing.assert_array_equal(runs[0].transforms, runs[1].transforms)
+    assert runs[0].n > 0
 
 
 def test_penetration_first_deep_point_decides(rng):

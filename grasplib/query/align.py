@@ -196,28 +196,41 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
     centres = _edge_feature(tri_points[_PERMS[:, 0]], tri_normals[_PERMS[:, 0]],
                             tri_points[_PERMS[:, 1]], tri_normals[_PERMS[:, 1]], alpha)
     half = np.array([eps_e, alpha * eps_a, alpha * eps_a])
-    # unsorted hits: the order only matters for exact ties of the deviation below (and is deterministic)
-    hits = shape.feature_tree.query_ball_point(centres, r=half.max(), p=np.inf, return_sorted=False)
-    if not np.allclose(half, half.max()):  # unequal half-widths: cut the enclosing cube to the box
-        hits = [np.asarray(h, np.int64)[np.all(np.abs(shape.features[np.asarray(h, np.int64)] - c) <= half, 1)]
-                for h, c in zip(hits, centres)]
+    # the query's features in the box around each edge's: the rows a k-d tree's Chebyshev ball query cut to the
+    # box finds, from sorted slices (FeatureBoxes), in that sorted order: only exact ties of the deviation at
+    # the cut below depend on the order, and there the tree's order is restored
+    boxes = shape.feature_boxes(alpha)
+    hits = [boxes.box(c, half) for c in centres]  # sorted positions in boxes
     perm_of = np.concatenate([np.full(len(h), p, np.int64) for p, h in enumerate(hits)])
-    feat_of = np.concatenate([np.asarray(h, np.int64) for h in hits])
-    stats["pairs_found"] = int(len(feat_of))
-    if len(feat_of) == 0:
+    pos_of = np.concatenate(hits)
+    stats["pairs_found"] = int(len(pos_of))
+    if len(pos_of) == 0:
         return empty
-    if len(feat_of) > max_pairs:
+    if len(pos_of) > max_pairs:
         # the closest matches first: a pair whose feature is nearer the edge's gives a more accurate
         # transform (random ties broken by the generator so equal features are not taken in index order)
         # the deviation from features recomputed in float64: the stored ones are float32-computed (retrieval's
         # speed), whose rounding (~1e-7 relative) differs after a rigid motion of the query and reordered the
         # pairs at the cut (seven predictions and one triangle of thousands on the paper17 mug)
-        rel = shape.features64(alpha)[feat_of]  # (once per query: the poses share the query's pairs)
+        rel = np.take(boxes.f64, pos_of, axis=0)  # (once per query: the poses share the query's pairs)
         rel -= centres[perm_of]
         rel /= half
         dev = np.einsum("ij,ij->i", rel, rel)  # squared: same order
-        pick = _smallest(dev, rng.random(len(dev)), max_pairs)
-        perm_of, feat_of = perm_of[pick], feat_of[pick]
+        thr = np.partition(dev, max_pairs - 1)[max_pairs - 1]
+        if np.count_nonzero(dev <= thr) > max_pairs:  # exact ties at the cut: the generator decides, in the
+            # order of the k-d tree's answer (as ever: the same pairs as before this index)
+            hits = [boxes.tree_order(h, shape.feature_tree) for h in hits]
+            perm_of = np.concatenate([np.full(len(h), p, np.int64) for p, h in enumerate(hits)])
+            pos_of = np.concatenate(hits)
+            rel = np.take(boxes.f64, pos_of, axis=0)
+            rel -= centres[perm_of]
+            rel /= half
+            dev = np.einsum("ij,ij->i", rel, rel)
+            pick = _smallest(dev, rng.random(len(dev)), max_pairs)
+        else:
+            pick = np.flatnonzero(dev <= thr)
+        perm_of, pos_of = perm_of[pick], pos_of[pick]
+    feat_of = boxes.order[pos_of]
     stats["pairs_tested"] = int(len(feat_of))
 
     # the alignment triangle's descriptor in each vertex order

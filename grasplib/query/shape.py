@@ -99,25 +99,16 @@ class QueryShape:
             self._grids["frame_axes"] = sample_frame(self.points)
         return self._grids["frame_axes"]
 
-    def features64(self, alpha: float) -> np.ndarray:
-        """(F, 3) float64, the region's pair features (d, α·θ1, α·θ2) computed in float64 from the samples
-        (built on first use for each ``alpha`` (m/rad), once per query, under a lock: the poses' threads share
-        it).
-
-        :attr:`features` may hold retrieval's float32-computed values, whose rounding differs after a rigid
-        motion of the query; alignment orders its first pairs by these instead. Row ``f`` is
-        :func:`grasplib.features.features_of_pairs` of pair ``f`` (elementwise: the same values as of any
-        subset of :attr:`pairs`)."""
-        key = ("features64", float(alpha))
+    def feature_boxes(self, alpha: float) -> "FeatureBoxes":
+        """:class:`FeatureBoxes` over the region's pair features, their float64 values for ``alpha`` (m/rad)
+        (built on first use, under the lock: the poses' threads share it)."""
+        key = ("feature_boxes", float(alpha))
         out = self._grids.get(key)
         if out is None:
             with self._lock:
                 out = self._grids.get(key)
                 if out is None:
-                    from ..features import features_of_pairs
-
-                    out = features_of_pairs(self.points, self.normals, self.pairs, float(alpha))
-                    out.setflags(write=False)
+                    out = FeatureBoxes(self.features, self.points, self.normals, self.pairs, alpha)
                     self._grids[key] = out
         return out
 
@@ -172,8 +163,9 @@ class QueryShape:
 
     def prepare(self, params) -> None:
         """Build now the structures the fast path's alignment and pruning use (otherwise built on first use):
-        the exact surface query, its certain bounds, the third points' sample grid, the float64 pair features,
-        the approximate field and the contact tests' point tree.
+        the exact surface query, its certain bounds, the third points' sample grid, the pair features' box
+        index (:class:`FeatureBoxes`, with their float64 values), the approximate field and the contact tests'
+        point tree.
 
         The pipeline calls it in a second thread while the retrieval runs (the builds are numpy, scipy and
         tree code that mostly release the GIL: ~100 ms of a query overlap on the machine's 2 cores). Nothing
@@ -184,7 +176,7 @@ class QueryShape:
         if self.n_points:
             _ = self.frame_axes
             self.sample_grid(params.align_grid_cell, params.eps_edge)
-            self.features64(params.alpha)
+            self.feature_boxes(params.alpha)
             _ = self.field
             if self.whole_points is None:  # the contact tests' tree (the field's otherwise)
                 _ = self.point_tree
@@ -255,6 +247,80 @@ class QueryShape:
         x = np.asarray(x, np.float64).reshape(-1, 3)
         return self.point_tree.query(x, k=1, distance_upper_bound=upper,
                                     workers=self.threads(len(x)))
+
+
+#: largest quantised pair distance of :class:`FeatureBoxes` (16 bits: numpy's radix sort)
+_QUANTA = 65535
+
+
+class FeatureBoxes:
+    """Box queries on pair features, answered from one contiguous slice: the alignment's first pairs.
+
+    The features are sorted by their first coordinate (the pair distance, quantised); a box is the slice of its
+    distance range (binary search) whose rows are tested exactly. The rows found are exactly those a k-d tree's
+    Chebyshev ball query cut to the box finds (the same test ``|f − c| <= half`` on the same values), listed in this
+    sorted order; :meth:`tree_order` puts them in the order of the tree's unsorted answer where that matters.
+
+    Parameters
+    ----------
+    features : (F, 3) float64, the features the box test reads (the query's stored ones)
+    points, normals : (n, 3) the oriented points of the features' pairs
+    pairs : (F, 2) int64, each feature's two points
+    alpha : m/rad, the angles' weight: :attr:`f64` are the features computed in float64
+        (:func:`grasplib.features.features_of_pairs`), in the sorted order
+    """
+
+    def __init__(self, features: np.ndarray, points: np.ndarray, normals: np.ndarray, pairs: np.ndarray,
+                 alpha: float):
+        from ..features import features_of_pairs
+
+        f = np.asarray(features, np.float64)
+        # sorted by the distance quantised to 16 bits (a radix sort, ~10x faster than sorting the floats); the
+        # quantisation is monotone, so a box's rows lie in the slice of its quantised range
+        top = float(f[:, 0].max()) if len(f) else 0.0
+        self._scale = _QUANTA / top if top > 0 else 0.0
+        key = self._quantise(f[:, 0])
+        order = np.argsort(key, kind="stable")
+        self._key = key[order]
+        self.order = order  #: (F,) row of the original features at each sorted position
+        # column by column (np.take of a column gathers ~10x faster than fancy-indexing rows)
+        self.cols = np.stack([np.take(f[:, j], order) for j in range(3)])  # (3, F): each test a flat loop
+        pairs = np.asarray(pairs, np.int64)
+        pairs = np.stack([np.take(pairs[:, 0], order), np.take(pairs[:, 1], order)], axis=1)
+        #: (F, 3) float64 features of the sorted rows (elementwise: the values of any subset's computation)
+        self.f64 = features_of_pairs(points, normals, pairs, float(alpha))
+        self._tree_rank = None
+
+    def box(self, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+        """Sorted positions (ascending, int64) of the features with ``|f − centre| <= half`` in every
+        coordinate; ``self.order[positions]`` are their rows."""
+        c0, h0 = float(centre[0]), float(half[0])
+        # a slack far above the rounding of |d − c| <= h: the slice only needs to hold every row of the box,
+        # the exact test decides
+        s0 = 1e-9 * (abs(c0) + h0) + 1e-12
+        lo, hi = self._quantise(np.array([c0 - h0 - s0, c0 + h0 + s0]))
+        a, b = int(np.searchsorted(self._key, lo, "left")), int(np.searchsorted(self._key, hi, "right"))
+        if b <= a:
+            return np.zeros(0, np.int64)
+        x, y, z = self.cols[0, a:b], self.cols[1, a:b], self.cols[2, a:b]  # views: no copies
+        ok = np.abs(x - centre[0]) <= half[0]
+        ok &= np.abs(y - centre[1]) <= half[1]
+        ok &= np.abs(z - centre[2]) <= half[2]
+        return np.flatnonzero(ok) + a
+
+    def _quantise(self, d: np.ndarray) -> np.ndarray:
+        # floor(d · scale) clipped to [0, _QUANTA]: monotone in d
+        q = np.floor(np.asarray(d, np.float64) * self._scale)
+        return np.clip(q, 0, _QUANTA).astype(np.uint16)
+
+    def tree_order(self, positions: np.ndarray, tree: cKDTree) -> np.ndarray:
+        """``positions`` (of one box) re-ordered as ``tree.query_ball_point(..., return_sorted=False)`` lists
+        the same rows: by their place in the tree's ``indices`` (its depth-first order of leaves)."""
+        if self._tree_rank is None:
+            rank = np.empty(tree.n, np.int64)
+            rank[tree.indices] = np.arange(tree.n)
+            self._tree_rank = rank[self.order]
+        return positions[np.argsort(self._tree_rank[positions], kind="stable")]
 
 
 def _workers(n: int, above: int = DEFAULT.query_threads_above, workers: int = -1) -> int:
