@@ -393,13 +393,17 @@ class GraspQuery:
             batch = self._skip_copies(batch, seen, P)
         hands = {p.grasp_id: self.hand(self.snapshot.grasps[p.grasp_id].hand_id) for p in batch}
 
-        def align_and_prune(p):
+        def align_of(p):
             g = self.snapshot.grasps[p.grasp_id]
             prng = np.random.default_rng([align_key, zlib.crc32(p.grasp_id.encode())])
             t = time.perf_counter()
             al = align_pose(g.contact_points[g.triangle], g.contact_normals[g.triangle], shape, P, prng,
                             max_pairs=self.max_pairs, method="grid" if self.fast else "tree")
-            t_al = time.perf_counter() - t
+            return g, al, time.perf_counter() - t
+
+        def align_and_prune(p, aligned=None):
+            # ``aligned``: the future of align_of(p) when the alignment ran as a task of its own
+            g, al, t_al = align_of(p) if aligned is None else aligned.result()
             t = time.perf_counter()
             axis, radius = capsule_samples(*hands[p.grasp_id].capsules(g.joint_angles, g.wrist_pose),
                                            P.prune_axis_spacing)
@@ -435,9 +439,12 @@ class GraspQuery:
         if self.fast and len(batch) > 1:
             # poses in 2 threads (numpy and the tree searches release the GIL): each pose has its own
             # generator and the shape is read-only once prepared, so the results are those of a loop; the
-            # clustering (one shared generator) stays in pose order below
+            # clustering (one shared generator) stays in pose order below. Every alignment is queued before
+            # the prunings (each waits for its own pose's, long started by then): twice as many tasks as
+            # poses share the threads more evenly than one task a pose (5 poses on 2 threads: 3 and 2)
             with ThreadPoolExecutor(max_workers=resolve_workers(P.workers), thread_name_prefix="grasplib-pose") as ex:
-                done = list(ex.map(align_and_prune, batch))
+                aligned = [ex.submit(align_of, p) for p in batch]
+                done = [f.result() for f in [ex.submit(align_and_prune, p, a) for p, a in zip(batch, aligned)]]
         else:
             done = [align_and_prune(p) for p in batch]
         wall = time.perf_counter() - t
