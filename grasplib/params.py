@@ -72,6 +72,8 @@ CONSTANTS = {
     "grasplib.tasks._TORQUE_UNITS": "unit table of task files (newton metres)",
     "grasplib.query.align._PERMS": "mathematics: the 6 permutations of a triangle's corners",
     "grasplib.query.align._COS_SLACK": "round-off: slack on cosines of unit normals (1e-6, far below eps_angle)",
+    "grasplib.query.shape._QUANTA": "internal: 16-bit quantised sort key of the alignment's feature box index "
+                                    "(a radix sort); changes no result",
     "grasplib.mesh.MERGE_TOLERANCE": "round-off: 1e-8 m, far below scan resolution and far above float error at "
                                      "0.1 m; merges coincident vertices (texture seams), changes no geometry",
     "ingest.markers.calibration.EPS": "mathematics: step of auxiliary points of a function linear in it (any "
@@ -367,6 +369,13 @@ class Params:
     retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
+    #: skip aligning a retrieved pose that is a near-copy of one already aligned in this query (same object and
+    #: hand, wrist within align_copy_distance and align_copy_angle, every joint within align_copy_joint); it
+    #: still counts toward retrieve_max_poses. Off: a replica library's copies are each aligned
+    align_skip_copies: bool = False
+    align_copy_distance: float = 0.3 * CM  #: m, wrist translation within which a pose is a near-copy ...
+    align_copy_angle: float = 3 * DEG  #: rad, ... wrist rotation within which ...
+    align_copy_joint: float = 1 * DEG  #: rad, ... and largest joint-angle difference within which
     quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"
     quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
     dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...
