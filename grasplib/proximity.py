@@ -493,6 +493,54 @@ class SurfaceQuery:
             return sd, q, face, normal
         return sd
 
+    def signed_distance_near(self, x, reach: float, return_closest: bool = False, normals: str = "face"):
+        """:meth:`signed_distance` of the points that are inside or within ``reach`` of the surface; the
+        others (certainly outside and farther than ``reach``) skip the exact search.
+
+        A point with no site within ``reach + h`` has every face farther than ``reach``; when :meth:`side`
+        also puts it outside, it gets ``+inf`` (closest point NaN, face -1, normal NaN). Every other point
+        gets exactly :meth:`signed_distance`'s values (each point's search is its own: the same numbers as
+        in one call over all points). Far points are where the exact search costs most (a ball of sites as
+        wide as the distance), and a hand's sites and capsule axes are mostly far. The side of far points
+        is exact for a closed mesh only: on an open one the pseudo-normal sign of a far point may say
+        inside while the flood fill says outside, so call this for closed meshes.
+
+        Parameters
+        ----------
+        x : (n, 3) query points, metres
+        reach : metres (>= 0): points certainly outside and farther than this are skipped
+        return_closest, normals : as :meth:`signed_distance`
+
+        Returns
+        -------
+        As :meth:`signed_distance` (``+inf`` / NaN / -1 at the skipped points).
+        """
+        x = self._check(x)
+        n = len(x)
+        # a site within reach + h of every point within reach of a face; the slack keeps a point exactly at
+        # reach (or one rounding from it) measured
+        ub = float(reach) * (1.0 + 1e-9) + self._h + 1e-12
+        d1, _ = self._tree.query(x, k=1, distance_upper_bound=ub)
+        skip = np.isinf(d1)
+        if skip.any():
+            idx = np.flatnonzero(skip)
+            skip[idx[self.side(x[idx]) <= 0]] = False
+        if not skip.any():
+            return self.signed_distance(x, return_closest=return_closest, normals=normals)
+        keep = ~skip
+        sd = np.full(n, np.inf)
+        if not return_closest:
+            if keep.any():
+                sd[keep] = self.signed_distance(x[keep])
+            return sd
+        q = np.full((n, 3), np.nan)
+        face = np.full(n, -1, np.int64)
+        normal = np.full((n, 3), np.nan)
+        if keep.any():
+            sd[keep], q[keep], face[keep], normal[keep] = self.signed_distance(x[keep], return_closest=True,
+                                                                                normals=normals)
+        return sd, q, face, normal
+
     def side(self, x) -> np.ndarray:
         """Side of points away from the surface: +1 outside, -1 inside, 0 unknown (too close).
 

@@ -236,3 +236,26 @@ def test_pseudo_normal_topology_matches_unique_path(rng):
     fv, eid = _old_pseudo_normals(sq)
     assert np.array_equal(sq._face_vid, fv)
     assert np.array_equal(sq._face_eid, eid)
+
+
+def test_signed_distance_near_matches_exact_within_reach(rng):
+    # a closed torus-like mesh (capsule): inside, near and far points
+    mesh = trimesh.creation.capsule(height=0.08, radius=0.02, count=[12, 12])
+    sq = SurfaceQuery(mesh)
+    x = rng.uniform(-0.12, 0.12, (600, 3))
+    x[:200] = mesh.sample(200) + rng.normal(size=(200, 3)) * 0.004
+    reach = 0.005
+    for normals in ("face", "contact"):
+        ref = sq.signed_distance(x, return_closest=True, normals=normals)
+        got = sq.signed_distance_near(x, reach, return_closest=True, normals=normals)
+        skipped = np.isinf(got[0])
+        # only points outside and farther than reach are skipped, and many far ones are
+        assert np.all(ref[0][skipped] > reach) and skipped.sum() > 200
+        kept = ~skipped
+        for r, g in zip(ref, got):
+            assert np.array_equal(r[kept], g[kept])  # bit-identical where measured
+        assert np.all(np.isnan(got[1][skipped])) and np.all(got[2][skipped] == -1)
+        # every point inside or within reach is measured
+        assert not np.any(skipped & (ref[0] <= reach))
+    sd = sq.signed_distance_near(x, reach)
+    assert np.array_equal(sd[np.isfinite(sd)], sq.signed_distance(x)[np.isfinite(sd)])

@@ -110,13 +110,39 @@ def choose_targets(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.nd
     pos, _ = hand.sites(q0, wrists)
     C, S, _ = pos.shape
     flat = pos.reshape(-1, 3)
-    sd, closest, _, _ = shape.surface.signed_distance(flat, return_closest=True)
+    # sites certainly outside and farther than ik_too_far get no target: they skip the exact search
+    sd, closest, _, _ = exact_signed_distance(shape, flat, float(params.ik_too_far), return_closest=True)
     closest = np.asarray(closest, np.float64).reshape(C, S, 3)
     sd = np.asarray(sd, np.float64).reshape(C, S)
     dist, inside = np.abs(sd), sd < 0
     is_target = (contact_mask & (dist <= params.ik_too_far)) | inside
     targets = np.where(is_target[..., None], closest, np.nan)
     return targets, is_target, pos
+
+
+def far_side_exact(shape) -> bool:
+    """Whether the side of far points (:meth:`grasplib.proximity.SurfaceQuery.side`, a flood fill) is the
+    exact distance's sign: the whole query mesh is closed and consistently wound outward (a volume)."""
+    mesh = getattr(shape, "mesh", None)
+    return bool(mesh is not None and shape.closed and mesh.is_volume)
+
+
+def exact_signed_distance(shape, x: np.ndarray, reach: float, return_closest: bool = False,
+                          normals: str = "face"):
+    """The exact signed distance to the whole query mesh (``shape.surface.signed_distance``) of every point of
+    ``x`` (n, 3) that is inside the object or within ``reach`` (m) of it; on a closed mesh
+    (:func:`far_side_exact`) the points certainly outside and farther get ``+inf`` (closest point NaN, face
+    -1, normal NaN) without the costly search
+    (:meth:`~grasplib.proximity.SurfaceQuery.signed_distance_near`). Callers use the values only within
+    ``reach`` or inside, where both agree exactly.
+
+    Returns
+    -------
+    sd (n,), or with ``return_closest`` ``(sd, points (n, 3), face (n,), normal (n, 3))``
+    """
+    if far_side_exact(shape):
+        return shape.surface.signed_distance_near(x, reach, return_closest=return_closest, normals=normals)
+    return shape.surface.signed_distance(x, return_closest=return_closest, normals=normals)
 
 
 def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, shape, params,

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .refine import exact_signed_distance
+
 log = logging.getLogger(__name__)
 
 
@@ -28,7 +30,8 @@ class Score:
     binding : index of the direction attaining Q (-1 when there was no LP)
     sites : (c,) int, contact sites after refinement
     points, normals : (c, 3) contact points on the surface and outward normals there
-    site_distance : (38,) float, signed distance of every site to the surface (m)
+    site_distance : (38,) float, signed distance of every site to the surface (m): exact inside the object
+        and within ``params.contact_threshold`` of it; beyond, on a closed mesh, ``+inf`` (not measured)
     max_penetration : float, deepest skin point (m, >= 0)
     notes : list of str
     """
@@ -59,7 +62,8 @@ def capsule_depth(shape, axis: np.ndarray, radius: np.ndarray) -> np.ndarray:
         side, lower = shape.bounds.bounds(axis)
         todo = ~((side > 0) & (lower >= radius))
     if todo.any():
-        sd[todo] = shape.signed_distance(axis[todo], exact=True)
+        # a point outside and farther than the largest radius adds no depth (+inf: not measured)
+        sd[todo] = exact_signed_distance(shape, axis[todo], float(np.max(radius)))
     return np.maximum(0.0, radius - sd).max(axis=1)
 
 
@@ -94,8 +98,9 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     S = pos.shape[1]
     # contact normals, not the reported face's: on an edge or vertex that face is a rounding tie, and a rigid
     # motion of the query could swap it for its neighbour (the friction cones with it)
-    sd, closest, _, fnorm = shape.surface.signed_distance(pos.reshape(-1, 3), return_closest=True,
-                                                          normals="contact")
+    # (sites certainly outside and farther than contact_threshold touch nothing: they skip the exact search)
+    sd, closest, _, fnorm = exact_signed_distance(shape, pos.reshape(-1, 3), float(params.contact_threshold),
+                                                  return_closest=True, normals="contact")
     sd = sd.reshape(C, S)
     closest = closest.reshape(C, S, 3)
     fnorm = fnorm.reshape(C, S, 3)
