@@ -509,7 +509,8 @@ class SurfaceQuery:
         ----------
         x : (n, 3) query points, metres
         reach : metres (>= 0): points certainly outside and farther than this are skipped
-        return_closest, normals : as :meth:`signed_distance`
+        return_closest : as :meth:`signed_distance`
+        normals : as :meth:`signed_distance`
 
         Returns
         -------
