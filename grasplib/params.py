@@ -141,6 +141,8 @@ CONSTANTS = {
     "index.weights.DEN_BLOCK": "internal: rows counted per block (progress and memory; counts are exact)",
     "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",
     "grasplib.query.cluster.LAZY_FIT_BATCH": "internal: fits measured per lazy leader-search step (same leaders)",
+    "grasplib.query.refine._SWEEP_BLOCK": "internal: settling sweep steps measured per field search (the "
+                                          "values read are the same whatever it is)",
     "grasplib.proximity.FIELD_LEAFSIZE": "internal: k-d tree leaf size of the fields (the same nearest sample)",
     "grasplib.proximity._LOOKUP_CHUNK": "internal: points per block of grid lookups (cache-sized)",
     "grasplib.features._PAIR_BLOCK": "internal: point pairs per block of the pair features (cache-sized)",

@@ -254,6 +254,51 @@ def test_settling_opens_a_finger_that_penetrates(hand):
     assert st.q[0, hand.dof_index("index_mcp_flex")] < np.radians(30)
 
 
+def test_settling_sweep_measures_lazily_with_the_full_sweeps_answer(hand, monkeypatch):
+    """The sweep measures a finger only where its choice reads it (upward to the first step too deep,
+    downward for a finger too deep at s = 0): the answer is the one of measuring every step (a block as
+    large as the grid), with fewer points searched, whatever the block size."""
+    import grasplib.query.refine as rf
+
+    P = Params()
+    box = trimesh.creation.box(extents=(0.06, 0.3, 0.3))
+    shape = QueryShape.from_mesh(box, P, np.random.default_rng(0))
+    rng = np.random.default_rng(3)
+    C = 6
+    q = np.repeat(hand.zero_pose[None], C, axis=0)
+    for name in ("index_mcp_flex", "index_pip_flex", "middle_mcp_flex", "ring_pip_flex", "thumb_mcp_flex"):
+        q[:, hand.dof_index(name)] += rng.uniform(0.0, np.radians(60), C)  # some fingers curled into the box
+    W = np.repeat(np.eye(4)[None], C, axis=0)
+    W[:, :3, :3] = np.diag([1.0, -1.0, -1.0])
+    axes = rf.CapsuleAxes(hand, P.refine_axis_spacing)
+    x = axes.points(q[:1], W[:1])[0]
+    W[:, 2, 3] = 0.03 + rng.uniform(-0.004, 0.006, C) - float(np.min(x[:, 2] - axes.radius))
+    W[:, 0, 3] = rng.uniform(-0.02, 0.02, C)
+    searched = []
+    real = rf.FieldDistances.measure
+
+    def counting(self, want=None):
+        searched.append(int((self.todo if want is None else self.todo & np.asarray(want).reshape(-1)).sum()))
+        return real(self, want)
+
+    monkeypatch.setattr(rf.FieldDistances, "measure", counting)
+    runs = {}
+    for block in (1, 4, 1000):
+        monkeypatch.setattr(rf, "_SWEEP_BLOCK", block)
+        searched.clear()
+        runs[block] = (rf.settle(hand, q, W, shape, P), sum(searched))
+    full, n_full = runs[1000]
+    states = set(full.finger_state.ravel())
+    assert "touch" in states and states & {"opened", "stuck"}  # the case exercises both directions
+    for block in (1, 4):
+        st, n = runs[block]
+        np.testing.assert_array_equal(st.q, full.q)
+        np.testing.assert_array_equal(st.wrists, full.wrists)
+        np.testing.assert_array_equal(st.finger_state, full.finger_state)
+        np.testing.assert_array_equal(st.penetration, full.penetration)
+        assert n < n_full
+
+
 # ---------------------------------------------------------------- on a YCB scan
 @pytest.fixture(scope="module")
 def library(indexed17):

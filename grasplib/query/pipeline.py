@@ -509,7 +509,9 @@ class GraspQuery:
                 continue
             tasks = candidate_tasks(task_obj, wrists[idx], P) if built_in else task_obj
             q_h = np.stack([refined_q[i] for i in idx])
-            for i, sc in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, tasks, P, com)):
+            # the candidate's penetration is the check's (whole skin, exact): the score's own is not measured
+            for i, sc in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, tasks, P, com,
+                                                   depth=False)):
                 scores[i] = sc
         timings["score"] += time.perf_counter() - t
 

@@ -214,6 +214,10 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
 #: finger chains of the hand, in DOF-name prefixes: each closes along its flexion DOFs
 FINGERS = DIGITS
 
+#: sweep steps measured at a time per finger (:func:`settle`): a finger's sweep usually stops within a few
+#: steps of s = 0, and each block is one search of the field (fewer, larger blocks search points not read)
+_SWEEP_BLOCK = 4
+
 
 @dataclass
 class Settling:
@@ -297,35 +301,65 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
     """
     x = np.asarray(x, np.float64)
     flat = x.reshape(-1, 3)
-    n = len(flat)
     if exact:
         clip = float(np.max(reach))
         if return_normal:
             sd, _, _, nrm = shape.surface.signed_distance(flat, return_closest=True, clip=clip)
             return sd.reshape(x.shape[:-1]), nrm.reshape(x.shape)
         return shape.surface.signed_distance(flat, clip=clip).reshape(x.shape[:-1])
-    sd = np.empty(n)
-    nrm = np.full((n, 3), np.nan)
-    rest = np.ones(n, bool)
-    reach = np.broadcast_to(np.asarray(reach, np.float64), x.shape[:-1]).reshape(-1)
-    bounds = shape.bounds
-    if bounds is not None:
-        if shape.closed:
-            lo, hi = bounds.sd_interval(flat)
-            far, deep = lo > reach, hi < -reach
-            sd[far], sd[deep] = lo[far], hi[deep]
-            rest = ~(far | deep)
-        else:
-            _, lower = bounds.bounds(flat)
-            far = lower > reach
-            sd[far] = lower[far]
-            rest = ~far
-    if rest.any():
-        field = shape.field
-        xr = flat[rest]
+    fd = FieldDistances(shape, x, reach)
+    fd.measure()
+    return (fd.sd.reshape(x.shape[:-1]), fd.normal.reshape(x.shape)) if return_normal else fd.sd.reshape(x.shape[:-1])
+
+
+class FieldDistances:
+    """:func:`skin_signed_distance` (``exact=False``) of points ``x`` (..., 3), measured in parts: the certain
+    bounds settle every point at once, the approximate field's search runs on the points asked for
+    (:meth:`measure`). Each value is the one a single call over all the points gives: a point's search is its
+    own, and its radius (``min(field_reach, 1.5 × the largest reach of the unsettled points)``) is fixed here
+    from all of them. The settling's sweep asks only for the poses its decisions read.
+
+    Attributes
+    ----------
+    sd : (n,) signed distances, m (NaN where not measured yet)
+    normal : (n, 3) outward normal at each point's nearest sample (NaN where none was measured)
+    """
+
+    def __init__(self, shape, x: np.ndarray, reach):
+        flat = np.asarray(x, np.float64).reshape(-1, 3)
+        n = len(flat)
+        self.shape, self.flat = shape, flat
+        self.sd = np.full(n, np.nan)
+        self.normal = np.full((n, 3), np.nan)
+        rest = np.ones(n, bool)
+        reach = np.broadcast_to(np.asarray(reach, np.float64), np.asarray(x).shape[:-1]).reshape(-1)
+        bounds = shape.bounds
+        sd = self.sd
+        if bounds is not None:
+            if shape.closed:
+                lo, hi = bounds.sd_interval(flat)
+                far, deep = lo > reach, hi < -reach
+                sd[far], sd[deep] = lo[far], hi[deep]
+                rest = ~(far | deep)
+            else:
+                _, lower = bounds.bounds(flat)
+                far = lower > reach
+                sd[far] = lower[far]
+                rest = ~far
+        self.todo = rest  # points still to search
+        self.ub = min(float(shape.field_reach), 1.5 * float(reach[rest].max())) if rest.any() else 0.0
+
+    def measure(self, want: np.ndarray | None = None) -> None:
+        """Search the field for the points ``want`` ((n,) bool; None: every point) not measured yet."""
+        sel = self.todo if want is None else self.todo & np.asarray(want, bool).reshape(-1)
+        if not sel.any():
+            return
+        self.todo = self.todo & ~sel
+        field = self.shape.field
+        pick = np.flatnonzero(sel)
+        xr = self.flat[pick]
         # the thread count per search (the field is shared by the poses' threads)
-        d, i = field.nearest(xr, min(float(shape.field_reach), 1.5 * float(reach[rest].max())),
-                             shape.threads(len(xr)))
+        d, i = field.nearest(xr, self.ub, self.shape.threads(len(xr)))
         found = i < len(field.points)
         ic = np.where(found, i, 0)
         nr = field.normals[ic]
@@ -333,10 +367,8 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
         # distance near the surface, and much closer to it than the tangent-plane distance ``(x − q)·n`` a
         # centimetre away (capsule axes) near edges and corners
         side = np.einsum("ij,ij->i", xr - field.points[ic], nr)
-        sd[rest] = np.where(found, np.where(side < 0, -d, d), np.inf)
-        nrm[np.flatnonzero(rest)[found]] = nr[found]
-    sd = sd.reshape(x.shape[:-1])
-    return (sd, nrm.reshape(x.shape)) if return_normal else sd
+        self.sd[pick] = np.where(found, np.where(side < 0, -d, d), np.inf)
+        self.normal[pick[found]] = nr[found]
 
 
 def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
@@ -414,11 +446,61 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             return sd - r, nrm
         return skin_signed_distance(shape, x, rc, exact=False) - r
 
-    def finger_min(qq, ww):
-        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out)."""
-        cl = clearance(qq, ww, sub=fingers_all)
+    col_finger = np.repeat(np.arange(F), [len(ix) for ix in local])  # finger of each of fingers_all's points
+
+    def finger_min(qq, ww, want=None):
+        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out); with
+        ``want`` ((n, F) bool) only those are measured (NaN elsewhere), with the values of a full call."""
+        x = axes.points(qq, ww, fingers_all)
+        fd = FieldDistances(shape, x, reach[fingers_all])
+        fd.measure(None if want is None else want[:, col_finger])
+        cl = fd.sd.reshape(x.shape[:-1]) - rad[fingers_all]
         # a finger the hand model does not name (an imported hand) has no points: never in the way
-        return np.stack([cl[:, ix].min(axis=1, initial=np.inf) for ix in local], axis=1)
+        out = np.stack([cl[:, ix].min(axis=1, initial=np.inf) for ix in local], axis=1)
+        return out if want is None else np.where(want, out, np.nan)
+
+    def sweep_min(qs, ww):
+        """(n, F, G) each finger's smallest clearance at each sweep step of poses ``qs`` (n, G, 21) with
+        wrists ``ww`` (n, 4, 4), measured only where the sweep's choice below reads it (NaN elsewhere):
+        upward from s = 0 to the first step too deep (all of them when none is), and for a finger too deep
+        at s = 0 downward to the first admissible step (every step when none is: it takes its least deep).
+        The steps go in blocks of ``_SWEEP_BLOCK``; the values are those of a full sweep."""
+        n = len(qs)
+        x = axes.points(qs.reshape(-1, hand.n_dof), np.repeat(ww, G, axis=0), fingers_all)  # (n·G, k, 3)
+        fd = FieldDistances(shape, x, reach[fingers_all])
+        m = np.full((n, F, G), np.nan)
+        done = np.zeros((n, F, G), bool)
+        g = np.arange(G)
+
+        def measure(need):
+            need = need & ~done
+            if not need.any():
+                return
+            fd.measure(np.swapaxes(need, 1, 2).reshape(n * G, F)[:, col_finger])
+            cl = fd.sd.reshape(n * G, -1) - rad[fingers_all]
+            for j, ix in enumerate(local):
+                mj = cl[:, ix].min(axis=1, initial=np.inf).reshape(n, G)
+                m[:, j] = np.where(need[:, j], mj, m[:, j])
+            done[:] |= need
+
+        nxt = np.full((n, F), i0)  # upward: the next step to measure
+        up = np.ones((n, F), bool)
+        while up.any():
+            measure(up[..., None] & (g >= nxt[..., None]) & (g < nxt[..., None] + _SWEEP_BLOCK))
+            nxt = np.minimum(nxt + _SWEEP_BLOCK, G)
+            failed = (done & ~(m >= -limit))[:, :, i0:].any(axis=2)
+            up &= ~failed & (nxt < G)
+        deep0 = ~(m[:, :, i0] >= -limit)
+        nxt = np.full((n, F), i0 - 1)  # downward from s = 0 for the fingers too deep there
+        down = deep0.copy()
+        while down.any():
+            measure(down[..., None] & (g <= nxt[..., None]) & (g > nxt[..., None] - _SWEEP_BLOCK))
+            nxt = nxt - _SWEEP_BLOCK
+            found = (done & (m >= -limit))[:, :, :i0].any(axis=2)
+            down &= ~found & (nxt >= 0)
+        stuck_now = deep0 & ~(done & (m >= -limit))[:, :, :i0].any(axis=2)
+        measure(np.broadcast_to(stuck_now[..., None], (n, F, G)))  # their least deep step: every step
+        return m
 
     for rnd in range(int(params.refine_rounds)):
         idx = np.flatnonzero(todo)
@@ -455,13 +537,11 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
                 W[c, :3, 3] += step * u
                 shift[c] += step
         # 2. finger sweep: every finger at every s of the grid at once (fingers move independently)
-        n = len(idx)
         qs = np.repeat(q[idx][:, None, :], G, axis=1)  # (n, G, 21)
         for j in range(F):
             qs[:, :, flex[j]] += s_grid[None, :, None]
         qs = np.clip(qs, lo, hi)
-        m = finger_min(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0)).reshape(n, G, F)
-        m = np.swapaxes(m, 1, 2)  # (n, F, G)
+        m = sweep_min(qs, W[idx])  # (n, F, G)
         ok = m >= -limit
         # closing from s = 0: the last grid step of the run of admissible steps starting at s = 0
         run = np.cumprod(ok[:, :, i0:], axis=2).astype(bool)
@@ -493,7 +573,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             qm = q[idx].copy()
             for j in range(F):
                 qm[:, flex[j]] += mid[:, j][:, None]
-            mm = finger_min(np.clip(qm, lo, hi), W[idx])
+            mm = finger_min(np.clip(qm, lo, hi), W[idx], want=bis)  # only the bisected fingers are read
             good = mm >= -limit
             a = np.where(bis & good, mid, a)
             b = np.where(bis & ~good, mid, b)

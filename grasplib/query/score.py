@@ -32,7 +32,7 @@ class Score:
     points, normals : (c, 3) contact points on the surface and outward normals there
     site_distance : (38,) float, signed distance of every site to the surface (m): exact inside the object
         and within ``params.contact_threshold`` of it; beyond, on a closed mesh, ``+inf`` (not measured)
-    max_penetration : float, deepest skin point (m, >= 0)
+    max_penetration : float, deepest skin point (m, >= 0; NaN when not measured: ``depth=False``)
     notes : list of str
     """
 
@@ -67,7 +67,8 @@ def capsule_depth(shape, axis: np.ndarray, radius: np.ndarray) -> np.ndarray:
     return np.maximum(0.0, radius - sd).max(axis=1)
 
 
-def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, params, com) -> list[Score]:
+def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, params, com,
+                     depth: bool = True) -> list[Score]:
     """Score a batch of refined candidates.
 
     Parameters
@@ -79,6 +80,8 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
         task's horizontal axes with each candidate's hand, see ``pipeline.candidate_tasks``)
     params : Params
     com : (3,) centre of mass of the query mesh
+    depth : measure each candidate's deepest skin point (``Score.max_penetration``; exact distances of the
+        capsule axes, the costly part of scoring). False: NaN (the query reports the final check's instead)
 
     Returns
     -------
@@ -105,10 +108,13 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     closest = closest.reshape(C, S, 3)
     fnorm = fnorm.reshape(C, S, 3)
     # deepest skin point, exactly: capsule radius minus the signed distance of its axis (see prune.py)
-    a, b, radius = hand.capsules(q, wrists)
-    axis, off = zip(*(capsule_samples(a[c], b[c], radius, params.prune_axis_spacing) for c in range(C)))
-    axis, off = np.stack(axis), off[0]
-    depth = capsule_depth(shape, axis, off)
+    if depth:
+        a, b, radius = hand.capsules(q, wrists)
+        axis, off = zip(*(capsule_samples(a[c], b[c], radius, params.prune_axis_spacing) for c in range(C)))
+        axis, off = np.stack(axis), off[0]
+        depth = capsule_depth(shape, axis, off)
+    else:
+        depth = np.full(C, np.nan)
     is_palm = np.asarray(hand.site_is_palm, bool)
     out = []
     for c in range(C):  # one LP per candidate: HiGHS dominates, the loop is not the cost
