@@ -173,3 +173,33 @@ def test_batch_equals_single_and_rigid_motion_invariant(hand, big_box, rng):
     assert moved.max_penetration == pytest.approx(ref.max_penetration, abs=3e-4)
     assert moved.n_contacts == ref.n_contacts and moved.failed == ref.failed
     assert repr(ref).startswith("GraspCheck(invalid")
+
+
+def test_patch_binning_key_matches_row_unique(rng):
+    from grasplib.evaluate.contacts import _row_key
+
+    key = np.column_stack([rng.integers(0, 16, 500), rng.integers(-40, 40, (500, 3))])
+    key[250:] = key[rng.integers(0, 250, 250)]  # repeated rows
+    ref = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    got = np.unique(_row_key(key), return_index=True, return_inverse=True)
+    assert np.array_equal(ref[1], got[1]) and np.array_equal(ref[2].reshape(-1), got[2].reshape(-1))
+    assert _row_key(np.array([[0, -2 ** 61], [3, 2 ** 61]])) is None  # spans too wide: the caller falls back
+
+
+def test_grid_skin_distance_nearest_capsule_ties_go_to_the_first(hand, big_box):
+    """Each grid point is reported once, with its smallest distance and, on a tie, the first capsule: the
+    same as a brute-force minimum over every capsule."""
+    from grasplib.evaluate.penetration import grid_skin_distance
+    from grasplib.evaluate.surface import eval_surface
+    from grasplib.geometry import segment_distance
+
+    q, W, _ = _palm_down_on_box(hand, 0.003)
+    a, b, r = hand.capsules(q, W)
+    es = eval_surface(big_box, DEFAULT.eval_surface_spacing)
+    # two copies of every capsule: every point ties between a capsule and its copy, the first must win
+    a2, b2, r2 = np.r_[a, a], np.r_[b, b], np.r_[r, r]
+    idx, s, cap = grid_skin_distance(es, a2, b2, r2, 0.004)
+    assert len(idx) > 50 and np.all(np.diff(idx) > 0)
+    d = segment_distance(es.grid[idx][:, None, :], a2[None], b2[None]) - r2[None]
+    assert np.array_equal(s, d[np.arange(len(idx)), cap]) and np.all(s == d.min(axis=1))
+    assert np.all(cap < len(r)) and np.array_equal(cap, np.argmin(d, axis=1))

@@ -43,6 +43,21 @@ def _adjacent(hand) -> np.ndarray:
     return adj
 
 
+def _row_key(key: np.ndarray) -> np.ndarray | None:
+    """(m,) int64 keys ordered as the rows of the int array ``key`` (m, c) lexicographically, equal exactly
+    for equal rows: a 1-D ``np.unique`` of them gives the first indices and inverse of ``np.unique(key,
+    axis=0)`` (which sorts structured rows, several times slower). None when the rows' spans do not fit in
+    62 bits."""
+    lo = key.min(axis=0)
+    span = key.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+        return None
+    out = np.zeros(len(key), np.int64)
+    for j in range(key.shape[1]):
+        out = out * span[j] + (key[:, j] - lo[j])
+    return out
+
+
 def patches(hand, points: np.ndarray, segments: np.ndarray, link: float, cell: float | None = None) -> np.ndarray:
     """(m,) int patch label of each contact point (0..n_patches-1, numbered by first point).
 
@@ -61,7 +76,9 @@ def patches(hand, points: np.ndarray, segments: np.ndarray, link: float, cell: f
         return np.zeros(0, np.int64)
     if cell:
         key = np.column_stack([segments, np.floor(points / cell).astype(np.int64)])
-        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        flat = _row_key(key)
+        _, first, inverse = (np.unique(key, axis=0, return_index=True, return_inverse=True) if flat is None
+                             else np.unique(flat, return_index=True, return_inverse=True))
         rep = patches(hand, points[first], segments[first], link)
         lab = rep[inverse.reshape(-1)]
         # renumber by first occurrence over all the points

@@ -17,6 +17,8 @@ The grasp's penetration is the larger of the two maxima, clipped at 0 (metres).
 """
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 
 from ..geometry import segment_distance
@@ -50,10 +52,11 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
     mid = a[piece_cap] + t[:, None] * (b - a)[piece_cap]
     rad = 0.5 * (L / n)[piece_cap] + r[piece_cap] + reach
     lists = es.grid_tree.query_ball_point(mid, rad)
-    lengths = np.fromiter((len(li) for li in lists), np.int64, len(lists))
-    if lengths.sum() == 0:
+    lengths = np.fromiter(map(len, lists), np.int64, len(lists))
+    total = int(lengths.sum())
+    if total == 0:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
-    idx = np.concatenate([np.asarray(li, np.int64) for li in lists])
+    idx = np.fromiter(chain.from_iterable(lists), np.int64, total)  # the lists concatenated, in order
     cap = np.repeat(piece_cap, lengths)
     # distances capsule by capsule on contiguous runs (pieces of a capsule are consecutive): no (n, 3) gathers
     d = np.empty(len(idx))
@@ -62,14 +65,10 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
         lo, hi = bounds[c], bounds[c + 1]
         if hi > lo:
             d[lo:hi] = segment_distance(es.grid[idx[lo:hi]], a[c], b[c]) - r[c]
-    # per grid point its nearest capsule (the first one on ties)
-    best = np.full(len(es.grid), np.inf)
-    np.minimum.at(best, idx, d)
-    win = d == best[idx]
-    idx, d, cap = idx[win], d[win], cap[win]
-    order = np.argsort(idx, kind="stable")
-    idx, d, cap = idx[order], d[order], cap[order]
-    first = np.r_[True, idx[1:] != idx[:-1]]
+    # per grid point its nearest capsule (the first one on ties): sorted by point, then distance, then
+    # position (lexsort is stable), the first of each point's run
+    order = np.lexsort((d, idx))
+    first = order[np.r_[True, idx[order][1:] != idx[order][:-1]]]
     idx, d, cap = idx[first], d[first], cap[first]
     ok = d <= reach
     return idx[ok], d[ok], cap[ok]
