@@ -59,3 +59,27 @@ def test_lazy_epsilon_order_is_the_full_sort(seed, top):
     if top < len(low):
         computed = sum(c.check["epsilon"] is not None for c in low if c._grasp_check.force_closure)
         assert computed < sum(c._grasp_check.force_closure for c in low)  # some hulls were skipped
+
+
+@pytest.mark.parametrize("seed,top", [(4, 3), (5, 8)])
+def test_hulls_ahead_in_a_thread_change_nothing(seed, top):
+    """With the helper thread (_Hulls: the runner-up's hull started while one is computed) the order, the
+    candidates that get an epsilon and every value are those of computing each hull when asked."""
+    rng = np.random.default_rng(seed)
+    low = _cands(rng, 30)
+    twin = [SimpleNamespace(check=dict(c.check), _grasp_check=c._grasp_check, retrieval_rank=c.retrieval_rank,
+                            underhand=c.underhand, name=c.name) for c in low]
+
+    def tier(c):
+        return int(c.underhand)
+
+    runs = []
+    for cands, hulls in ((low, None), (twin, PL._Hulls())):
+        kept = []
+        taken, rest = PL._by_epsilon(list(cands), tier, lambda: len(kept) >= top, kept.append, hulls)
+        if hulls is not None:
+            assert hulls._futures  # some runner-up was started ahead and never asked for
+            hulls.close()
+        runs.append(([c.name for c in taken], [c.name for c in rest], [c.check["epsilon"] for c in cands]))
+    assert runs[0] == runs[1]
+    assert any(e is None for e in runs[0][2])  # some hulls are still not needed at all

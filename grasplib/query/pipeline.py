@@ -605,15 +605,21 @@ class GraspQuery:
 
         for c in high:
             keep_distinct(c)
+        # the returned candidates' epsilons (a 6-D hull each) are computed below; those of the candidates above
+        # min_quality that are returned whatever comes after start now in a helper thread (_Hulls)
+        hulls = _Hulls()
+        for c in kept_c[: self.top]:
+            if c.check.get("epsilon") is None:
+                hulls.prefetch(_wrenches(c))
         if self.top is None or len(kept_c) < self.top:
             # the rest ranks by epsilon (a 6-D hull each): taken best first from upper bounds, so that only
             # the candidates that are returned, or whose bound could put them before one, are computed
             order, rest = _by_epsilon(low, tier, lambda: self.top is not None and len(kept_c) >= self.top,
-                                      keep_distinct)
+                                      keep_distinct, hulls)
             for c in order:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                                f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
-                               f"above it, by Ferrari-Canny epsilon {_epsilon(c):.4g}")
+                               f"above it, by Ferrari-Canny epsilon {_epsilon(c, hulls):.4g}")
             for c in rest:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r}: ranked "
                                f"by Ferrari-Canny epsilon after the top {self.top} (its epsilon was not needed: "
@@ -630,9 +636,13 @@ class GraspQuery:
                 c.dropped = f"beyond the top {self.top}"
             dropped = kept_c[self.top:] + dropped
             kept_c = kept_c[: self.top]
+        for c in kept_c[1:]:
+            if c.check.get("epsilon") is None:
+                hulls.prefetch(_wrenches(c))
         for r, c in enumerate(kept_c):
             c.rank = r + 1
-            _epsilon(c)
+            _epsilon(c, hulls)
+        hulls.close()
         for p in poses:
             mine = [c for c in cands if c.grasp_id == p.grasp_id]
             p.candidates = sum(1 for c in mine if not c.dropped)
@@ -714,12 +724,49 @@ def quality_rank(Q: float, alphas, params) -> tuple[bool, float]:
     return False, min(Q, float(params.quality_cap))
 
 
-def _epsilon(c) -> float:
-    """The Ferrari-Canny ε of a candidate's check, computed once and stored in ``c.check["epsilon"]``."""
+def _epsilon(c, hulls=None) -> float:
+    """The Ferrari-Canny ε of a candidate's check, computed once and stored in ``c.check["epsilon"]``; with
+    ``hulls`` (a :class:`_Hulls`) its hull is taken from there (the same value: :meth:`GraspCheck.epsilon`'s
+    wrenches and hull)."""
     if c.check.get("epsilon") is None:
-        ch = getattr(c, "_grasp_check", None)
-        c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
+        if hulls is not None:
+            w = _wrenches(c)
+            c.check["epsilon"] = 0.0 if w is None else hulls.get(w)[0]
+        else:
+            ch = getattr(c, "_grasp_check", None)
+            c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
     return float(c.check["epsilon"])
+
+
+class _Hulls:
+    """:func:`grasplib.evaluate.wrench.hull_epsilon` of wrench sets, some computed ahead in a helper thread
+    (qhull runs without the GIL: two hulls at once on two cores). :meth:`prefetch` only starts a hull; a
+    result is used when the ranking asks for it (:meth:`get`), so which candidates get an ε, and every value,
+    are those of computing each when asked."""
+
+    def __init__(self):
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-hull")
+        self._futures: dict = {}
+
+    def prefetch(self, w) -> None:
+        """Start the hull of wrenches ``w`` (k, 6) (nothing when None or already started)."""
+        if w is not None and w.tobytes() not in self._futures:
+            from ..evaluate.wrench import hull_epsilon
+
+            self._futures[w.tobytes()] = self._pool.submit(hull_epsilon, w)
+
+    def get(self, w) -> tuple:
+        """``hull_epsilon(w)``: the prefetched result, or computed here (when not started yet)."""
+        from ..evaluate.wrench import hull_epsilon
+
+        f = self._futures.pop(w.tobytes(), None)
+        if f is not None and not f.cancel():  # running or done: its result
+            return f.result()
+        return hull_epsilon(w)
+
+    def close(self) -> None:
+        """Drop the hulls not started (one running finishes in the background)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 #: upper bounds on epsilon: unit directions u of the 6-D wrench space (ε <= max_i u·w_i for every unit u)
@@ -745,21 +792,21 @@ def _wrenches(c):
     return contact_wrenches(pts, ch.contact_normals, com, mu, edges, scale)
 
 
-def _hull_epsilon(c, w) -> np.ndarray:
-    """Compute and store ``c.check["epsilon"]`` with :func:`grasplib.evaluate.wrench.hull_epsilon`, as
-    :func:`~grasplib.evaluate.wrench.ferrari_canny` does (the same wrenches and hull); returns the normals
-    (n, 6) of its facets closest to the origin."""
+def _hull_epsilon(c, w, hulls=None) -> np.ndarray:
+    """Compute and store ``c.check["epsilon"]`` with :func:`grasplib.evaluate.wrench.hull_epsilon` (from
+    ``hulls`` when given), as :func:`~grasplib.evaluate.wrench.ferrari_canny` does (the same wrenches and
+    hull); returns the normals (n, 6) of its facets closest to the origin."""
     from ..evaluate.wrench import hull_epsilon
 
     eps, normals = 0.0, np.zeros((0, 6))
     if w is not None:
-        eps, eq = hull_epsilon(w)
+        eps, eq = hulls.get(w) if hulls is not None else hull_epsilon(w)
         normals = eq[np.argsort(-eq[:, -1], kind="stable")[:_EPS_FACETS], :6]
     c.check["epsilon"] = eps
     return normals
 
 
-def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
+def _by_epsilon(low: list, tier, full, keep, hulls=None) -> tuple[list, list]:
     """Take ``low`` in the order of ``sorted(low, key=(tier, -ε, retrieval_rank))`` (stable), calling ``keep``
     on each, until ``full()``; ε is computed lazily. Returns (the candidates taken, in order; the rest).
 
@@ -768,7 +815,9 @@ def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
     facet's distance; the ball of radius ε lies inside every supporting half-space). The next candidate is the
     one with the smallest key ``(tier, -(ε or b), retrieval_rank, position)``: when its ε is known, no other
     can come before it (their exact keys are no smaller than their bounded ones); otherwise its ε is computed
-    and the choice repeats. The order taken is therefore exactly the full sort's."""
+    and the choice repeats. The order taken is therefore exactly the full sort's. With ``hulls`` (a
+    :class:`_Hulls`), while one hull is computed the runner-up's (the next by key without ε) is started in
+    the helper thread: the same hulls are asked for in the same order, two at a time."""
     n = len(low)
     if n == 0:
         return [], []
@@ -810,7 +859,12 @@ def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
             if wkey in seen:  # the same contacts as a candidate already computed (a grasp retrieved twice)
                 low[i].check["epsilon"] = seen[wkey]
             else:
-                tighten(_hull_epsilon(low[i], W[i]))
+                if hulls is not None:
+                    ahead = sorted((j for j in remaining if eps[j] is None and j != i
+                                    and W[j].tobytes() not in seen), key=key)
+                    if ahead:
+                        hulls.prefetch(W[ahead[0]])
+                tighten(_hull_epsilon(low[i], W[i], hulls))
                 seen[wkey] = low[i].check["epsilon"]
             eps[i] = float(low[i].check["epsilon"])
             continue
