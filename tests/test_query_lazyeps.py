@@ -76,7 +76,7 @@ def test_hulls_ahead_in_a_thread_change_nothing(seed, top):
     runs = []
     for cands, hulls in ((low, None), (twin, PL._Hulls())):
         kept = []
-        taken, rest = PL._by_epsilon(list(cands), tier, lambda: len(kept) >= top, kept.append, hulls)
+        taken, rest = PL._by_epsilon(list(cands), tier, lambda kept=kept: len(kept) >= top, kept.append, hulls)
         if hulls is not None:
             assert hulls._futures  # some runner-up was started ahead and never asked for
             hulls.close()
