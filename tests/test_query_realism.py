@@ -290,13 +290,27 @@ def test_settling_sweep_measures_lazily_with_the_full_sweeps_answer(hand, monkey
     full, n_full = runs[1000]
     states = set(full.finger_state.ravel())
     assert "touch" in states and states & {"opened", "stuck"}  # the case exercises both directions
-    for block in (1, 4):
-        st, n = runs[block]
+    # the thumb's search without its probe (every point of every thumb pose measured)
+    real_oppose = rf._oppose_thumb
+    thumb_probed = []
+
+    def unprobed(*args):
+        thumb_probed.append(args[10] is not None)
+        return real_oppose(*args[:10])
+
+    monkeypatch.setattr(rf, "_oppose_thumb", unprobed)
+    monkeypatch.setattr(rf, "_SWEEP_BLOCK", 4)
+    searched.clear()
+    runs["unprobed"] = (rf.settle(hand, q, W, shape, P), sum(searched))
+    assert thumb_probed == [True]
+    for block in (1, 4, "unprobed"):
+        st, _ = runs[block]
         np.testing.assert_array_equal(st.q, full.q)
         np.testing.assert_array_equal(st.wrists, full.wrists)
         np.testing.assert_array_equal(st.finger_state, full.finger_state)
         np.testing.assert_array_equal(st.penetration, full.penetration)
-        assert n < n_full
+    assert runs[1][1] < n_full and runs[4][1] < n_full  # the lazy sweep spared some finger points
+    assert runs[4][1] < runs["unprobed"][1]  # the probe spared some thumb points
 
 
 # ---------------------------------------------------------------- on a YCB scan

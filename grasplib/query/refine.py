@@ -584,8 +584,25 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         stuck[idx] = st == "stuck"
         deep = clearance(q[idx], W[idx]).min(axis=1) < -limit
         todo[idx] = deep & (shift[idx] < float(params.refine_wrist_max) - 1e-9)
+    thumb_pts = finger_pts[0]
+    # a spread fifth of the thumb's points, measured first in the thumb's search: a pose with one of them
+    # deeper than the limit cannot be chosen, whatever the others (about half the poses turn into the object)
+    probe = np.zeros(len(thumb_pts), bool)
+    if len(thumb_pts):
+        probe[np.round(np.linspace(0, len(thumb_pts) - 1, max(1, len(thumb_pts) // 5))).astype(np.int64)] = True
+
+    def thumb_clearance(qq, ww):
+        x = axes.points(qq, ww, thumb_pts)
+        fd = FieldDistances(shape, x, reach[thumb_pts])
+        fd.measure(np.broadcast_to(probe, x.shape[:-1]))
+        r = rad[thumb_pts]
+        too_deep = (fd.sd.reshape(x.shape[:-1])[:, probe] - r[probe] < -limit).any(axis=1)
+        fd.measure(np.broadcast_to(~too_deep[:, None], x.shape[:-1]))
+        return fd.sd.reshape(x.shape[:-1]) - r, fd.normal.reshape(x.shape), too_deep
+
     if params.refine_thumb_steps > 1:
-        q, moved = _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, flex[0], s_grid, params)
+        q, moved = _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, flex[0], s_grid, params,
+                                 thumb_clearance if len(thumb_pts) else None)
         state[moved, 0] = "touch"
     pen = np.maximum(0.0, -clearance(q, W).min(axis=1))
     return Settling(q, W, pen, shift, state, rounds)
@@ -614,7 +631,8 @@ def _opposition(push, touch):
     return np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0))
 
 
-def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex, s_grid, params):
+def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex, s_grid, params,
+                  thumb_clearance=None):
     """Turn the thumb to oppose the other contacts where it does not (the check's "thumb" verdict).
 
     For candidates whose thumb push (−normal at the thumb's closest point) is less than
@@ -623,6 +641,9 @@ def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex,
     ±``params.refine_thumb_abduction`` and, for each, the thumb's flexion swept as in :func:`settle`; among the
     thumb poses within ``params.refine_penetration`` that touch, the most opposing is taken if it opposes more
     than the thumb did (ties: the smaller change). The check decides as ever.
+
+    ``thumb_clearance(qq, ww)``, when given, measures the thumb poses: ``(clearance (n, k), normals (n, k, 3),
+    too_deep (n,) bool)``, a pose known deeper than the limit left partly measured (it cannot be chosen).
 
     Returns the new joint angles and the (C,) bool of candidates whose thumb moved.
     """
@@ -651,10 +672,14 @@ def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex,
     qq = np.clip(qq, lo, hi).reshape(-1, hand.n_dof)
     Wr = np.repeat(W[need], A * S, axis=0)
     # only the thumb moves: its points are measured, the others' push directions are those found above
-    clt, nrt = clearance(qq, Wr, normals=True, sub=thumb_pts)
+    if thumb_clearance is None:
+        clt, nrt = clearance(qq, Wr, normals=True, sub=thumb_pts)
+        too_deep = np.zeros(len(qq), bool)
+    else:
+        clt, nrt, too_deep = thumb_clearance(qq, Wr)
     rows = np.arange(len(qq))
-    k = np.argmin(clt, axis=1)
-    ok = clt.min(axis=1) >= -limit
+    k = np.argmin(np.where(too_deep[:, None], np.inf, clt), axis=1)
+    ok = ~too_deep & (clt.min(axis=1) >= -limit)
     t_touch = (clt[rows, k] <= band) & np.isfinite(nrt[rows, k, 0])
     t_push = -np.nan_to_num(nrt[rows, k])  # (n·A·S, 3)
     others = np.repeat(push[need, 1:], A * S, axis=0)
