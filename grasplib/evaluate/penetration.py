@@ -56,20 +56,30 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
     total = int(lengths.sum())
     if total == 0:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
-    idx = np.fromiter(chain.from_iterable(lists), np.int64, total)  # the lists concatenated, in order
-    cap = np.repeat(piece_cap, lengths)
-    # distances capsule by capsule on contiguous runs (pieces of a capsule are consecutive): no (n, 3) gathers
+    # each (capsule, grid point) pair once (neighbouring pieces' balls overlap: ~3 entries a pair), sorted by
+    # capsule then point: one key, one sort
+    G = len(es.grid)
+    key = np.fromiter(chain.from_iterable(lists), np.int64, total)
+    key += np.repeat(piece_cap, lengths) * G
+    key = np.unique(key)
+    cap = key // G
+    idx = key - cap * G
+    # distances capsule by capsule on contiguous runs: no (n, 3) gathers of the ends
     d = np.empty(len(idx))
     bounds = np.r_[0, np.cumsum(np.bincount(cap, minlength=len(r)))]
     for c in range(len(r)):
         lo, hi = bounds[c], bounds[c + 1]
         if hi > lo:
             d[lo:hi] = segment_distance(es.grid[idx[lo:hi]], a[c], b[c]) - r[c]
-    # per grid point its nearest capsule (the first one on ties): sorted by point, then distance, then
-    # position (lexsort is stable), the first of each point's run
-    order = np.lexsort((d, idx))
-    first = order[np.r_[True, idx[order][1:] != idx[order][:-1]]]
-    idx, d, cap = idx[first], d[first], cap[first]
+    # per grid point its nearest capsule, the first (lowest) on ties: a stable sort by point keeps the
+    # capsules ascending within each point's run; the first entry equal to the run's minimum
+    o = np.argsort(idx, kind="stable")
+    si, sd = idx[o], d[o]
+    starts = np.flatnonzero(np.r_[True, si[1:] != si[:-1]])
+    gid = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(si)]))
+    hit = np.flatnonzero(sd == np.minimum.reduceat(sd, starts)[gid])
+    sel = o[hit[np.r_[True, gid[hit][1:] != gid[hit][:-1]]]]
+    idx, d, cap = idx[sel], d[sel], cap[sel]
     ok = d <= reach
     return idx[ok], d[ok], cap[ok]
 

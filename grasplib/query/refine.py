@@ -447,24 +447,50 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         return skin_signed_distance(shape, x, rc, exact=False) - r
 
     col_finger = np.repeat(np.arange(F), [len(ix) for ix in local])  # finger of each of fingers_all's points
+    # a spread fifth of each finger's points, measured first: a finger with one of them deeper than the limit
+    # is too deep there whatever the others (most of the sweep's choices only ask whether it is)
+    probe = np.zeros(len(fingers_all), bool)
+    for ix in local:
+        if len(ix):
+            probe[ix[np.round(np.linspace(0, len(ix) - 1, max(1, len(ix) // 5))).astype(np.int64)]] = True
 
-    def finger_min(qq, ww, want=None):
-        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out); with
-        ``want`` ((n, F) bool) only those are measured (NaN elsewhere), with the values of a full call."""
-        x = axes.points(qq, ww, fingers_all)
-        fd = FieldDistances(shape, x, reach[fingers_all])
-        fd.measure(None if want is None else want[:, col_finger])
-        cl = fd.sd.reshape(x.shape[:-1]) - rad[fingers_all]
+    def minima(fd, want, exact):
+        """(p, F) each finger's smallest clearance over the points of ``fd`` (p poses × fingers_all), for the
+        (pose, finger) pairs ``want`` (p, F) (NaN elsewhere); without ``exact`` a pair found deeper than the
+        limit by its probe points is ``-inf`` (its other points not searched)."""
+        cols = want[:, col_finger]
+        shape2 = (len(want), len(fingers_all))
+        deep = np.zeros(want.shape, bool)
+        if not exact:
+            fd.measure(cols & probe)
+            cl = fd.sd.reshape(shape2) - rad[fingers_all]
+            for j, ix in enumerate(local):
+                deep[:, j] = (cl[:, ix[probe[ix]]] < -limit).any(axis=1)
+            cols = cols & ~deep[:, col_finger]
+        fd.measure(cols)
+        cl = fd.sd.reshape(shape2) - rad[fingers_all]
         # a finger the hand model does not name (an imported hand) has no points: never in the way
         out = np.stack([cl[:, ix].min(axis=1, initial=np.inf) for ix in local], axis=1)
-        return out if want is None else np.where(want, out, np.nan)
+        return np.where(want, np.where(deep, -np.inf, out), np.nan)
+
+    def finger_min(qq, ww, want=None):
+        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out), with
+        the values of a full call; with ``want`` ((n, F) bool) only those are measured (NaN elsewhere) and a
+        finger found deeper than the limit by its probe points is ``-inf``."""
+        x = axes.points(qq, ww, fingers_all)
+        fd = FieldDistances(shape, x, reach[fingers_all])
+        if want is None:
+            return minima(fd, np.ones((len(x), F), bool), True)
+        return minima(fd, want, False)
 
     def sweep_min(qs, ww):
         """(n, F, G) each finger's smallest clearance at each sweep step of poses ``qs`` (n, G, 21) with
         wrists ``ww`` (n, 4, 4), measured only where the sweep's choice below reads it (NaN elsewhere):
         upward from s = 0 to the first step too deep (all of them when none is), and for a finger too deep
         at s = 0 downward to the first admissible step (every step when none is: it takes its least deep).
-        The steps go in blocks of ``_SWEEP_BLOCK``; the values are those of a full sweep."""
+        The steps go in blocks of ``_SWEEP_BLOCK``; a step found too deep by the finger's probe points is
+        ``-inf`` (only whether it is too deep is read), except for the fingers stuck at every step, whose
+        least deep step is taken (measured in full). The values read are those of a full sweep."""
         n = len(qs)
         x = axes.points(qs.reshape(-1, hand.n_dof), np.repeat(ww, G, axis=0), fingers_all)  # (n·G, k, 3)
         fd = FieldDistances(shape, x, reach[fingers_all])
@@ -472,15 +498,13 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         done = np.zeros((n, F, G), bool)
         g = np.arange(G)
 
-        def measure(need):
-            need = need & ~done
+        def measure(need, exact=False):
+            if not exact:
+                need = need & ~done
             if not need.any():
                 return
-            fd.measure(np.swapaxes(need, 1, 2).reshape(n * G, F)[:, col_finger])
-            cl = fd.sd.reshape(n * G, -1) - rad[fingers_all]
-            for j, ix in enumerate(local):
-                mj = cl[:, ix].min(axis=1, initial=np.inf).reshape(n, G)
-                m[:, j] = np.where(need[:, j], mj, m[:, j])
+            mm = minima(fd, np.swapaxes(need, 1, 2).reshape(n * G, F), exact)
+            m[need] = np.swapaxes(mm.reshape(n, G, F), 1, 2)[need]
             done[:] |= need
 
         nxt = np.full((n, F), i0)  # upward: the next step to measure
@@ -499,7 +523,8 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             found = (done & (m >= -limit))[:, :, :i0].any(axis=2)
             down &= ~found & (nxt >= 0)
         stuck_now = deep0 & ~(done & (m >= -limit))[:, :, :i0].any(axis=2)
-        measure(np.broadcast_to(stuck_now[..., None], (n, F, G)))  # their least deep step: every step
+        # their least deep step is taken: every step, every point
+        measure(np.broadcast_to(stuck_now[..., None], (n, F, G)), exact=True)
         return m
 
     for rnd in range(int(params.refine_rounds)):
