@@ -16,6 +16,11 @@ other jobs on the shared machine inflate the wall much more than the CPU):
 and for the YCB scan (``../shared/datasets/ycb``; skipped when absent): ``sampling.corner_normals`` (array-built
 split mesh) against ``smooth_shaded`` (trimesh's submesh per patch), after checking they are bit-identical.
 Ratios below 1 mean the new way is faster.
+
+``--reference-tree DIR`` (e.g. an export of main): also the phases of a query process outside retrieval and
+the per-candidate stages (imports, snapshot, stored parameters, ``GraspQuery.__init__``, grasp lookups,
+load_mesh, sampling), each in fresh processes of this tree and DIR alternating (``startup_phases.py``),
+median of ``--repeat``, CPU and wall seconds.
 """
 from __future__ import annotations
 
@@ -130,6 +135,41 @@ def bench_corner_normals(scan: str, repeat: int) -> None:
          best(lambda: _smooth_shaded_corners(fresh()), repeat))
 
 
+def bench_phases(libs: list[Path], scan: str, reference: Path, lookups: int, repeat: int) -> None:
+    import json
+    import statistics
+    import subprocess
+
+    trees = {"this tree": REPO, "reference": reference.resolve()}
+    obj = YCB / scan / "textured.obj"
+    if not obj.is_file():
+        print(f"\nno YCB scan {scan} at {YCB}: phases not measured")
+        return
+    for lib in libs:
+        runs = {k: [] for k in trees}
+        for _ in range(repeat):
+            for name, tree in trees.items():
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                out = subprocess.run([sys.executable, str(REPO / "benchmarks" / "startup_phases.py"), str(lib),
+                                      str(obj), str(lookups)], env=env, cwd=tree, capture_output=True, text=True,
+                                     check=True).stdout
+                runs[name].append(json.loads(out.strip().splitlines()[-1]))
+        la = os.getloadavg()[0]
+        print(f"\nphases, {lib} / {scan}: median of {repeat} fresh processes, CPU s (wall s); load {la:.1f}")
+        print(f"  {'phase':<28} " + " ".join(f"{k:>18}" for k in trees))
+        total = dict.fromkeys(trees, 0.0)
+        for key in runs["this tree"][0]:
+            cells = []
+            for name in trees:
+                cpu = statistics.median(r[key][1] for r in runs[name])
+                wall = statistics.median(r[key][0] for r in runs[name])
+                total[name] += cpu
+                cells.append(f"{cpu:8.3f} ({wall:7.3f})")
+            print(f"  {key:<28} " + " ".join(f"{c:>18}" for c in cells))
+        print(f"  {'sum of CPU':<28} " + " ".join(f"{total[n]:8.3f}".rjust(18) for n in trees)
+              + f"   this tree / reference {total['this tree'] / max(total['reference'], 1e-9):.2f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--library", action="append", default=None,
@@ -137,6 +177,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scan", default="022_windex_bottle")
     ap.add_argument("--lookups", type=int, default=25, help="grasps a query looks up (~5 per retrieval batch)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--reference-tree", default=None, metavar="DIR",
+                    help="another checkout: the query process's phases, this tree against it")
     ap.add_argument("--synthetic", type=int, default=0, metavar="N",
                     help="also a synthetic library of N grasps (e.g. 100000: the lookups at that size)")
     args = ap.parse_args(argv)
@@ -151,6 +193,9 @@ def main(argv=None) -> int:
         for path in libs:
             bench_library(path, args.lookups, args.repeat)
     bench_corner_normals(args.scan, args.repeat)
+    if args.reference_tree and libs:
+        bench_phases([p for p in libs if (p / "index").is_dir()], args.scan, Path(args.reference_tree),
+                     args.lookups, args.repeat)
     la = os.getloadavg()
     print(f"\nload average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} at the end")
     return 0
