@@ -2,7 +2,8 @@
 
 A snapshot reads the manifest once and holds every file of that commit open, so it keeps reading
 correctly while writers commit (or compact, or replace index artefacts) after it was taken. Records are
-read column by column on first use and cached.
+read on first use and cached: a grasp or object looked up by id reads only its rows (:class:`Records`), bulk
+use reads whole columns; large index arrays are memory-mapped (:func:`_mapped`).
 """
 from __future__ import annotations
 
