@@ -74,6 +74,8 @@ CONSTANTS = {
     "grasplib.query.align._COS_SLACK": "round-off: slack on cosines of unit normals (1e-6, far below eps_angle)",
     "grasplib.query.shape._QUANTA": "internal: 16-bit quantised sort key of the alignment's feature box index "
                                     "(a radix sort); changes no result",
+    "grasplib.query.shape._F64_BLOCK": "internal: rows of the feature box index whose float64 features are "
+                                       "computed together; changes no result (elementwise)",
     "grasplib.mesh.MERGE_TOLERANCE": "round-off: 1e-8 m, far below scan resolution and far above float error at "
                                      "0.1 m; merges coincident vertices (texture seams), changes no geometry",
     "ingest.markers.calibration.EPS": "mathematics: step of auxiliary points of a function linear in it (any "

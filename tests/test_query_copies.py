@@ -81,7 +81,7 @@ def test_feature_boxes_answer_as_the_tree(rng):
             assert len(ref) > 0
             np.testing.assert_array_equal(boxes.order[boxes.tree_order(found, tree)], ref)
     idx = np.sort(rng.choice(len(boxes.order), 5000, replace=False))
-    np.testing.assert_array_equal(boxes.f64[idx], features_of_pairs(shape.points, shape.normals,
+    np.testing.assert_array_equal(boxes.f64_of(idx), features_of_pairs(shape.points, shape.normals,
                                                                     shape.pairs[boxes.order[idx]], p.alpha))
 
 

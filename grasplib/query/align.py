@@ -212,7 +212,7 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
         # the deviation from features recomputed in float64: the stored ones are float32-computed (retrieval's
         # speed), whose rounding (~1e-7 relative) differs after a rigid motion of the query and reordered the
         # pairs at the cut (seven predictions and one triangle of thousands on the paper17 mug)
-        rel = np.take(boxes.f64, pos_of, axis=0)  # (once per query: the poses share the query's pairs)
+        rel = boxes.f64_of(pos_of)  # (computed once a query: the poses share the query's pairs)
         rel -= centres[perm_of]
         rel /= half
         dev = np.einsum("ij,ij->i", rel, rel)  # squared: same order
@@ -222,7 +222,7 @@ def align_pose(tri_points: np.ndarray, tri_normals: np.ndarray, shape, params, r
             hits = [boxes.tree_order(h, shape.feature_tree) for h in hits]
             perm_of = np.concatenate([np.full(len(h), p, np.int64) for p, h in enumerate(hits)])
             pos_of = np.concatenate(hits)
-            rel = np.take(boxes.f64, pos_of, axis=0)
+            rel = boxes.f64_of(pos_of)
             rel -= centres[perm_of]
             rel /= half
             dev = np.einsum("ij,ij->i", rel, rel)

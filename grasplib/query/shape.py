@@ -251,6 +251,8 @@ class QueryShape:
 
 #: largest quantised pair distance of :class:`FeatureBoxes` (16 bits: numpy's radix sort)
 _QUANTA = 65535
+#: rows of :class:`FeatureBoxes` whose float64 features are computed together (a multiple of every SIMD width)
+_F64_BLOCK = 1 << 14
 
 
 class FeatureBoxes:
@@ -266,14 +268,11 @@ class FeatureBoxes:
     features : (F, 3) float64, the features the box test reads (the query's stored ones)
     points, normals : (n, 3) the oriented points of the features' pairs
     pairs : (F, 2) int64, each feature's two points
-    alpha : m/rad, the angles' weight: :attr:`f64` are the features computed in float64
-        (:func:`grasplib.features.features_of_pairs`), in the sorted order
+    alpha : m/rad, the angles' weight of the float64 features (:meth:`f64_of`, in the sorted order)
     """
 
     def __init__(self, features: np.ndarray, points: np.ndarray, normals: np.ndarray, pairs: np.ndarray,
                  alpha: float):
-        from ..features import features_of_pairs
-
         f = np.asarray(features, np.float64)
         # sorted by the distance quantised to 16 bits (a radix sort, ~10x faster than sorting the floats); the
         # quantisation is monotone, so a box's rows lie in the slice of its quantised range
@@ -285,11 +284,32 @@ class FeatureBoxes:
         self.order = order  #: (F,) row of the original features at each sorted position
         # column by column (np.take of a column gathers ~10x faster than fancy-indexing rows)
         self.cols = np.stack([np.take(f[:, j], order) for j in range(3)])  # (3, F): each test a flat loop
-        pairs = np.asarray(pairs, np.int64)
-        pairs = np.stack([np.take(pairs[:, 0], order), np.take(pairs[:, 1], order)], axis=1)
-        #: (F, 3) float64 features of the sorted rows (elementwise: the values of any subset's computation)
-        self.f64 = features_of_pairs(points, normals, pairs, float(alpha))
+        self._pairs = np.asarray(pairs, np.int64)  # in the original order (gathered by block on demand)
+        self._points, self._normals, self._alpha = points, normals, float(alpha)
+        #: (F, 3) float64 features of the sorted rows, computed by blocks of rows on demand (:meth:`f64_of`)
+        self.f64 = np.empty((len(order), 3))
+        self._done = np.zeros(-(-len(order) // _F64_BLOCK), bool)
+        self._lock = threading.Lock()
         self._tree_rank = None
+
+    def f64_of(self, positions: np.ndarray) -> np.ndarray:
+        """(len(positions), 3) float64 features of the sorted rows ``positions``, the blocks holding them
+        computed first where not yet (under a lock: the poses' threads share them; elementwise, so the values
+        of :func:`grasplib.features.features_of_pairs` of any subset)."""
+        from ..features import features_of_pairs
+
+        blocks = np.unique(np.asarray(positions, np.int64) // _F64_BLOCK)
+        todo = blocks[~self._done[blocks]]
+        if len(todo):
+            with self._lock:
+                for blk in todo:
+                    if self._done[blk]:
+                        continue
+                    a, b = int(blk) * _F64_BLOCK, min((int(blk) + 1) * _F64_BLOCK, len(self.f64))
+                    self.f64[a:b] = features_of_pairs(self._points, self._normals, self._pairs[self.order[a:b]],
+                                                      self._alpha)
+                    self._done[blk] = True  # after the values: a reader that sees it sees them
+        return np.take(self.f64, positions, axis=0)
 
     def box(self, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
         """Sorted positions (ascending, int64) of the features with ``|f − centre| <= half`` in every
