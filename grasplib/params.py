@@ -300,10 +300,15 @@ class Params:
     hand_import_site_distal: float = 2 / 3  #: ... and its site _2 at this fraction
     retarget_max_iter: int = 100  #: damped Gauss-Newton steps of contact-point IK at most
     retarget_damping: float = 1e-6  #: initial Levenberg-Marquardt damping, relative to the normal equations' diagonal
+    #: the IK stops when no step lowers its cost at this damping (relative to the diagonal: steps of ~1/this of
+    #: a gradient step): a stationary point, not a too-short search
+    retarget_damping_max: float = 1e8
     retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
     retarget_restarts: int = 4  #: seeded random starting postures tried per retargeted grasp (plus 3 fixed)
     retarget_posture_weight: float = 1e-3  #: m/rad: 1 rad from the carried-over posture costs as 1 mm of contact
     retarget_penetration_weight: float = 1.0  #: 1 mm of skin inside the object costs as 1 mm of contact residual
+    #: m: a retarget whose skin stays deeper than this inside the object after the clearance phase is refused
+    retarget_max_penetration: float = 0.5 * CM
     retarget_normal_offset: float = 1.0 * CM  #: m: the points behind a site / above its contact that align normals
     retarget_normal_weight: float = 0.5  #: weight of those points (a site facing away costs 2 x offset x weight)
 

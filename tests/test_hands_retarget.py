@@ -76,9 +76,42 @@ def test_retarget_onto_myohand(hand, lib17, myohand):
         np.testing.assert_allclose(d, r.residuals, atol=0.01)
         facing = -(n[r.target_sites] * r.record.contact_normals).sum(axis=1)
         assert np.median(facing) > np.cos(np.radians(60))
-        # the clearance phase never makes the skin go deeper; the depth is in the provenance
+        # the clearance phase never makes the skin go deeper, and reaches a few mm at most (it used to stop
+        # where it started when a joint sat at a limit); the depth is in the provenance
         assert r.penetration <= r.penetration_before + 1e-12
+        assert r.penetration < 0.003
         assert f"retarget_penetration_m:{r.penetration:.6g}" in labels
+
+
+@pytest.mark.slow
+def test_retarget_onto_myohand_clears_the_softball(hand, lib17, myohand):
+    """The softball grasp: the contact fit leaves MyoHand's index finger deep inside the ball; the clearance
+    phase must take it out (it used to end 22 mm deep, 20 mm off the index contact, on this machine's BLAS
+    kernel, and 1.6 mm deep on another: the bound-clipped LM steps were rejected at every damping tried)."""
+    from grasplib.hands.retarget import retarget_grasp
+
+    rec, myo = myohand
+    snap = lib17.snapshot()
+    gid = next(g for g in snap.grasp_ids if snap.objects[snap.grasps[g].object_id].name == "softball")
+    g = snap.grasps[gid]
+    r = retarget_grasp(g, hand, myo, snap.objects[g.object_id], target_hand_id=rec.id, params=FAST)
+    assert r.penetration_before > 0.01  # the contacts alone put a finger through the ball ...
+    assert r.penetration < 0.003 and r.rms < 0.003 and r.max < 0.005  # ... and the clearance takes it out
+
+
+def test_retarget_refuses_skin_left_inside_the_object(hand, lib17):
+    """A retarget whose skin stays deeper than Params.retarget_max_penetration is refused, naming the depth."""
+    from grasplib.hands.errors import RetargetError
+    from grasplib.hands.retarget import retarget_grasp
+
+    snap = lib17.snapshot()
+    g = snap.grasps[snap.grasp_ids[0]]
+    obj = snap.objects[g.object_id]
+    r = retarget_grasp(g, hand, hand, obj, target_hand_id="x", params=FAST)
+    assert 0 < r.penetration <= FAST.retarget_max_penetration
+    strict = FAST.replace(retarget_max_penetration=0.5 * r.penetration)
+    with pytest.raises(RetargetError, match=r"mm inside the object after the clearance phase"):
+        retarget_grasp(g, hand, hand, obj, target_hand_id="x", params=strict)
 
 
 def test_retarget_needs_three_counterparts(hand, lib17):
@@ -99,6 +132,8 @@ def test_retarget_needs_three_counterparts(hand, lib17):
 def test_query_with_myohand_grasps_runs(hand, lib17, myohand, tmp_path, capsys):
     """A library of MyoHand grasps (retargeted with `grasplib hand retarget`), indexed and queried; its
     candidates are scored with MuJoCo's moment arms; Parquet and ACRONYM exports of it round-trip exactly."""
+    import pandas as pd
+
     import index
     from grasplib.cli import main
     from grasplib.export.acronym import read_acronym, write_acronym_library
@@ -124,10 +159,14 @@ def test_query_with_myohand_grasps_runs(hand, lib17, myohand, tmp_path, capsys):
     lib = Library.open(tmp_path / "lib")
     mine = [g for g, x in lib.snapshot().grasps.items() if x.hand_id == rec.id]
     assert len(mine) == len(keep)
+    # every retarget clears its object (a few mm of skin at most)
+    rt = pd.read_csv(tmp_path / "rt.csv")
+    assert len(rt) == len(keep) and rt["refused"].isna().all() and (rt["depth_mm"] < 3.0).all()
     index.build(lib, DEFAULT, progress=False)
-    # the query is one of the retargeted grasps' own objects, so a MyoHand pose certainly aligns (on the
-    # unseen water bottle no MyoHand alignment survived pruning with mujoco 3.17 / myo-sim 0.2.4)
-    query_obj = next(o for o in snap.objects.values() if o.name == "coke_bottle")
+    # an object none of the retargets was made from: the MyoHand softball grasp aligns on it (with its index
+    # finger 22 mm inside the ball, as the retarget left it before its LM held joints at their limits, none did)
+    query_obj = next(o for o in snap.objects.values() if o.name == "water_bottle")
+    assert query_obj.id not in {snap.grasps[g].object_id for g in keep}
     res = GraspQuery(lib, DEFAULT, task="hold").run(mesh_from_record(query_obj), seed=0)
     assert any(p.grasp_id in mine for p in res.poses)  # MyoHand poses were retrieved ...
     assert any(p.grasp_id in mine and p.survivors > 0 for p in res.poses)  # ... and aligned

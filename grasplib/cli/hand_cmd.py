@@ -258,6 +258,7 @@ def run_retarget(args) -> int:
 
     from ..errors import GrasplibError
     from ..hand import HandModel
+    from ..hands.errors import RetargetError
     from ..hands.retarget import retarget_grasp
     from ..library import Library
     from ..progress import bar_disabled
@@ -272,14 +273,22 @@ def run_retarget(args) -> int:
         if not ids:
             raise GrasplibError(f"no grasp matches {args.grasps!r}")
     ids = [g for g in ids if snap.grasps[g].hand_id != rec.id]
-    models, rows, records = {}, [], []
+    models, rows, records, refused = {}, [], [], []
     bar = dict(desc=f"retarget -> {target.name}", disable=bar_disabled(not (args.no_progress or args.json)))
     for gid in tqdm(ids, **bar):
         g = snap.grasps[gid]
         if g.hand_id not in models:
             models[g.hand_id] = HandModel.from_definition(snap.hands[g.hand_id].definition)
         rng = None if args.seed is None else np.random.default_rng([args.seed, int(gid, 16) & 0xFFFFFFFF])
-        r = retarget_grasp(g, models[g.hand_id], target, snap.objects[g.object_id], target_hand_id=rec.id, rng=rng)
+        try:
+            r = retarget_grasp(g, models[g.hand_id], target, snap.objects[g.object_id], target_hand_id=rec.id,
+                               rng=rng)
+        except RetargetError as e:  # this grasp only (too few counterparts, skin left inside the object)
+            refused.append(e)
+            rows.append({"source": gid, "target": "", "object": snap.objects[g.object_id].name, "contacts": 0,
+                         "rms_mm": np.nan, "max_mm": np.nan, "depth_mm": np.nan, "dropped": "",
+                         "refused": str(e)})
+            continue
         records.append(r.record)
         if args.png:
             from pathlib import Path
@@ -293,12 +302,14 @@ def run_retarget(args) -> int:
                                    f"{1e3 * r.rms:.1f} mm, skin depth {1e3 * r.penetration:.1f} mm)")
         rows.append({"source": gid, "target": r.record.id, "object": snap.objects[g.object_id].name,
                      "contacts": len(r.target_sites), "rms_mm": 1e3 * r.rms, "max_mm": 1e3 * r.max,
-                     "depth_mm": 1e3 * r.penetration, "dropped": " ".join(r.dropped)})
+                     "depth_mm": 1e3 * r.penetration, "dropped": " ".join(r.dropped), "refused": ""})
+    if refused and not records:  # nothing to add: the library stays as it was
+        raise refused[0]
     with lib.writer() as w:
         w.add_hand(rec)
         added = sum(int(w.add_grasp(x)[1]) for x in records)
     df = pd.DataFrame(rows, columns=["source", "target", "object", "contacts", "rms_mm", "max_mm", "depth_mm",
-                                     "dropped"])
+                                     "dropped", "refused"])
     if args.csv:
         df.to_csv(args.csv, index=False)
     if args.json:

@@ -18,7 +18,18 @@
    cost is kept.
 3. **Clearance**: from the best fit, a second LM run adds the squared depths of the target skin inside the
    object (capsule-axis probes, depth ``radius − sd``, weight ``Params.retarget_penetration_weight``), so
-   fingers that passed through the object are pushed out, trading some contact residual.
+   fingers that passed through the object are pushed out, trading some contact residual. It runs twice: from
+   the fit, and from the fit with the joints that move no contact site (a finger beyond its last contact)
+   at zero; the lower cost wins. A grasp whose skin stays deeper than ``Params.retarget_max_penetration``
+   is refused (:class:`RetargetError` naming the depth).
+
+   The LM is bound-constrained: a joint at a limit that the descent direction pushes further out is held
+   there for the step, which is solved for the other variables; a run ends when no step lowers its cost at
+   any damping up to ``Params.retarget_damping_max``, or a nearly undamped step gains less than
+   ``Params.retarget_tol``. (Solving for every variable and clipping the step to the limits afterwards is
+   not a descent step when a clipped joint is coupled to the others: the clearance phase was rejected at
+   every damping it tried and ended where it started, and which local fit the contact phase kept flipped with
+   the rounding of the BLAS kernel: 22 mm inside the softball on one CPU, 1.6 mm on another.)
 4. **The record**: the target grasp's contacts are the object's closest surface points to the target sites,
    its normals the object's there; its triangle the mapped source triangle (or the largest-area triple when
    that is degenerate); its provenance the source's with ``capture_system = "grasplib-retarget"`` and labels
@@ -264,6 +275,7 @@ def _ik(hand, sites, targets, weights, q0, q_ref, params: Params, W0=None, clear
 
     r = resid(q, W)
     cost = float(r @ r)
+    lam_max = float(params.retarget_damping_max)
     for _ in range(int(params.retarget_max_iter)):
         J = point_jacobian(hand, sites, q, W) * weights[:, None, None]
         rows = [J.reshape(-1, 6 + n), np.hstack([np.zeros((n, 6)), w * np.eye(n)])]
@@ -277,9 +289,18 @@ def _ik(hand, sites, targets, weights, q0, q_ref, params: Params, W0=None, clear
         A = np.vstack(rows)
         H = A.T @ A
         g = -A.T @ r
+        # bounds: a joint at a limit that the descent direction pushes further out is held there, and the step
+        # is solved for the other variables. Solving for all and clipping afterwards (projection) is not a
+        # descent step when such a joint is coupled to the others: it is rejected at every damping and the run
+        # ends where it stands (what left the clearance phase stuck, 22 mm inside the softball)
+        held = np.concatenate([np.zeros(6, bool), ((q <= lo) & (g[6:] < 0)) | ((q >= hi) & (g[6:] > 0))])
+        free = np.flatnonzero(~held)
+        Hf, gf = H[np.ix_(free, free)], g[free]
+        Df = np.diag(np.maximum(np.diag(Hf), 1e-9))
         improved, gain = False, 0.0
-        for _try in range(8):
-            step = np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-9)) + 1e-12 * np.eye(6 + n), g)
+        while lam <= lam_max:
+            step = np.zeros(6 + n)
+            step[free] = np.linalg.solve(Hf + lam * Df + 1e-12 * np.eye(len(free)), gf)
             th = step[:3]
             ang = float(np.linalg.norm(th))
             W1 = W.copy()
@@ -295,7 +316,9 @@ def _ik(hand, sites, targets, weights, q0, q_ref, params: Params, W0=None, clear
                 lam = max(lam / 3, 1e-12)
                 break
             lam *= 4
-        if not improved or gain < params.retarget_tol:
+        # converged: no step lowers the cost at any damping up to lam_max, or a nearly undamped step gains little
+        # (a heavily damped step gains little because it is short: not a reason to stop)
+        if not improved or (gain < params.retarget_tol and lam < 1.0):
             break
     return q, W, np.linalg.norm(r[:3 * m].reshape(m, 3), axis=1) / weights, cost
 
@@ -312,6 +335,16 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     target_hand_id : the library id of the target hand record (the new record's ``hand_id``)
     rng : starting postures (default: seeded from the grasp id, so a retarget is reproducible)
     surface : an optional prebuilt SurfaceQuery of the object
+
+    Returns
+    -------
+    RetargetResult
+
+    Raises
+    ------
+    RetargetError
+        fewer than 3 of the grasp's contacts have a counterpart on ``target``, or the target's skin stays
+        deeper than ``Params.retarget_max_penetration`` inside the object after the clearance phase.
     """
     from ..mesh import mesh_from_record
     from ..proximity import SurfaceQuery
@@ -358,11 +391,24 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     depth0 = float(np.max(radius - surface.signed_distance(probes.sites(q, W)[0]), initial=0.0))
     if params.retarget_penetration_weight > 0 and depth0 > 0:
         # second phase from the best fit: push the skin out of the object, trading contact residual for it
-        q, W, res, _ = _ik(aug, ik_sites, ik_targets, ik_w, q, q_ref, params, W0=W,
-                           clear=(probes, radius, surface))
+        clear = (probes, radius, surface)
+        # also from the fit with the joints that move no contact (a finger beyond its last contact) opened
+        Jc = target.site_jacobian(q, W, sites=sites)
+        loose = np.all(np.abs(Jc) < 1e-12, axis=(0, 1))
+        runs = [_ik(aug, ik_sites, ik_targets, ik_w, q, q_ref, params, W0=W, clear=clear)]
+        if loose.any():
+            q_open = q.copy()
+            q_open[loose] = np.clip(0.0, lo, hi)[loose]
+            runs.append(_ik(aug, ik_sites, ik_targets, ik_w, q_open, q_ref, params, W0=W, clear=clear))
+        q, W, res, _ = min(runs, key=lambda x: x[3])
     depth = float(np.max(radius - surface.signed_distance(probes.sites(q, W)[0]), initial=0.0))
     res = res[:m]  # the contacts' own residuals
     rms = float(np.sqrt(np.mean(res ** 2)))
+    if depth > params.retarget_max_penetration:
+        raise RetargetError(f"grasp {grasp.id}: hand {target.name!r} keeps its skin {1e3 * depth:.1f} mm inside the "
+                            f"object after the clearance phase (limit retarget_max_penetration "
+                            f"{1e3 * params.retarget_max_penetration:.1f} mm; contact RMS {1e3 * rms:.1f} mm): it "
+                            f"cannot make this grasp without passing through the object", record=grasp.id)
     # the record's contacts: the object's surface at the target sites
     p, _ = target.sites(q, W)
     cp, _, _, cn = surface.closest(p[sites])
