@@ -405,7 +405,7 @@ def retarget_grasp(grasp, source, target, object_record, *, target_hand_id: str,
     res = res[:m]  # the contacts' own residuals
     rms = float(np.sqrt(np.mean(res ** 2)))
     if depth > params.retarget_max_penetration:
-        raise RetargetError(f"grasp {grasp.id}: hand {target.name!r} keeps its skin {1e3 * depth:.1f} mm inside the "
+        raise RetargetError(f"hand {target.name!r} keeps its skin {1e3 * depth:.1f} mm inside the "
                             f"object after the clearance phase (limit retarget_max_penetration "
                             f"{1e3 * params.retarget_max_penetration:.1f} mm; contact RMS {1e3 * rms:.1f} mm): it "
                             f"cannot make this grasp without passing through the object", record=grasp.id)
