@@ -124,7 +124,7 @@ def far_side_exact(shape) -> bool:
     """Whether the side of far points (:meth:`grasplib.proximity.SurfaceQuery.side`, a flood fill) is the
     exact distance's sign: the whole query mesh is closed and consistently wound outward (a volume)."""
     mesh = getattr(shape, "mesh", None)
-    return bool(mesh is not None and shape.closed and mesh.is_volume)
+    return bool(mesh is not None and getattr(shape, "closed", False) and mesh.is_volume)
 
 
 def exact_signed_distance(shape, x: np.ndarray, reach: float, return_closest: bool = False,
