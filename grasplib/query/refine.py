@@ -533,11 +533,15 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             break
         rounds[idx] += 1
         # 1. wrist correction from the points fingers cannot free
-        cl, nrm = clearance(q[idx], W[idx], normals=True)
-        fixed = np.zeros(cl.shape, bool)
+        x = axes.points(q[idx], W[idx])
+        fixed = np.zeros(x.shape[:-1], bool)
         fixed[:, palm_pts] = True
         for j in range(F):
             fixed[:, finger_pts[j]] |= stuck[idx, j][:, None]
+        # only the fixed points push the wrist: the others are not searched (NaN, read as no depth)
+        fd = FieldDistances(shape, x, reach)
+        fd.measure(fixed)
+        cl, nrm = fd.sd.reshape(x.shape[:-1]) - rad, fd.normal.reshape(x.shape)
         depth = np.where(fixed & (cl < -limit) & np.isfinite(nrm[..., 0]), -cl, 0.0)
         nrm = np.nan_to_num(nrm)
         for r, c in enumerate(idx):
