@@ -124,7 +124,7 @@ def far_side_exact(shape) -> bool:
     """Whether the side of far points (:meth:`grasplib.proximity.SurfaceQuery.side`, a flood fill) is the
     exact distance's sign: the whole query mesh is closed and consistently wound outward (a volume)."""
     mesh = getattr(shape, "mesh", None)
-    return bool(mesh is not None and shape.closed and mesh.is_volume)
+    return bool(mesh is not None and getattr(shape, "closed", False) and mesh.is_volume)
 
 
 def exact_signed_distance(shape, x: np.ndarray, reach: float, return_closest: bool = False,
@@ -533,11 +533,15 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             break
         rounds[idx] += 1
         # 1. wrist correction from the points fingers cannot free
-        cl, nrm = clearance(q[idx], W[idx], normals=True)
-        fixed = np.zeros(cl.shape, bool)
+        x = axes.points(q[idx], W[idx])
+        fixed = np.zeros(x.shape[:-1], bool)
         fixed[:, palm_pts] = True
         for j in range(F):
             fixed[:, finger_pts[j]] |= stuck[idx, j][:, None]
+        # only the fixed points push the wrist: the others are not searched (NaN, read as no depth)
+        fd = FieldDistances(shape, x, reach)
+        fd.measure(fixed)
+        cl, nrm = fd.sd.reshape(x.shape[:-1]) - rad, fd.normal.reshape(x.shape)
         depth = np.where(fixed & (cl < -limit) & np.isfinite(nrm[..., 0]), -cl, 0.0)
         nrm = np.nan_to_num(nrm)
         for r, c in enumerate(idx):
