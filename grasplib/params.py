@@ -72,6 +72,10 @@ CONSTANTS = {
     "grasplib.tasks._TORQUE_UNITS": "unit table of task files (newton metres)",
     "grasplib.query.align._PERMS": "mathematics: the 6 permutations of a triangle's corners",
     "grasplib.query.align._COS_SLACK": "round-off: slack on cosines of unit normals (1e-6, far below eps_angle)",
+    "grasplib.query.shape._QUANTA": "internal: 16-bit quantised sort key of the alignment's feature box index "
+                                    "(a radix sort); changes no result",
+    "grasplib.query.shape._F64_BLOCK": "internal: rows of the feature box index whose float64 features are "
+                                       "computed together; changes no result (elementwise)",
     "grasplib.mesh.MERGE_TOLERANCE": "round-off: 1e-8 m, far below scan resolution and far above float error at "
                                      "0.1 m; merges coincident vertices (texture seams), changes no geometry",
     "ingest.markers.calibration.EPS": "mathematics: step of auxiliary points of a function linear in it (any "
@@ -137,6 +141,11 @@ CONSTANTS = {
     "grasplib.query.retrieval.REACH": "internal: how far (x the K-th best score) the pre-filter's bounded "
                                       "searches look; speed only, results exact whatever it is",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",
+    "grasplib.library.checksum.PRUNE_EVERY": "internal: how often writing a verified stamp prunes the folder",
+    "grasplib.library.snapshot._MAP_MIN_BYTES": "internal: index arrays this large are memory-mapped, smaller "
+                                                "ones copied (the same values)",
+    "grasplib.library.snapshot._BULK_AFTER": "internal: records read one by one before a snapshot reads the "
+                                             "whole table (the same records either way)",
     "grasplib.query.pipeline._EPS_DIRECTIONS": "internal: fixed directions bounding epsilon from above "
                                                "(lazy ranking; the order is exact whatever the bound)",
     "grasplib.query.pipeline._EPS_FACETS": "internal: facet normals per computed hull reused as epsilon bounds "
@@ -147,6 +156,8 @@ CONSTANTS = {
     "index.weights.DEN_BLOCK": "internal: rows counted per block (progress and memory; counts are exact)",
     "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",
     "grasplib.query.cluster.LAZY_FIT_BATCH": "internal: fits measured per lazy leader-search step (same leaders)",
+    "grasplib.query.refine._SWEEP_BLOCK": "internal: settling sweep steps measured per field search (the "
+                                          "values read are the same whatever it is)",
     "grasplib.proximity.FIELD_LEAFSIZE": "internal: k-d tree leaf size of the fields (the same nearest sample)",
     "grasplib.proximity._LOOKUP_CHUNK": "internal: points per block of grid lookups (cache-sized)",
     "grasplib.features._PAIR_BLOCK": "internal: point pairs per block of the pair features (cache-sized)",
@@ -305,10 +316,15 @@ class Params:
     hand_import_site_distal: float = 2 / 3  #: ... and its site _2 at this fraction
     retarget_max_iter: int = 100  #: damped Gauss-Newton steps of contact-point IK at most
     retarget_damping: float = 1e-6  #: initial Levenberg-Marquardt damping, relative to the normal equations' diagonal
+    #: the IK stops when no step lowers its cost at this damping (relative to the diagonal: steps of ~1/this of
+    #: a gradient step): a stationary point, not a too-short search
+    retarget_damping_max: float = 1e8
     retarget_tol: float = 1e-7  #: m: the IK stops when the RMS contact residual improves less than this
     retarget_restarts: int = 4  #: seeded random starting postures tried per retargeted grasp (plus 3 fixed)
     retarget_posture_weight: float = 1e-3  #: m/rad: 1 rad from the carried-over posture costs as 1 mm of contact
     retarget_penetration_weight: float = 1.0  #: 1 mm of skin inside the object costs as 1 mm of contact residual
+    #: m: a retarget whose skin stays deeper than this inside the object after the clearance phase is refused
+    retarget_max_penetration: float = 0.5 * CM
     retarget_normal_offset: float = 1.0 * CM  #: m: the points behind a site / above its contact that align normals
     retarget_normal_weight: float = 0.5  #: weight of those points (a site facing away costs 2 x offset x weight)
 
@@ -362,6 +378,13 @@ class Params:
     retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
+    #: skip aligning a retrieved pose that is a near-copy of one already aligned in this query (same object and
+    #: hand, wrist within align_copy_distance and align_copy_angle, every joint within align_copy_joint); it
+    #: still counts toward retrieve_max_poses. Off: a replica library's copies are each aligned
+    align_skip_copies: bool = False
+    align_copy_distance: float = 0.3 * CM  #: m, wrist translation within which a pose is a near-copy ...
+    align_copy_angle: float = 3 * DEG  #: rad, ... wrist rotation within which ...
+    align_copy_joint: float = 1 * DEG  #: rad, ... and largest joint-angle difference within which
     quality_policy: str = "rank"  #: Q <= min_quality: "rank" (kept, after the others, by epsilon) or "drop"
     quality_cap: float = 1000.0  #: Q_rank of an LP unbounded along every task direction (Q = inf), and the cap
     dedup_distance: float = 1 * CM  #: m, a candidate whose wrist is this close (and ...

@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
-from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, pose_distance
+from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, near_copy, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
 from .refine import refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
@@ -168,7 +168,9 @@ class GraspQuery:
         self.max_pairs = int(params.align_max_pairs)  # one source: Params (no keyword repeating a field)
         self.fast = bool(fast)
         self._hands: dict = {}
-        self._names = {oid: o.name for oid, o in self.snapshot.objects.items()}
+        # object names without reading every mesh (a snapshot reads a record's rows on demand)
+        names = getattr(self.snapshot, "object_names", None)
+        self._names = names() if names is not None else {oid: o.name for oid, o in self.snapshot.objects.items()}
 
     def hand(self, hand_id: str):
         """The HandModel of a library hand record (cached).
@@ -320,6 +322,7 @@ class GraspQuery:
         # every check with Q > min_quality or retrieve_max_poses poses have been aligned
         pending = list(poses)
         n_aligned = 0
+        seen = {}  # (object, hand) -> poses aligned so far (params.align_skip_copies)
         max_poses = min(len(poses), max(n_top, int(P.retrieve_max_poses)))
         while pending and n_aligned < max_poses:
             batch = _next_batch(pending, min(n_top, max_poses - n_aligned), int(P.retrieve_per_object))
@@ -327,7 +330,7 @@ class GraspQuery:
                 p.retrieved = True
             n_aligned += len(batch)
             new, n_tr = self._candidates_of(batch, shape, P, align_key, r_cluster, task_obj, built_in, com,
-                                            timings, ev_surface)
+                                            timings, ev_surface, seen)
             n_transforms += n_tr
             cands.extend(new)
             good = sum(1 for c in cands if not c.dropped and c.Q_rank > P.min_quality)
@@ -363,21 +366,46 @@ class GraspQuery:
         return res
 
     # ------------------------------------------------------------------ stages
+    def _skip_copies(self, batch, seen: dict, P) -> list:
+        """The poses of ``batch`` that are no near-copy of a pose in ``seen`` or earlier in the batch (in
+        order); the others get a note. ``seen`` gains the poses returned."""
+        keep = []
+        for p in batch:
+            g = self.snapshot.grasps[p.grasp_id]
+            wrists, joints, ids = seen.setdefault((g.object_id, g.hand_id), ([], [], []))
+            i = near_copy(g.wrist_pose, g.joint_angles, np.asarray(wrists).reshape(-1, 4, 4), joints, P)
+            if i >= 0:
+                p.note = f"a near-copy of pose {ids[i]}: not aligned (params.align_skip_copies)"
+                continue
+            wrists.append(np.asarray(g.wrist_pose, np.float64))
+            joints.append(np.asarray(g.joint_angles, np.float64))
+            ids.append(p.grasp_id)
+            keep.append(p)
+        return keep
+
     def _candidates_of(self, batch, shape, P, align_key, r_cluster, task_obj, built_in, com, timings,
-                       ev_surface):
+                       ev_surface, seen=None):
         """Align, prune, cluster, refine, settle, check and score the poses of one retrieval batch.
 
+        With ``params.align_skip_copies``, ``seen`` (a dict (object, hand) -> poses aligned, updated) makes a
+        near-copy of an earlier pose of the query skip alignment (:func:`near_copy`).
         Returns the batch's candidates (those failing a check carry ``dropped``) and its transform count.
         """
+        if P.align_skip_copies and seen is not None:
+            batch = self._skip_copies(batch, seen, P)
         hands = {p.grasp_id: self.hand(self.snapshot.grasps[p.grasp_id].hand_id) for p in batch}
 
-        def align_and_prune(p):
+        def align_of(p):
             g = self.snapshot.grasps[p.grasp_id]
             prng = np.random.default_rng([align_key, zlib.crc32(p.grasp_id.encode())])
             t = time.perf_counter()
             al = align_pose(g.contact_points[g.triangle], g.contact_normals[g.triangle], shape, P, prng,
                             max_pairs=self.max_pairs, method="grid" if self.fast else "tree")
-            t_al = time.perf_counter() - t
+            return g, al, time.perf_counter() - t
+
+        def align_and_prune(p, aligned=None):
+            # ``aligned``: the future of align_of(p) when the alignment ran as a task of its own
+            g, al, t_al = align_of(p) if aligned is None else aligned.result()
             t = time.perf_counter()
             axis, radius = capsule_samples(*hands[p.grasp_id].capsules(g.joint_angles, g.wrist_pose),
                                            P.prune_axis_spacing)
@@ -413,9 +441,12 @@ class GraspQuery:
         if self.fast and len(batch) > 1:
             # poses in 2 threads (numpy and the tree searches release the GIL): each pose has its own
             # generator and the shape is read-only once prepared, so the results are those of a loop; the
-            # clustering (one shared generator) stays in pose order below
+            # clustering (one shared generator) stays in pose order below. Every alignment is queued before
+            # the prunings (each waits for its own pose's, long started by then): twice as many tasks as
+            # poses share the threads more evenly than one task a pose (5 poses on 2 threads: 3 and 2)
             with ThreadPoolExecutor(max_workers=resolve_workers(P.workers), thread_name_prefix="grasplib-pose") as ex:
-                done = list(ex.map(align_and_prune, batch))
+                aligned = [ex.submit(align_of, p) for p in batch]
+                done = [f.result() for f in [ex.submit(align_and_prune, p, a) for p, a in zip(batch, aligned)]]
         else:
             done = [align_and_prune(p) for p in batch]
         wall = time.perf_counter() - t
@@ -509,7 +540,9 @@ class GraspQuery:
                 continue
             tasks = candidate_tasks(task_obj, wrists[idx], P) if built_in else task_obj
             q_h = np.stack([refined_q[i] for i in idx])
-            for i, sc in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, tasks, P, com)):
+            # the candidate's penetration is the check's (whole skin, exact): the score's own is not measured
+            for i, sc in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, tasks, P, com,
+                                                   depth=False)):
                 scores[i] = sc
         timings["score"] += time.perf_counter() - t
 
@@ -603,15 +636,21 @@ class GraspQuery:
 
         for c in high:
             keep_distinct(c)
+        # the returned candidates' epsilons (a 6-D hull each) are computed below; those of the candidates above
+        # min_quality that are returned whatever comes after start now in a helper thread (_Hulls)
+        hulls = _Hulls()
+        for c in kept_c[: self.top]:
+            if c.check.get("epsilon") is None:
+                hulls.prefetch(_wrenches(c))
         if self.top is None or len(kept_c) < self.top:
             # the rest ranks by epsilon (a 6-D hull each): taken best first from upper bounds, so that only
             # the candidates that are returned, or whose bound could put them before one, are computed
             order, rest = _by_epsilon(low, tier, lambda: self.top is not None and len(kept_c) >= self.top,
-                                      keep_distinct)
+                                      keep_distinct, hulls)
             for c in order:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                                f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
-                               f"above it, by Ferrari-Canny epsilon {_epsilon(c):.4g}")
+                               f"above it, by Ferrari-Canny epsilon {_epsilon(c, hulls):.4g}")
             for c in rest:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r}: ranked "
                                f"by Ferrari-Canny epsilon after the top {self.top} (its epsilon was not needed: "
@@ -628,9 +667,13 @@ class GraspQuery:
                 c.dropped = f"beyond the top {self.top}"
             dropped = kept_c[self.top:] + dropped
             kept_c = kept_c[: self.top]
+        for c in kept_c[1:]:
+            if c.check.get("epsilon") is None:
+                hulls.prefetch(_wrenches(c))
         for r, c in enumerate(kept_c):
             c.rank = r + 1
-            _epsilon(c)
+            _epsilon(c, hulls)
+        hulls.close()
         for p in poses:
             mine = [c for c in cands if c.grasp_id == p.grasp_id]
             p.candidates = sum(1 for c in mine if not c.dropped)
@@ -712,12 +755,49 @@ def quality_rank(Q: float, alphas, params) -> tuple[bool, float]:
     return False, min(Q, float(params.quality_cap))
 
 
-def _epsilon(c) -> float:
-    """The Ferrari-Canny ε of a candidate's check, computed once and stored in ``c.check["epsilon"]``."""
+def _epsilon(c, hulls=None) -> float:
+    """The Ferrari-Canny ε of a candidate's check, computed once and stored in ``c.check["epsilon"]``; with
+    ``hulls`` (a :class:`_Hulls`) its hull is taken from there (the same value: :meth:`GraspCheck.epsilon`'s
+    wrenches and hull)."""
     if c.check.get("epsilon") is None:
-        ch = getattr(c, "_grasp_check", None)
-        c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
+        if hulls is not None:
+            w = _wrenches(c)
+            c.check["epsilon"] = 0.0 if w is None else hulls.get(w)[0]
+        else:
+            ch = getattr(c, "_grasp_check", None)
+            c.check["epsilon"] = float(ch.epsilon) if ch is not None else 0.0
     return float(c.check["epsilon"])
+
+
+class _Hulls:
+    """:func:`grasplib.evaluate.wrench.hull_epsilon` of wrench sets, some computed ahead in a helper thread
+    (qhull runs without the GIL: two hulls at once on two cores). :meth:`prefetch` only starts a hull; a
+    result is used when the ranking asks for it (:meth:`get`), so which candidates get an ε, and every value,
+    are those of computing each when asked."""
+
+    def __init__(self):
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-hull")
+        self._futures: dict = {}
+
+    def prefetch(self, w) -> None:
+        """Start the hull of wrenches ``w`` (k, 6) (nothing when None or already started)."""
+        if w is not None and w.tobytes() not in self._futures:
+            from ..evaluate.wrench import hull_epsilon
+
+            self._futures[w.tobytes()] = self._pool.submit(hull_epsilon, w)
+
+    def get(self, w) -> tuple:
+        """``hull_epsilon(w)``: the prefetched result, or computed here (when not started yet)."""
+        from ..evaluate.wrench import hull_epsilon
+
+        f = self._futures.pop(w.tobytes(), None)
+        if f is not None and not f.cancel():  # running or done: its result
+            return f.result()
+        return hull_epsilon(w)
+
+    def close(self) -> None:
+        """Drop the hulls not started (one running finishes in the background)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 #: upper bounds on epsilon: unit directions u of the 6-D wrench space (ε <= max_i u·w_i for every unit u)
@@ -743,21 +823,21 @@ def _wrenches(c):
     return contact_wrenches(pts, ch.contact_normals, com, mu, edges, scale)
 
 
-def _hull_epsilon(c, w) -> np.ndarray:
-    """Compute and store ``c.check["epsilon"]`` with :func:`grasplib.evaluate.wrench.hull_epsilon`, as
-    :func:`~grasplib.evaluate.wrench.ferrari_canny` does (the same wrenches and hull); returns the normals
-    (n, 6) of its facets closest to the origin."""
+def _hull_epsilon(c, w, hulls=None) -> np.ndarray:
+    """Compute and store ``c.check["epsilon"]`` with :func:`grasplib.evaluate.wrench.hull_epsilon` (from
+    ``hulls`` when given), as :func:`~grasplib.evaluate.wrench.ferrari_canny` does (the same wrenches and
+    hull); returns the normals (n, 6) of its facets closest to the origin."""
     from ..evaluate.wrench import hull_epsilon
 
     eps, normals = 0.0, np.zeros((0, 6))
     if w is not None:
-        eps, eq = hull_epsilon(w)
+        eps, eq = hulls.get(w) if hulls is not None else hull_epsilon(w)
         normals = eq[np.argsort(-eq[:, -1], kind="stable")[:_EPS_FACETS], :6]
     c.check["epsilon"] = eps
     return normals
 
 
-def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
+def _by_epsilon(low: list, tier, full, keep, hulls=None) -> tuple[list, list]:
     """Take ``low`` in the order of ``sorted(low, key=(tier, -ε, retrieval_rank))`` (stable), calling ``keep``
     on each, until ``full()``; ε is computed lazily. Returns (the candidates taken, in order; the rest).
 
@@ -766,7 +846,9 @@ def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
     facet's distance; the ball of radius ε lies inside every supporting half-space). The next candidate is the
     one with the smallest key ``(tier, -(ε or b), retrieval_rank, position)``: when its ε is known, no other
     can come before it (their exact keys are no smaller than their bounded ones); otherwise its ε is computed
-    and the choice repeats. The order taken is therefore exactly the full sort's."""
+    and the choice repeats. The order taken is therefore exactly the full sort's. With ``hulls`` (a
+    :class:`_Hulls`), while one hull is computed the runner-up's (the next by key without ε) is started in
+    the helper thread: the same hulls are asked for in the same order, two at a time."""
     n = len(low)
     if n == 0:
         return [], []
@@ -808,7 +890,12 @@ def _by_epsilon(low: list, tier, full, keep) -> tuple[list, list]:
             if wkey in seen:  # the same contacts as a candidate already computed (a grasp retrieved twice)
                 low[i].check["epsilon"] = seen[wkey]
             else:
-                tighten(_hull_epsilon(low[i], W[i]))
+                if hulls is not None:
+                    ahead = sorted((j for j in remaining if eps[j] is None and j != i
+                                    and W[j].tobytes() not in seen), key=key)
+                    if ahead:
+                        hulls.prefetch(W[ahead[0]])
+                tighten(_hull_epsilon(low[i], W[i], hulls))
                 seen[wkey] = low[i].check["epsilon"]
             eps[i] = float(low[i].check["epsilon"])
             continue

@@ -110,13 +110,39 @@ def choose_targets(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.nd
     pos, _ = hand.sites(q0, wrists)
     C, S, _ = pos.shape
     flat = pos.reshape(-1, 3)
-    sd, closest, _, _ = shape.surface.signed_distance(flat, return_closest=True)
+    # sites certainly outside and farther than ik_too_far get no target: they skip the exact search
+    sd, closest, _, _ = exact_signed_distance(shape, flat, float(params.ik_too_far), return_closest=True)
     closest = np.asarray(closest, np.float64).reshape(C, S, 3)
     sd = np.asarray(sd, np.float64).reshape(C, S)
     dist, inside = np.abs(sd), sd < 0
     is_target = (contact_mask & (dist <= params.ik_too_far)) | inside
     targets = np.where(is_target[..., None], closest, np.nan)
     return targets, is_target, pos
+
+
+def far_side_exact(shape) -> bool:
+    """Whether the side of far points (:meth:`grasplib.proximity.SurfaceQuery.side`, a flood fill) is the
+    exact distance's sign: the whole query mesh is closed and consistently wound outward (a volume)."""
+    mesh = getattr(shape, "mesh", None)
+    return bool(mesh is not None and getattr(shape, "closed", False) and mesh.is_volume)
+
+
+def exact_signed_distance(shape, x: np.ndarray, reach: float, return_closest: bool = False,
+                          normals: str = "face"):
+    """The exact signed distance to the whole query mesh (``shape.surface.signed_distance``) of every point of
+    ``x`` (n, 3) that is inside the object or within ``reach`` (m) of it; on a closed mesh
+    (:func:`far_side_exact`) the points certainly outside and farther get ``+inf`` (closest point NaN, face
+    -1, normal NaN) without the costly search
+    (:meth:`~grasplib.proximity.SurfaceQuery.signed_distance_near`). Callers use the values only within
+    ``reach`` or inside, where both agree exactly.
+
+    Returns
+    -------
+    sd (n,), or with ``return_closest`` ``(sd, points (n, 3), face (n,), normal (n, 3))``
+    """
+    if far_side_exact(shape):
+        return shape.surface.signed_distance_near(x, reach, return_closest=return_closest, normals=normals)
+    return shape.surface.signed_distance(x, return_closest=return_closest, normals=normals)
 
 
 def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, shape, params,
@@ -187,6 +213,10 @@ def refine(hand, q0: np.ndarray, wrists: np.ndarray, contact_mask: np.ndarray, s
 
 #: finger chains of the hand, in DOF-name prefixes: each closes along its flexion DOFs
 FINGERS = DIGITS
+
+#: sweep steps measured at a time per finger (:func:`settle`): a finger's sweep usually stops within a few
+#: steps of s = 0, and each block is one search of the field (fewer, larger blocks search points not read)
+_SWEEP_BLOCK = 4
 
 
 @dataclass
@@ -271,35 +301,65 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
     """
     x = np.asarray(x, np.float64)
     flat = x.reshape(-1, 3)
-    n = len(flat)
     if exact:
         clip = float(np.max(reach))
         if return_normal:
             sd, _, _, nrm = shape.surface.signed_distance(flat, return_closest=True, clip=clip)
             return sd.reshape(x.shape[:-1]), nrm.reshape(x.shape)
         return shape.surface.signed_distance(flat, clip=clip).reshape(x.shape[:-1])
-    sd = np.empty(n)
-    nrm = np.full((n, 3), np.nan)
-    rest = np.ones(n, bool)
-    reach = np.broadcast_to(np.asarray(reach, np.float64), x.shape[:-1]).reshape(-1)
-    bounds = shape.bounds
-    if bounds is not None:
-        if shape.closed:
-            lo, hi = bounds.sd_interval(flat)
-            far, deep = lo > reach, hi < -reach
-            sd[far], sd[deep] = lo[far], hi[deep]
-            rest = ~(far | deep)
-        else:
-            _, lower = bounds.bounds(flat)
-            far = lower > reach
-            sd[far] = lower[far]
-            rest = ~far
-    if rest.any():
-        field = shape.field
-        xr = flat[rest]
+    fd = FieldDistances(shape, x, reach)
+    fd.measure()
+    return (fd.sd.reshape(x.shape[:-1]), fd.normal.reshape(x.shape)) if return_normal else fd.sd.reshape(x.shape[:-1])
+
+
+class FieldDistances:
+    """:func:`skin_signed_distance` (``exact=False``) of points ``x`` (..., 3), measured in parts: the certain
+    bounds settle every point at once, the approximate field's search runs on the points asked for
+    (:meth:`measure`). Each value is the one a single call over all the points gives: a point's search is its
+    own, and its radius (``min(field_reach, 1.5 × the largest reach of the unsettled points)``) is fixed here
+    from all of them. The settling's sweep asks only for the poses its decisions read.
+
+    Attributes
+    ----------
+    sd : (n,) signed distances, m (NaN where not measured yet)
+    normal : (n, 3) outward normal at each point's nearest sample (NaN where none was measured)
+    """
+
+    def __init__(self, shape, x: np.ndarray, reach):
+        flat = np.asarray(x, np.float64).reshape(-1, 3)
+        n = len(flat)
+        self.shape, self.flat = shape, flat
+        self.sd = np.full(n, np.nan)
+        self.normal = np.full((n, 3), np.nan)
+        rest = np.ones(n, bool)
+        reach = np.broadcast_to(np.asarray(reach, np.float64), np.asarray(x).shape[:-1]).reshape(-1)
+        bounds = shape.bounds
+        sd = self.sd
+        if bounds is not None:
+            if shape.closed:
+                lo, hi = bounds.sd_interval(flat)
+                far, deep = lo > reach, hi < -reach
+                sd[far], sd[deep] = lo[far], hi[deep]
+                rest = ~(far | deep)
+            else:
+                _, lower = bounds.bounds(flat)
+                far = lower > reach
+                sd[far] = lower[far]
+                rest = ~far
+        self.todo = rest  # points still to search
+        self.ub = min(float(shape.field_reach), 1.5 * float(reach[rest].max())) if rest.any() else 0.0
+
+    def measure(self, want: np.ndarray | None = None) -> None:
+        """Search the field for the points ``want`` ((n,) bool; None: every point) not measured yet."""
+        sel = self.todo if want is None else self.todo & np.asarray(want, bool).reshape(-1)
+        if not sel.any():
+            return
+        self.todo = self.todo & ~sel
+        field = self.shape.field
+        pick = np.flatnonzero(sel)
+        xr = self.flat[pick]
         # the thread count per search (the field is shared by the poses' threads)
-        d, i = field.nearest(xr, min(float(shape.field_reach), 1.5 * float(reach[rest].max())),
-                             shape.threads(len(xr)))
+        d, i = field.nearest(xr, self.ub, self.shape.threads(len(xr)))
         found = i < len(field.points)
         ic = np.where(found, i, 0)
         nr = field.normals[ic]
@@ -307,10 +367,8 @@ def skin_signed_distance(shape, x: np.ndarray, reach: float, return_normal: bool
         # distance near the surface, and much closer to it than the tangent-plane distance ``(x − q)·n`` a
         # centimetre away (capsule axes) near edges and corners
         side = np.einsum("ij,ij->i", xr - field.points[ic], nr)
-        sd[rest] = np.where(found, np.where(side < 0, -d, d), np.inf)
-        nrm[np.flatnonzero(rest)[found]] = nr[found]
-    sd = sd.reshape(x.shape[:-1])
-    return (sd, nrm.reshape(x.shape)) if return_normal else sd
+        self.sd[pick] = np.where(found, np.where(side < 0, -d, d), np.inf)
+        self.normal[pick[found]] = nr[found]
 
 
 def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
@@ -388,11 +446,86 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             return sd - r, nrm
         return skin_signed_distance(shape, x, rc, exact=False) - r
 
-    def finger_min(qq, ww):
-        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out)."""
-        cl = clearance(qq, ww, sub=fingers_all)
+    col_finger = np.repeat(np.arange(F), [len(ix) for ix in local])  # finger of each of fingers_all's points
+    # a spread fifth of each finger's points, measured first: a finger with one of them deeper than the limit
+    # is too deep there whatever the others (most of the sweep's choices only ask whether it is)
+    probe = np.zeros(len(fingers_all), bool)
+    for ix in local:
+        if len(ix):
+            probe[ix[np.round(np.linspace(0, len(ix) - 1, max(1, len(ix) // 5))).astype(np.int64)]] = True
+
+    def minima(fd, want, exact):
+        """(p, F) each finger's smallest clearance over the points of ``fd`` (p poses × fingers_all), for the
+        (pose, finger) pairs ``want`` (p, F) (NaN elsewhere); without ``exact`` a pair found deeper than the
+        limit by its probe points is ``-inf`` (its other points not searched)."""
+        cols = want[:, col_finger]
+        shape2 = (len(want), len(fingers_all))
+        deep = np.zeros(want.shape, bool)
+        if not exact:
+            fd.measure(cols & probe)
+            cl = fd.sd.reshape(shape2) - rad[fingers_all]
+            for j, ix in enumerate(local):
+                deep[:, j] = (cl[:, ix[probe[ix]]] < -limit).any(axis=1)
+            cols = cols & ~deep[:, col_finger]
+        fd.measure(cols)
+        cl = fd.sd.reshape(shape2) - rad[fingers_all]
         # a finger the hand model does not name (an imported hand) has no points: never in the way
-        return np.stack([cl[:, ix].min(axis=1, initial=np.inf) for ix in local], axis=1)
+        out = np.stack([cl[:, ix].min(axis=1, initial=np.inf) for ix in local], axis=1)
+        return np.where(want, np.where(deep, -np.inf, out), np.nan)
+
+    def finger_min(qq, ww, want=None):
+        """(n, F) each finger's smallest clearance (the sweep moves fingers only: the palm is left out), with
+        the values of a full call; with ``want`` ((n, F) bool) only those are measured (NaN elsewhere) and a
+        finger found deeper than the limit by its probe points is ``-inf``."""
+        x = axes.points(qq, ww, fingers_all)
+        fd = FieldDistances(shape, x, reach[fingers_all])
+        if want is None:
+            return minima(fd, np.ones((len(x), F), bool), True)
+        return minima(fd, want, False)
+
+    def sweep_min(qs, ww):
+        """(n, F, G) each finger's smallest clearance at each sweep step of poses ``qs`` (n, G, 21) with
+        wrists ``ww`` (n, 4, 4), measured only where the sweep's choice below reads it (NaN elsewhere):
+        upward from s = 0 to the first step too deep (all of them when none is), and for a finger too deep
+        at s = 0 downward to the first admissible step (every step when none is: it takes its least deep).
+        The steps go in blocks of ``_SWEEP_BLOCK``; a step found too deep by the finger's probe points is
+        ``-inf`` (only whether it is too deep is read), except for the fingers stuck at every step, whose
+        least deep step is taken (measured in full). The values read are those of a full sweep."""
+        n = len(qs)
+        x = axes.points(qs.reshape(-1, hand.n_dof), np.repeat(ww, G, axis=0), fingers_all)  # (n·G, k, 3)
+        fd = FieldDistances(shape, x, reach[fingers_all])
+        m = np.full((n, F, G), np.nan)
+        done = np.zeros((n, F, G), bool)
+        g = np.arange(G)
+
+        def measure(need, exact=False):
+            if not exact:
+                need = need & ~done
+            if not need.any():
+                return
+            mm = minima(fd, np.swapaxes(need, 1, 2).reshape(n * G, F), exact)
+            m[need] = np.swapaxes(mm.reshape(n, G, F), 1, 2)[need]
+            done[:] |= need
+
+        nxt = np.full((n, F), i0)  # upward: the next step to measure
+        up = np.ones((n, F), bool)
+        while up.any():
+            measure(up[..., None] & (g >= nxt[..., None]) & (g < nxt[..., None] + _SWEEP_BLOCK))
+            nxt = np.minimum(nxt + _SWEEP_BLOCK, G)
+            failed = (done & ~(m >= -limit))[:, :, i0:].any(axis=2)
+            up &= ~failed & (nxt < G)
+        deep0 = ~(m[:, :, i0] >= -limit)
+        nxt = np.full((n, F), i0 - 1)  # downward from s = 0 for the fingers too deep there
+        down = deep0.copy()
+        while down.any():
+            measure(down[..., None] & (g <= nxt[..., None]) & (g > nxt[..., None] - _SWEEP_BLOCK))
+            nxt = nxt - _SWEEP_BLOCK
+            found = (done & (m >= -limit))[:, :, :i0].any(axis=2)
+            down &= ~found & (nxt >= 0)
+        stuck_now = deep0 & ~(done & (m >= -limit))[:, :, :i0].any(axis=2)
+        # their least deep step is taken: every step, every point
+        measure(np.broadcast_to(stuck_now[..., None], (n, F, G)), exact=True)
+        return m
 
     for rnd in range(int(params.refine_rounds)):
         idx = np.flatnonzero(todo)
@@ -400,11 +533,15 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             break
         rounds[idx] += 1
         # 1. wrist correction from the points fingers cannot free
-        cl, nrm = clearance(q[idx], W[idx], normals=True)
-        fixed = np.zeros(cl.shape, bool)
+        x = axes.points(q[idx], W[idx])
+        fixed = np.zeros(x.shape[:-1], bool)
         fixed[:, palm_pts] = True
         for j in range(F):
             fixed[:, finger_pts[j]] |= stuck[idx, j][:, None]
+        # only the fixed points push the wrist: the others are not searched (NaN, read as no depth)
+        fd = FieldDistances(shape, x, reach)
+        fd.measure(fixed)
+        cl, nrm = fd.sd.reshape(x.shape[:-1]) - rad, fd.normal.reshape(x.shape)
         depth = np.where(fixed & (cl < -limit) & np.isfinite(nrm[..., 0]), -cl, 0.0)
         nrm = np.nan_to_num(nrm)
         for r, c in enumerate(idx):
@@ -429,13 +566,11 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
                 W[c, :3, 3] += step * u
                 shift[c] += step
         # 2. finger sweep: every finger at every s of the grid at once (fingers move independently)
-        n = len(idx)
         qs = np.repeat(q[idx][:, None, :], G, axis=1)  # (n, G, 21)
         for j in range(F):
             qs[:, :, flex[j]] += s_grid[None, :, None]
         qs = np.clip(qs, lo, hi)
-        m = finger_min(qs.reshape(-1, hand.n_dof), np.repeat(W[idx], G, axis=0)).reshape(n, G, F)
-        m = np.swapaxes(m, 1, 2)  # (n, F, G)
+        m = sweep_min(qs, W[idx])  # (n, F, G)
         ok = m >= -limit
         # closing from s = 0: the last grid step of the run of admissible steps starting at s = 0
         run = np.cumprod(ok[:, :, i0:], axis=2).astype(bool)
@@ -467,7 +602,7 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
             qm = q[idx].copy()
             for j in range(F):
                 qm[:, flex[j]] += mid[:, j][:, None]
-            mm = finger_min(np.clip(qm, lo, hi), W[idx])
+            mm = finger_min(np.clip(qm, lo, hi), W[idx], want=bis)  # only the bisected fingers are read
             good = mm >= -limit
             a = np.where(bis & good, mid, a)
             b = np.where(bis & ~good, mid, b)
@@ -478,8 +613,25 @@ def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
         stuck[idx] = st == "stuck"
         deep = clearance(q[idx], W[idx]).min(axis=1) < -limit
         todo[idx] = deep & (shift[idx] < float(params.refine_wrist_max) - 1e-9)
+    thumb_pts = finger_pts[0]
+    # a spread fifth of the thumb's points, measured first in the thumb's search: a pose with one of them
+    # deeper than the limit cannot be chosen, whatever the others (about half the poses turn into the object)
+    probe = np.zeros(len(thumb_pts), bool)
+    if len(thumb_pts):
+        probe[np.round(np.linspace(0, len(thumb_pts) - 1, max(1, len(thumb_pts) // 5))).astype(np.int64)] = True
+
+    def thumb_clearance(qq, ww):
+        x = axes.points(qq, ww, thumb_pts)
+        fd = FieldDistances(shape, x, reach[thumb_pts])
+        fd.measure(np.broadcast_to(probe, x.shape[:-1]))
+        r = rad[thumb_pts]
+        too_deep = (fd.sd.reshape(x.shape[:-1])[:, probe] - r[probe] < -limit).any(axis=1)
+        fd.measure(np.broadcast_to(~too_deep[:, None], x.shape[:-1]))
+        return fd.sd.reshape(x.shape[:-1]) - r, fd.normal.reshape(x.shape), too_deep
+
     if params.refine_thumb_steps > 1:
-        q, moved = _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, flex[0], s_grid, params)
+        q, moved = _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, flex[0], s_grid, params,
+                                 thumb_clearance if len(thumb_pts) else None)
         state[moved, 0] = "touch"
     pen = np.maximum(0.0, -clearance(q, W).min(axis=1))
     return Settling(q, W, pen, shift, state, rounds)
@@ -508,7 +660,8 @@ def _opposition(push, touch):
     return np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0))
 
 
-def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex, s_grid, params):
+def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex, s_grid, params,
+                  thumb_clearance=None):
     """Turn the thumb to oppose the other contacts where it does not (the check's "thumb" verdict).
 
     For candidates whose thumb push (−normal at the thumb's closest point) is less than
@@ -517,6 +670,9 @@ def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex,
     ±``params.refine_thumb_abduction`` and, for each, the thumb's flexion swept as in :func:`settle`; among the
     thumb poses within ``params.refine_penetration`` that touch, the most opposing is taken if it opposes more
     than the thumb did (ties: the smaller change). The check decides as ever.
+
+    ``thumb_clearance(qq, ww)``, when given, measures the thumb poses: ``(clearance (n, k), normals (n, k, 3),
+    too_deep (n,) bool)``, a pose known deeper than the limit left partly measured (it cannot be chosen).
 
     Returns the new joint angles and the (C,) bool of candidates whose thumb moved.
     """
@@ -545,10 +701,14 @@ def _oppose_thumb(hand, q, W, axes, clearance, finger_pts, palm_pts, thumb_flex,
     qq = np.clip(qq, lo, hi).reshape(-1, hand.n_dof)
     Wr = np.repeat(W[need], A * S, axis=0)
     # only the thumb moves: its points are measured, the others' push directions are those found above
-    clt, nrt = clearance(qq, Wr, normals=True, sub=thumb_pts)
+    if thumb_clearance is None:
+        clt, nrt = clearance(qq, Wr, normals=True, sub=thumb_pts)
+        too_deep = np.zeros(len(qq), bool)
+    else:
+        clt, nrt, too_deep = thumb_clearance(qq, Wr)
     rows = np.arange(len(qq))
-    k = np.argmin(clt, axis=1)
-    ok = clt.min(axis=1) >= -limit
+    k = np.argmin(np.where(too_deep[:, None], np.inf, clt), axis=1)
+    ok = ~too_deep & (clt.min(axis=1) >= -limit)
     t_touch = (clt[rows, k] <= band) & np.isfinite(nrt[rows, k, 0])
     t_push = -np.nan_to_num(nrt[rows, k])  # (n·A·S, 3)
     others = np.repeat(push[need, 1:], A * S, axis=0)

@@ -10,6 +10,7 @@ hand may not pass through the part of the object the user left out.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,6 +54,7 @@ class QueryShape:
     _bounds: object = field(default=None, repr=False)
     _closed: bool | None = field(default=None, repr=False)
     _grids: dict = field(default_factory=dict, repr=False)
+    _lock: object = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, np.float64)
@@ -96,6 +98,19 @@ class QueryShape:
         if "frame_axes" not in self._grids:
             self._grids["frame_axes"] = sample_frame(self.points)
         return self._grids["frame_axes"]
+
+    def feature_boxes(self, alpha: float) -> "FeatureBoxes":
+        """:class:`FeatureBoxes` over the region's pair features, their float64 values for ``alpha`` (m/rad)
+        (built on first use, under the lock: the poses' threads share it)."""
+        key = ("feature_boxes", float(alpha))
+        out = self._grids.get(key)
+        if out is None:
+            with self._lock:
+                out = self._grids.get(key)
+                if out is None:
+                    out = FeatureBoxes(self.features, self.points, self.normals, self.pairs, alpha)
+                    self._grids[key] = out
+        return out
 
     @property
     def feature_tree(self) -> cKDTree:
@@ -148,8 +163,9 @@ class QueryShape:
 
     def prepare(self, params) -> None:
         """Build now the structures the fast path's alignment and pruning use (otherwise built on first use):
-        the exact surface query, its certain bounds, the third points' sample grid, the approximate field and
-        the contact tests' point tree.
+        the exact surface query, its certain bounds, the third points' sample grid, the pair features' box
+        index (:class:`FeatureBoxes`, with their float64 values), the approximate field and the contact tests'
+        point tree.
 
         The pipeline calls it in a second thread while the retrieval runs (the builds are numpy, scipy and
         tree code that mostly release the GIL: ~100 ms of a query overlap on the machine's 2 cores). Nothing
@@ -160,6 +176,7 @@ class QueryShape:
         if self.n_points:
             _ = self.frame_axes
             self.sample_grid(params.align_grid_cell, params.eps_edge)
+            self.feature_boxes(params.alpha)
             _ = self.field
             if self.whole_points is None:  # the contact tests' tree (the field's otherwise)
                 _ = self.point_tree
@@ -230,6 +247,100 @@ class QueryShape:
         x = np.asarray(x, np.float64).reshape(-1, 3)
         return self.point_tree.query(x, k=1, distance_upper_bound=upper,
                                     workers=self.threads(len(x)))
+
+
+#: largest quantised pair distance of :class:`FeatureBoxes` (16 bits: numpy's radix sort)
+_QUANTA = 65535
+#: rows of :class:`FeatureBoxes` whose float64 features are computed together (a multiple of every SIMD width)
+_F64_BLOCK = 1 << 14
+
+
+class FeatureBoxes:
+    """Box queries on pair features, answered from one contiguous slice: the alignment's first pairs.
+
+    The features are sorted by their first coordinate (the pair distance, quantised); a box is the slice of its
+    distance range (binary search) whose rows are tested exactly. The rows found are exactly those a k-d tree's
+    Chebyshev ball query cut to the box finds (the same test ``|f − c| <= half`` on the same values), listed in this
+    sorted order; :meth:`tree_order` puts them in the order of the tree's unsorted answer where that matters.
+
+    Parameters
+    ----------
+    features : (F, 3) float64, the features the box test reads (the query's stored ones)
+    points, normals : (n, 3) the oriented points of the features' pairs
+    pairs : (F, 2) int64, each feature's two points
+    alpha : m/rad, the angles' weight of the float64 features (:meth:`f64_of`, in the sorted order)
+    """
+
+    def __init__(self, features: np.ndarray, points: np.ndarray, normals: np.ndarray, pairs: np.ndarray,
+                 alpha: float):
+        f = np.asarray(features, np.float64)
+        # sorted by the distance quantised to 16 bits (a radix sort, ~10x faster than sorting the floats); the
+        # quantisation is monotone, so a box's rows lie in the slice of its quantised range
+        top = float(f[:, 0].max()) if len(f) else 0.0
+        self._scale = _QUANTA / top if top > 0 else 0.0
+        key = self._quantise(f[:, 0])
+        order = np.argsort(key, kind="stable")
+        self._key = key[order]
+        self.order = order  #: (F,) row of the original features at each sorted position
+        # column by column (np.take of a column gathers ~10x faster than fancy-indexing rows)
+        self.cols = np.stack([np.take(f[:, j], order) for j in range(3)])  # (3, F): each test a flat loop
+        self._pairs = np.asarray(pairs, np.int64)  # in the original order (gathered by block on demand)
+        self._points, self._normals, self._alpha = points, normals, float(alpha)
+        #: (F, 3) float64 features of the sorted rows, computed by blocks of rows on demand (:meth:`f64_of`)
+        self.f64 = np.empty((len(order), 3))
+        self._done = np.zeros(-(-len(order) // _F64_BLOCK), bool)
+        self._lock = threading.Lock()
+        self._tree_rank = None
+
+    def f64_of(self, positions: np.ndarray) -> np.ndarray:
+        """(len(positions), 3) float64 features of the sorted rows ``positions``, the blocks holding them
+        computed first where not yet (under a lock: the poses' threads share them; elementwise, so the values
+        of :func:`grasplib.features.features_of_pairs` of any subset)."""
+        from ..features import features_of_pairs
+
+        blocks = np.unique(np.asarray(positions, np.int64) // _F64_BLOCK)
+        todo = blocks[~self._done[blocks]]
+        if len(todo):
+            with self._lock:
+                for blk in todo:
+                    if self._done[blk]:
+                        continue
+                    a, b = int(blk) * _F64_BLOCK, min((int(blk) + 1) * _F64_BLOCK, len(self.f64))
+                    self.f64[a:b] = features_of_pairs(self._points, self._normals, self._pairs[self.order[a:b]],
+                                                      self._alpha)
+                    self._done[blk] = True  # after the values: a reader that sees it sees them
+        return np.take(self.f64, positions, axis=0)
+
+    def box(self, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+        """Sorted positions (ascending, int64) of the features with ``|f − centre| <= half`` in every
+        coordinate; ``self.order[positions]`` are their rows."""
+        c0, h0 = float(centre[0]), float(half[0])
+        # a slack far above the rounding of |d − c| <= h: the slice only needs to hold every row of the box,
+        # the exact test decides
+        s0 = 1e-9 * (abs(c0) + h0) + 1e-12
+        lo, hi = self._quantise(np.array([c0 - h0 - s0, c0 + h0 + s0]))
+        a, b = int(np.searchsorted(self._key, lo, "left")), int(np.searchsorted(self._key, hi, "right"))
+        if b <= a:
+            return np.zeros(0, np.int64)
+        x, y, z = self.cols[0, a:b], self.cols[1, a:b], self.cols[2, a:b]  # views: no copies
+        ok = np.abs(x - centre[0]) <= half[0]
+        ok &= np.abs(y - centre[1]) <= half[1]
+        ok &= np.abs(z - centre[2]) <= half[2]
+        return np.flatnonzero(ok) + a
+
+    def _quantise(self, d: np.ndarray) -> np.ndarray:
+        # floor(d · scale) clipped to [0, _QUANTA]: monotone in d
+        q = np.floor(np.asarray(d, np.float64) * self._scale)
+        return np.clip(q, 0, _QUANTA).astype(np.uint16)
+
+    def tree_order(self, positions: np.ndarray, tree: cKDTree) -> np.ndarray:
+        """``positions`` (of one box) re-ordered as ``tree.query_ball_point(..., return_sorted=False)`` lists
+        the same rows: by their place in the tree's ``indices`` (its depth-first order of leaves)."""
+        if self._tree_rank is None:
+            rank = np.empty(tree.n, np.int64)
+            rank[tree.indices] = np.arange(tree.n)
+            self._tree_rank = rank[self.order]
+        return positions[np.argsort(self._tree_rank[positions], kind="stable")]
 
 
 def _workers(n: int, above: int = DEFAULT.query_threads_above, workers: int = -1) -> int:
