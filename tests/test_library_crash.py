@@ -9,14 +9,13 @@ must then clean up every file the dead one left.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import shutil
 import signal
 import time
 
 import numpy as np
 import pytest
-from test_library_helpers import crash_child, make_grasp, make_hand, make_object
+from test_library_helpers import crash_child, kill_if_alive, make_grasp, make_hand, make_object
 
 from grasplib.library import Library, validate_library
 from grasplib.library import writer as store
@@ -110,8 +109,7 @@ def _trial(base, fn, path, kill_at=None, delay=None):
     if delay is not None:
         _started.wait(10)
         p.join(delay)
-        if p.is_alive():
-            os.kill(p.pid, signal.SIGKILL)
+        kill_if_alive(p)
     p.join(20)
     return p.exitcode
 

@@ -14,7 +14,7 @@ from grasplib.library.synthetic import N_DOF, N_SITES, make_grasp, make_hand, ma
 from grasplib.records import GraspRecord
 
 __all__ = ["N_DOF", "N_SITES", "make_grasp", "make_hand", "make_object", "random_rotation",
-           "tree_hash", "assert_grasps_equal", "crash_child"]
+           "tree_hash", "assert_grasps_equal", "crash_child", "kill_if_alive"]
 
 
 def crash_child(target, args=(), kill_at: int | None = None, quiet: bool = False) -> None:
@@ -44,6 +44,20 @@ def crash_child(target, args=(), kill_at: int | None = None, quiet: bool = False
         os.dup2(devnull, 2)
     rc = target(*args)
     os._exit(rc if isinstance(rc, int) and not isinstance(rc, bool) else 0)
+
+
+def kill_if_alive(process) -> None:
+    """SIGKILL a crash trial's process (a ``multiprocessing.Process``) unless it has already ended.
+
+    The trial may finish between ``is_alive()`` and the kill, and a fork server's child is reaped by the
+    server, not by us, so its pid can be gone by then (``ProcessLookupError``): that trial simply ran to
+    its end, which the caller's exit-code check accepts.
+    """
+    if process.is_alive():
+        try:
+            os.kill(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
 
 def tree_hash(root: Path) -> dict[str, str]:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_ingest_bad import BAD, _generate
-from test_library_helpers import crash_child
+from test_library_helpers import crash_child, kill_if_alive
 
 from grasplib.cli import main
 from grasplib.errors import LibraryError
@@ -42,8 +42,7 @@ def _run(argv, kill_at=None, delay=None) -> tuple[int | None, float]:
     p.start()
     if delay is not None:
         p.join(delay)
-        if p.is_alive():
-            os.kill(p.pid, signal.SIGKILL)
+        kill_if_alive(p)
     p.join(60)
     assert not p.is_alive(), "command hung"
     return p.exitcode, time.monotonic() - t0
