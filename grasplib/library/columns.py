@@ -133,18 +133,21 @@ def hands_from_table(t: dict) -> dict[str, HandRecord]:
             for i, n, d in zip(t["ids"].tolist(), t["names"].tolist(), t["definitions"].tolist())}
 
 
+def object_record(v, regions: dict[str, np.ndarray]) -> ObjectRecord:
+    """One ObjectRecord from ``v``, a mapping column name -> this record's value (a row of a record column,
+    the slice of a ragged one); ``regions`` its {name: (f,) bool mask}. The one builder of both
+    :func:`objects_from_table` and a snapshot's by-id reads."""
+    return ObjectRecord(name=str(v["names"]), vertices=v["vertices"], faces=v["faces"], mass=float(v["masses"]),
+                        source=str(v["sources"]), units=str(v["units"]), regions=dict(regions),
+                        warnings=tuple(str(w) for w in v["warnings"]))
+
+
 def objects_from_table(t: dict, regions: dict[str, dict[str, np.ndarray]]) -> dict[str, ObjectRecord]:
     """``id -> ObjectRecord``; ``regions`` maps object id -> {name: (f,) bool mask}."""
-    verts = _split(t["vertices"], t["vertex_offsets"])
-    faces = _split(t["faces"], t["face_offsets"])
-    warns = _split(t["warnings"], t["warning_offsets"])
-    out = {}
-    for k, oid in enumerate(t["ids"].tolist()):
-        out[oid] = ObjectRecord(name=str(t["names"][k]), vertices=verts[k], faces=faces[k],
-                                mass=float(t["masses"][k]), source=str(t["sources"][k]),
-                                units=str(t["units"][k]), regions=dict(regions.get(oid, {})),
-                                warnings=tuple(str(w) for w in warns[k]))
-    return out
+    cols = {"vertices": _split(t["vertices"], t["vertex_offsets"]), "faces": _split(t["faces"], t["face_offsets"]),
+            "warnings": _split(t["warnings"], t["warning_offsets"]),
+            **{name: t[name] for name in ("names", "masses", "sources", "units")}}
+    return {oid: object_record(_Row(cols, k), regions.get(oid, {})) for k, oid in enumerate(t["ids"].tolist())}
 
 
 def regions_by_object(t: dict) -> dict[str, dict[str, np.ndarray]]:
@@ -156,27 +159,44 @@ def regions_by_object(t: dict) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
+def grasp_record(v) -> GraspRecord:
+    """One GraspRecord from ``v``, a mapping column name -> this record's value (a row of a record column,
+    the slice of a ragged one). The one builder of both :func:`grasps_from_table` and a snapshot's by-id
+    reads."""
+    prov = Provenance(source_file=str(v["source_files"]), capture_system=str(v["capture_systems"]),
+                      subject=str(v["subjects"]), date=str(v["dates"]), frame=int(v["frames"]),
+                      labels=tuple(str(x) for x in v["labels"]))
+    return GraspRecord(hand_id=str(v["hand_ids"]), object_id=str(v["object_ids"]), joint_angles=v["joint_angles"],
+                       wrist_pose=v["wrist_poses"], contact_sites=v["contact_sites"],
+                       contact_points=v["contact_points"], contact_normals=v["contact_normals"],
+                       triangle=v["triangles"], region=str(v["regions"]) or WHOLE, provenance=prov)
+
+
+class _Row:
+    """Record ``k`` of per-record column sequences: ``row[name]`` is ``cols[name][k]``."""
+
+    __slots__ = ("_cols", "_k")
+
+    def __init__(self, cols: dict, k: int):
+        self._cols, self._k = cols, k
+
+    def __getitem__(self, name):
+        return self._cols[name][self._k]
+
+
 def grasps_from_table(t: dict) -> dict[str, GraspRecord]:
     """``id -> GraspRecord`` (arrays are read-only views into the table's columns)."""
     co = t["contact_offsets"]
-    sites = _split(t["contact_sites"], co)
-    points = _split(t["contact_points"], co)
-    normals = _split(t["contact_normals"], co)
-    joints = _split(t["joint_angles"], t["joint_offsets"])
-    lab = t["labels"].tolist()
-    lo = t["label_offsets"].tolist()
-    poses, tris = t["wrist_poses"], t["triangles"]
-    out = {}
-    for k, (gid, hid, oid, reg, src, sysname, subj, date, frame) in enumerate(zip(
-            t["ids"].tolist(), t["hand_ids"].tolist(), t["object_ids"].tolist(), t["regions"].tolist(),
-            t["source_files"].tolist(), t["capture_systems"].tolist(), t["subjects"].tolist(),
-            t["dates"].tolist(), t["frames"].tolist())):
-        prov = Provenance(source_file=src, capture_system=sysname, subject=subj, date=date, frame=frame,
-                          labels=tuple(lab[lo[k]:lo[k + 1]]))
-        out[gid] = GraspRecord(hand_id=hid, object_id=oid, joint_angles=joints[k], wrist_pose=poses[k],
-                               contact_sites=sites[k], contact_points=points[k], contact_normals=normals[k],
-                               triangle=tris[k], region=reg or WHOLE, provenance=prov)
-    return out
+    lab, lo = t["labels"].tolist(), t["label_offsets"].tolist()
+    cols = {"contact_sites": _split(t["contact_sites"], co), "contact_points": _split(t["contact_points"], co),
+            "contact_normals": _split(t["contact_normals"], co),
+            "joint_angles": _split(t["joint_angles"], t["joint_offsets"]),
+            "labels": [lab[lo[k]:lo[k + 1]] for k in range(len(lo) - 1)],
+            "wrist_poses": t["wrist_poses"], "triangles": t["triangles"],
+            # text and ids as Python lists: one conversion of the column, not one per record
+            **{name: t[name].tolist() for name in ("hand_ids", "object_ids", "regions", "source_files",
+                                                    "capture_systems", "subjects", "dates", "frames")}}
+    return {gid: grasp_record(_Row(cols, k)) for k, gid in enumerate(t["ids"].tolist())}
 
 
 # --- row operations ------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 
 from ..errors import ChecksumError, LibraryError
-from ..records import WHOLE, GraspRecord, HandRecord, ObjectRecord, Provenance
+from ..records import GraspRecord, HandRecord, ObjectRecord
 from . import columns as C
 from .checksum import verify_file
 from .manifest import Manifest, read_manifest
@@ -200,6 +200,21 @@ class Records(Mapping):
 
     def __repr__(self) -> str:
         return f"Records({len(self._ids)} records, {len(self._all or self._got)} read)"
+
+
+class _RecordRows:
+    """``column name -> value`` of one record of a snapshot's table, read on access (its rows only); the id
+    columns come from the table's whole id columns (16 bytes a row, one read, cached by the snapshot)."""
+
+    _WHOLE_COLUMNS = ("hand_ids", "object_ids")
+
+    def __init__(self, snap: "Snapshot", kind: str, seg: int, row: int, k: int):
+        self._snap, self._kind, self._seg, self._row, self._k = snap, kind, seg, row, k
+
+    def __getitem__(self, name):
+        if name in self._WHOLE_COLUMNS:
+            return self._snap._live(self._kind, name)[self._k]
+        return self._snap._rows(self._kind, name, self._seg, self._row)
 
 
 # --- snapshots -----------------------------------------------------------------------------------------
@@ -403,36 +418,14 @@ class Snapshot:
         return a
 
     def _grasp_at(self, k: int) -> GraspRecord:
-        """Live grasp ``k`` from its rows (as :func:`~grasplib.library.columns.grasps_from_table` builds it)."""
+        """Live grasp ``k`` from its rows (:func:`~grasplib.library.columns.grasp_record`, as the bulk read)."""
         i, r = self._locate("grasps", k)
-
-        def get(name):
-            return self._rows("grasps", name, i, r)
-
-        labels = get("labels")
-        prov = Provenance(source_file=str(get("source_files")), capture_system=str(get("capture_systems")),
-                          subject=str(get("subjects")), date=str(get("dates")), frame=int(get("frames")),
-                          labels=tuple(str(x) for x in labels.tolist()))
-        # the id columns are read whole (16 bytes a row, one read) rather than one fixed-length string at a time
-        return GraspRecord(hand_id=str(self._live("grasps", "hand_ids")[k]),
-                           object_id=str(self._live("grasps", "object_ids")[k]),
-                           joint_angles=get("joint_angles"), wrist_pose=get("wrist_poses"),
-                           contact_sites=get("contact_sites"), contact_points=get("contact_points"),
-                           contact_normals=get("contact_normals"), triangle=get("triangles"),
-                           region=str(get("regions")) or WHOLE, provenance=prov)
+        return C.grasp_record(_RecordRows(self, "grasps", i, r, k))
 
     def _object_at(self, k: int) -> ObjectRecord:
-        """Live object ``k`` from its rows (as :func:`~grasplib.library.columns.objects_from_table` builds it)."""
+        """Live object ``k`` from its rows (:func:`~grasplib.library.columns.object_record`, as the bulk read)."""
         i, r = self._locate("objects", k)
-
-        def get(name):
-            return self._rows("objects", name, i, r)
-
-        oid = self.object_ids[k]
-        return ObjectRecord(name=str(get("names")), vertices=get("vertices"), faces=get("faces"),
-                            mass=float(get("masses")), source=str(get("sources")), units=str(get("units")),
-                            regions=dict(self.regions.get(oid, {})),
-                            warnings=tuple(str(w) for w in get("warnings").tolist()))
+        return C.object_record(_RecordRows(self, "objects", i, r, k), self.regions.get(self.object_ids[k], {}))
 
     def object_faces(self) -> dict[str, int]:
         """Face count per object id, without reading the meshes.
