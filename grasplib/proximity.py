@@ -41,6 +41,8 @@ log = logging.getLogger(__name__)
 
 #: guards :meth:`DistanceBounds.of` (the query builds bounds in a helper thread)
 _bounds_lock = threading.Lock()
+#: guards the lazy build of :meth:`SurfaceQuery.side`'s grid (threads of a query share the surface)
+_side_lock = threading.Lock()
 
 __all__ = ["SurfaceQuery", "PointField", "CompoundDistance", "closed_parts", "VoxelField", "DistanceBounds",
            "NearestSampleGrid", "closest_point_on_triangles"]
@@ -561,8 +563,7 @@ class SurfaceQuery:
         (n,) int8
             +1, -1 or 0 per point.
         """
-        if getattr(self, "_side_grid", None) is None:
-            self._build_side_grid()
+        self._ensure_side_grid()
         x = np.asarray(x, np.float64).reshape(-1, 3)
         ijk = np.floor((x - self._side_origin) / self._side_cell).astype(np.int64)
         ingrid = np.all((ijk >= 0) & (ijk < self._side_dims), axis=1)
@@ -570,6 +571,14 @@ class SurfaceQuery:
         flat = ijk[ingrid] @ self._side_strides
         out[ingrid] = self._side_grid.ravel()[flat]
         return out
+
+    def _ensure_side_grid(self) -> None:
+        """Build :meth:`side`'s grid once (under a lock: threads may ask at once; the grid is set last, so a
+        thread that sees it sees every attribute that goes with it)."""
+        if getattr(self, "_side_grid", None) is None:
+            with _side_lock:
+                if getattr(self, "_side_grid", None) is None:
+                    self._build_side_grid()
 
     def _build_side_grid(self, max_cells: int = 1 << 21) -> None:
         from scipy import ndimage
@@ -594,11 +603,11 @@ class SurfaceQuery:
         border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
                                            labels[:, :, [0, -1]].ravel()]))
         grid = np.where(marked, 0, np.where(np.isin(labels, border), 1, -1)).astype(np.int8)
-        self._side_grid = grid
         self._side_origin = origin
         self._side_cell = cell
         self._side_dims = dims
         self._side_strides = np.array([dims[1] * dims[2], dims[2], 1], np.int64)
+        self._side_grid = grid  # last: its presence means the grid is complete (_ensure_side_grid)
 
     def smooth_normals(self, face, bary, corner_normals) -> np.ndarray:
         """Unit normals interpolated from corner normals at barycentric coordinates.
@@ -948,8 +957,7 @@ class DistanceBounds:
     def __init__(self, surface: "SurfaceQuery"):
         from scipy import ndimage
 
-        if getattr(surface, "_side_grid", None) is None:
-            surface._build_side_grid()
+        surface._ensure_side_grid()
         self.surface = surface
         grid = surface._side_grid
         self.cell = float(surface._side_cell)

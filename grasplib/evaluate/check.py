@@ -19,6 +19,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .._threads import in_threads
 from ..params import DEFAULT, Params
 from .contacts import patch_representatives, patches, thumb_opposition, thumb_segments
 from .penetration import axis_depth, grid_skin_distance
@@ -156,8 +157,13 @@ def _one(hand, es, caps, wrist, params: Params, thumb_seg, seg_names) -> GraspCh
                       wrench_frame=frame)
 
 
-def check_grasps(hand, Q, W, surface, params: Params = DEFAULT) -> list:
+def check_grasps(hand, Q, W, surface, params: Params = DEFAULT, workers: int = 1) -> list:
     """:func:`check_grasp` of ``n`` grasps of one object, forward kinematics batched.
+
+    The grasps are independent: with ``workers`` > 1 they are checked in that many threads (the k-d
+    searches, sorts and LPs release the GIL for part of their time), each result the one a single thread
+    gives (every shared structure, the :class:`~.surface.EvalSurface` and the hand, is built before and only
+    read by the threads).
 
     Parameters
     ----------
@@ -166,6 +172,7 @@ def check_grasps(hand, Q, W, surface, params: Params = DEFAULT) -> list:
     W : (n, 4, 4) wrist poses (hand frame in the object frame)
     surface : SurfaceQuery (metres) or trimesh
     params : Params (contact_threshold, valid_*, eval_*)
+    workers : threads (1: the calling thread only; the query passes ``resolve_workers(params.workers)``)
 
     Returns
     -------
@@ -179,7 +186,11 @@ def check_grasps(hand, Q, W, surface, params: Params = DEFAULT) -> list:
     a, b, r = hand.capsules(Q, W)
     thumb_seg = thumb_segments(hand)
     names = hand.segment_names
-    return [_one(hand, es, (a[i], b[i], r), W[i], params, thumb_seg, names) for i in range(len(Q))]
+
+    def one(i):
+        return _one(hand, es, (a[i], b[i], r), W[i], params, thumb_seg, names)
+
+    return in_threads(one, len(Q), workers, "grasplib-check")
 
 
 def check_grasp(hand, q, wrist, surface, params: Params = DEFAULT, *, mesh=None) -> GraspCheck:

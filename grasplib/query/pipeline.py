@@ -524,10 +524,13 @@ class GraspQuery:
         from ..evaluate import check_grasps
 
         ev_surface.result()  # cached for the surface query: check_grasps finds it (re-raises a build error)
+        # the candidates are independent: checked (and scored below) in threads, results in candidate order
+        workers = resolve_workers(P.workers)
         checks = [None] * C
         for hid, idx in groups.items():
             q_h = np.stack([refined_q[i] for i in idx])
-            for i, ch in zip(idx, check_grasps(self.hand(hid), q_h, wrists[idx], shape.surface, P)):
+            for i, ch in zip(idx, check_grasps(self.hand(hid), q_h, wrists[idx], shape.surface, P,
+                                               workers=workers)):
                 checks[i] = ch
         timings["check"] += time.perf_counter() - t
 
@@ -542,7 +545,7 @@ class GraspQuery:
             q_h = np.stack([refined_q[i] for i in idx])
             # the candidate's penetration is the check's (whole skin, exact): the score's own is not measured
             for i, sc in zip(idx, score_candidates(self.hand(hid), q_h, wrists[idx], shape, tasks, P, com,
-                                                   depth=False)):
+                                                   depth=False, workers=workers)):
                 scores[i] = sc
         timings["score"] += time.perf_counter() - t
 

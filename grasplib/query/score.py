@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._threads import in_threads
 from .refine import exact_signed_distance
 
 log = logging.getLogger(__name__)
@@ -68,7 +69,7 @@ def capsule_depth(shape, axis: np.ndarray, radius: np.ndarray) -> np.ndarray:
 
 
 def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, params, com,
-                     depth: bool = True) -> list[Score]:
+                     depth: bool = True, workers: int = 1) -> list[Score]:
     """Score a batch of refined candidates.
 
     Parameters
@@ -82,6 +83,8 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     com : (3,) centre of mass of the query mesh
     depth : measure each candidate's deepest skin point (``Score.max_penetration``; exact distances of the
         capsule axes, the costly part of scoring). False: NaN (the query reports the final check's instead)
+    workers : threads for the candidates' LPs (1: the calling thread); the candidates are independent, so
+        each score is the one a single thread gives
 
     Returns
     -------
@@ -116,16 +119,15 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
     else:
         depth = np.full(C, np.nan)
     is_palm = np.asarray(hand.site_is_palm, bool)
-    out = []
-    for c in range(C):  # one LP per candidate: HiGHS dominates, the loop is not the cost
+
+    def one(c):  # one LP per candidate: HiGHS dominates, the loop is not the cost
         task = tasks[c]
         sites = np.flatnonzero(sd[c] <= params.contact_threshold)
         notes = []
         if len(sites) == 0:
             notes.append("no site touches the object after refinement")
-            out.append(Score(0.0, np.zeros(task.n), -1, sites, np.zeros((0, 3)), np.zeros((0, 3)), sd[c],
-                             float(depth[c]), notes))
-            continue
+            return Score(0.0, np.zeros(task.n), -1, sites, np.zeros((0, 3)), np.zeros((0, 3)), sd[c],
+                         float(depth[c]), notes)
         J = hand.site_jacobian(q[c], wrists[c], sites=sites)
         tendons = hand.tendons_at(q[c])  # moment arms at the refined posture (constant for Table III)
         try:
@@ -134,10 +136,12 @@ def score_candidates(hand, q: np.ndarray, wrists: np.ndarray, shape, task, param
         except QualityLPError as e:  # one bad LP must not sink the query: the candidate gets Q = NaN
             log.warning("quality LP failed for a candidate: %s", e)
             notes.append(f"quality LP failed: {e}")
-            out.append(Score(float("nan"), np.full(task.n, np.nan), -1, sites, closest[c, sites],
-                             fnorm[c, sites], sd[c], float(depth[c]), notes))
-            continue
+            return Score(float("nan"), np.full(task.n, np.nan), -1, sites, closest[c, sites], fnorm[c, sites],
+                         sd[c], float(depth[c]), notes)
         notes.extend(res.notes)
-        out.append(Score(float(res.Q), np.asarray(res.alphas, np.float64), int(res.binding), sites,
-                         closest[c, sites], fnorm[c, sites], sd[c], float(depth[c]), notes, res))
-    return out
+        return Score(float(res.Q), np.asarray(res.alphas, np.float64), int(res.binding), sites,
+                     closest[c, sites], fnorm[c, sites], sd[c], float(depth[c]), notes, res)
+
+    if workers > 1:
+        hand.tendons_at(q[0])  # the hand's lazily loaded tendon model, built here once rather than per thread
+    return in_threads(one, C, workers, "grasplib-score")

@@ -1,0 +1,119 @@
+"""The query's check and score in threads (``Params.workers``): the same values as one thread, in order."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from grasplib._threads import in_threads
+from grasplib.params import Params
+
+SCAN = "006_mustard_bottle"  # candidates with Q > 0, Q = 0 and failing checks on the paper17 library
+MASS = 0.603  # kg (objects.csv)
+
+
+# ---------------------------------------------------------------- the loop helper
+def test_in_threads_keeps_item_order_and_uses_the_threads():
+    names = {}
+    barrier = threading.Barrier(2, timeout=10)
+
+    def fn(i):
+        if i < 2:  # the first two items meet: they run at once, in two threads
+            barrier.wait()
+        names[i] = threading.current_thread().name
+        return i * i
+
+    assert in_threads(fn, 7, 2, "grasplib-test") == [i * i for i in range(7)]
+    assert names[0] != names[1]
+    assert all(n.startswith("grasplib-test") for n in names.values())
+
+
+def test_in_threads_one_worker_runs_in_the_caller_and_raises_the_first_error():
+    caller = threading.current_thread().name
+    assert in_threads(lambda i: threading.current_thread().name, 3, 1) == [caller] * 3
+    assert in_threads(lambda i: i, 0, 4) == []
+
+    def bad(i):
+        if i == 3:
+            raise ValueError("item 3")
+        return i
+
+    with pytest.raises(ValueError, match="item 3"):
+        in_threads(bad, 6, 2)
+
+
+# ---------------------------------------------------------------- a real scan, serial against threaded
+@pytest.fixture(scope="module")
+def scan_runs(indexed17, ycb_dir):
+    """The same query run with one worker and with two (a fresh GraspQuery each: nothing cached between)."""
+    from grasplib.mesh import load_mesh
+    from grasplib.query import GraspQuery
+
+    path = ycb_dir / SCAN / "textured.obj"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    mesh = load_mesh(path, "m")[0]
+    out = {}
+    for w in (1, 2):
+        res = GraspQuery(indexed17, Params(workers=w), top=5).run(mesh, seed=0, mass=MASS)
+        out[w] = res
+    return out
+
+
+def _every(res):
+    return list(res.candidates) + list(res.dropped)
+
+
+def test_threaded_query_gives_the_serial_candidates_in_values(scan_runs):
+    serial, threaded = scan_runs[1], scan_runs[2]
+    a, b = _every(serial), _every(threaded)
+    assert len(a) >= 4 and len(a) == len(b)  # several candidates: the pools had work to share
+    assert any(c.dropped_at == "check" for c in a) and serial.candidates  # both verdicts occur
+    for c1, c2 in zip(a, b):
+        assert (c1.grasp_id, c1.rank, c1.dropped_at, c1.failed_check) == (c2.grasp_id, c2.rank, c2.dropped_at,
+                                                                            c2.failed_check)
+        np.testing.assert_array_equal(c1.wrist_pose, c2.wrist_pose)
+        np.testing.assert_array_equal(c1.joint_angles, c2.joint_angles)
+        np.testing.assert_array_equal(c1.alphas, c2.alphas)
+        np.testing.assert_array_equal(c1.contact_points, c2.contact_points)
+        assert c1.contact_sites == c2.contact_sites
+        assert c1.Q == c2.Q or (np.isnan(c1.Q) and np.isnan(c2.Q))
+        assert c1.max_penetration == c2.max_penetration
+        assert c1.check == c2.check  # every measured value of the final check (epsilon included)
+
+
+def test_check_and_score_in_threads_equal_one_thread(scan_runs, hand):
+    """check_grasps and score_candidates on the query's refined candidates, 1 against 3 threads."""
+    from grasplib.evaluate import check_grasps
+    from grasplib.query.score import score_candidates
+
+    res = scan_runs[1]
+    cands = _every(res)
+    Q = np.stack([c.joint_angles for c in cands])
+    W = np.stack([c.wrist_pose for c in cands])
+    shape = res.shape
+    P = Params()
+    one = check_grasps(hand, Q, W, shape.surface, P)
+    three = check_grasps(hand, Q, W, shape.surface, P, workers=3)
+    assert len(one) == len(three) == len(cands)
+    assert len({ch.failed for ch in one}) >= 2  # not all alike: an order mix-up would show
+    for x, y in zip(one, three):
+        assert x.to_dict() == y.to_dict()  # every scalar verdict and measurement (NaN angles as None)
+        np.testing.assert_array_equal(x.contact_points, y.contact_points)
+        np.testing.assert_array_equal(x.contact_patch, y.contact_patch)
+        np.testing.assert_array_equal(x.contact_segments, y.contact_segments)
+    from grasplib.mesh import centre_of_mass
+    from grasplib.tasks import builtin_task
+
+    task = builtin_task("hold", mass=MASS, params=P)
+    com = centre_of_mass(shape.mesh)
+    s1 = score_candidates(hand, Q, W, shape, task, P, com, depth=True)
+    s3 = score_candidates(hand, Q, W, shape, task, P, com, depth=True, workers=3)
+    assert len(s1) == len(s3) == len(cands) and len({round(s.Q, 9) for s in s1}) >= 2
+    for x, y in zip(s1, s3):
+        assert x.Q == y.Q or (np.isnan(x.Q) and np.isnan(y.Q))
+        np.testing.assert_array_equal(x.alphas, y.alphas)
+        np.testing.assert_array_equal(x.sites, y.sites)
+        np.testing.assert_array_equal(x.points, y.points)
+        assert x.max_penetration == y.max_penetration and x.binding == y.binding and x.notes == y.notes
