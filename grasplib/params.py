@@ -371,6 +371,10 @@ class Params:
     refine_bisect: int = 4  #: bisections of the sweep step where a finger crosses the penetration limit
     refine_rounds: int = 3  #: rounds of wrist correction + finger sweep at most
     refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
+    #: parts a batch's candidates are refined and settled in, in threads (1: one call, the reference; more: each
+    #: part's IK sums over the sites its own candidates target, its field searches' radius is its own: the
+    #: answers may differ in the last bits, docs/query.md "Threads")
+    refine_parts: int = 1
     refine_thumb_steps: int = 9  #: thumb CMC ab/adduction offsets tried where the thumb does not oppose (<2: off)
     refine_thumb_abduction: float = 40 * DEG  #: rad, those offsets span ± this
     #: rad, the thumb is turned when it opposes less than the check's angle + this

@@ -55,9 +55,8 @@ def scan_runs(indexed17, ycb_dir):
         pytest.skip(f"{path} not found")
     mesh = load_mesh(path, "m")[0]
     out = {}
-    for w in (1, 2):
-        res = GraspQuery(indexed17, Params(workers=w), top=5).run(mesh, seed=0, mass=MASS)
-        out[w] = res
+    for key, P in ((1, Params(workers=1)), (2, Params(workers=2)), ("parts", Params(workers=2, refine_parts=2))):
+        out[key] = GraspQuery(indexed17, P, top=5).run(mesh, seed=0, mass=MASS)
     return out
 
 
@@ -81,6 +80,20 @@ def test_threaded_query_gives_the_serial_candidates_in_values(scan_runs):
         assert c1.Q == c2.Q or (np.isnan(c1.Q) and np.isnan(c2.Q))
         assert c1.max_penetration == c2.max_penetration
         assert c1.check == c2.check  # every measured value of the final check (epsilon included)
+
+
+def test_refine_in_parts_moves_the_answers_by_round_off_at_most(scan_runs):
+    """params.refine_parts = 2: each half of a batch refined and settled by itself, in two threads. The IK's
+    normal equations then sum over the sites the half's candidates target: the same candidates, with joint
+    angles and wrists equal to ~1e-16, not necessarily to the bit (hence an opt-in, default 1)."""
+    a, b = _every(scan_runs[1]), _every(scan_runs["parts"])
+    assert [(c.grasp_id, c.dropped_at, c.failed_check) for c in a] == [(c.grasp_id, c.dropped_at, c.failed_check)
+                                                                         for c in b]
+    for c1, c2 in zip(a, b):
+        np.testing.assert_allclose(c1.wrist_pose, c2.wrist_pose, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(c1.joint_angles, c2.joint_angles, rtol=0, atol=1e-9)
+        assert c1.Q == pytest.approx(c2.Q, rel=1e-9, abs=1e-12, nan_ok=True)
+        assert c1.finger_state == c2.finger_state and c1.ik_iterations == c2.ik_iterations
 
 
 def test_check_and_score_in_threads_equal_one_thread(scan_runs, hand):

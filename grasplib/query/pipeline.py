@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._threads import in_threads
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
@@ -498,25 +499,37 @@ class GraspQuery:
         wrist_shift = np.zeros(C)
         finger_state = np.full((C, 5), "", dtype=object)
         groups = {hid: np.array([i for i, h in enumerate(hand_ids) if h == hid]) for hid in dict.fromkeys(hand_ids)}
+        workers = resolve_workers(P.workers)
         for hid, idx in groups.items():
             hand = self.hand(hid)
             mask = np.zeros((len(idx), hand.n_sites), bool)
             for row, i in enumerate(idx):
                 mask[row, reps[i][1].contact_sites] = True
-            ref = refine(hand, np.stack([q0[i] for i in idx]), wrists[idx], mask, shape, P,
-                         stall=self.fast)
-            iters[idx] = ref.iterations
-            r_start[idx] = _max_targeted(ref.initial_residual, ref.is_target)
-            r_end[idx] = _max_targeted(ref.final_residual, ref.is_target)
-            q_done = ref.q
-            if P.refine_settle:
-                st = settle(hand, ref.q, wrists[idx], shape, P)
-                q_done = st.q
-                wrists[idx] = st.wrists
-                wrist_shift[idx] = st.wrist_shift
-                finger_state[idx] = st.finger_state
-            for row, i in enumerate(idx):
-                refined_q[i] = q_done[row]
+            q0_h, w_h = np.stack([q0[i] for i in idx]), wrists[idx]
+
+            def refine_part(rows, hand=hand, mask=mask, q0_h=q0_h, w_h=w_h):
+                ref = refine(hand, q0_h[rows], w_h[rows], mask[rows], shape, P, stall=self.fast)
+                return ref, settle(hand, ref.q, w_h[rows], shape, P) if P.refine_settle else None
+
+            # params.refine_parts (default 1: the whole group in one call): the IK and the settling decide on
+            # batch-wide quantities (the Jacobian rows some candidate targets, the field's search radius), so a
+            # split is an opt-in that may move answers by round-off
+            parts = np.array_split(np.arange(len(idx)), max(1, min(int(P.refine_parts), len(idx))))
+            done_parts = in_threads(lambda k, parts=parts: refine_part(parts[k]), len(parts), workers,
+                                    "grasplib-refine")
+            for rows, (ref, st) in zip(parts, done_parts):
+                sub = idx[rows]
+                iters[sub] = ref.iterations
+                r_start[sub] = _max_targeted(ref.initial_residual, ref.is_target)
+                r_end[sub] = _max_targeted(ref.final_residual, ref.is_target)
+                q_done = ref.q
+                if st is not None:
+                    q_done = st.q
+                    wrists[sub] = st.wrists
+                    wrist_shift[sub] = st.wrist_shift
+                    finger_state[sub] = st.finger_state
+                for row, i in enumerate(sub):
+                    refined_q[i] = q_done[row]
         timings["refine"] += time.perf_counter() - t
 
         # --- check: the whole-skin validity of grasplib.evaluate, the same as `grasplib evaluate` -------
@@ -525,7 +538,6 @@ class GraspQuery:
 
         ev_surface.result()  # cached for the surface query: check_grasps finds it (re-raises a build error)
         # the candidates are independent: checked (and scored below) in threads, results in candidate order
-        workers = resolve_workers(P.workers)
         checks = [None] * C
         for hid, idx in groups.items():
             q_h = np.stack([refined_q[i] for i in idx])
