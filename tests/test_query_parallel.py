@@ -54,9 +54,9 @@ def scan_runs(indexed17, ycb_dir):
     if not path.is_file():
         pytest.skip(f"{path} not found")
     mesh = load_mesh(path, "m")[0]
-    out = {}
-    for key, P in ((1, Params(workers=1)), (2, Params(workers=2)), ("parts", Params(workers=2, refine_parts=2))):
-        out[key] = GraspQuery(indexed17, P, top=5).run(mesh, seed=0, mass=MASS)
+    out = {"mesh": mesh}
+    for w in (1, 2):
+        out[w] = GraspQuery(indexed17, Params(workers=w), top=5).run(mesh, seed=0, mass=MASS)
     return out
 
 
@@ -82,11 +82,16 @@ def test_threaded_query_gives_the_serial_candidates_in_values(scan_runs):
         assert c1.check == c2.check  # every measured value of the final check (epsilon included)
 
 
-def test_refine_in_parts_moves_the_answers_by_round_off_at_most(scan_runs):
+@pytest.mark.slow
+def test_refine_in_parts_moves_the_answers_by_round_off_at_most(scan_runs, indexed17):
     """params.refine_parts = 2: each half of a batch refined and settled by itself, in two threads. The IK's
     normal equations then sum over the sites the half's candidates target: the same candidates, with joint
     angles and wrists equal to ~1e-16, not necessarily to the bit (hence an opt-in, default 1)."""
-    a, b = _every(scan_runs[1]), _every(scan_runs["parts"])
+    from grasplib.query import GraspQuery
+
+    parts = GraspQuery(indexed17, Params(workers=2, refine_parts=2), top=5).run(scan_runs["mesh"], seed=0,
+                                                                                mass=MASS)
+    a, b = _every(scan_runs[1]), _every(parts)
     assert [(c.grasp_id, c.dropped_at, c.failed_check) for c in a] == [(c.grasp_id, c.dropped_at, c.failed_check)
                                                                          for c in b]
     for c1, c2 in zip(a, b):
