@@ -373,7 +373,7 @@ class Params:
     refine_settle: bool = True  #: run the settling after the contact IK (False: the paper's IK only)
     #: parts a batch's candidates are refined and settled in, in threads (1: one call, the reference; more: each
     #: part's IK sums over the sites its own candidates target, its field searches' radius is its own: the
-    #: answers may differ in the last bits, docs/query.md "Threads")
+    #: answers may differ in the last bits: docs/query.md, Speed, session 6)
     refine_parts: int = 1
     refine_thumb_steps: int = 9  #: thumb CMC ab/adduction offsets tried where the thumb does not oppose (<2: off)
     refine_thumb_abduction: float = 40 * DEG  #: rad, those offsets span ± this
