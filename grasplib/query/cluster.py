@@ -181,7 +181,7 @@ def pose_distance(wrists: np.ndarray, other: np.ndarray, distance: float, angle:
 
 
 def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray | None, params, lower: np.ndarray | None = None,
-                   exact=None) -> Clustering:
+                   exact=None, tighten=None) -> Clustering:
     """Stable clustering of one pose's surviving alignments: the best-fitting ones, greedily.
 
     The alignment whose pose contacts fit the query surface best (smallest ``fit``: the pipeline's RMS
@@ -203,7 +203,9 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray | None, params, lower: np
     lower bounds of the fits and ``exact(idx)`` returning the fits of the alignments ``idx``. An alignment
     is then measured only while its bound could still beat the best measured fit among those left: the
     leaders, and so the clusters, are those of the fits given in full (the bounds must be bounds in floating
-    point too: the query's drop the exact distance term of the same sum).
+    point too: the query's drop the exact distance term of the same sum). A second, tighter bound can be
+    given as ``tighten(idx)``, asked for only where ``lower`` could still lead (the query's adds the
+    deepest capsule-axis point, a field search of each alignment's ~130 axis points, to the free angle terms).
 
     Parameters
     ----------
@@ -212,6 +214,8 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray | None, params, lower: np
     params : Params (cluster_distance, cluster_angle, cluster_max_per_pose)
     lower : (n,) float, optional: lower bounds of the fits (with ``exact``)
     exact : callable, optional: ``exact(idx)`` -> (len(idx),) fits of the alignments ``idx`` (int array)
+    tighten : callable, optional: ``tighten(idx)`` -> (len(idx),) bounds of the fits of ``idx``, between
+        ``lower`` and the fits (with ``lower`` and ``exact``; asked once an alignment, before ``exact``)
 
     Returns
     -------
@@ -222,7 +226,7 @@ def cluster_by_fit(wrists: np.ndarray, fit: np.ndarray | None, params, lower: np
         z = np.zeros(0, np.int64)
         return Clustering(z, z, z, 0, {}, False)
     if fit is None:
-        return _cluster_by_lazy_fit(wrists, np.asarray(lower, np.float64), exact, params)
+        return _cluster_by_lazy_fit(wrists, np.asarray(lower, np.float64), exact, params, tighten)
     # fit rounded to 1 nm: mirror-image placements on a symmetric mesh fit equally to rounding, and the tie
     # must go to the earlier alignment whatever the rounding of a moved query does
     order = np.argsort(np.round(np.asarray(fit, np.float64), 9), kind="stable")
@@ -253,45 +257,49 @@ def _take_cluster(lead: int, j: int, wrists: np.ndarray, left: np.ndarray, label
 LAZY_FIT_BATCH = 16
 
 
-def _cluster_by_lazy_fit(wrists: np.ndarray, lower: np.ndarray, exact, params) -> Clustering:
+def _cluster_by_lazy_fit(wrists: np.ndarray, lower: np.ndarray, exact, params, tighten=None) -> Clustering:
     """:func:`cluster_by_fit` with fits measured only where a leader may be (see its docstring).
 
-    The leader is the alignment left with the smallest ``(round(fit, 9), index)``; since ``fit >= lower``,
-    ``round(fit, 9) >= round(lower, 9)``, so an unmeasured alignment whose ``(round(lower, 9), index)`` is
-    above the best measured key cannot lead: alignments are measured in the order of their bound's key
-    until the next one's is above the best.
+    The leader is the alignment left with the smallest ``(round(fit, 9), index)``. Each alignment has a
+    current bound: ``lower`` at first, then ``tighten``'s (when given), then its fit; since every bound is
+    at most the fit, ``round(bound, 9) <= round(fit, 9)``. The alignments left with the smallest
+    ``(round(bound, 9), index)`` keys move up a level, a batch at a time (doubling), until the smallest key
+    left is a fit's: no other alignment can have a smaller one, so that alignment leads (the leader of the
+    fits given in full).
     """
     n = len(wrists)
-    key_lo = np.round(lower, 9)
-    order = np.lexsort((np.arange(n), key_lo))  # by (bound key, index)
-    fit = np.full(n, np.nan)
-    known = np.zeros(n, bool)
+    key = np.round(lower, 9)  # each alignment's current key
+    level = np.zeros(n, np.int8)  # 0: lower, 1: tighten's bound, 2: the fit
+    if tighten is None:
+        level[:] = 1
+    idx = np.arange(n)
     labels = np.full(n, -1, np.int64)
     reps, sizes = [], []
     left = np.ones(n, bool)
     for j in range(int(params.cluster_max_per_pose)):
         if not left.any():
             break
-        batch = LAZY_FIT_BATCH
+        batch = [LAZY_FIT_BATCH] * 2  # of tightenings, of fits
         while True:
-            done = np.flatnonzero(known & left)
+            done = np.flatnonzero((level == 2) & left)
             if len(done):
-                kf = np.round(fit[done], 9)
-                b = int(np.lexsort((done, kf))[0])
-                best = (float(kf[b]), int(done[b]))
+                b = int(np.lexsort((done, key[done]))[0])
+                best = (float(key[done[b]]), int(done[b]))
+                # alignments left that could still lead: key below the best fit's
+                below = (key < best[0]) | ((key == best[0]) & (idx < best[1]))
+                todo = np.flatnonzero(below & left & (level < 2))
             else:
-                best = None
-            todo = order[left[order] & ~known[order]]
-            if best is not None and len(todo):
-                # unmeasured alignments that could still lead: bound key below the best key
-                below = (key_lo[todo] < best[0]) | ((key_lo[todo] == best[0]) & (todo < best[1]))
-                todo = todo[below]
+                todo = np.flatnonzero(left)  # level < 2 for all of them
             if not len(todo):
                 break
-            take = todo[:batch]
-            fit[take] = exact(take)
-            known[take] = True
-            batch *= 2
+            # the level of the smallest key moves up (the leader's search one row at a time, by batches)
+            lv = int(level[todo[np.lexsort((todo, key[todo]))[0]]])
+            todo = todo[level[todo] == lv]
+            if len(todo) > batch[lv]:  # the batch of smallest keys (which ones does not change the leader)
+                todo = todo[np.argpartition(key[todo], batch[lv] - 1)[:batch[lv]]]
+            key[todo] = np.round(tighten(todo) if lv == 0 else exact(todo), 9)
+            level[todo] = lv + 1
+            batch[lv] *= 2
         lead = best[1]
         _take_cluster(lead, j, wrists, left, labels, reps, sizes, params)
     return Clustering(labels, np.array(reps, np.int64), np.array(sizes, np.int64), len(reps), {}, True)

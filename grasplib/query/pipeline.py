@@ -31,7 +31,7 @@ from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
 from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, near_copy, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
-from .refine import refine, settle, skin_signed_distance
+from .refine import FieldDistances, refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
 from .score import score_candidates
 from .shape import QueryShape, canonical_mesh
@@ -415,26 +415,18 @@ class GraspQuery:
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
             T_keep = al.transforms[pr.keep]
-            if self.fast:  # the fit's exact distances measured later, only where a cluster leader may be
-                parts = _fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P)
+            if self.fast:  # the fit's field and exact distances measured later, only where a leader may be
+                if len(T_keep):
+                    fit = _LazyFit(shape, *_fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P),
+                                   FieldDistances(shape, apply(T_keep, axis), radius), radius, P.fit_depth_floor)
+                else:
+                    fit = None
             else:
                 fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
-            if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
-                # on a symmetric handle as well as the right one (the paper17 mug)
-                x = apply(T_keep, axis)
-                # points certainly farther than their radius have no depth (the bounds skip them); the rest
-                # by the field, depths under P.fit_depth_floor (its error) counted as none, so that whether the bounds
-                # certified a point (their grid is the object frame's) changes no fit
-                sd = skin_signed_distance(shape, x, radius, exact=False)
-                depth = np.maximum(0.0, radius - sd)
-                depth[depth < P.fit_depth_floor] = 0.0
-                deepest = depth.max(axis=1)
-            else:
-                deepest = None
-            if self.fast:
-                fit = _LazyFit(shape, *parts, deepest)
-            elif deepest is not None:
-                fit = fit + deepest
+                if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
+                    # on a symmetric handle as well as the right one (the paper17 mug)
+                    sd = skin_signed_distance(shape, apply(T_keep, axis), radius, exact=False)
+                    fit = fit + _deepest(sd, radius, P.fit_depth_floor)
             return g, al, pr, t_al, time.perf_counter() - t, fit
 
         t = time.perf_counter()
@@ -469,7 +461,8 @@ class GraspQuery:
             t = time.perf_counter()
             if P.cluster_method == "fit":
                 if isinstance(fit, _LazyFit):
-                    cl = cluster_by_fit(T @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact)
+                    cl = cluster_by_fit(T @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact,
+                                        tighten=fit.tighten)
                 else:
                     cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
             elif P.cluster_method == "kmeans":
@@ -969,23 +962,49 @@ def _fit_parts(transforms, contact_points, contact_normals, shape, params):
     return X, (float(params.alpha) * theta) ** 2, clip
 
 
-class _LazyFit:
-    """The clustering fits of one pose's alignments (:func:`contact_fit` + the deepest axis point), their
-    exact distances measured on demand: ``lower`` (n,) bounds them (the same sum without its distance terms,
-    so a bound in floating point too: every operation is monotone), ``exact(idx)`` measures some, with the
-    very operations of the full computation row by row (the same values)."""
+def _deepest(sd: np.ndarray, radius: np.ndarray, floor: float) -> np.ndarray:
+    """(n,) the deepest capsule-axis point of each of n alignments: ``max(0, radius − sd)`` over its k points,
+    ``sd`` (n, k) their signed distances (m; NaN: not measured, counted as no depth), ``radius`` (k,) m;
+    depths under ``floor`` (the field's error) count as none, so that whether the bounds certified a point
+    (their grid is the object frame's) changes no fit."""
+    depth = np.fmax(0.0, radius - sd)
+    depth[depth < floor] = 0.0
+    return depth.max(axis=1)
 
-    def __init__(self, shape, X, ang2, clip, deepest):
-        n = len(deepest) if deepest is not None else 0
-        self.shape, self.clip = shape, clip
-        m = len(X) // n if n else 0
+
+class _LazyFit:
+    """The clustering fits of one pose's alignments (:func:`contact_fit` + the deepest capsule-axis point)
+    in three levels, each a bound of the next (every operation is monotone, so in floating point too):
+    ``lower`` (n,) the angle terms alone + the depth of the axis points the certain bounds settled (free),
+    ``tighten(idx)`` + the deepest point by the field (searched for those alignments' points only), and
+    ``exact(idx)`` the fits, with the exact distances. Each value is the one of the computation over all the
+    alignments at once (the field's search radius is fixed from all of them: :class:`FieldDistances`)."""
+
+    def __init__(self, shape, X, ang2, clip, field: FieldDistances, radius, floor):
+        n = field.sd.size // len(radius)
+        self.shape, self.clip, self.field = shape, clip, field
+        self.radius, self.floor = radius, float(floor)
+        m = len(X) // n
         self.X = X.reshape(n, m, 3)
         self.ang2 = ang2.reshape(n, m)
-        self.deepest = deepest
-        self.lower = (np.sqrt(self.ang2.mean(axis=1)) + deepest) if n else np.zeros(0)
+        self.angle = np.sqrt(self.ang2.mean(axis=1))
+        self.deepest = np.full(n, np.nan)  # by the field (tighten)
+        self.lower = self.angle + _deepest(field.sd.reshape(n, -1), radius, self.floor)
+
+    def tighten(self, idx) -> np.ndarray:
+        idx = np.asarray(idx, np.int64)
+        new = idx[np.isnan(self.deepest[idx])]
+        if len(new):
+            k = len(self.radius)
+            want = np.zeros((len(self.deepest), k), bool)
+            want[new] = True
+            self.field.measure(want)
+            self.deepest[new] = _deepest(self.field.sd.reshape(-1, k)[new], self.radius, self.floor)
+        return self.angle[idx] + self.deepest[idx]
 
     def exact(self, idx) -> np.ndarray:
         idx = np.asarray(idx, np.int64)
+        self.tighten(idx)  # the deepest points first (the bound's term, added last as in the full sum)
         sd = self.shape.surface.signed_distance(self.X[idx].reshape(-1, 3), clip=self.clip)
         e2 = np.minimum(np.abs(sd), self.clip) ** 2 + self.ang2[idx].reshape(-1)
         return np.sqrt(e2.reshape(len(idx), -1).mean(axis=1)) + self.deepest[idx]

@@ -328,9 +328,8 @@ class FieldDistances:
     def __init__(self, shape, x: np.ndarray, reach):
         flat = np.asarray(x, np.float64).reshape(-1, 3)
         n = len(flat)
-        self.shape, self.flat = shape, flat
+        self.shape, self.n = shape, n
         self.sd = np.full(n, np.nan)
-        self.normal = np.full((n, 3), np.nan)
         rest = np.ones(n, bool)
         reach = np.broadcast_to(np.asarray(reach, np.float64), np.asarray(x).shape[:-1]).reshape(-1)
         bounds = shape.bounds
@@ -347,17 +346,31 @@ class FieldDistances:
                 sd[far] = lower[far]
                 rest = ~far
         self.todo = rest  # points still to search
+        # only the points left to search are kept (a copy: the caller's points can go; a measurement may
+        # come long after, the pipeline's clustering asks for a few poses' rows of thousands)
+        self._open = np.flatnonzero(rest)  # sorted
+        self._xo = flat[self._open]
+        self._nrm = None  # (len(_open), 3) normals of the searched points, made on the first search
         self.ub = min(float(shape.field_reach), 1.5 * float(reach[rest].max())) if rest.any() else 0.0
+
+    @property
+    def normal(self) -> np.ndarray:
+        """(n, 3) outward normal at each point's nearest sample (NaN where none was measured)."""
+        out = np.full((self.n, 3), np.nan)
+        if self._nrm is not None:
+            out[self._open] = self._nrm
+        return out
 
     def measure(self, want: np.ndarray | None = None) -> None:
         """Search the field for the points ``want`` ((n,) bool; None: every point) not measured yet."""
         sel = self.todo if want is None else self.todo & np.asarray(want, bool).reshape(-1)
-        if not sel.any():
+        pick = np.flatnonzero(sel)
+        if not len(pick):
             return
         self.todo = self.todo & ~sel
         field = self.shape.field
-        pick = np.flatnonzero(sel)
-        xr = self.flat[pick]
+        at = np.searchsorted(self._open, pick)  # the picked points' rows of the kept ones
+        xr = self._xo[at]
         # the thread count per search (the field is shared by the poses' threads)
         d, i = field.nearest(xr, self.ub, self.shape.threads(len(xr)))
         found = i < len(field.points)
@@ -368,7 +381,9 @@ class FieldDistances:
         # centimetre away (capsule axes) near edges and corners
         side = np.einsum("ij,ij->i", xr - field.points[ic], nr)
         self.sd[pick] = np.where(found, np.where(side < 0, -d, d), np.inf)
-        self.normal[pick[found]] = nr[found]
+        if self._nrm is None:
+            self._nrm = np.full((len(self._open), 3), np.nan)
+        self._nrm[at[found]] = nr[found]
 
 
 def settle(hand, q: np.ndarray, wrists: np.ndarray, shape, params) -> Settling:
