@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
-from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, near_copy, pose_distance
+from .cluster import CLUSTER_METHODS, Clustering, cluster_by_fit, cluster_transforms, near_copy, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
 from .refine import FieldDistances, refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
@@ -415,19 +415,24 @@ class GraspQuery:
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
                                   skin_offset=radius, method="bounds" if self.fast else "field")
             T_keep = al.transforms[pr.keep]
-            if self.fast:  # the fit's field and exact distances measured later, only where a leader may be
+            t_cl = 0.0
+            if self.fast:  # the fit's field and exact distances measured only where a cluster leader may be
+                fit = None
                 if len(T_keep):
                     fit = _LazyFit(shape, *_fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P),
                                    FieldDistances(shape, apply(T_keep, axis), radius), radius, P.fit_depth_floor)
-                else:
-                    fit = None
+                    if P.cluster_method == "fit":  # here, in the pose's thread: it draws no random number
+                        t_cl = time.perf_counter()
+                        fit = cluster_by_fit(T_keep @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact,
+                                             tighten=fit.tighten)
+                        t_cl = time.perf_counter() - t_cl
             else:
                 fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
                 if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
                     # on a symmetric handle as well as the right one (the paper17 mug)
                     sd = skin_signed_distance(shape, apply(T_keep, axis), radius, exact=False)
                     fit = fit + _deepest(sd, radius, P.fit_depth_floor)
-            return g, al, pr, t_al, time.perf_counter() - t, fit
+            return g, al, pr, t_al, time.perf_counter() - t - t_cl, fit, t_cl
 
         t = time.perf_counter()
         if self.fast and len(batch) > 1:
@@ -442,13 +447,14 @@ class GraspQuery:
         else:
             done = [align_and_prune(p) for p in batch]
         wall = time.perf_counter() - t
-        busy = sum(d[3] + d[4] for d in done)
+        busy = sum(d[3] + d[4] + d[6] for d in done)
         scale = wall / busy if busy > 0 else 1.0  # overlapping stage times shared out in proportion: the
         timings["align"] += scale * sum(d[3] for d in done)  # stages still sum to the wall time
         timings["prune"] += scale * sum(d[4] for d in done)
+        timings["cluster"] += scale * sum(d[6] for d in done)  # the fast path's, in the poses' threads
         reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
         n_transforms = 0
-        for p, (g, al, pr, _, _, fit) in zip(batch, done):
+        for p, (g, al, pr, _, _, fit, _) in zip(batch, done):
             p.alignment = al.stats
             n_transforms += al.n
             p.pruned = pr.removed
@@ -459,12 +465,10 @@ class GraspQuery:
                           "every alignment was pruned")
                 continue
             t = time.perf_counter()
-            if P.cluster_method == "fit":
-                if isinstance(fit, _LazyFit):
-                    cl = cluster_by_fit(T @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact,
-                                        tighten=fit.tighten)
-                else:
-                    cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
+            if isinstance(fit, Clustering):  # clustered in the pose's thread (the fast path's lazy fit)
+                cl = fit
+            elif P.cluster_method == "fit":  # the reference path's fits, in full
+                cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
             elif P.cluster_method == "kmeans":
                 cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
             else:
