@@ -964,6 +964,12 @@ class DistanceBounds:
         self._side = grid.ravel()
         self._lo = surface.vertices.min(axis=0)
         self._hi = surface.vertices.max(axis=0)
+        # per voxel, + a sentinel cell for the points off the grid (side +1, no upper bound): one gather a
+        # point for bounds() and sd_interval() (float64: the values of the side and bound they replace)
+        self._side_x = np.r_[self._side, np.int8(1)].astype(np.int8)
+        self._lower_x = np.r_[self._lower, 0.0]
+        self._lo_x = np.where(self._side_x > 0, self._lower_x, -np.inf)
+        self._hi_x = np.where(self._side_x < 0, -self._lower_x, np.inf)
 
     @classmethod
     def of(cls, surface: "SurfaceQuery") -> "DistanceBounds":
@@ -986,35 +992,60 @@ class DistanceBounds:
         x = np.asarray(x, np.float64)
         shape = x.shape[:-1]
         x = x.reshape(-1, 3)
-        side = np.ones(len(x), np.int8)
+        side = np.empty(len(x), np.int8)
         lower = np.empty(len(x))
+        for s, flat, off in self._cells(x):
+            # off the grid: side +1 and the box distance (the sentinel cell's values overwritten)
+            np.take(self._side_x, flat, out=side[s:s + len(flat)], mode="clip")
+            np.take(self._lower_x, flat, out=lower[s:s + len(flat)], mode="clip")
+            if off is not None:
+                lower[s + off] = self._box_distance(x[s + off])
+        return side.reshape(shape), lower.reshape(shape)
+
+    def sd_interval(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(...,) ``lo <= sd <= hi`` for points ``x`` (..., 3) (±inf where unbounded), metres.
+
+        The values of :meth:`bounds` made an interval (``lo = lower`` outside, −inf elsewhere; ``hi = −lower``
+        inside, +inf elsewhere), gathered from per-voxel intervals made once (float64: the same numbers).
+        """
+        x = np.asarray(x, np.float64)
+        shape = x.shape[:-1]
+        x = x.reshape(-1, 3)
+        lo = np.empty(len(x))
+        hi = np.empty(len(x))
+        for s, flat, off in self._cells(x):
+            np.take(self._lo_x, flat, out=lo[s:s + len(flat)], mode="clip")
+            np.take(self._hi_x, flat, out=hi[s:s + len(flat)], mode="clip")  # +inf off the grid
+            if off is not None:  # side +1 off the grid: lo is the box distance
+                lo[s + off] = self._box_distance(x[s + off])
+        return lo.reshape(shape), hi.reshape(shape)
+
+    def _cells(self, x):
+        """Yield ``(start, flat, off)`` per block of ``x`` (n, 3): each point's flat voxel index (int64; the
+        sentinel ``len(grid)`` off the grid, NaN included) and the block's off-grid rows (None if none)."""
         # in cache-sized blocks, the cell tests and flat indices on the floored floats (exact integers), as
         # in NearestSampleGrid.lookup: the same cells as an integer copy, without its memory traffic
         d = self.dims
         sx, sy = float(self._strides[0]), float(self._strides[1])
         for s in range(0, len(x), _LOOKUP_CHUNK):
-            xb = x[s:s + _LOOKUP_CHUNK]
-            u = xb - self.origin
+            u = x[s:s + _LOOKUP_CHUNK] - self.origin
             u /= self.cell
             np.floor(u, out=u)
             c0, c1, c2 = u[:, 0], u[:, 1], u[:, 2]
             ingrid = (c0 >= 0) & (c0 < d[0]) & (c1 >= 0) & (c1 < d[1]) & (c2 >= 0) & (c2 < d[2])
-            flat = (c0[ingrid] * sx + c1[ingrid] * sy + c2[ingrid]).astype(np.int64)
-            sb, lb = side[s:s + _LOOKUP_CHUNK], lower[s:s + _LOOKUP_CHUNK]
-            sb[ingrid] = self._side[flat]
-            lb[ingrid] = self._lower[flat]
-            off = ~ingrid
-            if off.any():
-                gap = np.maximum(np.maximum(self._lo - xb[off], xb[off] - self._hi), 0.0)
-                lb[off] = np.sqrt(np.einsum("ij,ij->i", gap, gap))
-        return side.reshape(shape), lower.reshape(shape)
+            flat = c0 * sx
+            flat += c1 * sy
+            flat += c2
+            off = None
+            if not ingrid.all():
+                off = np.flatnonzero(~ingrid)
+                flat[off] = len(self._side)
+            yield s, flat.astype(np.int64), off
 
-    def sd_interval(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """(...,) ``lo <= sd <= hi`` for points ``x`` (..., 3) (±inf where unbounded), metres."""
-        side, lower = self.bounds(x)
-        lo = np.where(side > 0, lower, -np.inf)
-        hi = np.where(side < 0, -lower, np.inf)
-        return lo, hi
+    def _box_distance(self, x) -> np.ndarray:
+        """(n,) distance of points ``x`` (n, 3) to the mesh's bounding box (0 inside it), metres."""
+        gap = np.maximum(np.maximum(self._lo - x, x - self._hi), 0.0)
+        return np.sqrt(np.einsum("ij,ij->i", gap, gap))
 
 
 #: points per block of :meth:`NearestSampleGrid.lookup` (a block's temporaries fit in the cache)

@@ -47,6 +47,25 @@ def test_distance_bounds_never_err(make, rng):
     assert (side > 0).any()
 
 
+def test_sd_interval_is_bounds_as_an_interval(rng):
+    """sd_interval gathers per-voxel intervals: the very values of bounds() made an interval, on the grid,
+    off it (the box distance) and for NaN points."""
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    db = DistanceBounds(SurfaceQuery(mesh))
+    x = rng.normal(scale=0.05, size=(70000, 3))  # more than one block of points
+    x[::7] *= 6.0  # off the grid on every side
+    x[5] = np.nan
+    side, lower = db.bounds(x)
+    lo, hi = db.sd_interval(x)
+    np.testing.assert_array_equal(lo, np.where(side > 0, lower, -np.inf))
+    np.testing.assert_array_equal(hi, np.where(side < 0, -lower, np.inf))
+    off = np.any(np.abs(x) > 0.1, axis=1)
+    box = np.linalg.norm(np.maximum(np.abs(x[off]) - np.abs(mesh.vertices).max(axis=0), 0.0), axis=1)
+    np.testing.assert_allclose(lower[off], box, rtol=1e-9, atol=1e-12)
+    assert np.all(side[off] == 1) and np.isnan(lower[5]) and side[5] == 1
+    assert (side == -1).any() and (side == 0).any() and np.isfinite(hi).any()
+
+
 def test_distance_bounds_informative_on_a_fine_mesh(rng):
     mesh = trimesh.creation.icosphere(subdivisions=5, radius=0.05)  # 20k faces, like a YCB scan
     sq = SurfaceQuery(mesh)
