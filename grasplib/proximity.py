@@ -999,7 +999,7 @@ class DistanceBounds:
             np.take(self._side_x, flat, out=side[s:s + len(flat)], mode="clip")
             np.take(self._lower_x, flat, out=lower[s:s + len(flat)], mode="clip")
             if off is not None:
-                lower[s + off] = self._box_distance(x[s + off])
+                self._put_box_distance(lower[s:s + len(flat)], x[s:s + len(flat)], off)
         return side.reshape(shape), lower.reshape(shape)
 
     def sd_interval(self, x) -> tuple[np.ndarray, np.ndarray]:
@@ -1017,12 +1017,13 @@ class DistanceBounds:
             np.take(self._lo_x, flat, out=lo[s:s + len(flat)], mode="clip")
             np.take(self._hi_x, flat, out=hi[s:s + len(flat)], mode="clip")  # +inf off the grid
             if off is not None:  # side +1 off the grid: lo is the box distance
-                lo[s + off] = self._box_distance(x[s + off])
+                self._put_box_distance(lo[s:s + len(flat)], x[s:s + len(flat)], off)
         return lo.reshape(shape), hi.reshape(shape)
 
     def _cells(self, x):
         """Yield ``(start, flat, off)`` per block of ``x`` (n, 3): each point's flat voxel index (int64; the
-        sentinel ``len(grid)`` off the grid, NaN included) and the block's off-grid rows (None if none)."""
+        sentinel ``len(grid)`` off the grid, NaN included) and the block's off-grid points ((b,) bool; None if
+        none)."""
         # in cache-sized blocks, the cell tests and flat indices on the floored floats (exact integers), as
         # in NearestSampleGrid.lookup: the same cells as an integer copy, without its memory traffic
         d = self.dims
@@ -1038,13 +1039,23 @@ class DistanceBounds:
             flat += c2
             off = None
             if not ingrid.all():
-                off = np.flatnonzero(~ingrid)
+                off = ~ingrid
                 flat[off] = len(self._side)
             yield s, flat.astype(np.int64), off
 
+    def _put_box_distance(self, out: np.ndarray, xb: np.ndarray, off: np.ndarray) -> None:
+        """``out[off]`` = the distance of the points ``xb[off]`` ((b, 3) block, ``off`` (b,) bool: its points
+        off the grid) to the mesh's bounding box (0 inside it), metres, in place."""
+        if 4 * np.count_nonzero(off) < len(xb):
+            out[off] = self._box_distance(xb[off])
+        else:  # much of the block (a hand away from the object): the whole block, no gathers (row by row the
+            # same arithmetic)
+            np.copyto(out, self._box_distance(xb), where=off)
+
     def _box_distance(self, x) -> np.ndarray:
         """(n,) distance of points ``x`` (n, 3) to the mesh's bounding box (0 inside it), metres."""
-        gap = np.maximum(np.maximum(self._lo - x, x - self._hi), 0.0)
+        gap = np.maximum(self._lo - x, x - self._hi)
+        np.maximum(gap, 0.0, out=gap)
         return np.sqrt(np.einsum("ij,ij->i", gap, gap))
 
 
