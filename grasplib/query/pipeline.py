@@ -1000,9 +1000,8 @@ class _LazyFit:
         new = idx[np.isnan(self.deepest[idx])]
         if len(new):
             k = len(self.radius)
-            want = np.zeros((len(self.deepest), k), bool)
-            want[new] = True
-            self.field.measure(want)
+            new = np.sort(new)
+            self.field.measure((new[:, None] * k + np.arange(k)).reshape(-1))  # their points' indices
             self.deepest[new] = _deepest(self.field.sd.reshape(-1, k)[new], self.radius, self.floor)
         return self.angle[idx] + self.deepest[idx]
 

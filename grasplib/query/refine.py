@@ -362,12 +362,18 @@ class FieldDistances:
         return out
 
     def measure(self, want: np.ndarray | None = None) -> None:
-        """Search the field for the points ``want`` ((n,) bool; None: every point) not measured yet."""
-        sel = self.todo if want is None else self.todo & np.asarray(want, bool).reshape(-1)
-        pick = np.flatnonzero(sel)
+        """Search the field for the points ``want`` not measured yet: (n,) bool, or the points' indices ((p,)
+        int, increasing: a few points of many cost only theirs); None: every point."""
+        if want is not None and np.asarray(want).dtype.kind in "iu":
+            want = np.asarray(want, np.int64)
+            pick = want[self.todo[want]]
+            self.todo[pick] = False
+        else:
+            sel = self.todo if want is None else self.todo & np.asarray(want, bool).reshape(-1)
+            pick = np.flatnonzero(sel)
+            self.todo = self.todo & ~sel
         if not len(pick):
             return
-        self.todo = self.todo & ~sel
         field = self.shape.field
         at = np.searchsorted(self._open, pick)  # the picked points' rows of the kept ones
         xr = self._xo[at]
