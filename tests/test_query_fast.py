@@ -10,7 +10,7 @@ from grasplib.params import Params
 from grasplib.proximity import DistanceBounds, SurfaceQuery
 from grasplib.query.align import _smallest
 from grasplib.query.cluster import _kmeans, cluster_transforms
-from grasplib.query.prune import capsule_samples, penetration_depth, prune_transforms
+from grasplib.query.prune import apply, capsule_samples, penetration_depth, prune_transforms
 from grasplib.query.refine import refine
 from grasplib.query.score import capsule_depth
 from tests.query_fakes import LinearHand, sampled_shape
@@ -102,6 +102,16 @@ def test_pruning_bounds_path_matches_field_path(capsule_mesh, rng):
     np.testing.assert_array_equal(d_fast > p.penetration, d_ref > p.penetration)
     assert 0 < np.sum(d_ref > p.penetration) < len(T)  # the case exercises both verdicts
     assert fast.keep.any() and fast.removed["penetration"] > 0
+    # skin_bounds: the kept transforms' axis points and bounds, the numbers computed afresh
+    kept = prune_transforms(T, contacts, normals, axis, shape, p, skin_offset=off, method="bounds",
+                            skin_bounds=True)
+    np.testing.assert_array_equal(kept.keep, fast.keep)
+    xs, lo, hi = kept.skin
+    np.testing.assert_array_equal(xs, apply(T[fast.keep], axis))
+    lo2, hi2 = shape.bounds.sd_interval(xs)
+    np.testing.assert_array_equal(lo, lo2)
+    np.testing.assert_array_equal(hi, hi2)
+    assert fast.skin is None and ref.skin is None
 
 
 # ---------------------------------------------------------------- alignment

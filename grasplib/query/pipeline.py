@@ -413,14 +413,20 @@ class GraspQuery:
             # so the others decide most transforms (the test is on all of them: the order changes no verdict)
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
-                                  skin_offset=radius, method="bounds" if self.fast else "field")
+                                  skin_offset=radius, method="bounds" if self.fast else "field",
+                                  skin_bounds=self.fast)
             T_keep = al.transforms[pr.keep]
             t_cl = 0.0
             if self.fast:  # the fit's field and exact distances measured only where a cluster leader may be
                 fit = None
                 if len(T_keep):
-                    fit = _LazyFit(shape, *_fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P),
-                                   FieldDistances(shape, apply(T_keep, axis), radius), radius, P.fit_depth_floor)
+                    # the kept transforms' axis points and bounds from the pruning (the same numbers)
+                    if pr.skin is not None:
+                        fd = FieldDistances(shape, pr.skin[0], radius, interval=pr.skin[1:])
+                    else:  # an open mesh: no signed bounds
+                        fd = FieldDistances(shape, apply(T_keep, axis), radius)
+                    fit = _LazyFit(shape, *_fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P), fd,
+                                   radius, P.fit_depth_floor)
                     if P.cluster_method == "fit":  # here, in the pose's thread: it draws no random number
                         t_cl = time.perf_counter()
                         fit = cluster_by_fit(T_keep @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact,

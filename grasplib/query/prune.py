@@ -59,12 +59,16 @@ class PruneResult:
     max_penetration : (n,) float, deepest skin point (m, >= 0; NaN where not measured). With the fast path, a
         transform the bounds decided alone has a bound instead: a lower bound (> the limit) if removed, an
         upper bound (<= the limit) if kept
+    skin : with ``skin_bounds`` (the bounds path, a closed mesh), ``(x, lo, hi)`` of the kept transforms in
+        order: their moved skin points (s, k, 3) and the certain bounds ``lo <= sd <= hi`` (s, k) of each,
+        as the penetration test computed them (None otherwise)
     """
 
     keep: np.ndarray
     removed: dict = field(default_factory=dict)
     failed: np.ndarray | None = None
     max_penetration: np.ndarray | None = None
+    skin: tuple | None = None
 
 
 def apply(transforms: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -99,7 +103,7 @@ def capsule_samples(a: np.ndarray, b: np.ndarray, radius: np.ndarray, spacing: f
 
 
 def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = None,
-                      band: float | None = None, method: str = "bounds") -> np.ndarray:
+                      band: float | None = None, method: str = "bounds", intervals: dict | None = None) -> np.ndarray:
     """Deepest penetration (m, >= 0) of each set of points ``x`` (n, k, 3) into the whole query mesh.
 
     ``depth = max(0, offset − sd)`` with ``offset`` (k,) the radius of capsule-axis points (0 for skin
@@ -111,7 +115,9 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
 
     With ``method="bounds"`` (and a closed mesh) the certain bounds of :attr:`QueryShape.bounds` decide first
     (see the module docstring): only the points they leave open, of the transforms they leave open, are
-    measured; the others get a bound as their depth.
+    measured; the others get a bound as their depth. ``intervals`` (a dict, bounds path only): set to the
+    bounds pass's ``rows`` (r,) (the rows of ``x`` it bounded in full: all but those the strided pass put too
+    deep), their points ``x`` (r, k, 3) and ``lo``, ``hi`` (r, k) (:meth:`DistanceBounds.sd_interval`).
     """
     if method not in METHODS:
         raise ValueError(f"unknown pruning method {method!r} (expected one of {METHODS})")
@@ -136,6 +142,8 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
     rest = np.flatnonzero(~bad1)
     x = x[rest]
     lo, hi = bounds.sd_interval(x)  # (r, k)
+    if intervals is not None:
+        intervals.update(rows=rest, x=x, lo=lo, hi=hi)
     depth_hi = np.maximum(0.0, off - lo)  # deepest each point can be
     depth_lo = np.maximum(0.0, off - hi)  # shallowest it can be
     bad = depth_lo.max(axis=1) > limit
@@ -196,7 +204,7 @@ def _measured_depth(shape, x, off, params, band):
 
 def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact_normals: np.ndarray,
                      skin_points: np.ndarray | None, shape, params, skin_offset: np.ndarray | None = None,
-                     method: str = "bounds") -> PruneResult:
+                     method: str = "bounds", skin_bounds: bool = False) -> PruneResult:
     """Run the pruning tests on one pose's transforms.
 
     Parameters
@@ -211,12 +219,15 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
     params : Params (contact_dist, contact_angle, penetration)
     method : "bounds" (default: certain voxel bounds first) or "field" (measure everything); same verdicts
         up to the field's reach (module docstring)
+    skin_bounds : keep the kept transforms' skin points and their bounds (``PruneResult.skin``): the
+        pipeline's fit measures the same points (their bounds are not computed twice)
 
     Returns
     -------
     PruneResult
     """
     n = len(transforms)
+    skin = None
     failed = np.full(n, "", dtype=object)
     removed = dict.fromkeys(TESTS, 0)
     depth = np.full(n, np.nan)
@@ -265,14 +276,18 @@ def prune_transforms(transforms: np.ndarray, contact_points: np.ndarray, contact
         alive = alive[ok]
 
     if len(alive) and skin_points is not None and len(skin_points):
+        iv = {} if skin_bounds else None
         d = penetration_depth(shape, apply(transforms[alive], skin_points), params, offset=skin_offset,
-                              method=method)
+                              method=method, intervals=iv)
         depth[alive] = d
         bad = d > params.penetration
         failed[alive[bad]] = "penetration"
         removed["penetration"] = int(bad.sum())
         alive = alive[~bad]
+        if iv:  # every kept transform was bounded in full (the strided pass's are too deep)
+            at = np.searchsorted(iv["rows"], np.flatnonzero(~bad))
+            skin = (iv["x"][at], iv["lo"][at], iv["hi"][at])
 
     keep = np.zeros(n, bool)
     keep[alive] = True
-    return PruneResult(keep, removed, failed, depth)
+    return PruneResult(keep, removed, failed, depth, skin)

@@ -317,7 +317,9 @@ class FieldDistances:
     bounds settle every point at once, the approximate field's search runs on the points asked for
     (:meth:`measure`). Each value is the one a single call over all the points gives: a point's search is its
     own, and its radius (``min(field_reach, 1.5 × the largest reach of the unsettled points)``) is fixed here
-    from all of them. The settling's sweep asks only for the poses its decisions read.
+    from all of them. The settling's sweep asks only for the poses its decisions read. ``interval``: the
+    points' ``(lo, hi)`` of :meth:`grasplib.proximity.DistanceBounds.sd_interval` when already computed
+    (the pruning's), used on a closed mesh instead of computing them again.
 
     Attributes
     ----------
@@ -325,7 +327,7 @@ class FieldDistances:
     normal : (n, 3) outward normal at each point's nearest sample (NaN where none was measured)
     """
 
-    def __init__(self, shape, x: np.ndarray, reach):
+    def __init__(self, shape, x: np.ndarray, reach, interval: tuple | None = None):
         flat = np.asarray(x, np.float64).reshape(-1, 3)
         n = len(flat)
         self.shape, self.n = shape, n
@@ -336,7 +338,8 @@ class FieldDistances:
         sd = self.sd
         if bounds is not None:
             if shape.closed:
-                lo, hi = bounds.sd_interval(flat)
+                lo, hi = (bounds.sd_interval(flat) if interval is None else
+                          (np.reshape(interval[0], -1), np.reshape(interval[1], -1)))
                 far, deep = lo > reach, hi < -reach
                 sd[far], sd[deep] = lo[far], hi[deep]
                 rest = ~(far | deep)
