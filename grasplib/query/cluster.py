@@ -253,7 +253,8 @@ def _take_cluster(lead: int, j: int, wrists: np.ndarray, left: np.ndarray, label
     left[members] = False
 
 
-#: alignments measured at first per leader search of the lazy :func:`cluster_by_fit` (doubling after)
+#: alignments tightened or measured at first per leader search of the lazy :func:`cluster_by_fit` (each level
+#: doubling after)
 LAZY_FIT_BATCH = 16
 
 
