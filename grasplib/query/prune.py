@@ -153,10 +153,22 @@ def penetration_depth(shape, x: np.ndarray, params, offset: np.ndarray | None = 
     if len(rows):
         # measure only the open points; the others are certainly within the limit
         sub = open_pt[rows]
-        r_idx, c_idx = np.nonzero(sub)
+        # the open points on the strided columns first: a row one of them puts deeper than limit + band is
+        # removed whatever its other points (no exact pass can save it: the same verdicts), and its other
+        # points are not searched (its depth a lower bound above the limit, as where the bounds decide)
+        strided = np.zeros(k, bool)
+        strided[sub_cols] = True
+        first_pass = sub & strided
+        r1, c1 = np.nonzero(first_pass)
+        d1 = np.maximum(0.0, off[c1] - shape.signed_distance(x[rows[r1], c1], exact=False))
+        sure = np.zeros(len(rows), bool)
+        sure[r1[d1 > limit + band]] = True
+        second = sub & ~first_pass & ~sure[:, None]
+        r2, c2 = np.nonzero(second)
+        d2 = np.maximum(0.0, off[c2] - shape.signed_distance(x[rows[r2], c2], exact=False))
+        sub = first_pass | second  # the points measured
+        r_idx, c_idx, d_pt = np.r_[r1, r2], np.r_[c1, c2], np.r_[d1, d2]
         pts = x[rows[r_idx], c_idx]
-        sd = shape.signed_distance(pts, exact=False)
-        d_pt = np.maximum(0.0, off[c_idx] - sd)
         d_row = np.full(len(rows), -np.inf)
         np.maximum.at(d_row, r_idx, d_pt)
         unsure = np.abs(d_row - limit) <= band
