@@ -10,7 +10,7 @@ from grasplib.params import Params
 from grasplib.proximity import DistanceBounds, SurfaceQuery
 from grasplib.query.align import _smallest
 from grasplib.query.cluster import _kmeans, cluster_transforms
-from grasplib.query.prune import capsule_samples, penetration_depth, prune_transforms
+from grasplib.query.prune import apply, capsule_samples, penetration_depth, prune_transforms
 from grasplib.query.refine import refine
 from grasplib.query.score import capsule_depth
 from tests.query_fakes import LinearHand, sampled_shape
@@ -45,6 +45,25 @@ def test_distance_bounds_never_err(make, rng):
     lo, hi = db.sd_interval(x)
     assert np.all((lo <= sd + 1e-12) & (sd <= hi + 1e-12))
     assert (side > 0).any()
+
+
+def test_sd_interval_is_bounds_as_an_interval(rng):
+    """sd_interval gathers per-voxel intervals: the very values of bounds() made an interval, on the grid,
+    off it (the box distance) and for NaN points."""
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    db = DistanceBounds(SurfaceQuery(mesh))
+    x = rng.normal(scale=0.05, size=(70000, 3))  # more than one block of points
+    x[::7] *= 6.0  # off the grid on every side
+    x[5] = np.nan
+    side, lower = db.bounds(x)
+    lo, hi = db.sd_interval(x)
+    np.testing.assert_array_equal(lo, np.where(side > 0, lower, -np.inf))
+    np.testing.assert_array_equal(hi, np.where(side < 0, -lower, np.inf))
+    off = np.any(np.abs(x) > 0.1, axis=1)
+    box = np.linalg.norm(np.maximum(np.abs(x[off]) - np.abs(mesh.vertices).max(axis=0), 0.0), axis=1)
+    np.testing.assert_allclose(lower[off], box, rtol=1e-9, atol=1e-12)
+    assert np.all(side[off] == 1) and np.isnan(lower[5]) and side[5] == 1
+    assert (side == -1).any() and (side == 0).any() and np.isfinite(hi).any()
 
 
 def test_distance_bounds_informative_on_a_fine_mesh(rng):
@@ -83,6 +102,16 @@ def test_pruning_bounds_path_matches_field_path(capsule_mesh, rng):
     np.testing.assert_array_equal(d_fast > p.penetration, d_ref > p.penetration)
     assert 0 < np.sum(d_ref > p.penetration) < len(T)  # the case exercises both verdicts
     assert fast.keep.any() and fast.removed["penetration"] > 0
+    # skin_bounds: the kept transforms' axis points and bounds, the numbers computed afresh
+    kept = prune_transforms(T, contacts, normals, axis, shape, p, skin_offset=off, method="bounds",
+                            skin_bounds=True)
+    np.testing.assert_array_equal(kept.keep, fast.keep)
+    xs, lo, hi = kept.skin
+    np.testing.assert_array_equal(xs, apply(T[fast.keep], axis))
+    lo2, hi2 = shape.bounds.sd_interval(xs)
+    np.testing.assert_array_equal(lo, lo2)
+    np.testing.assert_array_equal(hi, hi2)
+    assert fast.skin is None and ref.skin is None
 
 
 # ---------------------------------------------------------------- alignment

@@ -30,9 +30,9 @@ from .._threads import in_threads
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
-from .cluster import CLUSTER_METHODS, cluster_by_fit, cluster_transforms, near_copy, pose_distance
+from .cluster import CLUSTER_METHODS, Clustering, cluster_by_fit, cluster_transforms, near_copy, pose_distance
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
-from .refine import refine, settle, skin_signed_distance
+from .refine import FieldDistances, refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
 from .score import score_candidates
 from .shape import QueryShape, canonical_mesh
@@ -414,29 +414,32 @@ class GraspQuery:
             # so the others decide most transforms (the test is on all of them: the order changes no verdict)
             first = np.r_[np.setdiff1d(np.arange(len(g.contact_points)), g.triangle), g.triangle]
             pr = prune_transforms(al.transforms, g.contact_points[first], g.contact_normals[first], axis, shape, P,
-                                  skin_offset=radius, method="bounds" if self.fast else "field")
+                                  skin_offset=radius, method="bounds" if self.fast else "field",
+                                  skin_bounds=self.fast)
             T_keep = al.transforms[pr.keep]
-            if self.fast:  # the fit's exact distances measured later, only where a cluster leader may be
-                parts = _fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P)
+            t_cl = 0.0
+            if self.fast:  # the fit's field and exact distances measured only where a cluster leader may be
+                fit = None
+                if len(T_keep):
+                    # the kept transforms' axis points and bounds from the pruning (the same numbers)
+                    if pr.skin is not None:
+                        fd = FieldDistances(shape, pr.skin[0], radius, interval=pr.skin[1:])
+                    else:  # an open mesh: no signed bounds
+                        fd = FieldDistances(shape, apply(T_keep, axis), radius)
+                    fit = _LazyFit(shape, *_fit_parts(T_keep, g.contact_points, g.contact_normals, shape, P), fd,
+                                   radius, P.fit_depth_floor)
+                    if P.cluster_method == "fit":  # here, in the pose's thread: it draws no random number
+                        t_cl = time.perf_counter()
+                        fit = cluster_by_fit(T_keep @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact,
+                                             tighten=fit.tighten)
+                        t_cl = time.perf_counter() - t_cl
             else:
                 fit = contact_fit(T_keep, g.contact_points, g.contact_normals, shape, P)
-            if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
-                # on a symmetric handle as well as the right one (the paper17 mug)
-                x = apply(T_keep, axis)
-                # points certainly farther than their radius have no depth (the bounds skip them); the rest
-                # by the field, depths under P.fit_depth_floor (its error) counted as none, so that whether the bounds
-                # certified a point (their grid is the object frame's) changes no fit
-                sd = skin_signed_distance(shape, x, radius, exact=False)
-                depth = np.maximum(0.0, radius - sd)
-                depth[depth < P.fit_depth_floor] = 0.0
-                deepest = depth.max(axis=1)
-            else:
-                deepest = None
-            if self.fast:
-                fit = _LazyFit(shape, *parts, deepest)
-            elif deepest is not None:
-                fit = fit + deepest
-            return g, al, pr, t_al, time.perf_counter() - t, fit
+                if len(T_keep):  # + how deep the captured hand goes in: the contacts alone fit a flipped hand
+                    # on a symmetric handle as well as the right one (the paper17 mug)
+                    sd = skin_signed_distance(shape, apply(T_keep, axis), radius, exact=False)
+                    fit = fit + _deepest(sd, radius, P.fit_depth_floor)
+            return g, al, pr, t_al, time.perf_counter() - t - t_cl, fit, t_cl
 
         t = time.perf_counter()
         if self.fast and len(batch) > 1:
@@ -451,13 +454,14 @@ class GraspQuery:
         else:
             done = [align_and_prune(p) for p in batch]
         wall = time.perf_counter() - t
-        busy = sum(d[3] + d[4] for d in done)
+        busy = sum(d[3] + d[4] + d[6] for d in done)
         scale = wall / busy if busy > 0 else 1.0  # overlapping stage times shared out in proportion: the
         timings["align"] += scale * sum(d[3] for d in done)  # stages still sum to the wall time
         timings["prune"] += scale * sum(d[4] for d in done)
+        timings["cluster"] += scale * sum(d[6] for d in done)  # the fast path's, in the poses' threads
         reps = []  # (pose report, grasp record, transform, cluster, size, n_alignments)
         n_transforms = 0
-        for p, (g, al, pr, _, _, fit) in zip(batch, done):
+        for p, (g, al, pr, _, _, fit, _) in zip(batch, done):
             p.alignment = al.stats
             n_transforms += al.n
             p.pruned = pr.removed
@@ -468,11 +472,10 @@ class GraspQuery:
                           "every alignment was pruned")
                 continue
             t = time.perf_counter()
-            if P.cluster_method == "fit":
-                if isinstance(fit, _LazyFit):
-                    cl = cluster_by_fit(T @ g.wrist_pose, None, P, lower=fit.lower, exact=fit.exact)
-                else:
-                    cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
+            if isinstance(fit, Clustering):  # clustered in the pose's thread (the fast path's lazy fit)
+                cl = fit
+            elif P.cluster_method == "fit":  # the reference path's fits, in full
+                cl = cluster_by_fit(T @ g.wrist_pose, fit, P)
             elif P.cluster_method == "kmeans":
                 cl = cluster_transforms(T, P, r_cluster, backend="numpy" if self.fast else "sklearn")
             else:
@@ -984,23 +987,48 @@ def _fit_parts(transforms, contact_points, contact_normals, shape, params):
     return X, (float(params.alpha) * theta) ** 2, clip
 
 
-class _LazyFit:
-    """The clustering fits of one pose's alignments (:func:`contact_fit` + the deepest axis point), their
-    exact distances measured on demand: ``lower`` (n,) bounds them (the same sum without its distance terms,
-    so a bound in floating point too: every operation is monotone), ``exact(idx)`` measures some, with the
-    very operations of the full computation row by row (the same values)."""
+def _deepest(sd: np.ndarray, radius: np.ndarray, floor: float) -> np.ndarray:
+    """(n,) the deepest capsule-axis point of each of n alignments: ``max(0, radius − sd)`` over its k points,
+    ``sd`` (n, k) their signed distances (m; NaN: not measured, counted as no depth), ``radius`` (k,) m;
+    depths under ``floor`` (the field's error) count as none, so that whether the bounds certified a point
+    (their grid is the object frame's) changes no fit."""
+    depth = np.fmax(0.0, radius - sd)
+    depth[depth < floor] = 0.0
+    return depth.max(axis=1)
 
-    def __init__(self, shape, X, ang2, clip, deepest):
-        n = len(deepest) if deepest is not None else 0
-        self.shape, self.clip = shape, clip
-        m = len(X) // n if n else 0
+
+class _LazyFit:
+    """The clustering fits of one pose's alignments (:func:`contact_fit` + the deepest capsule-axis point)
+    in three levels, each a bound of the next (every operation is monotone, so in floating point too):
+    ``lower`` (n,) the angle terms alone + the depth of the axis points the certain bounds settled (free),
+    ``tighten(idx)`` + the deepest point by the field (searched for those alignments' points only), and
+    ``exact(idx)`` the fits, with the exact distances. Each value is the one of the computation over all the
+    alignments at once (the field's search radius is fixed from all of them: :class:`FieldDistances`)."""
+
+    def __init__(self, shape, X, ang2, clip, field: FieldDistances, radius, floor):
+        n = field.sd.size // len(radius)
+        self.shape, self.clip, self.field = shape, clip, field
+        self.radius, self.floor = radius, float(floor)
+        m = len(X) // n
         self.X = X.reshape(n, m, 3)
         self.ang2 = ang2.reshape(n, m)
-        self.deepest = deepest
-        self.lower = (np.sqrt(self.ang2.mean(axis=1)) + deepest) if n else np.zeros(0)
+        self.angle = np.sqrt(self.ang2.mean(axis=1))
+        self.deepest = np.full(n, np.nan)  # by the field (tighten)
+        self.lower = self.angle + _deepest(field.sd.reshape(n, -1), radius, self.floor)
+
+    def tighten(self, idx) -> np.ndarray:
+        idx = np.asarray(idx, np.int64)
+        new = idx[np.isnan(self.deepest[idx])]
+        if len(new):
+            k = len(self.radius)
+            new = np.sort(new)
+            self.field.measure((new[:, None] * k + np.arange(k)).reshape(-1))  # their points' indices
+            self.deepest[new] = _deepest(self.field.sd.reshape(-1, k)[new], self.radius, self.floor)
+        return self.angle[idx] + self.deepest[idx]
 
     def exact(self, idx) -> np.ndarray:
         idx = np.asarray(idx, np.int64)
+        self.tighten(idx)  # the deepest points first (the bound's term, added last as in the full sum)
         sd = self.shape.surface.signed_distance(self.X[idx].reshape(-1, 3), clip=self.clip)
         e2 = np.minimum(np.abs(sd), self.clip) ** 2 + self.ang2[idx].reshape(-1)
         return np.sqrt(e2.reshape(len(idx), -1).mean(axis=1)) + self.deepest[idx]
