@@ -20,8 +20,20 @@ of *all* the w_i with every weight positive is zero, i.e. iff the optimum of::
     maximise t  s.t.  Σ λ_i w_i = 0,  Σ λ_i = 1,  λ_i >= t
 
 is positive (HiGHS; scipy's linprog without highspy). ε > 0 exactly when that margin is > 0.
+
+:func:`exit_normal` bounds ε from above without the hull (an LP, ~1 ms): the ray from the origin along a
+unit ``u`` leaves the hull at ``t* u``, ``t* = max {t : t u ∈ conv{w_i}}``; the LP's dual is
+``min_y max_i w_i·y`` subject to ``u·y = 1``, whose solution ``y`` is the normal of a supporting hyperplane
+through that exit point, so ``ε <= max_i ŷ·w_i`` (``ŷ = y / |y|``: the ball of radius ε lies inside every
+supporting half-space). Shooting again along ``ŷ`` walks towards a facet near the origin.
+
+:func:`hull_epsilon` runs qhull with ``Qx Q5`` (scipy's default ``Qx`` for more than 4 dimensions, plus
+``Q5``: skip the final pass that measures how far points lie above their facets, ``qh_check_maxout``, which
+only reports outer planes and changes no facet; the facets are bit-identical, ~10 % less CPU).
 """
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -29,7 +41,10 @@ from scipy.spatial import ConvexHull, QhullError
 from ..params import DEFAULT
 from ..quality import _tangent_frames
 
-__all__ = ["contact_wrenches", "ferrari_canny", "force_closure_margin"]
+#: qhull options of :func:`hull_epsilon` beyond scipy's defaults (module docstring: facets unchanged)
+_QHULL_EXTRA = "Q5"
+
+__all__ = ["contact_wrenches", "exit_normal", "ferrari_canny", "force_closure_margin", "hull_epsilon"]
 
 
 def contact_wrenches(points, normals, com, mu: float, edges: int, torque_scale: float) -> np.ndarray:
@@ -101,8 +116,10 @@ def hull_epsilon(wrenches: np.ndarray) -> tuple[float, np.ndarray]:
     equations : (f, 7) ndarray
         The hull's facets, ``normal · x + offset <= 0`` inside with unit normals (none when flat).
     """
+    w = np.asarray(wrenches, np.float64)
     try:
-        hull = ConvexHull(wrenches)
+        # scipy's default options ("Qx" above 4-D) plus Q5: no outer-plane check (facets unchanged; module doc)
+        hull = ConvexHull(w, qhull_options=("Qx " if w.ndim == 2 and w.shape[1] > 4 else "") + _QHULL_EXTRA)
     except (QhullError, ValueError):  # flat: the origin cannot be strictly inside
         return 0.0, np.zeros((0, 7))
     # the origin's distance to facet i is −offset_i
@@ -157,3 +174,71 @@ def force_closure_margin(wrenches: np.ndarray) -> float:
     res = linprog(c, A_ub=-A[7:], b_ub=np.zeros(n), A_eq=A[:7], b_eq=row_lo[:7],
                   bounds=[(0, None)] * n + [(None, None)], method="highs")
     return float(-res.fun) if res.status == 0 else 0.0
+
+
+_solvers = threading.local()
+
+
+def exit_normal(wrenches: np.ndarray, direction: np.ndarray) -> np.ndarray | None:
+    """Unit normal of a supporting hyperplane of ``conv{w_i}`` where the ray along ``direction`` leaves it.
+
+    Parameters
+    ----------
+    wrenches : (k, 6) ndarray
+        Contact wrenches whose hull contains the origin (force closure).
+    direction : (6,) ndarray
+        The ray's direction (unit).
+
+    Returns
+    -------
+    (6,) ndarray or None
+        ``ŷ`` (unit) with ``ŷ·direction > 0`` from the dual of ``max t s.t. t·direction ∈ conv{w_i}`` (module
+        docstring): ``max_i ŷ·w_i`` is an upper bound on ε. None when the LP does not solve.
+    """
+    w = np.asarray(wrenches, np.float64).reshape(-1, 6)
+    u = np.asarray(direction, np.float64).reshape(6)
+    k = len(w)
+    # columns: λ_i (w_i in rows 0-5, 1 in row 6), then t (−u in rows 0-5); rows 0-5 = 0, row 6 = 1
+    A = np.zeros((7, k + 1))
+    A[:6, :k] = w.T
+    A[6, :k] = 1.0
+    A[:6, k] = -u
+    rhs = np.r_[np.zeros(6), 1.0]
+    from .. import quality
+
+    if quality.highspy is not None:
+        hp = quality.highspy
+        lp = hp.HighsLp()
+        lp.num_col_, lp.num_row_ = k + 1, 7
+        lp.col_cost_ = np.r_[np.zeros(k), 1.0]
+        lp.col_lower_ = np.r_[np.zeros(k), -hp.kHighsInf]
+        lp.col_upper_ = np.full(k + 1, hp.kHighsInf)
+        lp.row_lower_ = rhs
+        lp.row_upper_ = rhs
+        lp.sense_ = hp.ObjSense.kMaximize
+        lp.a_matrix_.format_ = hp.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = np.arange(0, 7 * (k + 1) + 1, 7, dtype=np.int32)
+        lp.a_matrix_.index_ = np.tile(np.arange(7, dtype=np.int32), k + 1)
+        lp.a_matrix_.value_ = A.T.ravel()
+        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = k + 1, 7
+        h = getattr(_solvers, "highs", None)
+        if h is None:  # one solver per thread, reused: each call passes a whole new model
+            h = _solvers.highs = quality._new_highs()
+        h.passModel(lp)
+        h.run()
+        if h.getModelStatus() != hp.HighsModelStatus.kOptimal:
+            return None
+        y = np.asarray(h.getSolution().row_dual[:6], np.float64)
+    else:
+        from scipy.optimize import linprog
+
+        res = linprog(np.r_[np.zeros(k), -1.0], A_eq=A, b_eq=rhs, bounds=[(0, None)] * k + [(None, None)],
+                      method="highs")
+        if res.status != 0:
+            return None
+        y = np.asarray(res.eqlin.marginals[:6], np.float64)
+    n = float(np.linalg.norm(y))
+    if not np.isfinite(n) or n == 0.0:
+        return None
+    y = y / n
+    return -y if y @ u < 0 else y  # the dual's sign convention differs between solvers
