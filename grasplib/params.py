@@ -152,6 +152,8 @@ CONSTANTS = {
                                            "(lazy ranking; exact order)",
     "grasplib.query.pipeline._EPS_SLACK": "numerical: margin keeping a rounded epsilon bound above the exact "
                                           "value",
+    "grasplib.query.pipeline._EPS_RAY_STEPS": "internal: ray-shooting LPs tightening an epsilon bound before a "
+                                              "hull (lazy ranking; the order is exact whatever the bound)",
     "grasplib.raster._CHUNK_SAMPLES": "internal: rasteriser work block (bounds its memory to ~150 MB)",
     "index.weights.DEN_BLOCK": "internal: rows counted per block (progress and memory; counts are exact)",
     "index.weights._FEW_POSES": "internal: switch-over from numpy to the compiled kernel",

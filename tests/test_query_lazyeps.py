@@ -83,3 +83,61 @@ def test_hulls_ahead_in_a_thread_change_nothing(seed, top):
         runs.append(([c.name for c in taken], [c.name for c in rest], [c.check["epsilon"] for c in cands]))
     assert runs[0] == runs[1]
     assert any(e is None for e in runs[0][2])  # some hulls are still not needed at all
+
+
+@pytest.mark.parametrize("seed,top", [(6, 3), (7, 6)])
+def test_ray_shooting_bounds_skip_hulls_and_change_no_order(seed, top, monkeypatch):
+    """The ray-shooting LPs only tighten bounds: the order taken and every ε are those without them, with
+    fewer hulls computed."""
+    rng = np.random.default_rng(seed)
+    low = _cands(rng, 40)
+    side = seed % 2 == 1
+
+    def tier(c):
+        return int(side and c.underhand)
+
+    runs = []
+    for steps in (0, PL._EPS_RAY_STEPS):
+        monkeypatch.setattr(PL, "_EPS_RAY_STEPS", steps)
+        cands = [SimpleNamespace(check=dict(c.check), _grasp_check=c._grasp_check, retrieval_rank=c.retrieval_rank,
+                                 underhand=c.underhand, name=c.name) for c in low]
+        kept = []
+        taken, rest = PL._by_epsilon(cands, tier, lambda kept=kept: len(kept) >= top, kept.append)
+        computed = sum(c.check["epsilon"] is not None for c in cands if c._grasp_check.force_closure)
+        runs.append(([c.name for c in taken], [c.name for c in rest], [c.check["epsilon"] for c in taken], computed))
+    assert PL._EPS_RAY_STEPS > 0
+    assert runs[0][:3] == runs[1][:3]
+    assert runs[1][3] < runs[0][3]
+
+
+@pytest.mark.parametrize("seed,top", [(8, 4), (10, 6), (11, 3)])
+def test_twins_of_kept_candidates_skip_their_hulls_and_change_no_kept_one(seed, top):
+    """A candidate that is the same grasp as one already kept is dropped whatever its ε: with ``has_twin`` it
+    goes to the rest without a hull; the kept candidates, their order and their ε are unchanged."""
+    rng = np.random.default_rng(seed)
+    low = _cands(rng, 40)
+    group = {c.name: int(rng.integers(0, 8)) for c in low}  # same group = the same grasp (near wrists)
+
+    def tier(c):
+        return 0
+
+    runs = []
+    for use in (False, True):
+        cands = [SimpleNamespace(check=dict(c.check), _grasp_check=c._grasp_check, retrieval_rank=c.retrieval_rank,
+                                 underhand=c.underhand, name=c.name) for c in low]
+        kept, dups = [], []
+
+        def keep(c, kept=kept, dups=dups):
+            (dups if any(group[k.name] == group[c.name] for k in kept) else kept).append(c)
+
+        def has_twin(c, kept=kept):
+            return any(group[k.name] == group[c.name] for k in kept)
+
+        taken, rest = PL._by_epsilon(cands, tier, lambda kept=kept: len(kept) >= top, keep, None,
+                                     has_twin if use else None)
+        assert len(taken) + len(rest) == len(cands)
+        computed = sum(c.check["epsilon"] is not None for c in cands if c._grasp_check.force_closure)
+        runs.append(([c.name for c in kept], [c.check["epsilon"] for c in kept], len(dups), computed))
+    assert runs[0][:2] == runs[1][:2]
+    assert runs[0][2] > 0  # some candidates taken were duplicates without has_twin
+    assert runs[1][3] < runs[0][3]

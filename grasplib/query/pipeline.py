@@ -622,9 +622,12 @@ class GraspQuery:
         # the same grasp (copies of a grasp in the library, neighbouring clusters)
         kept_c = []
 
+        def twin_of(c):  # the first kept candidate that c is the same grasp as, or None
+            return next((k for k in kept_c if pose_distance(c.wrist_pose, k.wrist_pose, P.dedup_distance,
+                                                            P.dedup_angle)[0, 0] <= 1.0), None)
+
         def keep_distinct(c):
-            twin = next((k for k in kept_c if pose_distance(c.wrist_pose, k.wrist_pose, P.dedup_distance,
-                                                              P.dedup_angle)[0, 0] <= 1.0), None)
+            twin = twin_of(c)
             if twin is not None:
                 c.dropped_at = "duplicate"
                 c.dropped = (f"the same grasp as a better candidate (source {twin.object_name!r}, grasp "
@@ -646,7 +649,7 @@ class GraspQuery:
             # the rest ranks by epsilon (a 6-D hull each): taken best first from upper bounds, so that only
             # the candidates that are returned, or whose bound could put them before one, are computed
             order, rest = _by_epsilon(low, tier, lambda: self.top is not None and len(kept_c) >= self.top,
-                                      keep_distinct, hulls)
+                                      keep_distinct, hulls, lambda c: twin_of(c) is not None)
             for c in order:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                                f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
@@ -804,23 +807,36 @@ class _Hulls:
 _EPS_DIRECTIONS = 64
 #: facet normals of each computed hull (closest to the origin first) reused as directions for the others
 _EPS_FACETS = 300
-#: added to every upper bound, so that rounding can never make a bound fall below the exact ε
-_EPS_SLACK = 1e-9
+#: added to every upper bound, so that rounding (of the bound and of qhull's facet offsets) can never make a
+#: bound fall below the computed ε
+_EPS_SLACK = 1e-7
+#: ray-shooting LPs (:func:`grasplib.evaluate.wrench.exit_normal`, ~1 ms each) tightening a candidate's bound
+#: before its hull (~30 ms) is computed: each walks from the best direction so far towards a facet near the
+#: origin (measured: the bound falls from ~4x ε to within 3 % of it at the median in 3 steps)
+_EPS_RAY_STEPS = 3
 
 
 def _wrenches(c):
     """The contact wrenches (k, 6) whose hull gives a candidate's ε, or None when ε is 0 by definition (no
-    check, no force closure, no wrench frame, fewer than 2 contacts), as :meth:`GraspCheck.epsilon`."""
+    check, no force closure, no wrench frame, fewer than 2 contacts), as :meth:`GraspCheck.epsilon`; built
+    once per candidate (kept on it: the rank asks for them up to three times)."""
+    cached = getattr(c, "_wrench_set", False)
+    if cached is not False:
+        return cached
     ch = getattr(c, "_grasp_check", None)
-    if ch is None or not ch.force_closure or ch.wrench_frame is None:
-        return None
-    pts = np.asarray(ch.contact_points, np.float64).reshape(-1, 3)
-    if len(pts) < 2:
-        return None
-    from ..evaluate.wrench import contact_wrenches
+    w = None
+    if ch is not None and ch.force_closure and ch.wrench_frame is not None:
+        pts = np.asarray(ch.contact_points, np.float64).reshape(-1, 3)
+        if len(pts) >= 2:
+            from ..evaluate.wrench import contact_wrenches
 
-    com, scale, mu, edges = ch.wrench_frame
-    return contact_wrenches(pts, ch.contact_normals, com, mu, edges, scale)
+            com, scale, mu, edges = ch.wrench_frame
+            w = contact_wrenches(pts, ch.contact_normals, com, mu, edges, scale)
+    try:
+        c._wrench_set = w
+    except AttributeError:  # a candidate that takes no attributes: built again when asked again
+        pass
+    return w
 
 
 def _hull_epsilon(c, w, hulls=None) -> np.ndarray:
@@ -837,24 +853,35 @@ def _hull_epsilon(c, w, hulls=None) -> np.ndarray:
     return normals
 
 
-def _by_epsilon(low: list, tier, full, keep, hulls=None) -> tuple[list, list]:
+def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None) -> tuple[list, list]:
     """Take ``low`` in the order of ``sorted(low, key=(tier, -ε, retrieval_rank))`` (stable), calling ``keep``
     on each, until ``full()``; ε is computed lazily. Returns (the candidates taken, in order; the rest).
 
-    Each candidate without ε has an upper bound ``b >= ε``: ``min_u max_i u·w_i`` over fixed unit directions
-    and the facet normals of the hulls computed so far (a facet's normal u gives ``max_i u·w_i`` = that
-    facet's distance; the ball of radius ε lies inside every supporting half-space). The next candidate is the
-    one with the smallest key ``(tier, -(ε or b), retrieval_rank, position)``: when its ε is known, no other
-    can come before it (their exact keys are no smaller than their bounded ones); otherwise its ε is computed
-    and the choice repeats. The order taken is therefore exactly the full sort's. With ``hulls`` (a
-    :class:`_Hulls`), while one hull is computed the runner-up's (the next by key without ε) is started in
-    the helper thread: the same hulls are asked for in the same order, two at a time."""
+    Each candidate without ε has an upper bound ``b >= ε``: ``min_u max_i u·w_i`` over unit directions u (+
+    ``_EPS_SLACK``): fixed ones, the facet normals of the hulls computed so far (a facet's normal u gives
+    ``max_i u·w_i`` = that facet's distance; the ball of radius ε lies inside every supporting half-space) and
+    its own ray-shooting normals (:func:`grasplib.evaluate.wrench.exit_normal`). The next candidate is the one
+    with the smallest key ``(tier, -(ε or b), retrieval_rank, position)``: when its ε is known, no other can
+    come before it (their exact keys are no smaller than their bounded ones); otherwise its bound is first
+    tightened by ``_EPS_RAY_STEPS`` ray-shooting LPs (cheap), and when it is still first its ε is computed;
+    the choice repeats. The order taken is therefore exactly the full sort's, whichever bounds are used. With
+    ``hulls`` (a :class:`_Hulls`), while one hull is computed the runner-up's (the next by key without ε, its
+    bound tightened) is started in the helper thread: the same hulls are asked for in the same order.
+
+    ``has_twin(c)`` (optional) says that ``c`` is the same grasp as a candidate already kept: ``keep`` would drop
+    it whenever it is taken (the kept ones only grow), so such a candidate, when its ε is not known yet, is
+    moved to the rest without its hull: the candidates ``keep`` keeps, their order and their ε are unchanged;
+    it is de-duplicated among the rest (against the same first twin) instead of in ε order."""
+    from ..evaluate.wrench import exit_normal
+
     n = len(low)
     if n == 0:
         return [], []
     W = [None] * n
     eps = [None] * n
     bound = np.full(n, np.inf)
+    best_dir = [None] * n
+    shot = [False] * n
     for i, c in enumerate(low):
         e = (c.check or {}).get("epsilon")
         if e is not None:
@@ -868,33 +895,62 @@ def _by_epsilon(low: list, tier, full, keep, hulls=None) -> tuple[list, list]:
     U = rng.normal(size=(_EPS_DIRECTIONS, 6))
     U /= np.linalg.norm(U, axis=1, keepdims=True)
 
+    def tighten_one(j, dirs):
+        vals = (W[j] @ dirs.T).max(axis=0)
+        a = int(vals.argmin())
+        b = max(float(vals[a]), 0.0) + _EPS_SLACK
+        if b < bound[j]:
+            bound[j], best_dir[j] = b, dirs[a]
+
     def tighten(dirs):
         if len(dirs) == 0:
             return
         for j in range(n):
             if eps[j] is None:
-                b = max(float((W[j] @ dirs.T).max(axis=0).min()), 0.0) + _EPS_SLACK
-                bound[j] = min(bound[j], b)
+                tighten_one(j, dirs)
+
+    def shoot(j):  # walk j's bound down with ray-shooting LPs from its best direction so far
+        shot[j] = True
+        u = best_dir[j]
+        for _ in range(_EPS_RAY_STEPS):
+            if u is None:
+                return
+            u = exit_normal(W[j], u)
+            if u is not None:
+                tighten_one(j, u[None, :])
 
     tighten(U)
     remaining = list(range(n))
-    taken, seen = [], {}
-    while remaining and not full():
-        def key(i):
-            v = eps[i] if eps[i] is not None else bound[i]
-            return (tier(low[i]), -v, low[i].retrieval_rank, i)
+    taken, seen, skipped = [], {}, []
 
+    def key(i):
+        v = eps[i] if eps[i] is not None else bound[i]
+        return (tier(low[i]), -v, low[i].retrieval_rank, i)
+
+    while remaining and not full():
         i = min(remaining, key=key)
         if eps[i] is None:
             wkey = W[i].tobytes()
+            if has_twin is not None and has_twin(low[i]):  # dropped as a duplicate whatever its ε
+                remaining.remove(i)
+                skipped.append(i)
+                continue
             if wkey in seen:  # the same contacts as a candidate already computed (a grasp retrieved twice)
                 low[i].check["epsilon"] = seen[wkey]
+            elif not shot[i]:
+                shoot(i)
+                continue
             else:
                 if hulls is not None:
-                    ahead = sorted((j for j in remaining if eps[j] is None and j != i
-                                    and W[j].tobytes() not in seen), key=key)
-                    if ahead:
-                        hulls.prefetch(W[ahead[0]])
+                    while True:  # the runner-up, with its bound tightened first, so that its hull is likely used
+                        ahead = min((j for j in remaining if eps[j] is None and j != i
+                                     and W[j].tobytes() not in seen and W[j].tobytes() != wkey), key=key,
+                                    default=None)
+                        if ahead is None or shot[ahead]:
+                            break
+                        shoot(ahead)
+                    if ahead is not None:
+                        hulls.prefetch(W[ahead])
                 tighten(_hull_epsilon(low[i], W[i], hulls))
                 seen[wkey] = low[i].check["epsilon"]
             eps[i] = float(low[i].check["epsilon"])
@@ -902,7 +958,7 @@ def _by_epsilon(low: list, tier, full, keep, hulls=None) -> tuple[list, list]:
         remaining.remove(i)
         keep(low[i])
         taken.append(low[i])
-    return taken, [low[i] for i in sorted(remaining, key=lambda i: (tier(low[i]), low[i].retrieval_rank, i))]
+    return taken, [low[i] for i in sorted(remaining + skipped, key=lambda i: (tier(low[i]), low[i].retrieval_rank, i))]
 
 
 def _check_dict(ch) -> dict:
