@@ -6,15 +6,17 @@ Runs each query once (the unseen YCB scans of ``bench_realism``, task hold, top 
 copy of what the rank stage is given, and re-runs only the rank stage on fresh copies under these variants:
 
 - ``main``: no ray-shooting bounds (``pipeline._EPS_RAY_STEPS = 0``), qhull with scipy's default options
-  (``wrench._QHULL_EXTRA = ""``), the runner-up's hull prefetched in the helper thread (session 5's rank);
+  (``wrench._QHULL_EXTRA = ""``), twins of kept candidates not skipped, the runner-up's hull prefetched in
+  the helper thread (session 5's rank);
 - ``Q5``: main plus qhull's ``Q5`` (no outer-plane check: bit-identical facets);
-- ``rays``: Q5 plus the ray-shooting LP bounds (the default now);
-- ``rays, no prefetch``: rays with :meth:`_Hulls.prefetch` doing nothing (every hull computed when asked).
+- ``rays``: Q5 plus the ray-shooting LP bounds;
+- ``rays+twins``: rays plus skipping the hulls of twins of kept candidates (the default now);
+- ``.. no prefetch``: the default with :meth:`_Hulls.prefetch` doing nothing (every hull computed when asked).
 
 Per variant: hulls computed (and those computed in the helper thread but never asked for), the rank's CPU
 seconds (process CPU: both threads) and wall, summed over the scans, with ratios to ``main``; and whether the
-returned candidates (source grasp, order, wrist pose, epsilon bit for bit) and the order of the dropped ones
-are those of ``main``. Quote the load (printed) beside the figures: the wall depends on it, the CPU much less.
+returned candidates (source grasp, order, wrist pose, epsilon bit for bit) and the labels of the dropped ones
+(``dropped_at``, as a set) are those of ``main``. Quote the load (printed) beside the figures: the wall depends on it, the CPU much less.
 """
 from __future__ import annotations
 
@@ -42,9 +44,11 @@ FAMILIES = Path.home() / ".cache" / "grasplib" / "families-v1-seed0" / "library"
 
 def _variants():
     steps = pipeline._EPS_RAY_STEPS
-    return [("main", dict(steps=0, extra="", prefetch=True)), ("Q5", dict(steps=0, extra="Q5", prefetch=True)),
-            ("rays", dict(steps=steps, extra="Q5", prefetch=True)),
-            ("rays, no prefetch", dict(steps=steps, extra="Q5", prefetch=False))]
+    return [("main", dict(steps=0, extra="", twins=False, prefetch=True)),
+            ("Q5", dict(steps=0, extra="Q5", twins=False, prefetch=True)),
+            ("rays", dict(steps=steps, extra="Q5", twins=False, prefetch=True)),
+            ("rays+twins", dict(steps=steps, extra="Q5", twins=True, prefetch=True)),
+            (".. no prefetch", dict(steps=steps, extra="Q5", twins=True, prefetch=False))]
 
 
 def main(argv=None) -> int:
@@ -75,6 +79,10 @@ def main(argv=None) -> int:
 
     computed, asked = [], []
     orig_hull, orig_get, orig_prefetch = wrench.hull_epsilon, pipeline._Hulls.get, pipeline._Hulls.prefetch
+    orig_by = pipeline._by_epsilon
+
+    def without_twins(low, tier, full, keep, hulls=None, has_twin=None):
+        return orig_by(low, tier, full, keep, hulls)
 
     def counted_hull(w):
         computed.append(w.tobytes())
@@ -92,6 +100,7 @@ def main(argv=None) -> int:
         pipeline._EPS_RAY_STEPS = v["steps"]
         wrench._QHULL_EXTRA = v["extra"]
         pipeline._Hulls.prefetch = orig_prefetch if v["prefetch"] else (lambda self, w: None)
+        pipeline._by_epsilon = orig_by if v["twins"] else without_twins
         cpu = wall = 0.0
         n_hulls = n_wasted = 0
         out = []
@@ -110,7 +119,7 @@ def main(argv=None) -> int:
             cpu, wall = cpu + best[0], wall + best[1]
             n_hulls, n_wasted = n_hulls + best[2], n_wasted + best[3]
             out.append(([(c.grasp_id, c.rank, c.wrist_pose.tobytes(), c.check["epsilon"]) for c in res.candidates],
-                        [(c.grasp_id, c.dropped_at) for c in res.dropped]))
+                        sorted((c.grasp_id, c.retrieval_rank, c.dropped_at) for c in res.dropped)))
         answers[name] = out
         rows.append((name, n_hulls, n_wasted, cpu, wall))
         print(f"  {name:18s} hulls {n_hulls:4d} (never asked for {n_wasted:3d})  rank CPU {cpu:6.2f} s  "
@@ -121,7 +130,7 @@ def main(argv=None) -> int:
         same_top = all(x[0] == y[0] for x, y in zip(answers[name], answers["main"]))
         same_drop = all(x[1] == y[1] for x, y in zip(answers[name], answers["main"]))
         print(f"  {name:18s} {n / base[1]:.3f}  {cpu / base[3]:.3f}  {wall / base[4]:.3f}   returned: {same_top}  "
-              f"dropped order: {same_drop}")
+              f"dropped ones' labels: {same_drop}")
     return 0
 
 

@@ -902,12 +902,22 @@ def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None) -> tuple
         if b < bound[j]:
             bound[j], best_dir[j] = b, dirs[a]
 
+    # the wrench sets without ε as one (m, kmax, 6) block, each padded with copies of its first row (the
+    # maxima are unchanged), so that a new set of directions bounds all of them in one product
+    open_ = [j for j in range(n) if eps[j] is None]
+    kmax = max((len(W[j]) for j in open_), default=0)
+    block = np.stack([np.concatenate([W[j], np.repeat(W[j][:1], kmax - len(W[j]), axis=0)]) for j in open_]) \
+        if open_ else np.zeros((0, 0, 6))
+
     def tighten(dirs):
-        if len(dirs) == 0:
+        if len(dirs) == 0 or not open_:
             return
-        for j in range(n):
-            if eps[j] is None:
-                tighten_one(j, dirs)
+        vals = (block @ dirs.T).max(axis=1)  # (m, d): the support of each set along each direction
+        arg = vals.argmin(axis=1)
+        b = np.maximum(vals[np.arange(len(open_)), arg], 0.0) + _EPS_SLACK
+        for r, j in enumerate(open_):
+            if eps[j] is None and b[r] < bound[j]:
+                bound[j], best_dir[j] = float(b[r]), dirs[arg[r]]
 
     def shoot(j):  # walk j's bound down with ray-shooting LPs from its best direction so far
         shot[j] = True
@@ -942,10 +952,14 @@ def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None) -> tuple
                 continue
             else:
                 if hulls is not None:
+                    passed = set()  # twins of kept candidates: skipped when reached, no hull
                     while True:  # the runner-up, with its bound tightened first, so that its hull is likely used
-                        ahead = min((j for j in remaining if eps[j] is None and j != i
+                        ahead = min((j for j in remaining if eps[j] is None and j != i and j not in passed
                                      and W[j].tobytes() not in seen and W[j].tobytes() != wkey), key=key,
                                     default=None)
+                        if ahead is not None and has_twin is not None and has_twin(low[ahead]):
+                            passed.add(ahead)
+                            continue
                         if ahead is None or shot[ahead]:
                             break
                         shoot(ahead)
