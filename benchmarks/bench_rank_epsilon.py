@@ -10,7 +10,8 @@ copy of what the rank stage is given, and re-runs only the rank stage on fresh c
   the helper thread (session 5's rank);
 - ``Q5``: main plus qhull's ``Q5`` (no outer-plane check: bit-identical facets);
 - ``rays``: Q5 plus the ray-shooting LP bounds;
-- ``rays+twins``: rays plus skipping the hulls of twins of kept candidates (the default now);
+- ``rays+twins``: rays plus skipping the hulls of twins of kept candidates, and no runner-up started ahead
+  when one slot of the top is left (the default now);
 - ``.. no prefetch``: the default with :meth:`_Hulls.prefetch` doing nothing (every hull computed when asked).
 
 Per variant: hulls computed (and those computed in the helper thread but never asked for), the rank's CPU
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
     orig_hull, orig_get, orig_prefetch = wrench.hull_epsilon, pipeline._Hulls.get, pipeline._Hulls.prefetch
     orig_by = pipeline._by_epsilon
 
-    def without_twins(low, tier, full, keep, hulls=None, has_twin=None):
+    def without_twins(low, tier, full, keep, hulls=None, has_twin=None, last=None):
         return orig_by(low, tier, full, keep, hulls)
 
     def counted_hull(w):

@@ -649,7 +649,8 @@ class GraspQuery:
             # the rest ranks by epsilon (a 6-D hull each): taken best first from upper bounds, so that only
             # the candidates that are returned, or whose bound could put them before one, are computed
             order, rest = _by_epsilon(low, tier, lambda: self.top is not None and len(kept_c) >= self.top,
-                                      keep_distinct, hulls, lambda c: twin_of(c) is not None)
+                                      keep_distinct, hulls, lambda c: twin_of(c) is not None,
+                                      lambda: self.top is not None and len(kept_c) >= self.top - 1)
             for c in order:
                 c.notes.append(f"Q = {c.Q:.4g} <= min_quality {P.min_quality:g} for task {task_obj.name!r} (the "
                                f"tendon LP is conservative, docs/quality.md): ranked after every candidate "
@@ -853,7 +854,7 @@ def _hull_epsilon(c, w, hulls=None) -> np.ndarray:
     return normals
 
 
-def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None) -> tuple[list, list]:
+def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None, last=None) -> tuple[list, list]:
     """Take ``low`` in the order of ``sorted(low, key=(tier, -ε, retrieval_rank))`` (stable), calling ``keep``
     on each, until ``full()``; ε is computed lazily. Returns (the candidates taken, in order; the rest).
 
@@ -871,7 +872,10 @@ def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None) -> tuple
     ``has_twin(c)`` (optional) says that ``c`` is the same grasp as a candidate already kept: ``keep`` would drop
     it whenever it is taken (the kept ones only grow), so such a candidate, when its ε is not known yet, is
     moved to the rest without its hull: the candidates ``keep`` keeps, their order and their ε are unchanged;
-    it is de-duplicated among the rest (against the same first twin) instead of in ε order."""
+    it is de-duplicated among the rest (against the same first twin) instead of in ε order. ``last()``
+    (optional) says that one more kept candidate makes ``full()`` true: then no runner-up is started ahead (the
+    candidate whose hull is computed is, with its tightened bound, almost always the one taken, and the
+    runner-up's hull would not be asked for)."""
     from ..evaluate.wrench import exit_normal
 
     n = len(low)
@@ -951,7 +955,7 @@ def _by_epsilon(low: list, tier, full, keep, hulls=None, has_twin=None) -> tuple
                 shoot(i)
                 continue
             else:
-                if hulls is not None:
+                if hulls is not None and not (last is not None and last()):
                     passed = set()  # twins of kept candidates: skipped when reached, no hull
                     while True:  # the runner-up, with its bound tightened first, so that its hull is likely used
                         ahead = min((j for j in remaining if eps[j] is None and j != i and j not in passed
