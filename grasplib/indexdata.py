@@ -418,28 +418,43 @@ class IndexState:
         return {"format": self.meta.get("format"), "params_hash": self.meta.get("params_hash"),
                 "params": self.meta.get("params", {}), "grasp_ids": self.live_grasp_ids}
 
+    def stored_base(self) -> dict | None:
+        """The weights, W and descriptors stored with the index, when they are the merged state's.
+
+        A full build and a compaction store them in their one segment (:data:`BASE_ARRAYS`); they are the
+        live index's as long as it is that one segment (a later segment changes the denominators, hence the
+        weights). None otherwise, and for an index written before they were stored: they are computed then.
+        """
+        if len(self._parts) != 1 or not self.alive.all():
+            return None
+        p = self._parts[0]
+        if not all(k in p for k in BASE_ARRAYS):
+            return None
+        return {k: p[k] for k in BASE_ARRAYS}
+
     def merged(self, params: Params) -> tuple[dict, dict]:
         """Arrays and meta of the live index, as a single build would have them (for :class:`LibraryIndex`).
 
         Weights are computed here from the merged counts (Eq. 5 with A6), and the pre-filter's descriptors
-        from the stored bin of every row, so they always reflect every segment.
+        from the stored bin of every row, so they always reflect every segment; an index of one segment
+        stores both (:meth:`stored_base`: the same values, read instead of recomputed from the 17.8 M rows
+        of a 100k-pose library).
         """
-        from .matching import segment_sums
-
         live = self.live
         every = len(live) == len(self.grasp_ids)  # nothing removed: the stored arrays are used as they are
         rows = slice(None) if every else rows_of(self.offsets, live)
         offsets = self.offsets if every else subset_offsets(self.offsets, live)
-        num, den = self.numerator[rows], self.current_denominators()[rows]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            # the same float64 values as num.astype(float64) / (den.astype(float64) + smoothing), without two
-            # temporary copies of R rows (int64 counts < 2**53 convert exactly)
-            w = np.true_divide(num, np.add(den, float(params.denominator_smoothing), dtype=np.float64),
-                               dtype=np.float64)
-        bad = ~np.isfinite(w)
-        if bad.any():  # the same cap as index.weights.weights_from_counts
-            w[bad] = num[bad].astype(np.float64)
-        W = segment_sums(w, offsets)
+        base = self.stored_base()
+        if base is None:
+            num, den = self.numerator[rows], self.current_denominators()[rows]
+            w = live_weights(num, den, params)
+            W = weight_sums(w, offsets)
+            desc = None
+        else:
+            num, den = (lambda: self.numerator), (lambda: self.denominator)  # read only if used
+            w = np.asarray(base["weights"]).astype(np.float64, copy=False)
+            W = np.asarray(base["W"]).astype(np.float64, copy=False)
+            desc = np.asarray(base["descriptors"]).astype(np.float32, copy=False)
         # what a pre-filtered query does not need (all features, the contact pairs, the keys) is made on use
         arrays = LazyMapping({
             "grasp_keys": lambda: grasp_keys(self.grasp_ids[live]),
@@ -447,11 +462,70 @@ class IndexState:
             "eps": self.eps[live], "numerator": num, "denominator": den, "weights": w, "W": W,
         })
         if len(self.bin_centres):
-            arrays.update(_prefilter(self, rows, offsets, w, W))
+            arrays.update(_prefilter(self, rows, offsets, w, W, desc))
         meta = dict(self.meta)
         meta.update(grasp_ids=self.grasp_ids[live].tolist(), object_ids=self.object_ids[live].tolist(),
-                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(num))
+                    regions=self.regions[live].tolist(), n_poses=len(live), n_features=len(w))
         return arrays, meta
+
+
+#: arrays a full build or a compaction stores in its one segment: the live index's weights (R,) float64, W
+#: (P,) float64 and descriptors (P, B) float32, exactly as :meth:`IndexState.merged` computes them
+BASE_ARRAYS = ("weights", "W", "descriptors")
+
+
+def live_weights(num: np.ndarray, den: np.ndarray, params: Params) -> np.ndarray:
+    """w_ik = num / (den + smoothing) (Eq. 5 with A6), as every reader of an index computes it.
+
+    Parameters
+    ----------
+    num, den : (R,) numerator and denominator counts (int64; den float64 when estimated)
+    params : Params (``denominator_smoothing``)
+
+    Returns
+    -------
+    (R,) float64 weights; a 0/0 or x/0 (smoothing 0) is capped at the numerator, as
+    ``index.weights.weights_from_counts`` does
+    """
+    num = np.asarray(num)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # the same float64 values as num.astype(float64) / (den.astype(float64) + smoothing), without two
+        # temporary copies of R rows (int64 counts < 2**53 convert exactly)
+        w = np.true_divide(num, np.add(den, float(params.denominator_smoothing), dtype=np.float64),
+                           dtype=np.float64)
+    bad = ~np.isfinite(w)
+    if bad.any():  # the same cap as index.weights.weights_from_counts
+        w[bad] = num[bad].astype(np.float64)
+    return w
+
+
+def weight_sums(w: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(D,) W_i = Σ_k w_ik (Eq. 4) of the poses of ``offsets`` ((D + 1,) int64)."""
+    from .matching import segment_sums
+
+    return segment_sums(w, offsets)
+
+
+def descriptors_of(feat_bin: np.ndarray, offsets: np.ndarray, w: np.ndarray, W: np.ndarray, n_bins: int) -> np.ndarray:
+    """(D, B) float32 pre-filter descriptors ``h_ib`` of the poses of ``offsets`` from each row's bin.
+
+    Parameters
+    ----------
+    feat_bin : (R,) integer descriptor bin of every row ; offsets : (D + 1,) int64
+    w : (R,) float64 weights ; W : (D,) float64 their sums ; n_bins : B
+
+    Returns
+    -------
+    (D, B) float32 weight histograms (rows sum to 1; uniform weights where W_i = 0)
+    """
+    counts = np.diff(offsets)
+    D = len(counts)
+    pose_of_row = np.repeat(np.arange(D), counts)
+    zero = W <= 0  # scored with uniform weights (grasplib.matching): describe them that way
+    ww = np.where(zero[pose_of_row], 1.0, w) if zero.any() else w
+    norm = np.where(zero, counts, W).astype(np.float64)
+    h = np.bincount(pose_of_row * n_bins + feat_bin, weights=ww, minlength=D * n_bins).reshape(D, n_bins)
+    return (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
 
 
 class LazyMapping(Mapping):
@@ -479,23 +553,17 @@ class LazyMapping(Mapping):
         self._values.update(other)
 
 
-def _prefilter(state: IndexState, rows, offsets, w, W) -> dict:
-    """Pre-filter arrays of the merged index: descriptors from the stored bins, cells of every segment.
+def _prefilter(state: IndexState, rows, offsets, w, W, desc=None) -> dict:
+    """Pre-filter arrays of the merged index: descriptors from the stored bins (or ``desc``, stored with the
+    index: :meth:`IndexState.stored_base`), cells of every segment.
 
     Without a stored HNSW graph the FAISS index is the flat inner-product index of the descriptors; it is
     left empty here (``faiss_index`` of length 0) and built from them on first use
     (:meth:`grasplib.query.retrieval.LibraryIndex._load_prefilter`): a library too small for the pre-filter
     never imports faiss.
     """
-    B = len(state.bin_centres)
-    counts = np.diff(offsets)
-    D = len(counts)
-    pose_of_row = np.repeat(np.arange(D), counts)
-    zero = W <= 0  # scored with uniform weights (grasplib.matching): describe them that way
-    ww = np.where(zero[pose_of_row], 1.0, w) if zero.any() else w
-    norm = np.where(zero, counts, W).astype(np.float64)
-    h = np.bincount(pose_of_row * B + state.feat_bin[rows], weights=ww, minlength=D * B).reshape(D, B)
-    desc = (h / np.maximum(norm, 1e-300)[:, None]).astype(np.float32)
+    if desc is None:
+        desc = descriptors_of(state.feat_bin[rows], offsets, w, W, len(state.bin_centres))
     graph = state.graph()
     if graph is not None:
         import faiss

@@ -390,7 +390,9 @@ def build(lib, params: Params = DEFAULT, progress: bool = True, force: bool = Fa
     state = None if force else stored
     stored_ok = state is not None and state.meta.get("params_hash") == params.index_hash()
     why = staleness(snap, params, state.staleness_meta()) if state is not None else "missing"
-    if why is None and not (compact and state.n_segments > 1):
+    # compaction also rewrites one segment written before the weights and descriptors were stored with it
+    if why is None and not (compact and (state.n_segments > 1 or (state.n_segments == 1
+                                                                  and state.stored_base() is None))):
         return BuildReport(mode="up-to-date", n_poses=state.n_poses, n_features=state.n_features,
                            n_segments=state.n_segments)
     if stored_ok and why is None:  # compaction only

@@ -26,7 +26,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from grasplib.counting import counts
-from grasplib.indexdata import INDEX_FORMAT, INDEX_NAME, SEGMENT_PREFIX, IndexState, utc_now
+from grasplib.indexdata import (
+    INDEX_FORMAT,
+    INDEX_NAME,
+    SEGMENT_PREFIX,
+    IndexState,
+    descriptors_of,
+    live_weights,
+    utc_now,
+    weight_sums,
+)
 from grasplib.matching import rows_of, subset_offsets
 from grasplib.params import Params, resolve_workers
 
@@ -109,12 +118,23 @@ def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, 
     }
 
 
+def _with_base(seg: dict, bins: np.ndarray, params: Params) -> dict:
+    """``seg`` (the one segment of a full build or a compaction) with the live index's weights, W and
+    descriptors (:data:`grasplib.indexdata.BASE_ARRAYS`), computed by the functions every reader uses, so a
+    reader of this one segment loads them instead of recomputing them (the same values, bit for bit)."""
+    w = live_weights(seg["numerator"], seg["denominator"], params)
+    W = weight_sums(w, seg["pose_offsets"])
+    seg.update(weights=w, W=W, descriptors=descriptors_of(seg["feat_bin"], seg["pose_offsets"], w, W, len(bins)))
+    return seg
+
+
 def full(arrays: dict, meta: dict, params: Params, report, old: IndexState | None = None) -> Plan:
     """A full build (``compute_index`` output) as one base segment; every old segment is dropped."""
     bins = arrays["bin_centres"]
     seg = _segment_arrays(meta["grasp_ids"], meta["object_ids"], meta["regions"], arrays["pose_offsets"],
                           arrays["pose_feats"], arrays["pose_pairs"], arrays["eps"], arrays["numerator"],
                           arrays["denominator"], bins, params)
+    _with_base(seg, bins, params)
     start = int(old.meta.get("next_segment", 1)) if old is not None and hasattr(old, "names") else 1
     name = segment_name(start)
     root_arrays, root_meta = _root(params, [name], bins, meta["n_poses"], meta["n_features"], "full",
@@ -211,6 +231,7 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     seg = _segment_arrays(state.grasp_ids[live], state.object_ids[live], state.regions[live], offsets,
                           state.feats[rows], state.pairs[rows], state.eps[live], state.numerator[rows],
                           state.current_denominators()[rows], state.bin_centres, params)
+    _with_base(seg, state.bin_centres, params)
     k = int(state.meta.get("next_segment", len(state.names) + 1))
     name = segment_name(k)
     if report is None:
@@ -224,8 +245,7 @@ def compacted(state: IndexState, params: Params, report=None) -> Plan:
     plan = Plan({name: seg}, root_arrays, root_meta, [n for n in state.names if n != name] + _old_graph(state),
                 report)
     if descriptors.descriptor_kind(len(live), params) != "flat":
-        arrays, _ = state.merged(params)
-        _choose_prefilter(plan, params, k, arrays["descriptors"], arrays["pose_feats"], arrays["pose_offsets"],
+        _choose_prefilter(plan, params, k, seg["descriptors"], seg["pose_feats"], seg["pose_offsets"],
                           state.bin_centres, np.arange(len(live)))
     return plan
 

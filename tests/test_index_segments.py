@@ -154,3 +154,60 @@ def test_update_reads_only_the_added_grasps_contacts(tmp_path):
         assert got.id == gid and got.object_id == rec.object_id and got.region == rec.region
         np.testing.assert_array_equal(got.contact_points, rec.contact_points)
         np.testing.assert_array_equal(got.contact_normals, rec.contact_normals)
+
+
+def test_one_segment_stores_its_weights_and_descriptors(tmp_path):
+    """A full build and a compaction store the weights, W and descriptors in their one segment; a reader uses
+    them, bit for bit what it computes from the counts (an index without them: computed, as before; after an
+    appended segment: computed from the merged counts); ``--compact`` adds them to an older one-segment index."""
+    from grasplib.indexdata import BASE_ARRAYS, IndexState, read_state
+
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=12)
+    build(lib, FAST, progress=False)
+    state = read_state(lib.snapshot())
+    assert state.stored_base() is not None
+    stored, _ = state.merged(FAST)
+    # the same state without the stored arrays (an index written before they were): computed from the counts
+    parts = [{k: v for k, v in p.items() if k not in BASE_ARRAYS} for p in state._parts]
+    old = IndexState(state.meta, state.names, parts, {"bin_centres": state.bin_centres})
+    assert old.stored_base() is None
+    computed, _ = old.merged(FAST)
+    for key in ("weights", "W", "descriptors"):
+        a, b = np.asarray(stored[key]), np.asarray(computed[key])
+        assert a.dtype == b.dtype and np.array_equal(a, b), key
+    np.testing.assert_array_equal(stored["numerator"], computed["numerator"])  # still readable on demand
+    np.testing.assert_array_equal(stored["denominator"], computed["denominator"])
+    # an appended segment changes the denominators: the stored base is not used, and the merged index is a
+    # full rebuild's
+    with lib.writer() as w:
+        w.add_grasp(make_grasp(oids[0], meshes[0], rng))
+    build(lib, FAST, progress=False)
+    assert read_state(lib.snapshot()).stored_base() is None
+    before = load_index(lib.snapshot(), FAST)
+    build(lib, FAST, progress=False, compact=True)
+    after = read_state(lib.snapshot())
+    assert after.n_segments == 1 and after.stored_base() is not None
+    assert_same_index(before, load_index(lib.snapshot(), FAST))
+    _full_rebuild_equals(lib)
+    # a one-segment index without the arrays: --compact rewrites it with them (a fresh one is left alone)
+    assert build(lib, FAST, progress=False, compact=True).mode == "up-to-date"
+
+
+def test_compact_adds_the_stored_arrays_to_an_older_index(tmp_path, monkeypatch):
+    """An index written before the weights and descriptors were stored opens (computing them) and
+    ``index build --compact`` rewrites its one segment with them; the scores do not change."""
+    from grasplib.indexdata import read_state
+    from index import segments
+
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=9)
+    with monkeypatch.context() as m:
+        m.setattr(segments, "_with_base", lambda seg, bins, params: seg)  # what an older build wrote
+        build(lib, FAST, progress=False)
+    assert read_state(lib.snapshot()).stored_base() is None
+    before = load_index(lib.snapshot(), FAST)
+    rep = build(lib, FAST, progress=False, compact=True)
+    assert rep.mode == "compacted" and read_state(lib.snapshot()).stored_base() is not None
+    after = load_index(lib.snapshot(), FAST)
+    assert_same_index(before, after)
+    for key in ("weights", "W", "descriptors"):
+        np.testing.assert_array_equal(np.asarray(before._arrays[key]), np.asarray(after._arrays[key]), key)
