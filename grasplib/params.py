@@ -138,6 +138,9 @@ CONSTANTS = {
                                               "pose's features; speed only, results exact whatever they are",
     "grasplib.query.retrieval.PRESCREEN": "internal: how much of the library the pre-filter screens by its "
                                           "descriptors before its cells; speed only, results exact whatever it is",
+    "grasplib.query.retrieval.PRESCREEN_STALL": "internal: the pre-filter's descriptor screening stops when a "
+                                                "batch lowers the threshold less than this; speed only, results "
+                                                "exact whatever it is",
     "grasplib.query.retrieval.REACH": "internal: how far (x the K-th best score) the pre-filter's bounded "
                                       "searches look; speed only, results exact whatever it is",
     "grasplib.library.checksum._CHUNK": "internal: read buffer of checksums",

@@ -181,10 +181,13 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
     # which features a screened pose searches first, and how many poses are screened by their descriptors
     # before the cells, change the work, never the result
     monkeypatch.setattr(retrieval, "REACH", 4.0)
-    for rounds, pre in (((0.0,), 0.0), ((), 1.0), ((2.0,), 1 / 16), ((1e9, 3.0, 0.1), 0.5),
-                        ((4.0, 2.0, 1.0, 0.5), 0.2)):
+    # (and when the prescreen stops: never, after the first batch, at 1 % of τ)
+    for (rounds, pre), stall in zip((((0.0,), 0.0), ((), 1.0), ((2.0,), 1 / 16), ((1e9, 3.0, 0.1), 0.5),
+                                     ((4.0, 2.0, 1.0, 0.5), 0.2), ((4.0, 2.0, 1.0, 0.5), 1.0)),
+                                    (0.0, 1.0, 0.01, 0.0, 1.0, 0.01)):
         monkeypatch.setattr(retrieval, "SCREEN_ROUNDS", rounds)
         monkeypatch.setattr(retrieval, "PRESCREEN", pre)
+        monkeypatch.setattr(retrieval, "PRESCREEN_STALL", stall)
         for top in (1, 7):
             pre = index.rank(q, top=top, prefilter=True)
             np.testing.assert_array_equal(pre.pose, full.pose[:top])

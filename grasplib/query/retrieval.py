@@ -51,6 +51,13 @@ SCREEN_ROUNDS = (4.0, 2.0, 1.0, 0.5)
 #: the best poses by the descriptors, this fraction of the library, are screened before the cells are searched
 #: (to lower τ, which shortens the cells' search). Speed only: the result is exact whatever it is
 PRESCREEN = 1 / 16
+#: ... until a doubling batch of them lowers τ by less than this fraction: then the descriptors' order has run
+#: dry and the cells take over (100k replica poses, 17 near-copies of each grasp: τ fell 1 % over 6,250
+#: prescreened poses, whose 420k feature searches were a third of the retrieval; the rule stops them after a
+#: few batches: rows searched windex / drill / banana 392k / 765k / 591k -> 217k / 432k / 257k, while on 17
+#: jittered tiles of the families library, where τ keeps falling, it keeps the prescreen that shortens the cell
+#: search). Speed only: the result is exact whatever it is
+PRESCREEN_STALL = 0.01
 
 
 @dataclass
@@ -416,7 +423,8 @@ class LibraryIndex:
            τ = the ``top``-th best score (with a relative margin of 1e-9 that keeps round-off in a bound
            from dropping a pose that ties it). The next best by the descriptors, up to :data:`PRESCREEN` of
            the library, are screened against it in doubling batches (:meth:`_screened` with no bound yet:
-           each pose's heaviest features first), lowering τ: the descriptors alone rank poorly (the true
+           each pose's heaviest features first), lowering τ, until a batch lowers it by less than
+           :data:`PRESCREEN_STALL`: the descriptors alone rank poorly (the true
            top 20 of a families query lie at descriptor ranks 24-4304), and a τ close to the final one makes
            the cells' bounded search of step 2 shorter.
         2. Every pose's lower bound through the feature cells, the cells searched only :data:`REACH`·τ far.
@@ -440,10 +448,11 @@ class LibraryIndex:
             # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
             return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
 
-        def batches(order, lb=None, bound=None, dc=None):
+        def batches(order, lb=None, bound=None, dc=None, stall=0.0):
             nonlocal best
             pos, batch = 0, max(n_cand, 2 * top)
             while pos < len(order) and (lb is None or lb[order[pos]] < threshold()):
+                before = threshold()
                 chunk = order[pos:pos + batch]
                 chunk = chunk[~done[chunk]] if lb is None else chunk[lb[chunk] < threshold()]
                 done[chunk] = True
@@ -458,8 +467,10 @@ class LibraryIndex:
                 best = np.sort(np.concatenate([best, ew]))[:top]
                 pos += batch
                 batch *= 2
+                if threshold() > (1.0 - stall) * before:  # τ no longer falls: the rest of this order is left
+                    break
 
-        batches(ranked[n_first:])
+        batches(ranked[n_first:], stall=PRESCREEN_STALL)
         dc = self._cell_distances(tree, REACH * threshold())
         bound = self._cell_bounds(tree, dc=dc)
         lb = self._pose_bounds(bound)
