@@ -103,11 +103,23 @@ def _cells_and_bins(feats: np.ndarray, bins: np.ndarray, params: Params) -> dict
             "feat_cell_dist": feat_cell_dist}
 
 
+def _text(values) -> np.ndarray:
+    """(P,) names as fixed-width ASCII bytes when they all are ASCII (ids always are), else str.
+
+    Readers take either (``astype(str)``); an HDF5 fixed-width array reads ~10x faster than variable-length
+    text: 3 x 100k names 0.27 -> ~0.02 CPU-s at every open of a 100k-pose index.
+    """
+    a = np.array(list(values), dtype=str)
+    try:
+        return a.astype("S")
+    except UnicodeEncodeError:
+        return a
+
+
 def _segment_arrays(grasp_ids, object_ids, regions, offsets, feats, pairs, eps, num, den, bins, params: Params,
                     removed=()) -> dict:
     return {
-        "grasp_ids": np.array(list(grasp_ids), dtype=str), "object_ids": np.array(list(object_ids), dtype=str),
-        "regions": np.array(list(regions), dtype=str),
+        "grasp_ids": _text(grasp_ids), "object_ids": _text(object_ids), "regions": _text(regions),
         "pose_offsets": np.asarray(offsets, np.int64), "pose_feats": np.asarray(feats, np.float64).reshape(-1, 3),
         "pose_pairs": np.asarray(pairs, np.int32).reshape(-1, 2), "eps": np.asarray(eps, np.float64),
         "numerator": np.asarray(num, np.int64),

@@ -211,3 +211,21 @@ def test_compact_adds_the_stored_arrays_to_an_older_index(tmp_path, monkeypatch)
     assert_same_index(before, after)
     for key in ("weights", "W", "descriptors"):
         np.testing.assert_array_equal(np.asarray(before._arrays[key]), np.asarray(after._arrays[key]), key)
+
+
+def test_names_are_stored_as_ascii_bytes_when_they_can_be(tmp_path):
+    """Segment names (ids, regions) are fixed-width ASCII bytes when every one is ASCII (fast to read), str
+    otherwise; readers get str either way."""
+    from grasplib.indexdata import read_state
+    from index.segments import _text
+
+    assert _text(["ab12", "c"]).dtype.kind == "S" and _text(["top", "poignée"]).dtype.kind == "U"
+    assert _text([]).dtype.kind == "S" and _text(["poignée"]).tolist() == ["poignée"]
+    lib, oids, meshes, rng = make_library(tmp_path / "lib", n_grasps=6)
+    build(lib, FAST, progress=False)
+    snap = lib.snapshot()
+    seg = snap.index(SEGMENT_PREFIX + "000001").arrays
+    assert all(np.asarray(seg[k]).dtype.kind == "S" for k in ("grasp_ids", "object_ids", "regions"))
+    state = read_state(snap)
+    assert state.grasp_ids.dtype.kind == "U" and state.live_grasp_ids == list(snap.grasp_ids)
+    assert sorted(set(state.regions.tolist())) == sorted({snap.grasps[g].region for g in snap.grasp_ids})
