@@ -138,6 +138,8 @@ CONSTANTS = {
                                               "pose's features; speed only, results exact whatever they are",
     "grasplib.query.retrieval.PRESCREEN": "internal: how much of the library the pre-filter screens by its "
                                           "descriptors before its cells; speed only, results exact whatever it is",
+    "grasplib.query.retrieval.BOUND_BLOCK": "internal: feature rows per block of the pre-filter's pose bounds "
+                                            "(cache-sized); the bounds are the same whatever it is",
     "grasplib.query.retrieval.PRESCREEN_STALL": "internal: the pre-filter's descriptor screening stops when a "
                                                 "batch lowers the threshold less than this; speed only, results "
                                                 "exact whatever it is",

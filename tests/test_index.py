@@ -174,6 +174,12 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
         lb = retrieval.scores_from_distances(index._cell_bounds(q.tree, reach * tau), index.weights,
                                              index.offsets, index.W)[1]
         assert np.all(lb <= ew * (1 + 1e-12))
+    # the pose bounds summed in blocks of rows are those of the (N,) row bounds, whatever the block
+    dc = index._cell_distances(q.tree, 4.0 * tau)
+    whole = index._pose_bounds(index._cell_bounds(q.tree, dc=dc))
+    for block in (1, 7, 1000, 1 << 30):
+        monkeypatch.setattr(retrieval, "BOUND_BLOCK", block)
+        np.testing.assert_array_equal(index._pose_bounds(dc=dc), whole)
     # below τ the bound rules nothing out; at the default reach the screening drops poses the cells' bound
     # could not: fewer are scored than have a bound below the best score
     below = int(np.sum(index.lower_bounds(q.tree) < full.Ew[0]))

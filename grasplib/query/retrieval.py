@@ -58,6 +58,9 @@ PRESCREEN = 1 / 16
 #: jittered tiles of the families library, where τ keeps falling, it keeps the prescreen that shortens the cell
 #: search). Speed only: the result is exact whatever it is
 PRESCREEN_STALL = 0.01
+#: the bound of every pose is summed over blocks of about this many feature rows (cache-sized temporaries,
+#: instead of arrays of all 17.8 M rows at 100k poses). Speed only: the bounds are the same whatever it is
+BOUND_BLOCK = 1 << 16
 
 
 @dataclass
@@ -250,7 +253,7 @@ class LibraryIndex:
         return scores_from_distances(self._row_distances(tree, rows), self.weights[rows],
                                      subset_offsets(self.offsets, idx), self.W[idx])
 
-    def _screened(self, tree, idx: np.ndarray, tau: float, bound: np.ndarray | None = None,
+    def _screened(self, tree, idx: np.ndarray, tau: float,
                   dc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(poses, E, E^w): exact scores of the poses of ``idx`` that can score below the threshold ``tau``.
 
@@ -259,10 +262,9 @@ class LibraryIndex:
         tree : cKDTree over the query's features
         idx : (n,) pose rows
         tau : the current threshold (the ``top``-th best exact score, with its margin)
-        bound : (N,) lower bound of every pose feature's NN distance (the cells', :meth:`_cell_bounds`), or
-            None (0: no bound yet)
-        dc : (M,) the cells' distances ``bound`` came from (:meth:`_cell_distances`): ``D_c + r_k`` bounds a
-            distance from above when ``D_c`` was not truncated, so a search can raise the bound by at most the
+        dc : (M,) the cells' distances (:meth:`_cell_distances`), or None (no bound yet: 0). They bound each
+            feature's NN distance from below by ``max(0, D_c − r_k)`` (:meth:`_row_bounds`) and, when ``D_c``
+            was not truncated, from above by ``D_c + r_k``, so a search can raise the bound by at most the
             slack ``D_c + r_k − bound_k``
 
         Returns
@@ -286,10 +288,10 @@ class LibraryIndex:
         reach = REACH * tau
         done = np.zeros(len(rows), bool)
         alive = np.ones(len(idx), bool)
-        if bound is None:  # no bound yet: 0, and the weights alone say which features to search first
+        if dc is None:  # no bound yet: 0, and the weights alone say which features to search first
             low, gain = np.zeros(len(rows)), w.copy()
         else:
-            low = bound[rows]  # a lower bound of each row's distance, exact where ``done``
+            low = self._row_bounds(dc, rows)  # a lower bound of each row's distance, exact where ``done``
             pf = self._prefilter
             gain = w * (dc[pf["feat_cell"][rows]] + pf["feat_cell_dist"][rows] - low)
         mean_gain = segment_sums(gain, sub) / np.maximum(cnt, 1)
@@ -356,24 +358,43 @@ class LibraryIndex:
         pf = self._load_prefilter()
         return np.minimum(nn_distances(tree, pf["cell_centres"], self.workers, reach), reach)
 
+    def _row_bounds(self, dc: np.ndarray, rows=slice(None)) -> np.ndarray:
+        """Lower bound ``max(0, dc[cell_k] − r_k)`` of the NN distance of the pose features ``rows`` (an index
+        array or a slice; triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``)."""
+        pf = self._load_prefilter()
+        out = dc[pf["feat_cell"][rows]]
+        np.subtract(out, pf["feat_cell_dist"][rows], out=out)  # in place: N is 17.8 M at 100k poses
+        return np.maximum(out, 0.0, out=out)
+
     def _cell_bounds(self, tree, reach: float = np.inf, dc: np.ndarray | None = None) -> np.ndarray:
         """(N,) lower bound of every pose feature's NN distance, ``max(0, min(D_c, reach) − r_k)``
         (triangle inequality: ``Dist(P_k, NN) ≥ D_c − r_k``; ``dc``: :meth:`_cell_distances`, if known)."""
-        pf = self._load_prefilter()
-        dc = self._cell_distances(tree, reach) if dc is None else dc
-        out = dc[pf["feat_cell"]]
-        np.subtract(out, pf["feat_cell_dist"], out=out)  # in place: N is 21 M at 100k poses
-        return np.maximum(out, 0.0, out=out)
+        return self._row_bounds(self._cell_distances(tree, reach) if dc is None else dc)
 
-    def _pose_bounds(self, bound: np.ndarray) -> np.ndarray:
+    def _pose_bounds(self, bound=None, dc: np.ndarray | None = None) -> np.ndarray:
         """(D,) E^w of every pose with the (N,) per-feature distances ``bound`` (what
-        :func:`grasplib.matching.scores_from_distances` gives as E^w, without computing E for every pose)."""
-        W = self.W
-        lb = segment_sums(bound * self.weights, self.offsets) / np.where(W > 0, W, 1.0)
+        :func:`grasplib.matching.scores_from_distances` gives as E^w, without computing E for every pose), or
+        with the cells' bounds of distances ``dc`` (:meth:`_row_bounds`), computed in blocks of
+        :data:`BOUND_BLOCK` rows: no (N,) array is made (at 100k poses each is 142 MB, and the blocks stay
+        in cache)."""
+        W, off = self.W, self.offsets
+        if bound is not None:
+            num = segment_sums(bound * self.weights, off)
+        else:
+            num = np.zeros(self.n_poses)
+            starts = np.searchsorted(off, np.arange(0, int(off[-1]), BOUND_BLOCK)).clip(0, self.n_poses)
+            edges = np.unique(np.concatenate([[0], starts, [self.n_poses]]))  # pose p0 owns rows from off[p0]
+            for p0, p1 in zip(edges[:-1], edges[1:]):
+                r0, r1 = int(off[p0]), int(off[p1])
+                b = self._row_bounds(dc, slice(r0, r1))
+                b *= self.weights[r0:r1]
+                num[p0:p1] = segment_sums(b, off[p0:p1 + 1] - r0)
+        lb = num / np.where(W > 0, W, 1.0)
         zero = np.flatnonzero(W <= 0)  # scored with uniform weights (E^w = E)
         if len(zero):
-            rows = rows_of(self.offsets, zero)
-            lb[zero] = scores_from_distances(bound[rows], np.ones(len(rows)), subset_offsets(self.offsets, zero))[0]
+            rows = rows_of(off, zero)
+            rb = bound[rows] if bound is not None else self._row_bounds(dc, rows)
+            lb[zero] = scores_from_distances(rb, np.ones(len(rows)), subset_offsets(off, zero))[0]
         return lb
 
     def lower_bounds(self, tree) -> np.ndarray:
@@ -448,7 +469,7 @@ class LibraryIndex:
             # the margin keeps round-off in the bound from skipping a pose that ties the K-th score
             return best[top - 1] * (1 + 1e-9) + 1e-15 if len(best) >= top else np.inf
 
-        def batches(order, lb=None, bound=None, dc=None, stall=0.0):
+        def batches(order, lb=None, dc=None, stall=0.0):
             nonlocal best
             pos, batch = 0, max(n_cand, 2 * top)
             while pos < len(order) and (lb is None or lb[order[pos]] < threshold()):
@@ -458,7 +479,7 @@ class LibraryIndex:
                 done[chunk] = True
                 tau = threshold()
                 if np.isfinite(tau):
-                    chunk, e, ew = self._screened(tree, chunk, tau, bound, dc)
+                    chunk, e, ew = self._screened(tree, chunk, tau, dc)
                 else:
                     e, ew = self._exact(tree, chunk)
                 idx.append(chunk)
@@ -472,10 +493,9 @@ class LibraryIndex:
 
         batches(ranked[n_first:], stall=PRESCREEN_STALL)
         dc = self._cell_distances(tree, REACH * threshold())
-        bound = self._cell_bounds(tree, dc=dc)
-        lb = self._pose_bounds(bound)
+        lb = self._pose_bounds(dc=dc)
         rest = np.flatnonzero(~done & (lb < threshold()))
-        batches(rest[np.argsort(lb[rest], kind="stable")], lb, bound, dc)
+        batches(rest[np.argsort(lb[rest], kind="stable")], lb, dc)
         idx = np.concatenate(idx)
         log.debug("pre-filter: scored %d of %d poses", len(idx), self.n_poses)
         return idx, np.concatenate(E), np.concatenate(Ew)
