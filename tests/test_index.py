@@ -174,6 +174,12 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
         lb = retrieval.scores_from_distances(index._cell_bounds(q.tree, reach * tau), index.weights,
                                              index.offsets, index.W)[1]
         assert np.all(lb <= ew * (1 + 1e-12))
+    # the pose bounds summed in blocks of rows are those of the (N,) row bounds, whatever the block
+    dc = index._cell_distances(q.tree, 4.0 * tau)
+    whole = index._pose_bounds(index._cell_bounds(q.tree, dc=dc))
+    for block in (1, 7, 1000, 1 << 30):
+        monkeypatch.setattr(retrieval, "BOUND_BLOCK", block)
+        np.testing.assert_array_equal(index._pose_bounds(dc=dc), whole)
     # below τ the bound rules nothing out; at the default reach the screening drops poses the cells' bound
     # could not: fewer are scored than have a bound below the best score
     below = int(np.sum(index.lower_bounds(q.tree) < full.Ew[0]))
@@ -181,10 +187,13 @@ def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
     # which features a screened pose searches first, and how many poses are screened by their descriptors
     # before the cells, change the work, never the result
     monkeypatch.setattr(retrieval, "REACH", 4.0)
-    for rounds, pre in (((0.0,), 0.0), ((), 1.0), ((2.0,), 1 / 16), ((1e9, 3.0, 0.1), 0.5),
-                        ((4.0, 2.0, 1.0, 0.5), 0.2)):
+    # (and when the prescreen stops: never, after the first batch, at 1 % of τ)
+    for (rounds, pre), stall in zip((((0.0,), 0.0), ((), 1.0), ((2.0,), 1 / 16), ((1e9, 3.0, 0.1), 0.5),
+                                     ((4.0, 2.0, 1.0, 0.5), 0.2), ((4.0, 2.0, 1.0, 0.5), 1.0)),
+                                    (0.0, 1.0, 0.01, 0.0, 1.0, 0.01)):
         monkeypatch.setattr(retrieval, "SCREEN_ROUNDS", rounds)
         monkeypatch.setattr(retrieval, "PRESCREEN", pre)
+        monkeypatch.setattr(retrieval, "PRESCREEN_STALL", stall)
         for top in (1, 7):
             pre = index.rank(q, top=top, prefilter=True)
             np.testing.assert_array_equal(pre.pose, full.pose[:top])
