@@ -203,3 +203,28 @@ def test_grid_skin_distance_nearest_capsule_ties_go_to_the_first(hand, big_box):
     d = segment_distance(es.grid[idx][:, None, :], a2[None], b2[None]) - r2[None]
     assert np.array_equal(s, d[np.arange(len(idx)), cap]) and np.all(s == d.min(axis=1))
     assert np.all(cap < len(r)) and np.array_equal(cap, np.argmin(d, axis=1))
+
+
+@pytest.mark.parametrize("reach", [0.0, 0.004, 0.02])
+def test_grid_skin_distance_finds_every_point_within_reach(hand, reach):
+    """The cube-binned candidate search misses no grid point within ``reach`` of the skin and reports nothing
+    farther: the same points, distances and capsules as a brute-force minimum over every point and capsule
+    (a sphere the hand's fingers wrap through, several wrist poses, capsules partly outside the grid's box)."""
+    from grasplib.evaluate.penetration import grid_skin_distance
+    from grasplib.evaluate.surface import eval_surface
+    from grasplib.geometry import segment_distance
+
+    es = eval_surface(SurfaceQuery(trimesh.creation.icosphere(subdivisions=3, radius=0.04)),
+                      DEFAULT.eval_surface_spacing)
+    rng = np.random.default_rng(3)
+    q = hand.pose_from_dict({"thumb_cmc_add": 20.0}, degrees=True)
+    for _ in range(4):
+        W = random_rigid(rng)
+        W[:3, 3] = rng.uniform(-0.05, 0.05, 3)
+        a, b, r = hand.capsules(q, W)
+        idx, s, cap = grid_skin_distance(es, a, b, r, reach)
+        d = segment_distance(es.grid[:, None, :], a[None], b[None]) - r[None]
+        want = np.flatnonzero(d.min(axis=1) <= reach)
+        assert np.array_equal(idx, want)
+        assert np.array_equal(cap, np.argmin(d[want], axis=1)) and np.array_equal(s, d[want, cap])
+    assert len(want) > 0  # the last pose touches

@@ -17,13 +17,17 @@ The grasp's penetration is the larger of the two maxima, clipped at 0 (metres).
 """
 from __future__ import annotations
 
-from itertools import chain
-
 import numpy as np
 
 from ..geometry import segment_distance
 
 __all__ = ["axis_depth", "grid_skin_distance", "solid_intersection_volume"]
+
+
+def _runs(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For run lengths ``n`` (k,): the run of each of the ``n.sum()`` entries and its position in the run."""
+    run = np.repeat(np.arange(len(n)), n)
+    return run, np.arange(len(run)) - np.repeat(np.cumsum(n) - n, n)
 
 
 def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: float):
@@ -40,48 +44,48 @@ def grid_skin_distance(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, reach: f
     -------
     idx : (n,) int64 grid point indices, ascending
     s : (n,) metres, signed distance to the skin (negative: inside the hand), ``<= reach``
-    capsule : (n,) int64, the capsule attaining it
+    capsule : (n,) int64, the capsule attaining it (the first, lowest, on ties)
     """
-    # one ball per piece of axis no longer than the radius: a ball around a long capsule's middle would
-    # gather a sphere's worth of points for a cylinder's worth of volume
-    L = np.linalg.norm(b - a, axis=1)
-    n = np.maximum(1, np.ceil(L / r).astype(np.int64))
-    piece_cap = np.repeat(np.arange(len(r)), n)
-    k = np.concatenate([np.arange(m) for m in n])
-    t = (k + 0.5) / n[piece_cap]
-    mid = a[piece_cap] + t[:, None] * (b - a)[piece_cap]
-    rad = 0.5 * (L / n)[piece_cap] + r[piece_cap] + reach
-    lists = es.grid_tree.query_ball_point(mid, rad)
-    lengths = np.fromiter(map(len, lists), np.int64, len(lists))
-    total = int(lengths.sum())
-    if total == 0:
+    # candidates: per capsule the points of the grid's cubes that can hold a point within reach of its skin
+    # (cube centre within r + reach + the cube's half diagonal of the axis: distance is 1-Lipschitz), all in
+    # arrays; every (capsule, point) pair with distance <= reach is among them, once, and the result depends
+    # on those pairs only, so it is the same whatever the cube edge
+    cells = es.cells
+    h, lo, dims = cells.h, cells.lo, cells.dims
+    rr = r + reach
+    c0 = np.maximum(np.floor((np.minimum(a, b) - rr[:, None] - lo) / h).astype(np.int64), 0)
+    c1 = np.minimum(np.floor((np.maximum(a, b) + rr[:, None] - lo) / h).astype(np.int64), dims - 1)
+    ext = np.maximum(c1 - c0 + 1, 0)
+    ccap, j = _runs(np.prod(ext, axis=1))
+    ez = ext[ccap, 2]
+    eyz = ext[ccap, 1] * ez
+    cell = np.column_stack([j // eyz, (j % eyz) // ez, j % ez]) + c0[ccap]
+    flat = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    first, count = cells.start[flat], cells.start[flat + 1] - cells.start[flat]
+    near = count > 0
+    ccap, cell, first, count = ccap[near], cell[near], first[near], count[near]
+    # (1 + 1e-9): round-off of the centre's distance; a few extra candidates change nothing
+    near = segment_distance(lo + (cell + 0.5) * h, a[ccap], b[ccap]) <= (rr[ccap] + 0.5 * np.sqrt(3.0) * h) * (1 + 1e-9)
+    ccap, first, count = ccap[near], first[near], count[near]
+    run, pos = _runs(count)
+    idx = cells.order[first[run] + pos]
+    cap = ccap[run]
+    if len(idx) == 0:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
-    # each (capsule, grid point) pair once (neighbouring pieces' balls overlap: ~3 entries a pair), sorted by
-    # capsule then point: one key, one sort
-    G = len(es.grid)
-    key = np.fromiter(chain.from_iterable(lists), np.int64, total)
-    key += np.repeat(piece_cap, lengths) * G
-    key = np.unique(key)
-    cap = key // G
-    idx = key - cap * G
-    # distances capsule by capsule on contiguous runs: no (n, 3) gathers of the ends
-    d = np.empty(len(idx))
-    bounds = np.r_[0, np.cumsum(np.bincount(cap, minlength=len(r)))]
-    for c in range(len(r)):
-        lo, hi = bounds[c], bounds[c + 1]
-        if hi > lo:
-            d[lo:hi] = segment_distance(es.grid[idx[lo:hi]], a[c], b[c]) - r[c]
-    # per grid point its nearest capsule, the first (lowest) on ties: a stable sort by point keeps the
-    # capsules ascending within each point's run; the first entry equal to the run's minimum
-    o = np.argsort(idx, kind="stable")
+    d = segment_distance(es.grid[idx], a[cap], b[cap]) - r[cap]
+    ok = d <= reach
+    idx, d, cap = idx[ok], d[ok], cap[ok]
+    # per grid point its nearest capsule, the first (lowest) on ties: sorted by point then capsule, the first
+    # entry of each point's run equal to the run's minimum
+    o = np.argsort(idx * len(r) + cap)
     si, sd = idx[o], d[o]
+    if len(si) == 0:
+        return si, sd, cap[o]
     starts = np.flatnonzero(np.r_[True, si[1:] != si[:-1]])
     gid = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(si)]))
     hit = np.flatnonzero(sd == np.minimum.reduceat(sd, starts)[gid])
     sel = o[hit[np.r_[True, gid[hit][1:] != gid[hit][:-1]]]]
-    idx, d, cap = idx[sel], d[sel], cap[sel]
-    ok = d <= reach
-    return idx[ok], d[ok], cap[ok]
+    return idx[sel], d[sel], cap[sel]
 
 
 def axis_depth(es, a: np.ndarray, b: np.ndarray, r: np.ndarray, spacing: float) -> np.ndarray:

@@ -10,7 +10,6 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..proximity import DistanceBounds, SurfaceQuery
 
@@ -93,6 +92,24 @@ def _face_lattices(tris: np.ndarray, step: float, tol: float) -> tuple[np.ndarra
     return points, r[fr]
 
 
+class GridCells:
+    """The grid points binned into cubes, for :func:`~.penetration.grid_skin_distance` (built once per
+    :class:`EvalSurface`): ``order`` lists the point indices cube by cube, cube ``f`` (flat C-order index into
+    ``dims``) holding ``order[start[f]:start[f + 1]]``."""
+
+    def __init__(self, grid: np.ndarray, spacing: float):
+        lo, hi = grid.min(axis=0), grid.max(axis=0)
+        # a few grid spacings a cube (the speed is flat there; any edge gives the same results), coarser only
+        # to keep the dense table of cube starts at most ~2 M entries for a large object
+        self.h = max(2.0 * spacing, float((hi - lo).max()) / 128.0, 1e-6)
+        self.lo = lo
+        c = np.floor((grid - lo) / self.h).astype(np.int64)
+        self.dims = c.max(axis=0) + 1
+        flat = (c[:, 0] * self.dims[1] + c[:, 1]) * self.dims[2] + c[:, 2]
+        self.order = np.argsort(flat, kind="stable")
+        self.start = np.r_[0, np.cumsum(np.bincount(flat, minlength=int(np.prod(self.dims))))]
+
+
 @dataclass(frozen=True, eq=False)
 class EvalSurface:
     """An object prepared for the checks (see :func:`eval_surface`)."""
@@ -101,7 +118,7 @@ class EvalSurface:
     bounds: DistanceBounds
     grid: np.ndarray  #: (n, 3) surface points, metres, every surface point within ``spacing`` of one
     grid_normal: np.ndarray  #: (n, 3) outward unit face normal of each grid point (NaN at the vertices)
-    grid_tree: cKDTree
+    cells: GridCells  #: the grid points binned into cubes
     spacing: float  #: m
     com: np.ndarray  #: (3,) centre of mass (volume centroid if closed, else area centroid), metres
     torque_scale: float  #: m, largest distance from the centre of mass to a vertex (wrench torque divisor)
@@ -147,7 +164,7 @@ def eval_surface(surface, spacing: float) -> EvalSurface:
     normal[face >= 0] = surface.face_normals[face[face >= 0]]
     com = np.asarray(centre_of_mass(surface.mesh), np.float64)
     scale = float(np.linalg.norm(surface.vertices - com, axis=1).max())
-    es = EvalSurface(surface, bounds, grid, normal, cKDTree(grid), key, com, max(scale, 1e-6))
+    es = EvalSurface(surface, bounds, grid, normal, GridCells(grid, key), key, com, max(scale, 1e-6))
     log.debug("eval surface: %d grid points at %.1f mm", len(grid), key * 1e3)
     with _lock:
         _surfaces.setdefault(surface, {})[key] = es
