@@ -26,9 +26,10 @@ verdicts are those of the measurement (the bounds never err), except that a poin
 missed it. The signed bounds need a closed mesh (their side comes from a flood fill); on an open mesh only
 the contact bound is used. The penetration bounds are taken first on every ``params.prune_bounds_stride``-th point: the
 transforms those already put certainly too deep need no more (the verdicts are the same; such a transform's
-depth is a smaller lower bound, still above the limit). ``method="field"`` measures everything (the reference the
-fast path is tested
-against).
+depth is a smaller lower bound, still above the limit). The field then searches the open points of those
+columns first: a transform one of them puts deeper than the limit + ``params.prune_field_tolerance`` is
+removed without its other points searched (no exact re-measure could keep it: the same verdicts).
+``method="field"`` measures everything (the reference the fast path is tested against).
 """
 from __future__ import annotations
 
