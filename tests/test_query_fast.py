@@ -75,7 +75,8 @@ def test_distance_bounds_informative_on_a_fine_mesh(rng):
 
 
 # ---------------------------------------------------------------- pruning
-def test_pruning_bounds_path_matches_field_path(capsule_mesh, rng):
+@pytest.mark.parametrize("top", [0.086, 0.078])  # the capsules' lowest point 9 / 17 mm into the object
+def test_pruning_bounds_path_matches_field_path(capsule_mesh, rng, top):
     from grasplib.hand import load_hand
 
     hand = load_hand("default")
@@ -89,7 +90,7 @@ def test_pruning_bounds_path_matches_field_path(capsule_mesh, rng):
     T[:, :3, :3] = np.stack([random_rotation(rng) if i % 3 == 0 else _small_rotation(rng, 0.05)
                              for i in range(600)])
     # the hand's capsules sunk 9 mm into the object's top (z = 0.095): some penetrate, some do not
-    axis = axis - [*axis.mean(0)[:2], np.min(axis[:, 2] - off) - 0.086]
+    axis = axis - [*axis.mean(0)[:2], np.min(axis[:, 2] - off) - top]
     p = Params()
     fast = prune_transforms(T, contacts, normals, axis, shape, p, skin_offset=off, method="bounds")
     ref = prune_transforms(T, contacts, normals, axis, shape, p, skin_offset=off, method="field")
