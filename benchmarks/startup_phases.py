@@ -9,6 +9,9 @@ import time
 
 
 def main(argv) -> int:
+    if len(argv) != 3 or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0 if argv[:1] in (["-h"], ["--help"]) else 2
     lib_path, scan, n_lookups = argv[0], argv[1], int(argv[2])
     out = {}
 
