@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 import types
 from dataclasses import fields
@@ -48,6 +49,9 @@ def main() -> int:
     ap.add_argument("--poses", type=int, default=200)
     ap.add_argument("--reference-tree", type=Path)
     args = ap.parse_args()
+    if not YCB.is_dir():
+        print(f"the YCB scans are not at {YCB} (set GRASPLIB_SHARED): nothing to measure", file=sys.stderr)
+        return 1
     ref = _reference(args.reference_tree) if args.reference_tree else None
     hand = load_hand("default")
     q = hand.pose_from_dict({"thumb_cmc_add": 20.0}, degrees=True)
