@@ -35,3 +35,11 @@ def sampled_shape(mesh, rng, density=100e4, feat_density=1000e4) -> QueryShape:
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     feats = _edge_feature(pts[pairs[:, 0]], nrm[pairs[:, 0]], pts[pairs[:, 1]], nrm[pairs[:, 1]], 0.01)
     return QueryShape(pts, nrm, feats, pairs, mesh=mesh)
+
+
+def jittered_sphere_contacts(rng, m: int, jitter: float, radius: float = 0.04):
+    """``m`` contacts near a sphere of ``radius`` (m): unit outward normals ``(m, 3)`` and points ``(m, 3)`` moved
+    off the sphere by Gaussian ``jitter`` (m): random grasps for the wrench and ε tests."""
+    nrm = rng.normal(size=(m, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return radius * nrm + rng.normal(scale=jitter, size=(m, 3)), nrm

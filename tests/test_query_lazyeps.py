@@ -9,15 +9,13 @@ import pytest
 
 from grasplib.evaluate.wrench import ferrari_canny
 from grasplib.query import pipeline as PL
+from tests.query_fakes import jittered_sphere_contacts
 
 
 def _cands(rng, n):
     out = []
     for i in range(n):
-        m = int(rng.integers(3, 9))
-        nrm = rng.normal(size=(m, 3))
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        pts = 0.04 * nrm + rng.normal(scale=0.003, size=(m, 3))
+        pts, nrm = jittered_sphere_contacts(rng, int(rng.integers(3, 9)), 0.003)
         fc = bool(rng.random() > 0.15)
         ch = SimpleNamespace(force_closure=fc, wrench_frame=(np.zeros(3), 0.05, 0.5, 8), contact_points=pts,
                              contact_normals=nrm)

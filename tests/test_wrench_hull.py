@@ -7,16 +7,14 @@ from scipy.spatial import ConvexHull
 
 from grasplib import quality
 from grasplib.evaluate.wrench import contact_wrenches, exit_normal, hull_epsilon
+from tests.query_fakes import jittered_sphere_contacts
 
 
 def _wrench_sets(seed, count):
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(count):
-        m = int(rng.integers(3, 13))
-        nrm = rng.normal(size=(m, 3))
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        pts = 0.04 * nrm + rng.normal(scale=0.004, size=(m, 3))
+        pts, nrm = jittered_sphere_contacts(rng, int(rng.integers(3, 13)), 0.004)
         out.append(contact_wrenches(pts, nrm, np.zeros(3), 0.5, 8, 0.05))
     return out
 
