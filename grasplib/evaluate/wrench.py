@@ -38,6 +38,7 @@ import threading
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from .. import quality
 from ..params import DEFAULT
 from ..quality import _tangent_frames
 
@@ -204,8 +205,6 @@ def exit_normal(wrenches: np.ndarray, direction: np.ndarray) -> np.ndarray | Non
     A[6, :k] = 1.0
     A[:6, k] = -u
     rhs = np.r_[np.zeros(6), 1.0]
-    from .. import quality
-
     if quality.highspy is not None:
         hp = quality.highspy
         lp = hp.HighsLp()

@@ -1088,7 +1088,6 @@ class _LazyFit:
         self.ang2 = ang2.reshape(n, m)
         self.angle = np.sqrt(self.ang2.mean(axis=1))
         self.deepest = np.full(n, np.nan)  # by the field (tighten)
-        self._asked = 0  # alignments tightened so far
         self.lower = self.angle + _deepest(field.sd.reshape(n, -1), radius, self.floor)
 
     def tighten(self, idx) -> np.ndarray:
@@ -1096,12 +1095,11 @@ class _LazyFit:
         new = idx[np.isnan(self.deepest[idx])]
         if len(new):
             k = len(self.radius)
-            n = len(self.deepest)
-            self._asked += len(new)
-            if 2 * self._asked > n:  # most alignments are asked for (the contacts fit far worse than the depth
-                # differs: the 10k replicas' windex): all the rest in one search, large enough to be sorted
-                new = np.flatnonzero(np.isnan(self.deepest))
-                self._asked = n
+            unknown = np.isnan(self.deepest)
+            if 2 * (len(unknown) - unknown.sum() + len(new)) > len(unknown):  # most alignments are asked for
+                # (the contacts fit far worse than the depth differs: the 10k replicas' windex): all the rest
+                # in one search, large enough to be sorted
+                new = np.flatnonzero(unknown)
             new = np.sort(new)
             self.field.measure((new[:, None] * k + np.arange(k)).reshape(-1))  # their points' indices
             self.deepest[new] = _deepest(self.field.sd.reshape(-1, k)[new], self.radius, self.floor)
