@@ -146,6 +146,31 @@ def test_prefilter_returns_exhaustive_top_k():
         assert np.all(lb <= ew * (1 + 1e-12))
 
 
+def test_prefilter_over_a_subset_returns_its_exhaustive_top_k():
+    """rank(poses=rows) with the pre-filter (the query's near-copy leaders) is the exhaustive ranking of those
+    rows, cut to top: the excluded poses are never returned, even where they would score best."""
+    lib = _lib(400, 10, seed=12, contacts=(6, 14))
+    (arrays, meta, _), _ = _compute(lib)
+    index = LibraryIndex(arrays, meta)
+    rng = np.random.default_rng(8)
+    for _name, mesh in synthetic.random_objects(2, rng, sizes=(0.025, 0.05)):
+        q = QueryFeatures(mesh, None, FAST, rng)
+        full = index.rank(q)
+        # leave out the 30 best poses and a random third of the rest
+        keep = np.setdiff1d(np.arange(index.n_poses), full.pose[:30])
+        keep = np.sort(rng.choice(keep, size=2 * len(keep) // 3, replace=False))
+        want = full.pose[np.isin(full.pose, keep)]
+        for top in (1, 5, 40):
+            pre = index.rank(q, top=top, prefilter=True, poses=keep)
+            assert pre.attrs["prefilter"]
+            np.testing.assert_array_equal(pre.pose, want[:top])
+            np.testing.assert_array_equal(pre.Ew, full.Ew[np.isin(full.pose, keep)][:top])
+        # without the pre-filter: every row given, exhaustively, in the same order
+        ex = index.rank(q, poses=keep, prefilter=False)
+        assert not ex.attrs["prefilter"]
+        np.testing.assert_array_equal(ex.pose, want)
+
+
 def test_prefilter_exact_whatever_the_search_reach(monkeypatch):
     """The bounded searches (cells and screening) look REACH·τ far: any reach, down to below τ itself, and any
     choice of the features screened first give the exhaustive top K, and the truncated cell bound stays a

@@ -10,7 +10,7 @@ import trimesh
 from grasplib.features import features_of_pairs
 from grasplib.geometry import pose_matrix, random_rigid
 from grasplib.params import Params
-from grasplib.query.cluster import near_copy
+from grasplib.query.cluster import copy_groups, near_copy
 from grasplib.query.pipeline import GraspQuery
 from grasplib.query.prune import penetration_depth
 from grasplib.query.results import PoseReport
@@ -62,6 +62,60 @@ def test_skip_copies_keeps_the_first_of_each_object_and_hand(rng):
     kept = GraspQuery._skip_copies(me, [reports["e"], PoseReport("b", "mug", "mug", "whole", 6, 0, 0, True)], seen, p)
     assert [r.grasp_id for r in kept] == ["e"]
     assert seen[("mug", "h")][2] == ["a", "e"]
+
+
+def _sequential_leaders(keys, wrists, joints, p):
+    """The reference of copy_groups: each pose in turn against the leaders of its key so far (near_copy)."""
+    leader, seen = [], {}
+    for i, k in enumerate(keys):
+        rows = seen.setdefault(k, [])
+        j = near_copy(wrists[i], joints[i], wrists[rows].reshape(-1, 4, 4), [joints[r] for r in rows], p)
+        if j < 0:
+            rows.append(i)
+            leader.append(i)
+        else:
+            leader.append(rows[j])
+    return np.array(leader)
+
+
+def test_copy_groups_match_pose_by_pose_near_copy_tests(rng):
+    # 6 distinct grasps on 2 objects with 2 hands (one of 16 DOF), each copied 1-8 times within the tolerances
+    # (wrist 1.2 mm and 1.2 degrees, joints 0.4 degree), with a few copies moved just beyond them
+    p = Params()
+    base = [(obj, hand, random_rigid(rng, scale=0.05), rng.uniform(-0.5, 1.0, 16 if hand == "h16" else 20))
+            for obj, hand in [("mug", "h"), ("mug", "h"), ("can", "h"), ("mug", "h16"), ("can", "h16"),
+                              ("mug", "h")]]
+    # a sixth grasp 2 degrees from the first: row order decides which of their copies lead
+    base[5] = (*base[5][:2], _turned(base[0][2], 2 * DEG), base[0][3] + 0.3 * DEG)
+    keys, wrists, joints = [], [], []
+    for obj, hand, w, q in base:
+        for _ in range(int(rng.integers(1, 9))):
+            keys.append(f"{obj}/{hand}")
+            if rng.random() < 0.2:  # beyond a tolerance: a grasp of its own
+                wrists.append(_turned(w, 0.0, (0.0035, 0, 0)))
+                joints.append(q.copy())
+            else:
+                wrists.append(_turned(w, rng.uniform(-1.2, 1.2) * DEG, rng.uniform(-0.0007, 0.0007, 3)))
+                joints.append(q + rng.uniform(-0.4, 0.4, len(q)) * DEG)
+    perm = rng.permutation(len(keys))
+    keys = [keys[i] for i in perm]
+    wrists = np.stack([wrists[i] for i in perm])
+    joints = [joints[i] for i in perm]
+    offsets = np.concatenate([[0], np.cumsum([len(q) for q in joints])])
+    leader = copy_groups(np.array(keys), wrists, offsets, np.concatenate(joints), p)
+    np.testing.assert_array_equal(leader, _sequential_leaders(keys, wrists, joints, p))
+    assert np.all(leader <= np.arange(len(keys)))  # a leader comes first in row order
+    assert np.all(leader[leader] == leader)  # leaders lead themselves
+    # leaders of one key are never near-copies of each other
+    for k in set(keys):
+        rows = [i for i in np.flatnonzero(leader == np.arange(len(keys))) if keys[i] == k]
+        for a in rows:
+            others = [r for r in rows if r != a]
+            assert near_copy(wrists[a], joints[a], wrists[others].reshape(-1, 4, 4), [joints[r] for r in others],
+                             p) == -1
+    # no copies: everyone leads
+    lone = copy_groups(np.array(["a", "b"]), wrists[:2], offsets[:3], np.concatenate(joints[:2]), p)
+    np.testing.assert_array_equal(lone, [0, 1])
 
 
 def test_feature_boxes_answer_as_the_tree(rng):
@@ -131,3 +185,33 @@ def test_penetration_first_deep_point_decides(rng):
     assert 0 < bad.sum() < len(bad)
     assert np.all(fast[bad] <= ref[bad] + 1e-12)
     assert np.sum(np.abs(ref - p.penetration) <= p.prune_field_tolerance) > 20  # the unsure rows were exercised
+
+
+def test_query_ranks_one_pose_of_each_near_copy_group(lib17):
+    """Three near-copies of the paper17 mug grasp (wrist 1 mm and 1 degree away) and one 5 mm away: the query
+    ranks the mug grasp once, with 3 copies, and the far one on its own; collapse_copies=False ranks all."""
+    from dataclasses import replace
+
+    import index
+    from grasplib.mesh import mesh_from_record
+
+    snap = lib17.snapshot()
+    oid = next(o for o, rec in snap.objects.items() if rec.name == "mug")
+    g = next(g for g in snap.grasps.values() if g.object_id == oid)
+    near = [replace(g, wrist_pose=_turned(g.wrist_pose, k * 0.5 * DEG, (0.001 * k / 2, 0, 0))) for k in (1, 2, -2)]
+    far = replace(g, wrist_pose=_turned(g.wrist_pose, 0.0, (0.005, 0, 0)))
+    with lib17.writer() as w:
+        ids = [w.add_grasp(r)[0] for r in [*near, far]]
+        w.commit()
+    index.build(lib17, progress=False)
+    mesh = mesh_from_record(snap.objects[oid])
+    region = snap.objects[oid].region_mask(g.region)
+    res = GraspQuery(lib17).run(mesh, region=region, seed=0, name="mug")
+    ranked = {p.grasp_id: p for p in res.poses}
+    assert res.meta["n_library_poses"] == 21 and res.meta["n_ranked_poses"] == 18 == len(res.poses)
+    assert g.id in ranked and ranked[g.id].copies == 3 and not set(ids[:3]) & set(ranked)
+    assert ids[3] in ranked and ranked[ids[3]].copies == 0
+    assert sum(p.copies for p in res.poses) == 3
+    every = GraspQuery(lib17, Params(collapse_copies=False)).run(mesh, region=region, seed=0, name="mug")
+    assert len(every.poses) == 21 and every.meta["n_ranked_poses"] == 21
+    assert all(p.copies == 0 for p in every.poses)

@@ -335,3 +335,58 @@ def near_copy(wrist: np.ndarray, joints: np.ndarray, seen_wrists: np.ndarray, se
         if other.shape == q.shape and np.all(np.abs(other - q) <= params.align_copy_joint):
             return int(i)
     return -1
+
+
+def copy_groups(keys, wrists: np.ndarray, joint_offsets: np.ndarray, joint_angles: np.ndarray,
+                params) -> np.ndarray:
+    """The near-copy group of every library pose: the row of the first pose (in row order) it copies.
+
+    Greedy in row order, like :func:`near_copy` applied to each pose against the group leaders before it: the
+    first pose of a key leads a group; every later pose of that key that is a near-copy of it (wrist within
+    ``params.align_copy_distance`` and ``params.align_copy_angle``, every joint within
+    ``params.align_copy_joint``) joins it; the first pose left leads the next group, and so on. Leaders of one
+    key are therefore never near-copies of each other. ``params.collapse_copies`` ranks only the leaders.
+
+    Parameters
+    ----------
+    keys : (n,) array_like of hashable: poses of different keys are never copies (the query's: the source
+        object and the hand, so both wrists are in one object frame and the joint vectors align)
+    wrists : (n, 4, 4) wrist poses in their object's frame, metres
+    joint_offsets : (n + 1,) int, joint_angles : (joint_offsets[-1],) rad: pose i's joints are
+        ``joint_angles[joint_offsets[i]:joint_offsets[i + 1]]`` (ragged: hands may differ in DOF count)
+    params : Params (align_copy_distance, align_copy_angle, align_copy_joint)
+
+    Returns
+    -------
+    (n,) int64: ``leader[i]`` is the row of the leader of pose i's group (``leader[i] == i`` for a leader)
+    """
+    wrists = np.asarray(wrists, np.float64).reshape(-1, 4, 4)
+    off = np.asarray(joint_offsets, np.int64)
+    q = np.asarray(joint_angles, np.float64)
+    n = len(wrists)
+    leader = np.arange(n, dtype=np.int64)
+    if n < 2:
+        return leader
+    _, key = np.unique(np.asarray(keys), return_inverse=True, axis=0)
+    key = key.reshape(-1)
+    dof = np.diff(off)
+    # a key's poses grouped with their DOF count too: poses of one hand share it, so this splits nothing real
+    # and lets each group's joints stack into one (m, d) array
+    order = np.lexsort((np.arange(n), dof, key))
+    starts = np.flatnonzero(np.r_[True, (np.diff(key[order]) != 0) | (np.diff(dof[order]) != 0)])
+    for rows in np.split(order, starts[1:]):
+        if len(rows) < 2:
+            continue
+        d = int(dof[rows[0]])
+        J = q[off[rows][:, None] + np.arange(d)] if d else np.zeros((len(rows), 0))
+        left = np.arange(len(rows))  # positions in ``rows`` not yet in a group, in row order
+        while len(left):
+            lead = left[0]
+            near = pose_distance(wrists[rows[lead]], wrists[rows[left]], params.align_copy_distance,
+                                 params.align_copy_angle)[0] <= 1.0
+            if d:
+                near &= np.all(np.abs(J[left] - J[lead]) <= params.align_copy_joint, axis=1)
+            near[0] = True  # the leader itself (a NaN-free pose is always within 0 of itself)
+            leader[rows[left[near]]] = rows[lead]
+            left = left[~near]
+    return leader

@@ -30,7 +30,15 @@ from .._threads import in_threads
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
-from .cluster import CLUSTER_METHODS, Clustering, cluster_by_fit, cluster_transforms, near_copy, pose_distance
+from .cluster import (
+    CLUSTER_METHODS,
+    Clustering,
+    cluster_by_fit,
+    cluster_transforms,
+    copy_groups,
+    near_copy,
+    pose_distance,
+)
 from .prune import TESTS, apply, capsule_samples, prune_transforms, rotate
 from .refine import FieldDistances, refine, settle, skin_signed_distance
 from .results import Candidate, PoseReport, QueryResult, breakdown_fields
@@ -288,12 +296,15 @@ class GraspQuery:
             prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-prepare")
             prepared = prep.submit(shape.prepare, P)
         n_top = int(P.top_poses)
-        # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
-        exhaustive = self.index.n_poses < P.prefilter_min_poses
         try:
+            # near-copies collapsed (params.collapse_copies): only each group's leader is ranked
+            leaders, copies = self._leaders() if P.collapse_copies else (None, None)
+            n_ranked = self.index.n_poses if leaders is None else len(leaders)
+            # every pose scored (and reported) in a small library; the index's exact pre-filter in a big one
+            exhaustive = n_ranked < P.prefilter_min_poses
             ranking = self.index.rank(shape.query_features,
                                        top=None if exhaustive else max(n_top, int(P.retrieve_max_poses)),
-                                       prefilter=not exhaustive and self.index.has_prefilter)
+                                       prefilter=not exhaustive and self.index.has_prefilter, poses=leaders)
         finally:
             if prep is not None:
                 prep.shutdown(wait=True)  # the shape is the main thread's again
@@ -308,9 +319,11 @@ class GraspQuery:
         ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
         ev_pool.shutdown(wait=False)
         poses = []
-        for r, (gid, oid, region, e, ew) in enumerate(zip(ranking.grasp_id, ranking.object_id, ranking.region,
-                                                           ranking.E, ranking.Ew)):
-            poses.append(PoseReport(gid, oid, self._names.get(oid, oid), region, r + 1, float(e), float(ew), False))
+        for r, (row, gid, oid, region, e, ew) in enumerate(zip(ranking.pose, ranking.grasp_id, ranking.object_id,
+                                                                ranking.region, ranking.E, ranking.Ew)):
+            poses.append(PoseReport(gid, oid, self._names.get(oid, oid), region, r + 1, float(e), float(ew), False,
+                                    copies=0 if copies is None else int(copies[row])))
+        meta["n_ranked_poses"] = n_ranked  # the library's poses less the near-copies collapsed
         if not poses:
             return empty("the library has no pose to retrieve", poses, shape)
         meta["stages"] = stages = {}  # what each stage passed on and dropped (reasons name the stage)
@@ -365,6 +378,62 @@ class GraspQuery:
         log.info("query %s: %d candidates (%d dropped) in %.3f s", mesh_label, len(res.candidates),
                  len(res.dropped), timings["total"])
         return res
+
+    def _leaders(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The index rows the query ranks with ``params.collapse_copies`` and each row's near-copy count.
+
+        Returns
+        -------
+        (leaders, copies): (r,) int64 rows of the near-copy group leaders (:func:`cluster.copy_groups`, in
+        index row order; the source object and the hand are the key) and (n,) int64, for a leader the poses
+        its group has besides it (0 elsewhere); ``(None, None)`` when no pose is a near-copy (every pose is
+        ranked: the ranking of ``collapse_copies=False``). Computed once per GraspQuery (~0.02 s at 10k poses,
+        ~0.15 s at 100k: one read of the grasps' wrist and joint columns).
+        """
+        if not hasattr(self, "_leaders_cache"):
+            self._leaders_cache = self._copy_leaders()
+        return self._leaders_cache
+
+    def _copy_leaders(self):
+        ids = np.asarray(self.index.grasp_ids)
+        if len(ids) < 2:
+            return None, None
+        table = getattr(self.snapshot, "table", None)
+        if table is not None:  # one read of five columns, in the index's row order
+            t = table("grasps", ["ids", "hand_ids", "object_ids", "wrist_poses", "joint_offsets", "joint_angles"])
+            snap_ids = t["ids"]
+            at = np.arange(len(snap_ids))
+            if len(snap_ids) != len(ids) or not np.array_equal(snap_ids, ids):  # rows in another order
+                order = np.argsort(snap_ids, kind="stable")
+                at = order[np.searchsorted(snap_ids[order], ids).clip(0, len(order) - 1)]
+                if not np.array_equal(snap_ids[at], ids):
+                    raise QueryError("the index names grasps the library snapshot does not have: rebuild the "
+                                     "index (grasplib index build)")
+            hand, obj, wrists = t["hand_ids"][at], t["object_ids"][at], t["wrist_poses"][at]
+            joff = np.asarray(t["joint_offsets"], np.int64)
+            dof = np.diff(joff)[at]
+            offsets = np.concatenate([[0], np.cumsum(dof)])
+            # pose i's joints from its own slice of the column: start + 0 .. dof_i - 1
+            joints = np.asarray(t["joint_angles"], np.float64)[
+                np.repeat(joff[at] - offsets[:-1], dof) + np.arange(offsets[-1])]
+        else:  # a snapshot-like object without columns (tests): its records
+            recs = [self.snapshot.grasps[g] for g in ids]
+            hand = np.array([r.hand_id for r in recs])
+            obj = np.array([r.object_id for r in recs])
+            wrists = np.stack([r.wrist_pose for r in recs])
+            offsets = np.concatenate([[0], np.cumsum([len(r.joint_angles) for r in recs])])
+            joints = np.concatenate([np.asarray(r.joint_angles, np.float64) for r in recs])
+        # (object, hand) as one integer: one frame, one joint vector
+        hand_code = _codes(hand, getattr(self.snapshot, "hand_ids", ()))
+        keys = _codes(obj, self._names) * (int(hand_code.max()) + 1) + hand_code
+        leader = copy_groups(keys, wrists, offsets, joints, self.params)
+        rows = np.flatnonzero(leader == np.arange(len(leader)))
+        if len(rows) == len(leader):
+            return None, None
+        copies = np.bincount(leader, minlength=len(leader))
+        copies[rows] -= 1  # a leader's group less itself; 0 for every other row
+        log.info("near-copies collapsed: %d of %d library poses ranked", len(rows), len(leader))
+        return rows, copies
 
     # ------------------------------------------------------------------ stages
     def _skip_copies(self, batch, seen: dict, P) -> list:
@@ -741,6 +810,18 @@ def underhand(wrist: np.ndarray, com: np.ndarray, params) -> bool:
     W = np.asarray(wrist, np.float64)
     return bool(W[:3, 2] @ up > math.sin(float(params.rank_underhand_angle))
                 and (W[:3, 3] - np.asarray(com, np.float64)) @ up < 0.0)
+
+
+def _codes(values: np.ndarray, known) -> np.ndarray:
+    """(n,) int64 codes of string ``values``, equal exactly where the values are: positions in the sorted
+    ``known`` ids when they hold every value (a search in a short list: ~10x faster than ``np.unique`` of 100k
+    strings), else ``np.unique``'s inverse."""
+    ref = np.array(sorted(known), dtype=values.dtype if len(known) else str)
+    if len(ref):
+        code = np.searchsorted(ref, values).clip(0, len(ref) - 1)
+        if np.array_equal(ref[code], values):
+            return code.astype(np.int64)
+    return np.unique(values, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
 def _next_batch(pending: list, n: int, per_object: int) -> list:

@@ -176,6 +176,7 @@ class PoseReport:
     valid: int = 0  #: of its candidates, those that passed the check after refinement (before ranking cuts)
     best_Q: float = float("nan")
     note: str = ""
+    copies: int = 0  #: library poses that are near-copies of this one, not ranked (params.collapse_copies)
 
     def __repr__(self) -> str:
         return (f"PoseReport(#{self.retrieval_rank} {self.object_name} {self.grasp_id[:8]}, E^w "

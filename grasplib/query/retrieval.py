@@ -215,16 +215,26 @@ class LibraryIndex:
         return self.rank(query, top, prefilter=prefilter, poses=poses).to_frame()
 
     def rank(self, query, top: int | None = None, *, prefilter: bool | None = None, poses=None) -> Ranking:
-        """:meth:`score` as a :class:`Ranking` of plain arrays (the query's path: no pandas import)."""
+        """:meth:`score` as a :class:`Ranking` of plain arrays (the query's path: no pandas import).
+
+        ``poses`` (row numbers) restricts the ranking to those poses: scored exhaustively, or, with the
+        pre-filter (``prefilter=True``, or by default when ``top`` is given and the library is large), the exact
+        top ``top`` of them by the pre-filter (the query's near-copy leaders, ``params.collapse_copies``).
+        """
         tree = _as_tree(query)
-        if poses is not None:
+        n_allowed = self.n_poses if poses is None else len(poses)
+        if prefilter is None:
+            prefilter = top is not None and n_allowed >= int(self.params.prefilter_min_poses) and self.has_prefilter
+        if poses is not None and not (prefilter and top is not None and top < n_allowed):
             idx = np.asarray(poses, np.int64)
             E, Ew = self._exact(tree, idx)
             return self._frame(idx, E, Ew, top, n_scored=len(idx), used=False)
-        if prefilter is None:
-            prefilter = top is not None and self.n_poses >= int(self.params.prefilter_min_poses) and self.has_prefilter
-        if prefilter and top is not None and top < self.n_poses:
-            idx, E, Ew = self._prefiltered(tree, int(top))
+        if prefilter and top is not None and top < n_allowed:
+            allowed = None
+            if poses is not None:
+                allowed = np.zeros(self.n_poses, bool)
+                allowed[np.asarray(poses, np.int64)] = True
+            idx, E, Ew = self._prefiltered(tree, int(top), allowed)
             return self._frame(idx, E, Ew, top, n_scored=len(idx), used=True)
         E, Ew = scores_from_distances(nn_distances(tree, self.feats, self.workers), self.weights, self.offsets,
                                       self.W)
@@ -410,13 +420,14 @@ class LibraryIndex:
         """
         return self._pose_bounds(self._cell_bounds(tree))
 
-    def approximate_ranking(self, tree, k: int) -> np.ndarray:
+    def approximate_ranking(self, tree, k: int, allowed: np.ndarray | None = None) -> np.ndarray:
         """Row numbers of (at most) the ``k`` poses with the smallest descriptor score ``h_i · D``.
 
         Parameters
         ----------
         tree : cKDTree over the query's (q, 3) features
         k : how many poses
+        allowed : optional (D,) bool: only these poses are ranked
 
         Returns
         -------
@@ -426,19 +437,23 @@ class LibraryIndex:
         pf = self._load_prefilter()
         db = nn_distances(tree, pf["bin_centres"], self.workers)
         search = pf["search"]
-        k = min(int(k), self.n_poses)
+        k = min(int(k), self.n_poses if allowed is None else int(np.count_nonzero(allowed)))
         if isinstance(search, np.ndarray):
             if k <= 0:
                 return np.zeros(0, np.int64)
             score = search @ db.astype(np.float32)
+            if allowed is not None:
+                score[~allowed] = np.inf
             best = np.argpartition(score, k - 1)[:k]
             return best[np.argsort(score[best], kind="stable")].astype(np.int64)
         _, ids = search.search(np.ascontiguousarray(-db[None, :], dtype=np.float32), k)
         ids = ids[0]
-        return ids[ids >= 0].astype(np.int64)
+        ids = ids[ids >= 0].astype(np.int64)
+        return ids if allowed is None else ids[allowed[ids]]  # the graph's search ranks every pose: filtered
 
-    def _prefiltered(self, tree, top: int):
-        """Exact top poses by E^w, scoring only the poses the bound cannot rule out.
+    def _prefiltered(self, tree, top: int, allowed: np.ndarray | None = None):
+        """Exact top poses by E^w (of the ``allowed`` (D,) bool poses, if given), scoring only the poses the
+        bound cannot rule out.
 
         1. The best ``max(params.prefilter_candidates, 4·top)`` poses by the descriptors are scored exactly:
            τ = the ``top``-th best score (with a relative margin of 1e-9 that keeps round-off in a bound
@@ -454,15 +469,18 @@ class LibraryIndex:
            so it cannot enter the top.
         """
         n_cand = int(self.params.prefilter_candidates)
-        n_first = min(self.n_poses, max(n_cand, 4 * top))
+        n_allowed = self.n_poses if allowed is None else int(np.count_nonzero(allowed))
+        n_first = min(n_allowed, max(n_cand, 4 * top))
         # an HNSW graph's search widens with k (FAISS searches max(efSearch, k) nodes): no prescreen there
         flat = isinstance(self._load_prefilter()["search"], np.ndarray)
-        ranked = self.approximate_ranking(tree, max(n_first, int(PRESCREEN * self.n_poses)) if flat else n_first)
+        ranked = self.approximate_ranking(tree, max(n_first, int(PRESCREEN * n_allowed)) if flat else n_first,
+                                          allowed)
         first = np.unique(ranked[:n_first])
         e, ew = self._exact(tree, first)
         idx, E, Ew = [first], [e], [ew]
         best = np.sort(ew)[:top]
-        done = np.zeros(self.n_poses, bool)  # scored, or ruled out by a bound that τ can only strengthen
+        # scored, ruled out by a bound that τ can only strengthen, or not to be ranked
+        done = np.zeros(self.n_poses, bool) if allowed is None else ~allowed
         done[first] = True
 
         def threshold() -> float:
