@@ -212,6 +212,11 @@ def test_query_ranks_one_pose_of_each_near_copy_group(lib17):
     assert g.id in ranked and ranked[g.id].copies == 3 and not set(ids[:3]) & set(ranked)
     assert ids[3] in ranked and ranked[ids[3]].copies == 0
     assert sum(p.copies for p in res.poses) == 3
+    # a user reads it in the pose's explanation and the CLI's first line
+    from grasplib.cli.query_cmd import summary
+
+    assert "for itself and 3 near-copies" in res.explain(g.id)
+    assert "21 poses in the library (18 once near-copies are collapsed)" in summary(res)
     every = GraspQuery(lib17, Params(collapse_copies=False)).run(mesh, region=region, seed=0, name="mug")
     assert len(every.poses) == 21 and every.meta["n_ranked_poses"] == 21
     assert all(p.copies == 0 for p in every.poses)

@@ -89,7 +89,8 @@ def summary_doc(res, paths: dict | None = None, explain: dict | None = None) -> 
               "epsilon": (c.check or {}).get("epsilon"), "retrieval_rank": c.retrieval_rank,
               "cluster_size": c.cluster_size} for c in res.candidates]
     return {"mesh": m.get("mesh"), "region": m.get("region") if isinstance(m.get("region"), str) else "region",
-            "task": m.get("task"), "n_library_poses": m.get("n_library_poses"), "reason": res.reason,
+            "task": m.get("task"), "n_library_poses": m.get("n_library_poses"),
+            "n_ranked_poses": m.get("n_ranked_poses"), "reason": res.reason,
             "candidates": cands, "n_dropped": len(res.dropped),
             "dropped_by_stage": m.get("stages", {}).get("dropped", {}), "timings_s": m.get("timings", {}),
             "params_hash": m.get("params_hash"), "files": paths or {}, "explain": explain or {}}
@@ -99,8 +100,10 @@ def summary(res, paths: dict | None = None, label: str | None = None) -> str:
     """A few lines: the top candidates, the stage timings and the files written."""
     m = res.meta
     head = label or f"{m['mesh']} ({m['region'] if isinstance(m['region'], str) else 'region'})"
+    n_lib, n_ranked = m["n_library_poses"], m.get("n_ranked_poses", m["n_library_poses"])
+    distinct = f" ({n_ranked} once near-copies are collapsed)" if n_ranked != n_lib else ""
     lines = [f"{head}: {len(res.candidates)} candidate(s), {len(res.dropped)} dropped, "
-             f"{m['n_library_poses']} poses in the library, task {m['task']!r}"]
+             f"{n_lib} poses in the library{distinct}, task {m['task']!r}"]
     if res.reason:
         lines.append(f"  no candidates: {res.reason}")
     for c in res.candidates[:5]:

@@ -345,7 +345,8 @@ class QueryResult:
         lines = [f"pose {p.grasp_id} (grasp of {p.object_name!r}, region {p.region!r})"]
         rank = f"#{p.retrieval_rank} of {n_poses}" if p.retrieval_rank else "not scored exactly (pre-filter)"
         n_ret = self.meta.get("n_retrieved", top)
-        lines.append(f"  retrieval: E^w = {p.Ew * 100:.4g} cm (E = {p.E * 100:.4g} cm), rank {rank}; "
+        copies = f" (for itself and {p.copies} near-copies)" if p.copies else ""
+        lines.append(f"  retrieval: E^w = {p.Ew * 100:.4g} cm (E = {p.E * 100:.4g} cm), rank {rank}{copies}; "
                      + ("passed to alignment" if p.retrieved else
                         f"not retrieved (the adaptive retrieval stopped after {n_ret} poses, batches of "
                         f"{top}): stops here"))
