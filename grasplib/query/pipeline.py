@@ -271,6 +271,7 @@ class GraspQuery:
             return QueryResult([], [], list(poses), meta, reason, shape)
 
         # --- sample -------------------------------------------------------------------------------
+        from ..evaluate import eval_surface
         from ..mesh import centre_of_mass, surface_area
 
         area = surface_area(mesh, face_mask)
@@ -281,10 +282,21 @@ class GraspQuery:
                          f"grasps: sampling it would need {n_feat:.3g} pair features (limit "
                          f"{P.max_query_features:.3g}); select the part to grasp with a region")
         t = time.perf_counter()
+        com = centre_of_mass(mesh)  # first, in this thread: it fills the trimesh caches the helper below reads
+        surfaces = None
+        if self.fast:
+            # the exact surface query, its bounds and the final check's surface grid depend on the mesh alone:
+            # built in a helper thread while the samples are drawn (the same objects as built later)
+            surfaces = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-surface")
+            built = surfaces.submit(_surface_and_bounds, mesh)
+            ev_surface = surfaces.submit(lambda: eval_surface(built.result()[0], float(P.eval_surface_spacing)))
+            surfaces.shutdown(wait=False)
         try:
             shape = QueryShape.from_mesh(mesh, P, r_sample, face_mask)
         except QueryError as e:
             return empty(f"cannot sample the query: {e.message}")
+        if surfaces is not None:
+            shape.adopt_surface(*built.result())  # re-raises an error of the builds
         timings["sample"] = time.perf_counter() - t
 
         # --- retrieve -----------------------------------------------------------------------------
@@ -311,13 +323,12 @@ class GraspQuery:
         if prep is not None:
             prepared.result()  # re-raises an error of the builds
         timings["retrieve"] = time.perf_counter() - t
-        # the final check's surface (grasplib.evaluate.eval_surface: a dense surface grid, ~0.1-0.7 s) is
-        # built in the background while poses are aligned; it only reads the surface query, built by now
-        from ..evaluate import eval_surface
-
-        ev_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-check")
-        ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
-        ev_pool.shutdown(wait=False)
+        if surfaces is None:
+            # the final check's surface (grasplib.evaluate.eval_surface: a dense surface grid, ~0.1-0.7 s) is
+            # built in the background while poses are aligned; it only reads the surface query, built by now
+            ev_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasplib-check")
+            ev_surface = ev_pool.submit(eval_surface, shape.surface, float(P.eval_surface_spacing))
+            ev_pool.shutdown(wait=False)
         poses = []
         for r, (row, gid, oid, region, e, ew) in enumerate(zip(ranking.pose, ranking.grasp_id, ranking.object_id,
                                                                 ranking.region, ranking.E, ranking.Ew)):
@@ -328,7 +339,6 @@ class GraspQuery:
             return empty("the library has no pose to retrieve", poses, shape)
         meta["stages"] = stages = {}  # what each stage passed on and dropped (reasons name the stage)
         timings.update(align=0.0, prune=0.0, cluster=0.0, refine=0.0, check=0.0, score=0.0)
-        com = centre_of_mass(mesh)
         cands: list[Candidate] = []
         n_transforms = 0
         # adaptive retrieval (issue 11, item 4): poses in E^w order, batches of top_poses with at most
@@ -810,6 +820,14 @@ def underhand(wrist: np.ndarray, com: np.ndarray, params) -> bool:
     W = np.asarray(wrist, np.float64)
     return bool(W[:3, 2] @ up > math.sin(float(params.rank_underhand_angle))
                 and (W[:3, 3] - np.asarray(com, np.float64)) @ up < 0.0)
+
+
+def _surface_and_bounds(mesh):
+    """(SurfaceQuery, DistanceBounds) of a query mesh: what :meth:`QueryShape.surface` and ``.bounds`` build."""
+    from ..proximity import DistanceBounds, SurfaceQuery
+
+    surface = SurfaceQuery(mesh)
+    return surface, DistanceBounds.of(surface)
 
 
 def _codes(values: np.ndarray, known) -> np.ndarray:

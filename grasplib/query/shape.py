@@ -134,6 +134,14 @@ class QueryShape:
             self._surface = SurfaceQuery(self.mesh)
         return self._surface
 
+    def adopt_surface(self, surface, bounds) -> None:
+        """Use an exact surface query and its bounds built elsewhere for this shape's mesh (the pipeline builds
+        them in a helper thread while the shape is sampled): what :attr:`surface` and :attr:`bounds` would
+        build, so nothing changes but when."""
+        if self.mesh is None or surface.mesh is not self.mesh:
+            raise ValueError("adopt_surface: the surface query is not of this shape's mesh")
+        self._surface, self._bounds = surface, bounds
+
     @property
     def field(self):
         """Fast approximate signed distance (:class:`grasplib.proximity.PointField`) on the whole mesh."""
