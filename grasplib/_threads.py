@@ -1,9 +1,27 @@
-"""A loop over independent items run in a few threads, results in item order."""
+"""Threads: a loop over independent items run in a few threads (results in item order), and BLAS kept to
+one thread where grasplib runs its own."""
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
-__all__ = ["in_threads"]
+__all__ = ["in_threads", "one_blas_thread"]
+
+
+@contextmanager
+def one_blas_thread():
+    """Limit the BLAS libraries loaded (numpy's and scipy's OpenBLAS, or MKL) to one thread inside the block.
+
+    The query runs its own threads (poses, checks, hulls; ``params.workers``); BLAS's thread pools on top of
+    them oversubscribe the cores and spin-wait between the many small products: a CLI query of the windex
+    bottle against the 10k replica library used 3.3-3.5 user CPU-s with them and 2.85-2.94 without (wall
+    2.54-2.61 -> 2.40-2.47 s), with the same answers on the 21 unseen YCB scans. As scikit-learn's KMeans does,
+    the limit is process-wide while the block runs and restored after it (threadpoolctl).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def in_threads(fn, n: int, workers: int, name: str = "grasplib-worker") -> list:

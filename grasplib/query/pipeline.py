@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._threads import in_threads
+from .._threads import in_threads, one_blas_thread
 from ..errors import QueryError
 from ..params import DEFAULT, Params, resolve_workers
 from .align import align_pose
@@ -233,6 +233,10 @@ class GraspQuery:
             Ranked candidates; none, with ``reason``, when nothing plausible was found.
         """
         seed = _seed_argument(seed, rng, "GraspQuery.run")
+        with one_blas_thread():  # the query's own threads do the parallel work (grasplib._threads)
+            return self._run(mesh, region, seed, units, name, task, mass)
+
+    def _run(self, mesh, region, seed, units, name, task, mass) -> QueryResult:
         P = self.params
         timings = {}
         t0 = time.perf_counter()
