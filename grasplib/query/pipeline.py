@@ -177,6 +177,7 @@ class GraspQuery:
         self.max_pairs = int(params.align_max_pairs)  # one source: Params (no keyword repeating a field)
         self.fast = bool(fast)
         self._hands: dict = {}
+        self._leaders_cache: tuple | None = None  # (leaders, copies) of the near-copy groups, on first use
         # object names without reading every mesh (a snapshot reads a record's rows on demand)
         names = getattr(self.snapshot, "object_names", None)
         self._names = names() if names is not None else {oid: o.name for oid, o in self.snapshot.objects.items()}
@@ -404,7 +405,7 @@ class GraspQuery:
         ranked: the ranking of ``collapse_copies=False``). Computed once per GraspQuery (~0.02 s at 10k poses,
         ~0.15 s at 100k: one read of the grasps' wrist and joint columns).
         """
-        if not hasattr(self, "_leaders_cache"):
+        if self._leaders_cache is None:
             self._leaders_cache = self._copy_leaders()
         return self._leaders_cache
 
