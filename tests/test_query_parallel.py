@@ -1,16 +1,66 @@
 """The query's check and score in threads (``Params.workers``): the same values as one thread, in order."""
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
 import pytest
 
-from grasplib._threads import in_threads
+from grasplib._threads import in_threads, one_blas_thread
 from grasplib.params import Params
 
 SCAN = "006_mustard_bottle"  # candidates with Q > 0, Q = 0 and failing checks on the paper17 library
 MASS = 0.603  # kg (objects.csv)
+
+
+# ---------------------------------------------------------------- BLAS kept to one thread
+def test_one_blas_thread_limits_blas_inside_and_restores_after():
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    import scipy.linalg  # noqa: F401  (scipy's own OpenBLAS loaded too, as in a query)
+
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: BLAS cannot be given the 2 threads this test restores")
+
+    def blas_threads():
+        return {i["filepath"]: i["num_threads"] for i in threadpoolctl.threadpool_info()
+                if i["user_api"] == "blas"}
+
+    before = blas_threads()
+    if not before:
+        pytest.skip("no BLAS library that threadpoolctl can control is loaded")
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):  # a known state to restore
+        with one_blas_thread():
+            assert set(blas_threads().values()) == {1}
+        assert set(blas_threads().values()) == {2}
+    assert blas_threads() == before
+
+
+def test_a_query_runs_with_blas_at_one_thread(indexed17, monkeypatch):
+    """GraspQuery.run holds the limit while it works (seen from inside its sampling), and lifts it after."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    import trimesh
+
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: BLAS cannot be given the 2 threads this test restores")
+
+    from grasplib.query import GraspQuery
+    from grasplib.query import shape as shape_module
+
+    seen = []
+    real = shape_module.QueryShape.from_mesh.__func__
+
+    def spy(cls, *args, **kwargs):
+        seen.append({i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"})
+        return real(cls, *args, **kwargs)
+
+    monkeypatch.setattr(shape_module.QueryShape, "from_mesh", classmethod(spy))
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        GraspQuery(indexed17, top=1).run(trimesh.creation.cylinder(radius=0.03, height=0.12), seed=0)
+        after = {i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"}
+    if not seen or not seen[0]:
+        pytest.skip("no BLAS library that threadpoolctl can control is loaded")
+    assert seen == [{1}] and after == {2}
 
 
 # ---------------------------------------------------------------- the loop helper
