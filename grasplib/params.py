@@ -389,8 +389,8 @@ class Params:
     retrieve_min_valid: int = 1  #: retrieval goes on in batches of top_poses until this many candidates pass ...
     retrieve_max_poses: int = 20  #: ... (every check, Q > min_quality) or this many poses were aligned
     retrieve_per_object: int = 2  #: poses of one source object per retrieval batch at most (diversity)
-    #: rank only the first pose (library order) of each group of near-copies (same object and hand, wrist within
-    #: align_copy_distance and align_copy_angle, every joint within align_copy_joint: query.cluster.copy_groups):
+    #: rank only the first pose (library order) of each group of near-copies (same object, region and hand, wrist
+    #: within align_copy_distance and align_copy_angle, every joint within align_copy_joint: query.cluster.copy_groups):
     #: the poses aligned are distinct grasps, not copies of the best one (docs/query.md, "Near-copies")
     collapse_copies: bool = True
     #: skip aligning a retrieved pose that is a near-copy of one already aligned in this query (the same test);

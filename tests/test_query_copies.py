@@ -188,8 +188,9 @@ def test_penetration_first_deep_point_decides(rng):
 
 
 def test_query_ranks_one_pose_of_each_near_copy_group(lib17):
-    """Three near-copies of the paper17 mug grasp (wrist 1 mm and 1 degree away) and one 5 mm away: the query
-    ranks the mug grasp once, with 3 copies, and the far one on its own; collapse_copies=False ranks all."""
+    """Three near-copies of the paper17 mug grasp (wrist 1 mm and 1 degree away), one 5 mm away and one copy
+    that matches the whole mug instead of the grasp's region: the query ranks the mug grasp once, with 3
+    copies, and the other two on their own; collapse_copies=False ranks all."""
     from dataclasses import replace
 
     import index
@@ -200,23 +201,26 @@ def test_query_ranks_one_pose_of_each_near_copy_group(lib17):
     g = next(g for g in snap.grasps.values() if g.object_id == oid)
     near = [replace(g, wrist_pose=_turned(g.wrist_pose, k * 0.5 * DEG, (0.001 * k / 2, 0, 0))) for k in (1, 2, -2)]
     far = replace(g, wrist_pose=_turned(g.wrist_pose, 0.0, (0.005, 0, 0)))
+    assert g.region != "whole"
+    whole = replace(g, region="whole", wrist_pose=_turned(g.wrist_pose, 0.0, (0.001, 0, 0)))
     with lib17.writer() as w:
-        ids = [w.add_grasp(r)[0] for r in [*near, far]]
+        ids = [w.add_grasp(r)[0] for r in [*near, far, whole]]
         w.commit()
     index.build(lib17, progress=False)
     mesh = mesh_from_record(snap.objects[oid])
     region = snap.objects[oid].region_mask(g.region)
     res = GraspQuery(lib17).run(mesh, region=region, seed=0, name="mug")
     ranked = {p.grasp_id: p for p in res.poses}
-    assert res.meta["n_library_poses"] == 21 and res.meta["n_ranked_poses"] == 18 == len(res.poses)
+    assert res.meta["n_library_poses"] == 22 and res.meta["n_ranked_poses"] == 19 == len(res.poses)
     assert g.id in ranked and ranked[g.id].copies == 3 and not set(ids[:3]) & set(ranked)
     assert ids[3] in ranked and ranked[ids[3]].copies == 0
+    assert ids[4] in ranked and ranked[ids[4]].copies == 0  # another region: its own group
     assert sum(p.copies for p in res.poses) == 3
     # a user reads it in the pose's explanation and the CLI's first line
     from grasplib.cli.query_cmd import summary
 
     assert "for itself and 3 near-copies" in res.explain(g.id)
-    assert "21 poses in the library (18 once near-copies are collapsed)" in summary(res)
+    assert "22 poses in the library (19 once near-copies are collapsed)" in summary(res)
     every = GraspQuery(lib17, Params(collapse_copies=False)).run(mesh, region=region, seed=0, name="mug")
-    assert len(every.poses) == 21 and every.meta["n_ranked_poses"] == 21
+    assert len(every.poses) == 22 and every.meta["n_ranked_poses"] == 22
     assert all(p.copies == 0 for p in every.poses)

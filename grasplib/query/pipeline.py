@@ -400,8 +400,8 @@ class GraspQuery:
         Returns
         -------
         (leaders, copies): (r,) int64 rows of the near-copy group leaders (:func:`cluster.copy_groups`, in
-        index row order; the source object and the hand are the key) and (n,) int64, for a leader the poses
-        its group has besides it (0 elsewhere); ``(None, None)`` when no pose is a near-copy (every pose is
+        index row order; the source object, its region and the hand are the key) and (n,) int64, for a leader
+        the poses its group has besides it (0 elsewhere); ``(None, None)`` when no pose is a near-copy (every pose is
         ranked: the ranking of ``collapse_copies=False``). Computed once per GraspQuery (~0.02 s at 10k poses,
         ~0.15 s at 100k: one read of the grasps' wrist and joint columns).
         """
@@ -438,9 +438,13 @@ class GraspQuery:
             wrists = np.stack([r.wrist_pose for r in recs])
             offsets = np.concatenate([[0], np.cumsum([len(r.joint_angles) for r in recs])])
             joints = np.concatenate([np.asarray(r.joint_angles, np.float64) for r in recs])
-        # (object, hand) as one integer: one frame, one joint vector
+        # (object, region, hand) as one integer: one frame, one joint vector, and the same part of the object
+        # matched (a region's E^w is its own)
         hand_code = _codes(hand, getattr(self.snapshot, "hand_ids", ()))
-        keys = _codes(obj, self._names) * (int(hand_code.max()) + 1) + hand_code
+        regions = np.asarray(self.index.regions)
+        region_code = _codes(regions, set(self.index.regions))
+        keys = ((_codes(obj, self._names) * (int(region_code.max()) + 1) + region_code)
+                * (int(hand_code.max()) + 1) + hand_code)
         leader = copy_groups(keys, wrists, offsets, joints, self.params)
         rows = np.flatnonzero(leader == np.arange(len(leader)))
         if len(rows) == len(leader):
