@@ -347,10 +347,14 @@ def copy_groups(keys, wrists: np.ndarray, joint_offsets: np.ndarray, joint_angle
     ``params.align_copy_joint``) joins it; the first pose left leads the next group, and so on. Leaders of one
     key are therefore never near-copies of each other. ``params.collapse_copies`` ranks only the leaders.
 
+    Vectorised over the keys: each round takes every key's first pose not yet in a group as a leader and
+    tests the key's other ungrouped poses against it, so the rounds are as many as the most leaders one key
+    has (1-2 on a replica library, ~10 on the families library), each O(n).
+
     Parameters
     ----------
     keys : (n,) array_like of hashable: poses of different keys are never copies (the query's: the source
-        object and the hand, so both wrists are in one object frame and the joint vectors align)
+        object, its region and the hand, so both wrists are in one object frame and the joint vectors align)
     wrists : (n, 4, 4) wrist poses in their object's frame, metres
     joint_offsets : (n + 1,) int, joint_angles : (joint_offsets[-1],) rad: pose i's joints are
         ``joint_angles[joint_offsets[i]:joint_offsets[i + 1]]`` (ragged: hands may differ in DOF count)
@@ -367,26 +371,39 @@ def copy_groups(keys, wrists: np.ndarray, joint_offsets: np.ndarray, joint_angle
     leader = np.arange(n, dtype=np.int64)
     if n < 2:
         return leader
-    _, key = np.unique(np.asarray(keys), return_inverse=True, axis=0)
-    key = key.reshape(-1)
     dof = np.diff(off)
     # a key's poses grouped with their DOF count too: poses of one hand share it, so this splits nothing real
-    # and lets each group's joints stack into one (m, d) array
-    order = np.lexsort((np.arange(n), dof, key))
-    starts = np.flatnonzero(np.r_[True, (np.diff(key[order]) != 0) | (np.diff(dof[order]) != 0)])
-    for rows in np.split(order, starts[1:]):
-        if len(rows) < 2:
-            continue
-        d = int(dof[rows[0]])
-        J = q[off[rows][:, None] + np.arange(d)] if d else np.zeros((len(rows), 0))
-        left = np.arange(len(rows))  # positions in ``rows`` not yet in a group, in row order
-        while len(left):
-            lead = left[0]
-            near = pose_distance(wrists[rows[lead]], wrists[rows[left]], params.align_copy_distance,
-                                 params.align_copy_angle)[0] <= 1.0
-            if d:
-                near &= np.all(np.abs(J[left] - J[lead]) <= params.align_copy_joint, axis=1)
-            near[0] = True  # the leader itself (a NaN-free pose is always within 0 of itself)
-            leader[rows[left[near]]] = rows[lead]
-            left = left[~near]
+    # and makes the joint vectors of a group comparable
+    _, key = np.unique(np.asarray(keys), return_inverse=True)
+    _, group = np.unique(key.reshape(-1).astype(np.int64) * (int(dof.max()) + 1) + dof, return_inverse=True)
+    group = group.reshape(-1)
+    multi = np.bincount(group)[group] >= 2
+    if not multi.any():
+        return leader
+    rows = np.flatnonzero(multi)
+    rows = rows[np.argsort(group[rows], kind="stable")]  # by group, row order within a group
+    gid = group[rows]
+    t = wrists[rows, :3, 3]
+    R = rotation_vectors(wrists[rows])
+    d = dof[rows]
+    dmax = int(d.max())
+    J = np.zeros((len(rows), dmax))  # joints padded with zeros (a group's poses share their DOF count)
+    if dmax:
+        cols = np.arange(dmax)
+        ok = cols[None, :] < d[:, None]
+        J[ok] = q[(off[rows][:, None] + cols[None, :])[ok]]
+    lead_of = np.empty(int(gid.max()) + 1, np.int64)
+    left = np.arange(len(rows))  # positions not yet in a group, by group and row order
+    while len(left):
+        g = gid[left]
+        firsts = left[np.r_[True, g[1:] != g[:-1]]]  # each group's first pose left leads this round
+        lead_of[gid[firsts]] = firsts
+        L = lead_of[g]
+        dt = np.linalg.norm(t[left] - t[L], axis=1)
+        ang = np.arccos(np.clip((np.einsum("ij,ij->i", R[left], R[L]) - 1.0) / 2.0, -1.0, 1.0))
+        near = np.maximum(dt / params.align_copy_distance, ang / params.align_copy_angle) <= 1.0
+        near &= np.all(np.abs(J[left] - J[L]) <= params.align_copy_joint, axis=1)
+        near |= left == L  # the leader itself
+        leader[rows[left[near]]] = rows[L[near]]
+        left = left[~near]
     return leader
