@@ -217,14 +217,15 @@ class LibraryIndex:
     def rank(self, query, top: int | None = None, *, prefilter: bool | None = None, poses=None) -> Ranking:
         """:meth:`score` as a :class:`Ranking` of plain arrays (the query's path: no pandas import).
 
-        ``poses`` (row numbers) restricts the ranking to those poses: scored exhaustively, or, with the
-        pre-filter (``prefilter=True``, or by default when ``top`` is given and the library is large), the exact
-        top ``top`` of them by the pre-filter (the query's near-copy leaders, ``params.collapse_copies``).
+        ``poses`` (row numbers) restricts the ranking to those poses: scored exhaustively (as :meth:`score`
+        does), or with ``prefilter=True`` (and ``top``) the exact top ``top`` of them through the pre-filter
+        (the query's near-copy leaders, ``params.collapse_copies``).
         """
         tree = _as_tree(query)
         n_allowed = self.n_poses if poses is None else len(poses)
         if prefilter is None:
-            prefilter = top is not None and n_allowed >= int(self.params.prefilter_min_poses) and self.has_prefilter
+            prefilter = (poses is None and top is not None and self.n_poses >= int(self.params.prefilter_min_poses)
+                         and self.has_prefilter)
         if poses is not None and not (prefilter and top is not None and top < n_allowed):
             idx = np.asarray(poses, np.int64)
             E, Ew = self._exact(tree, idx)
