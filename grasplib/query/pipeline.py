@@ -413,34 +413,27 @@ class GraspQuery:
         ids = np.asarray(self.index.grasp_ids)
         if len(ids) < 2:
             return None, None
-        table = getattr(self.snapshot, "table", None)
-        if table is not None:  # one read of five columns, in the index's row order
-            t = table("grasps", ["ids", "hand_ids", "object_ids", "wrist_poses", "joint_offsets", "joint_angles"])
-            snap_ids = t["ids"]
-            at = np.arange(len(snap_ids))
-            if len(snap_ids) != len(ids) or not np.array_equal(snap_ids, ids):  # rows in another order
-                order = np.argsort(snap_ids, kind="stable")
-                at = order[np.searchsorted(snap_ids[order], ids).clip(0, len(order) - 1)]
-                if not np.array_equal(snap_ids[at], ids):
-                    raise QueryError("the index names grasps the library snapshot does not have: rebuild the "
-                                     "index (grasplib index build)")
-            hand, obj, wrists = t["hand_ids"][at], t["object_ids"][at], t["wrist_poses"][at]
-            joff = np.asarray(t["joint_offsets"], np.int64)
-            dof = np.diff(joff)[at]
-            offsets = np.concatenate([[0], np.cumsum(dof)])
+        # one read of four grasp columns (the index has the object ids already), taken in the index's row order
+        t = self.snapshot.table("grasps", ["ids", "hand_ids", "wrist_poses", "joint_offsets", "joint_angles"])
+        snap_ids = t["ids"]
+        offsets, joints = np.asarray(t["joint_offsets"], np.int64), np.asarray(t["joint_angles"], np.float64)
+        if len(snap_ids) == len(ids) and np.array_equal(snap_ids, ids):  # the usual case: the same row order
+            hand, wrists = t["hand_ids"], t["wrist_poses"]
+        else:
+            order = np.argsort(snap_ids, kind="stable")
+            at = order[np.searchsorted(snap_ids[order], ids).clip(0, len(order) - 1)]
+            if not np.array_equal(snap_ids[at], ids):
+                raise QueryError("the index names grasps the library snapshot does not have: rebuild the "
+                                 "index (grasplib index build)")
+            hand, wrists = t["hand_ids"][at], t["wrist_poses"][at]
+            dof = np.diff(offsets)[at]
+            starts, offsets = offsets[at], np.concatenate([[0], np.cumsum(dof)])
             # pose i's joints from its own slice of the column: start + 0 .. dof_i - 1
-            joints = np.asarray(t["joint_angles"], np.float64)[
-                np.repeat(joff[at] - offsets[:-1], dof) + np.arange(offsets[-1])]
-        else:  # a snapshot-like object without columns (tests): its records
-            recs = [self.snapshot.grasps[g] for g in ids]
-            hand = np.array([r.hand_id for r in recs])
-            obj = np.array([r.object_id for r in recs])
-            wrists = np.stack([r.wrist_pose for r in recs])
-            offsets = np.concatenate([[0], np.cumsum([len(r.joint_angles) for r in recs])])
-            joints = np.concatenate([np.asarray(r.joint_angles, np.float64) for r in recs])
+            joints = joints[np.repeat(starts - offsets[:-1], dof) + np.arange(offsets[-1])]
+        obj = np.asarray(self.index.object_ids)
         # (object, region, hand) as one integer: one frame, one joint vector, and the same part of the object
         # matched (a region's E^w is its own)
-        hand_code = _codes(hand, getattr(self.snapshot, "hand_ids", ()))
+        hand_code = _codes(np.asarray(hand), self.snapshot.hand_ids)
         regions = np.asarray(self.index.regions)
         region_code = _codes(regions, set(self.index.regions))
         keys = ((_codes(obj, self._names) * (int(region_code.max()) + 1) + region_code)
