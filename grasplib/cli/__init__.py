@@ -96,6 +96,10 @@ def _fast_exit(code: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     entry = argv is None  # the process's entry point (console script, python -m grasplib)
+    if entry:  # a process of our own: SciPy imported without its docstring rewriting (cli/_startup.py)
+        from ._startup import skip_scipy_doc_notes
+
+        skip_scipy_doc_notes()
     argv, verbose = _split_verbose(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:
