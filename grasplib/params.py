@@ -49,6 +49,7 @@ SPEED_FIELDS = (
     "workers",
     "prune_bounds_stride",
     "query_threads_above",
+    "refine_threads_above",
     "field_sort_above",
     "field_sort_cell",
     "library_max_segments",
@@ -76,6 +77,8 @@ CONSTANTS = {
                                     "(a radix sort); changes no result",
     "grasplib.query.shape._F64_BLOCK": "internal: rows of the feature box index whose float64 features are "
                                        "computed together; changes no result (elementwise)",
+    "grasplib.cli._startup.SCIPY_CHECKED": "compatibility: the SciPy versions whose docstring rewriting the CLI's "
+                                           "start-up skips (checked in their source); changes no result",
     "grasplib.mesh.MERGE_TOLERANCE": "round-off: 1e-8 m, far below scan resolution and far above float error at "
                                      "0.1 m; merges coincident vertices (texture seams), changes no geometry",
     "ingest.markers.calibration.EPS": "mathematics: step of auxiliary points of a function linear in it (any "
@@ -443,6 +446,9 @@ class Params:
     # --- implementation thresholds (speed and memory only: no result depends on them; none in INDEX_FIELDS) ---
     prune_bounds_stride: int = 4  #: pruning's certain bounds first test every this-many-th skin point (early exit)
     query_threads_above: int = 50_000  #: points: k-d searches of smaller batches run in the calling thread
+    #: points: while the refinement runs alone (one part), k-d searches of at least this many points use every
+    #: worker (the poses' threads are done; otherwise the other cores idle through the settling's searches)
+    refine_threads_above: int = 1_000
     field_sort_above: int = 20_000  #: points: larger nearest-sample batches are sorted into grid cells ...
     field_sort_cell: float = 1 * CM  #: m, ... this big before the k-d search (cache-friendly: ~2x when scattered)
     #: a library commit leaving more record segments than this compacts the library (each segment costs every

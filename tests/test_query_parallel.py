@@ -132,6 +132,50 @@ def test_threaded_query_gives_the_serial_candidates_in_values(scan_runs):
         assert c1.check == c2.check  # every measured value of the final check (epsilon included)
 
 
+def test_refinement_searching_alone_in_threads_changes_no_value(scan_runs, indexed17, monkeypatch):
+    """params.refine_threads_above: the refinement (one part, nothing else searching the shape) runs its field
+    searches of >= that many points in every worker; the candidates are those of searches in one thread."""
+    from grasplib.query import GraspQuery
+    from grasplib.query import shape as shape_module
+
+    entered = []
+    real = shape_module.QueryShape.searching_alone
+
+    def spy(self, above):
+        entered.append(above)
+        return real(self, above)
+
+    monkeypatch.setattr(shape_module.QueryShape, "searching_alone", spy)
+    never = GraspQuery(indexed17, Params(workers=2, refine_threads_above=10**9), top=5).run(
+        scan_runs["mesh"], seed=0, mass=MASS)
+    assert entered and set(entered) == {10**9}
+    entered.clear()
+    always = GraspQuery(indexed17, Params(workers=2, refine_threads_above=1), top=5).run(
+        scan_runs["mesh"], seed=0, mass=MASS)
+    assert entered and set(entered) == {1}
+    for c1, c2 in zip(_every(never), _every(always), strict=True):
+        np.testing.assert_array_equal(c1.wrist_pose, c2.wrist_pose)
+        np.testing.assert_array_equal(c1.joint_angles, c2.joint_angles)
+        assert c1.check == c2.check and (c1.Q == c2.Q or (np.isnan(c1.Q) and np.isnan(c2.Q)))
+
+
+def test_searching_alone_lowers_the_threshold_inside_and_restores_it():
+    from grasplib.query.shape import QueryShape
+
+    z = np.zeros((2, 3))
+    shape = QueryShape(points=z, normals=z + [0, 0, 1], features=np.zeros((1, 3)), pairs=np.zeros((1, 2), int),
+                       threads_above=50_000, workers=2)
+    assert shape.threads(5_000) == 1
+    with shape.searching_alone(1_000):
+        assert shape.threads(5_000) == 2 and shape.threads(999) == 1
+    assert shape.threads(5_000) == 1 and shape.threads_above == 50_000
+    with shape.searching_alone(None):
+        assert shape.threads_above == 50_000
+    with pytest.raises(RuntimeError), shape.searching_alone(10):
+        raise RuntimeError("restored even so")
+    assert shape.threads_above == 50_000
+
+
 @pytest.mark.slow
 def test_refine_in_parts_moves_the_answers_by_round_off_at_most(scan_runs, indexed17):
     """params.refine_parts = 2: each half of a batch refined and settled by itself, in two threads. The IK's

@@ -599,8 +599,11 @@ class GraspQuery:
             # batch-wide quantities (the Jacobian rows some candidate targets, the field's search radius), so a
             # split is an opt-in that may move answers by round-off
             parts = np.array_split(np.arange(len(idx)), max(1, min(int(P.refine_parts), len(idx))))
-            done_parts = in_threads(lambda k, parts=parts: refine_part(parts[k]), len(parts), workers,
-                                    "grasplib-refine")
+            # one part runs alone (the poses' threads are done): its field searches take every worker
+            alone = int(P.refine_threads_above) if len(parts) == 1 and workers > 1 else None
+            with shape.searching_alone(alone):
+                done_parts = in_threads(lambda k, parts=parts: refine_part(parts[k]), len(parts), workers,
+                                        "grasplib-refine")
             for rows, (ref, st) in zip(parts, done_parts):
                 sub = idx[rows]
                 iters[sub] = ref.iterations
@@ -775,6 +778,10 @@ class GraspQuery:
                 hulls.prefetch(_wrenches(c))
         for r, c in enumerate(kept_c):
             c.rank = r + 1
+        # the helper computes the prefetched hulls from the first; this thread takes them from the last (one not
+        # started yet is computed here: _Hulls.get), so both cores work instead of this one waiting on each in
+        # turn; every epsilon is the same whichever thread computes it
+        for c in reversed(kept_c):
             _epsilon(c, hulls)
         hulls.close()
         for p in poses:

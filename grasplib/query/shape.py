@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -224,6 +225,25 @@ class QueryShape:
         return np.asarray(self.field.signed_distance(x, distance_upper_bound=self.field_reach,
                                                      workers=self.threads(len(x))),
                           np.float64)
+
+    @contextmanager
+    def searching_alone(self, above: int | None):
+        """Within the block, k-d searches of at least ``above`` points (``params.refine_threads_above``) use
+        :attr:`workers` threads; None changes nothing.
+
+        For a stage that runs in one thread while nothing else searches this shape (the refinement of one
+        part): its searches of a few thousand points would leave the other cores idle. Every search's result
+        is its own whatever its threads (cKDTree splits the points among them), so no value changes.
+        """
+        if above is None:
+            yield
+            return
+        old = self.threads_above
+        self.threads_above = min(old, int(above))
+        try:
+            yield
+        finally:
+            self.threads_above = old
 
     def threads(self, n: int) -> int:
         """Threads of a k-d search of ``n`` points: 1 below :attr:`threads_above`, else :attr:`workers`.
