@@ -59,7 +59,8 @@ class MeshReport:
     Attributes
     ----------
     units : units of the source file ("m", "cm", "mm")
-    n_merged : vertices removed by merging coincident vertices (texture seams)
+    n_merged : vertices removed by merging coincident vertices (texture seams: a reader that splits a vertex
+        per texture coordinate, as trimesh's does, leaves copies; a plain OBJ's shared positions have none)
     n_degenerate : zero-area or repeated-vertex faces dropped
     n_duplicate : duplicate faces (same three vertices) dropped; a pair wound both ways (a zero-volume
         fin) is dropped entirely
@@ -120,6 +121,10 @@ def _read_any(path: Path) -> trimesh.Trimesh:
                         path=str(path))
     if ext == ".stl":
         _check_stl(path)
+    if ext == ".obj":
+        plain = _read_plain_obj(path)
+        if plain is not None:
+            return trimesh.Trimesh(*plain, process=False)
     # process=False: we clean ourselves and count what we change. Materials are never needed, and skipping
     # them means a missing .mtl (the YCB scans) cannot fail the load.
     kwargs = {"skip_materials": True} if ext == ".obj" else {}
@@ -142,6 +147,53 @@ def _read_any(path: Path) -> trimesh.Trimesh:
         raise MeshError(f"file holds no triangle mesh (got {type(loaded).__name__})", path=str(path))
     return trimesh.Trimesh(np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64),
                            process=False)
+
+
+#: OBJ statements :func:`_read_plain_obj` skips besides comments: they hold no geometry of the mesh
+_OBJ_SKIPPED = frozenset({b"vt", b"vn", b"vp", b"mtllib", b"usemtl", b"s"})
+
+
+def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertices (n, 3) and triangles (f, 3) of a plain triangle OBJ, or None for trimesh to read it.
+
+    Plain: one mesh of ``v x y z`` and ``f`` lines of exactly three positive indices (``i``, ``i/t``,
+    ``i//n``, ``i/t/n``), besides comments, texture coordinates, normals, smoothing groups and material
+    statements (at most one ``usemtl``). Anything else (objects or groups, polygons, relative indices,
+    vertex colours or weights, continued lines, points or lines) is left to trimesh, which splits or
+    triangulates it. A scan's OBJ is plain; reading it here is ~4x faster than trimesh's general reader
+    (0.07-0.09 -> ~0.02 s for a YCB scan, on every query and ingest), and the cleaned mesh is the same
+    (tests/test_mesh.py compares both readers on every YCB scan and bundled mesh).
+    """
+    data = path.read_bytes()
+    if b"\\" in data or data.count(b"usemtl") > 1:
+        return None
+    v_lines, f_lines = [], []
+    for line in data.splitlines():
+        head = line[:2]
+        if head == b"v ":
+            v_lines.append(line[2:])
+        elif head == b"f ":
+            f_lines.append(line[2:])
+        else:
+            words = line.split(None, 1)
+            if words and not (words[0].startswith(b"#") or words[0] in _OBJ_SKIPPED):
+                return None  # o, g, l, p, a free-form statement, or anything unknown
+    if not v_lines or not f_lines:
+        return None
+    coords = b" ".join(v_lines).split()
+    if len(coords) != 3 * len(v_lines):
+        return None  # colours or weights after the position
+    corners = b" ".join(f_lines).split()
+    if len(corners) != 3 * len(f_lines):
+        return None  # a polygon (trimesh triangulates it)
+    try:
+        v = np.array(coords).astype(np.float64).reshape(-1, 3)
+        f = np.array([c.partition(b"/")[0] for c in corners]).astype(np.int64).reshape(-1, 3) - 1
+    except ValueError:
+        return None
+    if f.min() < 0 or f.max() >= len(v):
+        return None  # relative indices, or out of range: trimesh's reader decides
+    return v, f
 
 
 def _merge_vertices(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:

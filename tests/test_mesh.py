@@ -102,7 +102,7 @@ def test_open_mesh_warned_and_inside_out_flipped():
 def test_missing_mtl_ycb(ycb_dir):
     p = ycb_dir / "002_master_chef_can" / "textured.obj"
     m, rep = load_mesh(p)
-    assert rep.units == "m" and rep.n_merged > 0
+    assert rep.units == "m" and rep.watertight  # closed: no vertex is left split at a texture seam
     assert 0.05 < m.extents.max() < 0.5
     assert len(m.faces) > 1000
     com = centre_of_mass(m)
@@ -247,3 +247,65 @@ def test_obj_with_missing_mtl(tmp_path):
                  "f 1/1 3/3 2/2\nf 1/1 2/2 4/4\nf 1/2 4/4 3/3\nf 2/1 3/3 4/4\n")
     m, rep = load_mesh(p)
     assert len(m.faces) == 4 and len(m.vertices) == 4 and rep.watertight and m.volume > 0
+
+
+# ---------------------------------------------------------------- the plain-OBJ reader against trimesh's
+def _both_readers(path):
+    """The cleaned mesh of ``path`` from the plain reader and from trimesh's (None when the plain one declines)."""
+    import grasplib.mesh as gm
+
+    plain = gm._read_plain_obj(path)
+    if plain is None:
+        return None
+    tm = trimesh.load(str(path), file_type="obj", process=False, skip_materials=True)
+    canon = [np.asarray(v, np.float64).astype(np.float32).astype(np.float64) for v in (plain[0], tm.vertices)]
+    return clean_mesh(canon[0], plain[1])[0], clean_mesh(canon[1], tm.faces)[0]
+
+
+def test_plain_obj_reader_gives_trimesh_meshes_on_every_ycb_scan_and_bundled_mesh(ycb_dir):
+    from pathlib import Path
+
+    bundled = sorted((Path(__file__).resolve().parents[1] / "datasets").rglob("*.obj"))
+    paths = sorted(ycb_dir.glob("*/textured.obj")) + bundled
+    assert len(paths) >= 37
+    read = 0
+    for p in paths:
+        both = _both_readers(p)
+        if both is None:
+            continue
+        read += 1
+        a, b = both
+        np.testing.assert_array_equal(a.vertices, b.vertices, err_msg=str(p))
+        np.testing.assert_array_equal(a.faces, b.faces, err_msg=str(p))
+    assert read >= 37  # every scan is a plain OBJ
+
+
+@pytest.mark.parametrize("text, why", [
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 4 3\n", "a quad (trimesh triangulates it)"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n", "relative indices"),
+    ("o part\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "an object statement"),
+    ("v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0 1 0 0\nf 1 2 3\n", "vertex colours"),
+    ("v 0 0 0\nv 1 0 \\\n0\nv 0 1 0\nf 1 2 3\n", "a continued line"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n", "a line element"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", "an index out of range"),
+])
+def test_plain_obj_reader_leaves_other_files_to_trimesh(tmp_path, text, why):
+    import grasplib.mesh as gm
+
+    p = tmp_path / "x.obj"
+    p.write_text(text)
+    assert gm._read_plain_obj(p) is None, why
+
+
+def test_plain_obj_reader_reads_slashed_corners_crlf_comments_and_materials(tmp_path):
+    import grasplib.mesh as gm
+
+    text = ("# scan\r\nmtllib x.mtl\r\nv 0 0 0\r\nv 0.1 0 0\r\nv 0 0.1 0\r\nv 0 0 0.1\r\nvt 0 0\r\nvn 0 0 1\r\n"
+            "usemtl m\r\ns off\r\nf 1/1/1 3/1/1 2/1/1\r\nf 1//1 2//1 4//1\r\nf 1/1 4/1 3/1\r\nf 2 3 4\r\n")
+    p = tmp_path / "tet.obj"
+    p.write_text(text)
+    v, f = gm._read_plain_obj(p)
+    np.testing.assert_array_equal(f, [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    assert v.shape == (4, 3) and v[1, 0] == 0.1
+    mesh, report = load_mesh(p, "m")
+    assert mesh.is_watertight and abs(mesh.volume - 0.1 ** 3 / 6) < 1e-6 * 0.1 ** 3 / 6  # float32 coordinates
