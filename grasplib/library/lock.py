@@ -7,10 +7,9 @@ when its holder dies, so a crashed writer never leaves the library locked.
 """
 from __future__ import annotations
 
+import functools
 import inspect
 import os
-
-import filelock
 
 from ..errors import LibraryLockedError
 
@@ -19,8 +18,16 @@ from ..errors import LibraryLockedError
 # without locks must fail loudly rather than be guarded by marker files. Older filelock versions lack the
 # last two and already behave so on POSIX.
 _WANTED = {"thread_local": False, "preserve_lock_file": True, "fallback_to_soft": False}
-_PARAMS = inspect.signature(filelock.FileLock.__init__).parameters
-_OPTIONS = {k: v for k, v in _WANTED.items() if k in _PARAMS}
+
+
+@functools.cache
+def _filelock():
+    """(the filelock module, the FileLock options it supports): imported by the first writer, not by every
+    reader (a query never locks; the import was ~12 ms of each query process)."""
+    import filelock
+
+    params = inspect.signature(filelock.FileLock.__init__).parameters
+    return filelock, {k: v for k, v in _WANTED.items() if k in params}
 
 
 class WriterLock:
@@ -35,7 +42,8 @@ class WriterLock:
     def __init__(self, path, library=None):
         self.path = str(path)
         self.library = str(library or path)
-        self._lock = filelock.FileLock(self.path, **_OPTIONS)
+        filelock, options = _filelock()
+        self._lock = filelock.FileLock(self.path, **options)
         self._held = False
 
     @property
@@ -64,7 +72,7 @@ class WriterLock:
         timeout = max(0.0, float(timeout))
         try:
             self._lock.acquire(timeout=timeout, poll_interval=min(0.05, max(0.005, timeout / 20)))
-        except filelock.Timeout:
+        except _filelock()[0].Timeout:
             raise LibraryLockedError(
                 f"library is locked by another writer (pid {self.holder()}); waited {timeout:g} s",
                 path=self.library) from None
