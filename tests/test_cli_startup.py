@@ -29,6 +29,9 @@ PROBE = textwrap.dedent("""
         "note": "Array API Standard Support" in (nd.gaussian_filter.__doc__ or ""),
         "doc_start": (nd.gaussian_filter.__doc__ or "").strip().splitlines()[0],
         "in_table": nd.gaussian_filter in xp_capabilities_table,
+        "entries": {fn.__name__: {k: repr(v) for k, v in sorted(xp_capabilities_table[fn].items())}
+                    for fn in (nd.gaussian_filter, nd.distance_transform_edt, nd.map_coordinates, sp.erf)
+                    if fn in xp_capabilities_table},
         "edt": nd.distance_transform_edt(1 - x).tolist(),
         "erf": float(sp.erf(0.3)),
     }))
@@ -48,7 +51,8 @@ def test_hook_keeps_scipy_results_and_drops_only_the_docstring_notes():
     assert hooked["installed"] and not plain["installed"]
     assert plain["note"] and not hooked["note"]  # the rewrite happened without the hook, not with it
     assert hooked["doc_start"] == plain["doc_start"]  # the docstring itself is SciPy's
-    assert hooked["in_table"] and plain["in_table"]  # the capabilities are still recorded
+    assert hooked["in_table"] and plain["in_table"]  # the capabilities are still recorded ...
+    assert len(plain["entries"]) >= 3 and hooked["entries"] == plain["entries"]  # ... as SciPy records them
     assert hooked["edt"] == plain["edt"] and hooked["erf"] == plain["erf"]
 
 

@@ -10,7 +10,7 @@ time alone), more than any stage of the query but two. The notes are for a reade
 a ``grasplib`` process never shows one.
 
 :func:`skip_scipy_doc_notes` installs a one-shot import hook: when ``scipy._lib._array_api`` is first
-imported, its ``xp_capabilities`` is replaced by one that records the same capabilities in the same table
+imported, its ``xp_capabilities`` is replaced by one that records the same entries in the same table
 (``xp_capabilities_table``, read by SciPy's own test suite only) and returns the function unchanged. It is
 installed only where the command line is the process's entry point (``grasplib ...``, ``python -m
 grasplib``; never for a program that imports grasplib or calls :func:`grasplib.cli.main`), only for the
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib.abc
 import importlib.machinery
+import inspect
 import logging
 import os
 import sys
@@ -54,8 +55,20 @@ def _record_only(module) -> None:
     if _version(str(getattr(scipy, "__version__", ""))) not in SCIPY_CHECKED:
         return
 
-    def xp_capabilities(*, capabilities_table=None, **capabilities):
+    # the table entry SciPy's decorator writes: every keyword of its signature but the table and the note,
+    # defaults filled in, np_only forced by out_of_scope (as its body does)
+    try:
+        params = inspect.signature(module.xp_capabilities).parameters
+    except (TypeError, ValueError):
+        return
+    defaults = {k: p.default for k, p in params.items()
+                if k not in ("capabilities_table", "extra_note") and p.default is not inspect.Parameter.empty}
+
+    def xp_capabilities(*, capabilities_table=None, extra_note=None, **given):
         dest = table if capabilities_table is None else capabilities_table
+        capabilities = {**defaults, **given}
+        if capabilities.get("out_of_scope"):
+            capabilities["np_only"] = True
 
         def decorator(f):
             dest[f] = capabilities
