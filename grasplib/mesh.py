@@ -160,8 +160,8 @@ def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     ``i//n``, ``i/t/n``), besides comments, texture coordinates, normals, smoothing groups and material
     statements (at most one ``usemtl``). Anything else (objects or groups, polygons, relative indices,
     vertex colours or weights, continued lines, points or lines) is left to trimesh, which splits or
-    triangulates it. A scan's OBJ is plain; reading it here is ~4x faster than trimesh's general reader
-    (0.07-0.09 -> ~0.02 s for a YCB scan, on every query and ingest), and the cleaned mesh is the same
+    triangulates it. A scan's OBJ is plain; reading it here is ~2x faster than trimesh's general reader
+    (0.07-0.09 -> ~0.04 s for a YCB scan, on every query and ingest), and the cleaned mesh is the same
     (tests/test_mesh.py compares both readers on every YCB scan and bundled mesh).
     """
     data = path.read_bytes()
@@ -180,12 +180,9 @@ def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
                 return None  # o, g, l, p, a free-form statement, or anything unknown
     if not v_lines or not f_lines:
         return None
-    coords = b" ".join(v_lines).split()
-    if len(coords) != 3 * len(v_lines):
-        return None  # colours or weights after the position
-    corners = b" ".join(f_lines).split()
-    if len(corners) != 3 * len(f_lines):
-        return None  # a polygon (trimesh triangulates it)
+    coords, corners = _three_per_line(v_lines), _three_per_line(f_lines)
+    if coords is None or corners is None:
+        return None  # colours or weights after a position; a polygon (trimesh triangulates it)
     try:
         v = np.array(coords).astype(np.float64).reshape(-1, 3)
         f = np.array([c.partition(b"/")[0] for c in corners]).astype(np.int64).reshape(-1, 3) - 1
@@ -194,6 +191,20 @@ def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if f.min() < 0 or f.max() >= len(v):
         return None  # relative indices, or out of range: trimesh's reader decides
     return v, f
+
+
+def _three_per_line(lines: list) -> list | None:
+    """The words of ``lines`` (bytes), three per line in order, or None when a line has another count.
+
+    One join and one split for all the lines (a split per line costs ~3x more): the lines are joined with a
+    ``;`` word between them, which must then be every fourth word and nowhere else.
+    """
+    words = b" ; ".join(lines).split()
+    n = len(lines)
+    if len(words) != 4 * n - 1 or words.count(b";") != n - 1 or words[3::4].count(b";") != n - 1:
+        return None
+    del words[3::4]
+    return words
 
 
 def _merge_vertices(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:

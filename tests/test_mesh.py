@@ -288,6 +288,8 @@ def test_plain_obj_reader_gives_trimesh_meshes_on_every_ycb_scan_and_bundled_mes
     ("v 0 0 0\nv 1 0 \\\n0\nv 0 1 0\nf 1 2 3\n", "a continued line"),
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n", "a line element"),
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", "an index out of range"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3 4\nf 1 2\n", "a quad beside a short face: 6 corners"),
+    ("v 0 0\nv 1 0 0 1\nv 0 1 0\nf 1 2 3\n", "a short vertex beside a long one: 9 numbers"),
 ])
 def test_plain_obj_reader_leaves_other_files_to_trimesh(tmp_path, text, why):
     import grasplib.mesh as gm
