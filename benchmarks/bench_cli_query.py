@@ -34,9 +34,10 @@ user's second query does (a reference tree without stamps hashes the index in ea
 Set ``GRASPLIB_VERIFY_STAMPS=0`` to measure the hashing every time.
 
 ``--reference-tree DIR``: also run each query with ``PYTHONPATH=DIR`` (another checkout, e.g. an export of
-``main``) and compare the top candidates (source grasp, wrist pose within 1e-9 m, joint angles, Q) with
-this tree's: the speed work must not change them; the reference run's wall and CPU are printed beside
-(one run: the CPU ratio is the load-independent comparison).
+``main``), ``--runs`` times, each run right after this tree's (this machine's speed drifts by ±15 % within
+minutes: only runs in the same minutes compare), and compare the top candidates (source grasp, wrist pose
+within 1e-9 m, joint angles, Q) with this tree's: the speed work must not change them; the reference's
+median wall and CPU and this tree's ratios to them are printed beside.
 """
 from __future__ import annotations
 
@@ -85,6 +86,17 @@ def library_poses(lib: Path) -> int | None:
 
 #: the query's stages as the CLI's time line names them (grasplib/cli/query_cmd.py)
 STAGES = ("sample", "retrieve", "align", "prune", "cluster", "refine", "check", "score", "rank")
+
+
+def _reference_out(out: Path) -> Path:
+    return out.with_name(out.name + "-reference")
+
+
+def _reference_cmd(cmd: list[str], out: Path) -> list[str]:
+    """The same query writing to the reference tree's own output folder."""
+    rcmd = list(cmd)
+    rcmd[rcmd.index("--out") + 1] = str(_reference_out(out))
+    return rcmd
 
 
 def _env(tree: Path) -> dict:
@@ -238,11 +250,15 @@ def main(argv=None) -> int:
                                          *(["--mass", str(mass[sid])] if sid in mass else []), "--out",
                                          str(out), *extra])
             res = {v: [] for v in cmd_of}
+            ref_res = {v: [] for v in cmd_of}
+            ref_tree = Path(args.reference_tree).resolve() if args.reference_tree else None
             for _ in range(args.runs):
-                for variant, (_out, cmd) in cmd_of.items():
+                for variant, (out, cmd) in cmd_of.items():
                     la = os.getloadavg()[0]
                     wall, cpu, stdout, _ = timed(cmd, env)
                     res[variant].append((wall, cpu, parse_times(stdout), la))
+                    if ref_tree is not None:  # interleaved: both trees in the same minutes
+                        ref_res[variant].append(timed(_reference_cmd(cmd, out), _env(ref_tree), cwd=ref_tree)[:2])
             for variant, (out, cmd) in cmd_of.items():
                 _, _, _, err = timed([py, "-X", "importtime", *cmd[1:]], env)
                 runs = res[variant]
@@ -253,15 +269,13 @@ def main(argv=None) -> int:
                 imports = import_seconds(err)
                 other = wall - start - imports - st["query"] - st["write"] - st["pictures"]
                 ref = ""
-                if args.reference_tree:
-                    ref_out = out.with_name(out.name + "-reference")
-                    rcmd = list(cmd)
-                    rcmd[rcmd.index("--out") + 1] = str(ref_out)
-                    tree = Path(args.reference_tree).resolve()
-                    r_wall, r_cpu, _, _ = timed(rcmd, _env(tree), cwd=tree)
-                    ref = same_candidates(top_candidates(out), top_candidates(ref_out)) or "identical"
-                    ref = (f"{ref}; reference tree (one run) wall {r_wall:.2f} s, CPU {r_cpu:.2f} s: this tree's "
-                           f"CPU / reference {cpu / r_cpu:.2f}" if r_cpu > 0 else ref)
+                if ref_tree is not None:
+                    ref = same_candidates(top_candidates(out), top_candidates(_reference_out(out))) or "identical"
+                    r_wall = statistics.median(r[0] for r in ref_res[variant])
+                    r_cpu = statistics.median(r[1] for r in ref_res[variant])
+                    ref = (f"{ref}; reference tree (median of {args.runs}, interleaved) wall {r_wall:.2f} s, CPU "
+                           f"{r_cpu:.2f} s: this tree's wall / reference {wall / r_wall:.2f}, CPU "
+                           f"{cpu / r_cpu:.2f}" if r_cpu > 0 and r_wall > 0 else ref)
                 la = statistics.median(r[3] for r in runs)
                 rows.append((sid, variant, wall, cpu, imports, st, other, ref, len(top_candidates(out)), la))
     load1 = os.getloadavg()
