@@ -23,13 +23,10 @@ from __future__ import annotations
 import importlib.abc
 import importlib.machinery
 import inspect
-import logging
 import os
 import sys
 
 __all__ = ["SCIPY_CHECKED", "skip_scipy_doc_notes"]
-
-log = logging.getLogger(__name__)
 
 #: SciPy minor versions whose ``xp_capabilities`` only records a table entry and rewrites the docstring
 #: (read in their source and measured; add a version here after checking it the same way)
